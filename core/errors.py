@@ -1,0 +1,36 @@
+"""Errors the user sees as one clear line (the CLI and the editor print ``str(err)``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class NurbsfaceError(Exception):
+    """Base of every error meant for the user: the message names the file and the problem."""
+
+
+class FileFormatError(NurbsfaceError, ValueError):
+    """A file that cannot be read or does not hold valid data.
+
+    ``str(err)`` reads ``"<path>: <field>: <problem>"`` (the field part only when known).
+    """
+
+    def __init__(self, path, problem: str, field: str | None = None):
+        self.path = None if path is None else Path(path)
+        self.problem = problem
+        self.field = field
+        where = "" if path is None else f"{path}: "
+        what = f"{field}: " if field else ""
+        super().__init__(f"{where}{what}{problem}")
+
+
+class OutputExistsError(NurbsfaceError, FileExistsError):
+    """An export would overwrite an existing file and ``force`` was not given."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        super().__init__(f"{path}: already exists (use --force to overwrite)")
+
+
+class Cancelled(NurbsfaceError):
+    """Long work stopped because the user cancelled it."""

@@ -1,0 +1,3 @@
+from nurbsface.app.cli import main
+
+raise SystemExit(main())
