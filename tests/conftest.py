@@ -1,0 +1,34 @@
+"""Shared fixtures. Real data lives in ../shared/data (relative to the project root)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SHARED_DATA = (ROOT / ".." / "shared" / "data").resolve()
+TEST_DATA = ROOT / "tests" / "data"
+
+
+def shared_file(rel: str) -> Path:
+    """Path of a file in ../shared/data; skips the test (marked as a shared-data skip) if absent.
+
+    .ci/run turns these skips into failures: CI always has the data.
+    """
+    p = SHARED_DATA / rel
+    if not p.exists():
+        pytest.skip(f"SHARED-DATA-MISSING: {p} is not there (a fresh clone without ../shared)")
+    return p
+
+
+@pytest.fixture
+def shared_data() -> Path:
+    if not SHARED_DATA.exists():
+        pytest.skip(f"SHARED-DATA-MISSING: {SHARED_DATA} is not there")
+    return SHARED_DATA
+
+
+@pytest.fixture
+def makehuman_obj() -> Path:
+    return shared_file("meshes/makehuman_head.obj")
