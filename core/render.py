@@ -1,0 +1,247 @@
+"""Offscreen rendering of heads with pyvista/VTK (no display needed).
+
+The only core module that touches pyvista/VTK; it imports them lazily so that importing
+``nurbsface.core`` stays cheap and UI-free. The same scene helpers (:func:`add_head`,
+:func:`set_view`) are used by the editor's viewport, which is a pyvista plotter too.
+
+Camera presets (model units, y up, face toward +z):
+
+- ``front``: on the +z axis looking at the face;
+- ``three-quarter``: 35 degrees toward the subject's left (+x), slightly from above;
+- ``side``: on the +x axis (the subject's left profile);
+- ``mouth``: front close-up of the mouth (needs the mouth landmarks; else lower face).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import NurbsfaceError
+from .mesh import FaceMesh
+
+VIEWS = ("front", "three-quarter", "side", "mouth")
+SKIN_RGB = (224, 172, 150)
+BACKGROUND = (38, 41, 48)
+
+
+def _pv():
+    import pyvista as pv
+
+    pv.OFF_SCREEN = True
+    return pv
+
+
+def _has_display() -> bool:
+    import os
+    import sys
+
+    return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY"))
+
+
+def parse_size(text: str) -> tuple[int, int]:
+    """'1024x768' -> (1024, 768); a clear ValueError otherwise."""
+    try:
+        w, h = (int(v) for v in str(text).lower().split("x"))
+    except ValueError:
+        raise ValueError(f"size must look like WIDTHxHEIGHT (e.g. 1024x1024), got {text!r}") from None
+    if not (16 <= w <= 8192 and 16 <= h <= 8192):
+        raise ValueError(f"size {w}x{h} out of range (16..8192)")
+    return w, h
+
+
+def polydata(vertices: np.ndarray, faces: np.ndarray):
+    """pyvista.PolyData of a triangle mesh (faces in VTK's flat [3, a, b, c, ...] layout)."""
+    pv = _pv()
+    flat = np.hstack([np.full((len(faces), 1), 3, dtype=np.int64), faces.astype(np.int64)]).ravel()
+    return pv.PolyData(np.asarray(vertices, dtype=float), flat)
+
+
+def head_colors(mesh: FaceMesh) -> np.ndarray:
+    """(n, 3) uint8 vertex colours: the mesh's own or a uniform skin tone."""
+    if mesh.vertex_colors is not None and len(mesh.vertex_colors) == mesh.n_vertices:
+        return np.asarray(mesh.vertex_colors, dtype=np.uint8)
+    return np.tile(np.array(SKIN_RGB, dtype=np.uint8), (mesh.n_vertices, 1))
+
+
+@dataclass
+class HeadActors:
+    """What :func:`add_head` put in a plotter: update ``poly.points`` in place per frame."""
+
+    poly: object
+    actor: object
+
+
+def add_head(plotter, mesh: FaceMesh, vertices: np.ndarray | None = None, *, colors=None,
+             specular: float = 0.15) -> HeadActors:
+    """Add the head as one smooth-shaded actor with per-vertex colours."""
+    poly = polydata(mesh.vertices if vertices is None else vertices, mesh.faces)
+    poly.point_data["rgb"] = head_colors(mesh) if colors is None else np.asarray(colors, np.uint8)
+    actor = plotter.add_mesh(poly, scalars="rgb", rgb=True, smooth_shading=True, specular=specular,
+                             specular_power=12, ambient=0.12, diffuse=0.85, show_scalar_bar=False,
+                             name="head")
+    return HeadActors(poly, actor)
+
+
+def update_normals(poly) -> None:
+    """Recompute point normals in place after moving points (keeps smooth shading correct)."""
+    n = poly.compute_normals(point_normals=True, cell_normals=False, split_vertices=False,
+                             consistent_normals=False, auto_orient_normals=False, inplace=False)
+    poly.point_data["Normals"] = n.point_data["Normals"]
+
+
+def _frame(mesh: FaceMesh):
+    """Centre and size of the part of the mesh worth framing (the face)."""
+    lm = mesh.landmarks
+    v = mesh.vertices
+    if all(k in lm for k in ("forehead", "chin", "mouth_corner_l", "mouth_corner_r", "nose_tip")):
+        top, chin = v[lm["forehead"]], v[lm["chin"]]
+        centre = (top + chin) / 2
+        height = np.linalg.norm(top - chin) * 1.9
+        centre = centre.copy()
+        centre[2] = v[lm["nose_tip"]][2] - height * 0.35
+        return centre, height
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    return (lo + hi) / 2, float(np.max(hi - lo))
+
+
+def set_view(plotter, mesh: FaceMesh, view: str = "front", *, view_angle: float = 30.0) -> None:
+    """Put the camera at one of the presets of :data:`VIEWS` (see module docstring)."""
+    if view not in VIEWS:
+        raise ValueError(f"unknown view {view!r} (choose from {', '.join(VIEWS)})")
+    centre, size = _frame(mesh)
+    lm = mesh.landmarks
+    v = mesh.vertices
+    if view == "mouth":
+        if all(k in lm for k in ("mouth_corner_l", "mouth_corner_r", "upper_lip_top", "lower_lip_bottom")):
+            cl, cr = v[lm["mouth_corner_l"]], v[lm["mouth_corner_r"]]
+            centre = (cl + cr + v[lm["upper_lip_top"]] + v[lm["lower_lip_bottom"]]) / 4
+            size = 3.2 * np.linalg.norm(cl - cr)
+        else:
+            lo, hi = v.min(axis=0), v.max(axis=0)
+            centre = np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.3 * (hi[1] - lo[1]), hi[2]])
+            size = 0.4 * (hi[1] - lo[1])
+        direction = np.array([0.0, 0.0, 1.0])
+    elif view == "front":
+        direction = np.array([0.0, 0.0, 1.0])
+    elif view == "three-quarter":
+        a = np.radians(35.0)
+        direction = np.array([np.sin(a), 0.12, np.cos(a)])
+    else:
+        direction = np.array([1.0, 0.0, 0.0])
+    direction = direction / np.linalg.norm(direction)
+    dist = 0.5 * size / np.tan(np.radians(view_angle) / 2)
+    cam = plotter.camera
+    cam.focal_point = tuple(centre)
+    cam.position = tuple(centre + direction * dist)
+    cam.up = (0.0, 1.0, 0.0)
+    cam.view_angle = view_angle
+    plotter.reset_camera_clipping_range()
+
+
+class OffscreenRenderer:
+    """One offscreen plotter kept alive for many frames (video export, lip-sync).
+
+    ``render(vertices)`` moves the head's points in place and returns an (h, w, 3) uint8 RGB
+    image. Close it when done (or use it as a context manager).
+    """
+
+    def __init__(self, mesh: FaceMesh, size=(800, 800), view: str = "front", *,
+                 background=BACKGROUND, colors=None):
+        pv = _pv()
+        self.mesh = mesh
+        self.size = (int(size[0]), int(size[1]))
+        import vtk
+
+        # Without a display VTK warns "bad X server connection" and falls back to EGL/OSMesa;
+        # that warning is noise for a headless user, so it is muted while the window is made.
+        quiet = not _has_display()
+        if quiet:
+            vtk.vtkObject.GlobalWarningDisplayOff()
+        try:
+            self.plotter = pv.Plotter(off_screen=True, window_size=list(self.size))
+            self.plotter.render()
+        except Exception as exc:  # VTK without an OpenGL context
+            raise NurbsfaceError(f"cannot start offscreen rendering: {exc}") from None
+        finally:
+            if quiet:
+                vtk.vtkObject.GlobalWarningDisplayOn()
+        self.plotter.set_background([c / 255 for c in background])
+        self.plotter.enable_anti_aliasing("ssaa") if self.size[0] * self.size[1] <= 1200 * 1200 else None
+        self.head = add_head(self.plotter, mesh, colors=colors)
+        self.plotter.enable_lightkit()
+        set_view(self.plotter, mesh, view)
+        self._closed = False
+
+    def set_view(self, view: str) -> None:
+        set_view(self.plotter, self.mesh, view)
+
+    def render(self, vertices: np.ndarray | None = None) -> np.ndarray:
+        if self._closed:
+            raise RuntimeError("renderer is closed")
+        if vertices is not None:
+            self.head.poly.points[:] = vertices
+            update_normals(self.head.poly)
+            self.head.poly.Modified()
+        self.plotter.render()
+        img = self.plotter.screenshot(return_img=True)
+        return np.ascontiguousarray(img[:, :, :3])
+
+    def close(self) -> None:
+        if not self._closed:
+            self.plotter.close()
+            self._closed = True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def render_image(mesh: FaceMesh, vertices=None, size=(1024, 1024), view="front", **kw) -> np.ndarray:
+    """Render a head to an (h, w, 3) uint8 RGB image."""
+    with OffscreenRenderer(mesh, size, view, **kw) as r:
+        return r.render(vertices)
+
+
+def save_png(path, image: np.ndarray, *, force: bool = True) -> Path:
+    """Write an RGB image to PNG atomically."""
+    import cv2
+
+    path = Path(path)
+    with atomic_path(path, force=force) as tmp:
+        ok = cv2.imwrite(str(tmp), cv2.cvtColor(np.asarray(image), cv2.COLOR_RGB2BGR))
+        if not ok:
+            raise NurbsfaceError(f"{path}: could not encode the image")
+    return path
+
+
+def render_png(path, mesh: FaceMesh, vertices=None, size=(1024, 1024), view="front", **kw) -> Path:
+    """Render a head straight to a PNG file (atomic)."""
+    return save_png(path, render_image(mesh, vertices, size, view, **kw))
+
+
+def contact_sheet(images: list[np.ndarray], labels: list[str], columns: int = 3,
+                  background=BACKGROUND) -> np.ndarray:
+    """Tile equally sized RGB images with a label under each."""
+    import cv2
+
+    h, w = images[0].shape[:2]
+    rows = (len(images) + columns - 1) // columns
+    band = max(24, h // 14)
+    sheet = np.zeros((rows * (h + band), columns * w, 3), np.uint8)
+    sheet[:] = background
+    for i, (img, lab) in enumerate(zip(images, labels)):
+        r, c = divmod(i, columns)
+        y, x = r * (h + band), c * w
+        sheet[y : y + h, x : x + w] = img
+        scale = band / 40
+        (tw, th), _ = cv2.getTextSize(lab, cv2.FONT_HERSHEY_SIMPLEX, scale, 2)
+        cv2.putText(sheet, lab, (x + (w - tw) // 2, y + h + (band + th) // 2),
+                    cv2.FONT_HERSHEY_SIMPLEX, scale, (235, 235, 235), 2, cv2.LINE_AA)
+    return sheet
