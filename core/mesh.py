@@ -216,9 +216,10 @@ def _load_trimesh(path: Path) -> FaceMesh:
         parts = []
         off_v = 0
         off_f = 0
-        for name, geom in obj.to_geometry().items() if hasattr(obj, "to_geometry") else obj.geometry.items():
+        for k, geom in enumerate(obj.dump(concatenate=False)):  # transforms applied
             if not isinstance(geom, trimesh.Trimesh):
                 continue
+            name = geom.metadata.get("name") or f"part{k}"
             parts.append((geom.vertices, geom.faces + off_v))
             groups[str(name)] = np.arange(off_f, off_f + len(geom.faces))
             off_v += len(geom.vertices)

@@ -32,3 +32,30 @@ def shared_data() -> Path:
 @pytest.fixture
 def makehuman_obj() -> Path:
     return shared_file("meshes/makehuman_head.obj")
+
+
+# --------------------------------------------------------------------------- CI strictness
+_shared_skips: list[str] = []
+
+
+def pytest_runtest_logreport(report):
+    if report.skipped and "SHARED-DATA-MISSING" in str(report.longrepr):
+        _shared_skips.append(report.nodeid)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    import os
+
+    if os.environ.get("NURBSFACE_REQUIRE_SHARED") == "1" and _shared_skips:
+        session.exitstatus = 1
+
+
+def pytest_terminal_summary(terminalreporter):
+    import os
+
+    if os.environ.get("NURBSFACE_REQUIRE_SHARED") == "1" and _shared_skips:
+        terminalreporter.write_line(
+            f"FAILED: {len(_shared_skips)} tests skipped because ../shared/data is missing "
+            "(NURBSFACE_REQUIRE_SHARED=1):", red=True)
+        for n in _shared_skips[:20]:
+            terminalreporter.write_line(f"  {n}")
