@@ -14,8 +14,9 @@ import importlib
 import os
 import sys
 
-from nurbsface import __version__
 from nurbsface.core.errors import NurbsfaceError
+
+from nurbsface import __version__
 
 # Subcommand modules, in the order --help lists them.
 COMMAND_MODULES = [

@@ -9,7 +9,11 @@ Camera presets (model units, y up, face toward +z):
 - ``front``: on the +z axis looking at the face;
 - ``three-quarter``: 35 degrees toward the subject's left (+x), slightly from above;
 - ``side``: on the +x axis (the subject's left profile);
-- ``mouth``: front close-up of the mouth (needs the mouth landmarks; else lower face).
+- ``mouth``: front close-up of the mouth (needs the mouth landmarks; else lower face);
+- ``lower-face``: nose to chin, the mouth large (the lip-sync panel).
+
+The camera maths is in :mod:`nurbsface.core.camera` (plain numpy), so measurements can project
+points through exactly the camera a picture was rendered with.
 """
 
 from __future__ import annotations
@@ -20,10 +24,10 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_path
+from .camera import Camera, view_camera
 from .errors import NurbsfaceError
 from .mesh import FaceMesh
 
-VIEWS = ("front", "three-quarter", "side", "mouth")
 SKIN_RGB = (224, 172, 150)
 BACKGROUND = (38, 41, 48)
 
@@ -93,52 +97,19 @@ def update_normals(poly) -> None:
     poly.point_data["Normals"] = n.point_data["Normals"]
 
 
-def _frame(mesh: FaceMesh):
-    """Centre and size of the part of the mesh worth framing (the face)."""
-    lm = mesh.landmarks
-    v = mesh.vertices
-    if all(k in lm for k in ("forehead", "chin", "mouth_corner_l", "mouth_corner_r", "nose_tip")):
-        top, chin = v[lm["forehead"]], v[lm["chin"]]
-        centre = (top + chin) / 2
-        height = np.linalg.norm(top - chin) * 1.9
-        centre = centre.copy()
-        centre[2] = v[lm["nose_tip"]][2] - height * 0.35
-        return centre, height
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    return (lo + hi) / 2, float(np.max(hi - lo))
+def set_view(plotter, mesh: FaceMesh, view: str = "front", *, view_angle: float = 30.0) -> Camera:
+    """Put the plotter's camera at a preset of :data:`VIEWS` (:func:`camera.view_camera`)."""
+    c = view_camera(mesh, view, view_angle)
+    apply_camera(plotter, c)
+    return c
 
 
-def set_view(plotter, mesh: FaceMesh, view: str = "front", *, view_angle: float = 30.0) -> None:
-    """Put the camera at one of the presets of :data:`VIEWS` (see module docstring)."""
-    if view not in VIEWS:
-        raise ValueError(f"unknown view {view!r} (choose from {', '.join(VIEWS)})")
-    centre, size = _frame(mesh)
-    lm = mesh.landmarks
-    v = mesh.vertices
-    if view == "mouth":
-        if all(k in lm for k in ("mouth_corner_l", "mouth_corner_r", "upper_lip_top", "lower_lip_bottom")):
-            cl, cr = v[lm["mouth_corner_l"]], v[lm["mouth_corner_r"]]
-            centre = (cl + cr + v[lm["upper_lip_top"]] + v[lm["lower_lip_bottom"]]) / 4
-            size = 3.2 * np.linalg.norm(cl - cr)
-        else:
-            lo, hi = v.min(axis=0), v.max(axis=0)
-            centre = np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.3 * (hi[1] - lo[1]), hi[2]])
-            size = 0.4 * (hi[1] - lo[1])
-        direction = np.array([0.0, 0.0, 1.0])
-    elif view == "front":
-        direction = np.array([0.0, 0.0, 1.0])
-    elif view == "three-quarter":
-        a = np.radians(35.0)
-        direction = np.array([np.sin(a), 0.12, np.cos(a)])
-    else:
-        direction = np.array([1.0, 0.0, 0.0])
-    direction = direction / np.linalg.norm(direction)
-    dist = 0.5 * size / np.tan(np.radians(view_angle) / 2)
+def apply_camera(plotter, c: Camera) -> None:
     cam = plotter.camera
-    cam.focal_point = tuple(centre)
-    cam.position = tuple(centre + direction * dist)
-    cam.up = (0.0, 1.0, 0.0)
-    cam.view_angle = view_angle
+    cam.focal_point = c.focal_point
+    cam.position = c.position
+    cam.up = c.up
+    cam.view_angle = c.view_angle
     plotter.reset_camera_clipping_range()
 
 
@@ -173,11 +144,12 @@ class OffscreenRenderer:
         self.plotter.enable_anti_aliasing("ssaa") if self.size[0] * self.size[1] <= 1200 * 1200 else None
         self.head = add_head(self.plotter, mesh, colors=colors)
         self.plotter.enable_lightkit()
-        set_view(self.plotter, mesh, view)
+        self.camera = set_view(self.plotter, mesh, view)
         self._closed = False
 
-    def set_view(self, view: str) -> None:
-        set_view(self.plotter, self.mesh, view)
+    def set_view(self, view: str) -> Camera:
+        self.camera = set_view(self.plotter, self.mesh, view)
+        return self.camera
 
     def render(self, vertices: np.ndarray | None = None) -> np.ndarray:
         if self._closed:
