@@ -30,7 +30,7 @@ def test_against_geomdl_200_random_curves():
     rng = np.random.default_rng(1234)
     worst = 0.0
     worst_d = 0.0
-    for trial in range(240):
+    for _trial in range(240):
         p = int(rng.integers(1, 5))  # degree 1..4
         n = int(rng.integers(p + 1, p + 8))
         pts = rng.normal(size=(n, 3)) * 30
