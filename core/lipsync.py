@@ -1,0 +1,344 @@
+"""Lip parameters drive the mouth muscles (Tang et al. eq. 13, ``weight = S * p``), and the
+fidelity of the 3D result measured against the video.
+
+Method: shared/docs/MATH.md section 7, decided here as follows.
+
+**Normalisation by a neutral reference.** Per frame the video gives ``p = (w, h1, h2, x_off,
+delta, gap)`` in pixels. A neutral reference ``p0`` (a chosen frame, or the median of the most
+relaxed frames: the ones with the smallest mouth opening and lip heights, see
+:func:`neutral_reference`) turns them into dimensionless changes that do not depend on face size or
+camera distance::
+
+    q_w     = w / w0 - 1                                  (relative widening)
+    q_h1    = (h1 - h1_0) / (2 w0)                        (in mouth widths)
+    q_h2    = (h2 - h2_0) / (2 w0)
+    q_gap   = (gap - gap0) / (2 w0)
+    q_x_off = (x_off - x_off0) / (2 w0)
+    q_delta = delta - delta0
+
+MATH.md's eq. (13) divides each parameter by its own neutral value; that is unstable for the gap
+(zero at rest) and for thin lips, so heights are measured in units of the neutral mouth width
+instead (the same unit the accuracy targets use).
+
+**The gain matrix S** is sparse and data (:class:`Gains`, stored in the project). Each row maps
+signed parts of the normalised parameters (``"w+"`` is ``max(q_w, 0)``, ``"w-"`` is
+``max(-q_w, 0)``, ...) to a muscle activation, clipped to [0, 1]. The pattern follows the paper's
+table with the anatomy deciding where the extracted text is doubtful:
+
+- width up (w+) -> zygomaticus major and risorius, both sides (their lateral pulls add; the
+  depressor anguli oris's downward pull would cancel the zygomatic's upward one, so the paper's
+  "ZM + DAO" is read as "the corners move out"); width down (w-) -> orbicularis oris (pucker);
+- upper-lip height up (h1+) -> levator labii superioris (it lifts the upper lip; the paper's
+  "h1 -> mentalis" is the swap MATH.md suspects: mentalis has no insertion in the upper lip);
+- lower-lip height up (h2+) -> depressor labii inferioris (draws the lower lip down), lower-lip
+  height down (h2-) -> mentalis (raises and protrudes the lower lip);
+- x_off (Cupid's-bow offset) down -> orbicularis oris (rounding);
+- delta (lower-lip shape) -> mentalis, small;
+- the inner mouth opening (gap+) -> the jaw (AU 26/27), which the outer contour alone cannot give.
+
+**Fidelity.** The same parameters are measured on the 3D result (:func:`measure_3d`): the lip
+landmarks of the deformed head are projected through the render camera
+(:mod:`nurbsface.core.camera`) into pixels, normalised by the neutral head's own measurement the
+same way, and compared frame by frame with the video's normalised parameters. Errors: ``w`` as a
+difference of relative widths (a relative error), heights and the gap in mouth widths.
+
+**Calibration** (:func:`calibrate`), beyond the paper: the 3D response of each mapped muscle is
+measured (finite differences around rest and a secant to full activation), per frame the
+activations that best reproduce the video are solved by bounded least squares, and the rows of S
+are fitted to those activations by non-negative least squares on the sparse pattern.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .camera import Camera, project, view_camera
+from .mesh import FaceMesh
+
+PARAMS = ("w", "h1", "h2", "x_off", "delta", "gap")
+FEATURES = ("w+", "w-", "h1+", "h1-", "h2+", "h2-", "x_off+", "x_off-", "delta+", "delta-",
+            "gap+")
+#: what the fidelity measurement compares
+FIDELITY_PARAMS = ("w", "h1", "h2", "gap")
+LIP_LANDMARKS = ("mouth_corner_l", "mouth_corner_r", "upper_lip_top", "upper_lip_bottom",
+                 "lower_lip_top", "lower_lip_bottom")
+
+
+# --------------------------------------------------------------------------- track access
+def track_arrays(track) -> tuple[dict[str, np.ndarray], np.ndarray]:
+    """Per-frame arrays of a lip track (a LipTrack, its dict, or a list of frame dicts).
+
+    Returns ``({param: (T,) float64}, found: (T,) bool)``; frames not found hold NaN.
+    """
+    if hasattr(track, "to_dict"):
+        track = track.to_dict()
+    frames = track["frames"] if isinstance(track, Mapping) else list(track)
+    t = len(frames)
+    out = {k: np.full(t, np.nan) for k in PARAMS}
+    found = np.zeros(t, bool)
+    for i, fr in enumerate(frames):
+        if not fr.get("found"):
+            continue
+        found[i] = True
+        for k in PARAMS:
+            v = fr.get(k)
+            out[k][i] = np.nan if v is None else float(v)
+    found &= np.isfinite(out["w"]) & (np.nan_to_num(out["w"]) > 0)
+    return out, found
+
+
+def neutral_reference(arrays: dict[str, np.ndarray], found: np.ndarray, frame: int | None = None,
+                      fraction: float = 0.2) -> dict[str, float]:
+    """The neutral lip parameters ``p0``.
+
+    ``frame`` given: that frame's values (it must be a found frame). Otherwise the median over
+    the most relaxed ``fraction`` of the found frames, ranked by ``(h1 + h2 + 2 gap) / w`` (the
+    mouth closed and the lips least stretched vertically). Raises ValueError when no frame has
+    lips.
+    """
+    idx = np.nonzero(found)[0]
+    if len(idx) == 0:
+        raise ValueError("the lip track has no frame with lips: no neutral reference")
+    if frame is not None:
+        if not (0 <= frame < len(found)) or not found[frame]:
+            raise ValueError(f"neutral frame {frame} has no lips")
+        sel = np.array([frame])
+    else:
+        a = arrays
+        score = (np.nan_to_num(a["h1"][idx]) + np.nan_to_num(a["h2"][idx])
+                 + 2 * np.nan_to_num(a["gap"][idx])) / a["w"][idx]
+        k = max(1, int(round(fraction * len(idx))))
+        sel = idx[np.argsort(score, kind="stable")[:k]]
+    return {p: float(np.nanmedian(arrays[p][sel])) if np.any(np.isfinite(arrays[p][sel])) else 0.0
+            for p in PARAMS}
+
+
+def normalise(arrays: Mapping[str, np.ndarray], p0: Mapping[str, float]) -> dict[str, np.ndarray]:
+    """Dimensionless changes from neutral (module docstring). Arrays in, arrays out."""
+    w0 = float(p0["w"])
+    if not w0 > 0:
+        raise ValueError("neutral half-width must be > 0")
+    q = {"w": np.asarray(arrays["w"], float) / w0 - 1.0}
+    for k in ("h1", "h2", "gap", "x_off"):
+        q[k] = (np.asarray(arrays[k], float) - float(p0[k])) / (2 * w0)
+    q["delta"] = np.asarray(arrays["delta"], float) - float(p0["delta"])
+    return q
+
+
+def features(q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Signed parts of the normalised parameters (the columns of S); NaN -> 0."""
+    f = {}
+    for k in ("w", "h1", "h2", "x_off", "delta"):
+        v = np.nan_to_num(np.asarray(q[k], float))
+        f[k + "+"] = np.maximum(v, 0.0)
+        f[k + "-"] = np.maximum(-v, 0.0)
+    f["gap+"] = np.maximum(np.nan_to_num(np.asarray(q["gap"], float)), 0.0)
+    return f
+
+
+# --------------------------------------------------------------------------- gains
+@dataclass
+class Gains:
+    """The sparse gain matrix S: ``rows[muscle][feature] = gain`` (activation per unit feature).
+
+    ``neutral_frame``: the frame used as the neutral reference (``None``: the most relaxed frames,
+    ``relaxed_fraction`` of them).
+    """
+
+    rows: dict[str, dict[str, float]] = field(default_factory=dict)
+    neutral_frame: int | None = None
+    relaxed_fraction: float = 0.2
+
+    def to_dict(self) -> dict:
+        return {"rows": {m: {f: float(g) for f, g in sorted(r.items())} for m, r in sorted(self.rows.items())},
+                "neutral_frame": self.neutral_frame, "relaxed_fraction": float(self.relaxed_fraction)}
+
+    @classmethod
+    def from_dict(cls, d: Mapping, source="gains") -> Gains:
+        from .errors import FileFormatError
+
+        if not isinstance(d, Mapping):
+            raise FileFormatError(source, "must be an object", "gains")
+        rows = d.get("rows", {})
+        if not isinstance(rows, Mapping):
+            raise FileFormatError(source, "must be an object {muscle: {feature: gain}}", "gains.rows")
+        out: dict[str, dict[str, float]] = {}
+        for m, r in rows.items():
+            if not isinstance(r, Mapping):
+                raise FileFormatError(source, "must be an object {feature: gain}", f"gains.rows.{m}")
+            out[m] = {}
+            for f, g in r.items():
+                if f not in FEATURES:
+                    raise FileFormatError(source, f"unknown lip feature {f!r} (one of {', '.join(FEATURES)})",
+                                          f"gains.rows.{m}")
+                if isinstance(g, bool) or not isinstance(g, (int, float)) or not np.isfinite(g):
+                    raise FileFormatError(source, "gain must be a finite number", f"gains.rows.{m}.{f}")
+                out[m][f] = float(g)
+        nf = d.get("neutral_frame")
+        if nf is not None and (isinstance(nf, bool) or not isinstance(nf, int) or nf < 0):
+            raise FileFormatError(source, "must be null or a frame index >= 0", "gains.neutral_frame")
+        rf = d.get("relaxed_fraction", 0.2)
+        if isinstance(rf, bool) or not isinstance(rf, (int, float)) or not 0 < rf <= 1:
+            raise FileFormatError(source, "must be a number in (0, 1]", "gains.relaxed_fraction")
+        return cls(out, nf, float(rf))
+
+    def matrix(self, muscles: list[str]) -> np.ndarray:
+        """Dense S of shape (len(muscles), len(FEATURES))."""
+        s = np.zeros((len(muscles), len(FEATURES)))
+        for i, m in enumerate(muscles):
+            for f, g in self.rows.get(m, {}).items():
+                s[i, FEATURES.index(f)] = g
+        return s
+
+
+def activations_from_features(gains: Gains, feats: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``a_m(t) = clip(sum_f S_mf feat_f(t), 0, 1)`` for every muscle row of S: (T,) arrays."""
+    out = {}
+    for m, row in gains.rows.items():
+        a = np.zeros_like(next(iter(feats.values())), dtype=float)
+        for f, g in row.items():
+            a = a + g * feats[f]
+        out[m] = np.clip(a, 0.0, 1.0)
+    return out
+
+
+# --------------------------------------------------------------------------- 3D measurement
+def lip_landmarks(mesh: FaceMesh) -> np.ndarray:
+    """Vertex indices of :data:`LIP_LANDMARKS` (ValueError naming the missing ones)."""
+    missing = [k for k in LIP_LANDMARKS if k not in mesh.landmarks]
+    if missing:
+        raise ValueError(f"{mesh.name}: lip landmarks missing: {', '.join(missing)}")
+    return np.array([mesh.landmarks[k] for k in LIP_LANDMARKS])
+
+
+def measure_2d(corner_l, corner_r, upper_top, upper_bottom, lower_top, lower_bottom) -> dict:
+    """Lip parameters from six image points (pixels, y down), the reference files' conventions.
+
+    (..., 2) arrays in, arrays out: ``w`` half the corner distance; ``h1`` the height of the top of
+    the upper lip above the corner line; ``h2`` the depth of the bottom of the lower lip below it;
+    ``gap`` the opening between the inner lip edges along the corner-line normal (>= 0);
+    ``center`` and ``angle_deg``.
+    """
+    cl, cr = np.asarray(corner_l, float), np.asarray(corner_r, float)
+    centre = (cl + cr) / 2
+    axis = cl - cr  # from the image's left corner (subject's right) to the right one
+    half = np.linalg.norm(axis, axis=-1) / 2
+    ax = axis / (2 * half)[..., None]
+    up = np.stack([ax[..., 1], -ax[..., 0]], axis=-1)  # normal pointing up in the image (y down)
+
+    def height(p):
+        return np.einsum("...i,...i->...", np.asarray(p, float) - centre, up)
+
+    gap = height(upper_bottom) - height(lower_top)
+    return {"w": half, "h1": height(upper_top), "h2": -height(lower_bottom),
+            "gap": np.maximum(gap, 0.0), "center": centre,
+            "angle_deg": np.degrees(np.arctan2(ax[..., 1], ax[..., 0]))}
+
+
+def measure_3d(mesh: FaceMesh, vertices: np.ndarray, camera: Camera, size: tuple[int, int]) -> dict:
+    """The lip parameters of a (deformed) head as the render camera sees it, in pixels.
+
+    ``vertices``: (n, 3) or (T, n, 3). The six lip landmarks are projected with
+    :func:`camera.project`; returns :func:`measure_2d` of them.
+    """
+    idx = lip_landmarks(mesh)
+    v = np.asarray(vertices, float)
+    pts = v[..., idx, :]
+    flat = project(pts.reshape(-1, 3), camera, size).reshape(pts.shape[:-1] + (2,))
+    return measure_2d(*(flat[..., i, :] for i in range(6)))
+
+
+def fidelity_errors(q_video: Mapping[str, np.ndarray], q_3d: Mapping[str, np.ndarray],
+                    found: np.ndarray) -> dict[str, np.ndarray]:
+    """Per-frame absolute differences of the normalised parameters (NaN where no lips)."""
+    out = {}
+    for k in FIDELITY_PARAMS:
+        e = np.abs(np.asarray(q_3d[k], float) - np.asarray(q_video[k], float))
+        out[k] = np.where(found, e, np.nan)
+    return out
+
+
+def summarise(errors: Mapping[str, np.ndarray]) -> dict[str, float]:
+    """Median of each per-frame error over the frames with lips."""
+    return {k: float(np.nanmedian(v)) if np.any(np.isfinite(v)) else float("nan")
+            for k, v in errors.items()}
+
+
+# --------------------------------------------------------------------------- the driver
+DeformFn = Callable[[dict[str, float]], np.ndarray]
+
+
+@dataclass
+class LipSyncResult:
+    """Everything one lip-sync run computed, per frame (T frames)."""
+
+    found: np.ndarray                      # (T,) bool
+    p0: dict[str, float]                   # neutral video parameters (pixels)
+    q_video: dict[str, np.ndarray]         # normalised video parameters
+    activations: dict[str, np.ndarray]     # muscle -> (T,) activation in [0, 1]
+    q_3d: dict[str, np.ndarray] | None = None
+    errors: dict[str, np.ndarray] | None = None
+
+    def activation_at(self, t: int) -> dict[str, float]:
+        return {m: float(a[t]) for m, a in self.activations.items()}
+
+    def report(self) -> dict:
+        """JSON-ready fidelity report: medians and per-frame errors."""
+        rep = {"format": "nurbsface-lipsync-report", "version": 1,
+               "frames": int(len(self.found)), "frames_with_lips": int(self.found.sum()),
+               "neutral_video": self.p0,
+               "units": {"w": "relative to the neutral half-width",
+                         "h1": "mouth widths", "h2": "mouth widths", "gap": "mouth widths"}}
+        if self.errors is not None:
+            rep["median_error"] = summarise(self.errors)
+            rep["per_frame"] = [
+                {"frame": i, "found": bool(self.found[i]),
+                 **({k: round(float(self.errors[k][i]), 6) for k in FIDELITY_PARAMS}
+                    if self.found[i] else {}),
+                 **({"video": {k: round(float(self.q_video[k][i]), 6) for k in FIDELITY_PARAMS},
+                     "head": {k: round(float(self.q_3d[k][i]), 6) for k in FIDELITY_PARAMS}}
+                    if self.found[i] else {})}
+                for i in range(len(self.found))]
+        return rep
+
+
+def drive(track, gains: Gains) -> LipSyncResult:
+    """Muscle activations for every frame of a lip track (frames without lips: all zero)."""
+    arrays, found = track_arrays(track)
+    p0 = neutral_reference(arrays, found, gains.neutral_frame, gains.relaxed_fraction)
+    q = normalise(arrays, p0)
+    acts = activations_from_features(gains, features(q))
+    for a in acts.values():
+        a[~found] = 0.0
+    return LipSyncResult(found, p0, q, acts)
+
+
+def measure_result(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, camera: Camera,
+                   size: tuple[int, int], progress=None) -> LipSyncResult:
+    """Deform the head at every frame, measure its lips, fill ``q_3d`` and ``errors``."""
+    from .progress import report
+
+    idx = lip_landmarks(mesh)
+    t = len(result.found)
+    neutral = measure_3d(mesh, mesh.vertices, camera, size)
+    pts = np.repeat(mesh.vertices[idx][None], t, axis=0)
+    for i in range(t):
+        if result.found[i]:
+            pts[i] = deform(result.activation_at(i))[idx]
+        report(progress, i + 1, t, "measuring the 3D lips")
+    flat = project(pts.reshape(-1, 3), camera, size).reshape(t, 6, 2)
+    m3 = measure_2d(*(flat[:, i, :] for i in range(6)))
+    p0_3d = {k: float(neutral[k]) for k in ("w", "h1", "h2", "gap")}
+    p0_3d.update(x_off=0.0, delta=0.0)
+    m3.update(x_off=np.zeros(t), delta=np.zeros(t))
+    result.q_3d = normalise(m3, p0_3d)
+    result.errors = fidelity_errors(result.q_video, result.q_3d, result.found)
+    return result
+
+
+def default_camera(mesh: FaceMesh) -> Camera:
+    """The camera of the lip-sync panel (the mouth well visible)."""
+    return view_camera(mesh, "lower-face")
