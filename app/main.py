@@ -1,0 +1,34 @@
+"""Entry point of the editor: ``run_editor(project_path) -> exit code`` (called by app/cli.py)."""
+
+from __future__ import annotations
+
+import logging
+import sys
+
+
+def create_window(project_path: str | None = None):
+    """Build the main window on the built-in head (or the project); errors appear in the window."""
+    from .mainwindow import MainWindow
+
+    win = MainWindow()
+    try:
+        win.ctl.load_builtin()
+    except Exception as exc:  # noqa: BLE001 - the window still opens, with the message
+        logging.getLogger(__name__).exception("cannot load the built-in head")
+        win.show_error(str(exc))
+    if project_path:
+        win.file_open(project_path)
+    return win
+
+
+def run_editor(project_path: str | None = None) -> int:
+    """Open the editor and run the Qt event loop until the window closes."""
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    from PySide6.QtWidgets import QApplication
+
+    app = QApplication.instance() or QApplication(sys.argv[:1])
+    app.setApplicationName("nurbsface")
+    app.setOrganizationName("nurbsface")
+    win = create_window(project_path)
+    win.show()
+    return int(app.exec())

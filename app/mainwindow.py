@@ -1,0 +1,277 @@
+"""The main window: the 3D viewport in the middle, docks around it, menus, toolbar, status bar."""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+from nurbsface.widgets.messagebar import MessageBar
+from nurbsface.widgets.viewport import Viewport
+from PySide6.QtCore import QSettings, Qt
+from PySide6.QtGui import QAction, QKeySequence
+from PySide6.QtWidgets import (
+    QFileDialog,
+    QLabel,
+    QMainWindow,
+    QMessageBox,
+    QVBoxLayout,
+    QWidget,
+)
+
+from .controllers import EditorController
+
+log = logging.getLogger(__name__)
+
+MESH_FILTER = "Meshes (*.obj *.ply *.stl *.gltf *.glb);;All files (*)"
+PROJECT_FILTER = "nurbsface projects (*.nface *.json);;All files (*)"
+VIDEO_FILTER = "Videos (*.mp4 *.mov *.avi *.mkv *.webm);;All files (*)"
+
+
+class MainWindow(QMainWindow):
+    """The editor window. ``ask_on_close`` False skips the unsaved-changes prompt (tests)."""
+
+    def __init__(self, controller: EditorController | None = None, parent=None):
+        super().__init__(parent)
+        self.setWindowTitle("nurbsface")
+        self.resize(1400, 900)
+        self.ask_on_close = True
+        self.ctl = controller or EditorController(self)
+        self.ctl.setParent(self)
+        central = QWidget(self)
+        lay = QVBoxLayout(central)
+        lay.setContentsMargins(4, 4, 4, 4)
+        lay.setSpacing(4)
+        self.messages = MessageBar(central)
+        lay.addWidget(self.messages)
+        self.viewport = Viewport(central)
+        lay.addWidget(self.viewport, 1)
+        self.setCentralWidget(central)
+        self._closed = False
+        self._build_actions()
+        self._build_menus()
+        self._build_toolbar()
+        self.perf_label = QLabel("")
+        self.statusBar().addPermanentWidget(self.perf_label)
+        self._connect()
+
+    # ------------------------------------------------------------------ actions
+    def _act(self, text, slot, shortcut=None, checkable=False, tip=None) -> QAction:
+        a = QAction(text, self)
+        if shortcut:
+            a.setShortcut(QKeySequence(shortcut))
+        a.setCheckable(checkable)
+        if tip:
+            a.setStatusTip(tip)
+        a.triggered.connect(self._guard(slot))
+        return a
+
+    def _guard(self, fn):
+        """Wrap a slot so that it never raises into Qt: errors go to the message bar."""
+
+        def slot(*args):
+            try:
+                fn()
+            except Exception as exc:  # noqa: BLE001
+                log.exception("action failed")
+                self.show_error(str(exc) or type(exc).__name__)
+
+        return slot
+
+    def _build_actions(self) -> None:
+        self.act_new = self._act("&New", self.file_new, QKeySequence.New)
+        self.act_open = self._act("&Open…", self.file_open, QKeySequence.Open)
+        self.act_save = self._act("&Save", self.file_save, QKeySequence.Save)
+        self.act_save_as = self._act("Save &As…", self.file_save_as, QKeySequence.SaveAs)
+        self.act_import_mesh = self._act("Import &Mesh…", self.file_import_mesh)
+        self.act_quit = self._act("&Quit", self.close, QKeySequence.Quit)
+        self.act_undo = self.ctl.undo_stack.createUndoAction(self, "&Undo")
+        self.act_undo.setShortcut(QKeySequence.Undo)
+        self.act_redo = self.ctl.undo_stack.createRedoAction(self, "&Redo")
+        self.act_redo.setShortcut(QKeySequence.Redo)
+        self.act_reset = self._act("&Reset View", self.viewport.reset_view, "R",
+                                   tip="Front view, framed on the face")
+        self.act_front = self._act("&Front", lambda: self.viewport.set_preset("front"), "1")
+        self.act_threeq = self._act("&Three-quarter", lambda: self.viewport.set_preset("three-quarter"), "2")
+        self.act_side = self._act("&Side", lambda: self.viewport.set_preset("side"), "3")
+        self.act_mouth = self._act("&Mouth", lambda: self.viewport.set_preset("mouth"), "4")
+
+    def _build_menus(self) -> None:
+        mb = self.menuBar()
+        self.menu_file = m = mb.addMenu("&File")
+        for a in (self.act_new, self.act_open):
+            m.addAction(a)
+        self.menu_recent = m.addMenu("Open &Recent")
+        self.menu_recent.aboutToShow.connect(self._fill_recent)
+        for a in (self.act_save, self.act_save_as):
+            m.addAction(a)
+        m.addSeparator()
+        m.addAction(self.act_import_mesh)
+        self.menu_file_import_pos = m.addSeparator()
+        m.addAction(self.act_quit)
+        self.menu_edit = m = mb.addMenu("&Edit")
+        m.addAction(self.act_undo)
+        m.addAction(self.act_redo)
+        self.menu_view = m = mb.addMenu("&View")
+        for a in (self.act_reset, self.act_front, self.act_threeq, self.act_side, self.act_mouth):
+            m.addAction(a)
+        m.addSeparator()
+
+    def _build_toolbar(self) -> None:
+        tb = self.toolbar = self.addToolBar("Main")
+        tb.setObjectName("MainToolbar")
+        tb.setMovable(False)
+        for a in (self.act_undo, self.act_redo):
+            tb.addAction(a)
+        tb.addSeparator()
+        for a in (self.act_reset, self.act_front, self.act_threeq, self.act_side, self.act_mouth):
+            tb.addAction(a)
+        tb.addSeparator()
+
+    def _connect(self) -> None:
+        c = self.ctl
+        c.meshReplaced.connect(self._on_mesh_replaced)
+        c.deformed.connect(self._on_deformed)
+        c.error.connect(self.show_error)
+        c.status.connect(lambda s: self.statusBar().showMessage(s, 8000))
+        c.documentChanged.connect(self._update_title)
+        self.viewport.rendered.connect(self._on_rendered)
+
+    # ------------------------------------------------------------------ view updates
+    def _on_mesh_replaced(self) -> None:
+        try:
+            self.viewport.set_mesh(self.ctl.mesh, self.ctl.vertices)
+        except Exception as exc:  # noqa: BLE001
+            log.exception("cannot show mesh")
+            self.show_error(f"cannot show the mesh: {exc}")
+        self._update_title()
+
+    def _on_deformed(self) -> None:
+        if self.ctl.vertices is not None:
+            self.viewport.set_vertices(self.ctl.vertices)
+
+    def _on_rendered(self, dt: float) -> None:
+        self.perf_label.setText(f"deform {self.ctl.last_deform_s * 1e3:.1f} ms · render {dt * 1e3:.1f} ms")
+
+    def _update_title(self) -> None:
+        name = self.ctl.path.name if self.ctl.path else "untitled"
+        self.setWindowTitle(f"{name}{' *' if self.ctl.modified else ''} — nurbsface")
+
+    def show_error(self, text: str) -> None:
+        log.warning("error shown: %s", text)
+        self.messages.show_message(text, "error")
+        self.statusBar().showMessage(text, 10000)
+
+    def show_info(self, text: str) -> None:
+        self.messages.show_message(text, "info")
+
+    # ------------------------------------------------------------------ file menu
+    def _ask_path(self, title, flt, save=False, suffix=None) -> str | None:
+        if save:
+            path, _ = QFileDialog.getSaveFileName(self, title, "", flt)
+            if path and suffix and not Path(path).suffix:
+                path += suffix
+        else:
+            path, _ = QFileDialog.getOpenFileName(self, title, "", flt)
+        return path or None
+
+    def _maybe_save(self) -> bool:
+        """True when it is fine to drop the current document (saved, discarded, or not asked)."""
+        if not self.ask_on_close or not self.ctl.modified:
+            return True
+        r = QMessageBox.question(self, "Unsaved changes", "Save changes to the current project?",
+                                 QMessageBox.Save | QMessageBox.Discard | QMessageBox.Cancel)
+        if r == QMessageBox.Save:
+            return self.file_save()
+        return r == QMessageBox.Discard
+
+    def file_new(self) -> None:
+        if self._maybe_save():
+            self.ctl.new_document() if hasattr(self.ctl, "new_document") else self.ctl.load_builtin()
+
+    def file_open(self, path: str | None = None) -> bool:
+        if not self._maybe_save():
+            return False
+        path = path or self._ask_path("Open project", PROJECT_FILTER)
+        if not path:
+            return False
+        ok = self.ctl.open_project(path) if hasattr(self.ctl, "open_project") else False
+        if ok:
+            self._add_recent(path)
+        return ok
+
+    def file_save(self) -> bool:
+        if self.ctl.path is None:
+            return self.file_save_as()
+        return self.ctl.save_project(self.ctl.path) if hasattr(self.ctl, "save_project") else False
+
+    def file_save_as(self, path: str | None = None) -> bool:
+        path = path or self._ask_path("Save project as", PROJECT_FILTER, save=True, suffix=".nface")
+        if not path:
+            return False
+        ok = self.ctl.save_project(path) if hasattr(self.ctl, "save_project") else False
+        if ok:
+            self._add_recent(path)
+        return ok
+
+    def file_import_mesh(self, path: str | None = None) -> bool:
+        path = path or self._ask_path("Import mesh", MESH_FILTER)
+        return bool(path) and self.ctl.import_mesh(path)
+
+    def _settings(self) -> QSettings:
+        return QSettings("nurbsface", "editor")
+
+    def _add_recent(self, path) -> None:
+        s = self._settings()
+        items = [p for p in (s.value("recent") or []) if p != str(path)]
+        s.setValue("recent", [str(Path(path).resolve())] + items[:7])
+
+    def _fill_recent(self) -> None:
+        self.menu_recent.clear()
+        items = self._settings().value("recent") or []
+        if isinstance(items, str):
+            items = [items]
+        for p in items:
+            a = self.menu_recent.addAction(p)
+            a.triggered.connect(self._guard(lambda p=p: self.file_open(p)))
+        if not items:
+            self.menu_recent.addAction("(none)").setEnabled(False)
+
+    def grab_image(self):
+        """The window as a QImage, with every viewport's OpenGL picture painted in (screenshots)."""
+        from PySide6.QtCore import QPoint
+        from PySide6.QtGui import QPainter
+
+        img = self.grab().toImage()
+        painter = QPainter(img)
+        try:
+            for vp in self.findChildren(Viewport):
+                if vp.isVisible() and not vp.closed:
+                    pos = vp.plotter.mapTo(self, QPoint(0, 0))
+                    shot = vp.to_qimage().scaled(vp.plotter.width(), vp.plotter.height())
+                    painter.drawImage(pos, shot)
+        finally:
+            painter.end()
+        return img
+
+    # ------------------------------------------------------------------ lifetime
+    def closeEvent(self, ev) -> None:  # noqa: N802
+        try:
+            if not self._maybe_save():
+                ev.ignore()
+                return
+        except Exception:  # noqa: BLE001
+            log.exception("close prompt failed")
+        self.shutdown()
+        super().closeEvent(ev)
+
+    def shutdown(self) -> None:
+        """Stop timers and workers, close the viewport(s); idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self.ctl.shutdown()
+        self.viewport.shutdown()
+
+
+def keyboard_focus_policy(widget) -> None:
+    widget.setFocusPolicy(Qt.StrongFocus)

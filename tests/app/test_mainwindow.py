@@ -1,0 +1,39 @@
+"""The editor window: it opens on the head, survives bad files, and closes cleanly."""
+
+from __future__ import annotations
+
+import numpy as np
+from nurbsface.core.render import BACKGROUND
+
+
+def test_window_opens_and_shows_the_head(window):
+    img = window.grab_image()
+    assert img.width() >= 1000
+    vp = window.viewport
+    shot = vp.screenshot()
+    assert shot.std() > 10  # not blank
+    skin = np.abs(shot.astype(int) - BACKGROUND).sum(axis=2) > 60
+    assert 0.15 < skin.mean() < 0.9
+    # the head's centre is in the middle third of the viewport and on skin
+    c = window.ctl.mesh.vertices.mean(axis=0)
+    x, y = vp.world_to_display(c)[0]
+    h, w = skin.shape
+    assert w / 3 < x < 2 * w / 3 and h / 4 < y < 3 * h / 4
+    # the window grab includes the OpenGL picture (not black where the viewport is)
+    arr = np.frombuffer(img.convertToFormat(img.Format.Format_RGB888).constBits(), np.uint8)
+    assert arr.std() > 10
+    assert window.messages.text == ""
+
+
+def test_bad_mesh_shows_an_error_and_the_window_stays_usable(window, tmp_path, qtbot):
+    bad = tmp_path / "broken.obj"
+    bad.write_text("v 0 0 0\nv 1 0 0\nf 1 2 7\n")
+    n_before = window.ctl.mesh.n_vertices
+    assert window.file_import_mesh(str(bad)) is False
+    assert window.messages.isVisible() and "broken.obj" in window.messages.text
+    assert window.isVisible() and window.ctl.mesh.n_vertices == n_before
+    missing = tmp_path / "nope.ply"
+    assert window.file_import_mesh(str(missing)) is False
+    assert "nope.ply" in window.messages.text
+    # still renders and picks after the errors
+    assert window.viewport.render_now() > 0

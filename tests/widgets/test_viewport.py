@@ -1,0 +1,74 @@
+"""The viewport: picture, camera presets, picking through the mouse path, lifetime."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from nurbsface.core.render import BACKGROUND
+from PySide6.QtCore import QPoint, Qt
+
+
+def _skin_fraction(img: np.ndarray) -> float:
+    return float(np.mean(np.abs(img.astype(int) - BACKGROUND).sum(axis=2) > 60))
+
+
+def test_head_is_in_view(viewport, head_mesh):
+    img = viewport.screenshot()
+    frac = _skin_fraction(img)
+    assert 0.15 < frac < 0.9, frac
+    # every face vertex projects inside the picture
+    xy = viewport.world_to_display(head_mesh.vertices[::25])
+    w, h = viewport.plotter.width(), viewport.plotter.height()
+    inside = (xy[:, 0] >= 0) & (xy[:, 0] < w) & (xy[:, 1] >= 0) & (xy[:, 1] < h)
+    assert inside.mean() > 0.97
+
+
+def test_presets_move_the_camera(viewport):
+    front = np.array(viewport.plotter.camera.position)
+    viewport.set_preset("side")
+    side = np.array(viewport.plotter.camera.position)
+    fp = np.array(viewport.plotter.camera.focal_point)
+    d = (side - fp) / np.linalg.norm(side - fp)
+    assert abs(d[0]) > 0.99  # looking along x
+    viewport.plotter.camera.azimuth = 40
+    viewport.reset_view()
+    assert np.allclose(viewport.plotter.camera.position, front)
+
+
+@pytest.mark.parametrize("which", ["nose", "cheek"])
+def test_ctrl_click_picks_the_vertex_under_the_mouse(viewport, head_mesh, qtbot, which):
+    v = head_mesh.vertices
+    front = np.nonzero(v[:, 2] > np.percentile(v[:, 2], 80))[0]
+    if which == "nose":
+        target = int(front[np.argmax(v[front, 2])])
+    else:
+        target = int(front[np.argmax(v[front, 0] - 0.5 * np.abs(v[front, 1] - v[front, 1].mean()))])
+    x, y = viewport.world_to_display(v[target])[0]
+    with qtbot.waitSignal(viewport.vertexPicked, timeout=2000) as sig:
+        qtbot.mouseClick(viewport.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(x), round(y)))
+    got = sig.args[0]
+    # the nearest vertex of the triangle under the pixel: the target or a neighbour < 1 px away
+    assert got == target or np.linalg.norm(viewport.world_to_display(v[got])[0] - (x, y)) < 1.5
+
+
+def test_plain_click_does_not_pick_and_miss_does_not_pick(viewport, qtbot):
+    got = []
+    viewport.vertexPicked.connect(got.append)
+    qtbot.mouseClick(viewport.plotter, Qt.LeftButton, Qt.NoModifier, QPoint(320, 280))
+    viewport.pick_mode = True
+    qtbot.mouseClick(viewport.plotter, Qt.LeftButton, Qt.NoModifier, QPoint(3, 3))  # background
+    assert got == []
+    assert viewport.pick_vertex(3, 3) is None
+
+
+def test_points_move_in_place_and_nothing_renders_after_close(viewport, head_mesh):
+    poly = viewport.head.poly
+    moved = head_mesh.vertices + (0.0, 0.1, 0.0)
+    viewport.set_vertices(moved)
+    assert viewport.head.poly is poly
+    assert np.allclose(np.asarray(poly.points), moved)
+    viewport.shutdown()
+    n = viewport.render_count
+    viewport.request_render()
+    viewport.set_vertices(head_mesh.vertices)
+    assert viewport.render_now() == 0.0 and viewport.render_count == n

@@ -1,0 +1,345 @@
+"""The 3D viewport: one pyvistaqt ``QtInteractor`` showing the skin, muscle curves and control points.
+
+Lifetime rules (ARCHITECTURE.md, "Views"): ``auto_update=False``; renders are requested with
+:meth:`Viewport.request_render` and coalesced by a 0 ms single-shot QTimer; head points are updated
+in place (the same ``pyvista.PolyData``); :meth:`Viewport.close` stops the timer and closes the
+plotter, after which nothing renders. VTK is touched on the GUI thread only.
+
+Mouse (in addition to VTK's trackball: left drag orbits, shift+left or middle pans, wheel or right
+drag zooms):
+
+- in *pick mode* (or with Ctrl held) a left click on the skin emits :attr:`vertexPicked` with the
+  nearest mesh vertex; a left press within ``GRAB_PX`` pixels of a drawn control point of the
+  selected muscle starts a drag: the point slides along the surface (``controlPointDragged``
+  per move, ``dragFinished`` on release).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+from PySide6.QtCore import QEvent, QObject, Qt, QTimer, Signal
+from PySide6.QtWidgets import QVBoxLayout, QWidget
+
+log = logging.getLogger(__name__)
+
+GRAB_PX = 9.0
+CURVE_RGB = (70, 160, 255)
+CURVE_SELECTED_RGB = (255, 210, 60)
+POINT_RGB = (40, 110, 230)
+POINT_SELECTED_RGB = (255, 120, 30)
+PENDING_RGB = (90, 230, 120)
+HIGHLIGHT_RGB = np.array((255, 70, 60), dtype=float)
+
+
+class _MouseFilter(QObject):
+    """Intercepts mouse/key events on the interactor before VTK sees them."""
+
+    def __init__(self, viewport: Viewport):
+        super().__init__(viewport)
+        self.vp = viewport
+
+    def eventFilter(self, obj, ev):  # noqa: N802 - Qt API
+        try:
+            t = ev.type()
+            if t in (QEvent.KeyPress, QEvent.KeyRelease):
+                # VTK's style binds 'e'/'q' to exit, 'w' to wireframe, ...: keep keys for Qt shortcuts.
+                ev.ignore()
+                return True
+            if t == QEvent.MouseButtonPress and ev.button() == Qt.LeftButton:
+                return self.vp._on_press(ev)
+            if t == QEvent.MouseMove and self.vp._dragging is not None:
+                return self.vp._on_drag(ev)
+            if t == QEvent.MouseButtonRelease and ev.button() == Qt.LeftButton and self.vp._dragging is not None:
+                return self.vp._on_release(ev)
+        except Exception:  # noqa: BLE001 - a Qt callback must never raise
+            log.exception("viewport mouse handling failed")
+        return False
+
+
+class Viewport(QWidget):
+    """A QtInteractor with the head, the muscle overlay and vertex picking.
+
+    Signals
+    -------
+    vertexPicked(int) : mesh vertex index under a pick click.
+    controlPointDragged(str, int, int) : muscle name, control point index, vertex under the cursor.
+    dragFinished() : the mouse was released after a control-point drag.
+    rendered(float) : seconds spent in the last render (for the latency read-outs).
+    """
+
+    vertexPicked = Signal(int)
+    controlPointDragged = Signal(str, int, int)
+    dragFinished = Signal()
+    rendered = Signal(float)
+
+    def __init__(self, parent=None, *, view: str = "front", interactive: bool = True):
+        super().__init__(parent)
+        from nurbsface.core import render as core_render
+        from pyvistaqt import QtInteractor
+
+        self._render_mod = core_render
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(0, 0, 0, 0)
+        # multi_samples=0: 4x MSAA costs ~3.5x the render time under Mesa's software renderer.
+        self.plotter = QtInteractor(self, auto_update=False, multi_samples=0)
+        lay.addWidget(self.plotter)
+        self.plotter.set_background([c / 255 for c in core_render.BACKGROUND])
+        with np.errstate(all="ignore"):
+            self.plotter.enable_lightkit()
+        self.plotter._key_press_event_callbacks.clear() if hasattr(self.plotter, "_key_press_event_callbacks") else None
+        self._filter = _MouseFilter(self)
+        self.plotter.installEventFilter(self._filter)
+        self.interactive = interactive
+        self.pick_mode = False
+        self._closed = False
+        self._timer = QTimer(self)
+        self._timer.setSingleShot(True)
+        self._timer.setInterval(0)
+        self._timer.timeout.connect(self._do_render)
+        self.mesh = None
+        self.head = None
+        self._view = view
+        self._base_rgb: np.ndarray | None = None
+        self._overlay_actors: list = []
+        self._cps: list[tuple[str, np.ndarray]] = []  # (muscle, (m,3)) of the selected muscle
+        self._selected_muscle: str | None = None
+        self._dragging: tuple[str, int] | None = None
+        self._picker = None
+        self.last_render_s = 0.0
+        self.render_count = 0
+
+    # ------------------------------------------------------------------ scene
+    def set_mesh(self, mesh, vertices: np.ndarray | None = None, *, reset_camera: bool = True) -> None:
+        """Show ``mesh`` (a FaceMesh): replaces the head actor (structure change only)."""
+        if self._closed:
+            return
+        self.mesh = mesh
+        self.head = self._render_mod.add_head(self.plotter, mesh, vertices)
+        self._base_rgb = np.asarray(self.head.poly.point_data["rgb"]).copy()
+        self._render_mod.update_normals(self.head.poly)
+        import vtk
+
+        self._picker = vtk.vtkCellPicker()
+        self._picker.SetTolerance(0.0005)
+        self._picker.PickFromListOn()
+        self._picker.AddPickList(self.head.actor)
+        if reset_camera:
+            self.set_preset(self._view)
+        self.request_render()
+
+    def set_vertices(self, vertices: np.ndarray) -> None:
+        """Move the head's points in place (n, 3) and schedule a render."""
+        if self._closed or self.head is None:
+            return
+        self.head.poly.points[:] = vertices
+        self._render_mod.update_normals(self.head.poly)
+        self.head.poly.Modified()
+        self.request_render()
+
+    @property
+    def vertices(self) -> np.ndarray:
+        return np.asarray(self.head.poly.points)
+
+    def set_highlight(self, weights: np.ndarray | None) -> None:
+        """Tint the skin by per-vertex weights in [0, 1] (the influence region); None clears."""
+        if self._closed or self.head is None or self._base_rgb is None:
+            return
+        rgb = self.head.poly.point_data["rgb"]
+        if weights is None:
+            rgb[:] = self._base_rgb
+        else:
+            w = np.clip(np.asarray(weights, dtype=float), 0.0, 1.0)[:, None] * 0.75
+            rgb[:] = (self._base_rgb * (1 - w) + HIGHLIGHT_RGB * w).astype(np.uint8)
+        self.head.poly.Modified()
+        self.request_render()
+
+    def set_overlay(self, curves: list[tuple[str, np.ndarray]], control_points: list[tuple[str, np.ndarray]],
+                    selected: str | None = None, pending: np.ndarray | None = None) -> None:
+        """Draw muscle curves ((k, 3) polylines) and control points ((m, 3)); ``selected`` is
+        highlighted and its points can be dragged; ``pending`` are points of a muscle being added."""
+        if self._closed:
+            return
+        import pyvista as pv
+
+        for name in ("curves", "cps", "cps_sel", "pending"):
+            self.plotter.remove_actor(name, render=False)
+        self._selected_muscle = selected
+        self._cps = [(n, np.asarray(p, float)) for n, p in control_points if n == selected]
+        if curves:
+            pts, lines, cols = [], [], []
+            off = 0
+            for name, c in curves:
+                c = np.asarray(c, float)
+                pts.append(c)
+                lines.append(np.r_[len(c), np.arange(off, off + len(c))])
+                cols.append(np.tile(CURVE_SELECTED_RGB if name == selected else CURVE_RGB, (len(c), 1)))
+                off += len(c)
+            poly = pv.PolyData(np.vstack(pts), lines=np.concatenate(lines))
+            poly.point_data["rgb"] = np.vstack(cols).astype(np.uint8)
+            self.plotter.add_mesh(poly, scalars="rgb", rgb=True, line_width=4, name="curves",
+                                  render_lines_as_tubes=True, lighting=False, show_scalar_bar=False,
+                                  pickable=False, reset_camera=False)
+        other = [p for n, p in control_points if n != selected]
+        if other:
+            self.plotter.add_points(np.vstack(other), color=[c / 255 for c in POINT_RGB], point_size=9,
+                                    render_points_as_spheres=True, name="cps", pickable=False,
+                                    reset_camera=False)
+        if self._cps:
+            self.plotter.add_points(np.vstack([p for _, p in self._cps]), color=[c / 255 for c in POINT_SELECTED_RGB],
+                                    point_size=15, render_points_as_spheres=True, name="cps_sel",
+                                    pickable=False, reset_camera=False)
+        if pending is not None and len(pending):
+            self.plotter.add_points(np.asarray(pending, float), color=[c / 255 for c in PENDING_RGB],
+                                    point_size=14, render_points_as_spheres=True, name="pending",
+                                    pickable=False, reset_camera=False)
+        self.request_render()
+
+    # ------------------------------------------------------------------ camera
+    def set_preset(self, view: str) -> None:
+        if self._closed or self.mesh is None:
+            return
+        self._render_mod.set_view(self.plotter, self.mesh, view)
+        self.plotter.camera.zoom(0.88)  # a margin around the face in a wide viewport
+        self._view = view
+        self.request_render()
+
+    def reset_view(self) -> None:
+        self.set_preset("front")
+
+    # ------------------------------------------------------------------ rendering
+    def request_render(self) -> None:
+        """Coalesced render: many model events in one event-loop turn give one render."""
+        if not self._closed:
+            self._timer.start()
+
+    def render_now(self) -> float:
+        """Render synchronously; returns seconds spent."""
+        if self._closed:
+            return 0.0
+        self._timer.stop()
+        return self._do_render()
+
+    def _do_render(self) -> float:
+        if self._closed:
+            return 0.0
+        try:
+            t0 = time.perf_counter()
+            self.plotter.reset_camera_clipping_range() if self.mesh is not None else None
+            self.plotter._render()
+            dt = time.perf_counter() - t0
+            self.last_render_s = dt
+            self.render_count += 1
+            self.rendered.emit(dt)
+            return dt
+        except Exception:  # noqa: BLE001
+            log.exception("render failed")
+            return 0.0
+
+    def screenshot(self) -> np.ndarray:
+        """(h, w, 3) uint8 image of what the viewport shows now."""
+        self.render_now()
+        return np.asarray(self.plotter.screenshot(return_img=True))[:, :, :3].copy()
+
+    def to_qimage(self):
+        """The current picture as a QImage (QWidget.grab() cannot read an OpenGL surface)."""
+        from PySide6.QtGui import QImage
+
+        img = np.ascontiguousarray(self.screenshot())
+        h, w = img.shape[:2]
+        return QImage(img.data, w, h, 3 * w, QImage.Format_RGB888).copy()
+
+    # ------------------------------------------------------------------ picking
+    def world_to_display(self, xyz: np.ndarray) -> np.ndarray:
+        """(m, 3) world points -> (m, 2) Qt widget pixel coordinates (x right, y down)."""
+        ren = self.plotter.renderer
+        out = []
+        ratio = self.plotter.devicePixelRatioF() or 1.0
+        h = self.plotter.height() * ratio
+        for p in np.atleast_2d(xyz):
+            ren.SetWorldPoint(float(p[0]), float(p[1]), float(p[2]), 1.0)
+            ren.WorldToDisplay()
+            dx, dy, _ = ren.GetDisplayPoint()
+            out.append((dx / ratio, (h - dy - 1) / ratio))
+        return np.array(out, dtype=float).reshape(-1, 2)
+
+    def pick_vertex(self, x: float, y: float) -> int | None:
+        """Mesh vertex nearest the skin point under Qt pixel (x, y); None when the skin is missed."""
+        if self._closed or self.head is None:
+            return None
+        ratio = self.plotter.devicePixelRatioF() or 1.0
+        h = self.plotter.height() * ratio
+        ok = self._picker.Pick(x * ratio, h - y * ratio - 1, 0, self.plotter.renderer)
+        if not ok or self._picker.GetCellId() < 0:
+            return None
+        pos = np.array(self._picker.GetPickPosition())
+        cell = int(self._picker.GetCellId())
+        tri = self.mesh.faces[cell]
+        v = self.vertices[tri]
+        return int(tri[int(np.argmin(np.linalg.norm(v - pos, axis=1)))])
+
+    def _grab_control_point(self, x: float, y: float) -> tuple[str, int] | None:
+        for name, pts in self._cps:
+            if not len(pts):
+                continue
+            d = np.linalg.norm(self.world_to_display(pts) - (x, y), axis=1)
+            i = int(np.argmin(d))
+            if d[i] <= GRAB_PX:
+                return name, i
+        return None
+
+    def _picking(self, ev) -> bool:
+        return self.interactive and (self.pick_mode or bool(ev.modifiers() & Qt.ControlModifier))
+
+    def _on_press(self, ev) -> bool:
+        if not self._picking(ev):
+            return False
+        p = ev.position()
+        grab = self._grab_control_point(p.x(), p.y())
+        if grab is not None:
+            self._dragging = grab
+            return True
+        vid = self.pick_vertex(p.x(), p.y())
+        if vid is None:
+            return False  # missed the skin: let VTK orbit
+        self.vertexPicked.emit(vid)
+        return True
+
+    def _on_drag(self, ev) -> bool:
+        p = ev.position()
+        vid = self.pick_vertex(p.x(), p.y())
+        if vid is not None and self._dragging is not None:
+            self.controlPointDragged.emit(self._dragging[0], self._dragging[1], vid)
+        return True
+
+    def _on_release(self, ev) -> bool:
+        self._dragging = None
+        self.dragFinished.emit()
+        return True
+
+    # ------------------------------------------------------------------ lifetime
+    def close(self) -> bool:  # noqa: D401
+        self.shutdown()
+        return super().close()
+
+    def shutdown(self) -> None:
+        """Stop the render timer and close the plotter (idempotent); nothing renders afterwards."""
+        if self._closed:
+            return
+        self._closed = True
+        self._timer.stop()
+        try:
+            self.plotter.removeEventFilter(self._filter)
+            self.plotter.close()
+        except Exception:  # noqa: BLE001
+            log.exception("closing the plotter failed")
+
+    def closeEvent(self, ev):  # noqa: N802
+        self.shutdown()
+        super().closeEvent(ev)
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
