@@ -1,0 +1,499 @@
+"""Project files: one JSON file holding everything an animation needs.
+
+Layout (``version`` 1; every field required, ``null`` where optional)::
+
+    {"format": "nurbsface-project", "version": 1,
+     "mesh": "builtin" | "<path>",
+     "landmarks": null | {"path": "<path>"} | {"embedded": {"format": "nurbsface-landmarks", ...}},
+     "muscles": null | {"format": "...", ...}        (the muscle set, validated by core/muscles.py),
+     "timeline": {"fps", "duration", "tracks", "events", "lip_source"}   (core/timeline.py;
+                  the lip track is the timeline's lip source: {"path": ...} or {"embedded": ...}),
+     "video": null | "<path>",
+     "gains": {"S": {muscle: {param: gain}}, "neutral": {"mode": "relaxed"|"frame",
+               "frame": int >= 0, "fraction": (0, 1]}},
+     "render": {"size": [w, h], "view": "front"|..., "background": [r, g, b] (0-255), "fps": > 0}}
+
+Paths are stored relative to the project file's folder (POSIX separators), held absolute in
+memory, so a project folder can be moved and "save as" elsewhere re-relativises them.
+
+The file is canonical: sorted keys, indent 1, floats in Python's shortest round-trip form
+(``repr``), so save -> load -> save gives the same bytes. Saves are atomic
+(:mod:`nurbsface.core.atomic`); loading never writes. A bad file raises :class:`FileFormatError`
+``"<file>: <field path>: <problem>"``.
+
+Autosave: :func:`autosave_path` (``.<stem>.autosave.json`` beside the project),
+:func:`write_autosave`, :func:`find_recovery` (the autosave when newer than the project),
+:func:`load_recovery`; a successful :meth:`Project.save` deletes the autosave.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from psygnal import Signal
+
+from .atomic import atomic_path
+from .errors import FileFormatError, NurbsfaceError
+from .timeline import Reader, Timeline
+
+__all__ = [
+    "PROJECT_FORMAT", "PROJECT_VERSION", "BUILTIN_MESH", "RENDER_VIEWS", "NeutralRef",
+    "RenderSettings", "Project", "autosave_path", "write_autosave", "find_recovery",
+    "load_recovery", "dumps",
+]
+
+PROJECT_FORMAT = "nurbsface-project"
+PROJECT_VERSION = 1
+BUILTIN_MESH = "builtin"
+LANDMARKS_FORMAT = "nurbsface-landmarks"
+LIPTRACK_FORMAT = "nurbsface-liptrack"
+try:  # plain numpy module, no rendering import
+    from .camera import VIEWS as RENDER_VIEWS
+except ImportError:  # pragma: no cover
+    RENDER_VIEWS = ("front", "three-quarter", "side", "mouth", "lower-face")
+
+_TOP_FIELDS = ("format", "version", "mesh", "landmarks", "muscles", "timeline", "video", "gains",
+               "render")
+_FIELDS = ("mesh", "landmarks", "muscles", "timeline", "video", "gains", "neutral", "render")
+
+
+def dumps(obj) -> str:
+    """The canonical project JSON text (sorted keys, indent 1, no NaN, trailing newline)."""
+    return "".join(_iterencode(obj))
+
+
+def _iterencode(obj):
+    enc = json.JSONEncoder(sort_keys=True, indent=1, ensure_ascii=False, allow_nan=False)
+    yield from enc.iterencode(obj)
+    yield "\n"
+
+
+@dataclasses.dataclass(frozen=True)
+class NeutralRef:
+    """How the lip parameters are normalised (MATH.md §7): ``mode="frame"`` uses frame ``frame``
+    of the lip track as p^0; ``mode="relaxed"`` uses the ``fraction`` most relaxed frames."""
+
+    mode: str = "relaxed"
+    frame: int = 0
+    fraction: float = 0.1
+
+    def __post_init__(self):
+        if self.mode not in ("relaxed", "frame"):
+            raise NurbsfaceError(f"neutral reference mode must be 'relaxed' or 'frame', got {self.mode!r}")
+        if isinstance(self.frame, bool) or not isinstance(self.frame, int) or self.frame < 0:
+            raise NurbsfaceError(f"neutral reference frame must be an integer >= 0, got {self.frame!r}")
+        if not 0.0 < float(self.fraction) <= 1.0:
+            raise NurbsfaceError(f"neutral reference fraction must be in (0, 1], got {self.fraction!r}")
+        object.__setattr__(self, "fraction", float(self.fraction))
+
+    def to_dict(self) -> dict:
+        return {"mode": self.mode, "frame": self.frame, "fraction": self.fraction}
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderSettings:
+    """Output settings: ``size`` (w, h) pixels, camera ``view`` preset (core/camera.py VIEWS),
+    ``background`` (r, g, b) 0-255, ``fps`` of rendered videos."""
+
+    size: tuple[int, int] = (800, 800)
+    view: str = "front"
+    background: tuple[int, int, int] = (38, 41, 48)
+    fps: float = 25.0
+
+    def __post_init__(self):
+        size = tuple(self.size)
+        if len(size) != 2 or not all(isinstance(s, int) and not isinstance(s, bool) and 16 <= s <= 8192
+                                     for s in size):
+            raise NurbsfaceError(f"render size must be two integers in 16..8192, got {self.size!r}")
+        bg = tuple(self.background)
+        if len(bg) != 3 or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in bg):
+            raise NurbsfaceError(f"render background must be three integers 0..255, got {self.background!r}")
+        if self.view not in RENDER_VIEWS:
+            raise NurbsfaceError(f"render view must be one of {', '.join(RENDER_VIEWS)}, got {self.view!r}")
+        fps = float(self.fps)
+        if not 0 < fps <= 1000:
+            raise NurbsfaceError(f"render fps must be in (0, 1000], got {self.fps!r}")
+        object.__setattr__(self, "size", size)
+        object.__setattr__(self, "background", bg)
+        object.__setattr__(self, "fps", fps)
+
+    def replace(self, **changes) -> RenderSettings:
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return {"size": list(self.size), "view": self.view, "background": list(self.background),
+                "fps": self.fps}
+
+
+def _field(name: str, doc: str) -> property:
+    return property(lambda self: self._values[name], lambda self, v: self._set(name, v), doc=doc)
+
+
+def _abspath(p) -> Path:
+    return Path(os.path.abspath(os.fspath(p)))
+
+
+class Project:
+    """Everything an animation needs; the editor's document.
+
+    Attributes (each a property; setting one emits ``field_changed(name)`` then ``changed()``,
+    so ``SetValue(project, "gains", None, new)`` is an undoable edit):
+
+    - ``mesh``: ``"builtin"`` or an absolute :class:`Path`;
+    - ``landmarks``: None, a Path, or an embedded ``{name: vertex_index}``;
+    - ``muscles``: None, the raw muscle-set dict, or a MuscleSet (see :meth:`muscle_set`);
+    - ``timeline``: :class:`Timeline` (its ``changed`` is relayed as ``field_changed("timeline")``);
+    - ``video``: None or a Path; the lip track is ``timeline.lip_source``;
+    - ``gains``: ``{muscle: {param: gain}}`` (S of Tang eq. 13); ``neutral``: :class:`NeutralRef`;
+    - ``render``: :class:`RenderSettings`;
+    - ``path``: the file it was loaded from / last saved to (None for a new project).
+    """
+
+    field_changed = Signal(str)
+    changed = Signal()
+    saved = Signal(object)  # Path
+
+    mesh = _field("mesh", '"builtin" or the absolute Path of the mesh file.')
+    landmarks = _field("landmarks", "None, a Path, or an embedded {name: vertex_index}.")
+    muscles = _field("muscles", "None, the raw muscle-set dict, or a MuscleSet.")
+    timeline = _field("timeline", "The Timeline.")
+    video = _field("video", "None or the absolute Path of the video.")
+    gains = _field("gains", "{muscle: {param: gain}} (S of Tang eq. 13).")
+    neutral = _field("neutral", "NeutralRef: the neutral-reference choice.")
+    render = _field("render", "RenderSettings.")
+
+    def __init__(self, mesh: str | Path = BUILTIN_MESH, landmarks=None, muscles=None,
+                 timeline: Timeline | None = None, video=None, gains: Mapping | None = None,
+                 neutral: NeutralRef | None = None, render: RenderSettings | None = None,
+                 path=None):
+        self._values: dict[str, Any] = {}
+        self._timeline: Timeline | None = None
+        self.path = None if path is None else _abspath(path)
+        self._set("mesh", mesh, emit=False)
+        self._set("landmarks", landmarks, emit=False)
+        self._set("muscles", muscles, emit=False)
+        self._set("timeline", timeline if timeline is not None else Timeline(), emit=False)
+        self._set("video", video, emit=False)
+        self._set("gains", gains or {}, emit=False)
+        self._set("neutral", neutral or NeutralRef(), emit=False)
+        self._set("render", render or RenderSettings(), emit=False)
+
+    # --- fields -----------------------------------------------------------------------------
+    def _normalise(self, name: str, value):
+        if name == "mesh":
+            if value == BUILTIN_MESH:
+                return BUILTIN_MESH
+            return _abspath(value)
+        if name in ("video",):
+            return None if value is None else _abspath(value)
+        if name == "landmarks":
+            if value is None:
+                return None
+            if isinstance(value, Mapping):
+                return {str(k): int(v) for k, v in value.items()}
+            return _abspath(value)
+        if name == "muscles":
+            if isinstance(value, Mapping) and not isinstance(value.get("format"), str):
+                raise NurbsfaceError("muscle set dict needs a 'format' string")
+            return value
+        if name == "timeline":
+            if not isinstance(value, Timeline):
+                raise NurbsfaceError("timeline must be a Timeline")
+            return value
+        if name == "gains":
+            out: dict[str, dict[str, float]] = {}
+            for m, params in value.items():
+                out[str(m)] = {str(p): float(g) for p, g in params.items()}
+            return out
+        if name == "neutral":
+            if not isinstance(value, NeutralRef):
+                raise NurbsfaceError("neutral must be a NeutralRef")
+            return value
+        if name == "render":
+            if not isinstance(value, RenderSettings):
+                raise NurbsfaceError("render must be RenderSettings")
+            return value
+        raise AttributeError(name)
+
+    def _set(self, name: str, value, emit: bool = True) -> None:
+        value = self._normalise(name, value)
+        if name == "timeline":
+            if self._timeline is not None:
+                self._timeline.changed.disconnect(self._on_timeline_changed)
+            self._timeline = value
+            value.changed.connect(self._on_timeline_changed)
+        self._values[name] = value
+        if emit:
+            self.field_changed.emit(name)
+            self.changed.emit()
+
+    def _on_timeline_changed(self) -> None:
+        self.field_changed.emit("timeline")
+        self.changed.emit()
+
+    @property
+    def folder(self) -> Path | None:
+        return None if self.path is None else self.path.parent
+
+    def mesh_path(self) -> Path | None:
+        """The mesh file, or None for the built-in head."""
+        return None if self.mesh == BUILTIN_MESH else self.mesh
+
+    def muscle_set(self):
+        """The muscle set as a ``nurbsface.core.muscles.MuscleSet`` (built lazily from the dict and
+        cached in ``muscles``), or None when the project has none."""
+        m = self._values["muscles"]
+        if m is None or not isinstance(m, Mapping):
+            return m
+        from . import muscles as _muscles  # lazy: written by another module
+
+        ms = _muscles.MuscleSet.from_dict(m)
+        self._values["muscles"] = ms
+        return ms
+
+    # --- serialisation ----------------------------------------------------------------------
+    def to_dict(self, folder=None) -> dict:
+        """The JSON-ready dict, paths relative to ``folder`` (default: the project's folder)."""
+        folder = _abspath(folder) if folder is not None else (self.folder or _abspath("."))
+
+        def rel(p: Path) -> str:
+            try:
+                return Path(os.path.relpath(p, folder)).as_posix()
+            except ValueError:  # another drive (Windows): keep it absolute
+                return p.as_posix()
+
+        v = self._values
+        lm = v["landmarks"]
+        if lm is None:
+            landmarks = None
+        elif isinstance(lm, dict):
+            landmarks = {"embedded": {"format": LANDMARKS_FORMAT, "version": 1,
+                                      "landmarks": dict(lm)}}
+        else:
+            landmarks = {"path": rel(lm)}
+        muscles = v["muscles"]
+        if muscles is not None and not isinstance(muscles, Mapping):
+            muscles = muscles.to_dict()
+        return {
+            "format": PROJECT_FORMAT,
+            "version": PROJECT_VERSION,
+            "mesh": BUILTIN_MESH if v["mesh"] == BUILTIN_MESH else rel(v["mesh"]),
+            "landmarks": landmarks,
+            "muscles": None if muscles is None else dict(muscles),
+            "timeline": v["timeline"].to_dict(relpath=rel),
+            "video": None if v["video"] is None else rel(v["video"]),
+            "gains": {"S": {m: dict(p) for m, p in v["gains"].items()}, "neutral": v["neutral"].to_dict()},
+            "render": v["render"].to_dict(),
+        }
+
+    def save(self, path=None) -> Path:
+        """Write the project atomically to ``path`` (default: ``self.path``) and delete its
+        autosave. Paths inside are made relative to the new location. Returns the path."""
+        target = _abspath(path) if path is not None else self.path
+        if target is None:
+            raise NurbsfaceError("this project has no file yet: give a path to save it")
+        data = self.to_dict(folder=target.parent)
+        try:
+            _write_json_atomic(target, data)
+        except OSError as exc:
+            raise NurbsfaceError(f"{target}: cannot save: {exc.strerror or exc}") from None
+        self.path = target
+        with contextlib.suppress(OSError):
+            autosave_path(target).unlink()
+        self.saved.emit(target)
+        return target
+
+    @classmethod
+    def load(cls, path, *, check_files: bool = True) -> Project:
+        """Read and validate a project file; never writes anything. Relative paths inside are
+        resolved against the file's folder; with ``check_files`` each referenced file must exist.
+        Raises :class:`FileFormatError` naming the file and the field."""
+        path = _abspath(path)
+        data = _read_json(path)
+        return cls.from_dict(data, path, check_files=check_files)
+
+    @classmethod
+    def from_dict(cls, data, path, *, check_files: bool = True) -> Project:
+        path = _abspath(path)
+        folder = path.parent
+        r = Reader(path)
+        obj = r.obj(data, "", required=_TOP_FIELDS)
+        if obj["format"] != PROJECT_FORMAT:
+            r.fail("format", f"expected {PROJECT_FORMAT!r}, got {obj['format']!r:.40}")
+        version = obj["version"]
+        if isinstance(version, bool) or not isinstance(version, int):
+            r.fail("version", f"must be an integer, got {version!r:.40}")
+        if version != PROJECT_VERSION:
+            r.fail("version", f"unsupported version {version} (this build reads {PROJECT_VERSION})")
+
+        def resolve(stored: str, field: str) -> Path:
+            if "\x00" in stored:
+                r.fail(field, "path contains a NUL character")
+            p = _abspath(folder / stored)
+            if check_files and not p.is_file():
+                r.fail(field, f"referenced file {stored!r} not found ({p})")
+            return p
+
+        mesh_s = r.string(obj["mesh"], "mesh")
+        mesh = BUILTIN_MESH if mesh_s == BUILTIN_MESH else resolve(mesh_s, "mesh")
+
+        landmarks = None
+        if obj["landmarks"] is not None:
+            lobj = r.obj(obj["landmarks"], "landmarks", optional=("path", "embedded"))
+            if len(lobj) != 1:
+                r.fail("landmarks", "give exactly one of 'path' or 'embedded'")
+            if "path" in lobj:
+                landmarks = resolve(r.string(lobj["path"], "landmarks.path"), "landmarks.path")
+            else:
+                landmarks = _embedded_landmarks(r, lobj["embedded"], "landmarks.embedded")
+
+        muscles = None
+        if obj["muscles"] is not None:
+            muscles = r.obj(obj["muscles"], "muscles", required=("format",), opaque=True)
+            r.string(muscles["format"], "muscles.format")
+            _validate_muscles(path, muscles)
+
+        timeline = Timeline.from_dict(obj["timeline"], path, "timeline", resolve=resolve)
+        lip = timeline.lip_source
+        if lip is not None and lip.data is not None:
+            pass  # format checked by Timeline.from_dict; contents validated by core/lipsync.py
+
+        video = None
+        if obj["video"] is not None:
+            video = resolve(r.string(obj["video"], "video"), "video")
+
+        gobj = r.obj(obj["gains"], "gains", required=("S", "neutral"))
+        gains: dict[str, dict[str, float]] = {}
+        for m, params in r.obj(gobj["S"], "gains.S", opaque=True).items():
+            pobj = r.obj(params, f"gains.S.{m}", opaque=True)
+            gains[m] = {p: r.number(g, f"gains.S.{m}.{p}") for p, g in pobj.items()}
+        nobj = r.obj(gobj["neutral"], "gains.neutral", required=("mode", "frame", "fraction"))
+        neutral = NeutralRef(r.choice(nobj["mode"], "gains.neutral.mode", ("relaxed", "frame")),
+                             r.integer(nobj["frame"], "gains.neutral.frame", lo=0),
+                             r.number(nobj["fraction"], "gains.neutral.fraction", lo=0.0, lo_open=True,
+                                      hi=1.0))
+
+        robj = r.obj(obj["render"], "render", required=("size", "view", "background", "fps"))
+        size = r.array(robj["size"], "render.size")
+        if len(size) != 2:
+            r.fail("render.size", f"must be [width, height], got {len(size)} numbers")
+        size_t = tuple(r.integer(s, f"render.size[{i}]", lo=16, hi=8192) for i, s in enumerate(size))
+        bg = r.array(robj["background"], "render.background")
+        if len(bg) != 3:
+            r.fail("render.background", f"must be [r, g, b], got {len(bg)} numbers")
+        bg_t = tuple(r.integer(c, f"render.background[{i}]", lo=0, hi=255) for i, c in enumerate(bg))
+        render = RenderSettings(size_t, r.choice(robj["view"], "render.view", RENDER_VIEWS), bg_t,
+                                r.number(robj["fps"], "render.fps", lo=0.0, lo_open=True, hi=1000.0))
+
+        return cls(mesh=mesh, landmarks=landmarks, muscles=muscles, timeline=timeline, video=video,
+                   gains=gains, neutral=neutral, render=render, path=path)
+
+
+def _embedded_landmarks(r: Reader, data, field: str) -> dict[str, int]:
+    from .mesh import landmarks_from_dict
+
+    r.obj(data, field, required=("format", "version", "landmarks"))
+    try:
+        return landmarks_from_dict(data, r.source, required=())
+    except FileFormatError as exc:
+        raise FileFormatError(r.source, exc.problem, f"{field}.{exc.field}" if exc.field else field) from None
+
+
+def _validate_muscles(path: Path, muscles: dict) -> None:
+    """Let core/muscles.py validate the embedded muscle set when that module exists."""
+    try:
+        from . import muscles as _muscles
+    except ImportError:
+        return
+    from_dict = getattr(getattr(_muscles, "MuscleSet", None), "from_dict", None)
+    if from_dict is None:
+        return
+    try:
+        from_dict(muscles)
+    except FileFormatError as exc:
+        field = "muscles" + (f".{exc.field}" if exc.field else "")
+        raise FileFormatError(path, exc.problem, field) from None
+    except (NurbsfaceError, ValueError, TypeError, KeyError, IndexError) as exc:
+        raise FileFormatError(path, str(exc) or type(exc).__name__, "muscles") from None
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not allowed in JSON")
+
+
+def _read_json(path: Path):
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise FileFormatError(path, "no such file") from None
+    except IsADirectoryError:
+        raise FileFormatError(path, "is a folder, not a project file") from None
+    except OSError as exc:
+        raise FileFormatError(path, f"cannot read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(path, f"not UTF-8 text (byte {exc.start})") from None
+    try:
+        return json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as exc:
+        raise FileFormatError(path, f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    except (ValueError, RecursionError) as exc:
+        raise FileFormatError(path, f"not valid JSON: {exc}") from None
+
+
+def _write_json_atomic(target: Path, data) -> None:
+    """Stream the canonical JSON into a temp file beside ``target``, fsync, rename."""
+    with atomic_path(target) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+        for chunk in _iterencode(data):
+            fh.write(chunk)
+        fh.flush()
+
+
+# --- autosave -------------------------------------------------------------------------------
+def autosave_path(project_path) -> Path:
+    """``<folder>/.<stem>.autosave.json`` beside the project file."""
+    p = _abspath(project_path)
+    return p.parent / f".{p.stem}.autosave.json"
+
+
+def write_autosave(project: Project, project_path=None) -> Path:
+    """Write the project to its autosave file (atomically); ``project.path`` is not changed."""
+    target = _abspath(project_path) if project_path is not None else project.path
+    if target is None:
+        raise NurbsfaceError("autosave needs the project's path")
+    auto = autosave_path(target)
+    try:
+        _write_json_atomic(auto, project.to_dict(folder=target.parent))
+    except OSError as exc:
+        raise NurbsfaceError(f"{auto}: cannot autosave: {exc.strerror or exc}") from None
+    return auto
+
+
+def find_recovery(project_path) -> Path | None:
+    """The autosave of ``project_path`` when it exists and is newer than the project (or the
+    project file is gone), else None. Offer it to the user on open."""
+    auto = autosave_path(project_path)
+    try:
+        a = auto.stat().st_mtime_ns
+    except OSError:
+        return None
+    try:
+        p = _abspath(project_path).stat().st_mtime_ns
+    except OSError:
+        return auto
+    return auto if a > p else None
+
+
+def load_recovery(project_path, *, check_files: bool = True) -> Project:
+    """Load the autosave of ``project_path`` as that project (``path`` is the project file, so
+    the next save goes there and removes the autosave)."""
+    p = Project.load(autosave_path(project_path), check_files=check_files)
+    p.path = _abspath(project_path)
+    return p
