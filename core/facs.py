@@ -1,0 +1,167 @@
+"""FACS action units and expressions as muscle activations (data in resources/facs.json).
+
+File format ``{"format": "nurbsface-facs", "version": 1, "aus": {"12": {"name": ...,
+"muscles": {"zygomaticus_major_*": 0.9}}, ...}, "expressions": {"happiness": {"aus": {"6": 1,
+"12": 1}, "muscles": {...}}}}``. A muscle name ending in ``_*`` means both sides (``_l``, ``_r``).
+An AU at intensity i in [0, 1] contributes ``i * a`` to each of its muscles; contributions to one
+muscle combine as ``1 - prod(1 - a_k)`` (a saturating "or": stays in [0, 1], equals a single
+contribution when alone). Expressions follow the EMFACS prototypes (Friesen & Ekman 1983) for
+the six basic emotions; AU 5 (upper lid raiser) is not modelled by the muscle set and is left
+out (noted in each expression's ``doc``).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import FileFormatError
+
+__all__ = ["FORMAT", "VERSION", "ActionUnit", "Expression", "FacsTable", "load_facs",
+           "EXPRESSION_NAMES", "combine"]
+
+FORMAT = "nurbsface-facs"
+VERSION = 1
+#: the eight expressions of the built-in table, in display order
+EXPRESSION_NAMES = ("happiness", "sadness", "surprise", "fear", "anger", "disgust", "bite lip",
+                    "close mouth")
+
+
+@dataclass
+class ActionUnit:
+    number: str
+    name: str
+    muscles: dict[str, float]
+
+
+@dataclass
+class Expression:
+    name: str
+    aus: dict[str, float]
+    muscles: dict[str, float] = field(default_factory=dict)
+    doc: str = ""
+
+
+def combine(values) -> float:
+    """Saturating sum ``1 - prod(1 - a)`` of activations in [0, 1]."""
+    p = 1.0
+    for a in values:
+        p *= 1.0 - a
+    return 1.0 - p
+
+
+def _act(v, source, fld) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 <= v <= 1:
+        raise FileFormatError(source, f"must be a number in [0, 1], got {v!r}", fld)
+    return float(v)
+
+
+class FacsTable:
+    """AU and expression tables; map them to activations of a concrete muscle set."""
+
+    def __init__(self, aus: dict[str, ActionUnit], expressions: dict[str, Expression]):
+        self.aus = aus
+        self.expressions = expressions
+
+    # -- (de)serialisation
+    @classmethod
+    def from_dict(cls, d, source="facs") -> FacsTable:
+        if not isinstance(d, dict) or d.get("format") != FORMAT:
+            raise FileFormatError(source, f"expected {FORMAT!r}", "format")
+        if d.get("version") != VERSION:
+            raise FileFormatError(source, f"unsupported version {d.get('version')!r} (this build reads 1)",
+                                  "version")
+        aus_d = d.get("aus")
+        if not isinstance(aus_d, dict) or not aus_d:
+            raise FileFormatError(source, "must be an object {AU number: {...}}", "aus")
+        aus = {}
+        for k, a in aus_d.items():
+            if not isinstance(a, dict) or not isinstance(a.get("muscles"), dict):
+                raise FileFormatError(source, "needs 'muscles': {name: activation}", f"aus.{k}")
+            ms = {str(m): _act(v, source, f"aus.{k}.muscles.{m}") for m, v in a["muscles"].items()}
+            aus[str(k)] = ActionUnit(str(k), str(a.get("name", "")), ms)
+        ex_d = d.get("expressions", {})
+        if not isinstance(ex_d, dict):
+            raise FileFormatError(source, "must be an object", "expressions")
+        exprs = {}
+        for name, e in ex_d.items():
+            if not isinstance(e, dict) or not isinstance(e.get("aus", {}), dict):
+                raise FileFormatError(source, "needs 'aus': {AU: intensity}", f"expressions.{name}")
+            au = {}
+            for k, v in e.get("aus", {}).items():
+                if str(k) not in aus:
+                    raise FileFormatError(source, f"unknown AU {k!r}", f"expressions.{name}.aus")
+                au[str(k)] = _act(v, source, f"expressions.{name}.aus.{k}")
+            ms = {str(m): _act(v, source, f"expressions.{name}.muscles.{m}")
+                  for m, v in e.get("muscles", {}).items()}
+            exprs[str(name)] = Expression(str(name), au, ms, str(e.get("doc", "")))
+        return cls(aus, exprs)
+
+    def to_dict(self) -> dict:
+        return {"format": FORMAT, "version": VERSION,
+                "aus": {k: {"name": a.name, "muscles": dict(a.muscles)} for k, a in self.aus.items()},
+                "expressions": {k: {"aus": dict(e.aus), "muscles": dict(e.muscles), "doc": e.doc}
+                                for k, e in self.expressions.items()}}
+
+    # -- mapping
+    @staticmethod
+    def _expand(name: str, known) -> list[str]:
+        if name.endswith("_*"):
+            base = name[:-1]
+            out = [base + s for s in ("l", "r") if base + s in known]
+        else:
+            out = [name] if name in known else []
+        if not out:
+            raise ValueError(f"the muscle set has no muscle {name!r}")
+        return out
+
+    def activations(self, aus: dict | None = None, muscles: dict | None = None, known=None) -> dict[str, float]:
+        """Muscle activations of AUs ``{AU: intensity}`` plus direct ``{muscle: activation}``.
+
+        known : the muscle names of the target set (needed to expand ``_*``); a name the set does
+        not have is a ValueError.
+        """
+        known = set(known or ())
+        parts: dict[str, list[float]] = {}
+        for k, i in (aus or {}).items():
+            key = str(k).upper().lstrip("AU") if isinstance(k, str) else str(k)
+            if key not in self.aus:
+                raise ValueError(f"unknown action unit {k!r}; known: {', '.join(self.aus)}")
+            i = float(i)
+            if not 0.0 <= i <= 1.0:
+                raise ValueError(f"AU {k} intensity must be in [0, 1], got {i}")
+            for m, a in self.aus[key].muscles.items():
+                for n in self._expand(m, known):
+                    parts.setdefault(n, []).append(i * a)
+        for m, a in (muscles or {}).items():
+            for n in self._expand(m, known):
+                parts.setdefault(n, []).append(float(a))
+        return {n: combine(v) for n, v in parts.items()}
+
+    def expression(self, name: str, known, intensity: float = 1.0) -> dict[str, float]:
+        """Activations of a named expression (``ValueError`` for an unknown name)."""
+        if name not in self.expressions:
+            raise ValueError(f"unknown expression {name!r}; known: {', '.join(self.expressions)}")
+        if not 0.0 <= intensity <= 1.0:
+            raise ValueError(f"intensity must be in [0, 1], got {intensity}")
+        e = self.expressions[name]
+        return self.activations({k: v * intensity for k, v in e.aus.items()},
+                                {k: v * intensity for k, v in e.muscles.items()}, known)
+
+
+def load_facs(path=None) -> FacsTable:
+    """Read a FACS table (default: the built-in resources/facs.json)."""
+    if path is None:
+        from nurbsface.resources import resource_path
+
+        path = resource_path("facs.json")
+    path = Path(path)
+    try:
+        d = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise FileFormatError(path, "no such file") from None
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise FileFormatError(path, f"cannot read as JSON ({exc})") from None
+    return FacsTable.from_dict(d, path)
