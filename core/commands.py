@@ -613,11 +613,22 @@ class BakeLipTrack(Command):
 
 
 # --- muscle commands ------------------------------------------------------------------------
-class SetMuscleParam(Command):
-    """Set parameter ``param`` of muscle ``name`` in ``muscle_set``; a slider drag merges.
+@contextlib.contextmanager
+def _user_errors():
+    """The muscle model rejects bad edits with KeyError/ValueError/IndexError: one line for the user."""
+    try:
+        yield
+    except NurbsfaceError:
+        raise
+    except (KeyError, ValueError, IndexError) as exc:
+        msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else str(exc)
+        raise NurbsfaceError(str(msg)) from None
 
-    Placeholder signature; bound to the nurbsface.core.muscles API in :func:`_bind_muscles`.
-    """
+
+class SetMuscleParam(Command):
+    """Set parameter ``param`` of muscle ``name`` of a :class:`nurbsface.core.muscles.MuscleSet`
+    (``get_param``/``set_param``, validated there); a slider drag merges into one undo step.
+    A rejected value raises :class:`NurbsfaceError` and leaves the muscle unchanged."""
 
     def __init__(self, muscle_set, name: str, param: str, value):
         self.muscle_set, self.name, self.param = muscle_set, name, param
@@ -628,10 +639,12 @@ class SetMuscleParam(Command):
         self._have_old = False
 
     def _get(self):
-        return self.muscle_set.get_param(self.name, self.param)
+        with _user_errors():
+            return self.muscle_set.get_param(self.name, self.param)
 
     def _set(self, value):
-        self.muscle_set.set_param(self.name, self.param, value)
+        with _user_errors():
+            self.muscle_set.set_param(self.name, self.param, value)
 
     def do(self) -> None:
         if not self._have_old:
@@ -661,10 +674,12 @@ class MoveControlPoint(Command):
         self._old: np.ndarray | None = None
 
     def _get(self) -> np.ndarray:
-        return np.asarray(self.muscle_set.get_control_point(self.name, self.index), dtype=float).copy()
+        with _user_errors():
+            return np.asarray(self.muscle_set.get_control_point(self.name, self.index), dtype=float).copy()
 
     def _set(self, xyz: np.ndarray) -> None:
-        self.muscle_set.set_control_point(self.name, self.index, xyz.copy())
+        with _user_errors():
+            self.muscle_set.set_control_point(self.name, self.index, xyz.copy())
 
     def do(self) -> None:
         if self._old is None:

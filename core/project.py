@@ -9,8 +9,8 @@ Layout (``version`` 1; every field required, ``null`` where optional)::
      "timeline": {"fps", "duration", "tracks", "events", "lip_source"}   (core/timeline.py;
                   the lip track is the timeline's lip source: {"path": ...} or {"embedded": ...}),
      "video": null | "<path>",
-     "gains": {"S": {muscle: {param: gain}}, "neutral": {"mode": "relaxed"|"frame",
-               "frame": int >= 0, "fraction": (0, 1]}},
+     "gains": {"rows": {muscle: {feature: gain}}, "neutral_frame": null | int,
+               "relaxed_fraction": (0, 1]}      (core/lipsync.py Gains: S and the neutral reference),
      "render": {"size": [w, h], "view": "front"|..., "background": [r, g, b] (0-255), "fps": > 0}}
 
 Paths are stored relative to the project file's folder (POSIX separators), held absolute in
@@ -40,10 +40,11 @@ from psygnal import Signal
 
 from .atomic import atomic_path
 from .errors import FileFormatError, NurbsfaceError
+from .lipsync import Gains
 from .timeline import Reader, Timeline
 
 __all__ = [
-    "PROJECT_FORMAT", "PROJECT_VERSION", "BUILTIN_MESH", "RENDER_VIEWS", "NeutralRef",
+    "PROJECT_FORMAT", "PROJECT_VERSION", "BUILTIN_MESH", "RENDER_VIEWS",
     "RenderSettings", "Project", "autosave_path", "write_autosave", "find_recovery",
     "load_recovery", "dumps",
 ]
@@ -60,7 +61,7 @@ except ImportError:  # pragma: no cover
 
 _TOP_FIELDS = ("format", "version", "mesh", "landmarks", "muscles", "timeline", "video", "gains",
                "render")
-_FIELDS = ("mesh", "landmarks", "muscles", "timeline", "video", "gains", "neutral", "render")
+_FIELDS = ("mesh", "landmarks", "muscles", "timeline", "video", "gains", "render")
 
 
 def dumps(obj) -> str:
@@ -72,28 +73,6 @@ def _iterencode(obj):
     enc = json.JSONEncoder(sort_keys=True, indent=1, ensure_ascii=False, allow_nan=False)
     yield from enc.iterencode(obj)
     yield "\n"
-
-
-@dataclasses.dataclass(frozen=True)
-class NeutralRef:
-    """How the lip parameters are normalised (MATH.md §7): ``mode="frame"`` uses frame ``frame``
-    of the lip track as p^0; ``mode="relaxed"`` uses the ``fraction`` most relaxed frames."""
-
-    mode: str = "relaxed"
-    frame: int = 0
-    fraction: float = 0.1
-
-    def __post_init__(self):
-        if self.mode not in ("relaxed", "frame"):
-            raise NurbsfaceError(f"neutral reference mode must be 'relaxed' or 'frame', got {self.mode!r}")
-        if isinstance(self.frame, bool) or not isinstance(self.frame, int) or self.frame < 0:
-            raise NurbsfaceError(f"neutral reference frame must be an integer >= 0, got {self.frame!r}")
-        if not 0.0 < float(self.fraction) <= 1.0:
-            raise NurbsfaceError(f"neutral reference fraction must be in (0, 1], got {self.fraction!r}")
-        object.__setattr__(self, "fraction", float(self.fraction))
-
-    def to_dict(self) -> dict:
-        return {"mode": self.mode, "frame": self.frame, "fraction": self.fraction}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -150,7 +129,7 @@ class Project:
     - ``muscles``: None, the raw muscle-set dict, or a MuscleSet (see :meth:`muscle_set`);
     - ``timeline``: :class:`Timeline` (its ``changed`` is relayed as ``field_changed("timeline")``);
     - ``video``: None or a Path; the lip track is ``timeline.lip_source``;
-    - ``gains``: ``{muscle: {param: gain}}`` (S of Tang eq. 13); ``neutral``: :class:`NeutralRef`;
+    - ``gains``: :class:`nurbsface.core.lipsync.Gains` (S of Tang eq. 13 + the neutral reference);
     - ``render``: :class:`RenderSettings`;
     - ``path``: the file it was loaded from / last saved to (None for a new project).
     """
@@ -164,13 +143,12 @@ class Project:
     muscles = _field("muscles", "None, the raw muscle-set dict, or a MuscleSet.")
     timeline = _field("timeline", "The Timeline.")
     video = _field("video", "None or the absolute Path of the video.")
-    gains = _field("gains", "{muscle: {param: gain}} (S of Tang eq. 13).")
-    neutral = _field("neutral", "NeutralRef: the neutral-reference choice.")
+    gains = _field("gains", "lipsync.Gains: S of Tang eq. 13 and the neutral-reference choice.")
     render = _field("render", "RenderSettings.")
 
     def __init__(self, mesh: str | Path = BUILTIN_MESH, landmarks=None, muscles=None,
-                 timeline: Timeline | None = None, video=None, gains: Mapping | None = None,
-                 neutral: NeutralRef | None = None, render: RenderSettings | None = None,
+                 timeline: Timeline | None = None, video=None, gains: Gains | None = None,
+                 render: RenderSettings | None = None,
                  path=None):
         self._values: dict[str, Any] = {}
         self._timeline: Timeline | None = None
@@ -180,8 +158,7 @@ class Project:
         self._set("muscles", muscles, emit=False)
         self._set("timeline", timeline if timeline is not None else Timeline(), emit=False)
         self._set("video", video, emit=False)
-        self._set("gains", gains or {}, emit=False)
-        self._set("neutral", neutral or NeutralRef(), emit=False)
+        self._set("gains", gains if gains is not None else _default_gains(), emit=False)
         self._set("render", render or RenderSettings(), emit=False)
 
     # --- fields -----------------------------------------------------------------------------
@@ -207,13 +184,8 @@ class Project:
                 raise NurbsfaceError("timeline must be a Timeline")
             return value
         if name == "gains":
-            out: dict[str, dict[str, float]] = {}
-            for m, params in value.items():
-                out[str(m)] = {str(p): float(g) for p, g in params.items()}
-            return out
-        if name == "neutral":
-            if not isinstance(value, NeutralRef):
-                raise NurbsfaceError("neutral must be a NeutralRef")
+            if not isinstance(value, Gains):
+                raise NurbsfaceError("gains must be a lipsync.Gains")
             return value
         if name == "render":
             if not isinstance(value, RenderSettings):
@@ -223,6 +195,8 @@ class Project:
 
     def _set(self, name: str, value, emit: bool = True) -> None:
         value = self._normalise(name, value)
+        if name == "muscles":
+            self._watch_muscles(value)
         if name == "timeline":
             if self._timeline is not None:
                 self._timeline.changed.disconnect(self._on_timeline_changed)
@@ -232,6 +206,17 @@ class Project:
         if emit:
             self.field_changed.emit(name)
             self.changed.emit()
+
+    def _watch_muscles(self, value) -> None:
+        old = self._values.get("muscles")
+        if old is not None and not isinstance(old, Mapping) and hasattr(old, "changed"):
+            old.changed.disconnect(self._on_muscles_changed)
+        if value is not None and not isinstance(value, Mapping) and hasattr(value, "changed"):
+            value.changed.connect(self._on_muscles_changed)
+
+    def _on_muscles_changed(self, *_args) -> None:
+        self.field_changed.emit("muscles")
+        self.changed.emit()
 
     def _on_timeline_changed(self) -> None:
         self.field_changed.emit("timeline")
@@ -251,10 +236,11 @@ class Project:
         m = self._values["muscles"]
         if m is None or not isinstance(m, Mapping):
             return m
-        from . import muscles as _muscles  # lazy: written by another module
+        from . import muscles as _muscles  # lazy: core/muscles.py
 
-        ms = _muscles.MuscleSet.from_dict(m)
-        self._values["muscles"] = ms
+        ms = _muscles.MuscleSet.from_dict(m, self.path or "project")
+        self._watch_muscles(ms)
+        self._values["muscles"] = ms  # same content: no change event
         return ms
 
     # --- serialisation ----------------------------------------------------------------------
@@ -288,7 +274,7 @@ class Project:
             "muscles": None if muscles is None else dict(muscles),
             "timeline": v["timeline"].to_dict(relpath=rel),
             "video": None if v["video"] is None else rel(v["video"]),
-            "gains": {"S": {m: dict(p) for m, p in v["gains"].items()}, "neutral": v["neutral"].to_dict()},
+            "gains": v["gains"].to_dict(),
             "render": v["render"].to_dict(),
         }
 
@@ -368,16 +354,13 @@ class Project:
         if obj["video"] is not None:
             video = resolve(r.string(obj["video"], "video"), "video")
 
-        gobj = r.obj(obj["gains"], "gains", required=("S", "neutral"))
-        gains: dict[str, dict[str, float]] = {}
-        for m, params in r.obj(gobj["S"], "gains.S", opaque=True).items():
-            pobj = r.obj(params, f"gains.S.{m}", opaque=True)
-            gains[m] = {p: r.number(g, f"gains.S.{m}.{p}") for p, g in pobj.items()}
-        nobj = r.obj(gobj["neutral"], "gains.neutral", required=("mode", "frame", "fraction"))
-        neutral = NeutralRef(r.choice(nobj["mode"], "gains.neutral.mode", ("relaxed", "frame")),
-                             r.integer(nobj["frame"], "gains.neutral.frame", lo=0),
-                             r.number(nobj["fraction"], "gains.neutral.fraction", lo=0.0, lo_open=True,
-                                      hi=1.0))
+        r.obj(obj["gains"], "gains", required=("rows", "neutral_frame", "relaxed_fraction"))
+        try:
+            gains = Gains.from_dict(obj["gains"], path)
+        except FileFormatError:
+            raise
+        except (ValueError, TypeError, KeyError, ArithmeticError) as exc:
+            raise FileFormatError(path, str(exc) or type(exc).__name__, "gains") from None
 
         robj = r.obj(obj["render"], "render", required=("size", "view", "background", "fps"))
         size = r.array(robj["size"], "render.size")
@@ -392,7 +375,15 @@ class Project:
                                 r.number(robj["fps"], "render.fps", lo=0.0, lo_open=True, hi=1000.0))
 
         return cls(mesh=mesh, landmarks=landmarks, muscles=muscles, timeline=timeline, video=video,
-                   gains=gains, neutral=neutral, render=render, path=path)
+                   gains=gains, render=render, path=path)
+
+
+def _default_gains() -> Gains:
+    """The lip-sync module's defaults for the built-in head when it offers them."""
+    from . import lipsync
+
+    fn = getattr(lipsync, "default_gains", None)
+    return fn() if callable(fn) else Gains()
 
 
 def _embedded_landmarks(r: Reader, data, field: str) -> dict[str, int]:
@@ -415,11 +406,12 @@ def _validate_muscles(path: Path, muscles: dict) -> None:
     if from_dict is None:
         return
     try:
-        from_dict(muscles)
+        from_dict(muscles, path)
     except FileFormatError as exc:
         field = "muscles" + (f".{exc.field}" if exc.field else "")
         raise FileFormatError(path, exc.problem, field) from None
-    except (NurbsfaceError, ValueError, TypeError, KeyError, IndexError) as exc:
+    except (NurbsfaceError, ValueError, TypeError, KeyError, IndexError, ArithmeticError) as exc:
+        # the muscle module should raise FileFormatError itself; never let anything else out
         raise FileFormatError(path, str(exc) or type(exc).__name__, "muscles") from None
 
 

@@ -7,7 +7,8 @@ model's units). Evaluating the timeline at times ``t`` gives ``{"au": {au: value
 * AU value = clip(sum of the AU's keyframe track and of all its events, 0, 1).
 * Muscle activation = ``au_to_muscles(au values)[m]`` (the FACS table, passed in)
   + ``lip_fn(t)[m]`` (the lip-sync mapping, passed in, only when the lip source is enabled)
-  + the muscle's own keyframe track. Not clipped: the muscle model clamps to its own range.
+  + the muscle's own keyframe track, clipped to ``muscle_range`` (default [0, 1], what
+  ``MuscleSet.deform`` accepts; ``None`` to get the raw sum).
 
 Interpolation of a keyframe track (the interpolation of a key governs the segment from that key
 to the next one; before the first key and after the last the value is held):
@@ -584,7 +585,8 @@ class Timeline:
         return sorted(names, key=_au_sort_key)
 
     def evaluate_many(self, times, au_to_muscles: AUToMuscles | None = None,
-                      lip_fn: LipFn | None = None) -> dict[str, dict[str, np.ndarray]]:
+                      lip_fn: LipFn | None = None,
+                      muscle_range: tuple[float, float] | None = (0.0, 1.0)) -> dict[str, dict[str, np.ndarray]]:
         """Evaluate at ``times`` ((n,) seconds) -> ``{"au": {au: (n,)}, "muscle": {m: (n,)}}``.
 
         ``au_to_muscles(au_values)`` maps ``{au: (n,) array}`` to ``{muscle: (n,) array}`` (it must
@@ -618,12 +620,15 @@ class Timeline:
         for tr in self._tracks:
             if tr.target_kind == "muscle" and len(tr):
                 add(tr.target, tr.evaluate_many(t))
+        if muscle_range is not None:
+            muscle = {k: np.clip(v, *muscle_range) for k, v in muscle.items()}
         return {"au": au, "muscle": muscle}
 
     def evaluate(self, t: float, au_to_muscles: AUToMuscles | None = None,
-                 lip_fn: LipFn | None = None) -> dict[str, dict[str, float]]:
+                 lip_fn: LipFn | None = None,
+                 muscle_range: tuple[float, float] | None = (0.0, 1.0)) -> dict[str, dict[str, float]]:
         """Evaluate at one time (s) -> ``{"au": {au: value}, "muscle": {m: value}}`` (floats)."""
-        res = self.evaluate_many(np.array([float(t)]), au_to_muscles, lip_fn)
+        res = self.evaluate_many(np.array([float(t)]), au_to_muscles, lip_fn, muscle_range)
         return {kind: {k: float(v[0]) for k, v in d.items()} for kind, d in res.items()}
 
     # --- serialisation ----------------------------------------------------------------------
