@@ -10,6 +10,7 @@ one deformation and one render.
 
 from __future__ import annotations
 
+import copy
 import logging
 import time
 from pathlib import Path
@@ -25,56 +26,166 @@ log = logging.getLogger(__name__)
 
 
 class EditorController(QObject):
-    """Document state + edits. Signals carry no heavy payloads; views read the state back."""
+    """Document state + edits. Signals carry no heavy payloads; views read the state back.
+
+    The document is a core :class:`~nurbsface.core.project.Project` (``self.project``): mesh,
+    muscles, timeline, video, gains. On top of it the controller keeps the editor's session state:
+    the playhead ``time`` (s), the slider *pose* ``overrides`` ``{(kind, target): value}`` (what
+    the sliders set where no key is under the playhead; dropped when the playhead moves, as in
+    Blender), the selected muscle and the points of a muscle being added.
+    """
 
     meshReplaced = Signal()          # a new mesh (structure) is in place
     deformed = Signal()              # self.vertices changed (after coalescing)
     musclesChanged = Signal()        # muscle set structure or parameters changed
-    selectionChanged = Signal()      # selected muscle / control point changed
-    activationsChanged = Signal()    # AU / muscle slider values changed
+    selectionChanged = Signal()      # selected muscle / pending points changed
+    poseChanged = Signal()           # slider values (overrides or timeline values) changed
     timeChanged = Signal(float)      # playhead moved (seconds)
     timelineChanged = Signal()       # tracks/keys/events changed
     documentChanged = Signal()       # path / dirty flag changed (title bar)
+    lipChanged = Signal()            # lip track / video changed
     error = Signal(str)              # a one-line message for the user
     status = Signal(str)
+
+    AUTOSAVE_MS = 60_000
 
     def __init__(self, parent=None):
         super().__init__(parent)
         self.undo_stack = EditorUndoStack(self)
         self.undo_stack.failed.connect(self.error)
-        self.undo_stack.cleanChanged.connect(lambda _c: self.documentChanged.emit())
+        self.undo_stack.cleanChanged.connect(self._on_clean_changed)
+        self.project = None
         self.mesh = None
+        self.muscles = None  # a MuscleAdapter (controllers_core) or None
+        self.facs = cc.Facs()
+        self.lip = None  # a LipState (controllers_core) or None
         self.rest: np.ndarray | None = None
         self.vertices: np.ndarray | None = None
-        self.path: Path | None = None
         self.time = 0.0
+        self.overrides: dict[tuple[str, str], float] = {}
+        self.selected: str | None = None
+        self.pending: list[int] = []
+        self.pending_kind: str | None = None
         self.last_deform_s = 0.0
+        self.activations: dict[str, float] = {}
+        self.au_values: dict[str, float] = {}
         self._dirty = False
         self._deform_timer = QTimer(self)
+        self._deform_timer.setObjectName("deform")
         self._deform_timer.setSingleShot(True)
         self._deform_timer.setInterval(0)
         self._deform_timer.timeout.connect(self._flush)
+        self._autosave_timer = QTimer(self)
+        self._autosave_timer.setObjectName("autosave")
+        self._autosave_timer.setInterval(self.AUTOSAVE_MS)
+        self._autosave_timer.timeout.connect(self.autosave)
+        self._timeline = None
 
-    # ------------------------------------------------------------------ mesh / document
+    # ------------------------------------------------------------------ document
+    @property
+    def path(self) -> Path | None:
+        return None if self.project is None else self.project.path
+
+    @property
+    def timeline(self):
+        return None if self.project is None else self.project.timeline
+
     def load_builtin(self) -> None:
-        self.set_mesh(cc.load_builtin_head())
+        """A new document on the built-in head (the muscle template placed on it)."""
+        self.new_document()
 
-    def set_mesh(self, mesh) -> None:
+    def new_document(self) -> None:
+        from nurbsface.core.project import Project
+
+        self._install(Project(), cc.load_builtin_head())
+        self.status.emit("new project on the built-in head")
+
+    def open_project(self, path, *, recover: bool = False) -> bool:
+        """Load a project (or its autosave with ``recover``); False + error signal on failure."""
+        from nurbsface.core import project as core_project
+
+        try:
+            proj = (core_project.load_recovery(path) if recover else core_project.Project.load(path))
+            mesh = cc.load_project_mesh(proj)
+        except (NurbsfaceError, OSError, ValueError) as exc:
+            self.error.emit(str(exc))
+            return False
+        self._install(proj, mesh)
+        self.status.emit(f"opened {Path(path).name}")
+        return True
+
+    def save_project(self, path=None) -> bool:
+        if self.project is None:
+            return False
+        try:
+            cc.store_muscles(self.project, self.muscles)
+            target = self.project.save(path)
+        except (NurbsfaceError, OSError) as exc:
+            self.error.emit(str(exc))
+            return False
+        self.undo_stack.setClean()
+        self.documentChanged.emit()
+        self.status.emit(f"saved {target}")
+        return True
+
+    def autosave(self) -> None:
+        """Write the autosave beside the project file when there are unsaved edits."""
+        if self.project is None or self.project.path is None or not self.modified:
+            return
+        try:
+            from nurbsface.core.project import write_autosave
+
+            cc.store_muscles(self.project, self.muscles)
+            write_autosave(self.project)
+        except Exception as exc:  # noqa: BLE001 - a timer slot never raises
+            log.warning("autosave failed: %s", exc)
+
+    def _install(self, project, mesh) -> None:
+        if self._timeline is not None:
+            try:
+                self._timeline.changed.disconnect(self._on_timeline_changed)
+            except Exception:  # noqa: BLE001
+                pass
+        self.project = project
+        self.undo_stack.clear()
+        self.overrides.clear()
+        self.pending.clear()
+        self.selected = None
+        self.time = 0.0
+        self._timeline = project.timeline
+        self._timeline.changed.connect(self._on_timeline_changed)
         self.mesh = mesh
         self.rest = np.asarray(mesh.vertices, dtype=float)
         self.vertices = self.rest.copy()
+        self.muscles = cc.muscles_for(project, mesh, self._on_muscles_changed)
+        self.facs.set_muscles(self.muscles.names if self.muscles is not None else [])
+        self.lip = cc.lip_state_for(project)
+        self._autosave_timer.start()
         self.meshReplaced.emit()
+        self.musclesChanged.emit()
+        self.timelineChanged.emit()
+        self.lipChanged.emit()
+        self.timeChanged.emit(self.time)
+        self.documentChanged.emit()
         self.mark_dirty()
+
+    def set_mesh(self, mesh) -> None:
+        """Use ``mesh`` as the head of a new document (muscles placed from its landmarks)."""
+        from nurbsface.core.project import Project
+
+        proj = Project(mesh=mesh.source) if getattr(mesh, "source", None) else Project()
+        self._install(proj, mesh)
 
     def import_mesh(self, path) -> bool:
         """Load a mesh file as the head; False (and an error signal) when it cannot be read."""
         try:
             mesh = cc.load_mesh_file(path)
-        except (NurbsfaceError, OSError) as exc:
+        except (NurbsfaceError, OSError, ValueError) as exc:
             self.error.emit(str(exc))
             return False
-        self.undo_stack.clear()
-        self.set_mesh(mesh)
+        from nurbsface.core.project import Project
+
+        self._install(Project(mesh=Path(path)), mesh)
         self.status.emit(f"imported {Path(path).name}: {mesh.n_vertices} vertices")
         return True
 
@@ -82,11 +193,316 @@ class EditorController(QObject):
     def modified(self) -> bool:
         return not self.undo_stack.isClean()
 
-    # ------------------------------------------------------------------ deformation
+    # ------------------------------------------------------------------ edits
+    def push(self, cmd) -> bool:
+        """Run a core Command through the undo stack (the only way widgets change the models)."""
+        return self.undo_stack.push_command(cmd)
+
+    def end_drag(self) -> None:
+        self.undo_stack.break_merge()
+
+    def _on_clean_changed(self, _clean: bool) -> None:
+        self.documentChanged.emit()
+
+    def _on_timeline_changed(self) -> None:
+        self.timelineChanged.emit()
+        self.poseChanged.emit()
+        self.mark_dirty()
+
+    def _on_muscles_changed(self) -> None:
+        if self.muscles is not None and list(self.facs.known) != self.muscles.names:
+            self.facs.set_muscles(self.muscles.names)
+        self.musclesChanged.emit()
+        self.mark_dirty()
+
+    # ------------------------------------------------------------------ muscles
+    def select_muscle(self, name: str | None) -> None:
+        name = name or None
+        if name is not None and (self.muscles is None or name not in self.muscles.names):
+            name = None
+        if name != self.selected:
+            self.selected = name
+            self.selectionChanged.emit()
+
+    def _structure_edit(self, new_data: dict, text: str, select: str | None = None) -> bool:
+        """Replace the muscle set by ``new_data`` (one undo step; the selection follows)."""
+        from nurbsface.core.commands import CallbackCommand
+
+        ms = self.muscles
+        old_data, old_sel = ms.data(), self.selected
+
+        def apply(d, sel):
+            ms.set_data(copy.deepcopy(d))
+            self.selected = sel if sel in ms.names else None
+            self.selectionChanged.emit()
+
+        return self.push(CallbackCommand(lambda: apply(new_data, select), lambda: apply(old_data, old_sel),
+                                         text=text))
+
+    def _unique(self, base: str) -> str:
+        names = set(self.muscles.names)
+        if base not in names:
+            return base
+        i = 2
+        while f"{base}_{i}" in names:
+            i += 1
+        return f"{base}_{i}"
+
+    def start_add(self, kind: str) -> None:
+        if self.muscles is None:
+            self.error.emit("muscles are not available in this build (core/muscles.py)")
+            return
+        self.pending_kind = kind
+        self.pending = []
+        self.selectionChanged.emit()
+        self.status.emit(f"adding a {kind} muscle: click its points on the skin")
+
+    def cancel_add(self) -> None:
+        self.pending_kind = None
+        self.pending = []
+        self.selectionChanged.emit()
+
+    def pick_vertex(self, vid: int) -> None:
+        """A vertex was picked in the viewport: a point of the muscle being added."""
+        if self.pending_kind is None:
+            self.status.emit(f"vertex {vid} at {np.round(self.rest[vid], 3).tolist()}")
+            return
+        if vid in self.pending:
+            return
+        limit = 5 if self.pending_kind == "linear" else 16
+        if len(self.pending) >= limit:
+            self.error.emit(f"a {self.pending_kind} muscle has at most {limit} points: press Finish")
+            return
+        self.pending.append(int(vid))
+        self.selectionChanged.emit()
+
+    def finish_add(self, name: str = "") -> bool:
+        """Make the muscle from the picked points (an undoable edit)."""
+        kind, pts_idx = self.pending_kind, list(self.pending)
+        if kind is None:
+            return False
+        need = 3 if kind == "linear" else 4
+        if len(pts_idx) < need:
+            self.error.emit(f"a {kind} muscle needs at least {need} points; {len(pts_idx)} picked")
+            return False
+        pts = self.rest[pts_idx]
+        name = self._unique(name or f"{kind}_muscle")
+        if kind == "linear":
+            length = float(np.linalg.norm(pts[-1] - pts[0]))
+            m = {"name": name, "type": "linear", "control_points": pts.tolist(),
+                 "degree": min(2, len(pts) - 1), "reference": 0, "current": 0, "K": 1.0,
+                 "zone_angle": 40.0, "rs": 0.55 * length, "rf": 1.2 * length, "gain": 2.0,
+                 "samples": 16, "zone_axis": "centroid", "lip": "both", "fat": []}
+        else:
+            r = float(np.linalg.norm(pts - pts.mean(axis=0), axis=1).mean())
+            m = {"name": name, "type": "sphincter", "control_points": pts.tolist(),
+                 "current": list(range(len(pts))), "gains": [1.0] * len(pts), "degree": 3,
+                 "K": 1.0, "ra": 0.6 * r, "rb": 1.2 * r, "samples": 64}
+        data = self.muscles.data()
+        data["muscles"] = list(data["muscles"]) + [m]
+        self.pending_kind, self.pending = None, []
+        ok = self._structure_edit(data, f"Add muscle {name}", select=name)
+        if not ok:
+            self.selectionChanged.emit()
+        return ok
+
+    def delete_muscle(self, name: str) -> bool:
+        data = self.muscles.data()
+        data["muscles"] = [m for m in data["muscles"] if m["name"] != name]
+        return self._structure_edit(data, f"Delete muscle {name}")
+
+    def rename_muscle(self, old: str, new: str) -> bool:
+        new = new.strip()
+        if not new or new == old:
+            return False
+        if new in self.muscles.names:
+            self.error.emit(f"there is already a muscle called {new!r}")
+            self.musclesChanged.emit()
+            return False
+        data = self.muscles.data()
+        for m in data["muscles"]:
+            if m["name"] == old:
+                m["name"] = new
+        return self._structure_edit(data, f"Rename {old} to {new}", select=new)
+
+    def duplicate_muscle(self, name: str) -> bool:
+        data = self.muscles.data()
+        src = next(m for m in data["muscles"] if m["name"] == name)
+        dup = copy.deepcopy(src)
+        dup["name"] = self._unique(f"{name}_copy")
+        data["muscles"].append(dup)
+        return self._structure_edit(data, f"Duplicate {name}", select=dup["name"])
+
+    def mirror_muscle(self, name: str) -> bool:
+        """A copy on the other side of the face (control points mirrored across the midline)."""
+        data = self.muscles.data()
+        src = next(m for m in data["muscles"] if m["name"] == name)
+        dup = copy.deepcopy(src)
+        pts = self.muscles.muscle_set.face.mirror_x(np.asarray(src["control_points"], float))
+        # snap the mirrored points onto the nearest skin vertices
+        from scipy.spatial import cKDTree
+
+        _, idx = cKDTree(self.rest).query(pts)
+        dup["control_points"] = self.rest[idx].tolist()
+        for a, b in (("_l", "_r"), ("_r", "_l"), ("_L", "_R"), ("_R", "_L")):
+            if name.endswith(a):
+                dup["name"] = name[: -len(a)] + b
+                break
+        else:
+            dup["name"] = f"{name}_mirror"
+        dup["name"] = self._unique(dup["name"])
+        data["muscles"].append(dup)
+        return self._structure_edit(data, f"Mirror {name}", select=dup["name"])
+
+    def set_muscle_param(self, name: str, param: str, value) -> bool:
+        from nurbsface.core.commands import SetMuscleParam
+
+        return self.push(SetMuscleParam(self.muscles, name, param, value))
+
+    def set_fat(self, name: str, fat: list) -> bool:
+        data = self.muscles.data()
+        for m in data["muscles"]:
+            if m["name"] == name:
+                m["fat"] = [dict(f) for f in fat]
+        return self._structure_edit(data, f"Fatty tissue of {name}", select=name)
+
+    def move_control_point(self, name: str, index: int, vid: int) -> bool:
+        """Put control point ``index`` of ``name`` on vertex ``vid`` (drags merge)."""
+        from nurbsface.core.commands import MoveControlPoint
+
+        cur = self.muscles.control_points(name)[index]
+        if np.allclose(cur, self.rest[vid]):
+            return True
+        return self.push(MoveControlPoint(self.muscles, name, index, self.rest[vid]))
+
+    # ------------------------------------------------------------------ playhead and pose
+    def set_time(self, t: float) -> None:
+        """Move the playhead (clamped to the timeline); drops the slider pose."""
+        tl = self.timeline
+        t = float(max(0.0, min(float(t), tl.duration if tl is not None else float(t))))
+        if tl is not None:
+            t = round(t * tl.fps) / tl.fps
+        if t == self.time and not self.overrides:
+            return
+        self.time = t
+        self.overrides.clear()
+        self.timeChanged.emit(t)
+        self.poseChanged.emit()
+        self.mark_dirty()
+
+    def step(self, frames: int) -> None:
+        self.set_time(self.time + frames / self.timeline.fps)
+
+    def _set_overrides(self, values: dict) -> None:
+        self.overrides = dict(values)
+        self.poseChanged.emit()
+        self.mark_dirty()
+
+    def set_slider(self, kind: str, target: str, value: float) -> None:
+        """A slider moved: edit the key under the playhead if there is one, else the pose."""
+        from nurbsface.core.commands import CallbackCommand, MoveKeyframe
+
+        tl = self.timeline
+        tr = tl.find_track(kind, target) if tl is not None else None
+        if tr is not None and tr.key_at(self.time) is not None:
+            self.push(MoveKeyframe(tl, kind, target, self.time, None, float(value)))
+            return
+        old = dict(self.overrides)
+        new = dict(old)
+        new[(kind, target)] = float(value)
+        self.push(CallbackCommand(lambda: self._set_overrides(new), lambda: self._set_overrides(old),
+                                  text=f"Set {'AU' if kind == 'au' else ''}{target}",
+                                  merge_key=("pose", kind, target)))
+
+    def apply_expression(self, name: str) -> None:
+        """Set the sliders to a basic expression (one undo step)."""
+        from nurbsface.core.commands import CallbackCommand
+
+        aus = self.facs.expression(name)
+        old = dict(self.overrides)
+        new = {}
+        for au in self.facs.au_ids():
+            new[("au", au)] = float(aus.get(au, 0.0))
+        for m, a in self.facs.expression_muscles(name).items():
+            new[("muscle", m)] = a
+        self.push(CallbackCommand(lambda: self._set_overrides(new), lambda: self._set_overrides(old),
+                                  text=f"Expression: {name}"))
+
+    def reset_pose(self) -> None:
+        from nurbsface.core.commands import CallbackCommand
+
+        if not self.overrides:
+            return
+        old = dict(self.overrides)
+        self.push(CallbackCommand(lambda: self._set_overrides({}), lambda: self._set_overrides(old),
+                                  text="Neutral pose"))
+
+    def slider_values(self) -> dict[tuple[str, str], float]:
+        """What each slider shows: the pose where set, else the timeline's value at the playhead."""
+        ev = self.evaluate_timeline(self.time)
+        out = {("au", k): v for k, v in ev["au"].items()}
+        out.update({("muscle", k): v for k, v in self._muscle_track_values().items()})
+        out.update(self.overrides)
+        return out
+
+    def keyed_targets(self) -> set[tuple[str, str]]:
+        tl = self.timeline
+        if tl is None:
+            return set()
+        return {(tr.target_kind, tr.target) for tr in tl.tracks if tr.key_at(self.time) is not None}
+
+    def _muscle_track_values(self) -> dict[str, float]:
+        tl = self.timeline
+        return {tr.target: float(tr.evaluate(self.time)) for tr in tl.tracks
+                if tr.target_kind == "muscle" and len(tr)} if tl is not None else {}
+
+    # ------------------------------------------------------------------ evaluation
+    def au_to_muscles(self, au_values):
+        return self.facs.au_to_muscles(au_values)
+
+    def lip_fn(self):
+        return None if self.lip is None else self.lip.lip_fn(self)
+
+    def evaluate_timeline(self, t: float) -> dict:
+        """The core timeline's evaluation at ``t`` (AU values and muscle activations)."""
+        return self.timeline.evaluate(t, self.au_to_muscles, self.lip_fn())
+
+    def current_activations(self) -> tuple[dict[str, float], dict[str, float]]:
+        """(AU values, muscle activations) at the playhead, with the slider pose applied."""
+        tl = self.timeline
+        if tl is None:
+            return {}, {}
+        base = tl.evaluate(self.time, None, self.lip_fn())
+        au = dict(base["au"])
+        muscle_ov = {}
+        for (kind, target), v in self.overrides.items():
+            if kind == "au":
+                au[target] = v
+            else:
+                muscle_ov[target] = v
+        acts = {m: float(v) for m, v in base["muscle"].items()}
+        if au:
+            arr = {k: np.array([v]) for k, v in au.items()}
+            for m, val in self.au_to_muscles(arr).items():
+                acts[m] = acts.get(m, 0.0) + float(np.asarray(val).reshape(-1)[0])
+        for m, v in muscle_ov.items():
+            # the slider sets the muscle's own track value: replace that part of the sum
+            acts[m] = acts.get(m, 0.0) - self._muscle_track_values().get(m, 0.0) + v
+        return au, acts
+
     def compute_vertices(self) -> np.ndarray:
         """Deformed skin (n, 3) for the current activations; the rest shape without muscles."""
-        return self.rest
+        self.au_values, self.activations = self.current_activations()
+        if self.muscles is None:
+            return self.rest
+        return self.muscles.deform(self.activations)
 
+    def vertices_at(self, t: float) -> np.ndarray:
+        """Skin at time ``t`` from the core timeline alone (no pose)."""
+        ev = self.evaluate_timeline(t)
+        return self.rest if self.muscles is None else self.muscles.deform(ev["muscle"])
+
+    # ------------------------------------------------------------------ deformation
     def mark_dirty(self) -> None:
         """Schedule one deformation + view update (coalesced, 0 ms timer)."""
         self._dirty = True
@@ -112,3 +528,4 @@ class EditorController(QObject):
 
     def shutdown(self) -> None:
         self._deform_timer.stop()
+        self._autosave_timer.stop()

@@ -5,11 +5,14 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from nurbsface.widgets.aupanel import AUPanel
 from nurbsface.widgets.messagebar import MessageBar
+from nurbsface.widgets.musclepanel import MusclePanel
 from nurbsface.widgets.viewport import Viewport
 from PySide6.QtCore import QSettings, Qt
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
+    QDockWidget,
     QFileDialog,
     QLabel,
     QMainWindow,
@@ -47,12 +50,26 @@ class MainWindow(QMainWindow):
         lay.addWidget(self.viewport, 1)
         self.setCentralWidget(central)
         self._closed = False
+        self.au_panel = AUPanel()
+        self.muscle_panel = MusclePanel()
+        self.dock_muscles = self._dock("Muscles", self.muscle_panel, Qt.LeftDockWidgetArea)
+        self.dock_aus = self._dock("Expressions && AUs", self.au_panel, Qt.RightDockWidgetArea)
+        self.show_influence = True
         self._build_actions()
         self._build_menus()
         self._build_toolbar()
         self.perf_label = QLabel("")
         self.statusBar().addPermanentWidget(self.perf_label)
         self._connect()
+
+    def _dock(self, title: str, widget, area) -> QDockWidget:
+        d = QDockWidget(title, self)
+        d.setObjectName(title.replace(" ", "").replace("&", ""))
+        d.setWidget(widget)
+        d.setFeatures(QDockWidget.DockWidgetMovable | QDockWidget.DockWidgetFloatable
+                      | QDockWidget.DockWidgetClosable)
+        self.addDockWidget(area, d)
+        return d
 
     # ------------------------------------------------------------------ actions
     def _act(self, text, slot, shortcut=None, checkable=False, tip=None) -> QAction:
@@ -94,6 +111,8 @@ class MainWindow(QMainWindow):
         self.act_threeq = self._act("&Three-quarter", lambda: self.viewport.set_preset("three-quarter"), "2")
         self.act_side = self._act("&Side", lambda: self.viewport.set_preset("side"), "3")
         self.act_mouth = self._act("&Mouth", lambda: self.viewport.set_preset("mouth"), "4")
+        self.act_pick = self._act("&Pick on Skin", self._toggle_pick, "P", checkable=True,
+                                  tip="Clicks on the skin pick vertices (or hold Ctrl); drag control points")
 
     def _build_menus(self) -> None:
         mb = self.menuBar()
@@ -115,6 +134,10 @@ class MainWindow(QMainWindow):
         for a in (self.act_reset, self.act_front, self.act_threeq, self.act_side, self.act_mouth):
             m.addAction(a)
         m.addSeparator()
+        m.addAction(self.act_pick)
+        m.addSeparator()
+        for d in self.findChildren(QDockWidget):
+            m.addAction(d.toggleViewAction())
 
     def _build_toolbar(self) -> None:
         tb = self.toolbar = self.addToolBar("Main")
@@ -126,6 +149,8 @@ class MainWindow(QMainWindow):
         for a in (self.act_reset, self.act_front, self.act_threeq, self.act_side, self.act_mouth):
             tb.addAction(a)
         tb.addSeparator()
+        tb.addAction(self.act_pick)
+        tb.addSeparator()
 
     def _connect(self) -> None:
         c = self.ctl
@@ -135,6 +160,132 @@ class MainWindow(QMainWindow):
         c.status.connect(lambda s: self.statusBar().showMessage(s, 8000))
         c.documentChanged.connect(self._update_title)
         self.viewport.rendered.connect(self._on_rendered)
+        c.musclesChanged.connect(self._on_muscles_changed)
+        c.selectionChanged.connect(self._on_selection_changed)
+        c.poseChanged.connect(self._refresh_sliders)
+        c.meshReplaced.connect(self._fill_sliders)
+        g = self._guard_args
+        ap = self.au_panel
+        ap.valueEdited.connect(g(c.set_slider))
+        ap.editFinished.connect(g(c.end_drag))
+        ap.expressionClicked.connect(g(c.apply_expression))
+        ap.resetClicked.connect(g(c.reset_pose))
+        mp = self.muscle_panel
+        mp.selected.connect(g(c.select_muscle))
+        mp.addRequested.connect(g(self._start_add))
+        mp.finishAddRequested.connect(g(c.finish_add))
+        mp.cancelAddRequested.connect(g(c.cancel_add))
+        mp.renameRequested.connect(g(c.rename_muscle))
+        mp.duplicateRequested.connect(g(c.duplicate_muscle))
+        mp.mirrorRequested.connect(g(c.mirror_muscle))
+        mp.deleteRequested.connect(g(c.delete_muscle))
+        mp.paramEdited.connect(g(c.set_muscle_param))
+        mp.paramEditFinished.connect(g(c.end_drag))
+        mp.fatEdited.connect(g(c.set_fat))
+        mp.highlightToggled.connect(g(self._set_show_influence))
+        vp = self.viewport
+        vp.vertexPicked.connect(g(c.pick_vertex))
+        vp.controlPointDragged.connect(g(c.move_control_point))
+        vp.dragFinished.connect(g(c.end_drag))
+
+    def _guard_args(self, fn):
+        """Like _guard, for slots with arguments."""
+
+        def slot(*args):
+            try:
+                fn(*args)
+            except Exception as exc:  # noqa: BLE001
+                log.exception("slot failed")
+                self.show_error(str(exc) or type(exc).__name__)
+
+        return slot
+
+    # ------------------------------------------------------------------ muscles / sliders
+    def _toggle_pick(self) -> None:
+        self.viewport.pick_mode = self.act_pick.isChecked()
+
+    def _start_add(self, kind: str) -> None:
+        self.ctl.start_add(kind)
+        self.act_pick.setChecked(True)
+        self._toggle_pick()
+
+    def _set_show_influence(self, on: bool) -> None:
+        self.show_influence = bool(on)
+        self._update_overlay()
+
+    def _muscle_signature(self):
+        c = self.ctl
+        if c.muscles is None:
+            return ()
+        return tuple((n, c.muscles.kind(n)) for n in c.muscles.names)
+
+    def _on_muscles_changed(self) -> None:
+        """Rebuild the list / sliders only when the names changed; else refresh values in place
+        (a spin box being edited keeps its focus)."""
+        sig = self._muscle_signature()
+        if sig != getattr(self, "_last_sig", None):
+            self._last_sig = sig
+            self.muscle_panel.set_muscles(list(sig), self.ctl.selected)
+            self._fill_sliders()
+            self._param_sig = None
+        self._on_selection_changed()
+
+    def _on_selection_changed(self) -> None:
+        c = self.ctl
+        mp = self.muscle_panel
+        mp.set_adding(c.pending_kind, len(c.pending))
+        sel = c.selected
+        if c.muscles is not None and sel is not None and sel in c.muscles.names:
+            if mp._current != sel:
+                mp.set_muscles(list(self._muscle_signature()), sel)
+            ctrl = c.muscles.control(sel)
+            params = c.muscles.params(sel)
+            values = {p: getattr(ctrl, p) for p in params}
+            pts = c.muscles.control_points(sel)
+            n = 0 if pts is None else len(pts)
+            fat = getattr(ctrl, "fat", None)
+            psig = (sel, n, tuple(params))
+            if psig == getattr(self, "_param_sig", None):
+                mp.update_values(values, fat)
+            else:
+                self._param_sig = psig
+                mp.show_params(sel, params, values, n, fat=fat)
+        else:
+            if mp._current:
+                mp.set_muscles(list(self._muscle_signature()), None)
+            self._param_sig = None
+            mp.show_params(None, {}, {})
+        self._update_overlay()
+
+    def _update_overlay(self) -> None:
+        c = self.ctl
+        if c.muscles is None or c.mesh is None:
+            return
+        curves, cps = [], []
+        for n in c.muscles.names:
+            cur = c.muscles.curve_points(n)
+            if cur is not None:
+                curves.append((n, cur))
+            pts = c.muscles.control_points(n)
+            if pts is not None:
+                cps.append((n, pts))
+        pending = c.rest[c.pending] if c.pending else None
+        self.viewport.set_overlay(curves, cps, c.selected, pending)
+        w = c.muscles.influence(c.selected) if (self.show_influence and c.selected) else None
+        self.viewport.set_highlight(w)
+
+    def _fill_sliders(self) -> None:
+        c = self.ctl
+        muscles = [] if c.muscles is None else [(n, n.replace("_", " ")) for n in c.muscles.names]
+        self.au_panel.set_targets(c.facs.au_rows(), muscles)
+        self.au_panel.set_expressions(c.facs.expressions())
+        self._refresh_sliders()
+
+    def _refresh_sliders(self) -> None:
+        try:
+            self.au_panel.set_values(self.ctl.slider_values(), self.ctl.keyed_targets())
+        except Exception:  # noqa: BLE001
+            log.exception("slider refresh failed")
 
     # ------------------------------------------------------------------ view updates
     def _on_mesh_replaced(self) -> None:

@@ -1,0 +1,272 @@
+"""The muscle list (select, rename, duplicate, mirror, delete, add) and the parameter editor.
+
+Like every widget here it holds no model: :meth:`MusclePanel.set_muscles` and
+:meth:`MusclePanel.show_params` fill it, and its signals ask the controller for edits.
+"""
+
+from __future__ import annotations
+
+from PySide6.QtCore import Qt, Signal
+from PySide6.QtWidgets import (
+    QCheckBox,
+    QComboBox,
+    QDoubleSpinBox,
+    QFormLayout,
+    QGroupBox,
+    QHBoxLayout,
+    QLabel,
+    QLineEdit,
+    QListWidget,
+    QListWidgetItem,
+    QPushButton,
+    QSpinBox,
+    QVBoxLayout,
+    QWidget,
+)
+
+PARAM_LABELS = {
+    "degree": "Degree", "reference": "Reference point (A)", "current": "Current point",
+    "K": "Contraction K", "zone_angle": "Zone angle Ω (°)", "rs": "Fall start Rs", "rf": "Fall finish Rf",
+    "gain": "Weight gain", "samples": "Curve samples", "zone_axis": "Zone axis", "lip": "Lip side",
+    "ra": "Radius Ra", "rb": "Radius Rb", "max_angle": "Max angle (°)",
+}
+#: spin-box steps for float parameters
+STEPS = {"K": 0.05, "zone_angle": 1.0, "gain": 0.1}
+
+
+def parse_fat(text: str) -> list[dict]:
+    """'1:0.5, 2:0.3' -> [{'index': 1, 'coupling': 0.5}, ...] (ValueError on bad text)."""
+    out = []
+    for part in text.replace(";", ",").split(","):
+        part = part.strip()
+        if not part:
+            continue
+        i, _, c = part.partition(":")
+        out.append({"index": int(i), "coupling": float(c) if c.strip() else 0.5})
+    return out
+
+
+def format_fat(fat) -> str:
+    return ", ".join(f"{f['index']}:{f['coupling']:g}" for f in fat or [])
+
+
+class MusclePanel(QWidget):
+    selected = Signal(str)                  # "" for none
+    addRequested = Signal(str)              # "linear" | "sphincter"
+    finishAddRequested = Signal(str)        # name of the new muscle ("" = automatic)
+    cancelAddRequested = Signal()
+    renameRequested = Signal(str, str)
+    duplicateRequested = Signal(str)
+    mirrorRequested = Signal(str)
+    deleteRequested = Signal(str)
+    paramEdited = Signal(str, str, object)  # muscle, param, value
+    paramEditFinished = Signal()
+    fatEdited = Signal(str, object)         # muscle, list of {"index", "coupling"}
+    highlightToggled = Signal(bool)
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(4, 4, 4, 4)
+        self.list = QListWidget()
+        self.list.setMinimumHeight(160)
+        self.list.currentItemChanged.connect(self._on_current)
+        self.list.itemChanged.connect(self._on_item_renamed)
+        lay.addWidget(self.list, 2)
+        row = QHBoxLayout()
+        self.btn_dup = QPushButton("Duplicate")
+        self.btn_mirror = QPushButton("Mirror")
+        self.btn_mirror.setToolTip("Copy to the other side of the face (across the midline)")
+        self.btn_del = QPushButton("Delete")
+        for b in (self.btn_dup, self.btn_mirror, self.btn_del):
+            row.addWidget(b)
+        lay.addLayout(row)
+        self.btn_dup.clicked.connect(lambda: self._emit_sel(self.duplicateRequested))
+        self.btn_mirror.clicked.connect(lambda: self._emit_sel(self.mirrorRequested))
+        self.btn_del.clicked.connect(lambda: self._emit_sel(self.deleteRequested))
+
+        self.add_box = QGroupBox("Add a muscle")
+        al = QVBoxLayout(self.add_box)
+        r1 = QHBoxLayout()
+        self.btn_add_linear = QPushButton("Linear…")
+        self.btn_add_sphincter = QPushButton("Sphincter…")
+        r1.addWidget(self.btn_add_linear)
+        r1.addWidget(self.btn_add_sphincter)
+        al.addLayout(r1)
+        self.add_hint = QLabel("Pick its points on the skin in order: attachment (bone) first.")
+        self.add_hint.setWordWrap(True)
+        al.addWidget(self.add_hint)
+        r2 = QHBoxLayout()
+        self.new_name = QLineEdit()
+        self.new_name.setPlaceholderText("name (optional)")
+        self.btn_finish = QPushButton("Finish")
+        self.btn_cancel = QPushButton("Cancel")
+        r2.addWidget(self.new_name, 1)
+        r2.addWidget(self.btn_finish)
+        r2.addWidget(self.btn_cancel)
+        al.addLayout(r2)
+        lay.addWidget(self.add_box)
+        self.btn_add_linear.clicked.connect(lambda: self.addRequested.emit("linear"))
+        self.btn_add_sphincter.clicked.connect(lambda: self.addRequested.emit("sphincter"))
+        self.btn_finish.clicked.connect(lambda: self.finishAddRequested.emit(self.new_name.text().strip()))
+        self.btn_cancel.clicked.connect(self.cancelAddRequested)
+
+        self.param_box = QGroupBox("Parameters")
+        self.form = QFormLayout(self.param_box)
+        self.form.setFieldGrowthPolicy(QFormLayout.AllNonFixedFieldsGrow)
+        lay.addWidget(self.param_box, 3)
+        self.highlight = QCheckBox("Highlight the influence region")
+        self.highlight.setChecked(True)
+        self.highlight.toggled.connect(self.highlightToggled)
+        lay.addWidget(self.highlight)
+        self.editors: dict[str, QWidget] = {}
+        self._current = ""
+        self._filling = False
+        self.set_adding(None, 0)
+
+    # ------------------------------------------------------------------ list
+    def set_muscles(self, names: list[tuple[str, str]], selected: str | None) -> None:
+        """``names``: (name, kind) pairs."""
+        self._filling = True
+        try:
+            self.list.clear()
+            for name, kind in names:
+                it = QListWidgetItem(f"{name}")
+                it.setData(Qt.UserRole, name)
+                it.setToolTip(f"{kind} — double-click to rename")
+                it.setFlags(it.flags() | Qt.ItemIsEditable)
+                self.list.addItem(it)
+                if name == selected:
+                    self.list.setCurrentItem(it)
+        finally:
+            self._filling = False
+        self._current = selected or ""
+        for b in (self.btn_dup, self.btn_mirror, self.btn_del):
+            b.setEnabled(bool(selected))
+
+    def _on_current(self, cur, _prev) -> None:
+        if self._filling:
+            return
+        self.selected.emit(cur.data(Qt.UserRole) if cur is not None else "")
+
+    def _on_item_renamed(self, item) -> None:
+        if self._filling:
+            return
+        old = item.data(Qt.UserRole)
+        new = item.text().strip()
+        if new and new != old:
+            self.renameRequested.emit(old, new)
+
+    def _emit_sel(self, signal) -> None:
+        if self._current:
+            signal.emit(self._current)
+
+    def set_adding(self, kind: str | None, n_points: int) -> None:
+        adding = kind is not None
+        self.btn_finish.setVisible(adding)
+        self.btn_cancel.setVisible(adding)
+        self.new_name.setVisible(adding)
+        self.btn_add_linear.setEnabled(not adding)
+        self.btn_add_sphincter.setEnabled(not adding)
+        if adding:
+            need = "3 to 5" if kind == "linear" else "at least 4, around the mouth"
+            self.add_hint.setText(f"Adding a {kind} muscle: click its points on the skin ({need}); "
+                                  f"{n_points} picked.")
+        else:
+            self.add_hint.setText("Pick its points on the skin in order: the bony attachment first.")
+
+    # ------------------------------------------------------------------ parameters
+    def show_params(self, name: str | None, params: dict[str, tuple], values: dict,
+                    n_points: int = 0, fat=None) -> None:
+        """Build the editor for muscle ``name``: ``params`` is the core PARAMS spec."""
+        self._filling = True
+        try:
+            while self.form.rowCount():
+                self.form.removeRow(0)
+            self.editors = {}
+            self.param_box.setTitle(f"Parameters — {name}" if name else "Parameters")
+            if not name:
+                self.form.addRow(QLabel("Select a muscle in the list, or add one."))
+                return
+            for p, spec in params.items():
+                kind = spec[0]
+                lo, hi = spec[1], spec[2] if len(spec) > 2 else None
+                v = values.get(p)
+                if kind == "int":
+                    w = QSpinBox()
+                    top = hi if hi is not None else 10_000
+                    if p in ("reference", "current") and n_points:
+                        top = n_points - 1
+                    w.setRange(int(lo or 0), int(top))
+                    w.setValue(int(v))
+                    w.valueChanged.connect(lambda val, p=p: self._edited(p, int(val)))
+                elif kind == "float":
+                    w = QDoubleSpinBox()
+                    w.setDecimals(3)
+                    w.setRange(float(lo or 0.0), float(hi) if hi is not None else 1e6)
+                    w.setSingleStep(STEPS.get(p, max(abs(float(v)) * 0.05, 1e-3)))
+                    w.setValue(float(v))
+                    w.setKeyboardTracking(False)
+                    w.valueChanged.connect(lambda val, p=p: self._edited(p, float(val)))
+                elif kind == "str" and isinstance(lo, (tuple, list)):
+                    w = QComboBox()
+                    w.addItems(list(lo))
+                    w.setCurrentText(str(v))
+                    w.currentTextChanged.connect(lambda val, p=p: self._edited(p, val))
+                elif kind == "bool":
+                    w = QCheckBox()
+                    w.setChecked(bool(v))
+                    w.toggled.connect(lambda val, p=p: self._edited(p, bool(val)))
+                else:
+                    w = QLabel(str(v))
+                self.editors[p] = w
+                self.form.addRow(PARAM_LABELS.get(p, p), w)
+            if fat is not None:
+                w = QLineEdit(format_fat(fat))
+                w.setPlaceholderText("fatty-tissue points, e.g. 1:0.5, 2:0.3")
+                w.setToolTip("Control points whose weights follow the muscle (index:coupling)")
+                w.editingFinished.connect(lambda w=w: self._fat_edited(w.text()))
+                self.editors["fat"] = w
+                self.form.addRow("Fatty tissue", w)
+            self.form.addRow(QLabel(f"<i>{n_points} control points — Ctrl+drag one on the skin to move it</i>"))
+        finally:
+            self._filling = False
+
+    def update_values(self, values: dict, fat=None) -> None:
+        """Show new values in the existing editors (no signals, focus kept)."""
+        self._filling = True
+        try:
+            for p, w in self.editors.items():
+                if p == "fat":
+                    if not w.hasFocus():
+                        w.setText(format_fat(fat))
+                    continue
+                v = values.get(p)
+                if v is None:
+                    continue
+                w.blockSignals(True)
+                if isinstance(w, QSpinBox):
+                    w.setValue(int(v))
+                elif isinstance(w, QDoubleSpinBox):
+                    w.setValue(float(v))
+                elif isinstance(w, QComboBox):
+                    w.setCurrentText(str(v))
+                elif isinstance(w, QCheckBox):
+                    w.setChecked(bool(v))
+                w.blockSignals(False)
+        finally:
+            self._filling = False
+
+    def _edited(self, p: str, value) -> None:
+        if not self._filling and self._current:
+            self.paramEdited.emit(self._current, p, value)
+            self.paramEditFinished.emit()
+
+    def _fat_edited(self, text: str) -> None:
+        if self._filling or not self._current:
+            return
+        try:
+            fat = parse_fat(text)
+        except ValueError:
+            return
+        self.fatEdited.emit(self._current, fat)
