@@ -39,7 +39,7 @@ from .errors import FileFormatError, NurbsfaceError
 
 __all__ = [
     "INTERPOLATIONS", "TARGET_KINDS", "Keyframe", "Track", "AUEvent", "LipSource", "Timeline",
-    "TimelineError", "pchip_slopes", "evaluate_keys", "bake_track", "rdp_indices",
+    "TimelineError", "pchip_slopes", "evaluate_keys", "bake_track", "rdp_indices", "per_frame",
 ]
 
 INTERPOLATIONS = ("constant", "linear", "smooth")
@@ -52,6 +52,32 @@ LipFn = Callable[[np.ndarray], Mapping[str, Any]]
 
 class TimelineError(NurbsfaceError, ValueError):
     """An invalid timeline edit (a key at an occupied time, an unknown track...)."""
+
+
+def per_frame(fn: Callable[[dict[str, float]], Mapping[str, float]]) -> AUToMuscles:
+    """Wrap a scalar map ``{au: float} -> {muscle: float}`` (e.g. ``FacsTable.activations``, which
+    is non-linear: ``1 - prod(1 - a)``) into the array form :meth:`Timeline.evaluate_many` takes.
+
+    Calls ``fn`` once per sample; the result is ``{muscle: (n,) array}`` (0 where a muscle is
+    absent from a sample's result). Example::
+
+        table, names = load_facs(), muscle_set.names
+        tl.evaluate_many(times, per_frame(lambda au: table.activations(au, known=names)))
+    """
+    def mapped(au_values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        if not au_values:
+            return {}
+        names = list(au_values)
+        stack = np.stack([np.asarray(au_values[k], dtype=float) for k in names], axis=1)  # (n, n_au)
+        out: dict[str, np.ndarray] = {}
+        for i, row in enumerate(stack):
+            for m, a in fn(dict(zip(names, row.tolist()))).items():
+                if m not in out:
+                    out[m] = np.zeros(len(stack))
+                out[m][i] = a
+        return out
+
+    return mapped
 
 
 def _finite(x, what: str) -> float:

@@ -482,3 +482,19 @@ def test_fuzzed_files_load_or_raise_fileformaterror(text):
     Project.load(out).save(out)
     assert out.read_bytes() == once
 
+
+
+def test_muscle_set_built_lazily_edits_saved_and_relayed(saved):
+    p = Project.load(saved)
+    got = []
+    p.field_changed.connect(got.append)
+    ms = p.muscle_set()
+    assert isinstance(ms, MuscleSet) and p.muscle_set() is ms and got == []
+    ms.set_param("zygomaticus_major_l", "K", 2.5)
+    assert got == ["muscles"]
+    p.save()
+    q = Project.load(saved)
+    assert q.muscle_set().get_param("zygomaticus_major_l", "K") == 2.5
+    once = saved.read_bytes()
+    q.save()
+    assert saved.read_bytes() == once

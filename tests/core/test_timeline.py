@@ -284,3 +284,20 @@ def test_from_dict_names_the_field(mutate, field):
         Timeline.from_dict(d, "proj.json")
     assert ei.value.field == field
     assert str(ei.value).startswith(f"proj.json: {field}: ")
+
+
+def test_real_facs_table_through_per_frame():
+    from nurbsface.core.facs import load_facs
+    from nurbsface.core.timeline import per_frame
+
+    table = load_facs()
+    names = ["zygomaticus_major_l", "zygomaticus_major_r", "orbicularis_oculi_l", "orbicularis_oculi_r"]
+    tl = Timeline(tracks=[Track("au", "12", [Keyframe(0, 0), Keyframe(1, 1, "linear")])])
+    fn = per_frame(lambda au: table.activations(au, known=names))
+    times = np.array([0.0, 0.25, 0.5, 1.0])
+    res = tl.evaluate_many(times, fn)
+    a12 = table.aus["12"].muscles["zygomaticus_major_*"]
+    np.testing.assert_allclose(res["muscle"]["zygomaticus_major_l"], a12 * times)
+    np.testing.assert_allclose(res["muscle"]["zygomaticus_major_r"], a12 * times)
+    one = tl.evaluate(0.5, fn)
+    assert one["muscle"]["zygomaticus_major_l"] == pytest.approx(a12 * 0.5)
