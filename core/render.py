@@ -24,7 +24,11 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_path
-from .camera import Camera, view_camera
+from .camera import VIEWS, Camera, view_camera
+
+__all__ = ["VIEWS", "Camera", "OffscreenRenderer", "add_head", "apply_camera", "contact_sheet",
+           "parse_size", "polydata", "render_image", "render_png", "save_png", "set_view",
+           "update_normals", "view_camera"]
 from .errors import NurbsfaceError
 from .mesh import FaceMesh
 
