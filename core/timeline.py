@@ -916,15 +916,18 @@ def _prune_smooth(t, v, idx, tolerance) -> np.ndarray:
 
 
 def bake_track(times, values, target_kind: str, target: str, tolerance: float = 0.01,
-               interp: str = "smooth") -> Track:
+               interp: str = "linear") -> Track:
     """Bake a sampled curve (a lip-driven muscle activation, say) into an editable keyframe track.
 
     times : (n,) strictly increasing seconds; values : (n,). Keys are a subset of the samples, and
     the track is within ``tolerance`` (value units) of every sample:
 
-    * ``interp="linear"``: Ramer-Douglas-Peucker (:func:`rdp_indices`);
-    * ``interp="smooth"`` (default): greedy insertion against the PCHIP curve
-      (:func:`_refine_smooth`) then a pruning pass; fewer keys than linear on smooth motion.
+    * ``interp="linear"`` (default): Ramer-Douglas-Peucker (:func:`rdp_indices`), ~1 ms per 1000
+      samples;
+    * ``interp="smooth"``: greedy insertion against the PCHIP curve (:func:`_refine_smooth`) then
+      a pruning pass: C1 playback and fewer keys than linear on clean smooth motion (sin^2: 18 vs
+      32 keys at 0.005), but more keys on jittery measured data (PCHIP flattens at every local
+      extremum: 1800 noisy samples, tol 0.01: 230 vs 158 keys) and ~40x slower.
 
     Returns a new :class:`Track` (not attached to a timeline).
     """

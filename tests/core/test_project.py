@@ -498,3 +498,10 @@ def test_muscle_set_built_lazily_edits_saved_and_relayed(saved):
     once = saved.read_bytes()
     q.save()
     assert saved.read_bytes() == once
+
+
+def test_core_modules_import_without_qt():
+    code = ("import sys; sys.modules['PySide6'] = None; sys.modules['pyvistaqt'] = None; "
+            "import nurbsface.core.commands, nurbsface.core.timeline, nurbsface.core.project; "
+            "assert 'vtk' not in sys.modules and 'pyvista' not in sys.modules")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, timeout=60)
