@@ -1,0 +1,278 @@
+"""The built-in default head: the checks of docs/HEAD.md, landmarks, and generator reproducibility."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from nurbsface.core.head import default_head_constants, default_head_mirror, load_default_head
+from nurbsface.core.mesh import LANDMARK_NAMES
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components, dijkstra
+
+
+@pytest.fixture(scope="module")
+def head():
+    return load_default_head()
+
+
+@pytest.fixture(scope="module")
+def skin(head):
+    """(V, F) of the skin group with vertices renumbered (skin vertices come first in the file)."""
+    F = head.faces[head.groups["skin"]]
+    used = np.unique(F)
+    assert used[0] == 0 and used[-1] == len(used) - 1, "skin vertices are not the first block"
+    return head.vertices[: len(used)], F
+
+
+@pytest.fixture(scope="module")
+def consts():
+    return default_head_constants()
+
+
+def _edges(F):
+    e = np.sort(np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
+    uniq, counts = np.unique(e, axis=0, return_counts=True)
+    return uniq, counts
+
+
+def _ray_hits(V, F, origin, direction):
+    """Distances along the ray to every triangle it crosses (Moller-Trumbore), sorted."""
+    o, d = np.asarray(origin, float), np.asarray(direction, float)
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    e1, e2 = b - a, c - a
+    p = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-12
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    s = o - a
+    u = np.einsum("ij,ij->i", s, p) * inv
+    q = np.cross(s, e1)
+    v = (q @ d) * inv
+    t = np.einsum("ij,ij->i", e2, q) * inv
+    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+    return np.sort(t[hit])
+
+
+# --------------------------------------------------------------------------- topology / geometry
+def test_size_and_finite(head, skin):
+    V, F = skin
+    assert head.n_vertices >= 20000
+    assert 20000 <= len(V) <= 80000
+    assert np.all(np.isfinite(head.vertices))
+    assert head.name == "default_head"
+    assert set(head.groups) >= {"skin", "eye_l", "eye_r"}
+    # the groups partition the faces
+    allf = np.concatenate([head.groups[g] for g in ("skin", "eye_l", "eye_r")])
+    assert np.array_equal(np.sort(allf), np.arange(head.n_faces))
+
+
+def test_skin_is_one_closed_manifold_genus_zero_surface(skin):
+    V, F = skin
+    edges, counts = _edges(F)
+    assert np.all(counts == 2), f"{np.sum(counts == 1)} open and {np.sum(counts > 2)} non-manifold edges"
+    # oriented consistently: every directed edge appears once
+    directed = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    assert len(np.unique(directed, axis=0)) == len(directed)
+    n = len(V)
+    g = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(n, n))
+    ncomp, _ = connected_components(g, directed=False)
+    assert ncomp == 1
+    # Euler characteristic 2: a sphere, so no handle and no side-to-side tunnel anywhere
+    assert n - len(edges) + len(F) == 2
+
+
+def test_outward_normals_and_eyes(head, skin):
+    V, F = skin
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    vol = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0
+    assert 2.5e6 < vol < 7e6      # a head with a neck stub, mm^3, outward normals
+    for g in ("eye_l", "eye_r"):
+        Fe = head.faces[head.groups[g]]
+        a, b, c = (head.vertices[Fe[:, k]] for k in range(3))
+        ve = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0
+        assert 6000 < ve < 8500   # ~ 4/3 pi 12^3 plus the corneal bulge
+
+
+def test_no_degenerate_faces(head):
+    V, F = head.vertices, head.faces
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    assert area2.min() > 1e-3
+    lens = np.stack([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
+                     np.linalg.norm(a - c, axis=1)], 1)
+    # no needle: smallest altitude relative to the longest edge
+    assert np.min(area2 / lens.max(1) ** 2) > 0.002
+    assert len(np.unique(np.sort(F, axis=1), axis=0)) == len(F)
+
+
+def test_smooth_shading_no_faceting(skin):
+    """Neighbouring face normals differ little almost everywhere (no visible facets)."""
+    V, F = skin
+    n = np.cross(V[F[:, 1]] - V[F[:, 0]], V[F[:, 2]] - V[F[:, 0]])
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    directed = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+    fid = np.tile(np.arange(len(F)), 3)
+    key = np.sort(directed, 1)
+    order = np.lexsort((key[:, 1], key[:, 0]))
+    f1, f2 = fid[order][0::2], fid[order][1::2]
+    cosang = np.einsum("ij,ij->i", n[f1], n[f2])
+    assert np.median(cosang) > 0.99
+    assert np.mean(cosang < np.cos(np.radians(40))) < 0.01
+
+
+def test_lips_are_separate(head, skin, consts):
+    V, F = skin
+    L = head.landmarks
+    ub, lt = L["upper_lip_bottom"], L["lower_lip_top"]
+    assert V[ub, 1] > consts["mouth_line_y"] > V[lt, 1]
+    edges, _ = _edges(F)
+    # no edge crosses the mouth line between the lips (in front of the mouth cavity)
+    ym = consts["mouth_line_y"]
+    y0, y1 = V[edges[:, 0], 1], V[edges[:, 1], 1]
+    xm = 0.5 * (V[edges[:, 0], 0] + V[edges[:, 1], 0])
+    zm = 0.5 * (V[edges[:, 0], 2] + V[edges[:, 1], 2])
+    W = consts["mouth_half_width"]
+    yl = ym + consts["mouth_corner_rise"] * (xm / W) ** 2      # the mouth line rises to the corners
+    crossing = ((y0 - yl) * (y1 - yl) < 0) & (np.abs(xm) < 0.8 * W) & (zm > 12)
+    assert not crossing.any()
+    # going from one lip to the other along the surface means going round the mouth cavity
+    w = np.linalg.norm(V[edges[:, 0]] - V[edges[:, 1]], axis=1)
+    n = len(V)
+    g = coo_matrix((w, (edges[:, 0], edges[:, 1])), shape=(n, n)).tocsr()
+    dist = dijkstra(g, directed=False, indices=ub)[lt]
+    assert dist > 15.0
+    # a ray into the slit at the midline passes the lips and first meets the cavity's back wall
+    hits = _ray_hits(V, F, (0.0, ym, 200.0), (0.0, 0.0, -1.0))
+    assert len(hits) >= 2
+    assert 200.0 - hits[0] < V[ub, 2] - 8.0
+    # rest pose: the lips nearly touch
+    assert V[ub, 1] - V[lt, 1] < 2.0
+
+
+def test_no_tunnel_through_the_nose_bridge(skin):
+    V, F = skin
+    for y in (-25.0, -15.0, -5.0):
+        for z in (20.0, 24.0):
+            hits = _ray_hits(V, F, (-150.0, y, z), (1.0, 0.0, 0.0))
+            assert len(hits) in (0, 2), (y, z, len(hits))
+
+
+def test_upper_lid_covers_top_of_iris_but_not_pupil(head, consts):
+    V, F = head.vertices, head.faces
+    Fs = F[head.groups["skin"]]
+    for side in ("l", "r"):
+        ex, ey, ez = consts[f"eye_centre_{side}"]
+        Fe = F[head.groups[f"eye_{side}"]]
+        ri = consts["iris_radius"]
+        # through the top of the iris the first surface met is the lid (skin)
+        ts = _ray_hits(V, Fs, (ex, ey + ri - 0.7, 200.0), (0, 0, -1))
+        te = _ray_hits(V, Fe, (ex, ey + ri - 0.7, 200.0), (0, 0, -1))
+        assert len(ts) and len(te) and ts[0] < te[0]
+        # through the pupil the eyeball is visible
+        ts = _ray_hits(V, Fs, (ex, ey, 200.0), (0, 0, -1))
+        te = _ray_hits(V, Fe, (ex, ey, 200.0), (0, 0, -1))
+        assert len(te) and (len(ts) == 0 or te[0] < ts[0])
+
+
+def test_eyeballs_do_not_touch_the_skin(head, skin, consts):
+    V, _ = skin
+    ev = head.group_vertices("eye_l")
+    for side, grp in (("l", "eye_l"), ("r", "eye_r")):
+        c = np.asarray(consts[f"eye_centre_{side}"])
+        ev = head.group_vertices(grp)
+        re = np.linalg.norm(head.vertices[ev] - c, axis=1)
+        dirs = (head.vertices[ev] - c) / re[:, None]
+        near = np.linalg.norm(V - c, axis=1) < re.max() + 2.0
+        ps = V[near] - c
+        rs = np.linalg.norm(ps, axis=1)
+        # eyeball radius in the direction of each nearby skin vertex (nearest eyeball direction)
+        j = np.argmax((ps / rs[:, None]) @ dirs.T, axis=1)
+        assert np.all(rs > re[j] + 0.1)
+
+
+def test_colours(head):
+    C = head.vertex_colors.astype(int)
+    assert C.shape == (head.n_vertices, 3)
+    L = head.landmarks
+    skin_c, lip_c = C[L["forehead"]], C[L["lower_lip_bottom"] - 0]
+    lipv = head.vertices[L["lower_lip_top"]]
+    d = np.linalg.norm(head.vertices - lipv - np.array([0, -4.0, 2.0]), axis=1)
+    lip_c = C[np.argmin(np.where(np.isin(np.arange(head.n_vertices), head.group_vertices("skin")), d, 1e9))]
+    assert lip_c[0] - lip_c[1] > skin_c[0] - skin_c[1] + 20     # vermilion is redder
+    ev = head.group_vertices("eye_l")
+    ce = C[ev]
+    assert (ce.min(1) > 200).mean() > 0.5                          # mostly white sclera
+    assert (ce.max(1) < 40).any()                                  # a pupil
+
+
+# --------------------------------------------------------------------------- landmarks
+def test_landmarks_by_rule(head, skin, consts):
+    V, _ = skin
+    L = head.landmarks
+    assert set(LANDMARK_NAMES) <= set(L)
+    extra = {"nose_bridge", "nostril_l", "nostril_r", "cheekbone_l", "cheekbone_r", "cheek_l",
+             "cheek_r", "jaw_angle_l", "jaw_angle_r", "temple_l", "temple_r", "upper_eyelid_l",
+             "upper_eyelid_r", "lower_eyelid_l", "lower_eyelid_r", "philtrum", "mentalis"}
+    assert extra <= set(L)
+    assert all(0 <= i < len(V) for i in L.values()), "landmarks must be skin vertices"
+    P = {k: V[i] for k, i in L.items()}
+    for k in L:
+        if k.endswith("_l"):
+            r = k[:-2] + "_r"
+            assert P[k][0] > 3.0 and P[r][0] < -3.0, k
+            mirrored = P[r] * np.array([-1.0, 1.0, 1.0])
+            assert np.linalg.norm(P[k] - mirrored) < 1.0, k
+        elif not k.endswith("_r"):
+            assert abs(P[k][0]) < 1.5, k          # midline landmarks
+    assert P["nose_tip"][2] > V[:, 2].max() - 0.5          # the most forward point (bilobed tip)
+    brow = P["brow_inner_l"][1]
+    eye = 0.5 * (P["eye_inner_l"][1] + P["eye_outer_l"][1])
+    assert P["forehead"][1] > brow > eye > P["nose_tip"][1] > P["upper_lip_top"][1]
+    assert (P["upper_lip_top"][1] > P["upper_lip_bottom"][1] > P["lower_lip_top"][1]
+            > P["lower_lip_bottom"][1] > P["mentalis"][1] > P["chin"][1])
+    assert abs(eye - 0.0) < 3.0                                   # eye line at y = 0
+    assert P["eye_outer_l"][0] > P["eye_inner_l"][0] > 0
+    assert P["mouth_corner_l"][0] > 15 and abs(P["mouth_corner_l"][1] - consts["mouth_line_y"]) < 3
+    assert P["jaw_angle_l"][2] < P["cheekbone_l"][2] < P["cheek_l"][2]
+
+
+def test_mesh_is_mirror_symmetric(head):
+    m = default_head_mirror()
+    assert np.array_equal(m[m], np.arange(head.n_vertices))
+    assert np.abs(head.vertices[m] - head.vertices * [-1, 1, 1]).max() < 1e-3
+    for k, i in head.landmarks.items():
+        if k.endswith("_l"):
+            assert m[i] == head.landmarks[k[:-2] + "_r"], k
+
+
+def test_constants(consts):
+    assert consts["eye_centre_l"][0] > 0 and consts["eye_centre_r"][0] == -consts["eye_centre_l"][0]
+    jl, jr = np.asarray(consts["jaw_pivot_l"]), np.asarray(consts["jaw_pivot_r"])
+    assert jl[0] > 0 and np.allclose(jl * [-1, 1, 1], jr)
+    assert jl[1] > consts["mouth_line_y"] and jl[2] < -30
+
+
+def test_load_default_head_returns_independent_copies():
+    a = load_default_head()
+    a.vertices[:] = 0.0
+    a.landmarks["chin"] = -1
+    a.groups["skin"][:] = 0
+    b = load_default_head()
+    assert np.abs(b.vertices).max() > 50
+    assert b.landmarks["chin"] >= 0 and b.groups["skin"].max() > 0
+
+
+# --------------------------------------------------------------------------- reproducibility
+def test_generator_reproduces_the_shipped_head_coarsely(head):
+    """A coarse (2 mm) build from the same table puts every landmark near the shipped one."""
+    from nurbsface.core.headgen import generate
+
+    g = generate(grid_mm=2.0)
+    V = g["vertices"].astype(float)
+    assert set(g["landmarks"]) == set(head.landmarks)
+    off = {k: float(np.linalg.norm(V[g["landmarks"][k]] - head.vertices[i]))
+           for k, i in head.landmarks.items()}
+    bad = {k: round(v, 1) for k, v in off.items() if v > 5.0}
+    assert not bad, bad
+    # and the shipped head was built from the current table (same anatomical constants)
+    assert g["constants"] == default_head_constants()
