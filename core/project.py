@@ -379,11 +379,9 @@ class Project:
 
 
 def _default_gains() -> Gains:
-    """The lip-sync module's defaults for the built-in head when it offers them."""
-    from . import lipsync
-
-    fn = getattr(lipsync, "default_gains", None)
-    return fn() if callable(fn) else Gains()
+    """An empty S. Gains that suit a head are measured on it (``lipsync.default_gains(mesh,
+    deform, names)``): the editor/CLI sets them when it creates a project for a mesh."""
+    return Gains()
 
 
 def _embedded_landmarks(r: Reader, data, field: str) -> dict[str, int]:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import functools
+import json
+
 import numpy as np
 import pytest
 from nurbsface.core.commands import (
@@ -353,14 +356,21 @@ def test_bake_lip_track_replaces_atomically_and_undoes():
 
 
 # --- muscle commands (core/muscles.py) -------------------------------------------------------
-def make_muscle_set():
-    from nurbsface.core.muscles import FaceInfo, JawControl, LinearMuscle, MuscleSet
+@functools.lru_cache(maxsize=1)
+def _placed() -> str:
+    from nurbsface.core.head import load_default_head
+    from nurbsface.core.placement import place_muscles
 
-    face = FaceInfo(origin=[0, 0, 0], axes=np.eye(3), scale=50.0, mouth_center=[0, -50, 10],
-                    mouth_corner_l=[25, -50, 5], mouth_corner_r=[-25, -50, 5], lip_gap=1.0,
-                    jaw_pivot=[0, -30, -40])
-    zyg = LinearMuscle("zyg_l", [[60, 0, 0], [40, -25, 5], [25, -50, 5]], rs=20, rf=60, K=1.0)
-    return MuscleSet([zyg, JawControl()], face)
+    d = place_muscles(load_default_head()).to_dict()
+    d["muscles"] = [m for m in d["muscles"] if m["name"] in ("zygomaticus_major_l", "jaw")]
+    return json.dumps(d)
+
+
+def make_muscle_set():
+    """A real MuscleSet (core/muscles.py, placed on the built-in head), two controls kept."""
+    from nurbsface.core.muscles import MuscleSet
+
+    return MuscleSet.from_dict(json.loads(_placed()))
 
 
 def test_set_muscle_param_drag_merges_and_undoes():
@@ -371,14 +381,14 @@ def test_set_muscle_param_drag_merges_and_undoes():
     ms.changed.connect(lambda name, field: events.append((name, field)))
     st = UndoStack()
     for k in (1.2, 1.5, 2.0):
-        st.push(SetMuscleParam(ms, "zyg_l", "K", k))
-    assert st.count == 1 and ms.get_param("zyg_l", "K") == 2.0
-    assert events and events[-1] == ("zyg_l", "K")
+        st.push(SetMuscleParam(ms, "zygomaticus_major_l", "K", k))
+    assert st.count == 1 and ms.get_param("zygomaticus_major_l", "K") == 2.0
+    assert events and events[-1] == ("zygomaticus_major_l", "K")
     st.undo()
-    assert ms.get_param("zyg_l", "K") == 1.0
+    assert ms.get_param("zygomaticus_major_l", "K") == 1.0
     st.redo()
-    assert ms.get_param("zyg_l", "K") == 2.0
-    st.push(SetMuscleParam(ms, "zyg_l", "rs", 25.0))  # another parameter: a new step
+    assert ms.get_param("zygomaticus_major_l", "K") == 2.0
+    st.push(SetMuscleParam(ms, "zygomaticus_major_l", "rs", 25.0))  # another parameter: a new step
     assert st.count == 2
 
 
@@ -388,12 +398,12 @@ def test_set_muscle_param_rejected_value_is_a_clean_error():
     ms = make_muscle_set()
     st = UndoStack()
     with pytest.raises(NurbsfaceError):
-        st.push(SetMuscleParam(ms, "zyg_l", "K", -5.0))  # K must be in [0, 10]
+        st.push(SetMuscleParam(ms, "zygomaticus_major_l", "K", -5.0))  # K must be in [0, 10]
     with pytest.raises(NurbsfaceError, match="no parameter"):
-        st.push(SetMuscleParam(ms, "zyg_l", "colour", 1))
+        st.push(SetMuscleParam(ms, "zygomaticus_major_l", "colour", 1))
     with pytest.raises(NurbsfaceError, match="unknown muscle"):
         st.push(SetMuscleParam(ms, "nope", "K", 1))
-    assert st.count == 0 and ms.get_param("zyg_l", "K") == 1.0
+    assert st.count == 0 and ms.get_param("zygomaticus_major_l", "K") == 1.0
 
 
 def test_move_control_point_drag_merges_and_undoes():
@@ -402,16 +412,17 @@ def test_move_control_point_drag_merges_and_undoes():
     ms = make_muscle_set()
     before = ms.to_dict()
     st = UndoStack()
-    for dx in (1.0, 2.0, 3.0):
-        st.push(MoveControlPoint(ms, "zyg_l", 1, [40 + dx, -25, 5]))
+    p0 = ms.get_control_point("zygomaticus_major_l", 1)
+    for dx in (0.5, 1.0, 1.5):
+        st.push(MoveControlPoint(ms, "zygomaticus_major_l", 1, p0 + [dx, 0, 0]))
     assert st.count == 1
-    np.testing.assert_array_equal(ms.get_control_point("zyg_l", 1), [43, -25, 5])
+    np.testing.assert_array_equal(ms.get_control_point("zygomaticus_major_l", 1), p0 + [1.5, 0, 0])
     st.undo()
     assert ms.to_dict() == before
     st.redo()
-    np.testing.assert_array_equal(ms.get_control_point("zyg_l", 1), [43, -25, 5])
+    np.testing.assert_array_equal(ms.get_control_point("zygomaticus_major_l", 1), p0 + [1.5, 0, 0])
     with pytest.raises(NurbsfaceError):
-        st.push(MoveControlPoint(ms, "zyg_l", 7, [0, 0, 0]))
+        st.push(MoveControlPoint(ms, "zygomaticus_major_l", 7, [0, 0, 0]))
     st.break_merge()
-    st.push(MoveControlPoint(ms, "zyg_l", 1, [40, -25, 5]))  # drag back: separate step
+    st.push(MoveControlPoint(ms, "zygomaticus_major_l", 1, p0))  # drag back: separate step
     assert st.count == 2 and ms.to_dict() == before

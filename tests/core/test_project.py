@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import atexit
 import copy
+import functools
 import json
 import os
 import shutil
@@ -14,7 +15,6 @@ import tempfile
 import textwrap
 from pathlib import Path
 
-import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -22,7 +22,7 @@ from nurbsface.core import project as project_mod
 from nurbsface.core.commands import SetValue, UndoStack
 from nurbsface.core.errors import FileFormatError, NurbsfaceError
 from nurbsface.core.lipsync import Gains
-from nurbsface.core.muscles import FaceInfo, JawControl, LinearMuscle, MuscleSet
+from nurbsface.core.muscles import MuscleSet
 from nurbsface.core.project import (
     Project,
     RenderSettings,
@@ -36,13 +36,21 @@ from nurbsface.core.timeline import AUEvent, Keyframe, LipSource, Timeline, Trac
 ROOT = Path(__file__).resolve().parents[2]
 
 
+@functools.lru_cache(maxsize=1)
+def _placed_muscles() -> str:
+    from nurbsface.core.head import load_default_head
+    from nurbsface.core.placement import place_muscles
+
+    d = place_muscles(load_default_head()).to_dict()
+    keep = {"zygomaticus_major_l", "orbicularis_oris", "jaw"}
+    d["muscles"] = [m for m in d["muscles"] if m["name"] in keep]  # small but real
+    return json.dumps(d)
+
+
 def muscle_dict() -> dict:
-    """A small valid muscle set (core/muscles.py format)."""
-    face = FaceInfo(origin=[0, 0, 0], axes=np.eye(3), scale=50.0, mouth_center=[0, -50, 10],
-                    mouth_corner_l=[25, -50, 5], mouth_corner_r=[-25, -50, 5], lip_gap=1.0,
-                    jaw_pivot=[0, -30, -40])
-    zyg = LinearMuscle("zygomaticus_major_l", [[60, 0, 0], [40, -25, 5], [25, -50, 5]], rs=20, rf=60)
-    return MuscleSet([zyg, JawControl()], face).to_dict()
+    """A small valid muscle set, made through core/muscles.py's public API (placed on the
+    built-in head, three controls kept)."""
+    return json.loads(_placed_muscles())
 
 
 def make_folder(folder: Path) -> Path:
@@ -266,6 +274,7 @@ def test_killed_mid_save_leaves_previous_file(saved):
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+        proc.stdout.close()
     assert saved.read_bytes() == before
     assert Project.load(saved).render.fps == 30.0
 
@@ -490,7 +499,7 @@ def test_muscle_set_built_lazily_edits_saved_and_relayed(saved):
     p.field_changed.connect(got.append)
     ms = p.muscle_set()
     assert isinstance(ms, MuscleSet) and p.muscle_set() is ms and got == []
-    ms.set_param("zygomaticus_major_l", "K", 2.5)
+    ms.set_param("zygomaticus_major_l", "K", 2.5)  # K in [0, 10]
     assert got == ["muscles"]
     p.save()
     q = Project.load(saved)
