@@ -40,6 +40,7 @@ from .errors import FileFormatError, NurbsfaceError
 __all__ = [
     "INTERPOLATIONS", "TARGET_KINDS", "Keyframe", "Track", "AUEvent", "LipSource", "Timeline",
     "TimelineError", "pchip_slopes", "evaluate_keys", "bake_track", "rdp_indices", "per_frame",
+    "sampled_fn", "bake_tracks",
 ]
 
 INTERPOLATIONS = ("constant", "linear", "smooth")
@@ -839,6 +840,33 @@ def _short(x) -> str:
 
 
 # --- baking ---------------------------------------------------------------------------------
+def sampled_fn(times, values: Mapping[str, Any]) -> LipFn:
+    """A source callable (``lip_fn`` of :meth:`Timeline.evaluate_many`) from sampled curves.
+
+    times : (T,) increasing seconds (e.g. video frame k at k / fps); values : {name: (T,)}.
+    Returns ``fn(t) -> {name: (n,)}``, linear between samples, held outside (np.interp).
+    The lip-sync result (per-frame muscle activations) becomes a timeline source this way.
+    """
+    ts = np.asarray(times, dtype=float).ravel()
+    vals = {k: np.asarray(v, dtype=float).ravel() for k, v in values.items()}
+    for k, v in vals.items():
+        if v.shape != ts.shape:
+            raise TimelineError(f"sampled source {k!r}: {len(v)} values for {len(ts)} times")
+
+    def fn(t) -> dict[str, np.ndarray]:
+        t = np.asarray(t, dtype=float)
+        return {k: np.interp(t, ts, v) for k, v in vals.items()}
+
+    return fn
+
+
+def bake_tracks(times, values: Mapping[str, Any], target_kind: str = "muscle",
+                tolerance: float = 0.01, interp: str = "linear") -> list[Track]:
+    """:func:`bake_track` for each curve of ``values`` {name: (T,)}: the tracks to give to
+    ``commands.BakeLipTrack`` (names sorted, so the result is deterministic)."""
+    return [bake_track(times, values[k], target_kind, k, tolerance, interp) for k in sorted(values)]
+
+
 def rdp_indices(t: np.ndarray, v: np.ndarray, tolerance: float) -> np.ndarray:
     """Ramer-Douglas-Peucker (Ramer 1972, Douglas & Peucker 1973) on a sampled curve (t, v).
 

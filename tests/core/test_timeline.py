@@ -301,3 +301,23 @@ def test_real_facs_table_through_per_frame():
     np.testing.assert_allclose(res["muscle"]["zygomaticus_major_r"], a12 * times)
     one = tl.evaluate(0.5, fn)
     assert one["muscle"]["zygomaticus_major_l"] == pytest.approx(a12 * 0.5)
+
+
+def test_sampled_source_and_bake_tracks_reproduce_lip_activations():
+    from nurbsface.core.timeline import bake_tracks, sampled_fn
+
+    fps = 25.0
+    frames = np.arange(100) / fps
+    acts = {"orbicularis_oris": 0.5 + 0.3 * np.sin(frames * 3), "jaw": np.clip(np.sin(frames * 2), 0, 1)}
+    tl = Timeline(fps=fps, duration=4.0, lip_source=LipSource(data={"format": "nurbsface-liptrack"}))
+    lip = sampled_fn(frames, acts)
+    live = tl.evaluate_many(tl.frame_times(), lip_fn=lip)["muscle"]
+    np.testing.assert_allclose(live["jaw"], acts["jaw"], atol=1e-12)
+    tracks = bake_tracks(frames, acts, tolerance=0.01)
+    assert [t.target for t in tracks] == ["jaw", "orbicularis_oris"]
+    baked = Timeline(fps=fps, duration=4.0, tracks=tracks).evaluate_many(tl.frame_times())["muscle"]
+    for k in acts:
+        assert np.abs(baked[k] - live[k]).max() <= 0.01 + 1e-12
+    assert sum(len(t) for t in tracks) < 0.5 * 2 * len(frames)
+    x = np.array([-1.0, 0.5 / fps, 99.0])
+    np.testing.assert_allclose(lip(x)["jaw"], [acts["jaw"][0], acts["jaw"][:2].mean(), acts["jaw"][-1]])
