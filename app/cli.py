@@ -21,6 +21,7 @@ from nurbsface import __version__
 # Subcommand modules, in the order --help lists them.
 COMMAND_MODULES = [
     "nurbsface.app.cmd_render",
+    "nurbsface.app.cmd_lips",
 ]
 
 HEADLESS_HINT = (

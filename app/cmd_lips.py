@@ -1,0 +1,67 @@
+"""``nurbsface lips VIDEO --out track.json [--csv track.csv] [--overlay overlay.mp4]``.
+
+Measures Liew's lip parameters in every frame (core/liptrack.py) and writes the track file
+(``nurbsface-liptrack`` v1), optionally a CSV and an overlay video with the fitted contours.
+Exit codes: 0 success, 1 bad input (one-line error), 2 no frame had lips (the track is still
+written, every frame ``found: false``). Outputs are written atomically: a failed run leaves
+existing files as they were.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from nurbsface.core.errors import NurbsfaceError
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "lips", help="measure lip shape (Liew's lip model) in every frame of a video",
+        description="Track the mouth in VIDEO and fit Liew's two-curve lip model per frame "
+                    "(w, h1, h2, x_off, delta, skew, angle, centre, inner gap, confidence).")
+    p.add_argument("video", help="input video (mp4, mov, ...)")
+    p.add_argument("--out", required=True, help="track file to write (JSON)")
+    p.add_argument("--csv", help="also write the track as CSV")
+    p.add_argument("--overlay", help="also write a video with the fitted contour drawn (MP4)")
+    p.add_argument("--no-smooth", action="store_true", help="no temporal smoothing")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from nurbsface.app.progressbar import TerminalProgress
+    from nurbsface.core.liptrack import analyze_video, draw_lip_overlay
+    from nurbsface.core.video import VideoWriter, open_video
+
+    src = Path(args.video)
+    out = Path(args.out)
+    for o in (args.out, args.csv, args.overlay):
+        if o and Path(o).resolve() == src.resolve():
+            raise NurbsfaceError(f"{o}: output would overwrite the input video")
+    with TerminalProgress("lips", enabled=not args.quiet) as prog:
+        track = analyze_video(src, progress=prog, smooth=not args.no_smooth)
+    for note in track.notes:
+        print(f"nurbsface: warning: {note}", file=sys.stderr)
+    track.save(out)
+    if args.csv:
+        track.to_csv(args.csv)
+    if args.overlay:
+        reader = open_video(src)
+        with TerminalProgress("overlay", enabled=not args.quiet) as prog, \
+                VideoWriter(args.overlay, reader.fps, reader.size, audio_from=src) as vw:
+            n = len(track.frames)
+            for i, img in enumerate(reader):
+                if i >= n:
+                    break
+                vw.write(draw_lip_overlay(img, track.frames[i], copy=False))
+                if i % 10 == 0:
+                    prog(i + 1, n, "")
+            prog(n, n, "")
+    n_found = sum(f.found for f in track.frames)
+    n = len(track.frames)
+    print(f"{src.name}: lips found in {n_found} of {n} frames -> {out}", file=sys.stderr)
+    if n_found == 0:
+        print(f"nurbsface: no lips found in any frame of {src}", file=sys.stderr)
+        return 2
+    return 0

@@ -1,0 +1,63 @@
+"""Accuracy of the lip tracker against the MediaPipe reference, per shared video (issue 4).
+
+Run: OMP_NUM_THREADS=1 python benchmarks/lips_accuracy.py [--overlay-dir DIR]
+Prints found/rejected rates, w median relative error, h1/h2/gap median absolute errors as % of
+the reference mouth width (2 x half_width), and the correlation of the total opening.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = (ROOT / ".." / "shared" / "data" / "video").resolve()
+
+VIDEOS = [  # (video, reference, first no-face frame or None)
+    ("single_face.mp4", "single_face.mediapipe.json", None),
+    ("face_noface.mov", "face_noface.mediapipe.json", 72),
+    ("no_face.mp4", "no_face.mediapipe.json", None),
+    ("variants/single_face_tilt18.mp4", "variants/single_face_tilt18.mediapipe.json", None),
+    ("variants/single_face_closeup.mp4", "variants/single_face_closeup.mediapipe.json", None),
+    ("variants/single_face_dimwarm.mp4", "variants/single_face_dimwarm.mediapipe.json", None),
+]
+
+
+def main(argv=None) -> int:
+    import cv2
+
+    cv2.setNumThreads(1)
+    from nurbsface.core.lipeval import compare_track, format_row, load_reference
+    from nurbsface.core.liptrack import analyze_video, draw_lip_overlay
+    from nurbsface.core.video import open_video
+
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--overlay-dir", help="also write PNG stills with the fitted contour")
+    ap.add_argument("--every", type=int, default=6, help="still every N frames")
+    args = ap.parse_args(argv)
+    if not DATA.exists():
+        print(f"shared data missing: {DATA}", file=sys.stderr)
+        return 2
+    for vid, ref, nf in VIDEOS:
+        t0 = time.perf_counter()
+        track = analyze_video(DATA / vid)
+        dt = time.perf_counter() - t0
+        m = compare_track(track, load_reference(DATA / ref), noface_from=nf)
+        print(format_row(Path(vid).name, m) + f"  ({len(track.frames)} frames, {dt:.1f} s)")
+        if "bias" in m:
+            print("    median signed error (% of mouth width): " + ", ".join(
+                f"{k} {100 * v:+.1f}" for k, v in m["bias"].items()))
+        if args.overlay_dir:
+            out = Path(args.overlay_dir)
+            out.mkdir(parents=True, exist_ok=True)
+            for i, img in enumerate(open_video(DATA / vid)):
+                if i % args.every == 0 or (nf and nf - 2 <= i <= nf + 2):
+                    cv2.imwrite(str(out / f"{Path(vid).stem}_{i:03d}.png"),
+                                draw_lip_overlay(img, track.frames[i]))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

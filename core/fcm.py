@@ -1,0 +1,193 @@
+"""Colour features and Liew's spatial fuzzy c-means (FCMS) lip segmentation (MATH.md §9).
+
+* :func:`srgb_to_lab_luv`: sRGB (D65) -> CIE L*a*b* and L*u*v* (CIE 1976 formulas of MATH.md §9).
+* :func:`lip_features`: per-pixel features ``(L*, a*, b*, u*, v*)`` with L* down-weighted.
+* :class:`SpatialFCM`: FCMS with the 3x3 adaptive spatial dissimilarity of Liew, Leung & Lau
+  (IEE Proc. VISP 147(2), 2000). The dissimilarity
+
+      D_i(x) = (1/n) Σ_l [λ_l |x − v_i|² + (1 − λ_l) |x_l − v_i|²]
+
+  expands exactly to ``D_i = |x̃ − v_i|² + r`` with the per-pixel constants
+  ``x̃ = (1/n) Σ_l (λ_l x + (1 − λ_l) x_l)`` and ``r = (1/n) Σ_l (λ_l|x|² + (1 − λ_l)|x_l|²) − |x̃|²``,
+  and the prototype update of MATH.md §9 is the u^m-weighted mean of x̃. So the neighbourhood
+  work is done once per image and each iteration costs as much as plain FCM on ``x̃``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["srgb_to_lab_luv", "lip_features", "SpatialFCM", "neighbour_terms"]
+
+# sRGB -> XYZ (D65), IEC 61966-2-1.
+_M_RGB2XYZ = np.array([[0.4124564, 0.3575761, 0.1804375],
+                       [0.2126729, 0.7151522, 0.0721750],
+                       [0.0193339, 0.1191920, 0.9503041]])
+_WHITE = _M_RGB2XYZ.sum(axis=1)  # D65 white (Xn, Yn, Zn) with Yn = 1
+_UN = 4 * _WHITE[0] / (_WHITE[0] + 15 * _WHITE[1] + 3 * _WHITE[2])
+_VN = 9 * _WHITE[1] / (_WHITE[0] + 15 * _WHITE[1] + 3 * _WHITE[2])
+
+
+def _srgb_linear(c: np.ndarray) -> np.ndarray:
+    c = np.asarray(c, dtype=np.float64)
+    return np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+
+
+# Linearisation table for uint8 input (the per-frame path never calls the power function).
+_LIN_LUT = _srgb_linear(np.arange(256) / 255.0).astype(np.float32)
+
+
+def _f(t: np.ndarray) -> np.ndarray:
+    d = 6.0 / 29.0
+    return np.where(t > d ** 3, np.cbrt(t), t / (3 * d * d) + 4.0 / 29.0)
+
+
+def srgb_to_lab_luv(rgb) -> tuple[np.ndarray, np.ndarray]:
+    """CIE L*a*b* and L*u*v* of sRGB colours under D65 (MATH.md §9).
+
+    ``rgb``: ``(..., 3)`` floats in [0, 1] (R, G, B order) or ``uint8`` in [0, 255].
+    Returns ``(lab, luv)``, each ``(..., 3)`` float64; L* in [0, 100].
+    sRGB red (1, 0, 0) gives Luv (53.23, 175.06, 37.76).
+    """
+    a = np.asarray(rgb)
+    lin = _LIN_LUT[a].astype(np.float64) if a.dtype == np.uint8 else _srgb_linear(a)
+    xyz = lin @ _M_RGB2XYZ.T
+    fx, fy, fz = (_f(xyz[..., k] / _WHITE[k]) for k in range(3))
+    L = 116.0 * fy - 16.0
+    lab = np.stack([L, 500.0 * (fx - fy), 200.0 * (fy - fz)], axis=-1)
+    den = xyz[..., 0] + 15.0 * xyz[..., 1] + 3.0 * xyz[..., 2]
+    safe = np.where(den > 1e-12, den, 1.0)
+    up = np.where(den > 1e-12, 4.0 * xyz[..., 0] / safe, _UN)
+    vp = np.where(den > 1e-12, 9.0 * xyz[..., 1] / safe, _VN)
+    luv = np.stack([L, 13.0 * L * (up - _UN), 13.0 * L * (vp - _VN)], axis=-1)
+    return lab, luv
+
+
+def lip_features(bgr: np.ndarray, l_weight: float = 0.5) -> np.ndarray:
+    """Per-pixel colour features ``(h, w, 5)`` float32: ``(l_weight·L*, a*, b*, u*, v*)``.
+
+    ``bgr``: ``(h, w, 3)`` uint8 (OpenCV order). L* is down-weighted for robustness to
+    illumination (MATH.md §9); the four chroma features carry the lip/skin contrast.
+    """
+    rgb = bgr[..., ::-1]
+    lab, luv = srgb_to_lab_luv(rgb)
+    out = np.empty(bgr.shape[:2] + (5,), dtype=np.float32)
+    out[..., 0] = l_weight * lab[..., 0]
+    out[..., 1:3] = lab[..., 1:3]
+    out[..., 3:5] = luv[..., 1:3]
+    return out
+
+
+_SHIFTS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+
+
+def _shift(a: np.ndarray, dy: int, dx: int) -> np.ndarray:
+    """``out[r, s] = a[r + dy, s + dx]`` with edge replication (values at borders are masked)."""
+    h, w = a.shape[:2]
+    ys = np.clip(np.arange(h) + dy, 0, h - 1)
+    xs = np.clip(np.arange(w) + dx, 0, w - 1)
+    return a[ys][:, xs]
+
+
+_VALID_CACHE: dict[tuple[int, int], np.ndarray] = {}
+
+
+def _valid(h: int, w: int) -> np.ndarray:
+    """``(8, h, w)`` float32: 1 where neighbour l exists (MATH.md §9: at borders average over
+    the neighbours that exist). Cached per shape."""
+    key = (h, w)
+    v = _VALID_CACHE.get(key)
+    if v is None:
+        v = np.zeros((8, h, w), np.float32)
+        r = np.arange(h)[:, None]
+        s = np.arange(w)[None, :]
+        for k, (dy, dx) in enumerate(_SHIFTS):
+            v[k] = ((r + dy >= 0) & (r + dy < h) & (s + dx >= 0) & (s + dx < w))
+        _VALID_CACHE[key] = v
+    return v
+
+
+def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
+    """The per-pixel constants of FCMS for features ``x`` ``(h, w, F)``.
+
+    Returns ``(xt, r, lam_mean)``: ``xt`` ``(h*w, F)`` the adaptive neighbourhood feature x̃,
+    ``r`` ``(h*w,)`` the additive dissimilarity term, ``lam_mean`` the mean λ (for diagnostics).
+    λ_l = 1/(1 + exp(−(Δ_l − μ)/σ)) with μ the mean per-pixel average neighbour distance and
+    σ = (Δ_95 − μ)/ln 4 (λ = 0.8 at the 95th percentile), as in MATH.md §9 / scfcm.
+    ``sigma_scale = inf`` gives λ = 0.5 everywhere (neighbour-smoothed FCM).
+    """
+    h, w, F = x.shape
+    valid = _valid(h, w)
+    cnt = valid.sum(axis=0)
+    xn = np.stack([_shift(x, dy, dx) for dy, dx in _SHIFTS])  # (8, h, w, F)
+    dist = np.sqrt(((xn - x[None]) ** 2).sum(axis=-1))  # (8, h, w)
+    avg = (dist * valid).sum(axis=0) / cnt
+    mu = float(avg.mean())
+    d95 = float(np.percentile(avg, 95))
+    if not np.isfinite(sigma_scale):
+        lam = np.full_like(dist, 0.5)
+    else:
+        sigma = max((d95 - mu) / np.log(4.0), 1e-6) * sigma_scale
+        lam = 1.0 / (1.0 + np.exp(-(dist - mu) / sigma))
+    lam = lam * valid
+    oml = (1.0 - lam) * valid  # weight of the neighbour's own distance
+    xt = (lam.sum(axis=0)[..., None] * x + (oml[..., None] * xn).sum(axis=0)) / cnt[..., None]
+    x2 = (x * x).sum(axis=-1)
+    xn2 = (xn * xn).sum(axis=-1)
+    q = (lam.sum(axis=0) * x2 + (oml * xn2).sum(axis=0)) / cnt
+    r = np.maximum(q - (xt * xt).sum(axis=-1), 0.0)
+    return (xt.reshape(-1, F).astype(np.float64), r.reshape(-1).astype(np.float64),
+            float(lam.sum() / valid.sum()))
+
+
+class SpatialFCM:
+    """Spatial fuzzy c-means (MATH.md §9) on an image of features.
+
+    ``fit(x, v0=None)`` with ``x`` ``(h, w, F)``; ``v0`` ``(c, F)`` initial prototypes (a warm
+    start from the previous frame), else a deterministic spread along the first principal axis.
+    Returns ``(u, v, n_iter)``: memberships ``(c, h, w)`` (sum to 1), prototypes ``(c, F)``.
+    Stops when ``max|Δu| < tol`` or after ``max_iter`` iterations. Fuzzifier ``m`` (default 2).
+    """
+
+    def __init__(self, c: int = 2, m: float = 2.0, tol: float = 5e-3, max_iter: int = 100,
+                 sigma_scale: float = 1.0):
+        if c < 2 or m <= 1.0:
+            raise ValueError("SpatialFCM needs c >= 2 and m > 1")
+        self.c, self.m, self.tol, self.max_iter = int(c), float(m), float(tol), int(max_iter)
+        self.sigma_scale = sigma_scale
+
+    def init_prototypes(self, xt: np.ndarray) -> np.ndarray:
+        mean = xt.mean(axis=0)
+        d = xt - mean
+        cov = d.T @ d / max(len(xt) - 1, 1)
+        evals, evecs = np.linalg.eigh(cov)
+        axis = evecs[:, -1] * np.sqrt(max(evals[-1], 1e-12))
+        t = np.linspace(-1.5, 1.5, self.c)
+        return mean[None, :] + t[:, None] * axis[None, :]
+
+    def memberships(self, xt: np.ndarray, r: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """``u`` ``(c, N)`` from the dissimilarities D_i = |x̃ − v_i|² + r (MATH.md §9)."""
+        d = ((xt[None, :, :] - v[:, None, :]) ** 2).sum(axis=-1) + r[None, :]
+        d = np.maximum(d, 1e-12)
+        inv = d ** (-1.0 / (self.m - 1.0))
+        return inv / inv.sum(axis=0, keepdims=True)
+
+    def fit_terms(self, xt: np.ndarray, r: np.ndarray, v0=None, max_iter=None):
+        v = self.init_prototypes(xt) if v0 is None else np.array(v0, dtype=np.float64)
+        u = self.memberships(xt, r, v)
+        it = 0
+        for it in range(1, (max_iter or self.max_iter) + 1):
+            um = u ** self.m
+            v = (um @ xt) / np.maximum(um.sum(axis=1, keepdims=True), 1e-12)
+            un = self.memberships(xt, r, v)
+            du = float(np.abs(un - u).max())
+            u = un
+            if du < self.tol:
+                break
+        return u, v, it
+
+    def fit(self, x: np.ndarray, v0=None, max_iter=None):
+        h, w, _ = x.shape
+        xt, r, _ = neighbour_terms(x, self.sigma_scale)
+        u, v, it = self.fit_terms(xt, r, v0, max_iter)
+        return u.reshape(self.c, h, w), v, it

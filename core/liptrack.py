@@ -1,0 +1,634 @@
+"""Lip tracking in colour video: Liew's lip model per frame, the LipTrack file (MATH.md §8-§9).
+
+Pipeline per frame (:class:`LipAnalyzer`):
+
+1. Mouth pose (centre, half-width, angle) from the previous frame; when there is none (start,
+   or the mouth was lost) from :class:`~nurbsface.core.facetrack.FaceDetector`.
+2. A small rotation-normalised mouth patch (half-width ≈ ``PATCH_W`` patch pixels) is cut with
+   one ``cv2.warpAffine`` (area-averaged first when the mouth is large).
+3. Spatial fuzzy c-means (:class:`~nurbsface.core.fcm.SpatialFCM`, c = 3) on (L*/4, a*, b*, u*,
+   v*), warm-started from the previous frame's prototypes. The lip cluster is the reddest (a*)
+   cluster that is denser in the central mouth ellipse than outside it; p = its membership.
+4. The connected lip region of p > 0.5 near the predicted mouth; Liew's model is fitted to it
+   analytically (:func:`~nurbsface.core.lipmodel.fit_lip_map`), and mapped back to the image.
+5. Presence checks (cheap, every frame): skin-like surround (Lab hue and chroma), the surround
+   colour close to the face's own skin colour recorded at detection, lips redder than skin,
+   plausible shape and size, continuity with the previous frame. A failed check reports
+   ``found = False`` for that frame (no numbers) and hands over to the face detector.
+
+:func:`analyze_video` runs the analyser over a file and then smooths each parameter with a
+centred (zero-lag) filter inside runs of found frames. :class:`LipTrack` is the track model
+with JSON (``nurbsface-liptrack`` v1) and CSV I/O.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_write_json, atomic_write_text
+from .errors import FileFormatError, NurbsfaceError
+from .facetrack import FaceDetector
+from .fcm import SpatialFCM, lip_features
+from .lipmodel import fit_lip_map, inner_contour, model_contour
+from .progress import ProgressFn, report
+
+__all__ = ["LipFrame", "LipTrack", "LipAnalyzer", "analyze_video", "lip_contour",
+           "draw_lip_overlay", "TRACK_FORMAT", "TRACK_VERSION"]
+
+TRACK_FORMAT = "nurbsface-liptrack"
+TRACK_VERSION = 1
+
+#: Patch geometry, in units of the mouth half-width w: x in [-PATCH_X, PATCH_X],
+#: y (down) in [-PATCH_UP, PATCH_DOWN]; PATCH_W patch pixels per w.
+PATCH_W = 20
+PATCH_X, PATCH_UP, PATCH_DOWN = 1.7, 0.8, 1.3
+#: Wider patch used right after a detection (the box only roughly predicts the mouth).
+INIT_X, INIT_UP, INIT_DOWN = 2.3, 1.3, 1.7
+
+_NUM_FIELDS = ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg", "gap", "confidence")
+
+
+@dataclass
+class LipFrame:
+    """One frame of a lip track. Lengths in image pixels, y down, angle in degrees.
+
+    ``found`` False means no lips in this frame: then every measurement is None.
+    ``h1`` is Liew's upper-lip peak height above the corner line, ``h1_mid`` the upper-lip
+    height at the centre line (the reference's h_upper is measured there), ``h2`` the lower-lip
+    depth, ``gap`` the inner opening along the corner-line normal. ``outer``/``inner`` are the
+    fitted contours ``[[x, y], ...]`` (optional, for drawing).
+    """
+
+    frame: int
+    time: float
+    found: bool = False
+    w: float | None = None
+    h1: float | None = None
+    h2: float | None = None
+    x_off: float | None = None
+    delta: float | None = None
+    skew: float | None = None
+    angle_deg: float | None = None
+    center: tuple[float, float] | None = None
+    gap: float | None = None
+    confidence: float = 0.0
+    h1_mid: float | None = None
+    gap_center: float | None = None
+    inner_w: float | None = None
+    outer: list | None = None
+    inner: list | None = None
+
+    def to_dict(self) -> dict:
+        d = {"frame": int(self.frame), "time": round(float(self.time), 6), "found": bool(self.found)}
+        for k in ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg"):
+            v = getattr(self, k)
+            d[k] = None if v is None else round(float(v), 4)
+        d["center"] = None if self.center is None else [round(float(c), 3) for c in self.center]
+        d["gap"] = None if self.gap is None else round(float(self.gap), 4)
+        d["confidence"] = round(float(self.confidence), 4)
+        for k in ("h1_mid", "gap_center", "inner_w"):
+            v = getattr(self, k)
+            if v is not None:
+                d[k] = round(float(v), 4)
+        if self.outer is not None:
+            d["outer"] = [[round(float(x), 2), round(float(y), 2)] for x, y in self.outer]
+        if self.inner is not None:
+            d["inner"] = [[round(float(x), 2), round(float(y), 2)] for x, y in self.inner]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict, path=None, where: str = "frames") -> LipFrame:
+        if not isinstance(d, dict):
+            raise FileFormatError(path, "must be an object", where)
+        try:
+            frame = int(d["frame"])
+            t = float(d["time"])
+            found = d["found"]
+        except (KeyError, TypeError, ValueError) as exc:
+            raise FileFormatError(path, f"missing or invalid {exc}", where) from None
+        if not isinstance(found, bool):
+            raise FileFormatError(path, "must be true or false", f"{where}.found")
+        kw = {}
+        for k in _NUM_FIELDS + ("h1_mid", "gap_center", "inner_w"):
+            v = d.get(k)
+            if v is None:
+                kw[k] = None
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise FileFormatError(path, "must be a finite number or null", f"{where}.{k}")
+            kw[k] = float(v)
+        if found:
+            for k in ("w", "h1", "h2", "gap"):
+                if kw[k] is None:
+                    raise FileFormatError(path, "is required when found is true", f"{where}.{k}")
+                if kw[k] < 0:
+                    raise FileFormatError(path, "must not be negative", f"{where}.{k}")
+        c = d.get("center")
+        if c is not None:
+            if (not isinstance(c, (list, tuple)) or len(c) != 2
+                    or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in c)):
+                raise FileFormatError(path, "must be [x, y]", f"{where}.center")
+            c = (float(c[0]), float(c[1]))
+        elif found:
+            raise FileFormatError(path, "is required when found is true", f"{where}.center")
+        contours = {}
+        for k in ("outer", "inner"):
+            v = d.get(k)
+            if v is None:
+                contours[k] = None
+                continue
+            try:
+                a = np.asarray(v, dtype=np.float64)
+            except (TypeError, ValueError):
+                raise FileFormatError(path, "must be a list of [x, y]", f"{where}.{k}") from None
+            if a.ndim != 2 or a.shape[1] != 2 or not np.isfinite(a).all():
+                raise FileFormatError(path, "must be a list of [x, y]", f"{where}.{k}")
+            contours[k] = a.tolist()
+        conf = kw.pop("confidence")
+        return cls(frame=frame, time=t, found=found, center=c,
+                   confidence=0.0 if conf is None else conf, **kw, **contours)
+
+
+@dataclass
+class LipTrack:
+    """A lip track: per-frame :class:`LipFrame` of one video.
+
+    ``video`` the file name, ``fps``, ``frame_size`` ``(width, height)`` pixels.
+    File format (JSON): ``{"format": "nurbsface-liptrack", "version": 1, "video", "fps",
+    "frame_size": [w, h], "frames": [...]}``.
+    """
+
+    video: str
+    fps: float
+    frame_size: tuple[int, int]
+    frames: list[LipFrame] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+    def found_fraction(self) -> float:
+        return sum(f.found for f in self.frames) / max(len(self.frames), 1)
+
+    def to_dict(self) -> dict:
+        return {"format": TRACK_FORMAT, "version": TRACK_VERSION, "video": self.video,
+                "fps": float(self.fps), "frame_size": [int(self.frame_size[0]), int(self.frame_size[1])],
+                "frames": [f.to_dict() for f in self.frames]}
+
+    @classmethod
+    def from_dict(cls, d, path=None) -> LipTrack:
+        if not isinstance(d, dict):
+            raise FileFormatError(path, "not a lip track (the top level must be an object)")
+        if d.get("format") != TRACK_FORMAT:
+            raise FileFormatError(path, f"must be {TRACK_FORMAT!r}", "format")
+        if d.get("version") != TRACK_VERSION:
+            raise FileFormatError(path, f"unsupported version {d.get('version')!r} "
+                                  f"(this program reads {TRACK_VERSION})", "version")
+        video = d.get("video")
+        if not isinstance(video, str):
+            raise FileFormatError(path, "must be a string", "video")
+        fps = d.get("fps")
+        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (
+                math.isfinite(fps) and fps > 0):
+            raise FileFormatError(path, "must be a positive number", "fps")
+        fs = d.get("frame_size")
+        if (not isinstance(fs, list) or len(fs) != 2
+                or not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in fs)):
+            raise FileFormatError(path, "must be [width, height] in pixels", "frame_size")
+        frames = d.get("frames")
+        if not isinstance(frames, list):
+            raise FileFormatError(path, "must be a list", "frames")
+        out = [LipFrame.from_dict(f, path, f"frames[{i}]") for i, f in enumerate(frames)]
+        return cls(video=video, fps=float(fps), frame_size=(fs[0], fs[1]), frames=out)
+
+    def save(self, path) -> None:
+        """Write the track as JSON, atomically."""
+        atomic_write_json(path, self.to_dict(), indent=None)
+
+    @classmethod
+    def load(cls, path) -> LipTrack:
+        """Read and validate a track file (FileFormatError naming the file and field)."""
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise FileFormatError(p, "no such file") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise FileFormatError(p, f"cannot be read ({exc})") from None
+        try:
+            d = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise FileFormatError(p, f"not valid JSON ({exc.msg} at line {exc.lineno})") from None
+        return cls.from_dict(d, p)
+
+    def to_csv(self, path=None) -> str:
+        """CSV text (one row a frame; empty cells where not found); written atomically if
+        ``path`` is given."""
+        cols = ["frame", "time", "found", "w", "h1", "h2", "x_off", "delta", "skew", "angle_deg",
+                "center_x", "center_y", "gap", "confidence", "h1_mid"]
+        buf = io.StringIO()
+        wr = csv.writer(buf, lineterminator="\n")
+        wr.writerow(cols)
+        for f in self.frames:
+            d = f.to_dict()
+            cx, cy = (d["center"] if d["center"] else (None, None))
+            row = [d["frame"], d["time"], int(d["found"])] + [
+                d[k] for k in ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg")
+            ] + [cx, cy, d["gap"], d["confidence"], d.get("h1_mid")]
+            wr.writerow(["" if v is None else v for v in row])
+        text = buf.getvalue()
+        if path is not None:
+            atomic_write_text(path, text)
+        return text
+
+
+def lip_contour(frame_record) -> tuple[np.ndarray, np.ndarray]:
+    """Fitted ``(outer (k, 2), inner (j, 2))`` contours in image pixels of a frame record
+    (a :class:`LipFrame` or its dict). Uses the stored contours if present, else rebuilds them
+    from the parameters (MATH.md §8.2). Empty ``(0, 2)`` arrays when the frame has no lips."""
+    d = frame_record.to_dict() if isinstance(frame_record, LipFrame) else frame_record
+    empty = np.zeros((0, 2))
+    if not d.get("found"):
+        return empty, empty
+    if d.get("outer") is not None:
+        outer = np.asarray(d["outer"], dtype=np.float64)
+    else:
+        outer = model_contour(d["center"], math.radians(d["angle_deg"] or 0.0), d["w"], d["h1"],
+                              d["h2"], d.get("x_off") or 0.0, d.get("delta") or 2.0,
+                              d.get("skew") or 0.0)
+    if d.get("inner") is not None:
+        inner = np.asarray(d["inner"], dtype=np.float64)
+    else:
+        inner = inner_contour(d["center"], math.radians(d["angle_deg"] or 0.0),
+                              d.get("inner_w") or 0.8 * d["w"], d["gap"],
+                              d.get("gap_center") or 0.0, d.get("delta") or 2.0,
+                              d.get("skew") or 0.0)
+    return outer, inner
+
+
+def draw_lip_overlay(frame_bgr: np.ndarray, rec, *, copy: bool = True) -> np.ndarray:
+    """The frame with the fitted outer (green) and inner (magenta) contours and a status line."""
+    import cv2
+
+    img = frame_bgr.copy() if copy else frame_bgr
+    d = rec.to_dict() if isinstance(rec, LipFrame) else rec
+    outer, inner = lip_contour(d)
+    sc = max(1, int(round(img.shape[0] / 360)))
+    if len(outer):
+        cv2.polylines(img, [np.round(outer * 4).astype(np.int32)], True, (0, 255, 0), sc,
+                      cv2.LINE_AA, shift=2)
+        cv2.polylines(img, [np.round(inner * 4).astype(np.int32)], True, (255, 0, 255), sc,
+                      cv2.LINE_AA, shift=2)
+        txt = (f"#{d['frame']} w {d['w']:.1f} h1 {d['h1']:.1f} h2 {d['h2']:.1f} "
+               f"gap {d['gap']:.1f} conf {d['confidence']:.2f}")
+    else:
+        txt = f"#{d['frame']} no lips"
+    cv2.putText(img, txt, (8, 20 * sc), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * sc, (0, 0, 0), 3 * sc,
+                cv2.LINE_AA)
+    cv2.putText(img, txt, (8, 20 * sc), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * sc, (255, 255, 255), sc,
+                cv2.LINE_AA)
+    return img
+
+
+# ---------------------------------------------------------------------------------------------
+# Per-frame analysis
+
+
+@dataclass
+class _Pose:
+    center: np.ndarray   # (2,) image px
+    w: float             # half-width, image px
+    angle: float         # radians
+
+
+def _patch_affine(pose: _Pose, x_ext: float, up: float, down: float):
+    """Affine ``A`` (2x3) mapping image -> patch and the patch size (W, H), PATCH_W px per w."""
+    S = PATCH_W / max(pose.w, 1e-6)
+    PW = int(round(2 * x_ext * PATCH_W))
+    PH = int(round((up + down) * PATCH_W))
+    c, s = math.cos(pose.angle), math.sin(pose.angle)
+    # patch = S * R(-θ) (img - centre) + (PW/2, up*PATCH_W)
+    A = np.array([[c * S, s * S, 0.0], [-s * S, c * S, 0.0]])
+    A[:, 2] = np.array([PW / 2.0, up * PATCH_W]) - A[:, :2] @ pose.center
+    return A, (PW, PH), S
+
+
+def _hue_chroma(lab_ab: np.ndarray) -> tuple[float, float]:
+    a, b = float(lab_ab[0]), float(lab_ab[1])
+    return math.degrees(math.atan2(b, a)), math.hypot(a, b)
+
+
+class LipAnalyzer:
+    """Frame-by-frame lip analysis for live use: ``process(frame_bgr, time) -> LipFrame``.
+
+    Keeps the tracking state (mouth pose, colour prototypes, the face's skin colour) between
+    calls. ``smooth=True`` adds a causal One-Euro filter (low lag) for live display;
+    :func:`analyze_video` instead smooths offline with a centred filter.
+    """
+
+    def __init__(self, smooth: bool = False, detector: FaceDetector | None = None,
+                 contour_points: int = 20):
+        self.detector = detector or FaceDetector()
+        self.fcm = SpatialFCM(c=3, m=2.0, tol=1e-2, max_iter=30)
+        self.smooth = smooth
+        self.n_contour = contour_points
+        self.frame_index = 0
+        self.timings: dict[str, float] = {}
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the tracked mouth (next frame re-detects)."""
+        self._pose: _Pose | None = None
+        self._proto: np.ndarray | None = None
+        self._skin_ab: np.ndarray | None = None
+        self._face_w: float | None = None
+        self._euro = None
+
+    def _t(self, key, t0):
+        t1 = time.perf_counter()
+        self.timings[key] = self.timings.get(key, 0.0) + (t1 - t0)
+        return t1
+
+    # -- main entry -------------------------------------------------------------------------
+    def process(self, frame_bgr: np.ndarray, t: float | None = None) -> LipFrame:
+        """Analyse one BGR ``uint8`` frame ``(h, w, 3)``; ``t`` its time in seconds."""
+        idx = self.frame_index
+        self.frame_index += 1
+        if t is None:
+            t = float(idx)
+        if frame_bgr is None or frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or \
+                frame_bgr.shape[0] < 16 or frame_bgr.shape[1] < 16:
+            self.reset()
+            return LipFrame(frame=idx, time=t)
+        res = None
+        if self._pose is not None:
+            res = self._analyse(frame_bgr, self._pose, initial=False)
+            if res is None:
+                self.reset()
+        if res is None:
+            t0 = time.perf_counter()
+            box = self.detector.detect(frame_bgr)
+            self._t("detect", t0)
+            if box is not None:
+                (mc, mw, ma) = box.mouth()
+                self._face_w = box.size
+                self._proto = None
+                self._skin_ab = None
+                pose = _Pose(np.array(mc, dtype=np.float64), mw, ma)
+                res = self._analyse(frame_bgr, pose, initial=True)
+                if res is not None:   # refine on a patch centred on the found mouth
+                    res2 = self._analyse(frame_bgr, res[1], initial=False)
+                    res = res2 if res2 is not None else res
+                if res is None:
+                    self.reset()
+        if res is None:
+            return LipFrame(frame=idx, time=t)
+        rec, pose = res
+        self._pose = pose
+        rec.frame, rec.time = idx, t
+        if self.smooth:
+            rec = self._one_euro(rec, t)
+        return rec
+
+    # -- one frame at a known pose -----------------------------------------------------------
+    def _analyse(self, frame, pose: _Pose, initial: bool):
+        import cv2
+
+        t0 = time.perf_counter()
+        ext = (INIT_X, INIT_UP, INIT_DOWN) if initial else (PATCH_X, PATCH_UP, PATCH_DOWN)
+        A, (PW, PH), S = _patch_affine(pose, *ext)
+        src = frame
+        if S < 0.5:  # area-average first so the warp does not alias
+            f = S * 1.6
+            # crop the region the patch covers, then downsample it
+            Ainv = cv2.invertAffineTransform(A)
+            corners = Ainv @ np.array([[0, 0, 1], [PW, 0, 1], [0, PH, 1], [PW, PH, 1]], float).T
+            x0 = int(max(math.floor(corners[0].min()) - 2, 0))
+            y0 = int(max(math.floor(corners[1].min()) - 2, 0))
+            x1 = int(min(math.ceil(corners[0].max()) + 2, frame.shape[1]))
+            y1 = int(min(math.ceil(corners[1].max()) + 2, frame.shape[0]))
+            if x1 - x0 < 4 or y1 - y0 < 4:
+                return None
+            crop = frame[y0:y1, x0:x1]
+            nw, nh = max(int(round((x1 - x0) * f)), 2), max(int(round((y1 - y0) * f)), 2)
+            src = cv2.resize(crop, (nw, nh), interpolation=cv2.INTER_AREA)
+            fx, fy = nw / (x1 - x0), nh / (y1 - y0)
+            # patch = A (img) and img = (small / f) + (x0, y0)
+            B = A.copy()
+            B[:, 0] = A[:, 0] / fx
+            B[:, 1] = A[:, 1] / fy
+            B[:, 2] = A[:, 2] + A[:, :2] @ np.array([x0, y0], float)
+            M = B
+        else:
+            M = A
+        patch = cv2.warpAffine(src, M, (PW, PH), flags=cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE)
+        t0 = self._t("warp", t0)
+        x = lip_features(patch, l_weight=0.25)
+        t0 = self._t("features", t0)
+        u, v, _ = self.fcm.fit(x, None if initial else self._proto,
+                               max_iter=None if initial or self._proto is None else 8)
+        t0 = self._t("fcm", t0)
+        # lip cluster: the reddest cluster that is denser in the central ellipse
+        yy, xx = np.mgrid[0:PH, 0:PW]
+        ex = (xx - PW / 2.0) / (PATCH_W * 1.0)
+        ey = (yy - ext[1] * PATCH_W) / (PATCH_W * 0.45)
+        central = (ex * ex + ey * ey) <= 1.0
+        inside = u[:, central].mean(axis=1)
+        outside = u[:, ~central].mean(axis=1)
+        a_star = v[:, 1]
+        cand = np.nonzero(inside > outside * 1.2)[0]
+        if len(cand) == 0:
+            return None
+        lip = int(cand[np.argmax(a_star[cand])])
+        p = u[lip]
+        # skin: the cluster with the most membership outside the central region
+        others = [i for i in range(u.shape[0]) if i != lip]
+        skin = others[int(np.argmax(outside[others]))]
+        skin_ab = v[skin, 1:3]
+        lip_ab = v[lip, 1:3]
+        # presence checks on colour (generic skin, the face's own skin, lips redder)
+        hue, chroma = _hue_chroma(skin_ab)
+        if not (-5.0 <= hue <= 95.0 and chroma >= 5.0):
+            return None
+        if lip_ab[0] - skin_ab[0] < 2.0:
+            return None
+        if self._skin_ab is not None and not initial:
+            if np.hypot(*(skin_ab - self._skin_ab)) > 10.0:
+                return None
+        mask = p > 0.5
+        n, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
+        keep = np.zeros(n, bool)
+        for k in range(1, n):
+            if stats[k, cv2.CC_STAT_AREA] >= 6 and central[lab_img == k].any():
+                keep[k] = True
+        if not keep.any():
+            return None
+        mask = keep[lab_img]
+        t0 = self._t("regions", t0)
+        fit = fit_lip_map(p, mask)
+        t0 = self._t("fit", t0)
+        if fit is None:
+            return None
+        # plausibility in patch units (w ≈ PATCH_W when tracking)
+        w_p = fit.w
+        lo, hi = (0.45, 2.2) if initial else (0.7, 1.45)
+        if not (lo * PATCH_W <= w_p <= hi * PATCH_W):
+            return None
+        if fit.h1 + fit.h2 < 0.12 * w_p or fit.h1 + fit.h2 > 2.0 * w_p:
+            return None
+        # back to image pixels
+        Ainv = cv2.invertAffineTransform(A)
+        c_img = Ainv @ np.array([fit.center[0], fit.center[1], 1.0])
+        ang = pose.angle + fit.angle
+        k = 1.0 / S
+        w_img = fit.w * k
+        if self._face_w is not None and not (0.06 * self._face_w <= w_img <= 0.45 * self._face_w):
+            return None
+        frac = float(mask.mean())
+        sep = float(np.linalg.norm(v[lip] - v[skin]))
+        conf = float(np.clip(fit.score, 0, 1) * np.clip((sep - 4.0) / 10.0, 0.0, 1.0))
+        conf = float(np.clip(conf * (1.0 if 0.03 < frac < 0.6 else 0.5), 0.0, 1.0))
+        rec = LipFrame(frame=0, time=0.0, found=True, w=w_img, h1=fit.h1 * k, h2=fit.h2 * k,
+                       x_off=fit.x_off * k, delta=fit.delta, skew=fit.skew,
+                       angle_deg=math.degrees(ang), center=(float(c_img[0]), float(c_img[1])),
+                       gap=fit.gap * k, confidence=conf, h1_mid=fit.h1_mid * k,
+                       gap_center=fit.gap_center * k, inner_w=fit.inner_w * k)
+        self._attach_contours(rec)
+        self._proto = v
+        if self._skin_ab is None or initial:
+            self._skin_ab = skin_ab.copy()
+        else:  # follow slow light changes
+            self._skin_ab = 0.95 * self._skin_ab + 0.05 * skin_ab
+        # next pose: the mouth found here; the scale follows w but at most 15 % a frame
+        w_next = float(np.clip(w_img, pose.w / 1.15, pose.w * 1.15)) if not initial else w_img
+        new_pose = _Pose(np.array([c_img[0], c_img[1]]), w_next, ang)
+        self._t("finish", t0)
+        return rec, new_pose
+
+    def _attach_contours(self, rec: LipFrame) -> None:
+        a = math.radians(rec.angle_deg)
+        n = self.n_contour // 2
+        rec.outer = model_contour(rec.center, a, rec.w, rec.h1, rec.h2, rec.x_off, rec.delta,
+                                  rec.skew, n=n + 1).tolist()
+        rec.inner = inner_contour(rec.center, a, rec.inner_w, rec.gap, rec.gap_center,
+                                  rec.delta, rec.skew, n=n).tolist()
+
+    def _one_euro(self, rec: LipFrame, t: float) -> LipFrame:
+        keys = ("w", "h1", "h2", "gap", "x_off", "h1_mid")
+        vals = np.array([getattr(rec, k) for k in keys], dtype=np.float64)
+        if self._euro is None:
+            self._euro = _OneEuro(vals, t)
+            return rec
+        sm = self._euro(vals, t)
+        for k, v in zip(keys, sm):
+            setattr(rec, k, float(v))
+        self._attach_contours(rec)
+        return rec
+
+
+class _OneEuro:
+    """One-Euro filter (Casiez, Roussel & Vogel, CHI 2012): adaptive low-pass with low lag."""
+
+    def __init__(self, x0: np.ndarray, t0: float, min_cutoff: float = 3.0, beta: float = 0.3,
+                 d_cutoff: float = 1.0):
+        self.x, self.dx, self.t = x0.copy(), np.zeros_like(x0), t0
+        self.min_cutoff, self.beta, self.d_cutoff = min_cutoff, beta, d_cutoff
+
+    @staticmethod
+    def _alpha(cutoff, dt):
+        tau = 1.0 / (2 * math.pi * cutoff)
+        return 1.0 / (1.0 + tau / dt)
+
+    def __call__(self, x: np.ndarray, t: float) -> np.ndarray:
+        dt = max(t - self.t, 1e-3)
+        dx = (x - self.x) / dt
+        ad = self._alpha(self.d_cutoff, dt)
+        self.dx = ad * dx + (1 - ad) * self.dx
+        cutoff = self.min_cutoff + self.beta * np.abs(self.dx)
+        a = np.array([self._alpha(c, dt) for c in cutoff])
+        self.x = a * x + (1 - a) * self.x
+        self.t = t
+        return self.x.copy()
+
+
+# ---------------------------------------------------------------------------------------------
+# Whole video
+
+
+def _smooth_track(frames: list[LipFrame]) -> None:
+    """Centred (zero-lag) smoothing inside runs of found frames: a 3-frame median, then the
+    [1, 2, 1]/4 kernel. Contours are rebuilt from the smoothed parameters."""
+    keys = ("w", "h1", "h2", "gap", "x_off", "h1_mid", "angle_deg", "skew", "inner_w",
+            "gap_center")
+    n = len(frames)
+    i = 0
+    while i < n:
+        if not frames[i].found:
+            i += 1
+            continue
+        j = i
+        while j < n and frames[j].found:
+            j += 1
+        run = frames[i:j]
+        if len(run) >= 3:
+            for k in keys + ("cx", "cy"):
+                if k == "cx":
+                    a = np.array([f.center[0] for f in run])
+                elif k == "cy":
+                    a = np.array([f.center[1] for f in run])
+                else:
+                    a = np.array([getattr(f, k) for f in run], dtype=np.float64)
+                ap = np.concatenate([a[:1], a, a[-1:]])
+                med = np.median(np.stack([ap[:-2], ap[1:-1], ap[2:]]), axis=0)
+                mp = np.concatenate([med[:1], med, med[-1:]])
+                sm = 0.25 * mp[:-2] + 0.5 * mp[1:-1] + 0.25 * mp[2:]
+                for f, val in zip(run, sm):
+                    if k == "cx":
+                        f.center = (float(val), f.center[1])
+                    elif k == "cy":
+                        f.center = (f.center[0], float(val))
+                    else:
+                        setattr(f, k, float(val))
+        i = j
+
+
+def analyze_video(path, progress: ProgressFn | None = None, *, smooth: bool = True,
+                  analyzer: LipAnalyzer | None = None) -> LipTrack:
+    """Analyse every frame of the video at ``path``; returns a :class:`LipTrack`.
+
+    Raises :class:`~nurbsface.core.errors.FileFormatError` for a file that is not a readable
+    video. ``progress(done, total, label)`` is called now and then (it may raise Cancelled).
+    """
+    from .video import open_video
+
+    reader = open_video(path)
+    an = analyzer or LipAnalyzer()
+    frames: list[LipFrame] = []
+    total = max(reader.frame_count, 1)
+    report(progress, 0, total, "analysing lips")
+    for i, img in enumerate(reader):
+        frames.append(an.process(img, i / reader.fps))
+        if i % 5 == 0:
+            report(progress, min(i + 1, total), total, "analysing lips")
+    report(progress, total, total, "analysing lips")
+    if not frames:
+        raise FileFormatError(path, "holds no decodable frame")
+    if smooth:
+        _smooth_track(frames)
+        for f in frames:
+            if f.found:
+                an._attach_contours(f)
+    track = LipTrack(video=Path(path).name, fps=reader.fps, frame_size=reader.size,
+                     frames=frames)
+    if reader.truncated:
+        track.notes.append(f"{Path(path).name}: decoding stopped after {reader.frames_read} of "
+                           f"{reader.frame_count} frames (truncated file?)")
+    return track
+
+

@@ -1,0 +1,341 @@
+"""Video input and output, UI-free.
+
+* :func:`open_video` -> :class:`VideoReader`: OpenCV ``VideoCapture`` with validation. Every
+  reading problem (missing path, a folder, an empty file, a file that is not a video, a video
+  whose first frame cannot be decoded) is a :class:`~nurbsface.core.errors.FileFormatError`
+  naming the file. Iteration yields BGR ``uint8`` frames ``(h, w, 3)`` and stops at the first
+  frame that cannot be decoded (a truncated file never hangs; ``reader.truncated`` tells).
+* :class:`VideoWriter`: H.264 MP4 (yuv420p, even sizes, readable by OpenCV) with PyAV, written
+  atomically through :func:`nurbsface.core.atomic.atomic_path`, with optional audio
+  pass-through from a source file (copied when MP4 can hold the codec, else AAC).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Iterator
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_path
+from .errors import FileFormatError, NurbsfaceError
+
+__all__ = ["VideoReader", "VideoWriter", "open_video", "VIDEO_SUFFIXES"]
+
+VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm", ".mpg", ".mpeg", ".wmv")
+
+#: Frames OpenCV may fail to decode in a row before the reader gives up (a damaged packet in the
+#: middle is skipped by FFmpeg itself; consecutive failures mean the data has ended).
+_MAX_FAILED_READS = 3
+
+
+def _cv2():
+    import cv2
+
+    return cv2
+
+
+class VideoReader:
+    """A validated video opened with OpenCV; iterate it for BGR ``uint8`` frames ``(h, w, 3)``.
+
+    Attributes: ``path``, ``fps`` (frames per second, > 0; 30 when the container does not say),
+    ``frame_count`` (the container's count; may be off by a few frames, ``frames_read`` is the
+    real count after iterating), ``size`` ``(width, height)`` in pixels, ``truncated`` (True when
+    decoding stopped well before ``frame_count``). Iterating twice re-opens the file.
+    """
+
+    def __init__(self, path, cap, first: np.ndarray):
+        cv2 = _cv2()
+        self.path = Path(path)
+        fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
+        self.fps = fps if math.isfinite(fps) and 0.0 < fps < 1000.0 else 30.0
+        n = cap.get(cv2.CAP_PROP_FRAME_COUNT)
+        self.frame_count = int(n) if math.isfinite(n) and n > 0 else 0
+        self.size = (int(first.shape[1]), int(first.shape[0]))
+        self.frames_read = 0
+        self.truncated = False
+        self._cap = cap
+        self._first = first
+
+    def __repr__(self) -> str:
+        return (f"VideoReader({str(self.path)!r}, fps={self.fps:.3f}, "
+                f"frame_count={self.frame_count}, size={self.size})")
+
+    def __len__(self) -> int:
+        return self.frame_count
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        cv2 = _cv2()
+        cap, first = self._cap, self._first
+        self._cap = self._first = None
+        if cap is None:  # second pass: re-open
+            cap = cv2.VideoCapture(str(self.path))
+            ok, first = cap.read() if cap.isOpened() else (False, None)
+            if not ok:
+                cap.release()
+                raise FileFormatError(self.path, "cannot be read again (has the file changed?)")
+        n = 0
+        try:
+            frame = first
+            failed = 0
+            while True:
+                if frame is not None:
+                    failed = 0
+                    n += 1
+                    yield _as_bgr(frame)
+                if self.frame_count and n >= self.frame_count + 1000:
+                    break  # far beyond the container's count: a broken index, stop
+                ok, frame = cap.read()
+                if not ok or frame is None:
+                    frame = None
+                    failed += 1
+                    if failed >= _MAX_FAILED_READS or not ok:
+                        break
+        finally:
+            cap.release()
+            self.frames_read = n
+            self.truncated = bool(self.frame_count and n < 0.9 * self.frame_count - 2)
+
+    def frames(self) -> Iterator[np.ndarray]:
+        """Same as iterating the reader."""
+        return iter(self)
+
+    def close(self) -> None:
+        if self._cap is not None:
+            self._cap.release()
+            self._cap = self._first = None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def _as_bgr(frame: np.ndarray) -> np.ndarray:
+    if frame.ndim == 2:
+        return np.repeat(frame[:, :, None], 3, axis=2)
+    if frame.shape[2] == 4:
+        return np.ascontiguousarray(frame[:, :, :3])
+    if frame.dtype != np.uint8:
+        return np.clip(frame, 0, 255).astype(np.uint8)
+    return frame
+
+
+def open_video(path) -> VideoReader:
+    """Open and validate a video file; raise :class:`FileFormatError` naming it on any problem.
+
+    The first frame is decoded here, so a file that opens but holds no decodable picture (a
+    text file renamed ``.mp4``, a zero-length or badly truncated file) fails at once.
+    """
+    cv2 = _cv2()
+    p = Path(path)
+    if not p.exists():
+        raise FileFormatError(p, "no such file")
+    if p.is_dir():
+        raise FileFormatError(p, "is a folder, not a video file")
+    try:
+        size = p.stat().st_size
+        with open(p, "rb") as fh:
+            head = fh.read(64)
+    except OSError as exc:
+        raise FileFormatError(p, f"cannot be read ({exc.strerror or exc})") from None
+    if size == 0:
+        raise FileFormatError(p, "is empty (0 bytes), not a video")
+    if _looks_like_text(head):
+        raise FileFormatError(p, "is a text file, not a video")
+    cap = cv2.VideoCapture(str(p))
+    if not cap.isOpened():
+        cap.release()
+        raise FileFormatError(p, "is not a video OpenCV can read (unknown format or damaged file)")
+    ok, first = cap.read()
+    if not ok or first is None or first.size == 0:
+        cap.release()
+        raise FileFormatError(p, "holds no decodable frame (truncated, damaged or not a video)")
+    return VideoReader(p, cap, first)
+
+
+def _looks_like_text(head: bytes) -> bool:
+    """True when the first bytes are plain printable text (no video container starts so)."""
+    if not head:
+        return False
+    if b"\x00" in head:
+        return False
+    printable = sum(32 <= b < 127 or b in (9, 10, 13) for b in head)
+    return printable == len(head)
+
+
+# Audio codecs an MP4 container holds as they are (others are re-encoded to AAC).
+_MP4_AUDIO = {"aac", "mp3", "alac", "opus", "ac3", "eac3", "flac"}
+
+
+class VideoWriter:
+    """Write BGR ``uint8`` frames to an H.264 MP4 with PyAV, atomically.
+
+    ``VideoWriter(path, fps, size, audio_from=None, crf=20)`` where ``size = (width, height)``
+    in pixels. Odd sizes are padded to even ones (yuv420p needs them). Frames of another size
+    are resized. ``audio_from`` copies the first audio stream of that file (if any) into the
+    output. Use as a context manager: on an exception nothing is written and an existing
+    ``path`` is left untouched; on success the file appears at once (temp file + rename).
+    """
+
+    def __init__(self, path, fps: float, size, audio_from=None, *, crf: int = 20,
+                 force: bool = True):
+        import av
+
+        self.path = Path(path)
+        w, h = int(size[0]), int(size[1])
+        if w <= 0 or h <= 0:
+            raise NurbsfaceError(f"{self.path}: invalid video size {w}x{h}")
+        if not (math.isfinite(fps) and fps > 0):
+            raise NurbsfaceError(f"{self.path}: invalid frame rate {fps}")
+        self.size = (w, h)
+        self.enc_size = (w + (w & 1), h + (h & 1))
+        self.fps = float(fps)
+        self.frames_written = 0
+        self._atomic = atomic_path(self.path, force=force, suffix=".mp4")
+        tmp = self._atomic.__enter__()
+        self._closed = False
+        try:
+            self._out = av.open(str(tmp), mode="w", format="mp4")
+            rate = Fraction(self.fps).limit_denominator(1001)
+            self._vs = self._out.add_stream("libx264", rate=rate)
+            self._vs.width, self._vs.height = self.enc_size
+            self._vs.pix_fmt = "yuv420p"
+            self._vs.options = {"crf": str(int(crf)), "preset": "veryfast"}
+            self._audio_in = None
+            self._as = None
+            if audio_from is not None:
+                self._open_audio(audio_from)
+        except BaseException as exc:
+            self._abort(exc)
+            raise
+
+    def _open_audio(self, src) -> None:
+        import av
+
+        src = Path(src)
+        if not src.exists():
+            raise FileFormatError(src, "no such file (audio source)")
+        try:
+            inp = av.open(str(src))
+        except (av.error.FFmpegError, OSError) as exc:
+            raise FileFormatError(src, f"cannot be opened for its audio ({exc})") from None
+        streams = [s for s in inp.streams if s.type == "audio"]
+        if not streams:
+            inp.close()
+            return
+        a = streams[0]
+        self._audio_in = (inp, a)
+        if a.codec_context.name in _MP4_AUDIO:
+            self._as = self._out.add_stream_from_template(a)
+            self._audio_copy = True
+        else:
+            self._as = self._out.add_stream("aac", rate=a.codec_context.sample_rate or 48000)
+            self._audio_copy = False
+
+    def write(self, frame_bgr: np.ndarray) -> None:
+        """Append one BGR ``uint8`` frame ``(h, w, 3)``."""
+        import av
+
+        cv2 = _cv2()
+        f = np.asarray(frame_bgr)
+        if f.ndim == 2:
+            f = np.repeat(f[:, :, None], 3, axis=2)
+        if f.dtype != np.uint8:
+            f = np.clip(f, 0, 255).astype(np.uint8)
+        if (f.shape[1], f.shape[0]) != self.size:
+            f = cv2.resize(f, self.size, interpolation=cv2.INTER_AREA)
+        if self.enc_size != self.size:
+            f = cv2.copyMakeBorder(f, 0, self.enc_size[1] - self.size[1], 0,
+                                   self.enc_size[0] - self.size[0], cv2.BORDER_REPLICATE)
+        vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(f), format="bgr24")
+        for pkt in self._vs.encode(vf):
+            self._out.mux(pkt)
+        self.frames_written += 1
+
+    def _mux_audio(self) -> None:
+        if self._audio_in is None:
+            return
+        import av
+
+        inp, a = self._audio_in
+        limit = self.frames_written / self.fps  # seconds of video written
+        if self._audio_copy:
+            for pkt in inp.demux(a):
+                if pkt.dts is None:
+                    continue
+                if pkt.pts is not None and pkt.time_base is not None and \
+                        float(pkt.pts * pkt.time_base) > limit:
+                    break
+                pkt.stream = self._as
+                self._out.mux(pkt)
+        else:
+            for frame in inp.decode(a):
+                if frame.time is not None and frame.time > limit:
+                    break
+                frame.pts = None
+                for pkt in self._as.encode(frame):
+                    self._out.mux(pkt)
+            for pkt in self._as.encode(None):
+                self._out.mux(pkt)
+        del av
+
+    def close(self) -> None:
+        """Flush the encoder, finish the file and move it into place."""
+        if self._closed:
+            return
+        try:
+            if self.frames_written == 0:
+                raise NurbsfaceError(f"{self.path}: no frames to write")
+            for pkt in self._vs.encode(None):
+                self._out.mux(pkt)
+            self._mux_audio()
+            self._out.close()
+            self._close_audio_in()
+        except BaseException as exc:
+            self._abort(exc)
+            raise
+        self._closed = True
+        self._atomic.__exit__(None, None, None)
+
+    def _close_audio_in(self) -> None:
+        if getattr(self, "_audio_in", None) is not None:
+            self._audio_in[0].close()
+            self._audio_in = None
+
+    def _abort(self, exc: BaseException) -> None:
+        """Drop the temp file; leave any existing output untouched."""
+        if self._closed:
+            return
+        self._closed = True
+        out = getattr(self, "_out", None)
+        if out is not None:
+            try:
+                out.close()
+            except Exception:  # noqa: BLE001 - the file is being thrown away
+                pass
+        self._close_audio_in()
+        try:
+            self._atomic.__exit__(type(exc), exc, exc.__traceback__)
+        except BaseException:  # atomic_path re-raises the exception it was given
+            pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, et, ev, tb):
+        if et is None:
+            self.close()
+        else:
+            self._abort(ev if ev is not None else et())
+        return False
+
+
+def is_video_path(path) -> bool:
+    """True when ``path`` has a common video suffix."""
+    return os.path.splitext(str(path))[1].lower() in VIDEO_SUFFIXES
