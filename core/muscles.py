@@ -149,23 +149,26 @@ class FaceInfo:
 
     origin : (3,) mid-point between the eyes; axes : (3, 3) rows x (subject's left), y (up),
     z (out of the face); scale : eye-line-to-mouth-line distance (model units);
-    mouth_center : (3,) mid-point of the lips at the slit; mouth_corner_l / _r : (3,);
-    lip_gap : neutral distance between upper_lip_bottom and lower_lip_top;
-    jaw_pivot : (3,) a point on the temporomandibular joint axis (parallel to x).
+    upper_lip_bottom / lower_lip_top : (3,) the inner lip edges at the midline (landmarks);
+    mouth_corner_l / _r : (3,); jaw_pivot : (3,) a point on the temporomandibular joint axis
+    (parallel to x). Derived: mouth_center (mid-point of the inner lip edges), lip_gap (their
+    neutral distance).
     """
 
-    FIELDS = ("origin", "axes", "scale", "mouth_center", "mouth_corner_l", "mouth_corner_r",
-              "lip_gap", "jaw_pivot")
+    FIELDS = ("origin", "axes", "scale", "upper_lip_bottom", "lower_lip_top", "mouth_corner_l",
+              "mouth_corner_r", "jaw_pivot")
 
-    def __init__(self, origin, axes, scale, mouth_center, mouth_corner_l, mouth_corner_r,
-                 lip_gap, jaw_pivot):
+    def __init__(self, origin, axes, scale, upper_lip_bottom, lower_lip_top, mouth_corner_l,
+                 mouth_corner_r, jaw_pivot):
         self.origin = np.asarray(origin, float).reshape(3)
         self.axes = np.asarray(axes, float).reshape(3, 3)
         self.scale = float(scale)
-        self.mouth_center = np.asarray(mouth_center, float).reshape(3)
+        self.upper_lip_bottom = np.asarray(upper_lip_bottom, float).reshape(3)
+        self.lower_lip_top = np.asarray(lower_lip_top, float).reshape(3)
+        self.mouth_center = (self.upper_lip_bottom + self.lower_lip_top) / 2
         self.mouth_corner_l = np.asarray(mouth_corner_l, float).reshape(3)
         self.mouth_corner_r = np.asarray(mouth_corner_r, float).reshape(3)
-        self.lip_gap = float(lip_gap)
+        self.lip_gap = float(np.linalg.norm(self.upper_lip_bottom - self.lower_lip_top))
         self.jaw_pivot = np.asarray(jaw_pivot, float).reshape(3)
 
     def to_local(self, pts) -> np.ndarray:
@@ -183,8 +186,8 @@ class FaceInfo:
     def from_dict(cls, d, source="face") -> FaceInfo:
         if not isinstance(d, dict):
             raise FileFormatError(source, "must be an object", "face")
-        shapes = {"origin": (3,), "axes": (3, 3), "mouth_center": (3,), "mouth_corner_l": (3,),
-                  "mouth_corner_r": (3,), "jaw_pivot": (3,)}
+        shapes = {"origin": (3,), "axes": (3, 3), "upper_lip_bottom": (3,), "lower_lip_top": (3,),
+                  "mouth_corner_l": (3,), "mouth_corner_r": (3,), "jaw_pivot": (3,)}
         kw = {}
         for k in cls.FIELDS:
             if k not in d:
@@ -202,7 +205,7 @@ class FaceInfo:
         return q @ self.axes + self.origin
 
     def lower_weight(self, vertices, band_mid: float, band_side: float,
-                     side_start: float = 0.8, side_end: float = 1.8) -> np.ndarray:
+                     side_start: float = 0.85, side_end: float = 1.6) -> np.ndarray:
         """Smooth 0..1 weight of "below the mouth" (1 = lower lip / jaw side) for ``(k, 3)`` points.
 
         The dividing surface is the plane through the jaw axis (x through ``jaw_pivot``) and the
@@ -222,14 +225,20 @@ class FaceInfo:
         if nrm[0] > 0:
             nrm = -nrm
         h = (q[:, 1:] - p[1:]) @ nrm
-        # slit parabola through the corners and the centre
-        xs = np.array([cr[0], m[0], cl[0]])
-        ys = np.array([cr[1], m[1], cl[1]])
-        coef = np.polyfit(xs, ys, 2)
+        # bend the surface so that it passes through both mouth corners: subtract the parabola
+        # in x through (x_r, h(corner_r)), (x_m, 0), (x_l, h(corner_l)), faded out past the corners
+        hc = (np.stack([cr, cl])[:, 1:] - p[1:]) @ nrm
+        coef = np.polyfit([cr[0], m[0], cl[0]], [hc[0], 0.0, hc[1]], 2)
         half = max(0.5 * abs(cl[0] - cr[0]), _EPS)
         t = np.abs(q[:, 0] - m[0]) / half
-        corr = (np.polyval(coef, np.clip(q[:, 0], cr[0], cl[0])) - m[1]) * (1.0 - smoothstep((t - 1.0) / 0.6))
-        h = h - nrm[0] * corr
+        h = h - np.polyval(coef, np.clip(q[:, 0], cr[0], cl[0])) * (1.0 - smoothstep((t - 1.0) / 0.6))
+        # the band between the lips never exceeds the lips' separation across the surface, so
+        # the upper lip edge gets weight 0 and the lower lip edge 1
+        lips = self.to_local(np.stack([self.upper_lip_bottom, self.lower_lip_top]))
+        hl = (lips[:, 1:] - p[1:]) @ nrm
+        sep = hl[1] - hl[0]
+        if sep > 0:
+            band_mid = min(band_mid, 0.98 * sep)
         band = band_mid + (band_side - band_mid) * smoothstep((t - side_start) / (side_end - side_start))
         return smoothstep(0.5 + h / np.maximum(band, _EPS))
 
@@ -305,6 +314,8 @@ class Control:
     """
 
     TYPE = "control"
+    #: constraints run after all other controls, on the summed displacement
+    constraint = False
     changed = Signal(str)
     #: parameter name -> (kind, lo, hi); kind in {"float", "int", "str", "bool", "list"}
     PARAMS: dict[str, tuple] = {}
@@ -750,17 +761,19 @@ class JawControl(Control):
 class LipSeal(Control):
     """Lip contact (orbicularis oris pars marginalis, AU 24 lip presser / "close mouth").
 
-    Tang's sphincter pulls lip vertices with the motion of a curve point, which cannot bring two
-    lips exactly together without overshooting on some head. This control closes the slit by a
-    monotone contraction towards the slit surface (see :meth:`FaceInfo.lower_weight` for the
-    surface): ``dy = -a * alpha(C) * h(C)`` along the face's up axis, with h the signed height
-    above the slit and ``alpha = cos(min(|h|/band, 1) pi/2) * lateral`` <= 1. Because
-    ``alpha + |h| alpha' <= 1`` the map is monotone in h, so no lip passes through the other, and
-    at a = 1 the lip edges meet. band = ``band * scale``; the lateral factor fades from the mouth
-    corners (``|x| / half width`` = 1) to ``lateral_end``.
+    Tang's sphincter moves lip vertices with the motion of a curve point, which cannot bring two
+    lips exactly together on every head without overshooting. This control is a *contact
+    constraint* applied after all the muscles (in the deformed state): every vertex near the slit
+    moves along the face's up axis by ``-a * alpha(C) * h(C)``, h = its current height above the
+    current slit line (a parabola through the current mouth corners and the mid-point of the
+    current inner lip edges), ``alpha = cos(min(|h0|/band, 1) pi/2) * lateral`` <= 1 from the
+    neutral height h0. The map is monotone in h, so no lip passes through the other, and at a = 1
+    the inner lip edges meet (to 1 - alpha(gap/2), about 1% of the gap). band = ``band * scale``;
+    the lateral factor fades from the mouth corners (``|x| / half width`` = 1) to ``lateral_end``.
     """
 
     TYPE = "lip_seal"
+    constraint = True
     PARAMS = {
         "band": ("float", 0.0, 1.0, 0.12),
         "lateral_end": ("float", 1.0, 3.0, 1.35),
@@ -782,17 +795,25 @@ class LipSeal(Control):
     def from_dict(cls, d, source="muscles"):
         return cls(**_common_fields(d, source, cls))
 
+    @staticmethod
+    def _slit(q, ql):
+        """Height of local points q above the slit parabola through ql = local (corner_r,
+        upper edge, lower edge, corner_l)."""
+        cr, ul, ll, cl = ql
+        mx, my = (ul[0] + ll[0]) / 2, (ul[1] + ll[1]) / 2
+        coef = np.polyfit([cr[0], mx, cl[0]], [cr[1], my, cl[1]], 2)
+        return q[:, 1] - np.polyval(coef, np.clip(q[:, 0], cr[0], cl[0]))
+
     def _bind(self, ctx):
         fc = ctx.face
-        C = ctx.vertices[ctx.skin]
+        V = ctx.vertices
+        C = V[ctx.skin]
+        keys = np.stack([fc.mouth_corner_r, fc.upper_lip_bottom, fc.lower_lip_top, fc.mouth_corner_l])
+        ref = ctx.skin[np.argmin(np.linalg.norm(C[None, :, :] - keys[:, None, :], axis=2), axis=1)]
         q = fc.to_local(C)
+        h = self._slit(q, fc.to_local(keys))
         m = fc.to_local(fc.mouth_center[None])[0]
-        cl = fc.to_local(fc.mouth_corner_l[None])[0]
-        cr = fc.to_local(fc.mouth_corner_r[None])[0]
-        coef = np.polyfit([cr[0], m[0], cl[0]], [cr[1], m[1], cl[1]], 2)
-        ys = np.polyval(coef, np.clip(q[:, 0], cr[0], cl[0]))
-        h = q[:, 1] - ys
-        half = max(0.5 * abs(cl[0] - cr[0]), _EPS)
+        half = max(0.5 * abs(fc.to_local(keys[3:])[0, 0] - fc.to_local(keys[:1])[0, 0]), _EPS)
         t = np.abs(q[:, 0] - m[0]) / half
         band = self.band * fc.scale
         alpha = np.cos(np.clip(np.abs(h) / band, 0, 1) * (np.pi / 2))
@@ -801,11 +822,15 @@ class LipSeal(Control):
         alpha *= smoothstep((q[:, 2] - (m[2] - 0.25 * fc.scale)) / (0.1 * fc.scale))
         alpha[np.abs(h) >= band] = 0.0
         keep = alpha > 1e-9
-        G = -(alpha[keep] * h[keep])[:, None] * fc.axes[1][None, :]
-        return _Binding(ctx.skin[keep], G=np.ascontiguousarray(G))
+        return _Binding(ctx.skin[keep], alpha=alpha[keep], ref=ref, V0=V[ctx.skin[keep]],
+                        Vref=V[ref])
 
     def _apply(self, b, a, out):
-        out[b.idx] += a * b.data["G"]
+        fc = self._face
+        ql = fc.to_local(b.data["Vref"] + out[b.data["ref"]])
+        q = fc.to_local(b.data["V0"] + out[b.idx])
+        h = self._slit(q, ql)
+        out[b.idx] -= (a * b.data["alpha"] * h)[:, None] * fc.axes[1][None, :]
 
 
 CONTROL_TYPES: dict[str, type[Control]] = {
@@ -959,10 +984,17 @@ class MuscleSet:
             out = np.zeros((n, 3))
         else:
             out[...] = 0.0
+        later = []
         for k, a in acts.items():
             if a > 0.0:
                 c = self.controls[k]
-                c._apply(self._bound[k], a, out)
+                if c.constraint:
+                    later.append((c, a))
+                else:
+                    c._apply(self._bound[k], a, out)
+        for c, a in later:
+            c._face = self.face
+            c._apply(self._bound[c.name], a, out)
         return out
 
     def deform(self, activations: dict[str, float], out: np.ndarray | None = None) -> np.ndarray:

@@ -196,9 +196,9 @@ def place_muscles(mesh: FaceMesh, template: dict | None = None, *, jaw_pivot=Non
                   else np.arange(mesh.n_faces))
     jaw_spec = template.get("jaw", {})
     if jaw_pivot is None:
-        jaw_pivot = o + S * (np.asarray(jaw_spec.get("pivot", [0.0, -0.4, -1.05]), float) @ axes)
-    face = FaceInfo(o, axes, S, lm["mouth_center"], lm["mouth_corner_l"], lm["mouth_corner_r"],
-                    float(np.linalg.norm(lm["upper_lip_bottom"] - lm["lower_lip_top"])), jaw_pivot)
+        jaw_pivot = o + S * (np.asarray(jaw_spec.get("pivot", [0.0, -0.75, -0.95]), float) @ axes)
+    face = FaceInfo(o, axes, S, lm["upper_lip_bottom"], lm["lower_lip_top"], lm["mouth_corner_l"],
+                    lm["mouth_corner_r"], jaw_pivot)
     specs = []
     for m in template["muscles"]:
         specs.append(m)
@@ -262,3 +262,53 @@ def place_muscles(mesh: FaceMesh, template: dict | None = None, *, jaw_pivot=Non
         except FileFormatError as exc:
             raise FileFormatError(src, exc.problem, exc.field) from None
     return ms.bind(mesh)
+
+
+# --------------------------------------------------------------------------- the built-in set
+DEFAULT_MUSCLES = "muscles_default.json"
+
+
+def builtin_jaw_pivot() -> np.ndarray:
+    """Mid-point of the built-in head's two temporomandibular joints (its generator's constants)."""
+    from .head import default_head_constants
+
+    c = default_head_constants()
+    return (np.asarray(c["jaw_pivot_l"], float) + np.asarray(c["jaw_pivot_r"], float)) / 2
+
+
+def build_default_muscles(mesh: FaceMesh | None = None, template=None) -> MuscleSet:
+    """The template placed on the built-in head (what resources/muscles_default.json holds)."""
+    from .head import load_default_head
+
+    mesh = load_default_head() if mesh is None else mesh
+    ms = place_muscles(mesh, template, jaw_pivot=builtin_jaw_pivot())
+    ms.name = "built-in muscle set (muscle_template.json placed on the built-in head)"
+    return ms
+
+
+def default_muscle_set(mesh: FaceMesh | None = None) -> MuscleSet:
+    """The shipped muscle set (resources/muscles_default.json), bound to the built-in head."""
+    from nurbsface.resources import resource_path
+
+    from .head import load_default_head
+
+    return MuscleSet.load(resource_path(DEFAULT_MUSCLES), load_default_head() if mesh is None else mesh)
+
+
+def muscles_for(mesh: FaceMesh) -> MuscleSet:
+    """The muscle set of a head: the shipped set for the built-in head, else the template placed
+    on ``mesh`` (which needs landmarks)."""
+    from .head import DEFAULT_HEAD_NAME
+
+    if mesh.source is None and mesh.name == DEFAULT_HEAD_NAME:
+        return default_muscle_set(mesh)
+    if not mesh.landmarks:
+        raise FileFormatError(mesh.source or mesh.name,
+                              "muscles need the mesh's landmarks (give --landmarks FILE.json)", "landmarks")
+    return place_muscles(mesh)
+
+
+if __name__ == "__main__":  # pragma: no cover - regenerates the shipped set
+    from nurbsface.resources import resource_path
+
+    build_default_muscles().save(resource_path(DEFAULT_MUSCLES))
