@@ -46,6 +46,10 @@ __all__ = [
 INTERPOLATIONS = ("constant", "linear", "smooth")
 TARGET_KINDS = ("au", "muscle")
 TIME_EPS = 1e-9  # two keys closer than this (seconds) are at the same time
+MAX_TIME = 1e7  # seconds (|time| bound: keeps the Hermite arithmetic far from overflow)
+MAX_VALUE = 1e6  # |keyframe value| bound
+MAX_FPS = 1000.0
+MAX_DURATION = 86400.0  # seconds (a day of animation; bounds n_frames)
 
 AUToMuscles = Callable[[dict[str, np.ndarray]], Mapping[str, Any]]
 LipFn = Callable[[np.ndarray], Mapping[str, Any]]
@@ -102,6 +106,9 @@ class Keyframe:
     def __post_init__(self):
         object.__setattr__(self, "time", _finite(self.time, "keyframe time"))
         object.__setattr__(self, "value", _finite(self.value, "keyframe value"))
+        if abs(self.time) > MAX_TIME or abs(self.value) > MAX_VALUE:
+            raise TimelineError(f"keyframe out of range: time {self.time:g} s (|t| <= {MAX_TIME:g}), "
+                                f"value {self.value:g} (|v| <= {MAX_VALUE:g})")
         if self.interp not in INTERPOLATIONS:
             raise TimelineError(f"unknown interpolation {self.interp!r} (use one of {', '.join(INTERPOLATIONS)})")
 
@@ -130,8 +137,8 @@ def pchip_slopes(t: np.ndarray, v: np.ndarray) -> np.ndarray:
     w1 = 2 * h1 + h0
     w2 = h1 + 2 * h0
     ok = (np.sign(m0) * np.sign(m1)) > 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        harm = (w1 + w2) / (w1 / m0 + w2 / m1)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        harm = (w1 + w2) / (w1 / m0 + w2 / m1)  # a tiny secant overflows to inf: slope -> 0
     d[1:-1] = np.where(ok, harm, 0.0)
     d[0] = _pchip_end(h[0], h[1], m[0], m[1])
     d[-1] = _pchip_end(h[-1], h[-2], m[-1], m[-2])
@@ -336,6 +343,8 @@ class AUEvent:
             raise TimelineError(f"AU event: au must be a non-empty string, got {self.au!r}")
         for f in ("start", "apex_start", "apex_end", "end", "intensity"):
             object.__setattr__(self, f, _finite(getattr(self, f), f"AU event {f}"))
+        if max(abs(self.start), abs(self.end)) > MAX_TIME:
+            raise TimelineError(f"AU event: times must be within +-{MAX_TIME:g} s")
         if not (self.start <= self.apex_start <= self.apex_end <= self.end):
             raise TimelineError("AU event: times must satisfy start <= apex_start <= apex_end <= end, got "
                                 f"{self.start:g}, {self.apex_start:g}, {self.apex_end:g}, {self.end:g}")
@@ -434,15 +443,15 @@ class Timeline:
     @staticmethod
     def _check_fps(fps) -> float:
         fps = _finite(fps, "fps")
-        if fps <= 0:
-            raise TimelineError(f"fps must be > 0, got {fps:g}")
+        if not 0 < fps <= MAX_FPS:
+            raise TimelineError(f"fps must be in (0, {MAX_FPS:g}], got {fps:g}")
         return fps
 
     @staticmethod
     def _check_duration(d) -> float:
         d = _finite(d, "duration")
-        if d < 0:
-            raise TimelineError(f"duration must be >= 0, got {d:g}")
+        if not 0 <= d <= MAX_DURATION:
+            raise TimelineError(f"duration must be in [0, {MAX_DURATION:g}] s, got {d:g}")
         return d
 
     @property
@@ -683,8 +692,8 @@ class Timeline:
         r = Reader(source)
         obj = r.obj(data, field, required=("fps", "duration", "tracks", "events"),
                     optional=("lip_source",))
-        fps = r.number(obj["fps"], f"{field}.fps", lo=0.0, lo_open=True)
-        duration = r.number(obj["duration"], f"{field}.duration", lo=0.0)
+        fps = r.number(obj["fps"], f"{field}.fps", lo=0.0, lo_open=True, hi=MAX_FPS)
+        duration = r.number(obj["duration"], f"{field}.duration", lo=0.0, hi=MAX_DURATION)
         tracks: list[Track] = []
         seen: set[tuple[str, str]] = set()
         for i, td in enumerate(r.array(obj["tracks"], f"{field}.tracks")):
@@ -699,8 +708,8 @@ class Timeline:
             for j, kd in enumerate(r.array(tobj["keys"], f"{f}.keys")):
                 fk = f"{f}.keys[{j}]"
                 kobj = r.obj(kd, fk, required=("time", "value", "interp"))
-                time = r.number(kobj["time"], f"{fk}.time")
-                value = r.number(kobj["value"], f"{fk}.value")
+                time = r.number(kobj["time"], f"{fk}.time", lo=-MAX_TIME, hi=MAX_TIME)
+                value = r.number(kobj["value"], f"{fk}.value", lo=-MAX_VALUE, hi=MAX_VALUE)
                 interp = r.choice(kobj["interp"], f"{fk}.interp", INTERPOLATIONS)
                 if keys and time - keys[-1].time <= TIME_EPS:
                     raise FileFormatError(source, "keys must be in strictly increasing time order",
@@ -712,7 +721,8 @@ class Timeline:
             f = f"{field}.events[{i}]"
             eobj = r.obj(ed, f, required=("au", "start", "apex_start", "apex_end", "end", "intensity"))
             au = r.string(eobj["au"], f"{f}.au")
-            vals = [r.number(eobj[k], f"{f}.{k}") for k in ("start", "apex_start", "apex_end", "end")]
+            vals = [r.number(eobj[k], f"{f}.{k}", lo=-MAX_TIME, hi=MAX_TIME)
+                    for k in ("start", "apex_start", "apex_end", "end")]
             inten = r.number(eobj["intensity"], f"{f}.intensity", lo=0.0, hi=1.0)
             try:
                 events.append(AUEvent(au, *vals, inten))
@@ -723,7 +733,7 @@ class Timeline:
             f = f"{field}.lip_source"
             lobj = r.obj(obj["lip_source"], f, required=("enabled", "offset", "track"))
             enabled = r.boolean(lobj["enabled"], f"{f}.enabled")
-            offset = r.number(lobj["offset"], f"{f}.offset")
+            offset = r.number(lobj["offset"], f"{f}.offset", lo=-MAX_TIME, hi=MAX_TIME)
             path = data_ = None
             if lobj["track"] is not None:
                 tobj = r.obj(lobj["track"], f"{f}.track", optional=("path", "embedded"))

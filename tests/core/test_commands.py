@@ -27,6 +27,8 @@ from nurbsface.core.commands import (
 from nurbsface.core.errors import NurbsfaceError
 from nurbsface.core.timeline import AUEvent, Keyframe, LipSource, Timeline, TimelineError, Track
 
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
+
 
 class Box:
     def __init__(self, v=0.0):
@@ -426,3 +428,81 @@ def test_move_control_point_drag_merges_and_undoes():
     st.break_merge()
     st.push(MoveControlPoint(ms, "zygomaticus_major_l", 1, p0))  # drag back: separate step
     assert st.count == 2 and ms.to_dict() == before
+
+
+# --- property: any sequence of edits undoes and redoes exactly --------------------------------
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+def _random_command(data, tl: Timeline):
+    tracks = [t for t in tl.tracks]
+    kind = data.draw(st.sampled_from(["add", "move", "delete", "interp", "add_track", "remove_track",
+                                      "add_event", "edit_event", "remove_event", "bake"]))
+    time_ = st.integers(0, 40).map(lambda i: i / 10)
+    if kind == "add" or not tracks and kind in ("move", "delete", "interp", "remove_track"):
+        target = data.draw(st.sampled_from(["12", "26", "jaw"]))
+        k = "muscle" if target == "jaw" else "au"
+        return AddKeyframe(tl, k, target, Keyframe(data.draw(time_), data.draw(st.floats(0, 1)),
+                                                    data.draw(st.sampled_from(["constant", "linear", "smooth"]))))
+    if kind in ("move", "delete", "interp"):
+        tr = data.draw(st.sampled_from(tracks))
+        if not len(tr):
+            return RemoveTrack(tl, tr.target_kind, tr.target)
+        key = data.draw(st.sampled_from(tr.keys))
+        if kind == "move":
+            free = [t / 10 for t in range(41) if tr.key_at(t / 10) is None or t / 10 == key.time]
+            return MoveKeyframe(tl, tr.target_kind, tr.target, key.time, data.draw(st.sampled_from(free)),
+                                data.draw(st.floats(0, 1)))
+        if kind == "delete":
+            return DeleteKeyframe(tl, tr.target_kind, tr.target, key.time)
+        return SetInterpolation(tl, tr.target_kind, tr.target, data.draw(st.sampled_from(["constant", "linear", "smooth"])),
+                                times=[key.time])
+    if kind == "add_track":
+        name = f"m{data.draw(st.integers(0, 5))}"
+        if tl.find_track("muscle", name) is not None:
+            return RemoveTrack(tl, "muscle", name)
+        return AddTrack(tl, Track("muscle", name, [Keyframe(0.5, 0.5)]))
+    if kind == "remove_track":
+        tr = data.draw(st.sampled_from(tracks))
+        return RemoveTrack(tl, tr.target_kind, tr.target)
+    if kind == "add_event" or not tl.events and kind in ("edit_event", "remove_event"):
+        s = data.draw(st.floats(0, 3))
+        return AddEvent(tl, AUEvent("12", s, s + 0.1, s + 0.5, s + 0.9, data.draw(st.floats(0, 1))))
+    if kind == "edit_event":
+        ev = data.draw(st.sampled_from(tl.events))
+        return EditEvent(tl, ev, intensity=data.draw(st.floats(0, 1)), end=ev.end + data.draw(st.floats(0, 1)))
+    if kind == "remove_event":
+        return RemoveEvent(tl, data.draw(st.sampled_from(tl.events)))
+    return BakeLipTrack(tl, [Track("muscle", "jaw", [Keyframe(0, 0.1), Keyframe(2, 0.9)]),
+                             Track("muscle", "m9", [Keyframe(1, 0.3)])])
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.data())
+def test_random_edit_sequences_undo_and_redo_exactly(data):
+    tl = make_timeline()
+    stack = UndoStack()
+    times = np.linspace(-0.5, 4.5, 51)
+    states = [(timeline_state(tl), tl.evaluate_many(times))]
+    for _ in range(data.draw(st.integers(1, 12))):
+        stack.push(_random_command(data, tl))
+        stack.break_merge()
+        states.append((timeline_state(tl), tl.evaluate_many(times)))
+    assert stack.count == len(states) - 1
+
+    def check(i):
+        d, ev = states[i]
+        assert timeline_state(tl) == d
+        now = tl.evaluate_many(times)
+        for kind in ("au", "muscle"):
+            assert now[kind].keys() == ev[kind].keys()
+            for k in now[kind]:
+                np.testing.assert_array_equal(now[kind][k], ev[kind][k])
+
+    for i in range(len(states) - 2, -1, -1):
+        stack.undo()
+        check(i)
+    for i in range(1, len(states)):
+        stack.redo()
+        check(i)

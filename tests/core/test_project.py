@@ -35,6 +35,8 @@ from nurbsface.core.timeline import AUEvent, Keyframe, LipSource, Timeline, Trac
 
 ROOT = Path(__file__).resolve().parents[2]
 
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
+
 
 @functools.lru_cache(maxsize=1)
 def _placed_muscles() -> str:

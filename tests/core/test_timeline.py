@@ -22,6 +22,8 @@ from scipy.interpolate import PchipInterpolator
 T = np.array([0.0, 0.3, 1.0, 1.5, 2.5, 3.0])
 V = np.array([0.0, 1.0, 0.2, 0.2, 0.9, 0.4])
 
+pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
+
 
 def track_of(interp, t=T, v=V):
     return Track("au", "12", [Keyframe(a, b, interp) for a, b in zip(t, v)])
@@ -321,3 +323,22 @@ def test_sampled_source_and_bake_tracks_reproduce_lip_activations():
     assert sum(len(t) for t in tracks) < 0.5 * 2 * len(frames)
     x = np.array([-1.0, 0.5 / fps, 99.0])
     np.testing.assert_allclose(lip(x)["jaw"], [acts["jaw"][0], acts["jaw"][:2].mean(), acts["jaw"][-1]])
+
+
+def test_range_limits():
+    with pytest.raises(TimelineError):
+        Keyframe(0, 1e7)
+    with pytest.raises(TimelineError):
+        Keyframe(1e8, 0)
+    with pytest.raises(TimelineError):
+        Timeline(fps=1e6)
+    with pytest.raises(TimelineError):
+        Timeline(duration=1e9)
+    d = Timeline(tracks=[track_of("linear")]).to_dict()
+    d["tracks"][0]["keys"][0]["value"] = 1e308
+    with pytest.raises(FileFormatError, match=r"timeline.tracks\[0\].keys\[0\].value: must be <= 1e\+06"):
+        Timeline.from_dict(d, "p.json")
+    # tiny secants do not warn or misbehave (harmonic mean overflow -> slope 0)
+    tr = Track("au", "1", [Keyframe(0, 0), Keyframe(1, 1e-300), Keyframe(2, 1)])
+    y = tr.evaluate_many(np.linspace(0, 2, 21))
+    assert np.all(np.isfinite(y)) and np.all(np.diff(y) >= 0)
