@@ -254,6 +254,8 @@ class EditorController(QObject):
             return
         self.pending_kind = kind
         self.pending = []
+        self.selected = None  # so that clicks pick new points instead of grabbing old ones
+        self.landmark_target = None
         self.selectionChanged.emit()
         self.status.emit(f"adding a {kind} muscle: click its points on the skin")
 
@@ -262,8 +264,59 @@ class EditorController(QObject):
         self.pending = []
         self.selectionChanged.emit()
 
+    # -- landmarks (for an imported mesh) and template placement
+    landmark_target: str | None = None
+
+    def set_landmark_target(self, name: str | None) -> None:
+        """The next picked vertex becomes landmark ``name`` (None: picks do not set landmarks)."""
+        self.landmark_target = name or None
+        self.selectionChanged.emit()
+
+    def _set_landmarks(self, marks: dict) -> None:
+        self.mesh.landmarks.clear()
+        self.mesh.landmarks.update(marks)
+        if self.project is not None:
+            self.project._set("landmarks", dict(marks), emit=False)
+        self.selectionChanged.emit()
+
+    def set_landmark(self, name: str, vid: int) -> bool:
+        from nurbsface.core.commands import CallbackCommand
+
+        old = dict(self.mesh.landmarks)
+        new = dict(old)
+        new[name] = int(vid)
+        return self.push(CallbackCommand(lambda: self._set_landmarks(new), lambda: self._set_landmarks(old),
+                                         text=f"Set landmark {name}"))
+
+    def missing_landmarks(self) -> list[str]:
+        from nurbsface.core.mesh import LANDMARK_NAMES
+
+        return [n for n in LANDMARK_NAMES if n not in self.mesh.landmarks]
+
+    def place_template(self) -> bool:
+        """Replace the muscles by the built-in template placed from the landmarks (undoable)."""
+        placement = cc.core_module("placement")
+        if placement is None:
+            self.error.emit("muscle placement is not available in this build (core/placement.py)")
+            return False
+        try:
+            ms = placement.place_muscles(self.mesh)
+        except (NurbsfaceError, ValueError) as exc:
+            self.error.emit(f"cannot place the muscle template: {exc}")
+            return False
+        return self._structure_edit(ms.to_dict(), "Place muscle template")
+
     def pick_vertex(self, vid: int) -> None:
-        """A vertex was picked in the viewport: a point of the muscle being added."""
+        """A vertex was picked in the viewport: a landmark, or a point of the muscle being added."""
+        if self.landmark_target is not None:
+            name = self.landmark_target
+            self.set_landmark(name, vid)
+            missing = self.missing_landmarks()
+            self.landmark_target = missing[0] if missing else None
+            self.status.emit(f"landmark {name} = vertex {vid}"
+                             + (f"; next: {self.landmark_target}" if self.landmark_target else ""))
+            self.selectionChanged.emit()
+            return
         if self.pending_kind is None:
             self.status.emit(f"vertex {vid} at {np.round(self.rest[vid], 3).tolist()}")
             return

@@ -299,6 +299,9 @@ class MuscleAdapter:
         return self.muscle_set.deform(acts)
 
 
+_PLACED: dict = {}  # the last template placement (placing takes ~1 s on the built-in head)
+
+
 def muscles_for(project, mesh, on_changed):
     """A MuscleAdapter for the project's muscles, else the template placed on ``mesh`` (core
     placement), else an empty set; None when core.muscles is not available."""
@@ -310,6 +313,9 @@ def muscles_for(project, mesh, on_changed):
         ms = project.muscle_set()
     except Exception:  # noqa: BLE001 - a bad muscle dict was already rejected by Project.load
         ms = None
+    key = (getattr(mesh, "name", ""), mesh.n_vertices, tuple(sorted(mesh.landmarks.items())))
+    if ms is None and key in _PLACED:
+        ms = muscles.MuscleSet.from_dict(_PLACED[key])
     if ms is None:
         placement = core_module("placement")
         for fn_name in ("place_template", "place_muscles", "template_for"):
@@ -321,6 +327,8 @@ def muscles_for(project, mesh, on_changed):
                         c = core_module("head").default_head_constants()
                         kw["jaw_pivot"] = (np.asarray(c["jaw_pivot_l"]) + np.asarray(c["jaw_pivot_r"])) / 2
                     ms = fn(mesh, **kw)
+                    _PLACED.clear()
+                    _PLACED[key] = ms.to_dict()
                     break
                 except Exception:  # noqa: BLE001 - e.g. landmarks missing: start empty
                     ms = None

@@ -9,7 +9,7 @@ from nurbsface.widgets.aupanel import AUPanel
 from nurbsface.widgets.messagebar import MessageBar
 from nurbsface.widgets.musclepanel import MusclePanel
 from nurbsface.widgets.viewport import Viewport
-from PySide6.QtCore import QSettings, Qt
+from PySide6.QtCore import QSettings, Qt, QTimer
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
     QDockWidget,
@@ -55,6 +55,11 @@ class MainWindow(QMainWindow):
         self.dock_muscles = self._dock("Muscles", self.muscle_panel, Qt.LeftDockWidgetArea)
         self.dock_aus = self._dock("Expressions && AUs", self.au_panel, Qt.RightDockWidgetArea)
         self.show_influence = True
+        self._overlay_timer = QTimer(self)
+        self._overlay_timer.setObjectName("overlay")
+        self._overlay_timer.setSingleShot(True)
+        self._overlay_timer.setInterval(0)
+        self._overlay_timer.timeout.connect(self._guard(self._do_update_overlay))
         self._build_actions()
         self._build_menus()
         self._build_toolbar()
@@ -183,6 +188,8 @@ class MainWindow(QMainWindow):
         mp.paramEditFinished.connect(g(c.end_drag))
         mp.fatEdited.connect(g(c.set_fat))
         mp.highlightToggled.connect(g(self._set_show_influence))
+        mp.landmarkTargetChosen.connect(g(self._pick_landmarks))
+        mp.placeTemplateRequested.connect(g(c.place_template))
         vp = self.viewport
         vp.vertexPicked.connect(g(c.pick_vertex))
         vp.controlPointDragged.connect(g(c.move_control_point))
@@ -209,6 +216,12 @@ class MainWindow(QMainWindow):
         self.act_pick.setChecked(True)
         self._toggle_pick()
 
+    def _pick_landmarks(self, name: str) -> None:
+        self.ctl.set_landmark_target(name or None)
+        if name:
+            self.act_pick.setChecked(True)
+            self._toggle_pick()
+
     def _set_show_influence(self, on: bool) -> None:
         self.show_influence = bool(on)
         self._update_overlay()
@@ -234,6 +247,10 @@ class MainWindow(QMainWindow):
         c = self.ctl
         mp = self.muscle_panel
         mp.set_adding(c.pending_kind, len(c.pending))
+        if c.mesh is not None:
+            from nurbsface.core.mesh import LANDMARK_NAMES
+
+            mp.set_landmarks(list(LANDMARK_NAMES), set(c.mesh.landmarks), c.landmark_target)
         sel = c.selected
         if c.muscles is not None and sel is not None and sel in c.muscles.names:
             if mp._current != sel:
@@ -258,6 +275,16 @@ class MainWindow(QMainWindow):
         self._update_overlay()
 
     def _update_overlay(self) -> None:
+        """Coalesced: many muscle events in one event-loop turn redraw the overlay once."""
+        if not self._closed:
+            self._overlay_timer.start()
+
+    def flush_overlay(self) -> None:
+        if self._overlay_timer.isActive():
+            self._overlay_timer.stop()
+            self._do_update_overlay()
+
+    def _do_update_overlay(self) -> None:
         c = self.ctl
         if c.muscles is None or c.mesh is None:
             return
@@ -270,6 +297,8 @@ class MainWindow(QMainWindow):
             if pts is not None:
                 cps.append((n, pts))
         pending = c.rest[c.pending] if c.pending else None
+        if c.landmark_target is not None and c.mesh.landmarks:
+            pending = c.rest[list(c.mesh.landmarks.values())]
         self.viewport.set_overlay(curves, cps, c.selected, pending)
         w = c.muscles.influence(c.selected) if (self.show_influence and c.selected) else None
         self.viewport.set_highlight(w)
@@ -420,6 +449,7 @@ class MainWindow(QMainWindow):
         if self._closed:
             return
         self._closed = True
+        self._overlay_timer.stop()
         self.ctl.shutdown()
         self.viewport.shutdown()
 

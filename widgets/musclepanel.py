@@ -63,6 +63,8 @@ class MusclePanel(QWidget):
     paramEditFinished = Signal()
     fatEdited = Signal(str, object)         # muscle, list of {"index", "coupling"}
     highlightToggled = Signal(bool)
+    landmarkTargetChosen = Signal(str)      # "" = stop picking landmarks
+    placeTemplateRequested = Signal()
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -110,6 +112,24 @@ class MusclePanel(QWidget):
         self.btn_add_sphincter.clicked.connect(lambda: self.addRequested.emit("sphincter"))
         self.btn_finish.clicked.connect(lambda: self.finishAddRequested.emit(self.new_name.text().strip()))
         self.btn_cancel.clicked.connect(self.cancelAddRequested)
+
+        self.lm_box = QGroupBox("Landmarks (for an imported mesh)")
+        ll = QHBoxLayout(self.lm_box)
+        self.lm_combo = QComboBox()
+        self.lm_combo.setToolTip("Landmark to set with the next pick on the skin")
+        self.btn_lm_pick = QPushButton("Pick")
+        self.btn_lm_pick.setCheckable(True)
+        self.btn_place = QPushButton("Place template")
+        self.btn_place.setToolTip("Place the built-in muscle template on this head from its landmarks")
+        ll.addWidget(self.lm_combo, 1)
+        ll.addWidget(self.btn_lm_pick)
+        ll.addWidget(self.btn_place)
+        lay.addWidget(self.lm_box)
+        self.btn_lm_pick.toggled.connect(
+            lambda on: self.landmarkTargetChosen.emit(self.lm_combo.currentData() or "" if on else ""))
+        self.lm_combo.currentIndexChanged.connect(
+            lambda _i: self.btn_lm_pick.isChecked() and self.landmarkTargetChosen.emit(self.lm_combo.currentData() or ""))
+        self.btn_place.clicked.connect(self.placeTemplateRequested)
 
         self.param_box = QGroupBox("Parameters")
         self.form = QFormLayout(self.param_box)
@@ -174,6 +194,20 @@ class MusclePanel(QWidget):
                                   f"{n_points} picked.")
         else:
             self.add_hint.setText("Pick its points on the skin in order: the bony attachment first.")
+
+    def set_landmarks(self, names: list[str], have: set, target: str | None) -> None:
+        """The landmark list (✓ = set) and the one the next pick sets."""
+        self.lm_combo.blockSignals(True)
+        self.lm_combo.clear()
+        for n in names:
+            self.lm_combo.addItem(("\u2713 " if n in have else "\u2022 ") + n, n)
+        if target:
+            self.lm_combo.setCurrentIndex(max(0, names.index(target) if target in names else 0))
+        self.lm_combo.blockSignals(False)
+        self.btn_lm_pick.blockSignals(True)
+        self.btn_lm_pick.setChecked(bool(target))
+        self.btn_lm_pick.blockSignals(False)
+        self.btn_place.setEnabled(all(n in have for n in names))
 
     # ------------------------------------------------------------------ parameters
     def show_params(self, name: str | None, params: dict[str, tuple], values: dict,

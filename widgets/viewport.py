@@ -181,20 +181,20 @@ class Viewport(QWidget):
             poly.point_data["rgb"] = np.vstack(cols).astype(np.uint8)
             self.plotter.add_mesh(poly, scalars="rgb", rgb=True, line_width=4, name="curves",
                                   render_lines_as_tubes=True, lighting=False, show_scalar_bar=False,
-                                  pickable=False, reset_camera=False)
+                                  pickable=False, reset_camera=False, render=False)
         other = [p for n, p in control_points if n != selected]
         if other:
             self.plotter.add_points(np.vstack(other), color=[c / 255 for c in POINT_RGB], point_size=9,
                                     render_points_as_spheres=True, name="cps", pickable=False,
-                                    reset_camera=False)
+                                    reset_camera=False, render=False)
         if self._cps:
             self.plotter.add_points(np.vstack([p for _, p in self._cps]), color=[c / 255 for c in POINT_SELECTED_RGB],
                                     point_size=15, render_points_as_spheres=True, name="cps_sel",
-                                    pickable=False, reset_camera=False)
+                                    pickable=False, reset_camera=False, render=False)
         if pending is not None and len(pending):
             self.plotter.add_points(np.asarray(pending, float), color=[c / 255 for c in PENDING_RGB],
                                     point_size=14, render_points_as_spheres=True, name="pending",
-                                    pickable=False, reset_camera=False)
+                                    pickable=False, reset_camera=False, render=False)
         self.request_render()
 
     # ------------------------------------------------------------------ camera

@@ -1,0 +1,147 @@
+"""Placing muscles by picking vertices through the viewport, editing and undoing them."""
+
+from __future__ import annotations
+
+import numpy as np
+from PySide6.QtCore import QPoint, Qt
+from PySide6.QtTest import QTest
+
+POINTS = ("cheekbone_l", "cheek_l", "modiolus_l")
+
+
+def _click_vertex(window, qtbot, vid, modifier=Qt.NoModifier):
+    vp = window.viewport
+    window.flush_overlay()
+    vp.render_now()
+    x, y = vp.world_to_display(vp.vertices[vid])[0]
+    qtbot.mouseClick(vp.plotter, Qt.LeftButton, modifier, QPoint(round(x), round(y)))
+    return x, y
+
+
+def _near_click(window, got, xy):
+    return np.linalg.norm(window.viewport.world_to_display(window.ctl.rest[got])[0] - xy) < 2.0
+
+
+def _add_muscle(window, qtbot, name="zyg_test_l"):
+    ctl = window.ctl
+    window.muscle_panel.btn_add_linear.click()
+    assert ctl.pending_kind == "linear" and window.viewport.pick_mode
+    lm = ctl.mesh.landmarks
+    clicks = [_click_vertex(window, qtbot, lm[k]) for k in POINTS]
+    assert len(ctl.pending) == 3
+    for got, xy in zip(ctl.pending, clicks):
+        assert _near_click(window, got, xy)
+    picked = list(ctl.pending)
+    window.muscle_panel.new_name.setText(name)
+    window.muscle_panel.btn_finish.click()
+    return picked
+
+
+def test_picked_vertices_become_the_control_points_of_a_new_muscle(window, qtbot):
+    ctl = window.ctl
+    n_before = len(ctl.muscles.names)
+    rest = ctl.vertices.copy()
+    picked = _add_muscle(window, qtbot)
+    assert ctl.muscles.names[-1] == "zyg_test_l" and ctl.selected == "zyg_test_l"
+    assert np.allclose(ctl.muscles.control_points("zyg_test_l"), ctl.rest[picked])
+    assert window.muscle_panel.list.count() == n_before + 1
+    assert ("muscle", "zyg_test_l") in window.au_panel.rows
+    # it deforms the mesh, inside its influence region only
+    ctl.set_slider("muscle", "zyg_test_l", 1.0)
+    ctl.flush()
+    d = np.linalg.norm(ctl.vertices - rest, axis=1)
+    assert d.max() > 1.0
+    region = set(ctl.muscles.muscle_set.influenced("zyg_test_l"))
+    assert set(np.nonzero(d > 1e-9)[0]) <= region
+    # the highlight tints the region on the skin
+    window.flush_overlay()
+    rgb = np.asarray(window.viewport.head.poly.point_data["rgb"]).astype(int)
+    base = window.viewport._base_rgb.astype(int)
+    tinted = np.nonzero(np.abs(rgb - base).sum(axis=1) > 0)[0]
+    assert len(tinted) and set(tinted) <= region
+    # undo: the pose, then the muscle
+    ctl.undo_stack.undo()
+    ctl.undo_stack.undo()
+    ctl.flush()
+    assert "zyg_test_l" not in ctl.muscles.names
+    assert np.allclose(ctl.vertices, rest)
+    ctl.undo_stack.redo()
+    assert "zyg_test_l" in ctl.muscles.names
+
+
+def test_dragging_a_control_point_slides_it_over_the_skin(window, qtbot):
+    ctl = window.ctl
+    _add_muscle(window, qtbot)
+    vp = window.viewport
+    window.flush_overlay()
+    vp.render_now()
+    start = vp.world_to_display(ctl.muscles.control_points("zyg_test_l")[1])[0]
+    target = ctl.mesh.landmarks["nostril_l"]
+    end = vp.world_to_display(ctl.rest[target])[0]
+    n_cmds = ctl.undo_stack.count()
+    before = ctl.muscles.control_points("zyg_test_l")[1].copy()
+    QTest.mousePress(vp.plotter, Qt.LeftButton, Qt.NoModifier, QPoint(round(start[0]), round(start[1])))
+    assert vp._dragging == ("zyg_test_l", 1)
+    for f in (0.3, 0.7, 1.0):
+        p = start + f * (end - start)
+        QTest.mouseMove(vp.plotter, QPoint(round(p[0]), round(p[1])))
+    QTest.mouseRelease(vp.plotter, Qt.LeftButton, Qt.NoModifier, QPoint(round(end[0]), round(end[1])))
+    cp = ctl.muscles.control_points("zyg_test_l")[1]
+    vid = int(np.argmin(np.linalg.norm(ctl.rest - cp, axis=1)))
+    assert np.allclose(cp, ctl.rest[vid])  # on a skin vertex
+    assert _near_click(window, vid, end)
+    assert ctl.undo_stack.count() == n_cmds + 1  # the whole drag is one undo step
+    ctl.undo_stack.undo()
+    assert np.allclose(ctl.muscles.control_points("zyg_test_l")[1], before)
+
+
+def test_list_operations_and_parameters(window, qtbot):
+    ctl = window.ctl
+    _add_muscle(window, qtbot)
+    mp = window.muscle_panel
+    # parameter editor -> SetMuscleParam
+    mp.editors["K"].setValue(2.5)
+    assert ctl.muscles.control("zyg_test_l").K == 2.5
+    ctl.undo_stack.undo()
+    assert ctl.muscles.control("zyg_test_l").K == 1.0
+    # mirror: the copy is on the other side, named _r
+    mp.btn_mirror.click()
+    assert ctl.selected == "zyg_test_r"
+    left = ctl.muscles.control_points("zyg_test_l")
+    right = ctl.muscles.control_points("zyg_test_r")
+    assert np.all(np.sign(left[:, 0]) == -np.sign(right[:, 0]))
+    assert np.allclose(np.abs(left[:, 0]), np.abs(right[:, 0]), atol=3.0)
+    # rename through the list (edit the item)
+    item = mp.list.currentItem()
+    item.setText("zyg_right")
+    assert "zyg_right" in ctl.muscles.names and "zyg_test_r" not in ctl.muscles.names
+    # duplicate, then delete
+    mp.btn_dup.click()
+    assert "zyg_right_copy" in ctl.muscles.names
+    mp.btn_del.click()
+    assert "zyg_right_copy" not in ctl.muscles.names
+    # a name clash is refused with a message, nothing changes
+    assert ctl.rename_muscle("zyg_right", "zyg_test_l") is False
+    assert "already" in window.messages.text
+    # undo everything back to the template
+    while ctl.undo_stack.canUndo():
+        ctl.undo_stack.undo()
+    assert "zyg_test_l" not in ctl.muscles.names and "zyg_right" not in ctl.muscles.names
+
+
+def test_landmark_picking_and_template_placement(window, qtbot):
+    ctl = window.ctl
+    lm = dict(ctl.mesh.landmarks)
+    ctl._set_landmarks({})  # as for an imported mesh without landmarks
+    ctl.muscles.set_data({"format": "nurbsface-muscles", "muscles": []} | {
+        k: v for k, v in ctl.muscles.data().items() if k != "muscles"})
+    assert ctl.muscles.names == []
+    window.muscle_panel.btn_lm_pick.setChecked(True)
+    assert ctl.landmark_target == "forehead"
+    for name in list(ctl.missing_landmarks()):
+        assert ctl.landmark_target == name
+        ctl.pick_vertex(lm[name])  # the picking path itself is covered above
+    assert ctl.missing_landmarks() == [] and ctl.landmark_target is None
+    assert window.muscle_panel.btn_place.isEnabled()
+    window.muscle_panel.btn_place.click()
+    assert "zygomaticus_major_l" in ctl.muscles.names
