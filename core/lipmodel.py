@@ -152,11 +152,14 @@ def _crossing_bottom(p: np.ndarray, idx: np.ndarray, cols: np.ndarray) -> np.nda
     return i1 + f
 
 
-def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5) -> LipParams | None:
+def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
+                corners=None) -> LipParams | None:
     """Fit the model to a lip-probability map ``p`` ``(H, W)`` in [0, 1] whose corner line is
     roughly horizontal; ``mask`` ``(H, W)`` bool: the lip pixels to use (the connected lip
-    region, p > 0.5). Returns :class:`LipParams` in the map's pixel units, or None when there
-    are fewer than ``min_cols`` lip columns.
+    region, p > 0.5). ``corners``: optional ``(x_left, y_left, x_right, y_right)`` mouth corners
+    found by another cue (the dark commissure line); by default the ends of the lip region. Returns
+    :class:`LipParams` in the map's pixel units, or None when there are fewer than
+    ``min_cols`` lip columns.
     """
     H, W = p.shape
     colany = mask.any(axis=0)
@@ -177,10 +180,16 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5) -> LipParams
     fr = np.clip((colmax[xr_c] - 0.5) / max(colmax[xr_c] - min(pr, 0.5), 1e-6), 0, 1)
     xl = xl_c - fl
     xr = xr_c + fr
+    corner_ys = None
+    if corners is not None:
+        xl, xr = min(xl, float(corners[0])), max(xr, float(corners[2]))
+        corner_ys = (float(corners[1]), float(corners[3]))
     # Corner heights: the middle of the lip column near each end (2 outermost columns).
     k = min(2, len(cols))
     yl_c = 0.5 * (yt[:k] + yb[:k]).mean()
     yr_c = 0.5 * (yt[-k:] + yb[-k:]).mean()
+    if corner_ys is not None:
+        yl_c, yr_c = corner_ys
     cx, cy = 0.5 * (xl + xr), 0.5 * (yl_c + yr_c)
     ang = np.arctan2(yr_c - yl_c, xr - xl)
     w = 0.5 * np.hypot(xr - xl, yr_c - yl_c)

@@ -51,7 +51,7 @@ TRACK_VERSION = 1
 PATCH_W = 20
 PATCH_X, PATCH_UP, PATCH_DOWN = 1.7, 0.8, 1.3
 #: Wider patch used right after a detection (the box only roughly predicts the mouth).
-INIT_X, INIT_UP, INIT_DOWN = 2.3, 1.3, 1.7
+INIT_X, INIT_UP, INIT_DOWN = 1.7, 0.8, 1.3
 
 _NUM_FIELDS = ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg", "gap", "confidence")
 
@@ -323,6 +323,65 @@ def _hue_chroma(lab_ab: np.ndarray) -> tuple[float, float]:
     return math.degrees(math.atan2(b, a)), math.hypot(a, b)
 
 
+def _dark_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2):
+    """Mouth corners from the dark commissure line (patch columns ``(x_left, x_right)``).
+
+    The red lip region often stops short of the true corners, where the lips are thin and the
+    line between them is a dark shadow. From each end of the lip region the corner line is
+    followed outward while its darkest pixel (within ±``band`` rows) stays darker than the
+    midpoint between the mouth slit (darkest pixels inside the lips) and the skin, adaptive
+    to the face and the light. ``L``: L* of the patch ``(H, W)``; ``mask`` the lip region.
+    """
+    H, W = mask.shape
+    cols = np.nonzero(mask.any(axis=0))[0]
+    if len(cols) < 4:
+        return None
+    m = mask[:, cols]
+    top = np.argmax(m, axis=0)
+    bot = H - 1 - np.argmax(m[::-1], axis=0)
+    mid = 0.5 * (top + bot)
+    k = min(2, len(cols))
+    xl, xr = cols[0], cols[-1]
+    yl, yr = mid[:k].mean(), mid[-k:].mean()
+    xs = np.arange(W)
+    ys = np.rint(yl + (yr - yl) * (xs - xl) / max(xr - xl, 1)).astype(int)
+    rows = np.clip(ys[None, :] + np.arange(-band, band + 1)[:, None], 0, H - 1)
+    bmin = L[rows, xs[None, :]].min(axis=0)                       # (W,)
+    L_slit = float(np.median(bmin[cols]))
+    if L_skin - L_slit < 4.0:
+        return None
+    thr = L_slit + 0.5 * (L_skin - L_slit)
+    half = 0.5 * (xr - xl)
+    lim = max(int(0.8 * half), 1)
+
+    def walk(start, step):
+        x, last, miss = start, start, 0
+        for _ in range(lim):
+            x += step
+            if x < 0 or x >= W:
+                break
+            if bmin[x] < thr:
+                last, miss = x, 0
+            else:
+                miss += 1
+                if miss > 1:
+                    break
+        return last
+
+    cl, cr = walk(xl, -1), walk(xr, 1)
+    # corner heights: the darkest row near the line, over the 3 columns next to each corner
+    reach = max(int(round(0.35 * max(half, 4.0))), 2)
+
+    def corner_y(xc, step):
+        cs = np.clip(np.array([xc, xc - step, xc - 2 * step]), 0, W - 1)
+        y0 = int(ys[int(xc)])
+        r = np.arange(max(y0 - reach, 0), min(y0 + reach + 1, H))
+        prof = L[np.ix_(r, cs)].mean(axis=1)
+        return float(r[int(np.argmin(prof))])
+
+    return float(cl), corner_y(cl, -1), float(cr), corner_y(cr, 1)
+
+
 class LipAnalyzer:
     """Frame-by-frame lip analysis for live use: ``process(frame_bgr, time) -> LipFrame``.
 
@@ -463,15 +522,20 @@ class LipAnalyzer:
                 return None
         mask = p > 0.5
         n, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
-        keep = np.zeros(n, bool)
-        for k in range(1, n):
-            if stats[k, cv2.CC_STAT_AREA] >= 6 and central[lab_img == k].any():
-                keep[k] = True
-        if not keep.any():
+        # lip regions: components whose centroid lies in the predicted mouth box
+        cx0, cy0 = PW / 2.0, ext[1] * PATCH_W
+        area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
+        dxc = np.abs(cent[1:, 0] - cx0) / PATCH_W
+        dyc = (cent[1:, 1] - cy0) / PATCH_W
+        ok_c = (area >= 6) & (dxc <= 1.0) & (dyc >= -0.7) & (dyc <= 1.0)
+        if not ok_c.any():
             return None
+        ok_c &= area >= 0.08 * area[ok_c].max()
+        keep = np.concatenate([[False], ok_c])
         mask = keep[lab_img]
+        corners = _dark_corners(x[..., 0] * 4.0, mask, float(v[skin, 0] * 4.0))
         t0 = self._t("regions", t0)
-        fit = fit_lip_map(p, mask)
+        fit = fit_lip_map(p, mask, corners=corners)
         t0 = self._t("fit", t0)
         if fit is None:
             return None
@@ -507,6 +571,8 @@ class LipAnalyzer:
             self._skin_ab = 0.95 * self._skin_ab + 0.05 * skin_ab
         # next pose: the mouth found here; the scale follows w but at most 15 % a frame
         w_next = float(np.clip(w_img, pose.w / 1.15, pose.w * 1.15)) if not initial else w_img
+        if self._face_w is not None:
+            w_next = float(np.clip(w_next, 0.11 * self._face_w, 0.3 * self._face_w))
         new_pose = _Pose(np.array([c_img[0], c_img[1]]), w_next, ang)
         self._t("finish", t0)
         return rec, new_pose
