@@ -65,11 +65,12 @@ def view_camera(mesh: FaceMesh, view: str = "front", view_angle: float = 30.0) -
     if view not in VIEWS:
         raise ValueError(f"unknown view {view!r} (choose from {', '.join(VIEWS)})")
     if view == "mouth":
-        centre, size = _mouth_frame(mesh, 3.2)
+        centre, size = _mouth_frame(mesh, 1.9)
         direction = np.array([0.0, 0.0, 1.0])
     elif view == "lower-face":
-        centre, size = _mouth_frame(mesh, 5.0)
-        direction = np.array([0.0, 0.05, 1.0])
+        centre, size = _mouth_frame(mesh, 2.8)
+        centre = centre + np.array([0.0, 0.1 * size, 0.0])  # nose to chin, the mouth low-centre
+        direction = np.array([0.0, 0.08, 1.0])
     else:
         centre, size = _face_frame(mesh)
         if view == "front":

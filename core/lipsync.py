@@ -342,3 +342,171 @@ def measure_result(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, came
 def default_camera(mesh: FaceMesh) -> Camera:
     """The camera of the lip-sync panel (the mouth well visible)."""
     return view_camera(mesh, "lower-face")
+
+
+# --------------------------------------------------------------------------- gains: defaults and calibration
+#: the sparse pattern of S: muscle group -> the lip features it may respond to. A group is one
+#: unknown for both sides (the video's lip parameters are symmetric measures).
+PATTERN: dict[str, tuple[str, ...]] = {
+    "zygomaticus_major": ("w+",),
+    "risorius": ("w+",),
+    "orbicularis_oris": ("w-", "x_off-"),
+    "levator_labii_superioris": ("h1+",),
+    "depressor_labii_inferioris": ("h2+", "gap+"),
+    "mentalis": ("h2-", "delta+"),
+    "jaw": ("gap+",),
+}
+#: each group's primary feature and its share of it (the default gains)
+PRIMARY: dict[str, tuple[str, float]] = {
+    "zygomaticus_major": ("w+", 0.6),
+    "risorius": ("w+", 0.4),
+    "orbicularis_oris": ("w-", 1.0),
+    "levator_labii_superioris": ("h1+", 1.0),
+    "depressor_labii_inferioris": ("h2+", 1.0),
+    "mentalis": ("h2-", 1.0),
+    "jaw": ("gap+", 1.0),
+}
+_FEATURE_PARAM = {"w": "w", "h1": "h1", "h2": "h2", "gap": "gap"}
+
+
+def group_members(group: str, names) -> list[str]:
+    """The muscles of a group present in a muscle set: ``name``, or ``name_l`` and ``name_r``."""
+    names = list(names)
+    if group in names:
+        return [group]
+    return [n for n in (f"{group}_l", f"{group}_r") if n in names]
+
+
+def response_matrix(mesh: FaceMesh, deform: DeformFn, names, camera: Camera, size,
+                    level: float = 0.5) -> tuple[list[str], np.ndarray]:
+    """How each muscle group moves the 3D lips: ``J[k, g] = d q_k / d a_g`` (secant from rest to
+    ``level``), k over :data:`FIDELITY_PARAMS`. Returns (groups present, J (4, G))."""
+    idx = lip_landmarks(mesh)
+    base = measure_3d(mesh, mesh.vertices, camera, size)
+    p0 = {k: float(base[k]) for k in ("w", "h1", "h2", "gap")} | {"x_off": 0.0, "delta": 0.0}
+    groups, cols = [], []
+    for g in PATTERN:
+        mem = group_members(g, names)
+        if not mem:
+            continue
+        v = deform({m: level for m in mem})
+        pts = project(v[idx], camera, size)
+        m2 = measure_2d(*pts)
+        m2.update(x_off=0.0, delta=0.0)
+        q = normalise(m2, p0)
+        groups.append(g)
+        cols.append([float(q[k]) / level for k in FIDELITY_PARAMS])
+    return groups, np.array(cols).T
+
+
+def default_gains() -> Gains:
+    """The shipped default gains for the built-in head (resources/lipsync_gains.json, made by
+    :func:`derive_default_gains`; ``python -m nurbsface.core.lipsync`` regenerates it)."""
+    import json
+
+    from ..resources import resource_path
+
+    p = resource_path(DEFAULT_GAINS_FILE)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return Gains()
+    return Gains.from_dict(data.get("gains", {}), p)
+
+
+DEFAULT_GAINS_FILE = "lipsync_gains.json"
+
+
+def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera | None = None,
+                         size=(640, 640), samples: int = 400, seed: int = 0) -> Gains:
+    """Default gains for a head, from the head alone (no video).
+
+    The calibration of :func:`calibrate` run on synthetic lip changes drawn independently and
+    uniformly from the range speech covers (width -15 %..+25 %, upper lip -5..+15 %, lower lip
+    -5..+25 %, opening 0..35 % of the mouth width): S is then the best sparse linear inverse of
+    this head's lip response, coupling included (a smile's corners rising also lowers h1), with no
+    clip's statistics in it. Deterministic (fixed seed).
+    """
+    camera = camera or default_camera(mesh)
+    groups, J = response_matrix(mesh, deform, names, camera, size)
+    rng = np.random.default_rng(seed)
+    lo = np.array([-0.15, -0.05, -0.05, 0.0])
+    hi = np.array([0.25, 0.15, 0.25, 0.35])
+    q = rng.uniform(lo, hi, size=(samples, 4))
+    qd = {k: q[:, i] for i, k in enumerate(FIDELITY_PARAMS)}
+    qd.update(x_off=np.zeros(samples), delta=np.zeros(samples))
+    return Gains(_fit_gains(q, features(qd), J, groups, names))
+
+
+def _fit_gains(q: np.ndarray, feats: Mapping[str, np.ndarray], J: np.ndarray, groups: list[str],
+               names, ridge: float = 1e-3) -> dict[str, dict[str, float]]:
+    """Steps 2 and 3 of :func:`calibrate`: per-sample bounded least squares for the activations,
+    then non-negative least squares of each group's activations on its pattern features."""
+    from scipy.optimize import lsq_linear, nnls
+
+    A = np.vstack([J, np.sqrt(ridge) * np.eye(len(groups))])
+    acts = np.zeros((len(q), len(groups)))
+    pad = np.zeros(len(groups))
+    for t in range(len(q)):
+        acts[t] = lsq_linear(A, np.concatenate([q[t], pad]), bounds=(0.0, 1.0), method="bvls").x
+    rows: dict[str, dict[str, float]] = {}
+    for gi, g in enumerate(groups):
+        cols = PATTERN[g]
+        F = np.stack([feats[f] for f in cols], axis=1)
+        coef, _ = nnls(F, acts[:, gi])
+        row = {f: round(float(c), 4) for f, c in zip(cols, coef) if c > 1e-4}
+        if row:
+            for m in group_members(g, names):
+                rows[m] = dict(row)
+    return rows
+
+
+def calibrate(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, names,
+              camera: Camera | None = None, size=(640, 640), ridge: float = 1e-3,
+              base: Gains | None = None) -> Gains:
+    """Fit S by least squares so the 3D lips follow this track (beyond the paper).
+
+    1. J = :func:`response_matrix` (the head's linearised lip response per muscle group);
+    2. per frame, activations ``a_t = argmin |J a - q_t|^2 + ridge |a|^2`` with 0 <= a <= 1
+       (scipy ``lsq_linear``);
+    3. per group, the gains on its :data:`PATTERN` features by non-negative least squares
+       (``nnls``) of ``a_t`` on the features.
+    """
+    camera = camera or default_camera(mesh)
+    groups, J = response_matrix(mesh, deform, names, camera, size)
+    found = result.found
+    if not found.any():
+        raise ValueError("the lip track has no frame with lips: nothing to calibrate on")
+    q = np.stack([np.nan_to_num(result.q_video[k][found]) for k in FIDELITY_PARAMS], axis=1)
+    feats = features({k: result.q_video[k][found] for k in PARAMS})
+    rows = _fit_gains(q, feats, J, groups, names, ridge)
+    neutral = base.neutral_frame if base is not None else None
+    frac = base.relaxed_fraction if base is not None else 0.2
+    return Gains(rows, neutral, frac)
+
+
+def _main(argv=None) -> int:
+    """Regenerate resources/lipsync_gains.json from the built-in head and muscle set."""
+    import argparse
+
+    from ..resources import resource_path
+    from .atomic import atomic_write_json
+    from .head import load_default_head
+    from .placement import place_muscles
+
+    ap = argparse.ArgumentParser(prog="python -m nurbsface.core.lipsync",
+                                 description="derive the default lip-sync gains of the built-in head")
+    ap.add_argument("--out", default=str(resource_path(DEFAULT_GAINS_FILE)))
+    args = ap.parse_args(argv)
+    mesh = load_default_head()
+    ms = place_muscles(mesh)
+    g = derive_default_gains(mesh, ms.deform, ms.names)
+    atomic_write_json(args.out, {"format": "nurbsface-lipsync-gains", "version": 1,
+                                 "doc": "derive_default_gains on the built-in head",
+                                 "gains": g.to_dict()})
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(_main())

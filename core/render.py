@@ -125,7 +125,7 @@ class OffscreenRenderer:
     """
 
     def __init__(self, mesh: FaceMesh, size=(800, 800), view: str = "front", *,
-                 background=BACKGROUND, colors=None):
+                 background=BACKGROUND, colors=None, antialias: bool = True):
         pv = _pv()
         self.mesh = mesh
         self.size = (int(size[0]), int(size[1]))
@@ -145,7 +145,13 @@ class OffscreenRenderer:
             if quiet:
                 vtk.vtkObject.GlobalWarningDisplayOn()
         self.plotter.set_background([c / 255 for c in background])
-        self.plotter.enable_anti_aliasing("ssaa") if self.size[0] * self.size[1] <= 1200 * 1200 else None
+        # SSAA (the only anti-aliasing VTK's OSMesa/EGL builds support) costs several times a
+        # plain render: stills use it, per-frame video rendering may turn it off.
+        # pyvista's theme asks for an 8-sample MSAA window, which a software renderer pays for
+        # on every frame whether or not anti-aliasing is "enabled": switch it off explicitly.
+        self.plotter.ren_win.SetMultiSamples(0)
+        if antialias and self.size[0] * self.size[1] <= 1200 * 1200:
+            self.plotter.enable_anti_aliasing("ssaa")
         self.head = add_head(self.plotter, mesh, colors=colors)
         self.plotter.enable_lightkit()
         self.camera = set_view(self.plotter, mesh, view)
