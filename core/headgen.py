@@ -52,7 +52,7 @@ PARAMS: dict = {
     "grid_mm": 1.0,
     "bounds": {"x": [-92.0, 92.0], "y": [-178.0, 132.0], "z": [-178.0, 52.0]},
     "blur_sigma_mm": 1.2,
-    "target_skin_vertices": 45000,
+    "target_skin_vertices": 56000,
     "smooth_iterations": 20,
     "smooth_passband": 0.08,
     "eye": {
@@ -60,17 +60,19 @@ PARAMS: dict = {
         "radius": 12.0,
         "cornea_bulge": 0.9, "iris_radius": 6.0, "pupil_radius": 2.1,
         "cavity_radius": 12.75,                 # cut, slightly larger than the eyeball
+        "cut_round": 1.1,                       # smooth-max radius of the lid cut (round margins)
         "lid_radius": [14.3, 14.6, 13.9],       # lid shell ellipsoid (x, y, z semi-axes)
         "socket_centre": [32.0, 0.5, 12.0], "socket_radii": [16.0, 11.5, 10.0],
-        "fissure_half_width": 13.6,             # almond opening half-width (u)
-        "upper_lid_height": 4.0,                # upper arc above the pupil: covers the iris top
-        "lower_lid_height": 5.2,
+        "fissure_half_width": 14.2,             # almond opening half-width (u)
+        "upper_lid_height": 4.2,                # upper arc above the pupil: covers the iris top
+        "lower_lid_height": 5.5,
         "canthal_tilt": 1.6,                    # lateral canthus higher than medial (mm)
         "upper_peak_shift": -1.2,               # upper arc peak a little medial (mm)
+        "crease_height": 4.2, "crease_r": 1.3,  # supratarsal fold above the upper arc
     },
     "cranium": {
         "centre": [0.0, 30.0, -68.0],
-        "rx_front": 72.0, "rx_back": 78.0,
+        "rx_front": 73.0, "rx_back": 78.5,
         "ry_top": 85.0, "ry_bottom": 88.0,
         "rz_front": 90.0, "rz_back": 98.0,
     },
@@ -89,8 +91,8 @@ PARAMS: dict = {
         "jaw_gonion": [-93.0, -52.0],           # (y, z) of the jaw angle
         "jaw_round": 7.0,
     },
-    "neck": {"centre_top": [0.0, -62.0, -58.0], "centre_bottom": [0.0, -170.0, -48.0],
-             "rx": 52.0, "rz": 49.0, "bottom_y": -168.0, "blend": 22.0},
+    "neck": {"centre_top": [0.0, -62.0, -64.0], "centre_bottom": [0.0, -170.0, -54.0],
+             "rx": 52.0, "rz": 51.0, "bottom_y": -168.0, "blend": 22.0},
     "brow": {"centre": [27.0, 11.5, 6.0], "radii": [21.0, 7.0, 13.5], "blend": 8.0,
              "glabella": [0.0, 9.0, 10.0], "glabella_radii": [14.0, 9.0, 12.5]},
     "cheekbone": {"centre": [45.0, -17.0, -5.0], "radii": [16.0, 9.0, 13.0], "blend": 14.0},
@@ -102,11 +104,11 @@ PARAMS: dict = {
         "dorsum_b": [0.0, -36.0, 29.0], "dorsum_rb": 6.0,
         "side_a": [0.0, -6.0, 7.0], "side_ra": 8.5,
         "side_b": [0.0, -40.0, 14.5], "side_rb": 13.0,
-        "tip": [0.0, -39.0, 28.0], "tip_radii": [6.0, 7.5, 8.0], "tip_lobe_x": 3.6,
+        "tip": [0.0, -39.0, 28.0], "tip_radii": [5.4, 7.0, 8.0], "tip_lobe_x": 3.4,
         "ala": [12.8, -44.5, 17.5], "ala_radii": [5.0, 5.2, 9.5], "ala_blend": 4.0,
         "columella_a": [0.0, -44.0, 29.0], "columella_b": [0.0, -50.0, 21.5],
         "columella_r": 3.3,
-        "nostril": [6.3, -48.2, 24.0], "nostril_radii": [3.1, 2.6, 6.3], "nostril_tilt_deg": 18.0,
+        "nostril": [6.4, -48.3, 23.8], "nostril_radii": [3.3, 2.8, 6.6], "nostril_tilt_deg": 18.0,
         "alar_crease_a": [18.8, -40.0, 15.0], "alar_crease_b": [18.5, -48.5, 14.0],
         "alar_crease_r": 1.2,
         "blend": 6.0,
@@ -115,6 +117,7 @@ PARAMS: dict = {
         "y": -74.0, "corner_x": 25.0, "corner_rise": 0.6,
         "arch_radius": 42.0,                    # dental-arch bend: z' = z + x^2 / (2 R)
         "slit_gap": 2.4, "slit_back_z": 4.0,    # cut gap (>= 2 voxels), slit reaches back to z'
+        "cut_round": 0.7,                       # smooth-max radius of the slit (round lip edges)
         "rest_gap": 0.6,                        # gap after narrowing the slit on the mesh
         "cavity_centre": [0.0, -75.0, -1.0], "cavity_radii": [22.0, 9.0, 10.0],
         "upper_lip": [0.0, -70.0, 17.0], "upper_lip_radii": [26.5, 4.8, 7.0],
@@ -131,11 +134,12 @@ PARAMS: dict = {
     "ear": {
         "centre": [67.0, -20.0, -77.0],
         "face_yaw_deg": 22.0,                   # ear plane turned to face a little forward
+        "flare": 0.3,                           # back of the auricle stands off the head
         "tilt_deg": 16.0,                       # long axis leaning back
         "plate_radii": [31.0, 17.5, 4.2],
         "rim_radii": [29.0, 15.5], "rim_r": 2.6, "rim_w": 2.2,
-        "concha": [-4.0, -2.0, 4.0], "concha_radii": [11.0, 8.5, 5.5],
-        "scapha_radii": [23.0, 11.0], "scapha_r": 1.9, "scapha_w": 4.8,
+        "concha": [-4.0, -2.0, 4.5], "concha_radii": [11.0, 8.5, 7.0],
+        "scapha_radii": [23.0, 11.0], "scapha_r": 2.3, "scapha_w": 5.0,
         "lobule": [-23.0, 1.5, 0.5], "lobule_radii": [9.0, 8.5, 3.6],
         "tragus": [-5.5, -11.5, 1.5], "tragus_radii": [4.2, 3.2, 3.2],
         "canal": [-4.0, -6.5, -2.0], "canal_r": 3.0,
@@ -144,7 +148,7 @@ PARAMS: dict = {
     "jaw_pivot": [51.0, -24.0, -62.0],          # temporomandibular joint centre (left; mirror)
     "colors": {
         "skin": [226, 178, 152], "lip": [196, 112, 108], "mouth": [120, 45, 50],
-        "brow": [150, 110, 90],
+        "brow": [118, 84, 66], "conjunctiva": [205, 132, 126], "lash": [62, 44, 38], "nostril": [120, 70, 66],
         "sclera": [238, 236, 230], "iris": [92, 66, 44], "iris_ring": [50, 36, 26],
         "pupil": [14, 12, 12],
     },
@@ -365,7 +369,7 @@ def _ear(P):
         b = px * v[0] + py * v[1] + pz * v[2]
         w = px * n[0] + py * n[1] + pz * n[2]
         # flare: the back of the auricle stands off the head
-        w = w - 0.18 * np.maximum(b, 0.0)
+        w = w - E["flare"] * np.maximum(b, 0.0)
         plate = _ellipsoid(a, b, w, (0, 0, 0), E["plate_radii"])
         ru, rv = E["rim_radii"]
         e2 = _ellipse2(a, b, ru, rv)
@@ -386,6 +390,18 @@ def _ear(P):
         return d
 
     return fn, c, max(E["plate_radii"]) + 8.0
+
+
+def _nostril_field(N, x, y, z, tilt):
+    """Distance bound to the left nostril: an ellipsoid tilted up toward the tip, converging."""
+    cn, sn = np.cos(tilt), np.sin(tilt)
+    c = N["nostril"]
+    px, py, pz = x - c[0], y - c[1], z - c[2]
+    qy = cn * py - sn * pz
+    qz = sn * py + cn * pz
+    qx = np.cos(0.35) * px - np.sin(0.35) * qz
+    qz2 = np.sin(0.35) * px + np.cos(0.35) * qz
+    return _ellipsoid(qx, qy, qz2, (0, 0, 0), N["nostril_radii"])
 
 
 def _mouth_bend(P, x, z):
@@ -468,6 +484,17 @@ def build_field(P: dict, h: float, progress: ProgressFn | None = None):
            _subtract, 5.0, *_box_around(Ey["socket_centre"], Ey["socket_radii"], 10), mirror=True)
     _apply(d, grid, lambda x, y, z: _ellipsoid(x, y, z, ec, Ey["lid_radius"]), _union, 5.0,
            *_box_around(ec, Ey["lid_radius"], 10), mirror=True)
+    def crease(x, y, z):
+        u, v = x - ec[0], y - ec[1]
+        w = Ey["fissure_half_width"]
+        s_ = np.clip(u / (0.95 * w), -1.0, 1.0)
+        vcr = 0.5 * Ey["canthal_tilt"] * s_ + (Ey["upper_lid_height"] + Ey["crease_height"]) * (
+            1.0 - s_ * s_) ** 0.5
+        rr = np.sqrt(u * u + v * v + (z - ec[2]) ** 2)
+        g = np.sqrt((v - vcr) ** 2 + (rr - max(Ey["lid_radius"])) ** 2) - Ey["crease_r"]
+        return g + 6.0 * np.clip(np.abs(u) / w - 0.85, 0.0, 1.0) + 6.0 * (z < ec[2])
+
+    _apply(d, grid, crease, _subtract, 1.5, (ec[0] - 16, 0, 0), (ec[0] + 16, 16, 20), mirror=True)
     report(progress, 5, steps, "nose")
     N = P["nose"]
     nlo, nhi = (-40, -62, -10), (40, 14, 50)
@@ -497,15 +524,7 @@ def build_field(P: dict, h: float, progress: ProgressFn | None = None):
     cn, sn = np.cos(tilt), np.sin(tilt)
 
     def nostril(x, y, z):
-        c = N["nostril"]
-        px, py, pz = x - c[0], y - c[1], z - c[2]
-        # rotate about x: the long axis points forward and a little up toward the tip
-        qy = cn * py - sn * pz
-        qz = sn * py + cn * pz
-        # and about y: long axes converge toward the tip
-        qx = np.cos(0.35) * px - np.sin(0.35) * qz
-        qz2 = np.sin(0.35) * px + np.cos(0.35) * qz
-        return _ellipsoid(qx, qy, qz2, (0, 0, 0), N["nostril_radii"])
+        return _nostril_field(N, x, y, z, tilt)
 
     _apply(d, grid, nostril, _subtract, 1.0, (0.5, -56, 14), (16, -40, 34), mirror=True)
     report(progress, 6, steps, "lips")
@@ -564,7 +583,7 @@ def _cuts(P, d, grid):
         op = np.maximum(op, r - rl)
         return np.minimum(cav, op)
 
-    _apply(d, grid, eye_cut, lambda a, b, k: np.maximum(a, -b), 0,
+    _apply(d, grid, eye_cut, _subtract, Ey["cut_round"],
            (ex - rl, ey - rl, ez - rl), (ex + rl, ey + rl, ez + rl), mirror=True)
 
     M = P["mouth"]
@@ -580,7 +599,7 @@ def _cuts(P, d, grid):
         cav = _ellipsoid(x, y, zb, M["cavity_centre"], M["cavity_radii"])
         return np.minimum(slit, cav)
 
-    _apply(d, grid, mouth_cut, lambda a, b, k: np.maximum(a, -b), 0, (-34, -90, -20), (34, -60, 50))
+    _apply(d, grid, mouth_cut, _subtract, M["cut_round"], (-34, -90, -20), (34, -60, 50))
 
 
 # --------------------------------------------------------------------------- meshing
@@ -855,7 +874,7 @@ def skin_colors(P, V):
     hu = (M["upper_vermilion"] + bow) * (1 - s * s) ** 0.65
     hl = M["lower_vermilion"] * (1 - s * s) ** 0.6
     dv = np.where(y >= ym, (y - ym) - hu, (ym - y) - hl)     # < 0 on the vermilion
-    lip = np.clip(0.5 - dv / 0.8, 0.0, 1.0)
+    lip = np.clip(0.5 - dv / 1.3, 0.0, 1.0)
     lip = lip * np.clip((zb - (M["slit_back_z"] - 2)) / 2.0, 0, 1)
     lip = lip * np.clip((M["corner_x"] + 1.5 - ax) / 2.0, 0, 1)
     cz, rz = M["cavity_centre"][2], M["cavity_radii"][2]
@@ -867,11 +886,41 @@ def skin_colors(P, V):
     # eyebrows: a soft darker band above the brow ridge
     Ey = P["eye"]
     u = ax - Ey["x"]
-    by = 13.5 + 2.5 * _gauss(u + 4, 12) - 0.06 * u
-    bw = 2.6 * (1 - 0.4 * np.clip(u / 20, 0, 1))
-    brow = np.clip(1.2 - np.abs(y - by) / bw, 0, 1) * np.clip((24 - np.abs(u + 2)) / 4, 0, 1)
-    brow = brow * np.clip((z + 5) / 5, 0, 1) * 0.55
+    by = 15.0 + 1.8 * _gauss(u - 5.0, 10.0) - 0.12 * np.maximum(u - 12.0, 0.0) ** 1.3
+    bw = 4.4 - 2.2 * np.clip((u + 15.0) / 33.0, 0, 1)
+    brow = np.clip(1.3 - np.abs(y - by) / bw, 0, 1) ** 0.8
+    brow *= np.clip((u + 17.5 - 2.0 * ((y - by) / 4.4) ** 2) / 3.5, 0, 1) * np.clip((20.5 - u) / 4.0, 0, 1)
+    brow = brow * np.clip((z + 5) / 5, 0, 1) * 0.62
     col = col * (1 - brow[:, None]) + np.asarray(C["brow"], float) * brow[:, None]
+    # inside the eye cavities: pink conjunctiva / caruncle instead of skin
+    for sx in (1.0, -1.0):
+        re_ = np.sqrt((x - sx * Ey["x"]) ** 2 + (y - Ey["y"]) ** 2 + (z - Ey["z"]) ** 2)
+        cj = np.clip((Ey["cavity_radius"] + 0.6 - re_) / 0.5, 0, 1)
+        col = col * (1 - cj[:, None]) + np.asarray(C["conjunctiva"], float) * cj[:, None]
+    # nostril interiors darker (they read as openings from below, not as dots)
+    N = P["nose"]
+    tilt = np.radians(N["nostril_tilt_deg"])
+    dn = _nostril_field(N, np.abs(x), y, z, tilt)
+    cy = N["nostril"][1]
+    dark = np.clip((1.3 - dn) / 1.6, 0, 1) * np.clip((y - (cy - 2.0)) / 2.0, 0.35, 1.0)
+    col = col * (1 - dark[:, None]) + np.asarray(C["nostril"], float) * dark[:, None]
+    # lash lines along the lid margins (upper dark, lower faint)
+    ue = ax - Ey["x"]
+    ve = y - Ey["y"]
+    wf = Ey["fissure_half_width"]
+    sf = np.clip(ue / wf, -1, 1)
+    vc = 0.5 * Ey["canthal_tilt"] * sf
+    su = np.clip((ue - Ey["upper_peak_shift"]) / (wf - np.sign(ue - Ey["upper_peak_shift"])
+                                                  * Ey["upper_peak_shift"]), -1, 1)
+    upper = vc + Ey["upper_lid_height"] * (1.0 - su * su) ** 0.75
+    lower = vc - Ey["lower_lid_height"] * (1.0 - sf * sf) ** 0.85
+    front = np.clip((z - Ey["z"] - 2.0) / 2.0, 0, 1) * (np.abs(ue) < wf + 1.5)
+    lash_u = np.clip(1.0 - (ve - upper) / 1.3, 0, 1) * (ve > upper - 1.0) * front
+    lash_u *= np.clip((wf + 1.0 - np.abs(ue)) / 3.0, 0, 1) * (1.0 - 0.5 * (ue < 0) * np.clip(-ue / wf, 0, 1))
+    lash_l = 0.35 * np.clip(1.0 - (lower - ve) / 0.9, 0, 1) * (ve < lower + 1.0) * front
+    lash_l *= np.clip((wf - np.abs(ue)) / 4.0, 0, 1)
+    lash = np.clip(0.9 * lash_u + lash_l, 0, 0.9)
+    col = col * (1 - lash[:, None]) + np.asarray(C["lash"], float) * lash[:, None]
     # subtle redness on cheeks, nose tip and ears (living skin, not plaster)
     flush = 0.10 * _gauss(np.hypot(ax - 38, y + 38), 14) + 0.10 * _gauss(np.hypot(x, y + 38), 8)
     col = col * (1 - flush[:, None]) + np.array([214, 130, 120]) * flush[:, None]
