@@ -22,6 +22,8 @@ from nurbsface import __version__
 COMMAND_MODULES = [
     "nurbsface.app.cmd_render",
     "nurbsface.app.cmd_lips",
+    "nurbsface.app.cmd_lipsync",
+    "nurbsface.app.cmd_animate",
 ]
 
 HEADLESS_HINT = (

@@ -1,0 +1,49 @@
+"""``nurbsface animate PROJECT --out anim.mp4``: render a project's timeline."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from nurbsface.core.errors import NurbsfaceError
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "animate",
+        help="render a project's timeline to MP4",
+        description="Render the timeline of PROJECT (AU keyframes and events, muscle tracks, the "
+                    "lip track) to an MP4 with the project's render settings.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("project", type=Path, help="project file (.json)")
+    p.add_argument("--out", required=True, type=Path, help="MP4 to write")
+    p.add_argument("--fps", type=float, help="frame rate (default: the project's)")
+    p.add_argument("--size", help="WIDTHxHEIGHT (default: the project's)")
+    p.add_argument("--view", help="camera preset (default: the project's)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing file")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from nurbsface.app.progressbar import TerminalProgress
+    from nurbsface.core.project import Project
+    from nurbsface.core.render import VIEWS, parse_size
+    from nurbsface.core.scene import Scene, render_animation
+
+    if args.out.exists() and not args.force:
+        raise NurbsfaceError(f"{args.out}: already exists (use --force to overwrite)")
+    size = None
+    if args.size:
+        try:
+            size = parse_size(args.size)
+        except ValueError as exc:
+            raise NurbsfaceError(str(exc)) from None
+    if args.view and args.view not in VIEWS:
+        raise NurbsfaceError(f"unknown view {args.view!r} (choose from {', '.join(VIEWS)})")
+    scene = Scene.from_project(Project.load(args.project))
+    with TerminalProgress("animate", enabled=not args.quiet) as bar:
+        n = render_animation(scene, args.out, fps=args.fps, size=size, view=args.view, progress=bar)
+    print(f"wrote {args.out}: {n} frames")
+    return 0

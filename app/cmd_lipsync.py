@@ -1,0 +1,72 @@
+"""``nurbsface lipsync VIDEO --out result.mp4``: the headless side-by-side lip-sync render."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from nurbsface.core.errors import NurbsfaceError
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "lipsync",
+        help="drive the head from a video's lips and render video and head side by side",
+        description=(
+            "Analyse the lips in VIDEO (or reuse the project's lip track), drive the mouth muscles "
+            "with weight = S * p, and write an MP4 with the same frame count and rate: the video "
+            "with its extracted lip contour on the left, the 3D head on the right. The report "
+            "holds the per-frame fidelity (the 3D lips measured through the render camera against "
+            "the video) and its median."),
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("video", type=Path, help="input video (MP4, MOV, ...)")
+    p.add_argument("--out", required=True, type=Path, help="side-by-side MP4 to write")
+    p.add_argument("--project", type=Path, help="project file: its head, muscles, gains and lip track")
+    p.add_argument("--report", type=Path, help="write the fidelity report (JSON) here")
+    p.add_argument("--track", type=Path, help="reuse a lip track JSON made by 'nurbsface lips'")
+    p.add_argument("--calibrate", action="store_true",
+                   help="fit the gains S to this video by least squares before rendering")
+    p.add_argument("--head-size", type=int, help="side of the 3D panel in pixels (default: video height)")
+    p.add_argument("--force", action="store_true", help="overwrite existing output files")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from nurbsface.app.progressbar import TerminalProgress
+    from nurbsface.core.lipsync_video import render_lipsync, write_report
+
+    for out in [args.out] + ([args.report] if args.report else []):
+        if out.exists() and not args.force:
+            raise NurbsfaceError(f"{out}: already exists (use --force to overwrite)")
+    track = mesh = muscles = gains = None
+    if args.track is not None:
+        from nurbsface.core.liptrack import LipTrack
+
+        track = LipTrack.load(args.track)
+    if args.project is not None:
+        from nurbsface.core.project import Project
+        from nurbsface.core.scene import Scene
+
+        scene = Scene.from_project(Project.load(args.project))
+        mesh, muscles, gains = scene.mesh, scene.muscles, scene.project.gains
+        if track is None and scene.lip_track is not None:
+            src = scene.project.video
+            if src is None or Path(src).resolve() == args.video.resolve():
+                track = scene.lip_track
+    with TerminalProgress("lipsync", enabled=not args.quiet) as bar:
+        run_ = render_lipsync(args.video, args.out, track=track, mesh=mesh, muscle_set=muscles,
+                              gains=gains, calibrate=args.calibrate, progress=bar, force=True,
+                              head_size=args.head_size)
+    rep = run_.report()
+    med = rep.get("median_error", {})
+    print(f"wrote {args.out}: {run_.frames} frames at {run_.fps:g} fps "
+          f"({rep.get('render_fps', 0):.1f} frames/s rendered)")
+    if med:
+        print("median fidelity error: w {w:.1%} (relative), h1 {h1:.1%}, h2 {h2:.1%}, "
+              "opening {gap:.1%} (of the mouth width)".format(**med))
+    if args.report:
+        write_report(args.report, run_)
+        print(f"wrote {args.report}")
+    return 0
