@@ -80,6 +80,12 @@ class EditorController(QObject):
         self._autosave_timer.setInterval(self.AUTOSAVE_MS)
         self._autosave_timer.timeout.connect(self.autosave)
         self._timeline = None
+        self.playing = False
+        self._play_timer = QTimer(self)
+        self._play_timer.setObjectName("playback")
+        self._play_timer.timeout.connect(self._tick)
+        self._play_t0 = 0.0
+        self._play_wall0 = 0.0
 
     # ------------------------------------------------------------------ document
     @property
@@ -444,7 +450,44 @@ class EditorController(QObject):
         self.mark_dirty()
 
     def step(self, frames: int) -> None:
+        self.pause()
         self.set_time(self.time + frames / self.timeline.fps)
+
+    playStateChanged = Signal(bool)
+
+    def toggle_play(self) -> None:
+        self.pause() if self.playing else self.play()
+
+    def play(self) -> None:
+        """Play at real speed (the wall clock drives the playhead; frames may be skipped)."""
+        if self.timeline is None or self.playing:
+            return
+        if self.time >= self.timeline.duration - 1e-9:
+            self.set_time(0.0)
+        self.playing = True
+        self._play_t0 = self.time
+        self._play_wall0 = time.perf_counter()
+        self._play_timer.start(max(1, int(1000 / self.timeline.fps)))
+        self.playStateChanged.emit(True)
+
+    def pause(self) -> None:
+        if not self.playing:
+            return
+        self.playing = False
+        self._play_timer.stop()
+        self.playStateChanged.emit(False)
+
+    def _tick(self) -> None:
+        try:
+            t = self._play_t0 + (time.perf_counter() - self._play_wall0)
+            if t >= self.timeline.duration:
+                self.set_time(self.timeline.duration)
+                self.pause()
+                return
+            self.set_time(t)
+        except Exception:  # noqa: BLE001
+            log.exception("playback tick failed")
+            self.pause()
 
     def _set_overrides(self, values: dict) -> None:
         self.overrides = dict(values)
@@ -508,6 +551,69 @@ class EditorController(QObject):
         tl = self.timeline
         return {tr.target: float(tr.evaluate(self.time)) for tr in tl.tracks
                 if tr.target_kind == "muscle" and len(tr)} if tl is not None else {}
+
+    # ------------------------------------------------------------------ timeline edits
+    def add_key(self, kind: str, target: str, value: float | None = None, interp: str = "smooth") -> bool:
+        """Keyframe ``target`` at the playhead with the slider's value (or ``value``)."""
+        from nurbsface.core.commands import AddKeyframe
+        from nurbsface.core.timeline import Keyframe
+
+        v = self.slider_values().get((kind, target), 0.0) if value is None else float(value)
+        ok = self.push(AddKeyframe(self.timeline, kind, target, Keyframe(self.time, float(v), interp)))
+        if ok:
+            self.overrides.pop((kind, target), None)
+        return ok
+
+    def key_pose(self) -> bool:
+        """Keyframe every slider the pose has set (non-zero AUs and muscles) in one undo step."""
+        from nurbsface.core.commands import AddKeyframe, MacroCommand
+        from nurbsface.core.timeline import Keyframe
+
+        vals = self.slider_values()
+        keyed = {(tr.target_kind, tr.target) for tr in self.timeline.tracks}
+        targets = [k for k, v in self.overrides.items() if v > 0 or k in keyed]
+        if not targets:
+            self.status.emit("nothing to key: move a slider or pick an expression first")
+            return False
+        cmds = [AddKeyframe(self.timeline, kind, target, Keyframe(self.time, float(vals[(kind, target)]), "smooth"))
+                for kind, target in targets]
+        ok = self.push(MacroCommand(cmds, text=f"Key pose at {self.time:.2f} s"))
+        if ok:
+            for k in targets:
+                self.overrides.pop(k, None)
+        return ok
+
+    def move_key(self, kind: str, target: str, t: float, new_t: float, new_v: float) -> bool:
+        from nurbsface.core.commands import MoveKeyframe
+
+        return self.push(MoveKeyframe(self.timeline, kind, target, t, new_t, new_v))
+
+    def delete_key(self, kind: str, target: str, t: float) -> bool:
+        from nurbsface.core.commands import DeleteKeyframe
+
+        return self.push(DeleteKeyframe(self.timeline, kind, target, t))
+
+    def set_interp(self, kind: str, target: str, t: float, interp: str) -> bool:
+        from nurbsface.core.commands import SetInterpolation
+
+        return self.push(SetInterpolation(self.timeline, kind, target, interp, [t]))
+
+    def add_event(self, au: str, intensity: float = 1.0, onset: float = 0.25, apex: float = 0.5,
+                  offset: float = 0.35) -> bool:
+        """An AU event starting at the playhead: onset, apex and offset durations in seconds."""
+        from nurbsface.core.commands import AddEvent
+        from nurbsface.core.timeline import AUEvent
+
+        t = self.time
+        ev = AUEvent(str(au), t, t + onset, t + onset + apex, t + onset + apex + offset, float(intensity))
+        return self.push(AddEvent(self.timeline, ev))
+
+    def set_duration(self, d: float) -> bool:
+        from nurbsface.core.commands import SetValue
+
+        tl = self.timeline
+        return self.push(SetValue(tl, "duration", lambda t, v: t.set_duration(v), float(d),
+                                  text="Set duration", merge_key=("duration", id(tl))))
 
     # ------------------------------------------------------------------ evaluation
     def au_to_muscles(self, au_values):
@@ -580,5 +686,7 @@ class EditorController(QObject):
             self.error.emit(f"deformation failed: {exc}")
 
     def shutdown(self) -> None:
+        self.pause()
+        self._play_timer.stop()
         self._deform_timer.stop()
         self._autosave_timer.stop()

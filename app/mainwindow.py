@@ -8,6 +8,8 @@ from pathlib import Path
 from nurbsface.widgets.aupanel import AUPanel
 from nurbsface.widgets.messagebar import MessageBar
 from nurbsface.widgets.musclepanel import MusclePanel
+from nurbsface.widgets.timeline import RowData
+from nurbsface.widgets.timelinedock import TimelinePanel
 from nurbsface.widgets.viewport import Viewport
 from PySide6.QtCore import QSettings, Qt, QTimer
 from PySide6.QtGui import QAction, QKeySequence
@@ -54,6 +56,10 @@ class MainWindow(QMainWindow):
         self.muscle_panel = MusclePanel()
         self.dock_muscles = self._dock("Muscles", self.muscle_panel, Qt.LeftDockWidgetArea)
         self.dock_aus = self._dock("Expressions && AUs", self.au_panel, Qt.RightDockWidgetArea)
+        self.timeline_panel = TimelinePanel()
+        self.dock_timeline = self._dock("Timeline", self.timeline_panel, Qt.BottomDockWidgetArea)
+        self.resizeDocks([self.dock_timeline], [250], Qt.Vertical)
+        self.resizeDocks([self.dock_muscles, self.dock_aus], [330, 330], Qt.Horizontal)
         self.show_influence = True
         self._overlay_timer = QTimer(self)
         self._overlay_timer.setObjectName("overlay")
@@ -116,6 +122,15 @@ class MainWindow(QMainWindow):
         self.act_threeq = self._act("&Three-quarter", lambda: self.viewport.set_preset("three-quarter"), "2")
         self.act_side = self._act("&Side", lambda: self.viewport.set_preset("side"), "3")
         self.act_mouth = self._act("&Mouth", lambda: self.viewport.set_preset("mouth"), "4")
+        self.act_play = self._act("&Play / Pause", self.ctl.toggle_play, "Space")
+        self.act_next = self._act("&Next Frame", lambda: self.ctl.step(1), "Right")
+        self.act_prev = self._act("P&revious Frame", lambda: self.ctl.step(-1), "Left")
+        self.act_home = self._act("To the &Start", lambda: (self.ctl.pause(), self.ctl.set_time(0.0)), "Home")
+        self.act_key = self._act("&Key Pose", self.ctl.key_pose, "K",
+                                 tip="Keyframe the sliders you set, at the playhead")
+        self.act_show_muscles = self._act("Show &Muscles", self._update_overlay, "M", checkable=True,
+                                          tip="Draw the muscle curves and control points over the skin")
+        self.act_show_muscles.setChecked(True)
         self.act_pick = self._act("&Pick on Skin", self._toggle_pick, "P", checkable=True,
                                   tip="Clicks on the skin pick vertices (or hold Ctrl); drag control points")
 
@@ -135,11 +150,15 @@ class MainWindow(QMainWindow):
         self.menu_edit = m = mb.addMenu("&Edit")
         m.addAction(self.act_undo)
         m.addAction(self.act_redo)
+        self.menu_anim = m = mb.addMenu("&Animation")
+        for a in (self.act_play, self.act_prev, self.act_next, self.act_home, self.act_key):
+            m.addAction(a)
         self.menu_view = m = mb.addMenu("&View")
         for a in (self.act_reset, self.act_front, self.act_threeq, self.act_side, self.act_mouth):
             m.addAction(a)
         m.addSeparator()
         m.addAction(self.act_pick)
+        m.addAction(self.act_show_muscles)
         m.addSeparator()
         for d in self.findChildren(QDockWidget):
             m.addAction(d.toggleViewAction())
@@ -190,6 +209,23 @@ class MainWindow(QMainWindow):
         mp.highlightToggled.connect(g(self._set_show_influence))
         mp.landmarkTargetChosen.connect(g(self._pick_landmarks))
         mp.placeTemplateRequested.connect(g(c.place_template))
+        tp = self.timeline_panel
+        tv = tp.view
+        tp.playToggled.connect(g(c.toggle_play))
+        tp.stepRequested.connect(g(self._step))
+        tp.keyPoseRequested.connect(g(c.key_pose))
+        tp.addEventRequested.connect(g(c.add_event))
+        tp.durationChanged.connect(g(c.set_duration))
+        tv.scrubbed.connect(g(self._scrub))
+        tv.keyDragged.connect(g(c.move_key))
+        tv.dragFinished.connect(g(c.end_drag))
+        tv.keyDeleteRequested.connect(g(c.delete_key))
+        tv.interpRequested.connect(g(c.set_interp))
+        ap.keyRequested.connect(g(c.add_key))
+        ap.keyAllClicked.connect(g(c.key_pose))
+        c.timeChanged.connect(self._on_time_changed)
+        c.timelineChanged.connect(self._on_timeline_changed)
+        c.playStateChanged.connect(tp.set_playing)
         vp = self.viewport
         vp.vertexPicked.connect(g(c.pick_vertex))
         vp.controlPointDragged.connect(g(c.move_control_point))
@@ -206,6 +242,54 @@ class MainWindow(QMainWindow):
                 self.show_error(str(exc) or type(exc).__name__)
 
         return slot
+
+    # ------------------------------------------------------------------ timeline
+    def _step(self, n: int) -> None:
+        if n <= -10**8:
+            self.ctl.pause()
+            self.ctl.set_time(0.0)
+        else:
+            self.ctl.step(n)
+
+    def _scrub(self, t: float) -> None:
+        self.ctl.pause()
+        self.ctl.set_time(t)
+
+    def _on_time_changed(self, t: float) -> None:
+        tl = self.ctl.timeline
+        if tl is not None:
+            self.timeline_panel.set_time(t, tl.fps, tl.duration)
+        self._refresh_sliders()
+
+    def timeline_rows(self) -> list[RowData]:
+        """Rows of the timeline view: keyframe tracks, AU event rows, the lip track."""
+        c = self.ctl
+        tl = c.timeline
+        if tl is None:
+            return []
+        labels = {au: label for au, label, _ in c.facs.au_rows()}
+        rows = []
+        for tr in tl.tracks:
+            label = labels.get(tr.target, tr.target) if tr.target_kind == "au" else tr.target.replace("_", " ")
+            rows.append(RowData(tr.target_kind, tr.target, label,
+                                [(k.time, k.value, k.interp) for k in tr.keys]))
+        by_au: dict[str, list] = {}
+        for e in tl.events:
+            by_au.setdefault(e.au, []).append((e.start, e.apex_start, e.apex_end, e.end, e.intensity))
+        for au, evs in by_au.items():
+            rows.append(RowData("event", au, f"{labels.get(au, 'AU' + au)} (events)", [], evs))
+        lip = getattr(self, "lip_row", None)
+        if lip is not None:
+            rows.append(lip)
+        return rows
+
+    def _on_timeline_changed(self) -> None:
+        tl = self.ctl.timeline
+        if tl is None:
+            return
+        self.timeline_panel.view.set_model(self.timeline_rows(), tl.duration, tl.fps)
+        self.timeline_panel.set_duration(tl.duration)
+        self.timeline_panel.set_time(self.ctl.time, tl.fps, tl.duration)
 
     # ------------------------------------------------------------------ muscles / sliders
     def _toggle_pick(self) -> None:
@@ -289,7 +373,7 @@ class MainWindow(QMainWindow):
         if c.muscles is None or c.mesh is None:
             return
         curves, cps = [], []
-        for n in c.muscles.names:
+        for n in (c.muscles.names if self.act_show_muscles.isChecked() else ([c.selected] if c.selected else [])):
             cur = c.muscles.curve_points(n)
             if cur is not None:
                 curves.append((n, cur))
@@ -308,6 +392,7 @@ class MainWindow(QMainWindow):
         muscles = [] if c.muscles is None else [(n, n.replace("_", " ")) for n in c.muscles.names]
         self.au_panel.set_targets(c.facs.au_rows(), muscles)
         self.au_panel.set_expressions(c.facs.expressions())
+        self.timeline_panel.set_aus(c.facs.au_rows())
         self._refresh_sliders()
 
     def _refresh_sliders(self) -> None:

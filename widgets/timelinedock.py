@@ -1,0 +1,103 @@
+"""The timeline dock: transport bar (play/pause, step, time, key, AU events, duration) + TimelineView."""
+
+from __future__ import annotations
+
+from PySide6.QtCore import Signal
+from PySide6.QtWidgets import (
+    QComboBox,
+    QDoubleSpinBox,
+    QHBoxLayout,
+    QLabel,
+    QPushButton,
+    QToolButton,
+    QVBoxLayout,
+    QWidget,
+)
+
+from .timeline import TimelineView
+
+
+class TimelinePanel(QWidget):
+    playToggled = Signal()
+    stepRequested = Signal(int)
+    keyPoseRequested = Signal()
+    addEventRequested = Signal(str)
+    durationChanged = Signal(float)
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(4, 2, 4, 4)
+        lay.setSpacing(2)
+        bar = QHBoxLayout()
+        self.btn_start = QToolButton()
+        self.btn_start.setText("|\u25c0")
+        self.btn_start.setToolTip("To the start (Home)")
+        self.btn_prev = QToolButton()
+        self.btn_prev.setText("\u25c0")
+        self.btn_prev.setToolTip("Previous frame (Left)")
+        self.btn_play = QPushButton("\u25b6 Play")
+        self.btn_play.setToolTip("Play / pause (Space)")
+        self.btn_play.setCheckable(True)
+        self.btn_next = QToolButton()
+        self.btn_next.setText("\u25b6")
+        self.btn_next.setToolTip("Next frame (Right)")
+        for b in (self.btn_start, self.btn_prev, self.btn_play, self.btn_next):
+            bar.addWidget(b)
+        self.time_label = QLabel("0.00 s")
+        self.time_label.setMinimumWidth(120)
+        bar.addWidget(self.time_label)
+        bar.addSpacing(12)
+        self.btn_key = QPushButton("\u25c6 Key pose")
+        self.btn_key.setToolTip("Keyframe the sliders you set, at the playhead (K)")
+        bar.addWidget(self.btn_key)
+        bar.addSpacing(12)
+        bar.addWidget(QLabel("AU event:"))
+        self.event_au = QComboBox()
+        self.event_au.setMinimumWidth(160)
+        bar.addWidget(self.event_au)
+        self.btn_event = QPushButton("Add")
+        self.btn_event.setToolTip("An onset / apex / offset event of this AU starting at the playhead")
+        bar.addWidget(self.btn_event)
+        bar.addStretch(1)
+        bar.addWidget(QLabel("Duration"))
+        self.duration = QDoubleSpinBox()
+        self.duration.setRange(0.1, 3600.0)
+        self.duration.setSuffix(" s")
+        self.duration.setKeyboardTracking(False)
+        bar.addWidget(self.duration)
+        self.btn_fit = QToolButton()
+        self.btn_fit.setText("Fit")
+        self.btn_fit.setToolTip("Zoom the time axis to the whole animation (Ctrl+wheel zooms, wheel scrolls)")
+        bar.addWidget(self.btn_fit)
+        lay.addLayout(bar)
+        self.view = TimelineView()
+        lay.addWidget(self.view, 1)
+        self.btn_play.clicked.connect(lambda _c: self.playToggled.emit())
+        self.btn_prev.clicked.connect(lambda: self.stepRequested.emit(-1))
+        self.btn_next.clicked.connect(lambda: self.stepRequested.emit(1))
+        self.btn_start.clicked.connect(lambda: self.stepRequested.emit(-10**9))
+        self.btn_key.clicked.connect(self.keyPoseRequested)
+        self.btn_event.clicked.connect(lambda: self.addEventRequested.emit(self.event_au.currentData() or ""))
+        self.duration.valueChanged.connect(self.durationChanged)
+        self.btn_fit.clicked.connect(self.view.fit)
+
+    def set_aus(self, rows: list[tuple[str, str, str]]) -> None:
+        self.event_au.clear()
+        for au, label, _desc in rows:
+            self.event_au.addItem(label, au)
+
+    def set_playing(self, playing: bool) -> None:
+        self.btn_play.blockSignals(True)
+        self.btn_play.setChecked(playing)
+        self.btn_play.setText("\u23f8 Pause" if playing else "\u25b6 Play")
+        self.btn_play.blockSignals(False)
+
+    def set_time(self, t: float, fps: float, duration: float) -> None:
+        self.time_label.setText(f"{t:.2f} / {duration:.2f} s  (f{round(t * fps)})")
+        self.view.set_time(t)
+
+    def set_duration(self, d: float) -> None:
+        self.duration.blockSignals(True)
+        self.duration.setValue(d)
+        self.duration.blockSignals(False)
