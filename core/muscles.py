@@ -39,7 +39,7 @@ from .nurbs import NurbsCurve, rational_points, uniform_params
 __all__ = [
     "FORMAT", "VERSION",
     "radial_factor", "angular_factor", "sphincter_factor", "rodrigues", "spiral_similarity",
-    "spiral_matrix", "waters_code_displacement", "smoothstep",
+    "spiral_matrix", "spiral_matrices", "waters_code_displacement", "smoothstep",
     "FaceInfo", "Control", "LinearMuscle", "SphincterMuscle", "JawControl", "LipSeal",
     "MuscleSet", "CONTROL_TYPES",
 ]
@@ -123,6 +123,26 @@ def spiral_matrix(a, b, b2) -> np.ndarray:
     """3x3 matrix ``M = s Rot(n, theta) - I`` so that ``CC' = M (C - A)`` (MATH.md 4.3)."""
     s, n, theta = spiral_similarity(a, b, b2)
     return s * rodrigues(n, theta) - np.eye(3)
+
+
+def spiral_matrices(a, b, b2, eps: float = 1e-9) -> np.ndarray:
+    """Batched :func:`spiral_matrix`: ``(m, 3)`` A, B, B' -> ``(m, 3, 3)`` matrices ``s Rot - I``."""
+    u = np.asarray(b, float) - a
+    v = np.asarray(b2, float) - a
+    lu = np.sqrt(np.einsum("ij,ij->i", u, u))
+    lv = np.sqrt(np.einsum("ij,ij->i", v, v))
+    s = np.where(lu < eps, 1.0, lv / np.maximum(lu, eps))
+    cr = np.cross(u, v)
+    lc = np.sqrt(np.einsum("ij,ij->i", cr, cr))
+    ok = lc >= eps * lu * np.maximum(lv, eps)
+    ok &= lu >= eps
+    theta = np.where(ok, np.arctan2(lc, np.einsum("ij,ij->i", u, v)), 0.0)
+    n = np.where(ok[:, None], cr / np.maximum(lc, 1e-300)[:, None], 0.0)
+    k = np.zeros((len(n), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -n[:, 2], n[:, 1], -n[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = n[:, 2], -n[:, 1], n[:, 0]
+    rot = np.eye(3)[None] + np.sin(theta)[:, None, None] * k + (1.0 - np.cos(theta))[:, None, None] * (k @ k)
+    return s[:, None, None] * rot - np.eye(3)[None]
 
 
 def waters_code_displacement(p, head, tail, fs: float, fe: float, zone_deg: float, val: float):
@@ -286,11 +306,22 @@ def _str(v, source, field, choices=None) -> str:
 class _Binding:
     """What a control precomputed for one mesh: influenced vertex indices and constants."""
 
-    __slots__ = ("idx", "data")
+    __slots__ = ("idx", "idx3", "data")
 
     def __init__(self, idx: np.ndarray, **data):
-        self.idx = idx
+        self.idx = np.asarray(idx, dtype=np.int64)
+        #: flat indices into a C-ordered (n, 3) array: 3 idx + (0, 1, 2)
+        self.idx3 = (3 * self.idx[:, None] + np.arange(3)).reshape(-1)
         self.data = data
+
+    def add(self, out: np.ndarray, x: np.ndarray) -> None:
+        """``out[idx] += x`` for a C-contiguous ``out`` (n, 3) (flat ``np.add.at``: several times
+        faster than row fancy indexing, and correct for repeated indices)."""
+        np.add.at(out.reshape(-1), self.idx3, x.reshape(-1))
+
+    def take(self, out: np.ndarray) -> np.ndarray:
+        """``out[idx]`` as a new (k, 3) array."""
+        return out.reshape(-1).take(self.idx3).reshape(-1, 3)
 
 
 class _Context:
@@ -488,6 +519,14 @@ class LinearMuscle(Control):
             w[f["index"]] += f["coupling"] * dw
         return np.maximum(w, W_MIN)
 
+    def gain_vector(self) -> np.ndarray:
+        """(n,) d w / d activation: ``gain`` at the current point, ``kappa * gain`` at fat points."""
+        g = np.zeros(len(self.control_points))
+        g[self.current] += self.gain
+        for f in self.fat:
+            g[f["index"]] += f["coupling"] * self.gain
+        return g
+
     def to_dict(self) -> dict:
         d: dict[str, Any] = {"name": self.name, "type": self.TYPE,
                              "control_points": np.round(self.control_points, 6).tolist()}
@@ -574,7 +613,7 @@ class LinearMuscle(Control):
     def _apply(self, b, a, out):
         A, B, B2 = self.motion(a, b)
         M = spiral_matrix(A, B, B2)
-        out[b.idx] += b.data["F"] @ M.T
+        b.add(out, b.data["F"] @ M.T)
 
 
 class SphincterMuscle(Control):
@@ -681,7 +720,7 @@ class SphincterMuscle(Control):
     def _apply(self, b, a, out):
         e1 = rational_points(b.data["basis"], self.weights(a), b.data["P"])
         de = e1 - b.data["e0"]
-        out[b.idx] += b.data["f"] * de[b.data["j"]]
+        b.add(out, b.data["f"] * de[b.data["j"]])
 
 
 class JawControl(Control):
@@ -755,7 +794,7 @@ class JawControl(Control):
 
     def _apply(self, b, a, out):
         M = rodrigues(b.data["axis"], math.radians(self.max_angle * a)) - np.eye(3)
-        out[b.idx] += b.data["F"] @ M.T
+        b.add(out, b.data["F"] @ M.T)
 
 
 class LipSeal(Control):
@@ -827,10 +866,14 @@ class LipSeal(Control):
 
     def _apply(self, b, a, out):
         fc = self._face
-        ql = fc.to_local(b.data["Vref"] + out[b.data["ref"]])
-        q = fc.to_local(b.data["V0"] + out[b.idx])
+        if getattr(self, "_base", None) is None:  # out holds displacements
+            ql = fc.to_local(b.data["Vref"] + out[b.data["ref"]])
+            q = fc.to_local(b.data["V0"] + b.take(out))
+        else:  # out holds positions
+            ql = fc.to_local(out[b.data["ref"]])
+            q = fc.to_local(b.take(out))
         h = self._slit(q, ql)
-        out[b.idx] -= (a * b.data["alpha"] * h)[:, None] * fc.axes[1][None, :]
+        b.add(out, (-a * b.data["alpha"] * h)[:, None] * fc.axes[1][None, :])
 
 
 CONTROL_TYPES: dict[str, type[Control]] = {
@@ -864,6 +907,7 @@ class MuscleSet:
         self._bound: dict[str, _Binding] = {}
         self._dirty: set[str] = set(self.controls)
         self._out: np.ndarray | None = None
+        self._batches: list[dict] = []
 
     def _make_listener(self, name):
         def on_change(field):
@@ -949,9 +993,41 @@ class MuscleSet:
     def refresh(self) -> None:
         """Recompute the precomputed data of edited controls (done lazily by deform)."""
         self._need_ctx()
+        if not self._dirty:
+            return
         for name in list(self._dirty):
             self._bound[name] = self.controls[name]._bind(self._ctx)
         self._dirty.clear()
+        self._build_batches()
+
+    def _build_batches(self) -> None:
+        """Stack the linear muscles (grouped by sample count) so that their per-frame curve
+        math (B', spiral similarity) is one vectorised computation (MATH.md 4.5 steps 1-2)."""
+        groups: dict[int, list[str]] = {}
+        for name, c in self.controls.items():
+            if isinstance(c, LinearMuscle):
+                groups.setdefault(c.samples, []).append(name)
+        self._batches = []
+        for names in groups.values():
+            k = max(len(self.controls[n].control_points) for n in names)
+            m = len(names)
+            basis = np.zeros((m, self.controls[names[0]].samples, k))
+            P = np.zeros((m, k, 3))
+            w0 = np.zeros((m, k))
+            g = np.zeros((m, k))
+            A = np.zeros((m, 3))
+            B = np.zeros((m, 3))
+            for i, n in enumerate(names):
+                c, b = self.controls[n], self._bound[n]
+                nc = len(c.control_points)
+                basis[i, :, :nc] = b.data["basis"]
+                P[i, :nc] = c.control_points
+                w0[i, :nc] = c.weights0
+                w0[i, nc:] = 1.0  # padding: zero basis, any positive weight
+                g[i, :nc] = c.gain_vector()
+                A[i], B[i] = b.data["A"], b.data["B"]
+            self._batches.append({"names": names, "pos": {n: i for i, n in enumerate(names)},
+                                  "basis": basis, "P": P, "w0": w0, "g": g, "A": A, "B": B})
 
     def influenced(self, name: str) -> np.ndarray:
         """Sorted vertex indices that muscle ``name`` can move (its region)."""
@@ -983,10 +1059,36 @@ class MuscleSet:
         if out is None:
             out = np.zeros((n, 3))
         else:
+            self._check_out(out, n)
             out[...] = 0.0
+        return self._accumulate(acts, out, None)
+
+    @staticmethod
+    def _check_out(out, n):
+        if out.shape != (n, 3) or out.dtype != np.float64 or not out.flags.c_contiguous:
+            raise ValueError(f"out must be a C-contiguous float64 array of shape ({n}, 3)")
+
+    def _accumulate(self, acts, out, base):
+        """Add every control's displacement into ``out``; ``base`` is None when ``out`` starts at
+        zero, or the neutral vertices when ``out`` already holds them (constraints then read the
+        current positions from ``out`` directly)."""
         later = []
+        linear = {k for k, a in acts.items() if a > 0.0 and isinstance(self.controls[k], LinearMuscle)}
+        if linear:
+            for bt in self._batches:
+                act = np.array([acts.get(n, 0.0) for n in bt["names"]])
+                if not act.any():
+                    continue
+                w = np.maximum(bt["w0"] + act[:, None] * bt["g"], W_MIN)
+                nw = bt["basis"] * w[:, None, :]  # (m, M, k)
+                e1 = np.matmul(nw, bt["P"]) / nw.sum(axis=2)[:, :, None]
+                M = spiral_matrices(bt["A"], bt["B"], e1.mean(axis=1))
+                for i, n in enumerate(bt["names"]):
+                    if act[i] > 0.0:
+                        b = self._bound[n]
+                        b.add(out, b.data["F"] @ M[i].T)
         for k, a in acts.items():
-            if a > 0.0:
+            if a > 0.0 and k not in linear:
                 c = self.controls[k]
                 if c.constraint:
                     later.append((c, a))
@@ -994,6 +1096,7 @@ class MuscleSet:
                     c._apply(self._bound[k], a, out)
         for c, a in later:
             c._face = self.face
+            c._base = base
             c._apply(self._bound[c.name], a, out)
         return out
 
@@ -1006,9 +1109,11 @@ class MuscleSet:
         self._need_ctx()
         if out is None:
             out = np.empty_like(self._ctx.vertices)
-        self.displacements(activations, out)
-        out += self._ctx.vertices
-        return out
+        acts = self.check_activations(activations)
+        self.refresh()
+        self._check_out(out, len(self._ctx.vertices))
+        np.copyto(out, self._ctx.vertices)
+        return self._accumulate(acts, out, self._ctx.vertices)
 
     # ---- data
     def to_dict(self) -> dict:

@@ -299,3 +299,21 @@ def test_edits_emit_events_and_refresh_lazily():
     ms.set_control_point("m", 0, old)
     ms.set_param("m", "K", 1.0)
     assert np.array_equal(ms.displacements({"m": 1.0}), before)
+
+
+def test_batched_frame_equals_muscle_by_muscle_sum():
+    v = _grid()
+    ms = MuscleSet([_linear(), LinearMuscle("m2", [[10, 40, 0], [12, 20, 4], [15, 5, 0], [16, 0, 0]],
+                                            degree=3, zone_angle=40, rs=15.0, rf=45.0, gain=2.0,
+                                            fat=[{"index": 1, "coupling": 0.7}]),
+                    JawControl(), LipSeal()], _face()).bind(vertices=v)
+    acts = {"m": 0.6, "m2": 0.9, "jaw": 0.4, "lip_seal": 0.5}
+    total = ms.displacements(acts)
+    ref = np.zeros_like(v)
+    for name in ("m", "m2", "jaw"):
+        ms[name]._apply(ms._bound[name], acts[name], ref)
+    seal = ms["lip_seal"]
+    seal._face, seal._base = ms.face, None
+    seal._apply(ms._bound["lip_seal"], acts["lip_seal"], ref)
+    assert np.allclose(total, ref, atol=1e-12)
+    assert np.allclose(ms.deform(acts), v + total, atol=1e-12)
