@@ -48,7 +48,7 @@ class FaceDetector:
     extra rotated passes (0 disables them).
     """
 
-    def __init__(self, work_height: int = 200, pad: float = 0.3, angle_step: float = 20.0,
+    def __init__(self, work_height: int = 180, pad: float = 0.3, angle_step: float = 20.0,
                  min_neighbors: int = 4):
         import cv2
 
@@ -83,7 +83,7 @@ class FaceDetector:
             else:
                 M = np.array([[1.0, 0, 0], [0, 1.0, 0]])
                 gi = g
-            boxes = self._cascade.detectMultiScale(gi, 1.1, self.min_neighbors,
+            boxes = self._cascade.detectMultiScale(gi, 1.15, self.min_neighbors,
                                                    minSize=(min_side, min_side))
             if len(boxes) == 0:
                 continue

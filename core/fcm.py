@@ -23,7 +23,8 @@ __all__ = ["srgb_to_lab_luv", "lip_features", "SpatialFCM", "neighbour_terms"]
 _M_RGB2XYZ = np.array([[0.4124564, 0.3575761, 0.1804375],
                        [0.2126729, 0.7151522, 0.0721750],
                        [0.0193339, 0.1191920, 0.9503041]])
-_WHITE = _M_RGB2XYZ.sum(axis=1)  # D65 white (Xn, Yn, Zn) with Yn = 1
+# D65 white from its chromaticity (x, y) = (0.3127, 0.3290), Yn = 1 (as the colour package does)
+_WHITE = np.array([0.3127 / 0.3290, 1.0, (1.0 - 0.3127 - 0.3290) / 0.3290])
 _UN = 4 * _WHITE[0] / (_WHITE[0] + 15 * _WHITE[1] + 3 * _WHITE[2])
 _VN = 9 * _WHITE[1] / (_WHITE[0] + 15 * _WHITE[1] + 3 * _WHITE[2])
 
@@ -117,25 +118,31 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
     ``sigma_scale = inf`` gives λ = 0.5 everywhere (neighbour-smoothed FCM).
     """
     h, w, F = x.shape
+    x = np.asarray(x, dtype=np.float32)
     valid = _valid(h, w)
     cnt = valid.sum(axis=0)
-    xn = np.stack([_shift(x, dy, dx) for dy, dx in _SHIFTS])  # (8, h, w, F)
-    dist = np.sqrt(((xn - x[None]) ** 2).sum(axis=-1))  # (8, h, w)
+    xp = np.pad(x, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    xn = np.stack([xp[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] for dy, dx in _SHIFTS])  # (8,h,w,F)
+    diff = xn - x[None]
+    dist = np.sqrt(np.einsum("lhwf,lhwf->lhw", diff, diff))  # (8, h, w)
     avg = (dist * valid).sum(axis=0) / cnt
     mu = float(avg.mean())
-    d95 = float(np.percentile(avg, 95))
+    flat = avg.ravel()
+    k95 = int(0.95 * (flat.size - 1))
+    d95 = float(np.partition(flat, k95)[k95])
     if not np.isfinite(sigma_scale):
         lam = np.full_like(dist, 0.5)
     else:
         sigma = max((d95 - mu) / np.log(4.0), 1e-6) * sigma_scale
-        lam = 1.0 / (1.0 + np.exp(-(dist - mu) / sigma))
-    lam = lam * valid
-    oml = (1.0 - lam) * valid  # weight of the neighbour's own distance
-    xt = (lam.sum(axis=0)[..., None] * x + (oml[..., None] * xn).sum(axis=0)) / cnt[..., None]
-    x2 = (x * x).sum(axis=-1)
-    xn2 = (xn * xn).sum(axis=-1)
-    q = (lam.sum(axis=0) * x2 + (oml * xn2).sum(axis=0)) / cnt
-    r = np.maximum(q - (xt * xt).sum(axis=-1), 0.0)
+        lam = 1.0 / (1.0 + np.exp(-(dist - mu) / np.float32(sigma)))
+    lam *= valid
+    oml = valid - lam  # (1 − λ_l) for the neighbours that exist
+    lsum = lam.sum(axis=0)
+    xt = (lsum[..., None] * x + np.einsum("lhw,lhwf->hwf", oml, xn)) / cnt[..., None]
+    x2 = np.einsum("hwf,hwf->hw", x, x)
+    xn2 = np.einsum("lhwf,lhwf->lhw", xn, xn)
+    q = (lsum * x2 + (oml * xn2).sum(axis=0)) / cnt
+    r = np.maximum(q - np.einsum("hwf,hwf->hw", xt, xt), 0.0)
     return (xt.reshape(-1, F).astype(np.float64), r.reshape(-1).astype(np.float64),
             float(lam.sum() / valid.sum()))
 
@@ -167,9 +174,14 @@ class SpatialFCM:
 
     def memberships(self, xt: np.ndarray, r: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``u`` ``(c, N)`` from the dissimilarities D_i = |x̃ − v_i|² + r (MATH.md §9)."""
-        d = ((xt[None, :, :] - v[:, None, :]) ** 2).sum(axis=-1) + r[None, :]
-        d = np.maximum(d, 1e-12)
-        inv = d ** (-1.0 / (self.m - 1.0))
+        # |x̃ − v|² = |x̃|² − 2 x̃·v + |v|² (one matrix product instead of a (c, N, F) array)
+        x2 = getattr(self, "_x2", None)
+        if x2 is None or x2.shape[0] != xt.shape[0] or self._x2_src is not xt:
+            x2 = np.einsum("nf,nf->n", xt, xt) + r
+            self._x2, self._x2_src = x2, xt
+        d = (x2[None, :] - 2.0 * (v @ xt.T)) + (v * v).sum(axis=1)[:, None]
+        d = np.maximum(d, 1e-9)
+        inv = 1.0 / d if self.m == 2.0 else d ** (-1.0 / (self.m - 1.0))
         return inv / inv.sum(axis=0, keepdims=True)
 
     def fit_terms(self, xt: np.ndarray, r: np.ndarray, v0=None, max_iter=None):
@@ -177,7 +189,7 @@ class SpatialFCM:
         u = self.memberships(xt, r, v)
         it = 0
         for it in range(1, (max_iter or self.max_iter) + 1):
-            um = u ** self.m
+            um = u * u if self.m == 2.0 else u ** self.m
             v = (um @ xt) / np.maximum(um.sum(axis=1, keepdims=True), 1e-12)
             un = self.memberships(xt, r, v)
             du = float(np.abs(un - u).max())

@@ -213,7 +213,8 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
         myu = (ut_y * up_w).sum() / sw_u
         myl = (ub_y * lo_w).sum() / sw_l
         if myu - myl > 1e-6:
-            skew = float(np.clip((mxu - mxl) / (myu - myl), -0.5, 0.5))
+            # area centroid height is half the height-weighted mean height
+            skew = float(np.clip(2.0 * (mxu - mxl) / (myu - myl), -0.5, 0.5))
     xi_u = ut_x - skew * ut_y
     xi_l = ub_x - skew * ub_y
     yu = np.clip(ut_y, 0.0, None)

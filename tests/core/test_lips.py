@@ -1,0 +1,132 @@
+"""Lip analysis units: CIE Luv, FCMS, Liew's lip model, fitting a rendered lip, bad inputs,
+the track file (MATH.md §8-§9, issue 4)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from nurbsface.core.errors import FileFormatError
+from nurbsface.core.fcm import SpatialFCM, srgb_to_lab_luv
+from nurbsface.core.lipmodel import (fit_lip_map, lower_curve, model_contour, render_lip_mask,
+                                     upper_curve)
+from nurbsface.core.liptrack import LipAnalyzer, LipFrame, LipTrack, analyze_video, lip_contour
+
+
+def test_luv_of_srgb_red():
+    lab, luv = srgb_to_lab_luv(np.array([1.0, 0.0, 0.0]))
+    np.testing.assert_allclose(luv, [53.23, 175.06, 37.76], atol=0.05)
+    np.testing.assert_allclose(lab, [53.24, 80.09, 67.20], atol=0.1)
+    # uint8 path through the lookup table agrees
+    _, luv8 = srgb_to_lab_luv(np.array([255, 0, 0], np.uint8))
+    np.testing.assert_allclose(luv8, luv, atol=0.05)
+    _, white = srgb_to_lab_luv(np.array([1.0, 1.0, 1.0]))
+    np.testing.assert_allclose(white, [100.0, 0.0, 0.0], atol=1e-3)
+
+
+def test_fcms_converges_to_the_two_colours():
+    img = np.zeros((30, 40, 2))
+    img[:, :] = (10.0, -5.0)
+    img[8:22, 10:30] = (40.0, 20.0)
+    u, v, it = SpatialFCM(c=2, tol=1e-6, max_iter=200).fit(img)
+    order = np.argsort(v[:, 0])
+    np.testing.assert_allclose(v[order], [[10.0, -5.0], [40.0, 20.0]], atol=0.05)
+    hard = np.argmax(u, axis=0)
+    assert (hard[8:22, 10:30] == order[1]).all() and (hard[:5] == order[0]).all()
+
+
+def test_lip_model_corners_and_peaks():
+    w, h1, h2, xo, d = 30.0, 8.0, 11.0, 7.0, 1.6
+    assert upper_curve([-w, w], w, h1, xo, d) == pytest.approx([0, 0])
+    assert lower_curve([-w, w], w, h2, d) == pytest.approx([0, 0])
+    assert upper_curve([-xo, xo], w, h1, xo, d) == pytest.approx([h1, h1])
+    xi = np.linspace(-w, w, 2001)
+    assert upper_curve(xi, w, h1, xo, d).max() == pytest.approx(h1, abs=1e-3)
+    assert upper_curve(0.0, w, h1, xo, d) < h1          # Cupid's bow dip
+    assert -lower_curve(0.0, w, h2, d) == pytest.approx(h2)
+    # δ = 1: parabolas
+    np.testing.assert_allclose(lower_curve(xi, w, h2, 1.0), -h2 * (1 - (xi / w) ** 2))
+    c = model_contour((100.0, 50.0), math.radians(10), w, h1, h2, xo, d, n=11)
+    np.testing.assert_allclose(c[0], [100 - w * math.cos(math.radians(10)),
+                                      50 - w * math.sin(math.radians(10))], atol=1e-9)
+
+
+@pytest.mark.parametrize("angle_deg,skew", [(0.0, 0.0), (0.0, 0.1), (6.0, 0.0)])
+def test_fit_recovers_rendered_lip(angle_deg, skew):
+    H, W = 60, 100
+    truth = dict(center=(50.3, 28.6), angle=math.radians(angle_deg), w=30.0, h1=8.0, h2=12.0,
+                 x_off=0.18 * 30, delta=1.5, skew=skew)
+    p = render_lip_mask((H, W), gap=5.0, gap_center=-1.0, inner_w=22.0, **truth)
+    p = 0.03 + 0.94 * p
+    fit = fit_lip_map(p, p > 0.5)
+    assert fit is not None
+    assert fit.w == pytest.approx(truth["w"], rel=0.04)
+    assert fit.center[0] == pytest.approx(50.3, abs=1.0)
+    assert fit.center[1] == pytest.approx(28.6, abs=1.0)
+    assert math.degrees(fit.angle) == pytest.approx(angle_deg, abs=1.5)
+    assert fit.h1 == pytest.approx(truth["h1"], abs=1.0)
+    assert fit.h2 == pytest.approx(truth["h2"], abs=1.0)
+    assert fit.gap == pytest.approx(5.0, abs=1.0)
+    if angle_deg == 0.0:  # a residual rotation is confounded with shear (see report)
+        assert fit.skew == pytest.approx(skew, abs=0.07)
+
+
+def test_analyzer_on_blank_and_tiny_frames_reports_not_found():
+    an = LipAnalyzer()
+    for f in (np.zeros((360, 640, 3), np.uint8), np.full((8, 8, 3), 200, np.uint8),
+              np.random.default_rng(1).integers(0, 255, (360, 640, 3), dtype=np.uint8)):
+        r = an.process(f, 0.0)
+        assert not r.found and r.w is None and r.h1 is None and r.center is None
+
+
+def test_analyze_video_bad_inputs(tmp_path):
+    t = tmp_path / "readme.mp4"
+    t.write_text("not a video")
+    with pytest.raises(FileFormatError, match="readme.mp4"):
+        analyze_video(t)
+    with pytest.raises(FileFormatError, match="missing.mov"):
+        analyze_video(tmp_path / "missing.mov")
+
+
+def _track():
+    fr = [LipFrame(0, 0.0), LipFrame(1, 1 / 30, True, 25.0, 7.0, 11.0, 3.0, 1.5, 0.02, -2.0,
+                                     (300.0, 250.0), 4.0, 0.8, h1_mid=6.5, gap_center=-1.0,
+                                     inner_w=20.0)]
+    return LipTrack("v.mp4", 30.0, (640, 360), fr)
+
+
+def test_track_roundtrip_and_validation(tmp_path):
+    tr = _track()
+    p = tmp_path / "t.json"
+    tr.save(p)
+    d = json.loads(p.read_text())
+    assert d["format"] == "nurbsface-liptrack" and d["version"] == 1
+    assert set(d["frames"][1]) >= {"frame", "time", "found", "w", "h1", "h2", "x_off", "delta",
+                                   "skew", "angle_deg", "center", "gap", "confidence"}
+    assert d["frames"][0]["w"] is None and d["frames"][0]["found"] is False
+    back = LipTrack.load(p)
+    assert back.frames[1].w == 25.0 and back.frames[1].center == (300.0, 250.0)
+    outer, inner = lip_contour(d["frames"][1])
+    assert outer.shape[1] == 2 and inner.shape[1] == 2 and len(outer) > 10
+    assert outer[:, 0].min() == pytest.approx(275.0, abs=0.6)
+    o0, i0 = lip_contour(d["frames"][0])
+    assert o0.shape == (0, 2)
+    csv = tr.to_csv()
+    assert csv.splitlines()[0].startswith("frame,time,found,w,h1")
+    for bad, field in ((dict(d, format="x"), "format"), (dict(d, version=2), "version"),
+                       (dict(d, fps=-1), "fps")):
+        q = tmp_path / "bad.json"
+        q.write_text(json.dumps(bad))
+        with pytest.raises(FileFormatError, match=field):
+            LipTrack.load(q)
+    d2 = json.loads(p.read_text())
+    d2["frames"][1]["w"] = None
+    q.write_text(json.dumps(d2))
+    with pytest.raises(FileFormatError, match=r"frames\[1\]\.w"):
+        LipTrack.load(q)
+    q.write_text("{not json")
+    with pytest.raises(FileFormatError, match="JSON"):
+        LipTrack.load(q)
