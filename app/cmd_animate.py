@@ -18,7 +18,7 @@ def register(sub) -> None:
     )
     p.add_argument("project", type=Path, help="project file (.json)")
     p.add_argument("--out", required=True, type=Path, help="MP4 to write")
-    p.add_argument("--fps", type=float, help="frame rate (default: the project's)")
+    p.add_argument("--fps", type=float, help="frame rate (default: the timeline's)")
     p.add_argument("--size", help="WIDTHxHEIGHT (default: the project's)")
     p.add_argument("--view", help="camera preset (default: the project's)")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")

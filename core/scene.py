@@ -119,10 +119,11 @@ class Scene:
         return self.muscles.deform(self.activations_many([t])[0])
 
     def frame_times(self, fps: float | None = None) -> np.ndarray:
-        """Times of every output frame: the timeline's duration at the render fps (or the lip
-        track's length when the timeline is empty)."""
+        """Times of every output frame: the timeline's duration at ``fps`` (default: the
+        timeline's own frame rate, the animator's frame grid), or the lip track's length when the
+        timeline has no duration."""
         tl = self.project.timeline
-        fps = float(fps or self.project.render.fps)
+        fps = float(fps or tl.fps)
         duration = float(getattr(tl, "duration", 0.0) or 0.0)
         if duration <= 0 and self.lip_track is not None:
             duration = len(self.lip_track.frames) / float(self.lip_track.fps)
@@ -138,7 +139,7 @@ def render_animation(scene: Scene, out_path, *, fps: float | None = None, size=N
     from .video import VideoWriter
 
     rs = scene.project.render
-    fps = float(fps or rs.fps)
+    fps = float(fps or scene.project.timeline.fps)
     size = tuple(size or rs.size)
     view = view or rs.view
     times = scene.frame_times(fps)
