@@ -418,14 +418,16 @@ DEFAULT_GAINS_FILE = "lipsync_gains.json"
 
 
 def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera | None = None,
-                         size=(640, 640), samples: int = 400, seed: int = 0) -> Gains:
+                         size=(640, 640), samples: int = 400, seed: int = 0,
+                         refine: bool = True) -> Gains:
     """Default gains for a head, from the head alone (no video).
 
     The calibration of :func:`calibrate` run on synthetic lip changes drawn independently and
     uniformly from the range speech covers (width -15 %..+25 %, upper lip -5..+15 %, lower lip
     -5..+25 %, opening 0..35 % of the mouth width): S is then the best sparse linear inverse of
     this head's lip response, coupling included (a smile's corners rising also lowers h1), with no
-    clip's statistics in it. Deterministic (fixed seed).
+    clip's statistics in it: first linearised (bounded least squares per sample, then NNLS), then
+    refined through the true non-linear response (:class:`LipResponse`). Deterministic.
     """
     camera = camera or default_camera(mesh)
     groups, J = response_matrix(mesh, deform, names, camera, size)
@@ -435,7 +437,13 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     q = rng.uniform(lo, hi, size=(samples, 4))
     qd = {k: q[:, i] for i, k in enumerate(FIDELITY_PARAMS)}
     qd.update(x_off=np.zeros(samples), delta=np.zeros(samples))
-    return Gains(_fit_gains(q, features(qd), J, groups, names))
+    linear = Gains(_fit_gains(q, features(qd), J, groups, names))
+    if not refine:
+        return linear
+    resp = LipResponse(mesh, deform, names, camera, size)
+    x = _fit_nonlinear(resp, q, features(qd), _slots_from_gains(linear, resp.groups, names),
+                       loss="linear")
+    return Gains(_rows_from_slots(x, names))
 
 
 def _fit_gains(q: np.ndarray, feats: Mapping[str, np.ndarray], J: np.ndarray, groups: list[str],
@@ -461,28 +469,119 @@ def _fit_gains(q: np.ndarray, feats: Mapping[str, np.ndarray], J: np.ndarray, gr
     return rows
 
 
-def calibrate(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, names,
-              camera: Camera | None = None, size=(640, 640), ridge: float = 1e-3,
-              base: Gains | None = None) -> Gains:
-    """Fit S by least squares so the 3D lips follow this track (beyond the paper).
+class LipResponse:
+    """The 3D lip landmarks as a function of the mapped muscle groups' activations.
 
-    1. J = :func:`response_matrix` (the head's linearised lip response per muscle group);
-    2. per frame, activations ``a_t = argmin |J a - q_t|^2 + ridge |a|^2`` with 0 <= a <= 1
-       (scipy ``lsq_linear``);
-    3. per group, the gains on its :data:`PATTERN` features by non-negative least squares
-       (``nnls``) of ``a_t`` on the features.
+    Muscle displacements add up (MuscleSet.deform sums each muscle's displacement from the
+    neutral mesh), so the six lip landmarks of any combination are the neutral ones plus the sum
+    of each group's own displacement, tabulated at ``levels`` activations and interpolated
+    linearly: exact up to the interpolation, and thousands of frames cost a few array operations.
+    Used to fit the gains against the true (non-linear) response.
+    """
+
+    def __init__(self, mesh: FaceMesh, deform: DeformFn, names, camera: Camera, size,
+                 levels: int = 21):
+        self.idx = lip_landmarks(mesh)
+        self.camera, self.size = camera, tuple(size)
+        self.groups = [g for g in PATTERN if group_members(g, names)]
+        self.members = {g: group_members(g, names) for g in self.groups}
+        self.a = np.linspace(0.0, 1.0, levels)
+        self.base = mesh.vertices[self.idx].copy()
+        self.table = np.zeros((len(self.groups), levels, len(self.idx), 3))
+        for gi, g in enumerate(self.groups):
+            for k, a in enumerate(self.a[1:], start=1):
+                v = deform({m: float(a) for m in self.members[g]})
+                self.table[gi, k] = v[self.idx] - self.base
+        neutral = measure_2d(*project(self.base, camera, self.size))
+        self.p0 = {k: float(neutral[k]) for k in ("w", "h1", "h2", "gap")} | {"x_off": 0.0, "delta": 0.0}
+
+    def points(self, acts: np.ndarray) -> np.ndarray:
+        """acts (T, G) in [0, 1] -> lip landmarks (T, 6, 3)."""
+        acts = np.clip(acts, 0.0, 1.0)
+        pos = acts * (len(self.a) - 1)
+        k0 = np.minimum(np.floor(pos).astype(int), len(self.a) - 2)
+        f = (pos - k0)[..., None, None]
+        out = np.repeat(self.base[None], len(acts), axis=0)
+        for gi in range(len(self.groups)):
+            lo = self.table[gi, k0[:, gi]]
+            hi = self.table[gi, k0[:, gi] + 1]
+            out += lo + f[:, gi] * (hi - lo)
+        return out
+
+    def q(self, acts: np.ndarray) -> dict[str, np.ndarray]:
+        """Normalised 3D lip parameters for activations (T, G)."""
+        pts = self.points(acts)
+        t = len(pts)
+        flat = project(pts.reshape(-1, 3), self.camera, self.size).reshape(t, 6, 2)
+        m = measure_2d(*(flat[:, i, :] for i in range(6)))
+        m.update(x_off=np.zeros(t), delta=np.zeros(t))
+        return normalise(m, self.p0)
+
+
+def _pattern_slots(groups) -> list[tuple[str, str]]:
+    return [(g, f) for g in groups for f in PATTERN[g]]
+
+
+def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, np.ndarray],
+                   start: dict[tuple[str, str], float], loss: str = "soft_l1") -> dict[tuple[str, str], float]:
+    """Gains (>= 0, on the sparse pattern) minimising the 3D-vs-target lip differences through
+    the true response (scipy ``least_squares``, robust loss so a few tracking glitches do not
+    steer the fit). q_target (T, 4) in the order of FIDELITY_PARAMS."""
+    from scipy.optimize import least_squares
+
+    slots = _pattern_slots(resp.groups)
+    F = np.stack([feats[f] for _, f in slots], axis=1)  # (T, n_slots)
+    gidx = np.array([resp.groups.index(g) for g, _ in slots])
+    G = np.zeros((len(slots), len(resp.groups)))
+    G[np.arange(len(slots)), gidx] = 1.0
+
+    def residual(x):
+        acts = (F * x[None, :]) @ G
+        q = resp.q(acts)
+        return np.concatenate([q[k] - q_target[:, i] for i, k in enumerate(FIDELITY_PARAMS)])
+
+    x0 = np.array([start.get(s, 0.0) for s in slots])
+    sol = least_squares(residual, x0, bounds=(0.0, np.inf), loss=loss, f_scale=0.02,
+                        diff_step=1e-3, max_nfev=200)
+    return {s: float(v) for s, v in zip(slots, sol.x)}
+
+
+def _rows_from_slots(x: dict[tuple[str, str], float], names) -> dict[str, dict[str, float]]:
+    rows: dict[str, dict[str, float]] = {}
+    for (g, f), v in x.items():
+        if v > 1e-4:
+            for m in group_members(g, names):
+                rows.setdefault(m, {})[f] = round(float(v), 4)
+    return rows
+
+
+def _slots_from_gains(gains: Gains, groups, names) -> dict[tuple[str, str], float]:
+    out = {}
+    for g, f in _pattern_slots(groups):
+        vals = [gains.rows.get(m, {}).get(f, 0.0) for m in group_members(g, names)]
+        out[(g, f)] = float(np.mean(vals)) if vals else 0.0
+    return out
+
+
+def calibrate(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, names,
+              camera: Camera | None = None, size=(640, 640), base: Gains | None = None) -> Gains:
+    """Fit S so the 3D lips follow this track (beyond the paper).
+
+    The fidelity residual of every frame with lips (3D minus video normalised parameters,
+    :data:`FIDELITY_PARAMS`) is minimised over the non-zero entries of S (:data:`PATTERN`,
+    non-negative) through the head's true lip response (:class:`LipResponse`) with a robust
+    least-squares solver, starting from ``base`` (default: the shipped defaults).
     """
     camera = camera or default_camera(mesh)
-    groups, J = response_matrix(mesh, deform, names, camera, size)
     found = result.found
     if not found.any():
         raise ValueError("the lip track has no frame with lips: nothing to calibrate on")
+    resp = LipResponse(mesh, deform, names, camera, size)
+    base = base or default_gains()
     q = np.stack([np.nan_to_num(result.q_video[k][found]) for k in FIDELITY_PARAMS], axis=1)
     feats = features({k: result.q_video[k][found] for k in PARAMS})
-    rows = _fit_gains(q, feats, J, groups, names, ridge)
-    neutral = base.neutral_frame if base is not None else None
-    frac = base.relaxed_fraction if base is not None else 0.2
-    return Gains(rows, neutral, frac)
+    x = _fit_nonlinear(resp, q, feats, _slots_from_gains(base, resp.groups, names))
+    return Gains(_rows_from_slots(x, names), base.neutral_frame, base.relaxed_fraction)
 
 
 def _main(argv=None) -> int:
