@@ -62,7 +62,7 @@ PARAMS: dict = {
         "cavity_radius": 12.75,                 # cut, slightly larger than the eyeball
         "cut_round": 1.1,                       # smooth-max radius of the lid cut (round margins)
         "lid_radius": [14.3, 14.6, 13.9],       # lid shell ellipsoid (x, y, z semi-axes)
-        "socket_centre": [32.0, 0.5, 12.0], "socket_radii": [16.0, 11.5, 10.0],
+        "socket_centre": [31.0, 0.5, 12.0], "socket_radii": [14.5, 11.5, 10.0],
         "fissure_half_width": 14.2,             # almond opening half-width (u)
         "upper_lid_height": 4.2,                # upper arc above the pupil: covers the iris top
         "lower_lid_height": 5.5,
@@ -82,10 +82,10 @@ PARAMS: dict = {
         "y":      [48.0, 22.0, 8.0, -8.0, -28.0, -50.0, -74.0, -95.0, -112.0, -124.0, -136.0],
         "half_w": [70.0, 70.0, 69.5, 69.0, 68.0, 62.0, 55.0, 52.0, 42.0, 30.0, 18.0],
         "zc":     [-60.0, -56.0, -54.0, -52.0, -50.0, -48.0, -46.0, -45.0, -42.0, -40.0, -38.0],
-        "front":  [77.0, 76.0, 73.0, 66.0, 64.0, 66.0, 64.0, 57.0, 56.0, 46.0, 36.0],
+        "front":  [68.0, 70.0, 73.0, 66.0, 64.0, 66.0, 64.0, 57.0, 56.0, 46.0, 36.0],
         "back":   [60.0, 60.0, 60.0, 60.0, 60.0, 60.0, 60.0, 60.0, 60.0, 60.0, 60.0],
         "expo":   [2.3, 2.6, 2.9, 3.0, 2.9, 2.6, 2.4, 2.4, 2.3, 2.1, 2.0],
-        "top_y": 44.0,
+        "top_y": 30.0, "top_round": 14.0,
         "blend": 16.0,
         "jaw_menton": [-125.0, 4.0],            # (y, z) of the lowest chin point
         "jaw_gonion": [-93.0, -52.0],           # (y, z) of the jaw angle
@@ -95,8 +95,8 @@ PARAMS: dict = {
              "rx": 52.0, "rz": 51.0, "bottom_y": -168.0, "blend": 22.0},
     "brow": {"centre": [27.0, 11.5, 6.0], "radii": [21.0, 7.0, 13.5], "blend": 8.0,
              "glabella": [0.0, 9.0, 10.0], "glabella_radii": [14.0, 9.0, 12.5]},
-    "cheekbone": {"centre": [45.0, -17.0, -5.0], "radii": [16.0, 9.0, 13.0], "blend": 14.0},
-    "cheek": {"centre": [33.0, -38.0, 1.0], "radii": [15.0, 15.0, 13.0], "blend": 14.0},
+    "cheekbone": {"centre": [46.0, -16.0, -6.5], "radii": [18.0, 10.0, 16.0], "blend": 20.0},
+    "cheek": {"centre": [32.0, -38.0, -2.0], "radii": [20.0, 18.0, 15.0], "blend": 20.0},
     "chin": {"centre": [0.0, -111.0, 2.0], "radii": [17.0, 11.0, 14.5], "blend": 10.0},
     "nose": {
         "nasion": [0.0, 2.0, 20.0],
@@ -132,15 +132,16 @@ PARAMS: dict = {
         "mentolabial": [0.0, -93.0, 15.5], "mentolabial_radii": [14.0, 2.2, 3.0],
     },
     "ear": {
-        "centre": [67.0, -20.0, -77.0],
+        "centre": [69.5, -20.0, -77.0],
         "face_yaw_deg": 22.0,                   # ear plane turned to face a little forward
-        "flare": 0.3,                           # back of the auricle stands off the head
+        "flare": 0.42, "flare_pivot": -9.0,     # behind the pivot the auricle stands off the head
         "tilt_deg": 16.0,                       # long axis leaning back
-        "plate_radii": [31.0, 17.5, 4.2],
-        "rim_radii": [29.0, 15.5], "rim_r": 2.6, "rim_w": 2.2,
-        "concha": [-4.0, -2.0, 4.5], "concha_radii": [11.0, 8.5, 7.0],
-        "scapha_radii": [23.0, 11.0], "scapha_r": 2.3, "scapha_w": 5.0,
-        "lobule": [-23.0, 1.5, 0.5], "lobule_radii": [9.0, 8.5, 3.6],
+        "plate_radii": [31.0, 17.5, 3.2],
+        "rim_radii": [29.0, 15.5], "rim_r": 2.6, "rim_w": 1.6,
+        "concha": [-4.5, -3.0, 2.8], "concha_radii": [11.0, 8.5, 6.5],
+        "root": [-4.5, -3.0, -7.0], "root_radii": [14.0, 11.5, 7.0],
+        "scapha_radii": [23.5, 11.0], "scapha_r": 2.4, "scapha_w": 4.3,
+        "lobule": [-23.0, 0.5, 0.5], "lobule_radii": [9.0, 8.5, 3.8],
         "tragus": [-5.5, -11.5, 1.5], "tragus_radii": [4.2, 3.2, 3.2],
         "canal": [-4.0, -6.5, -2.0], "canal_r": 3.0,
         "blend": 4.0,
@@ -326,7 +327,7 @@ def _face_body(P):
         # underside: a plane rising from the menton to the jaw angle -> the jaw line
         yb = my + slope * (mz - z)
         d = _smax(d, yb - y, f["jaw_round"])
-        d = _smax(d, y - f["top_y"], 10.0)
+        d = _smax(d, y - f["top_y"], f["top_round"])
         return d
 
     return fn
@@ -369,7 +370,8 @@ def _ear(P):
         b = px * v[0] + py * v[1] + pz * v[2]
         w = px * n[0] + py * n[1] + pz * n[2]
         # flare: the back of the auricle stands off the head
-        w = w - E["flare"] * np.maximum(b, 0.0)
+        t = b - E["flare_pivot"]
+        w = w - E["flare"] * 0.5 * (t + np.sqrt(t * t + 16.0))
         plate = _ellipsoid(a, b, w, (0, 0, 0), E["plate_radii"])
         ru, rv = E["rim_radii"]
         e2 = _ellipse2(a, b, ru, rv)
@@ -385,6 +387,7 @@ def _ear(P):
         scapha = np.sqrt(e3 * e3 + (w - E["scapha_w"]) ** 2) - E["scapha_r"]
         scapha = scapha + 8.0 * front_low
         d = _smax(d, -scapha, 1.0)
+        d = _smin(d, _ellipsoid(a, b, w, E["root"], E["root_radii"]), 3.0)
         d = _smax(d, -_ellipsoid(a, b, w, E["concha"], E["concha_radii"]), 1.5)
         d = _smin(d, _ellipsoid(a, b, w, E["tragus"], E["tragus_radii"]), 1.5)
         return d
