@@ -58,7 +58,10 @@ class EditorController(QObject):
         self.mesh = None
         self.muscles = None  # a MuscleAdapter (controllers_core) or None
         self.facs = cc.Facs()
-        self.lip = None  # a LipState (controllers_core) or None
+        from .controllers_lip import LipReview
+
+        self.lip = LipReview(self)
+        self.lip.changed.connect(self._on_lip_changed)
         self.rest: np.ndarray | None = None
         self.vertices: np.ndarray | None = None
         self.time = 0.0
@@ -80,6 +83,7 @@ class EditorController(QObject):
         self._autosave_timer.setInterval(self.AUTOSAVE_MS)
         self._autosave_timer.timeout.connect(self.autosave)
         self._timeline = None
+        self._project_conn = None
         self.playing = False
         self._play_timer = QTimer(self)
         self._play_timer.setObjectName("playback")
@@ -165,7 +169,14 @@ class EditorController(QObject):
         self.vertices = self.rest.copy()
         self.muscles = cc.muscles_for(project, mesh, self._on_muscles_changed)
         self.facs.set_muscles(self.muscles.names if self.muscles is not None else [])
-        self.lip = cc.lip_state_for(project)
+        if self._project_conn is not None:
+            try:
+                self._project_conn.field_changed.disconnect(self._on_project_field)
+            except Exception:  # noqa: BLE001
+                pass
+        project.field_changed.connect(self._on_project_field)
+        self._project_conn = project
+        self.lip.sync()
         self._autosave_timer.start()
         self.meshReplaced.emit()
         self.musclesChanged.emit()
@@ -210,7 +221,18 @@ class EditorController(QObject):
     def _on_clean_changed(self, _clean: bool) -> None:
         self.documentChanged.emit()
 
+    def _on_lip_changed(self) -> None:
+        self.lipChanged.emit()
+        self.mark_dirty()
+
+    def _on_project_field(self, name: str) -> None:
+        if name in ("video", "gains"):
+            self.lip.sync()
+            self.lipChanged.emit()
+            self.mark_dirty()
+
     def _on_timeline_changed(self) -> None:
+        self.lip.sync()
         self.timelineChanged.emit()
         self.poseChanged.emit()
         self.mark_dirty()
@@ -620,7 +642,7 @@ class EditorController(QObject):
         return self.facs.au_to_muscles(au_values)
 
     def lip_fn(self):
-        return None if self.lip is None else self.lip.lip_fn(self)
+        return self.lip.lip_fn()
 
     def evaluate_timeline(self, t: float) -> dict:
         """The core timeline's evaluation at ``t`` (AU values and muscle activations)."""
@@ -686,6 +708,7 @@ class EditorController(QObject):
             self.error.emit(f"deformation failed: {exc}")
 
     def shutdown(self) -> None:
+        self.lip.shutdown()
         self.pause()
         self._play_timer.stop()
         self._deform_timer.stop()

@@ -5,7 +5,9 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+import numpy as np
 from nurbsface.widgets.aupanel import AUPanel
+from nurbsface.widgets.lippanel import LipReviewPanel, bgr_to_qimage
 from nurbsface.widgets.messagebar import MessageBar
 from nurbsface.widgets.musclepanel import MusclePanel
 from nurbsface.widgets.timeline import RowData
@@ -56,6 +58,10 @@ class MainWindow(QMainWindow):
         self.muscle_panel = MusclePanel()
         self.dock_muscles = self._dock("Muscles", self.muscle_panel, Qt.LeftDockWidgetArea)
         self.dock_aus = self._dock("Expressions && AUs", self.au_panel, Qt.RightDockWidgetArea)
+        self.lip_panel = LipReviewPanel()
+        self.dock_lips = self._dock("Lip-sync review", self.lip_panel, Qt.RightDockWidgetArea)
+        self.tabifyDockWidget(self.dock_aus, self.dock_lips)
+        self.dock_aus.raise_()
         self.timeline_panel = TimelinePanel()
         self.dock_timeline = self._dock("Timeline", self.timeline_panel, Qt.BottomDockWidgetArea)
         self.resizeDocks([self.dock_timeline], [250], Qt.Vertical)
@@ -111,6 +117,8 @@ class MainWindow(QMainWindow):
         self.act_save = self._act("&Save", self.file_save, QKeySequence.Save)
         self.act_save_as = self._act("Save &As…", self.file_save_as, QKeySequence.SaveAs)
         self.act_import_mesh = self._act("Import &Mesh…", self.file_import_mesh)
+        self.act_import_video = self._act("Import &Video…", self.file_import_video, "Ctrl+I",
+                                          tip="Analyse the lips of a video in the background")
         self.act_quit = self._act("&Quit", self.close, QKeySequence.Quit)
         self.act_undo = self.ctl.undo_stack.createUndoAction(self, "&Undo")
         self.act_undo.setShortcut(QKeySequence.Undo)
@@ -145,6 +153,7 @@ class MainWindow(QMainWindow):
             m.addAction(a)
         m.addSeparator()
         m.addAction(self.act_import_mesh)
+        m.addAction(self.act_import_video)
         self.menu_file_import_pos = m.addSeparator()
         m.addAction(self.act_quit)
         self.menu_edit = m = mb.addMenu("&Edit")
@@ -226,6 +235,16 @@ class MainWindow(QMainWindow):
         c.timeChanged.connect(self._on_time_changed)
         c.timelineChanged.connect(self._on_timeline_changed)
         c.playStateChanged.connect(tp.set_playing)
+        lp = self.lip_panel
+        lp.importRequested.connect(g(self.file_import_video))
+        lp.cancelRequested.connect(g(c.lip.cancel))
+        lp.bakeRequested.connect(g(c.lip.bake))
+        lp.enableToggled.connect(g(c.lip.set_enabled))
+        lp.plot.scrubbed.connect(g(self._scrub_frame))
+        c.lip.progress.connect(lp.set_progress)
+        c.lip.busyChanged.connect(lp.set_busy)
+        c.lipChanged.connect(self._on_lip_changed)
+        self.dock_lips.visibilityChanged.connect(g(self._on_lip_visibility))
         vp = self.viewport
         vp.vertexPicked.connect(g(c.pick_vertex))
         vp.controlPointDragged.connect(g(c.move_control_point))
@@ -242,6 +261,60 @@ class MainWindow(QMainWindow):
                 self.show_error(str(exc) or type(exc).__name__)
 
         return slot
+
+    # ------------------------------------------------------------------ lip-sync review
+    def file_import_video(self, path: str | None = None) -> bool:
+        path = path or self._ask_path("Import video", VIDEO_FILTER)
+        if not path:
+            return False
+        ok = self.ctl.lip.import_video(path)
+        if ok:
+            self.dock_lips.show()
+            self.dock_lips.raise_()
+        return ok
+
+    def _scrub_frame(self, i: int) -> None:
+        lip = self.ctl.lip
+        if lip.track is not None:
+            off = self.ctl.timeline.lip_source.offset if self.ctl.timeline.lip_source else 0.0
+            self._scrub(i / float(lip.track.fps) - off)
+
+    def _on_lip_visibility(self, visible: bool) -> None:
+        if visible:
+            self._update_lip_frame()
+
+    def _on_lip_changed(self) -> None:
+        lip = self.ctl.lip
+        lp = self.lip_panel
+        lp.set_has_track(lip.track is not None, lip.enabled)
+        if lip.result is not None:
+            lp.plot.set_data(lip.result.q_video, lip.result.q_3d, lip.result.found)
+        else:
+            lp.plot.set_data({}, {}, None)
+            lp.video_view.set_image(None)
+            lp.set_fidelity(None, None, False)
+        self._on_timeline_changed()
+        self._update_lip_frame()
+
+    def _update_lip_frame(self) -> None:
+        """Video frame + contour, 3D head and fidelity at the playhead (when the panel shows)."""
+        lip = self.ctl.lip
+        lp = self.lip_panel
+        if self._closed or not self.dock_lips.isVisible() or self.ctl.vertices is None:
+            return
+        lp.head_view.set_vertices(self.ctl.vertices)
+        i = lip.frame_index(self.ctl.time)
+        if i is None:
+            lp.set_fidelity(None, None, False)
+            if lip.track is not None:
+                lp.video_view.set_image(None)
+            return
+        img = lip.frame_image(i)
+        lp.video_view.set_image(None if img is None else bgr_to_qimage(img))
+        found = bool(lip.result.found[i]) if lip.result is not None else False
+        lp.set_fidelity(i, lip.fidelity(i, self.ctl.vertices) if found else None, found)
+        lp.plot.set_frame(i)
+        self.lip_frame_shown = i
 
     # ------------------------------------------------------------------ timeline
     def _step(self, n: int) -> None:
@@ -278,16 +351,31 @@ class MainWindow(QMainWindow):
             by_au.setdefault(e.au, []).append((e.start, e.apex_start, e.apex_end, e.end, e.intensity))
         for au, evs in by_au.items():
             rows.append(RowData("event", au, f"{labels.get(au, 'AU' + au)} (events)", [], evs))
-        lip = getattr(self, "lip_row", None)
-        if lip is not None:
-            rows.append(lip)
+        lip = c.lip
+        if lip.result is not None:
+            fps = float(lip.track.fps)
+            off = tl.lip_source.offset if tl.lip_source else 0.0
+            q = lip.result.q_video.get("gap")
+            if q is not None:
+                qn = np.asarray(q, float)
+                found = lip.result.found
+                top = max(float(np.nanmax(np.where(found, qn, np.nan))) if found.any() else 1.0, 1e-6)
+                curve = [(i / fps - off, float(qn[i]) / top) for i in range(len(qn)) if found[i]]
+            else:
+                curve = None
+            state = "on" if lip.enabled else "off"
+            rows.append(RowData("lip", "lip", f"Lip track ({state})", [], [], curve))
         return rows
 
     def _on_timeline_changed(self) -> None:
         tl = self.ctl.timeline
         if tl is None:
             return
-        self.timeline_panel.view.set_model(self.timeline_rows(), tl.duration, tl.fps)
+        view = self.timeline_panel.view
+        refit = abs(view.duration - tl.duration) > 1e-9
+        view.set_model(self.timeline_rows(), tl.duration, tl.fps)
+        if refit:
+            view.fit()
         self.timeline_panel.set_duration(tl.duration)
         self.timeline_panel.set_time(self.ctl.time, tl.fps, tl.duration)
 
@@ -405,6 +493,7 @@ class MainWindow(QMainWindow):
     def _on_mesh_replaced(self) -> None:
         try:
             self.viewport.set_mesh(self.ctl.mesh, self.ctl.vertices)
+            self.lip_panel.head_view.set_mesh(self.ctl.mesh, self.ctl.vertices)
         except Exception as exc:  # noqa: BLE001
             log.exception("cannot show mesh")
             self.show_error(f"cannot show the mesh: {exc}")
@@ -413,6 +502,7 @@ class MainWindow(QMainWindow):
     def _on_deformed(self) -> None:
         if self.ctl.vertices is not None:
             self.viewport.set_vertices(self.ctl.vertices)
+            self._update_lip_frame()
 
     def _on_rendered(self, dt: float) -> None:
         self.perf_label.setText(f"deform {self.ctl.last_deform_s * 1e3:.1f} ms · render {dt * 1e3:.1f} ms")
@@ -536,6 +626,7 @@ class MainWindow(QMainWindow):
         self._closed = True
         self._overlay_timer.stop()
         self.ctl.shutdown()
+        self.lip_panel.shutdown()
         self.viewport.shutdown()
 
 

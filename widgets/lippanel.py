@@ -1,0 +1,245 @@
+"""The lip-sync review panel: the video frame with its lip contour next to the 3D head at the same
+frame, the fidelity of that frame, and a plot of the lip parameters (video vs 3D) over time.
+
+Import runs in the background: :meth:`LipReviewPanel.set_progress` shows it, the Cancel button
+asks to stop. The 3D side is its own :class:`~nurbsface.widgets.viewport.Viewport` (lower-face
+view) fed with the same vertices as the main viewport.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from PySide6.QtCore import QPointF, QRectF, Qt, Signal
+from PySide6.QtGui import QColor, QImage, QPainter, QPen, QPolygonF
+from PySide6.QtWidgets import (
+    QCheckBox,
+    QHBoxLayout,
+    QLabel,
+    QProgressBar,
+    QPushButton,
+    QSizePolicy,
+    QSplitter,
+    QVBoxLayout,
+    QWidget,
+)
+
+PARAM_COLORS = {"w": QColor(90, 200, 255), "h1": QColor(255, 190, 70), "h2": QColor(120, 230, 120),
+                "gap": QColor(240, 110, 200)}
+
+
+def bgr_to_qimage(img: np.ndarray) -> QImage:
+    rgb = np.ascontiguousarray(img[:, :, ::-1])
+    h, w = rgb.shape[:2]
+    return QImage(rgb.data, w, h, 3 * w, QImage.Format_RGB888).copy()
+
+
+class ImageView(QWidget):
+    """Shows a QImage scaled to fit, aspect kept (never cv2.imshow)."""
+
+    def __init__(self, placeholder: str = "", parent=None):
+        super().__init__(parent)
+        self.image: QImage | None = None
+        self.placeholder = placeholder
+        self.setMinimumSize(200, 150)
+        self.setSizePolicy(QSizePolicy.Expanding, QSizePolicy.Expanding)
+
+    def set_image(self, img: QImage | None) -> None:
+        self.image = img
+        self.update()
+
+    def paintEvent(self, _ev) -> None:  # noqa: N802
+        p = QPainter(self)
+        try:
+            p.fillRect(self.rect(), QColor(20, 21, 25))
+            if self.image is None or self.image.isNull():
+                p.setPen(QColor(150, 150, 160))
+                p.drawText(self.rect(), Qt.AlignCenter | Qt.TextWordWrap, self.placeholder)
+                return
+            iw, ih = self.image.width(), self.image.height()
+            s = min(self.width() / iw, self.height() / ih)
+            w, h = iw * s, ih * s
+            p.setRenderHint(QPainter.SmoothPixmapTransform)
+            p.drawImage(QRectF((self.width() - w) / 2, (self.height() - h) / 2, w, h), self.image)
+        finally:
+            p.end()
+
+
+class ParamPlot(QWidget):
+    """Normalised lip parameters over frames: video (solid) and 3D head (dashed), playhead line.
+    A click or drag scrubs (``scrubbed(frame)``)."""
+
+    scrubbed = Signal(int)
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        self.video: dict[str, np.ndarray] = {}
+        self.head: dict[str, np.ndarray] = {}
+        self.found: np.ndarray | None = None
+        self.frame = 0
+        self.setMinimumHeight(110)
+
+    def set_data(self, video, head, found) -> None:
+        self.video = {k: np.asarray(v, float) for k, v in (video or {}).items() if k in PARAM_COLORS}
+        self.head = {k: np.asarray(v, float) for k, v in (head or {}).items() if k in PARAM_COLORS}
+        self.found = None if found is None else np.asarray(found, bool)
+        self.update()
+
+    def set_frame(self, i: int) -> None:
+        self.frame = int(i)
+        self.update()
+
+    def _n(self) -> int:
+        return len(self.found) if self.found is not None else 0
+
+    def _x(self, i: float) -> float:
+        return 30 + (self.width() - 40) * i / max(self._n() - 1, 1)
+
+    def paintEvent(self, _ev) -> None:  # noqa: N802
+        p = QPainter(self)
+        try:
+            p.fillRect(self.rect(), QColor(30, 32, 38))
+            n = self._n()
+            if n == 0:
+                p.setPen(QColor(150, 150, 160))
+                p.drawText(self.rect(), Qt.AlignCenter, "lip parameters over time appear here")
+                return
+            vals = [v[self.found] for v in list(self.video.values()) + list(self.head.values()) if len(v) == n]
+            allv = np.concatenate(vals) if vals else np.zeros(1)
+            allv = allv[np.isfinite(allv)]
+            lo, hi = (float(allv.min()), float(allv.max())) if len(allv) else (-1.0, 1.0)
+            if hi - lo < 1e-6:
+                lo, hi = lo - 0.5, hi + 0.5
+            top, bottom = 8.0, self.height() - 18.0
+
+            def y(v):
+                return bottom - (v - lo) / (hi - lo) * (bottom - top)
+
+            p.setPen(QColor(70, 72, 80))
+            p.drawLine(QPointF(30, y(0.0)), QPointF(self.width() - 10, y(0.0)))
+            for src, dash in ((self.video, Qt.SolidLine), (self.head, Qt.DashLine)):
+                for k, v in src.items():
+                    if len(v) != n:
+                        continue
+                    pen = QPen(PARAM_COLORS[k], 1.6)
+                    pen.setStyle(dash)
+                    p.setPen(pen)
+                    run: list[QPointF] = []
+                    for i in range(n):
+                        if self.found[i] and np.isfinite(v[i]):
+                            run.append(QPointF(self._x(i), y(v[i])))
+                        elif run:
+                            p.drawPolyline(QPolygonF(run))
+                            run = []
+                    if run:
+                        p.drawPolyline(QPolygonF(run))
+            x = 36
+            for k, c in PARAM_COLORS.items():
+                p.setPen(c)
+                p.drawText(QPointF(x, self.height() - 4), k)
+                x += 34
+            p.setPen(QColor(180, 180, 190))
+            p.drawText(QPointF(x + 6, self.height() - 4), "solid: video   dashed: 3D head")
+            px = self._x(self.frame)
+            p.setPen(QPen(QColor(255, 80, 70), 2))
+            p.drawLine(QPointF(px, 0), QPointF(px, self.height()))
+        finally:
+            p.end()
+
+    def _scrub(self, ev) -> None:
+        n = self._n()
+        if n:
+            i = round((ev.position().x() - 30) / max(self.width() - 40, 1) * (n - 1))
+            self.scrubbed.emit(int(min(max(i, 0), n - 1)))
+
+    def mousePressEvent(self, ev) -> None:  # noqa: N802
+        self._scrub(ev)
+
+    def mouseMoveEvent(self, ev) -> None:  # noqa: N802
+        self._scrub(ev)
+
+
+class LipReviewPanel(QWidget):
+    importRequested = Signal()
+    cancelRequested = Signal()
+    bakeRequested = Signal()
+    enableToggled = Signal(bool)
+    liveRequested = Signal()
+
+    def __init__(self, parent=None):
+        super().__init__(parent)
+        from .viewport import Viewport
+
+        lay = QVBoxLayout(self)
+        lay.setContentsMargins(4, 4, 4, 4)
+        bar = QHBoxLayout()
+        self.btn_import = QPushButton("Import video…")
+        self.btn_bake = QPushButton("Bake to keyframes")
+        self.btn_bake.setToolTip("Turn the lip track into muscle keyframes (and switch the live lip track off)")
+        self.chk_enabled = QCheckBox("Lip track drives the mouth")
+        self.btn_live = QPushButton("Live…")
+        self.btn_live.setToolTip("Drive the head live from a video played at its real speed (or a camera)")
+        for w in (self.btn_import, self.btn_bake, self.chk_enabled):
+            bar.addWidget(w)
+        bar.addStretch(1)
+        bar.addWidget(self.btn_live)
+        lay.addLayout(bar)
+        prog = QHBoxLayout()
+        self.progress = QProgressBar()
+        self.progress.setTextVisible(True)
+        self.btn_cancel = QPushButton("Cancel")
+        prog.addWidget(self.progress, 1)
+        prog.addWidget(self.btn_cancel)
+        self.progress_row = QWidget()
+        self.progress_row.setLayout(prog)
+        self.progress_row.hide()
+        lay.addWidget(self.progress_row)
+        self.split = QSplitter(Qt.Horizontal)
+        self.video_view = ImageView("Import a video of a speaker: its frame and the extracted lip "
+                                    "contour appear here, next to the 3D head.")
+        self.split.addWidget(self.video_view)
+        self.head_view = Viewport(view="lower-face", interactive=False)
+        self.split.addWidget(self.head_view)
+        self.split.setSizes([560, 400])
+        lay.addWidget(self.split, 3)
+        self.fidelity = QLabel("")
+        self.fidelity.setTextFormat(Qt.RichText)
+        lay.addWidget(self.fidelity)
+        self.plot = ParamPlot()
+        lay.addWidget(self.plot, 1)
+        self.btn_import.clicked.connect(self.importRequested)
+        self.btn_cancel.clicked.connect(self.cancelRequested)
+        self.btn_bake.clicked.connect(self.bakeRequested)
+        self.chk_enabled.toggled.connect(self.enableToggled)
+        self.btn_live.clicked.connect(self.liveRequested)
+        self.set_has_track(False, False)
+
+    def set_busy(self, busy: bool) -> None:
+        self.progress_row.setVisible(busy)
+        self.btn_import.setEnabled(not busy)
+        if busy:
+            self.progress.setRange(0, 0)
+            self.progress.setFormat("starting…")
+
+    def set_progress(self, done: int, total: int, label: str) -> None:
+        self.progress.setRange(0, max(total, 1))
+        self.progress.setValue(min(done, total))
+        self.progress.setFormat(f"{label} %p%")
+
+    def set_has_track(self, has: bool, enabled: bool) -> None:
+        self.btn_bake.setEnabled(has)
+        self.chk_enabled.setEnabled(has)
+        self.chk_enabled.blockSignals(True)
+        self.chk_enabled.setChecked(enabled)
+        self.chk_enabled.blockSignals(False)
+
+    def set_fidelity(self, frame: int | None, fid: dict | None, found: bool) -> None:
+        if frame is None:
+            self.fidelity.setText("")
+        elif not found:
+            self.fidelity.setText(f"frame {frame}: <b>no lips in this frame</b> — neutral mouth")
+        elif fid is not None:
+            parts = "  ".join(f"{k} <b>{v:.1%}</b>" for k, v in fid.items())
+            self.fidelity.setText(f"frame {frame} · fidelity error (|3D − video|, mouth widths): {parts}")
+
+    def shutdown(self) -> None:
+        self.head_view.shutdown()
