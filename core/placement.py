@@ -65,10 +65,11 @@ def face_frame(points: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, f
 
 
 # --------------------------------------------------------------------------- projection
-def ray_hits(tri: np.ndarray, origin: np.ndarray, direction: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def ray_hits(tri: np.ndarray, origin: np.ndarray, direction: np.ndarray, bary: bool = False):
     """All intersections of the line ``origin + t direction`` with triangles ``(m, 3, 3)``.
 
-    Moller-Trumbore, vectorised. Returns ``(t (k,), triangle index (k,))`` (t may be negative).
+    Moller-Trumbore, vectorised. Returns ``(t (k,), triangle index (k,))`` (t may be negative);
+    with ``bary=True`` also the barycentric coordinates ``(k, 3)`` of the hits.
     """
     e1 = tri[:, 1] - tri[:, 0]
     e2 = tri[:, 2] - tri[:, 0]
@@ -82,31 +83,34 @@ def ray_hits(tri: np.ndarray, origin: np.ndarray, direction: np.ndarray) -> tupl
     q = np.cross(s, e1)
     v = (q @ direction) * inv
     t = np.einsum("ij,ij->i", e2, q) * inv
-    hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1)
+    tol = 1e-9  # a ray through a shared edge (the midline) must hit at least one side
+    hit = ok & (u >= -tol) & (v >= -tol) & (u + v <= 1 + tol)
+    if bary:
+        return t[hit], np.nonzero(hit)[0], np.stack([1 - u[hit] - v[hit], u[hit], v[hit]], 1)
     return t[hit], np.nonzero(hit)[0]
 
 
 def project_points(mesh: FaceMesh, skin_faces: np.ndarray, points: np.ndarray, rays: np.ndarray,
-                   depth: np.ndarray) -> np.ndarray:
+                   depth: np.ndarray, max_dist: float = np.inf) -> np.ndarray:
     """Project points ``(k, 3)`` onto the skin along ``rays`` ``(k, 3)`` (nearest intersection),
     then move ``depth`` ``(k,)`` model units under the skin along the outward normal.
 
-    Falls back to the nearest skin vertex when a ray misses.
+    Falls back to the nearest skin vertex when a ray misses or its nearest hit is farther than
+    ``max_dist`` (e.g. a ray grazing under the chin that would land on the throat).
     """
     f = mesh.faces[skin_faces]
     tri = mesh.vertices[f]
-    fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
-    fn /= np.maximum(np.linalg.norm(fn, axis=1), 1e-30)[:, None]
     vn = mesh.vertex_normals()
     out = np.empty_like(points)
     skin_v = np.unique(f)
     for i, (p, r) in enumerate(zip(points, rays)):
         r = r / np.linalg.norm(r)
-        t, ti = ray_hits(tri, p, r)
-        if len(t):
+        t, ti, bc = ray_hits(tri, p, r, bary=True)
+        if len(t) and np.min(np.abs(t)) <= max_dist:
             j = int(np.argmin(np.abs(t)))
             hit = p + t[j] * r
-            n = fn[ti[j]]
+            n = bc[j] @ vn[f[ti[j]]]  # interpolated (smooth, symmetric) normal
+            n /= max(np.linalg.norm(n), 1e-30)
             if n @ r > 0:
                 n = -n
         else:
@@ -229,7 +233,7 @@ def place_muscles(mesh: FaceMesh, template: dict | None = None, *, jaw_pivot=Non
         if symmetric and name.endswith("_r") and _swap(name) in placed:
             P = face.mirror_x(placed[_swap(name)])
         elif len(P):
-            P[proj] = project_points(mesh, skin_faces, P[proj], rays[proj], depth[proj])
+            P[proj] = project_points(mesh, skin_faces, P[proj], rays[proj], depth[proj], 0.3 * S)
         placed[name] = P
         t = m["type"]
         if t == "linear":
