@@ -99,14 +99,14 @@ PARAMS: dict = {
     "cheek": {"centre": [32.0, -38.0, -2.0], "radii": [20.0, 18.0, 15.0], "blend": 20.0},
     "chin": {"centre": [0.0, -111.0, 2.0], "radii": [17.0, 11.0, 14.5], "blend": 10.0},
     "nose": {
-        "nasion": [0.0, 2.0, 20.0],
-        "dorsum_a": [0.0, 1.0, 14.5], "dorsum_ra": 5.5,
+        "nasion": [0.0, 1.0, 20.0],
+        "dorsum_a": [0.0, -1.0, 13.0], "dorsum_ra": 5.0,
         "dorsum_b": [0.0, -36.0, 29.0], "dorsum_rb": 6.0,
         "side_a": [0.0, -6.0, 7.0], "side_ra": 8.5,
         "side_b": [0.0, -40.0, 14.5], "side_rb": 13.0,
         "tip": [0.0, -39.0, 28.0], "tip_radii": [5.4, 7.0, 8.0], "tip_lobe_x": 3.4,
         "ala": [12.8, -44.5, 17.5], "ala_radii": [5.0, 5.2, 9.5], "ala_blend": 4.0,
-        "columella_a": [0.0, -44.0, 29.0], "columella_b": [0.0, -50.0, 21.5],
+        "columella_a": [0.0, -44.0, 29.0], "columella_b": [0.0, -50.5, 20.3],
         "columella_r": 3.3,
         "nostril": [6.4, -48.3, 23.8], "nostril_radii": [3.3, 2.8, 6.6], "nostril_tilt_deg": 18.0,
         "alar_crease_a": [18.8, -40.0, 15.0], "alar_crease_b": [18.5, -48.5, 14.0],
@@ -120,10 +120,10 @@ PARAMS: dict = {
         "cut_round": 0.7,                       # smooth-max radius of the slit (round lip edges)
         "rest_gap": 0.6,                        # gap after narrowing the slit on the mesh
         "cavity_centre": [0.0, -75.0, -1.0], "cavity_radii": [22.0, 9.0, 10.0],
-        "upper_lip": [0.0, -70.0, 17.0], "upper_lip_radii": [26.5, 4.8, 7.0],
+        "upper_lip": [0.0, -70.0, 18.2], "upper_lip_radii": [26.5, 4.8, 7.0],
         "lower_lip": [0.0, -78.8, 16.0], "lower_lip_radii": [24.5, 5.6, 7.3],
         "lip_blend": 3.5,
-        "upper_skin": [0.0, -60.0, 7.0], "upper_skin_radii": [24.0, 12.0, 12.5],
+        "upper_skin": [0.0, -61.0, 8.0], "upper_skin_radii": [24.0, 12.0, 12.5],
         "upper_vermilion": 7.0,                 # vermilion height at the midline (upper lip)
         "lower_vermilion": 9.8,
         "bow_peak_x": 5.8, "bow_peak": 1.3, "bow_dip": 0.9,
@@ -149,7 +149,7 @@ PARAMS: dict = {
     "jaw_pivot": [51.0, -24.0, -62.0],          # temporomandibular joint centre (left; mirror)
     "colors": {
         "skin": [226, 178, 152], "lip": [196, 112, 108], "mouth": [120, 45, 50],
-        "brow": [118, 84, 66], "conjunctiva": [205, 132, 126], "lash": [62, 44, 38], "nostril": [120, 70, 66],
+        "brow": [118, 84, 66], "conjunctiva": [205, 132, 126], "lash": [62, 44, 38], "nostril": [140, 82, 78],
         "sclera": [238, 236, 230], "iris": [92, 66, 44], "iris_ring": [50, 36, 26],
         "pupil": [14, 12, 12],
     },
@@ -524,7 +524,6 @@ def build_field(P: dict, h: float, progress: ProgressFn | None = None):
            _subtract, 1.5, (8, -56, 4), (28, -32, 28), mirror=True)
     # nostrils: tilted ellipsoids opening downward
     tilt = np.radians(N["nostril_tilt_deg"])
-    cn, sn = np.cos(tilt), np.sin(tilt)
 
     def nostril(x, y, z):
         return _nostril_field(N, x, y, z, tilt)
@@ -877,7 +876,7 @@ def skin_colors(P, V):
     hu = (M["upper_vermilion"] + bow) * (1 - s * s) ** 0.65
     hl = M["lower_vermilion"] * (1 - s * s) ** 0.6
     dv = np.where(y >= ym, (y - ym) - hu, (ym - y) - hl)     # < 0 on the vermilion
-    lip = np.clip(0.5 - dv / 1.3, 0.0, 1.0)
+    lip = np.clip(0.5 - dv / 2.0, 0.0, 1.0)
     lip = lip * np.clip((zb - (M["slit_back_z"] - 2)) / 2.0, 0, 1)
     lip = lip * np.clip((M["corner_x"] + 1.5 - ax) / 2.0, 0, 1)
     cz, rz = M["cavity_centre"][2], M["cavity_radii"][2]
@@ -905,7 +904,7 @@ def skin_colors(P, V):
     tilt = np.radians(N["nostril_tilt_deg"])
     dn = _nostril_field(N, np.abs(x), y, z, tilt)
     cy = N["nostril"][1]
-    dark = np.clip((1.3 - dn) / 1.6, 0, 1) * np.clip((y - (cy - 2.0)) / 2.0, 0.35, 1.0)
+    dark = np.clip((1.0 - dn) / 1.6, 0, 1) * np.clip((y - (cy - 1.5)) / 2.0, 0.2, 1.0)
     col = col * (1 - dark[:, None]) + np.asarray(C["nostril"], float) * dark[:, None]
     # lash lines along the lid margins (upper dark, lower faint)
     ue = ax - Ey["x"]

@@ -194,11 +194,10 @@ def test_colours(head):
     C = head.vertex_colors.astype(int)
     assert C.shape == (head.n_vertices, 3)
     L = head.landmarks
-    skin_c, lip_c = C[L["forehead"]], C[L["lower_lip_bottom"] - 0]
-    lipv = head.vertices[L["lower_lip_top"]]
-    d = np.linalg.norm(head.vertices - lipv - np.array([0, -4.0, 2.0]), axis=1)
-    lip_c = C[np.argmin(np.where(np.isin(np.arange(head.n_vertices), head.group_vertices("skin")), d, 1e9))]
-    assert lip_c[0] - lip_c[1] > skin_c[0] - skin_c[1] + 20     # vermilion is redder
+    redness = C[:, 0] - C[:, 1]
+    skin = redness[[L["forehead"], L["cheek_l"], L["chin"]]]
+    lips = redness[[L["upper_lip_bottom"], L["lower_lip_top"]]]
+    assert lips.min() > skin.max() + 20                             # vermilion is redder
     ev = head.group_vertices("eye_l")
     ce = C[ev]
     assert (ce.min(1) > 200).mean() > 0.5                          # mostly white sclera
@@ -276,3 +275,22 @@ def test_generator_reproduces_the_shipped_head_coarsely(head):
     assert not bad, bad
     # and the shipped head was built from the current table (same anatomical constants)
     assert g["constants"] == default_head_constants()
+
+
+def test_cli_writes_the_three_files(tmp_path, capsys):
+    from nurbsface.core.headgen import main
+    from nurbsface.core.mesh import load_landmarks
+
+    assert main(["--out", str(tmp_path), "--grid", "3"]) == 0
+    with np.load(tmp_path / "default_head.npz", allow_pickle=False) as z:
+        V, F, C = z["vertices"], z["faces"], z["colors"]
+        assert V.dtype == np.float32 and F.dtype == np.int32 and C.dtype == np.uint8
+        assert C.shape == V.shape and F.max() < len(V)
+    lm = load_landmarks(tmp_path / "default_head.landmarks.json", n_vertices=len(V))
+    assert set(LANDMARK_NAMES) <= set(lm)
+    import json
+
+    p = json.loads((tmp_path / "default_head.params.json").read_text())
+    assert p["format"] == "nurbsface-head-params" and p["params"]["grid_mm"] == 3.0
+    assert main(["--out", str(tmp_path), "--grid", "0.01"]) == 2     # refused, no traceback
+    assert "--grid" in capsys.readouterr().err
