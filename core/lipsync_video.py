@@ -114,7 +114,7 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
     t_loop = time.perf_counter()
     t_deform = t_render = 0.0
     written = 0
-    with OffscreenRenderer(mesh, size, HEAD_VIEW, antialias=antialias) as rend, \
+    with OffscreenRenderer(mesh, size, HEAD_VIEW, antialias=antialias, cull=True) as rend, \
             VideoWriter(out_path, reader.fps, (out_w, out_h), audio_from=video_path,
                         force=force) as writer:
         for i, frame in enumerate(reader):

@@ -26,7 +26,7 @@ import numpy as np
 from .atomic import atomic_path
 from .camera import VIEWS, Camera, view_camera
 
-__all__ = ["VIEWS", "Camera", "OffscreenRenderer", "add_head", "apply_camera", "contact_sheet",
+__all__ = ["VIEWS", "Camera", "OffscreenRenderer", "add_head", "add_lights", "visible_subset", "apply_camera", "contact_sheet",
            "parse_size", "polydata", "render_image", "render_png", "save_png", "set_view",
            "update_normals", "view_camera"]
 from .errors import NurbsfaceError
@@ -94,6 +94,16 @@ def add_head(plotter, mesh: FaceMesh, vertices: np.ndarray | None = None, *, col
     return HeadActors(poly, actor)
 
 
+def add_lights(plotter) -> None:
+    """A key light (upper right of the camera) and a soft fill (lower left), both following the
+    camera. Models the face as well as VTK's five-light kit at two thirds of its cost in a
+    software renderer (each light is paid per pixel)."""
+    pv = _pv()
+    plotter.remove_all_lights()
+    plotter.add_light(pv.Light(position=(0.4, 0.6, 1.0), light_type="camera light", intensity=0.8))
+    plotter.add_light(pv.Light(position=(-0.6, -0.2, 0.8), light_type="camera light", intensity=0.35))
+
+
 def update_normals(poly) -> None:
     """Recompute point normals in place after moving points (keeps smooth shading correct)."""
     n = poly.compute_normals(point_normals=True, cell_normals=False, split_vertices=False,
@@ -117,17 +127,63 @@ def apply_camera(plotter, c: Camera) -> None:
     plotter.reset_camera_clipping_range()
 
 
+def visible_subset(mesh: FaceMesh, cam: Camera, size, margin: float = 0.15):
+    """Vertices and triangles of ``mesh`` a fixed camera can see (with a margin).
+
+    Returns ``(used (k,) sorted vertex indices, faces (m, 3) original indices)``: triangles with
+    a corner inside the picture grown by ``margin`` of its size on every side, in front of the
+    camera, and not facing away from it (``cos > -0.25``, so skin that turns a little while
+    animating stays).
+    """
+    from .camera import project
+
+    v = mesh.vertices
+    f = mesh.faces
+    px = project(v, cam, size)
+    w, h = size
+    mx, my = margin * w, margin * h
+    inside = (px[:, 0] > -mx) & (px[:, 0] < w + mx) & (px[:, 1] > -my) & (px[:, 1] < h + my)
+    pos = np.asarray(cam.position)
+    fwd = np.asarray(cam.focal_point) - pos
+    in_front = (v - pos) @ fwd > 0
+    ok_v = inside & in_front
+    fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    to_cam = pos - v[f].mean(axis=1)
+    cosang = np.einsum("ij,ij->i", fn, to_cam) / (
+        np.linalg.norm(fn, axis=1) * np.linalg.norm(to_cam, axis=1) + 1e-12)
+    keep = ok_v[f].any(axis=1) & (cosang > -0.25)
+    faces = f[keep]
+    return np.unique(faces), faces
+
+
 class OffscreenRenderer:
     """One offscreen plotter kept alive for many frames (video export, lip-sync).
 
     ``render(vertices)`` moves the head's points in place and returns an (h, w, 3) uint8 RGB
     image. Close it when done (or use it as a context manager).
+
+    ``cull=True`` (a fixed camera, as in video rendering): only the triangles that can be seen
+    from the camera are drawn, chosen once on the neutral mesh with a margin for the motion of
+    the skin (inside the picture grown by ``cull_margin`` of its size, not facing away). A
+    software renderer's time grows with the triangle count, so a close-up gets much cheaper.
     """
 
     def __init__(self, mesh: FaceMesh, size=(800, 800), view: str = "front", *,
-                 background=BACKGROUND, colors=None, antialias: bool = True):
+                 background=BACKGROUND, colors=None, antialias: bool = True,
+                 cull: bool = False, cull_margin: float = 0.15):
         pv = _pv()
         self.mesh = mesh
+        self._used = None
+        if cull:
+            used, faces = visible_subset(mesh, view_camera(mesh, view), size, cull_margin)
+            if len(faces):
+                self._used = used
+                remap = np.full(mesh.n_vertices, -1, np.int64)
+                remap[used] = np.arange(len(used))
+                vc = None if mesh.vertex_colors is None else mesh.vertex_colors[used]
+                colors = None if colors is None else np.asarray(colors)[used]
+                mesh = FaceMesh(mesh.vertices[used], remap[faces], vertex_colors=vc,
+                                landmarks={}, name=mesh.name)
         self.size = (int(size[0]), int(size[1]))
         import vtk
 
@@ -153,8 +209,8 @@ class OffscreenRenderer:
         if antialias and self.size[0] * self.size[1] <= 1200 * 1200:
             self.plotter.enable_anti_aliasing("ssaa")
         self.head = add_head(self.plotter, mesh, colors=colors)
-        self.plotter.enable_lightkit()
-        self.camera = set_view(self.plotter, mesh, view)
+        add_lights(self.plotter)
+        self.camera = set_view(self.plotter, self.mesh, view)
         self._closed = False
 
     def set_view(self, view: str) -> Camera:
@@ -165,7 +221,7 @@ class OffscreenRenderer:
         if self._closed:
             raise RuntimeError("renderer is closed")
         if vertices is not None:
-            self.head.poly.points[:] = vertices
+            self.head.poly.points[:] = vertices if self._used is None else vertices[self._used]
             update_normals(self.head.poly)
             self.head.poly.Modified()
         self.plotter.render()
