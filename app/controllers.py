@@ -71,6 +71,7 @@ class EditorController(QObject):
         self.pending_kind: str | None = None
         self.last_deform_s = 0.0
         self.activations: dict[str, float] = {}
+        self.live: dict[str, float] | None = None
         self.au_values: dict[str, float] = {}
         self._dirty = False
         self._deform_timer = QTimer(self)
@@ -642,7 +643,12 @@ class EditorController(QObject):
         return self.facs.au_to_muscles(au_values)
 
     def lip_fn(self):
-        return self.lip.lip_fn()
+        return None if self.live is not None else self.lip.lip_fn()
+
+    def set_live_activations(self, acts: dict[str, float] | None) -> None:
+        """Live mode: these muscle activations replace the lip track's (None: live off)."""
+        self.live = None if acts is None else dict(acts)
+        self.mark_dirty()
 
     def evaluate_timeline(self, t: float) -> dict:
         """The core timeline's evaluation at ``t`` (AU values and muscle activations)."""
@@ -666,6 +672,8 @@ class EditorController(QObject):
             arr = {k: np.array([v]) for k, v in au.items()}
             for m, val in self.au_to_muscles(arr).items():
                 acts[m] = acts.get(m, 0.0) + float(np.asarray(val).reshape(-1)[0])
+        if self.live is not None:
+            acts.update(self.live)
         for m, v in muscle_ov.items():
             # the slider sets the muscle's own track value: replace that part of the sum
             acts[m] = acts.get(m, 0.0) - self._muscle_track_values().get(m, 0.0) + v

@@ -72,6 +72,9 @@ class MainWindow(QMainWindow):
         self._overlay_timer.setSingleShot(True)
         self._overlay_timer.setInterval(0)
         self._overlay_timer.timeout.connect(self._guard(self._do_update_overlay))
+        from .controllers_live import LiveSession
+
+        self.live = LiveSession(self.ctl, self._render_live, self)
         self._build_actions()
         self._build_menus()
         self._build_toolbar()
@@ -241,6 +244,10 @@ class MainWindow(QMainWindow):
         lp.bakeRequested.connect(g(c.lip.bake))
         lp.enableToggled.connect(g(c.lip.set_enabled))
         lp.plot.scrubbed.connect(g(self._scrub_frame))
+        lp.liveRequested.connect(g(self._live_clicked))
+        self.live.started.connect(lambda: lp.set_live(True))
+        self.live.stopped.connect(self._on_live_stopped)
+        self.live.updated.connect(self._on_live_frame)
         c.lip.progress.connect(lp.set_progress)
         c.lip.busyChanged.connect(lp.set_busy)
         c.lipChanged.connect(self._on_lip_changed)
@@ -273,6 +280,78 @@ class MainWindow(QMainWindow):
             self.dock_lips.raise_()
         return ok
 
+    # -- live mode
+    def _live_clicked(self) -> None:
+        if self.live.running:
+            self.live.stop()
+            return
+        from PySide6.QtWidgets import QMenu
+
+        menu = QMenu(self)
+        a_file = menu.addAction("From a video file (played at its real speed)…")
+        a_cam = menu.addAction("From camera 0")
+        btn = self.lip_panel.btn_live
+        chosen = menu.exec(btn.mapToGlobal(btn.rect().bottomLeft()))
+        if chosen is a_file:
+            self.start_live(None)
+        elif chosen is a_cam:
+            self.start_live(0)
+
+    def start_live(self, source=None) -> bool:
+        """Start live mode from a video path (None: ask) or a camera index."""
+        if source is None:
+            source = self._ask_path("Live from a video", VIDEO_FILTER)
+            if not source:
+                return False
+        self.ctl.pause()
+        ok = self.live.start(source)
+        if ok:
+            self.dock_lips.show()
+            self.dock_lips.raise_()
+            self.lip_panel.live_label.setText("<b>LIVE</b> starting…")
+            self.lip_panel.live_label.show()
+        return ok
+
+    LIVE_MAIN_VIEW_S = 0.25  # with the panel's head showing, the big view renders at most 4/s
+
+    def _render_live(self) -> None:
+        """Render the head of the live frame now (the latency is measured after this)."""
+        import time as _time
+
+        panel = self.dock_lips.isVisible()
+        now = _time.perf_counter()
+        if not panel or now - getattr(self, "_live_main_t", 0.0) >= self.LIVE_MAIN_VIEW_S:
+            self.viewport.render_now()
+            self._live_main_t = now
+        if panel:
+            self.lip_panel.head_view.set_vertices(self.ctl.vertices, render=False)
+            self.lip_panel.head_view.render_now()
+            if self.live.last_frame is not None:
+                self.lip_panel.video_view.set_image(bgr_to_qimage(self.live.last_frame))
+                self.lip_panel.video_view.repaint()
+
+    def _on_live_frame(self) -> None:
+        lat = self.live.latencies
+        if not lat:
+            return
+        med = float(np.median(lat[-60:])) * 1e3
+        rec = self.live.last_record
+        state = "lips found" if rec is not None and rec.found else "no lips"
+        self.lip_panel.live_label.setText(
+            f"<b>LIVE</b> frame {self.live.last_index} ({state}) · latency frame→head "
+            f"<b>{lat[-1] * 1e3:.0f} ms</b> (median {med:.0f} ms) · dropped {self.live.frames_dropped}")
+
+    def _on_live_stopped(self, why: str) -> None:
+        self.lip_panel.set_live(False)
+        st = self.live.stats()
+        if st["latency_ms_median"] is not None:
+            self.lip_panel.live_label.setText(
+                f"live ended ({why}): {st['frames_rendered']} frames rendered of {st['frames_read']} read, "
+                f"latency median <b>{st['latency_ms_median']} ms</b>, p95 {st['latency_ms_p95']} ms, "
+                f"{st['rendered_fps']} fps")
+        self.statusBar().showMessage(f"live mode: {why}", 8000)
+        self.ctl.mark_dirty()
+
     def _scrub_frame(self, i: int) -> None:
         lip = self.ctl.lip
         if lip.track is not None:
@@ -302,6 +381,8 @@ class MainWindow(QMainWindow):
         lp = self.lip_panel
         if self._closed or not self.dock_lips.isVisible() or self.ctl.vertices is None:
             return
+        if self.live.running:
+            return  # live frames are shown by _render_live
         lp.head_view.set_vertices(self.ctl.vertices)
         i = lip.frame_index(self.ctl.time)
         if i is None:
@@ -501,7 +582,10 @@ class MainWindow(QMainWindow):
 
     def _on_deformed(self) -> None:
         if self.ctl.vertices is not None:
-            self.viewport.set_vertices(self.ctl.vertices)
+            if self.live.running and self.dock_lips.isVisible():
+                self.viewport.set_vertices(self.ctl.vertices, render=False)
+            else:
+                self.viewport.set_vertices(self.ctl.vertices)
             self._update_lip_frame()
 
     def _on_rendered(self, dt: float) -> None:
@@ -625,6 +709,8 @@ class MainWindow(QMainWindow):
             return
         self._closed = True
         self._overlay_timer.stop()
+        self.live.stop()
+        self.live.wait()
         self.ctl.shutdown()
         self.lip_panel.shutdown()
         self.viewport.shutdown()

@@ -201,6 +201,10 @@ class LipReviewPanel(QWidget):
         self.split.addWidget(self.head_view)
         self.split.setSizes([560, 400])
         lay.addWidget(self.split, 3)
+        self.live_label = QLabel("")
+        self.live_label.setTextFormat(Qt.RichText)
+        self.live_label.hide()
+        lay.addWidget(self.live_label)
         self.fidelity = QLabel("")
         self.fidelity.setTextFormat(Qt.RichText)
         lay.addWidget(self.fidelity)
@@ -240,6 +244,11 @@ class LipReviewPanel(QWidget):
         elif fid is not None:
             parts = "  ".join(f"{k} <b>{v:.1%}</b>" for k, v in fid.items())
             self.fidelity.setText(f"frame {frame} · fidelity error (|3D − video|, mouth widths): {parts}")
+
+    def set_live(self, running: bool) -> None:
+        self.btn_live.setText("Stop live" if running else "Live…")
+        self.btn_import.setEnabled(not running)
+        self.live_label.setVisible(running or bool(self.live_label.text()))
 
     def shutdown(self) -> None:
         self.head_view.shutdown()

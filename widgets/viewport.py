@@ -87,8 +87,8 @@ class Viewport(QWidget):
         self.plotter = QtInteractor(self, auto_update=False, multi_samples=0)
         lay.addWidget(self.plotter)
         self.plotter.set_background([c / 255 for c in core_render.BACKGROUND])
-        with np.errstate(all="ignore"):
-            self.plotter.enable_lightkit()
+        # pyvista's default light kit; enable_lightkit() on top costs ~30% more per frame under
+        # the software renderer for no visible gain.
         self.plotter._key_press_event_callbacks.clear() if hasattr(self.plotter, "_key_press_event_callbacks") else None
         self._filter = _MouseFilter(self)
         self.plotter.installEventFilter(self._filter)
@@ -130,14 +130,16 @@ class Viewport(QWidget):
             self.set_preset(self._view)
         self.request_render()
 
-    def set_vertices(self, vertices: np.ndarray) -> None:
-        """Move the head's points in place (n, 3) and schedule a render."""
+    def set_vertices(self, vertices: np.ndarray, render: bool = True) -> None:
+        """Move the head's points in place (n, 3) and schedule a render (unless ``render``
+        is False: the caller renders)."""
         if self._closed or self.head is None:
             return
         self.head.poly.points[:] = vertices
         self._render_mod.update_normals(self.head.poly)
         self.head.poly.Modified()
-        self.request_render()
+        if render:
+            self.request_render()
 
     @property
     def vertices(self) -> np.ndarray:

@@ -1,0 +1,229 @@
+"""Live mode: a camera, or a video file played at its real speed, drives the head through the
+per-frame lip analysis; the latency from frame capture to rendered head is measured.
+
+Threads: a pool worker reads frames on the source's clock (a file is paced to its fps, frames
+are never queued: when the analysis or the GUI falls behind, frames are dropped, as a camera
+would) and runs :class:`~nurbsface.core.liptrack.LipAnalyzer` on each (OpenCV/numpy only). The
+newest result is handed to the GUI thread through a one-slot mailbox; the GUI maps it to muscle
+activations (lipsync: normalise by a running neutral reference, features, S), deforms, renders
+synchronously and stamps the latency = render done - frame captured (one ``perf_counter`` clock).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+
+import numpy as np
+from nurbsface.core.errors import Cancelled, NurbsfaceError
+from PySide6.QtCore import QObject, Signal
+
+from .workers import Worker, pool
+
+log = logging.getLogger(__name__)
+
+NEUTRAL_FRAMES = 12  # found frames used for the running neutral reference
+
+
+class _Mailbox(QObject):
+    ready = Signal()
+
+
+class LiveSession(QObject):
+    """One live run. ``started``/``stopped(str)``, ``updated()`` after every rendered frame.
+
+    After (or during) the run: ``latencies`` (s, per rendered frame), ``frames_read``,
+    ``frames_rendered``, ``frames_dropped``, ``stats()``.
+    """
+
+    started = Signal()
+    stopped = Signal(str)
+    updated = Signal()
+
+    def __init__(self, ctl, render_fn, parent=None):
+        super().__init__(parent)
+        self.ctl = ctl
+        self.render_fn = render_fn  # () -> None: render the viewport(s) now (GUI thread)
+        self.worker: Worker | None = None
+        self._box = _Mailbox()
+        self._box.ready.connect(self._on_ready)
+        self._lock = threading.Lock()
+        self._latest = None
+        self.latencies: list[float] = []
+        self.frames_read = 0
+        self.frames_rendered = 0
+        self.frames_dropped = 0
+        self.source = ""
+        self.last_frame = None       # BGR with the contour drawn
+        self.last_record = None
+        self._neutral_rows: list[dict] = []
+        self._p0 = None
+        self.wall_s = 0.0
+        self.video_s = 0.0
+
+    @property
+    def running(self) -> bool:
+        return self.worker is not None
+
+    # ------------------------------------------------------------------ control
+    def start(self, source) -> bool:
+        """``source``: a video path (played at its real speed) or an int camera index."""
+        import cv2
+
+        if self.running:
+            return False
+        if isinstance(source, int):
+            cap = cv2.VideoCapture(source)
+            if not cap.isOpened():
+                self.ctl.error.emit(f"camera {source}: cannot open it")
+                return False
+            fps = 0.0
+        else:
+            from nurbsface.core.video import open_video
+
+            try:
+                with open_video(source) as r:
+                    fps = float(r.fps)
+            except (NurbsfaceError, OSError) as exc:
+                self.ctl.error.emit(str(exc))
+                return False
+            cap = cv2.VideoCapture(str(source))
+        if self.ctl.muscles is None:
+            self.ctl.error.emit("live mode needs muscles")
+            cap.release()
+            return False
+        self.source = str(source)
+        self.latencies.clear()
+        self.frames_read = self.frames_rendered = self.frames_dropped = 0
+        self._neutral_rows = []
+        self._p0 = None
+        self.video_s = 0.0
+        w = Worker(lambda progress: self._run(cap, fps, progress), name="live")
+        w.signals.failed.connect(lambda m: self._finish(m, error=True))
+        w.signals.finished.connect(lambda _r: self._finish("the video ended"))
+        w.signals.cancelled.connect(lambda: self._finish("stopped"))
+        self.worker = w
+        self._t_start = time.perf_counter()
+        pool().start(w)
+        self.started.emit()
+        return True
+
+    def stop(self) -> None:
+        if self.worker is not None:
+            self.worker.cancel()
+
+    def wait(self, ms: int = 5000) -> None:
+        pool().waitForDone(ms)
+
+    def _finish(self, why: str, error: bool = False) -> None:
+        self.worker = None
+        self.wall_s = time.perf_counter() - self._t_start
+        self.ctl.set_live_activations(None)
+        if error:
+            self.ctl.error.emit(why)
+        self.stopped.emit(why)
+
+    # ------------------------------------------------------------------ worker thread
+    def _run(self, cap, fps: float, progress):
+        """Pool thread: read at real speed, analyse, post the newest result."""
+        from nurbsface.core.liptrack import LipAnalyzer
+
+        an = LipAnalyzer(smooth=True)
+        t0 = time.perf_counter()
+        i = 0
+        try:
+            while True:
+                progress(i, 0, "live")  # raises Cancelled on stop
+                if fps > 0:  # a file: wait for frame i's time on the wall clock
+                    due = t0 + i / fps
+                    now = time.perf_counter()
+                    if now < due:
+                        time.sleep(due - now)
+                    elif now - due > 1.0 / fps:  # we are late: skip frames like a camera would
+                        skip = int((now - due) * fps)
+                        for _ in range(skip):
+                            if not cap.grab():
+                                return None
+                        self.frames_dropped += skip
+                        i += skip
+                ok, frame = cap.read()
+                captured = time.perf_counter()
+                if not ok:
+                    self.video_s = i / fps if fps > 0 else captured - t0
+                    return None
+                self.frames_read += 1
+                rec = an.process(frame, (i / fps) if fps > 0 else captured - t0)
+                with self._lock:
+                    if self._latest is not None:
+                        self.frames_dropped += 1  # the GUI did not take the previous one
+                    self._latest = (i, captured, frame, rec)
+                self._box.ready.emit()
+                i += 1
+        except Cancelled:
+            raise
+        finally:
+            cap.release()
+
+    # ------------------------------------------------------------------ GUI thread
+    def _on_ready(self) -> None:
+        with self._lock:
+            item, self._latest = self._latest, None
+        if item is None or self.worker is None:
+            return
+        try:
+            i, captured, frame, rec = item
+            self.last_record = rec
+            self.last_index = i
+            acts = self.activations(rec)
+            self.ctl.set_live_activations(acts)
+            self.ctl.flush()
+            from nurbsface.core.liptrack import draw_lip_overlay
+
+            self.last_frame = draw_lip_overlay(frame, rec)
+            self.render_fn()
+            self.latencies.append(time.perf_counter() - captured)
+            self.frames_rendered += 1
+            self.updated.emit()
+        except Exception as exc:  # noqa: BLE001 - a slot never raises
+            log.exception("live frame failed")
+            self.ctl.error.emit(f"live mode: {exc}")
+            self.stop()
+
+    def activations(self, rec) -> dict[str, float]:
+        """Muscle activations of one LipFrame (zero until the neutral reference is known)."""
+        from nurbsface.core import lipsync as L
+
+        if not rec.found:
+            return {}
+        row = {k: getattr(rec, k) for k in L.PARAMS}
+        if any(v is None for v in row.values()):
+            return {}
+        if self._p0 is None:
+            self._neutral_rows.append(row)
+            arrays = {k: np.array([r[k] for r in self._neutral_rows], float) for k in L.PARAMS}
+            found = np.ones(len(self._neutral_rows), bool)
+            p0 = L.neutral_reference(arrays, found, None, 0.3)
+            if len(self._neutral_rows) >= NEUTRAL_FRAMES:
+                self._p0 = p0
+        else:
+            p0 = self._p0
+        gains = self.ctl.project.gains if self.ctl.project.gains.rows else L.default_gains()
+        q = L.normalise({k: np.array([float(v)]) for k, v in row.items()}, p0)
+        acts = L.activations_from_features(gains, L.features(q))
+        known = set(self.ctl.muscles.names)
+        return {m: float(a[0]) for m, a in acts.items() if m in known}
+
+    def stats(self) -> dict:
+        lat = np.asarray(self.latencies) * 1e3
+        return {
+            "source": self.source,
+            "frames_read": self.frames_read,
+            "frames_rendered": self.frames_rendered,
+            "frames_dropped": self.frames_dropped,
+            "wall_s": round(self.wall_s, 3),
+            "latency_ms_median": round(float(np.median(lat)), 1) if len(lat) else None,
+            "latency_ms_p95": round(float(np.percentile(lat, 95)), 1) if len(lat) else None,
+            "latency_ms_max": round(float(lat.max()), 1) if len(lat) else None,
+            "rendered_fps": round(self.frames_rendered / self.wall_s, 1) if self.wall_s else None,
+        }
