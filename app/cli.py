@@ -24,6 +24,8 @@ COMMAND_MODULES = [
     "nurbsface.app.cmd_lips",
     "nurbsface.app.cmd_lipsync",
     "nurbsface.app.cmd_animate",
+    "nurbsface.app.cmd_new",
+    "nurbsface.app.cmd_export",
 ]
 
 HEADLESS_HINT = (

@@ -115,6 +115,21 @@ class Scene:
         tl = self.project.timeline
         return tl.evaluate_many(np.asarray(times, float), None, None)["au"]
 
+    def lip_bake_tracks(self, tolerance: float = 0.01, interp: str = "linear"):
+        """The lip-driven muscle activations as editable keyframe tracks (for
+        ``commands.BakeLipTrack``): one muscle track per driven muscle, within ``tolerance`` of
+        every frame. Raises NurbsfaceError when the project has no lip track."""
+        from .timeline import bake_tracks
+
+        if self.lip_result is None:
+            raise NurbsfaceError("the project has no lip track with lips in it to bake")
+        fps = float(self.lip_track.fps)
+        offset = float(getattr(self.project.timeline.lip_source, "offset", 0.0) or 0.0)
+        times = np.arange(len(self.lip_result.found)) / fps - offset
+        keep = times >= 0
+        acts = {m: a[keep] for m, a in self.lip_result.activations.items() if np.any(a > 1e-4)}
+        return bake_tracks(times[keep], acts, "muscle", tolerance, interp)
+
     def vertices_at(self, t: float) -> np.ndarray:
         return self.muscles.deform(self.activations_many([t])[0])
 

@@ -1,0 +1,76 @@
+"""``nurbsface new PROJECT``: make a project file from the command line (headless batches)."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from nurbsface.core.errors import NurbsfaceError
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "new",
+        help="create a project file (head, muscles, optional video and its lip track)",
+        description="Create a project: the built-in head or --mesh with --landmarks (the muscle "
+                    "template is placed on it), optionally a --video whose lips are analysed and "
+                    "stored as the timeline's lip source (and --bake into muscle keyframes).",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("project", type=Path, help="project file to write (.json)")
+    p.add_argument("--mesh", type=Path, help="head mesh (default: the built-in head)")
+    p.add_argument("--landmarks", type=Path, help="landmarks JSON for --mesh")
+    p.add_argument("--video", type=Path, help="video to lip-sync to")
+    p.add_argument("--calibrate", action="store_true", help="fit the gains S to the video")
+    p.add_argument("--bake", action="store_true", help="bake the lip track into muscle keyframes")
+    p.add_argument("--fps", type=float, default=25.0, help="timeline frame rate (video: its own)")
+    p.add_argument("--duration", type=float, default=5.0, help="timeline length in s (video: its own)")
+    p.add_argument("--force", action="store_true", help="overwrite an existing project file")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from nurbsface.app.progressbar import TerminalProgress
+    from nurbsface.core import lipsync as L
+    from nurbsface.core.commands import BakeLipTrack
+    from nurbsface.core.mesh import load_mesh
+    from nurbsface.core.placement import place_muscles
+    from nurbsface.core.project import Project
+    from nurbsface.core.scene import Scene
+    from nurbsface.core.timeline import LipSource, Timeline
+
+    if args.project.exists() and not args.force:
+        raise NurbsfaceError(f"{args.project}: already exists (use --force to overwrite)")
+    if args.mesh is not None:
+        if args.landmarks is None:
+            raise NurbsfaceError("--mesh needs --landmarks (the muscles are placed from them)")
+        mesh = load_mesh(args.mesh, args.landmarks)
+        muscles = place_muscles(mesh)
+        project = Project(mesh=args.mesh.resolve(), landmarks=args.landmarks.resolve(),
+                          muscles=muscles.to_dict())
+    else:
+        project = Project()
+    tl = Timeline(fps=args.fps, duration=args.duration)
+    if args.video is not None:
+        from nurbsface.core.liptrack import analyze_video
+
+        with TerminalProgress("lips", enabled=not args.quiet) as bar:
+            track = analyze_video(args.video, progress=bar)
+        if not any(f.found for f in track.frames):
+            raise NurbsfaceError(f"{args.video}: no lips found in any frame")
+        tl = Timeline(fps=float(track.fps), duration=len(track.frames) / float(track.fps),
+                      lip_source=LipSource(data=track.to_dict()))
+        project.video = args.video.resolve()
+    project.timeline = tl
+    if args.video is not None and (args.calibrate or args.bake):
+        scene = Scene.from_project(project)
+        if args.calibrate:
+            project.gains = L.calibrate(scene.lip_result, scene.mesh, scene.muscles.deform,
+                                        scene.muscles.names, base=project.gains)
+            scene = Scene.from_project(project)
+        if args.bake:
+            BakeLipTrack(project.timeline, scene.lip_bake_tracks()).do()
+    project.save(args.project)
+    print(f"wrote {args.project}")
+    return 0
