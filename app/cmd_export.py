@@ -1,0 +1,131 @@
+"""``nurbsface export PROJECT --glb out.glb [--mp4 ...] [--png-seq DIR] [--obj-seq DIR] [--csv ...]``.
+
+Several outputs in one call; every target is checked before any work starts, so a refused
+overwrite writes nothing. PROJECT may be ``builtin``: the built-in head with an empty timeline.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from nurbsface.core.errors import NurbsfaceError, OutputExistsError
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "export",
+        help="export a project: glTF with morph targets, MP4, PNG/OBJ sequences, CSV curves",
+        description="Export PROJECT (a project file, or 'builtin' for the built-in head with an "
+                    "empty timeline). glTF 2.0 binary: the neutral head, one morph target per AU "
+                    "(and per muscle with --per-muscle), the timeline as a morph-weight "
+                    "animation; --baked makes the targets sampled frames of the exact muscle "
+                    "deformation; --expressions exports the eight expressions and a cycle "
+                    "through them instead.",
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument("project", help="project file (.json) or 'builtin'")
+    p.add_argument("--glb", type=Path, help="glTF 2.0 binary to write")
+    p.add_argument("--per-muscle", action="store_true", help="glb: one extra target per muscle")
+    p.add_argument("--baked", action="store_true",
+                   help="glb: targets are sampled frames of the exact deformation")
+    p.add_argument("--max-targets", type=int, default=64, help="glb --baked: most sampled targets")
+    p.add_argument("--expressions", action="store_true",
+                   help="glb: the expressions as targets and an animation cycling through them")
+    p.add_argument("--report", type=Path, help="glb: write the summary and rig error as JSON")
+    p.add_argument("--mp4", type=Path, help="MP4 render of the timeline")
+    p.add_argument("--png-seq", type=Path, metavar="DIR", help="folder of one PNG per frame")
+    p.add_argument("--obj-seq", type=Path, metavar="DIR", help="folder of one OBJ per frame")
+    p.add_argument("--csv", type=Path, help="CSV: one row per frame (AUs, muscles, lip parameters)")
+    p.add_argument("--fps", type=float, help="frame rate (default: the project's render fps)")
+    p.add_argument("--size", help="WIDTHxHEIGHT of MP4/PNG frames (default: the project's)")
+    p.add_argument("--view", help="camera preset of MP4/PNG frames (default: the project's)")
+    p.add_argument("--force", action="store_true", help="overwrite existing outputs")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=run)
+
+
+def _load_scene(arg: str):
+    from nurbsface.core.project import Project
+    from nurbsface.core.scene import Scene
+
+    if arg == "builtin" and not Path(arg).exists():
+        return Scene.from_project(Project())
+    return Scene.from_project(Project.load(Path(arg)))
+
+
+def run(args) -> int:
+    from nurbsface.app.progressbar import TerminalProgress
+    from nurbsface.core import export as E
+    from nurbsface.core.render import VIEWS, parse_size
+
+    outs = [(k, getattr(args, k)) for k in ("glb", "mp4", "png_seq", "obj_seq", "csv")
+            if getattr(args, k) is not None]
+    if not outs:
+        raise NurbsfaceError("nothing to export: give --glb, --mp4, --png-seq, --obj-seq or --csv")
+    if (args.per_muscle or args.baked or args.expressions or args.report) and args.glb is None:
+        raise NurbsfaceError("--per-muscle, --baked, --expressions and --report need --glb")
+    if args.fps is not None and not 0 < args.fps <= 1000:
+        raise NurbsfaceError(f"--fps must be in (0, 1000], got {args.fps:g}")
+    paths = [p for _, p in outs] + ([args.report] if args.report else [])
+    if len({p.resolve() for p in paths}) != len(paths):
+        raise NurbsfaceError("two outputs have the same path")
+    for p in paths:
+        if p.exists() and not args.force:
+            raise OutputExistsError(p)
+    size = None
+    if args.size:
+        try:
+            size = parse_size(args.size)
+        except ValueError as exc:
+            raise NurbsfaceError(str(exc)) from None
+    if args.view and args.view not in VIEWS:
+        raise NurbsfaceError(f"unknown view {args.view!r} (choose from {', '.join(VIEWS)})")
+    scene = _load_scene(args.project)
+    common = {"fps": args.fps, "force": args.force}
+    for kind, path in outs:
+        with TerminalProgress(f"export {kind.replace('_', '-')}", enabled=not args.quiet) as bar:
+            if kind == "glb":
+                res = E.export_glb(scene, path, per_muscle=args.per_muscle, baked=args.baked,
+                                   expressions=args.expressions, max_targets=args.max_targets,
+                                   progress=bar, **common)
+            elif kind == "mp4":
+                res = E.export_mp4(scene, path, size=size, view=args.view, progress=bar, **common)
+            elif kind == "png_seq":
+                res = E.export_png_sequence(scene, path, size=size, view=args.view, progress=bar,
+                                            **common)
+            elif kind == "obj_seq":
+                res = E.export_obj_sequence(scene, path, progress=bar, **common)
+            else:
+                res = E.export_csv(scene, path, progress=bar, **common)
+        print(_summary(kind, path, res))
+        if kind == "glb" and args.report:
+            from nurbsface.core.atomic import atomic_write_json
+
+            atomic_write_json(args.report, res, force=args.force)
+            print(f"wrote {args.report}")
+    return 0
+
+
+def _summary(kind: str, path: Path, res: dict) -> str:
+    if kind == "glb":
+        line = (f"wrote {path}: {res['mode']}, {len(res['targets'])} morph targets, "
+                f"{res['vertices']} vertices, "
+                + (f"{res['keys']} keys over {res['duration']:.2f} s" if res["keys"] else "no animation")
+                + f", {res['bytes'] / 1e6:.1f} MB")
+        if "rig_error" in res:
+            e = res["rig_error"]
+            line += (f"\n  per-AU rig vs exact deformation over {e['frames']} frames: max "
+                     f"{e['max_mm']:.3f} mm (frame {e['worst_frame']}), RMS {e['rms_mm']:.3f} mm "
+                     f"(moving vertices {e['rms_moving_mm']:.3f} mm); --baked gives the exact result")
+        if "baked_error" in res:
+            e = res["baked_error"]
+            line += (f"\n  baked: {len(e['samples'])} sampled frames of {len(e['per_frame_max_mm'])}; "
+                     f"error at the frames max {e['max_mm']:.3f} mm, RMS {e['rms_mm']:.4f} mm")
+        for n in res.get("notes", []):
+            line += f"\n  note: {n}"
+        return line
+    if kind == "csv":
+        return f"wrote {path}: {res['rows']} rows, {len(res['columns'])} columns"
+    return f"wrote {path}: {res['frames']} frames"
+
