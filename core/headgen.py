@@ -119,7 +119,7 @@ PARAMS: dict = {
         "slit_gap": 2.4, "slit_back_z": 4.0,    # cut gap (>= 2 voxels), slit reaches back to z'
         "cut_round": 0.7,                       # smooth-max radius of the slit (round lip edges)
         "rest_gap": 0.6,                        # gap after narrowing the slit on the mesh
-        "cavity_centre": [0.0, -75.0, -1.0], "cavity_radii": [22.0, 9.0, 10.0],
+        "cavity_centre": [0.0, -75.0, -2.0], "cavity_radii": [23.0, 11.0, 13.0],
         "upper_lip": [0.0, -70.0, 18.2], "upper_lip_radii": [26.5, 4.8, 7.0],
         "lower_lip": [0.0, -78.8, 16.0], "lower_lip_radii": [24.5, 5.6, 7.3],
         "lip_blend": 3.5,
