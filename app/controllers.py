@@ -211,6 +211,17 @@ class EditorController(QObject):
     def modified(self) -> bool:
         return not self.undo_stack.isClean()
 
+    def make_scene(self):
+        """A core Scene of the current document (a private copy of the muscle set) for export."""
+        from nurbsface.core.muscles import MuscleSet
+        from nurbsface.core.scene import Scene
+
+        cc.store_muscles(self.project, self.muscles)
+        ms = MuscleSet.from_dict(self.muscles.data()).bind(self.mesh)
+        res = self.lip.result if self.lip.enabled else None
+        return Scene(project=self.project, mesh=self.mesh, muscles=ms, facs=self.facs.table,
+                     lip_track=self.lip.track if res is not None else None, lip_result=res)
+
     # ------------------------------------------------------------------ edits
     def push(self, cmd) -> bool:
         """Run a core Command through the undo stack (the only way widgets change the models)."""

@@ -339,8 +339,8 @@ def muscles_for(project, mesh, on_changed):
 
 def store_muscles(project, adapter) -> None:
     """Put the edited muscle set back into the project before saving."""
-    if adapter is not None:
-        project._set("muscles", adapter.muscle_set, emit=False)
+    if adapter is not None and project.muscles is not adapter.muscle_set:
+        project.muscles = adapter.muscle_set
 
 
 def lip_state_for(project):

@@ -122,6 +122,12 @@ class MainWindow(QMainWindow):
         self.act_import_mesh = self._act("Import &Mesh…", self.file_import_mesh)
         self.act_import_video = self._act("Import &Video…", self.file_import_video, "Ctrl+I",
                                           tip="Analyse the lips of a video in the background")
+        self.act_export_png = self._act("Export &PNG…", self.export_png, "Ctrl+E",
+                                        tip="The head as it is now, rendered to a PNG")
+        self.act_export_mp4 = self._act("Export MP&4…", self.export_mp4,
+                                        tip="Render the timeline to an MP4 video")
+        self.act_export_glb = self._act("Export &glTF…", self.export_glb,
+                                        tip="glTF 2.0 binary: the head, one morph target per AU, the animation")
         self.act_quit = self._act("&Quit", self.close, QKeySequence.Quit)
         self.act_undo = self.ctl.undo_stack.createUndoAction(self, "&Undo")
         self.act_undo.setShortcut(QKeySequence.Undo)
@@ -157,6 +163,9 @@ class MainWindow(QMainWindow):
         m.addSeparator()
         m.addAction(self.act_import_mesh)
         m.addAction(self.act_import_video)
+        m.addSeparator()
+        for a in (self.act_export_png, self.act_export_mp4, self.act_export_glb):
+            m.addAction(a)
         self.menu_file_import_pos = m.addSeparator()
         m.addAction(self.act_quit)
         self.menu_edit = m = mb.addMenu("&Edit")
@@ -625,7 +634,7 @@ class MainWindow(QMainWindow):
 
     def file_new(self) -> None:
         if self._maybe_save():
-            self.ctl.new_document() if hasattr(self.ctl, "new_document") else self.ctl.load_builtin()
+            self.ctl.new_document()
 
     def file_open(self, path: str | None = None) -> bool:
         if not self._maybe_save():
@@ -633,24 +642,119 @@ class MainWindow(QMainWindow):
         path = path or self._ask_path("Open project", PROJECT_FILTER)
         if not path:
             return False
-        ok = self.ctl.open_project(path) if hasattr(self.ctl, "open_project") else False
+        recover = False
+        try:
+            from nurbsface.core.project import find_recovery
+
+            auto = find_recovery(path)
+        except Exception:  # noqa: BLE001
+            auto = None
+        if auto is not None:
+            recover = self.ask_recover(path, auto)
+        ok = self.ctl.open_project(path, recover=recover)
         if ok:
             self._add_recent(path)
+            if recover:
+                self.show_info(f"recovered the unsaved changes of {Path(path).name} from its autosave")
         return ok
+
+    def ask_recover(self, path, auto) -> bool:
+        """Offer the autosave newer than the project (tests replace this)."""
+        r = QMessageBox.question(self, "Recover unsaved changes?",
+                                 f"{Path(path).name} has an autosave newer than the file.\n"
+                                 "Open the autosaved version?", QMessageBox.Yes | QMessageBox.No)
+        return r == QMessageBox.Yes
 
     def file_save(self) -> bool:
         if self.ctl.path is None:
             return self.file_save_as()
-        return self.ctl.save_project(self.ctl.path) if hasattr(self.ctl, "save_project") else False
+        return self.ctl.save_project(self.ctl.path)
 
     def file_save_as(self, path: str | None = None) -> bool:
         path = path or self._ask_path("Save project as", PROJECT_FILTER, save=True, suffix=".nface")
         if not path:
             return False
-        ok = self.ctl.save_project(path) if hasattr(self.ctl, "save_project") else False
+        ok = self.ctl.save_project(path)
         if ok:
             self._add_recent(path)
         return ok
+
+    # ------------------------------------------------------------------ export
+    def export_png(self, path: str | None = None) -> bool:
+        """The head as it is now (project render size and view), rendered offscreen to PNG."""
+        from nurbsface.core.render import render_png
+
+        path = path or self._ask_path("Export PNG", "PNG images (*.png)", save=True, suffix=".png")
+        if not path:
+            return False
+        rs = self.ctl.project.render
+        try:
+            render_png(path, self.ctl.mesh, self.ctl.vertices, size=tuple(rs.size), view=rs.view)
+        except Exception as exc:  # noqa: BLE001
+            self.show_error(f"{path}: cannot export: {exc}")
+            return False
+        self.statusBar().showMessage(f"wrote {path}", 8000)
+        return True
+
+    def export_mp4(self, path: str | None = None) -> bool:
+        """Render the timeline to MP4. VTK stays on the GUI thread, so this runs here with a
+        progress dialog that keeps the window responsive and can cancel (Cancelled)."""
+        from nurbsface.core import export as E
+        from nurbsface.core.errors import Cancelled
+        from PySide6.QtWidgets import QApplication, QProgressDialog
+
+        path = path or self._ask_path("Export MP4", "MP4 video (*.mp4)", save=True, suffix=".mp4")
+        if not path:
+            return False
+        self.ctl.pause()
+        dlg = QProgressDialog("Rendering the animation…", "Cancel", 0, 100, self)
+        dlg.setWindowTitle("Export MP4")
+        dlg.setMinimumDuration(300)
+        dlg.setWindowModality(Qt.WindowModal)
+        self._export_dialog = dlg
+
+        def progress(done, total, label=""):
+            dlg.setMaximum(max(total, 1))
+            dlg.setValue(done)
+            dlg.setLabelText(f"{label or 'rendering'} {done}/{total}")
+            QApplication.processEvents()
+            if dlg.wasCanceled():
+                raise Cancelled("export cancelled")
+
+        try:
+            E.export_mp4(self.ctl.make_scene(), path, progress=progress, force=True)
+        except Cancelled:
+            self.statusBar().showMessage("export cancelled", 8000)
+            return False
+        except Exception as exc:  # noqa: BLE001
+            self.show_error(f"{path}: cannot export: {exc}")
+            return False
+        finally:
+            dlg.reset()
+            dlg.deleteLater()
+            self._export_dialog = None
+        self.statusBar().showMessage(f"wrote {path}", 8000)
+        return True
+
+    def export_glb(self, path: str | None = None):
+        """glTF export in a worker (numpy only); returns the Worker."""
+        from nurbsface.core import export as E
+
+        from .workers import Worker, pool
+
+        path = path or self._ask_path("Export glTF", "glTF binary (*.glb)", save=True, suffix=".glb")
+        if not path:
+            return None
+        scene = self.ctl.make_scene()
+        w = Worker(lambda progress: E.export_glb(scene, path, progress=progress, force=True),
+                   name="glTF export")
+        w.signals.finished.connect(lambda res: self.statusBar().showMessage(f"wrote {path}", 8000))
+        w.signals.failed.connect(self.show_error)
+        w.signals.progress.connect(
+            lambda d, t, label: self.statusBar().showMessage(f"glTF export: {label} {d}/{t}"))
+        self._glb_worker = w
+        pool().start(w)
+        return w
 
     def file_import_mesh(self, path: str | None = None) -> bool:
         path = path or self._ask_path("Import mesh", MESH_FILTER)
