@@ -60,14 +60,16 @@ def test_autosave_is_offered_on_open(window, tmp_path):
 
 
 def test_close_asks_about_unsaved_changes(window, monkeypatch):
-    ctl = window.ctl
     _edit(window)
     window.ask_on_close = True
-    answers = iter([QMessageBox.Cancel])
-    monkeypatch.setattr(QMessageBox, "question", lambda *a, **k: next(answers))
+    asked = []
+    answers = iter([QMessageBox.Cancel, QMessageBox.Discard])
+    monkeypatch.setattr(QMessageBox, "question", lambda *a, **k: asked.append(a[2]) or next(answers))
     window.close()
     assert window.isVisible() and not window.viewport.closed  # cancelled: still open
-    window.ask_on_close = False
+    window.close()
+    assert len(asked) == 2 and "Save changes" in asked[0]
+    assert not window.isVisible() and window.viewport.closed  # discarded: closed, plotter closed
 
 
 def test_bad_project_shows_an_error_and_keeps_the_document(window, tmp_path):
