@@ -382,12 +382,13 @@ def test_set_muscle_param_drag_merges_and_undoes():
     events = []
     ms.changed.connect(lambda name, field: events.append((name, field)))
     st = UndoStack()
+    k0 = ms.get_param("zygomaticus_major_l", "K")
     for k in (1.2, 1.5, 2.0):
         st.push(SetMuscleParam(ms, "zygomaticus_major_l", "K", k))
     assert st.count == 1 and ms.get_param("zygomaticus_major_l", "K") == 2.0
     assert events and events[-1] == ("zygomaticus_major_l", "K")
     st.undo()
-    assert ms.get_param("zygomaticus_major_l", "K") == 1.0
+    assert ms.get_param("zygomaticus_major_l", "K") == k0
     st.redo()
     assert ms.get_param("zygomaticus_major_l", "K") == 2.0
     st.push(SetMuscleParam(ms, "zygomaticus_major_l", "rs", 25.0))  # another parameter: a new step
@@ -398,6 +399,7 @@ def test_set_muscle_param_rejected_value_is_a_clean_error():
     from nurbsface.core.commands import SetMuscleParam
 
     ms = make_muscle_set()
+    k0 = ms.get_param("zygomaticus_major_l", "K")
     st = UndoStack()
     with pytest.raises(NurbsfaceError):
         st.push(SetMuscleParam(ms, "zygomaticus_major_l", "K", -5.0))  # K must be in [0, 10]
@@ -405,7 +407,7 @@ def test_set_muscle_param_rejected_value_is_a_clean_error():
         st.push(SetMuscleParam(ms, "zygomaticus_major_l", "colour", 1))
     with pytest.raises(NurbsfaceError, match="unknown muscle"):
         st.push(SetMuscleParam(ms, "nope", "K", 1))
-    assert st.count == 0 and ms.get_param("zygomaticus_major_l", "K") == 1.0
+    assert st.count == 0 and ms.get_param("zygomaticus_major_l", "K") == k0
 
 
 def test_move_control_point_drag_merges_and_undoes():
