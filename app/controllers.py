@@ -592,8 +592,12 @@ class EditorController(QObject):
         from nurbsface.core.commands import AddKeyframe
         from nurbsface.core.timeline import Keyframe
 
+        from nurbsface.core.commands import MacroCommand
+
         v = self.slider_values().get((kind, target), 0.0) if value is None else float(value)
-        ok = self.push(AddKeyframe(self.timeline, kind, target, Keyframe(self.time, float(v), interp)))
+        cmds = self._rest_keys([(kind, target)])
+        cmds.append(AddKeyframe(self.timeline, kind, target, Keyframe(self.time, float(v), interp)))
+        ok = self.push(cmds[0] if len(cmds) == 1 else MacroCommand(cmds, text=f"Add keyframe ({target})"))
         if ok:
             self.overrides.pop((kind, target), None)
         return ok
@@ -609,13 +613,25 @@ class EditorController(QObject):
         if not targets:
             self.status.emit("nothing to key: move a slider or pick an expression first")
             return False
-        cmds = [AddKeyframe(self.timeline, kind, target, Keyframe(self.time, float(vals[(kind, target)]), "smooth"))
-                for kind, target in targets]
+        cmds = self._rest_keys(targets)
+        cmds += [AddKeyframe(self.timeline, kind, target, Keyframe(self.time, float(vals[(kind, target)]), "smooth"))
+                 for kind, target in targets]
         ok = self.push(MacroCommand(cmds, text=f"Key pose at {self.time:.2f} s"))
         if ok:
             for k in targets:
                 self.overrides.pop(k, None)
         return ok
+
+    def _rest_keys(self, targets) -> list:
+        """A new track keyed after 0 s starts from rest: a 0 key at 0 s (else the timeline would
+        hold its first value back to the start)."""
+        from nurbsface.core.commands import AddKeyframe
+        from nurbsface.core.timeline import Keyframe
+
+        if self.time <= 0:
+            return []
+        return [AddKeyframe(self.timeline, kind, target, Keyframe(0.0, 0.0, "smooth"))
+                for kind, target in targets if self.timeline.find_track(kind, target) is None]
 
     def move_key(self, kind: str, target: str, t: float, new_t: float, new_v: float) -> bool:
         from nurbsface.core.commands import MoveKeyframe

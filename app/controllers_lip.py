@@ -176,7 +176,7 @@ class LipReview(QObject):
             if not proj.gains.rows:
                 cmds.append(SetValue(proj, "gains", None, gains, text="Set gains"))
             dur = len(track.frames) / float(track.fps)
-            if tl.duration < dur:
+            if tl.duration < dur or (not tl.tracks and not tl.events):
                 cmds.append(SetValue(tl, "duration", lambda t, v: t.set_duration(v), dur, text="Set duration"))
             self.ctl.push(MacroCommand(cmds, text=f"Import video {Path(path).name}"))
             self.sync()

@@ -24,7 +24,7 @@ from PySide6.QtWidgets import QMenu, QSizePolicy, QWidget
 
 RULER_H = 24
 ROW_H = 26
-LABEL_W = 150
+LABEL_W = 190
 PAD = 10  # px between the labels and time 0
 KEY_R = 6
 INTERP_COLORS = {"constant": QColor(230, 120, 80), "linear": QColor(240, 200, 80), "smooth": QColor(120, 200, 250)}
@@ -64,6 +64,12 @@ class TimelineView(QWidget):
         self.selected: tuple[str, str, float] | None = None
         self._drag: dict | None = None
         self._scrubbing = False
+        self.auto_fit = True     # fit the time axis to the widget until the user zooms/scrolls
+
+    def resizeEvent(self, ev) -> None:  # noqa: N802
+        super().resizeEvent(ev)
+        if self.auto_fit:
+            self.fit()
 
     # ------------------------------------------------------------------ model
     def set_model(self, rows: list[RowData], duration: float, fps: float) -> None:
@@ -79,11 +85,12 @@ class TimelineView(QWidget):
     def set_time(self, t: float) -> None:
         self.time = float(t)
         x = self.t_to_x(t)
-        if x < LABEL_W or x > self.width() - 10:  # keep the playhead in view
+        if not self.auto_fit and (x < LABEL_W or x > self.width() - 10):  # keep the playhead in view
             self.t0 = max(0.0, t - 0.25 * (self.width() - LABEL_W) / self.px_per_s)
         self.update()
 
     def fit(self) -> None:
+        self.auto_fit = True
         self.t0 = 0.0
         self.px_per_s = max(10.0, (self.width() - LABEL_W - PAD - 20) / max(self.duration, 1e-3))
         self.update()
@@ -141,7 +148,8 @@ class TimelineView(QWidget):
                 continue
             p.fillRect(r, QColor(40, 43, 50) if i % 2 else QColor(46, 49, 57))
             p.setPen(QColor(210, 210, 215))
-            p.drawText(QRectF(6, r.top(), LABEL_W - 10, ROW_H), Qt.AlignVCenter | Qt.AlignLeft, row.label)
+            label = p.fontMetrics().elidedText(row.label, Qt.ElideRight, LABEL_W - 12)
+            p.drawText(QRectF(6, r.top(), LABEL_W - 10, ROW_H), Qt.AlignVCenter | Qt.AlignLeft, label)
             p.save()
             p.setClipRect(QRectF(LABEL_W, r.top(), w - LABEL_W, ROW_H))
             p.fillRect(QRectF(LABEL_W - 1, r.top(), 1, ROW_H), QColor(70, 72, 80))
@@ -262,6 +270,8 @@ class TimelineView(QWidget):
 
     def wheelEvent(self, ev) -> None:  # noqa: N802
         dy = ev.angleDelta().y()
+        if ev.modifiers() & (Qt.ControlModifier | Qt.ShiftModifier):
+            self.auto_fit = False
         if ev.modifiers() & Qt.ControlModifier:
             t_mouse = self.x_to_t(ev.position().x())
             self.px_per_s = max(5.0, min(4000.0, self.px_per_s * (1.25 if dy > 0 else 0.8)))

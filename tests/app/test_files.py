@@ -33,7 +33,7 @@ def test_save_then_open_restores_the_document(window, tmp_path):
     assert ctl.timeline.find_track("au", "12") is None and np.allclose(ctl.vertices, ctl.rest)
     assert window.file_open(str(path))
     tr = ctl.timeline.find_track("au", "12")
-    assert [(k.time, k.value) for k in tr.keys] == [(0.4, 0.7)]
+    assert [(k.time, k.value) for k in tr.keys] == [(0.0, 0.0), (0.4, 0.7)]
     assert ctl.muscles.control("zygomaticus_major_l").K == 1.7
     ctl.set_time(0.4)
     ctl.flush()

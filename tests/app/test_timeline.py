@@ -62,18 +62,18 @@ def test_drag_delete_and_interpolation_of_a_key(window, qtbot):
         QTest.mouseMove(view, QPoint(round(pos.x() + f * (target_x - pos.x())), round(pos.y())))
     QTest.mouseRelease(view, Qt.LeftButton, Qt.NoModifier, QPoint(round(target_x), round(pos.y())))
     tr = ctl.timeline.find_track("au", "1")
-    assert [k.time for k in tr.keys] == [2.0]
+    assert [k.time for k in tr.keys] == [0.0, 2.0]  # a new track starts from rest at 0 s
     assert ctl.undo_stack.count() == n + 1  # one drag, one undo step
     ctl.set_interp("au", "1", 2.0, "constant")
-    assert tr.keys[0].interp == "constant"
+    assert tr.keys[1].interp == "constant"
     view.selected = ("au", "1", 2.0)
     view.setFocus()
     QTest.keyClick(view, Qt.Key_Delete)
-    assert len(tr.keys) == 0
+    assert [k.time for k in tr.keys] == [0.0]
     ctl.undo_stack.undo()
     ctl.undo_stack.undo()
     ctl.undo_stack.undo()
-    assert [k.time for k in tr.keys] == [1.0]
+    assert [(k.time, k.value) for k in tr.keys] == [(0.0, 0.0), (1.0, 0.6)]
 
 
 def test_events_expression_key_pose_and_playback(window, qtbot):
