@@ -589,10 +589,8 @@ class EditorController(QObject):
     # ------------------------------------------------------------------ timeline edits
     def add_key(self, kind: str, target: str, value: float | None = None, interp: str = "smooth") -> bool:
         """Keyframe ``target`` at the playhead with the slider's value (or ``value``)."""
-        from nurbsface.core.commands import AddKeyframe
+        from nurbsface.core.commands import AddKeyframe, MacroCommand
         from nurbsface.core.timeline import Keyframe
-
-        from nurbsface.core.commands import MacroCommand
 
         v = self.slider_values().get((kind, target), 0.0) if value is None else float(value)
         cmds = self._rest_keys([(kind, target)])
