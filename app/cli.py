@@ -28,11 +28,13 @@ COMMAND_MODULES = [
     "nurbsface.app.cmd_export",
 ]
 
-HEADLESS_HINT = (
-    "headless commands: nurbsface render --out face.png, nurbsface render --all-expressions "
-    "--out-dir DIR, nurbsface lips VIDEO --out track.json, nurbsface lipsync VIDEO --out result.mp4 "
-    "(see nurbsface --help)"
-)
+HEADLESS_HINT = """headless commands (see nurbsface --help):
+    nurbsface render --out face.png [--expression happiness] [--view three-quarter]
+    nurbsface render --all-expressions --out-dir expressions/
+    nurbsface lips VIDEO --out track.json [--overlay overlay.mp4]
+    nurbsface lipsync VIDEO --out result.mp4 --report report.json
+    nurbsface new project.json --video VIDEO && nurbsface animate project.json --out anim.mp4
+    nurbsface export project.json --glb anim.glb --csv curves.csv"""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,14 +64,15 @@ def _editor(argv: list[str]) -> int:
         print(
             "nurbsface: no display found (DISPLAY is not set), so the editor cannot open a window.\n"
             "  Run it on a desktop, or on a virtual screen: xvfb-run -a nurbsface\n"
-            f"  {HEADLESS_HINT}",
+            f"{HEADLESS_HINT}",
             file=sys.stderr,
         )
-        return 3
+        # Not an error of the user's: the install worked and the headless commands are ready.
+        return 0
     try:
         from nurbsface.app.main import run_editor
     except ImportError as exc:  # the editor is not part of this build yet
-        print(f"nurbsface: the editor is not available: {exc}\n  {HEADLESS_HINT}", file=sys.stderr)
+        print(f"nurbsface: the editor is not available: {exc}\n{HEADLESS_HINT}", file=sys.stderr)
         return 3
     return run_editor(args.project)
 
