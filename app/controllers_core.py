@@ -153,33 +153,34 @@ class Facs:
 
 def face_info_for(mesh):
     """A core.muscles.FaceInfo for ``mesh``: from its landmarks when it has them, else from its
-    bounding box (y up, face toward +z), so that muscles can be added to any mesh."""
+    bounding box (y up, face toward +z), so that muscles can be added to any mesh. Built by
+    keyword from ``FaceInfo.FIELDS`` (whatever subset of the known fields the class takes)."""
+    import inspect
+
     from nurbsface.core.muscles import FaceInfo
 
     v = mesh.vertices
     lm = mesh.landmarks
     lo, hi = v.min(axis=0), v.max(axis=0)
     size = hi - lo
-    need = ("eye_inner_l", "eye_inner_r", "mouth_corner_l", "mouth_corner_r")
-    if all(k in lm for k in need):
-        eyes = (v[lm["eye_inner_l"]] + v[lm["eye_inner_r"]]) / 2
+    if all(k in lm for k in ("eye_inner_l", "eye_inner_r", "mouth_corner_l", "mouth_corner_r")):
+        origin = (v[lm["eye_inner_l"]] + v[lm["eye_inner_r"]]) / 2
         cl, cr = v[lm["mouth_corner_l"]], v[lm["mouth_corner_r"]]
-        mouth = (cl + cr) / 2
-        if "upper_lip_bottom" in lm and "lower_lip_top" in lm:
-            mouth = (v[lm["upper_lip_bottom"]] + v[lm["lower_lip_top"]]) / 2
-            gap = float(np.linalg.norm(v[lm["upper_lip_bottom"]] - v[lm["lower_lip_top"]]))
-        else:
-            gap = 0.0
-        scale = float(np.linalg.norm(eyes - mouth))
-        origin = eyes
+        ub = v[lm["upper_lip_bottom"]] if "upper_lip_bottom" in lm else (cl + cr) / 2
+        lt = v[lm["lower_lip_top"]] if "lower_lip_top" in lm else (cl + cr) / 2
+        scale = float(np.linalg.norm(origin - (ub + lt) / 2))
     else:
         origin = np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.62 * size[1], hi[2] - 0.15 * size[2]])
         scale = 0.22 * size[1]
-        mouth = origin - (0.0, scale, -0.02 * size[2])
-        cl, cr = mouth + (0.2 * size[0], 0, -0.03 * size[2]), mouth - (0.2 * size[0], 0, 0.03 * size[2])
-        gap = 0.0
-    jaw = np.array([origin[0], origin[1] - 0.6 * scale, origin[2] - 1.1 * scale])
-    return FaceInfo(origin, np.eye(3), scale, mouth, cl, cr, gap, jaw)
+        ub = lt = origin - (0.0, scale, -0.02 * size[2])
+        cl, cr = ub + (0.2 * size[0], 0, -0.03 * size[2]), ub - (0.2 * size[0], 0, 0.03 * size[2])
+    mouth = (ub + lt) / 2
+    known = {"origin": origin, "axes": np.eye(3), "scale": scale, "mouth_center": mouth,
+             "upper_lip_bottom": ub, "lower_lip_top": lt, "mouth_corner_l": cl, "mouth_corner_r": cr,
+             "lip_gap": float(np.linalg.norm(ub - lt)),
+             "jaw_pivot": np.array([origin[0], origin[1] - 0.6 * scale, origin[2] - 1.1 * scale])}
+    params = [p for p in inspect.signature(FaceInfo).parameters if p != "self"]
+    return FaceInfo(**{p: known[p] for p in params})
 
 
 class MuscleAdapter:

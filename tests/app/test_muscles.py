@@ -145,3 +145,34 @@ def test_landmark_picking_and_template_placement(window, qtbot):
     assert window.muscle_panel.btn_place.isEnabled()
     window.muscle_panel.btn_place.click()
     assert "zygomaticus_major_l" in ctl.muscles.names
+
+
+def test_imported_mesh_landmarks_picked_in_the_viewport_then_template(window, qtbot):
+    import json
+    from pathlib import Path
+
+    from tests.conftest import shared_file
+
+    obj = shared_file("meshes/makehuman_head.obj")
+    marks = json.loads((Path(__file__).resolve().parents[1] / "data" / "makehuman_head.landmarks.json")
+                       .read_text())["landmarks"]
+    ctl = window.ctl
+    assert window.file_import_mesh(str(obj))
+    assert ctl.mesh.n_vertices == 4727 and ctl.muscles.names == []
+    assert not window.muscle_panel.btn_place.isEnabled()
+    window.muscle_panel.btn_lm_pick.setChecked(True)
+    assert window.viewport.pick_mode
+    # the first landmark through the real picking path (a click on the skin)
+    first = ctl.landmark_target
+    xy = _click_vertex(window, qtbot, marks[first])
+    assert _near_click(window, ctl.mesh.landmarks[first], xy)
+    for name in list(ctl.missing_landmarks()):
+        ctl.pick_vertex(marks[name])
+    assert window.muscle_panel.btn_place.isEnabled()
+    window.muscle_panel.btn_place.click()
+    assert "zygomaticus_major_l" in ctl.muscles.names
+    rest = ctl.vertices.copy()
+    window.au_panel.expression_buttons["happiness"].click()
+    ctl.flush()
+    lm = ctl.mesh.landmarks
+    assert ctl.vertices[lm["mouth_corner_l"], 1] > rest[lm["mouth_corner_l"], 1]
