@@ -53,6 +53,10 @@ PATCH_X, PATCH_UP, PATCH_DOWN = 1.7, 0.8, 1.3
 #: Wider patch used right after a detection (the box only roughly predicts the mouth).
 INIT_X, INIT_UP, INIT_DOWN = 1.7, 0.8, 1.3
 
+#: Re-detection pacing while the mouth is lost: every roll angle on each of the first
+#: REDETECT_FULL lost frames, then one angle on every REDETECT_EVERY-th frame.
+REDETECT_FULL, REDETECT_EVERY = 3, 3
+
 _NUM_FIELDS = ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg", "gap", "confidence")
 
 
@@ -397,6 +401,7 @@ class LipAnalyzer:
         self.smooth = smooth
         self.n_contour = contour_points
         self.frame_index = 0
+        self._lost = 0   # consecutive frames without lips (paces re-detection)
         self.timings: dict[str, float] = {}
         self.reset()
 
@@ -430,9 +435,19 @@ class LipAnalyzer:
             if res is None:
                 self.reset()
         if res is None:
-            t0 = time.perf_counter()
-            box = self.detector.detect(frame_bgr)
-            self._t("detect", t0)
+            # Re-detection while lost: the first REDETECT_FULL frames try every roll angle;
+            # after that a single angle every REDETECT_EVERY-th frame, cycling through the angles, so a
+            # scene without a face costs a fraction of a detection per frame and a face that
+            # comes back is found within REDETECT_EVERY x (number of angles) frames.
+            box = None
+            lost = self._lost - REDETECT_FULL   # < 0: still in the full-search frames
+            angles = self.detector.angles
+            if lost < 0 or lost % REDETECT_EVERY == 0:
+                t0 = time.perf_counter()
+                box = self.detector.detect(
+                    frame_bgr, None if lost < 0 else
+                    [angles[(lost // REDETECT_EVERY) % len(angles)]])
+                self._t("detect", t0)
             if box is not None:
                 (mc, mw, ma) = box.mouth()
                 self._face_w = box.size
@@ -446,7 +461,9 @@ class LipAnalyzer:
                 if res is None:
                     self.reset()
         if res is None:
+            self._lost += 1
             return LipFrame(frame=idx, time=t)
+        self._lost = 0
         rec, pose = res
         self._pose = pose
         rec.frame, rec.time = idx, t

@@ -130,3 +130,24 @@ def test_track_roundtrip_and_validation(tmp_path):
     q.write_text("{not json")
     with pytest.raises(FileFormatError, match="JSON"):
         LipTrack.load(q)
+
+
+def test_redetection_is_paced_while_lost():
+    """No face: every angle on the first lost frames, then one angle every few frames."""
+    from nurbsface.core import liptrack
+    from nurbsface.core.facetrack import FaceDetector
+
+    calls = []
+
+    class Counting(FaceDetector):
+        def detect(self, frame_bgr, angles=None):
+            calls.append(len(self.angles) if angles is None else len(angles))
+            return super().detect(frame_bgr, angles)
+
+    an = LipAnalyzer(detector=Counting())
+    frames = np.full((30, 120, 160, 3), 128, np.uint8)
+    assert not any(an.process(f, i / 30).found for i, f in enumerate(frames))
+    full, every = liptrack.REDETECT_FULL, liptrack.REDETECT_EVERY
+    assert calls[:full] == [3] * full
+    assert all(c == 1 for c in calls[full:])
+    assert len(calls) == full + math.ceil((30 - full) / every)
