@@ -37,7 +37,7 @@ def register(sub) -> None:
     p.add_argument("--png-seq", type=Path, metavar="DIR", help="folder of one PNG per frame")
     p.add_argument("--obj-seq", type=Path, metavar="DIR", help="folder of one OBJ per frame")
     p.add_argument("--csv", type=Path, help="CSV: one row per frame (AUs, muscles, lip parameters)")
-    p.add_argument("--fps", type=float, help="frame rate (default: the project's render fps)")
+    p.add_argument("--fps", type=float, help="frame rate (default: the timeline's)")
     p.add_argument("--size", help="WIDTHxHEIGHT of MP4/PNG frames (default: the project's)")
     p.add_argument("--view", help="camera preset of MP4/PNG frames (default: the project's)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")

@@ -29,7 +29,8 @@ it against the exact deformation at every frame.
 ``baked=True`` exports the exact result instead: the targets are sampled frames of the real
 deformation (every distinct frame when there are at most ``max_targets``; otherwise the frames
 chosen greedily where linear blending between consecutive samples errs most), and the weights
-blend the two samples around each frame (one-hot at a sample). Playback then reproduces the
+are one-hot at a sample and, between samples, the better (by largest vertex error) of the blend
+of the two samples around the frame and a non-negative least-squares fit on all samples. Playback then reproduces the
 deformation exactly at the sampled frames.
 """
 
@@ -277,7 +278,7 @@ def rig_error(scene, times=None, *, per_muscle: bool = False, rig: Rig | None = 
               progress: ProgressFn | None = None, chunk: int = 32) -> dict:
     """Error of the per-AU rig against the exact muscle deformation at ``times``.
 
-    times : (T,) seconds (default: every frame of the project at its render fps).
+    times : (T,) seconds (default: every frame of the timeline at its fps).
     Returns ``{"frames": T, "targets": K, "max_mm", "rms_mm", "rms_moving_mm", "worst_frame",
     "worst_time", "per_frame": [{"frame", "time", "max_mm", "rms_mm"}]}``: vertex distances
     |rig - exact| in model units (mm for the built-in head). ``rms_mm`` is over all vertices and
@@ -408,7 +409,10 @@ def _bake(scene, times, max_targets: int, tolerance: float, progress=None) -> tu
         if u in target_of_u:
             w[:, target_of_u[u]] = 1.0
     disp = np.stack(t_disp) if t_disp else np.zeros((0, base.shape[0], 3))
-    D = disp[:, moving].reshape(K, -1)
+    D = disp[:, moving].reshape(K, len(moving) * 3)
+    exact_frames = np.array([is_neutral[k] or int(inverse[k]) in target_of_u for k in range(T)])
+    if K and not exact_frames.all():
+        _refit_weights(w, D, traj.reshape(T, -1), ~exact_frames)
     for k in range(T):
         approx = (w[k] @ D).reshape(-1, 3) if K else np.zeros((len(moving), 3))
         d = np.linalg.norm(approx - traj[k], axis=1)
@@ -420,6 +424,26 @@ def _bake(scene, times, max_targets: int, tolerance: float, progress=None) -> tu
              "per_frame_max_mm": [float(x) for x in err]}
     rig = Rig(t_names, ["sample"] * K, t_keys, disp)
     return rig, w, stats
+
+
+def _refit_weights(w: np.ndarray, D: np.ndarray, X: np.ndarray, rows: np.ndarray) -> None:
+    """Improve the blend weights ``w`` (T, K) of the frames ``rows`` in place: non-negative least
+    squares ``min |w @ D - x|`` over all K sampled targets (D (K, p), X (T, p)), kept when its
+    largest vertex error is below that of the two-sample blend. Solved on the K x K normal
+    equations (G = D D^T = L L^T, then NNLS on L^T), so the cost does not grow with the mesh."""
+    from scipy.optimize import nnls
+
+    K = D.shape[0]
+    G = D @ D.T
+    G[np.diag_indices(K)] += 1e-9 * max(float(np.trace(G)) / K, 1e-30)
+    L = np.linalg.cholesky(G)
+    for k in np.nonzero(rows)[0]:
+        y = np.linalg.solve(L, D @ X[k])
+        wk, _ = nnls(L.T, y)
+        old = np.linalg.norm((w[k] @ D - X[k]).reshape(-1, 3), axis=1).max()
+        new = np.linalg.norm((wk @ D - X[k]).reshape(-1, 3), axis=1).max()
+        if new < old:
+            w[k] = wk
 
 
 # --------------------------------------------------------------------------- glTF writing
@@ -669,7 +693,8 @@ def export_glb(scene, path, *, per_muscle: bool = False, baked: bool = False,
         greedy sampling stops once blending errs less than ``tolerance`` model units)
     expressions : the FACS table's expressions as targets and a short animation cycling
         through them (:data:`EXPRESSION_PERIOD` s each), instead of the AU rig and the timeline
-    fps : animation key rate (default: the project's render fps); keys at every frame, LINEAR
+    fps : animation key rate (default: the timeline's fps, as :meth:`Scene.frame_times`); keys at
+        every frame, LINEAR
     unit_scale : scale of the root node (model mm -> glTF metres)
 
     A timeline with nothing on it gives targets and no animation. Returns a summary dict:
@@ -681,7 +706,7 @@ def export_glb(scene, path, *, per_muscle: bool = False, baked: bool = False,
         raise NurbsfaceError("--expressions and --baked do not combine (expression targets are exact)")
     if max_targets < 1:
         raise NurbsfaceError(f"max_targets must be >= 1, got {max_targets}")
-    fps = float(fps or scene.project.render.fps)
+    fps = float(fps or scene.project.timeline.fps)
     empty = timeline_is_empty(scene)
     times = _times(scene, fps)
     summary: dict = {"path": str(path)}
@@ -696,6 +721,9 @@ def export_glb(scene, path, *, per_muscle: bool = False, baked: bool = False,
             raise NurbsfaceError("nothing to bake: the project's timeline is empty "
                                  "(export the AU rig or --expressions instead)")
         rig, w, stats = _bake(scene, times, max_targets, tolerance, progress)
+        if rig.n_targets == 0:
+            raise NurbsfaceError("nothing to bake: no frame of the timeline moves the face "
+                                 "(are the project's lip-sync gains empty?)")
         anim = (times, w)
         summary["mode"] = "baked"
         summary["baked_error"] = {k: v for k, v in stats.items() if k != "per_frame_max_mm"}

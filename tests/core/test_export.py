@@ -53,6 +53,45 @@ def validate():
     return run
 
 
+def _tiny_glb(path: Path, wrong_max: bool) -> None:
+    import pygltflib as g
+
+    b = E._Glb("tiny")
+    pos = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], np.float32)
+    acc = b.accessor(pos, "VEC3", 5126, target=34962, minmax=True)
+    if wrong_max:
+        b.gltf.accessors[acc].max = [2.0, 1.0, 0.0]
+    ind = b.accessor(np.array([0, 1, 2], np.uint16), "SCALAR", 5123, target=34963)
+    b.gltf.meshes.append(g.Mesh(primitives=[g.Primitive(attributes=g.Attributes(POSITION=acc),
+                                                         indices=ind)]))
+    b.gltf.scenes[0].nodes = [b.node(mesh=0)]
+    path.write_bytes(b.to_bytes())
+
+
+def test_the_validator_catches_a_broken_file(validate, tmp_path):
+    """The fixture really fails on errors: a wrong accessor max is ACCESSOR_MAX_MISMATCH."""
+    _tiny_glb(tmp_path / "ok.glb", wrong_max=False)
+    assert validate(tmp_path / "ok.glb")["issues"]["numErrors"] == 0
+    _tiny_glb(tmp_path / "bad.glb", wrong_max=True)
+    with pytest.raises(AssertionError, match="ACCESSOR_MAX_MISMATCH"):
+        validate(tmp_path / "bad.glb")
+
+
+def test_parts_split_groups_on_their_own_vertices():
+    from nurbsface.core.mesh import FaceMesh
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 2, 0]], float)
+    f = np.array([[0, 1, 2], [1, 3, 2], [2, 3, 4]])
+    parts = E._parts(FaceMesh(v, f))
+    assert [p.name for p in parts] == ["head"] and len(parts[0].vid) == 5
+    parts = E._parts(FaceMesh(v, f, groups={"skin": [0, 1]}))
+    assert [p.name for p in parts] == ["skin", "other"]
+    skin, other = parts
+    assert skin.vid.tolist() == [0, 1, 2, 3] and other.vid.tolist() == [2, 3, 4]
+    np.testing.assert_array_equal(other.vid[other.faces], f[[2]])
+    np.testing.assert_array_equal(skin.vid[skin.faces], f[[0, 1]])
+
+
 # --------------------------------------------------------------------------- an independent reader
 def _accessor(gltf, blob: bytes, i: int) -> np.ndarray:
     """Decode accessor ``i`` (dense or sparse) with numpy from pygltflib's parsed JSON."""
@@ -207,15 +246,17 @@ def test_lipsync_glb_au_rig_and_baked(lip_scene, validate, tmp_path):
         np.testing.assert_allclose(approx, sc.vertices_at(times[k])[vid], atol=2e-3)
 
     # with a cap the greedy sampling keeps the error small and reports it honestly
-    res_c = E.export_glb(sc, tmp_path / "cap.glb", baked=True, max_targets=5)
+    res_c = E.export_glb(sc, tmp_path / "cap.glb", baked=True, max_targets=8)
+    validate(tmp_path / "cap.glb")
     gc, bc = _read(tmp_path / "cap.glb")
-    assert len(_head(gc).extras["targetNames"]) <= 5
+    assert len(_head(gc).extras["targetNames"]) <= 8
     pos, tg = _skin_targets(gc, bc)
     t, w = _keys(gc, bc)
     errs = [np.linalg.norm(pos + np.tensordot(w[k], tg, axes=1) - sc.vertices_at(times[k])[vid],
                            axis=1).max() for k in range(N_FRAMES)]
     np.testing.assert_allclose(errs, res_c["baked_error"]["per_frame_max_mm"], atol=2e-3)
-    assert res_c["baked_error"]["max_mm"] < res["rig_error"]["max_mm"]
+    assert max(errs) > 0.01  # not every frame is a sample ...
+    assert res_c["baked_error"]["max_mm"] < 0.25 * res["rig_error"]["max_mm"]  # ... still far better
 
 
 def test_rig_error_zero_where_the_rig_is_exact(builtin_scene):
