@@ -18,9 +18,12 @@ y up, face toward +z, subject's left = +x, eye line y = 0, eyeball centres at z 
    applied unblurred: the mouth slit into a mouth cavity and the eye cavities with the almond
    lid openings (an upper arc covering the top of the iris).
 3. VTK flying edges extracts the zero level set, windowed-sinc smoothing (Taubin's non-shrinking
-   low-pass filter) removes voxel noise, quadric decimation (Garland & Heckbert 1997) reduces the
-   size; the lip slit is then narrowed to the rest gap by moving lip vertices toward the mouth
-   line (no vertex is shared by the lips).
+   low-pass filter) removes voxel noise; the left half (x >= 0) is cut off, reduced by quadric
+   decimation (Garland & Heckbert 1997) with its midline held, long edges are split
+   (:func:`split_long_edges`), non-Delaunay edges flipped (:func:`flip_to_delaunay`), and the half
+   is mirrored: the skin is exactly left-right symmetric (``mirror`` index). The lip slit is then
+   narrowed to the rest gap by moving lip vertices toward the mouth line (no vertex is shared by
+   the lips).
 4. The eyeballs are separate UV spheres with a corneal bulge, coloured sclera/iris/pupil.
 5. Landmarks are picked by rules over the anatomical constants (never by index).
 
@@ -52,7 +55,8 @@ PARAMS: dict = {
     "grid_mm": 1.0,
     "bounds": {"x": [-92.0, 92.0], "y": [-178.0, 132.0], "z": [-178.0, 52.0]},
     "blur_sigma_mm": 1.2,
-    "target_skin_vertices": 56000,
+    "target_skin_vertices": 44000,
+    "max_edge_mm": 4.5,
     "smooth_iterations": 20,
     "smooth_passband": 0.08,
     "eye": {
@@ -697,7 +701,14 @@ def mesh_field(d, grid, P, progress: ProgressFn | None = None):
         dec.SetBoundaryWeightFactor(1000.0)
         dec.Update()
         half = dec.GetOutput()
-    V, F = _vtk_polydata_arrays(half)
+    max_edge = float(P["max_edge_mm"]) * max(1.0, grid.h)
+    if max_edge > 0:
+        # quadric decimation leaves long triangles on flat parts (forehead, cranium); split them
+        # so that muscle falloff and bending have vertices everywhere
+        V, F = split_long_edges(*_vtk_polydata_arrays(half), max_edge)
+    else:
+        V, F = _vtk_polydata_arrays(half)
+    F = flip_to_delaunay(V, F)
     V, F = _mirror_merge(V, F)
     pd = _to_vtk(V, F)
     sm2 = vtk.vtkWindowedSincPolyDataFilter()
@@ -716,6 +727,122 @@ def mesh_field(d, grid, P, progress: ProgressFn | None = None):
         F = F[:, ::-1].copy()
     report(progress, 3, 4, "mesh done")
     return V, F
+
+
+def split_long_edges(V, F, max_len: float, max_rounds: int = 8):
+    """Split every edge longer than ``max_len`` (mm) at its midpoint, conformingly.
+
+    Each triangle with 1, 2 or 3 split edges is replaced by 2, 3 or 4 triangles (the quad of
+    the 2-split case is cut along its shorter diagonal); orientation is kept; rounds repeat
+    until no edge is too long. V (n,3) float, F (m,3) int -> (V', F').
+    """
+    V = np.asarray(V, float)
+    F = np.asarray(F, np.int64)
+    for _ in range(max_rounds):
+        E = np.sort(np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], 1).reshape(-1, 2), 1)
+        uniq, inv = np.unique(E, axis=0, return_inverse=True)
+        long_ = np.linalg.norm(V[uniq[:, 0]] - V[uniq[:, 1]], axis=1) > max_len
+        if not long_.any():
+            break
+        mid = np.full(len(uniq), -1, np.int64)
+        mid[long_] = len(V) + np.arange(int(long_.sum()))
+        V = np.vstack([V, 0.5 * (V[uniq[long_, 0]] + V[uniq[long_, 1]])])
+        M = mid[inv.reshape(-1)].reshape(-1, 3)      # M[f, k]: midpoint of edge (v_k, v_k+1)
+        cnt = (M >= 0).sum(1)
+        out = [F[cnt == 0]]
+        r3 = np.arange(3)
+        # one split edge: rotate it to k = 0
+        rows = np.nonzero(cnt == 1)[0]
+        if len(rows):
+            k = np.argmax(M[rows] >= 0, axis=1)
+            idx = (k[:, None] + r3) % 3
+            a, b, c = (F[rows[:, None], idx][:, i] for i in range(3))
+            m = M[rows[:, None], idx][:, 0]
+            out += [np.stack([a, m, c], 1), np.stack([m, b, c], 1)]
+        # two split edges: rotate the unsplit one to k = 2
+        rows = np.nonzero(cnt == 2)[0]
+        if len(rows):
+            j = np.argmin(M[rows] >= 0, axis=1)
+            idx = ((j + 1)[:, None] + r3) % 3
+            a, b, c = (F[rows[:, None], idx][:, i] for i in range(3))
+            Mr = M[rows[:, None], idx]
+            m0, m1 = Mr[:, 0], Mr[:, 1]
+            out.append(np.stack([m0, b, m1], 1))
+            d_am1 = np.linalg.norm(V[a] - V[m1], axis=1)
+            d_m0c = np.linalg.norm(V[m0] - V[c], axis=1)
+            use = d_am1 <= d_m0c
+            out += [np.stack([a, m0, m1], 1)[use], np.stack([a, m1, c], 1)[use],
+                    np.stack([a, m0, c], 1)[~use], np.stack([m0, m1, c], 1)[~use]]
+        rows = np.nonzero(cnt == 3)[0]
+        if len(rows):
+            a, b, c = F[rows, 0], F[rows, 1], F[rows, 2]
+            m0, m1, m2 = M[rows, 0], M[rows, 1], M[rows, 2]
+            out += [np.stack([a, m0, m2], 1), np.stack([m0, b, m1], 1),
+                    np.stack([m2, m1, c], 1), np.stack([m0, m1, m2], 1)]
+        F = np.vstack(out)
+    return V, F
+
+
+def _corner_angle(p, q, r):
+    """Angle (rad) at p of triangles (p, q, r); arrays (k, 3)."""
+    u, v = q - p, r - p
+    c = np.einsum("ij,ij->i", u, v) / np.maximum(
+        np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-30)
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
+def flip_to_delaunay(V, F, rounds: int = 6, max_dihedral_deg: float = 12.0):
+    """Flip interior edges that are not locally Delaunay (opposite angles sum > pi).
+
+    Only nearly flat edge pairs are flipped (dihedral < ``max_dihedral_deg``) so that ridges such
+    as lid margins and lip edges keep their edges; an edge is never created twice; a face takes
+    part in at most one flip per round. Boundary edges are never touched. Returns the new F.
+    """
+    F = np.asarray(F, np.int64).copy()
+    n = len(V)
+    cos_lim = np.cos(np.radians(max_dihedral_deg))
+    for _ in range(rounds):
+        m = len(F)
+        he = np.stack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]], 1).reshape(-1, 2)
+        opp = F[:, [2, 0, 1]].reshape(-1)
+        key = np.sort(he, 1)
+        code = key[:, 0] * n + key[:, 1]
+        order = np.argsort(code, kind="stable")
+        cs = code[order]
+        same = cs[1:] == cs[:-1]
+        i1, i2 = order[:-1][same], order[1:][same]
+        a, b, c, d = he[i1, 0], he[i1, 1], opp[i1], opp[i2]
+        excess = _corner_angle(V[c], V[a], V[b]) + _corner_angle(V[d], V[a], V[b]) - np.pi
+        n1 = np.cross(V[b] - V[a], V[c] - V[a])
+        n2 = np.cross(V[a] - V[b], V[d] - V[b])
+        l1, l2 = np.linalg.norm(n1, axis=1), np.linalg.norm(n2, axis=1)
+        flat = np.einsum("ij,ij->i", n1, n2) > cos_lim * l1 * l2
+        # the flipped pair (a, d, c), (d, b, c) must face the same way as before
+        nn = n1 / np.maximum(l1, 1e-30)[:, None] + n2 / np.maximum(l2, 1e-30)[:, None]
+        t1 = np.cross(V[d] - V[a], V[c] - V[a])
+        t2 = np.cross(V[b] - V[d], V[c] - V[d])
+        ok = ((np.einsum("ij,ij->i", t1, nn) > 1e-9) & (np.einsum("ij,ij->i", t2, nn) > 1e-9))
+        cand = np.nonzero((excess > 1e-6) & flat & ok & (c != d))[0]
+        if len(cand) == 0:
+            break
+        newcode = np.minimum(c, d)[cand] * n + np.maximum(c, d)[cand]
+        cand = cand[~np.isin(newcode, cs)]
+        newcode = np.minimum(c, d)[cand] * n + np.maximum(c, d)[cand]
+        _, first = np.unique(newcode, return_index=True)
+        cand = cand[np.sort(first)]
+        cand = cand[np.argsort(-excess[cand], kind="stable")]
+        f1, f2 = i1[cand] // 3, i2[cand] // 3
+        best = np.full(m, len(cand), np.int64)
+        rank = np.arange(len(cand))
+        np.minimum.at(best, f1, rank)
+        np.minimum.at(best, f2, rank)
+        take = (best[f1] == rank) & (best[f2] == rank)
+        cand, f1, f2 = cand[take], f1[take], f2[take]
+        if len(cand) == 0:
+            break
+        F[f1] = np.stack([a[cand], d[cand], c[cand]], 1)
+        F[f2] = np.stack([d[cand], b[cand], c[cand]], 1)
+    return F
 
 
 def _mirror_merge(V, F):

@@ -105,6 +105,37 @@ def test_no_degenerate_faces(head):
     assert len(np.unique(np.sort(F, axis=1), axis=0)) == len(F)
 
 
+def test_triangles_are_even_sized_and_well_shaped(skin):
+    """Muscle falloff and bending need vertices everywhere: no long edges, few slivers."""
+    V, F = skin
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    E = np.stack([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
+                  np.linalg.norm(a - c, axis=1)], 1)
+    assert E.max() < 6.0
+    assert 1.0 < np.median(E) < 2.5
+    area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    # min angle ~ area2 / (longest * second longest) = sin(smallest angle)
+    Es = np.sort(E, 1)
+    sin_min = area2 / (Es[:, 2] * Es[:, 1])
+    assert np.mean(sin_min < np.sin(np.radians(10))) < 0.01
+
+
+def test_split_long_edges_and_flips_keep_a_closed_surface():
+    from nurbsface.core.headgen import flip_to_delaunay, signed_volume, split_long_edges
+
+    # an octahedron of radius 10 with edges of 14.1 mm
+    V = np.array([[10, 0, 0], [-10, 0, 0], [0, 10, 0], [0, -10, 0], [0, 0, 10], [0, 0, -10]], float)
+    F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5],
+                  [0, 3, 5]])
+    V2, F2 = split_long_edges(V, F, 4.0)
+    F2 = flip_to_delaunay(V2, F2)
+    edges, counts = _edges(F2)
+    assert np.all(counts == 2)
+    assert len(V2) - len(edges) + len(F2) == 2
+    assert np.linalg.norm(V2[edges[:, 0]] - V2[edges[:, 1]], axis=1).max() <= 4.0
+    assert signed_volume(V2, F2) == pytest.approx(signed_volume(V, F))   # planar splits
+
+
 def test_smooth_shading_no_faceting(skin):
     """Neighbouring face normals differ little almost everywhere (no visible facets)."""
     V, F = skin
