@@ -1194,6 +1194,10 @@ def pick_landmarks(P, V, F, n_skin: int) -> dict[str, int]:
     trag = np.asarray(E["centre"]) + np.asarray(E["tragus"]) @ np.vstack([u, v, n])
     left["tragus"] = _nearest(Vs, trag + 3.0 * n)
     left["modiolus"] = _fv(M["corner_x"] + 6.0, float(_mouth_line(P, M["corner_x"])))
+    # muscle origins on the skull, projected to the skin
+    left["infraorbital"] = _fv(ex - 5.0, ey - 15.0)           # levator labii superioris
+    left["zygomatic"] = _sv(cb[1] - 5.0, cb[2] - 22.0)        # zygomatic arch (zygomaticus major)
+    left["mandible"] = _fv(M["corner_x"] - 3.0, P["chin"]["centre"][1] - 2.0)  # depressor anguli
     for k, i in left.items():
         L[k + "_l"] = i
         p = Vs[i] * np.array([-1.0, 1.0, 1.0])

@@ -242,7 +242,8 @@ def test_landmarks_by_rule(head, skin, consts):
     assert set(LANDMARK_NAMES) <= set(L)
     extra = {"nose_bridge", "nostril_l", "nostril_r", "cheekbone_l", "cheekbone_r", "cheek_l",
              "cheek_r", "jaw_angle_l", "jaw_angle_r", "temple_l", "temple_r", "upper_eyelid_l",
-             "upper_eyelid_r", "lower_eyelid_l", "lower_eyelid_r", "philtrum", "mentalis"}
+             "upper_eyelid_r", "lower_eyelid_l", "lower_eyelid_r", "philtrum", "mentalis",
+             "infraorbital_l", "zygomatic_l", "mandible_l", "modiolus_l", "tragus_l"}
     assert extra <= set(L)
     assert all(0 <= i < len(V) for i in L.values()), "landmarks must be skin vertices"
     P = {k: V[i] for k, i in L.items()}
