@@ -1221,6 +1221,7 @@ def derived_constants(P: dict) -> dict:
         "mouth_half_width": P["mouth"]["corner_x"],
         "jaw_pivot_l": list(jp), "jaw_pivot_r": [-jp[0], jp[1], jp[2]],
         "jaw_pivot_axis": [1.0, 0.0, 0.0],
+        # table estimates; generate() replaces them with the points measured on the skin
         "chin": [0.0, P["chin"]["centre"][1], P["chin"]["centre"][2] + P["chin"]["radii"][2]],
         "menton": [0.0] + list(P["face"]["jaw_menton"]),
         "face_width": 2.0 * max(P["face"]["half_w"]),
@@ -1270,6 +1271,12 @@ def generate(params: dict | None = None, grid_mm: float | None = None,
     Fall = np.vstack(parts_F)
     landmarks = pick_landmarks(P, Vall, Fall, n_skin)
     mirror = mirror_index(Vall)
+    consts = derived_constants(P)
+    # surface points measured on the built skin (mm)
+    for k in ("nose_tip", "chin", "menton"):
+        consts[k] = [round(float(c), 3) for c in Vall[landmarks[k]]]
+    sel = (V[:, 2] > -40.0) & (V[:, 1] > -45.0) & (V[:, 1] < 5.0)
+    consts["face_width"] = round(2.0 * float(np.abs(V[sel, 0]).max()), 3)
     return {
         "vertices": Vall.astype(np.float32),
         "faces": Fall.astype(np.int32),
@@ -1279,7 +1286,7 @@ def generate(params: dict | None = None, grid_mm: float | None = None,
         "n_skin_vertices": n_skin,
         "landmarks": landmarks,
         "params": P,
-        "constants": derived_constants(P),
+        "constants": consts,
         "stats": {"field_s": round(t1 - t0, 2), "mesh_s": round(t2 - t1, 2),
                   "total_s": round(time.perf_counter() - t0, 2),
                   "vertices": int(len(Vall)), "faces": int(len(Fall)),

@@ -276,7 +276,11 @@ def test_mesh_is_mirror_symmetric(head):
             assert m[i] == head.landmarks[k[:-2] + "_r"], k
 
 
-def test_constants(consts):
+def test_constants(consts, head):
+    L, V = head.landmarks, head.vertices
+    for k in ("nose_tip", "chin", "menton"):
+        assert np.allclose(consts[k], V[L[k]], atol=1e-3)
+    assert 130 < consts["face_width"] < 150
     assert consts["eye_centre_l"][0] > 0 and consts["eye_centre_r"][0] == -consts["eye_centre_l"][0]
     jl, jr = np.asarray(consts["jaw_pivot_l"]), np.asarray(consts["jaw_pivot_r"])
     assert jl[0] > 0 and np.allclose(jl * [-1, 1, 1], jr)
@@ -306,7 +310,12 @@ def test_generator_reproduces_the_shipped_head_coarsely(head):
     bad = {k: round(v, 1) for k, v in off.items() if v > 5.0}
     assert not bad, bad
     # and the shipped head was built from the current table (same anatomical constants)
-    assert g["constants"] == default_head_constants()
+    shipped = default_head_constants()
+    for k, v in g["constants"].items():
+        if k in ("nose_tip", "chin", "menton", "face_width"):      # measured on the surface
+            assert np.allclose(v, shipped[k], atol=5.0), k
+        else:
+            assert v == shipped[k], k
 
 
 def test_cli_writes_the_three_files(tmp_path, capsys):
