@@ -29,6 +29,9 @@ def register(sub) -> None:
     p.add_argument("--per-muscle", action="store_true", help="glb: one extra target per muscle")
     p.add_argument("--baked", action="store_true",
                    help="glb: targets are sampled frames of the exact deformation")
+    p.add_argument("--inbetweens", metavar="L1,L2", default="",
+                   help="glb: extra AU/muscle targets at these intensities in (0, 1), e.g. "
+                        "0.25,0.5 (the muscles are not linear: in-betweens cut the rig's error)")
     p.add_argument("--max-targets", type=int, default=64, help="glb --baked: most sampled targets")
     p.add_argument("--expressions", action="store_true",
                    help="glb: the expressions as targets and an animation cycling through them")
@@ -63,8 +66,15 @@ def run(args) -> int:
             if getattr(args, k) is not None]
     if not outs:
         raise NurbsfaceError("nothing to export: give --glb, --mp4, --png-seq, --obj-seq or --csv")
-    if (args.per_muscle or args.baked or args.expressions or args.report) and args.glb is None:
-        raise NurbsfaceError("--per-muscle, --baked, --expressions and --report need --glb")
+    if (args.per_muscle or args.baked or args.expressions or args.report or args.inbetweens) \
+            and args.glb is None:
+        raise NurbsfaceError("--per-muscle, --baked, --expressions, --inbetweens and --report need --glb")
+    try:
+        levels = tuple(float(x) for x in args.inbetweens.split(",") if x.strip()) or (1.0,)
+    except ValueError:
+        raise NurbsfaceError(f"--inbetweens must be numbers like 0.25,0.5, got {args.inbetweens!r}") from None
+    if not all(0 < x <= 1 for x in levels):
+        raise NurbsfaceError(f"--inbetweens must be in (0, 1), got {args.inbetweens!r}")
     if args.fps is not None and not 0 < args.fps <= 1000:
         raise NurbsfaceError(f"--fps must be in (0, 1000], got {args.fps:g}")
     paths = [p for _, p in outs] + ([args.report] if args.report else [])
@@ -88,7 +98,7 @@ def run(args) -> int:
             if kind == "glb":
                 res = E.export_glb(scene, path, per_muscle=args.per_muscle, baked=args.baked,
                                    expressions=args.expressions, max_targets=args.max_targets,
-                                   progress=bar, **common)
+                                   levels=levels, progress=bar, **common)
             elif kind == "mp4":
                 res = E.export_mp4(scene, path, size=size, view=args.view, progress=bar, **common)
             elif kind == "png_seq":

@@ -153,6 +153,7 @@ class Rig:
 
     names : (K,) target names ; kinds : "au" | "muscle" | "expression" | "sample" per target
     keys : the AU number / muscle / expression / frame index of each target
+    levels : the intensity each AU/muscle target was made at (1, or an in-between level)
     disp : (K, n, 3) float64 displacements, model units (mm)
     """
 
@@ -161,6 +162,11 @@ class Rig:
     keys: list
     disp: np.ndarray
     notes: list[str] = field(default_factory=list)
+    levels: list[float] = field(default_factory=list)
+
+    def __post_init__(self):
+        if not self.levels:
+            self.levels = [1.0] * len(self.names)
 
     @property
     def n_targets(self) -> int:
@@ -189,38 +195,88 @@ def _direct_muscles(scene, times) -> tuple[np.ndarray, dict[str, np.ndarray], np
     return total, au_vals, total - from_aus
 
 
-def au_rig(scene, times=None, *, per_muscle: bool = False, progress: ProgressFn | None = None) -> Rig:
+def _check_levels(levels) -> tuple[float, ...]:
+    lv = sorted({float(x) for x in levels} | {1.0})
+    if lv[0] <= 0.0 or lv[-1] > 1.0:
+        raise NurbsfaceError(f"in-between levels must be in (0, 1), got {', '.join(f'{x:g}' for x in levels)}")
+    return tuple(lv)
+
+
+def _level_name(base: str, level: float) -> str:
+    return base if level == 1.0 else f"{base} @{level:g}"
+
+
+def au_rig(scene, times=None, *, per_muscle: bool = False, levels=(1.0,),
+           progress: ProgressFn | None = None) -> Rig:
     """The per-AU rig of ``scene``: one target per AU of the FACS table that the muscle set can
     express, plus per-muscle targets (all with ``per_muscle``, else those that the timeline
-    drives directly at ``times``)."""
+    drives directly at ``times``).
+
+    levels : intensities in (0, 1] with a target each ("in-between" shapes, named
+    ``"AU12 Lip corner puller @0.25"``; 1 is always there and keeps the plain name). The weights
+    of an AU's targets are the piecewise-linear hat functions of its intensity over
+    ``[0, *levels]``, so the rig is exact at every level and interpolates between them (muscle
+    displacement is concave in activation: AU 12 at 0.1 already moves 1/3 of its full travel).
+    """
     facs, mesh = scene.facs, scene.mesh
+    lv = _check_levels(levels)
     known = set(scene.muscles.names)
-    names, kinds, keys, disp, notes = [], [], [], [], []
+    names, kinds, keys, disp, notes, lvls = [], [], [], [], [], []
     muscles = list(scene.muscles.names) if per_muscle else []
     if not per_muscle and times is not None and len(times):
         _, _, direct = _direct_muscles(scene, times)
         muscles = [m for j, m in enumerate(scene.muscles.names) if np.abs(direct[:, j]).max() > 1e-9]
     aus = sorted(facs.aus, key=_au_sort)
-    total = len(aus) + len(muscles)
-    for i, k in enumerate(aus):
+    total = (len(aus) + len(muscles)) * len(lv)
+    done = 0
+    for k in aus:
         try:
-            acts = facs.activations({k: 1.0}, known=known)
+            facs.activations({k: 1.0}, known=known)
         except ValueError as exc:
             notes.append(f"AU{k} left out: {exc}")
+            done += len(lv)
             continue
-        names.append(f"AU{k} {facs.aus[k].name}".strip())
-        kinds.append("au")
-        keys.append(k)
-        disp.append(scene.muscles.deform(acts) - mesh.vertices)
-        report(progress, i + 1, total, "AU targets")
-    for j, m in enumerate(muscles):
-        names.append(m)
-        kinds.append("muscle")
-        keys.append(m)
-        disp.append(_muscle_target(scene, m))
-        report(progress, len(aus) + j + 1, total, "muscle targets")
+        for level in lv:
+            names.append(_level_name(f"AU{k} {facs.aus[k].name}".strip(), level))
+            kinds.append("au")
+            keys.append(k)
+            lvls.append(level)
+            disp.append(scene.muscles.deform(facs.activations({k: level}, known=known)) - mesh.vertices)
+            done += 1
+            report(progress, done, total, "AU targets")
+    for m in muscles:
+        for level in lv:
+            names.append(_level_name(m, level))
+            kinds.append("muscle")
+            keys.append(m)
+            lvls.append(level)
+            disp.append(scene.muscles.deform({m: level}) - mesh.vertices)
+            done += 1
+            report(progress, done, total, "muscle targets")
     d = np.stack(disp) if disp else np.zeros((0, mesh.n_vertices, 3))
-    return Rig(names, kinds, keys, d, notes)
+    return Rig(names, kinds, keys, d, notes, lvls)
+
+
+def _hat_weights(x: np.ndarray, levels: Sequence[float]) -> np.ndarray:
+    """(T, L) weights of targets at ``levels`` (sorted, last 1) for intensities ``x`` (T,):
+    piecewise-linear hats over [0, *levels] (they sum to x / l_1 below l_1, to 1 above);
+    below 0 and above 1 the first/last segment is extended linearly."""
+    x = np.asarray(x, float)
+    grid = np.concatenate([[0.0], levels])
+    eye = np.eye(len(levels))
+    w = np.stack([np.interp(np.clip(x, 0.0, 1.0), grid, np.concatenate([[0.0], eye[j]]))
+                  for j in range(len(levels))], axis=1)
+    lo, hi = x < 0.0, x > 1.0
+    if lo.any():
+        w[lo, 0] = x[lo] / levels[0]
+    if hi.any():
+        if len(levels) == 1:
+            w[hi, 0] = x[hi]
+        else:  # extend the last segment [l_{n-1}, 1]
+            a = levels[-2]
+            s = (x[hi] - a) / (1.0 - a)
+            w[hi, -1], w[hi, -2] = s, 1.0 - s
+    return w
 
 
 def _rig_weights(scene, rig: Rig, times) -> np.ndarray:
@@ -228,11 +284,19 @@ def _rig_weights(scene, rig: Rig, times) -> np.ndarray:
     total, au_vals, direct = _direct_muscles(scene, times)
     col = {n: j for j, n in enumerate(scene.muscles.names)}
     w = np.zeros((len(times), rig.n_targets))
+    groups: dict[tuple, list[int]] = {}
     for k, (kind, key) in enumerate(zip(rig.kinds, rig.keys)):
-        if kind == "au" and key in au_vals:
-            w[:, k] = au_vals[key]
-        elif kind == "muscle":
-            w[:, k] = direct[:, col[key]]
+        if kind in ("au", "muscle"):
+            groups.setdefault((kind, key), []).append(k)
+    for (kind, key), idx in groups.items():
+        if kind == "au":
+            if key not in au_vals:
+                continue
+            x = np.asarray(au_vals[key], float)
+        else:
+            x = direct[:, col[key]]
+        idx = sorted(idx, key=lambda k: rig.levels[k])
+        w[:, idx] = _hat_weights(x, [rig.levels[k] for k in idx])
     return w
 
 
@@ -274,7 +338,7 @@ def _moving_vertices(disp: np.ndarray) -> np.ndarray:
     return np.nonzero((np.abs(disp) > MOVE_EPS).any(axis=(0, 2)))[0]
 
 
-def rig_error(scene, times=None, *, per_muscle: bool = False, rig: Rig | None = None,
+def rig_error(scene, times=None, *, per_muscle: bool = False, levels=(1.0,), rig: Rig | None = None,
               progress: ProgressFn | None = None, chunk: int = 32) -> dict:
     """Error of the per-AU rig against the exact muscle deformation at ``times``.
 
@@ -285,7 +349,7 @@ def rig_error(scene, times=None, *, per_muscle: bool = False, rig: Rig | None = 
     frames, ``rms_moving_mm`` over the vertices that move in some frame or target.
     """
     times = _times(scene, None) if times is None else np.atleast_1d(np.asarray(times, float))
-    rig = rig or au_rig(scene, times, per_muscle=per_muscle)
+    rig = rig or au_rig(scene, times, per_muscle=per_muscle, levels=levels)
     w = _rig_weights(scene, rig, times)
     acts = _activation_matrix(scene, times)
     names = list(scene.muscles.names)
@@ -685,10 +749,11 @@ def export_glb(scene, path, *, per_muscle: bool = False, baked: bool = False,
                expressions: bool = False, fps: float | None = None,
                progress: ProgressFn | None = None, force: bool = False,
                max_targets: int = 64, tolerance: float = 0.01, unit_scale: float = 0.001,
-               measure_error: bool = True) -> dict:
+               levels=(1.0,), measure_error: bool = True) -> dict:
     """Write ``scene`` as a binary glTF 2.0 file (layout in the module docstring).
 
     per_muscle : add one target per muscle (``deform({m: 1}) - neutral``)
+    levels : in-between intensities of the AU/muscle targets (:func:`au_rig`), e.g. (0.25, 0.5)
     baked : targets are sampled frames of the exact deformation (``max_targets`` at most; the
         greedy sampling stops once blending errs less than ``tolerance`` model units)
     expressions : the FACS table's expressions as targets and a short animation cycling
@@ -729,11 +794,12 @@ def export_glb(scene, path, *, per_muscle: bool = False, baked: bool = False,
         summary["baked_error"] = {k: v for k, v in stats.items() if k != "per_frame_max_mm"}
         summary["baked_error"]["per_frame_max_mm"] = stats["per_frame_max_mm"]
     else:
-        rig = au_rig(scene, None if empty else times, per_muscle=per_muscle, progress=progress)
+        rig = au_rig(scene, None if empty else times, per_muscle=per_muscle, levels=levels,
+                     progress=progress)
         anim = None if empty else (times, _rig_weights(scene, rig, times))
         summary["mode"] = "au-rig"
         if measure_error and not empty:
-            summary["rig_error"] = rig_error(scene, times, rig=rig)
+            summary["rig_error"] = rig_error(scene, times, rig=rig, progress=progress)
     extras["mode"] = summary["mode"]
     data, info = _write_glb(scene, rig, anim, unit_scale=unit_scale, extras=extras, progress=progress)
     with atomic_path(path, force=force) as tmp:

@@ -266,12 +266,19 @@ def test_rig_error_zero_where_the_rig_is_exact(builtin_scene):
                                                      Keyframe(0.08, 0.5, "constant")]))
     try:
         e = E.rig_error(sc, [0.0, 0.04, 0.08])
+        e_half = E.rig_error(sc, [0.0, 0.04, 0.08], levels=(0.5,))  # an in-between at 0.5
     finally:
         sc.project.timeline.remove_track("au", "12")
     pf = [f["max_mm"] for f in e["per_frame"]]
     assert pf[0] < 1e-9 and pf[1] < 1e-9
     assert pf[2] > 1e-3 and e["max_mm"] == pf[2] and e["worst_frame"] == 2
     assert 0 < e["rms_mm"] < e["rms_moving_mm"] < e["max_mm"]
+    assert e_half["targets"] == 2 * e["targets"] and e_half["max_mm"] < 1e-9
+
+
+def test_hat_weights_interpolate_between_levels():
+    w = E._hat_weights(np.array([0.0, 0.125, 0.25, 0.5, 1.0, -0.1]), [0.25, 1.0])
+    np.testing.assert_allclose(w, [[0, 0], [0.5, 0], [1, 0], [2 / 3, 1 / 3], [0, 1], [-0.4, 0]])
 
 
 def test_empty_timeline_exports_targets_without_animation(builtin_scene, validate, tmp_path):
