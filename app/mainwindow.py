@@ -761,7 +761,7 @@ class MainWindow(QMainWindow):
         return bool(path) and self.ctl.import_mesh(path)
 
     def _settings(self) -> QSettings:
-        return QSettings("nurbsface", "editor")
+        return QSettings(QSettings.defaultFormat(), QSettings.UserScope, "nurbsface", "editor")
 
     def _add_recent(self, path) -> None:
         s = self._settings()

@@ -7,6 +7,15 @@ import pytest
 from tests.widgets.conftest import head_mesh, no_leaks, viewport  # noqa: F401 - re-exported fixtures
 
 
+@pytest.fixture(autouse=True, scope="session")
+def _private_settings(tmp_path_factory):
+    """Recent files etc. go to a temporary folder, not the user's ~/.config."""
+    from PySide6.QtCore import QSettings
+
+    QSettings.setDefaultFormat(QSettings.IniFormat)
+    QSettings.setPath(QSettings.IniFormat, QSettings.UserScope, str(tmp_path_factory.mktemp("settings")))
+
+
 @pytest.fixture
 def window(qtbot, head_mesh):  # noqa: F811
     """The main window on the built-in head, exposed; closed (and checked closed) at the end."""

@@ -72,3 +72,13 @@ def test_points_move_in_place_and_nothing_renders_after_close(viewport, head_mes
     viewport.request_render()
     viewport.set_vertices(head_mesh.vertices)
     assert viewport.render_now() == 0.0 and viewport.render_count == n
+
+
+def test_normals_follow_the_moved_points(viewport, head_mesh):
+    from nurbsface.core.mesh import vertex_normals
+
+    v = head_mesh.vertices.copy()
+    v[:, 2] += 0.2 * np.sin(v[:, 1] / 7.0)  # a wavy deformation
+    viewport.set_vertices(v)
+    n = np.asarray(viewport.head.poly.point_data["Normals"])
+    assert np.allclose(n, vertex_normals(v, head_mesh.faces), atol=1e-9)
