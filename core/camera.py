@@ -68,8 +68,8 @@ def view_camera(mesh: FaceMesh, view: str = "front", view_angle: float = 30.0) -
         centre, size = _mouth_frame(mesh, 1.9)
         direction = np.array([0.0, 0.0, 1.0])
     elif view == "lower-face":
-        centre, size = _mouth_frame(mesh, 2.8)
-        centre = centre + np.array([0.0, 0.1 * size, 0.0])  # nose to chin, the mouth low-centre
+        centre, size = _mouth_frame(mesh, 3.3)
+        centre = centre + np.array([0.0, 0.17 * size, 0.0])  # eyes to chin, the mouth large
         direction = np.array([0.0, 0.08, 1.0])
     else:
         centre, size = _face_frame(mesh)
