@@ -47,8 +47,10 @@ def run(args) -> int:
             raise NurbsfaceError("--mesh needs --landmarks (the muscles are placed from them)")
         mesh = load_mesh(args.mesh, args.landmarks)
         muscles = place_muscles(mesh)
+        # gains measured on this head's own lip response (the shipped ones suit the built-in head)
+        gains = L.derive_default_gains(mesh, muscles.deform, muscles.names)
         project = Project(mesh=args.mesh.resolve(), landmarks=args.landmarks.resolve(),
-                          muscles=muscles.to_dict())
+                          muscles=muscles.to_dict(), gains=gains)
     else:
         project = Project()
     tl = Timeline(fps=args.fps, duration=args.duration)

@@ -379,9 +379,11 @@ class Project:
 
 
 def _default_gains() -> Gains:
-    """An empty S. Gains that suit a head are measured on it (``lipsync.default_gains(mesh,
-    deform, names)``): the editor/CLI sets them when it creates a project for a mesh."""
-    return Gains()
+    """The shipped gains of the built-in head (``lipsync.default_gains()``). A project on another
+    head gets gains measured on that head (``lipsync.derive_default_gains``) when it is made."""
+    from .lipsync import default_gains
+
+    return default_gains()
 
 
 def _embedded_landmarks(r: Reader, data, field: str) -> dict[str, int]:

@@ -2,7 +2,6 @@
 
 import numpy as np
 import pytest
-
 from nurbsface.core.commands import AddEvent, AddKeyframe
 from nurbsface.core.project import Project
 from nurbsface.core.scene import Scene
@@ -41,7 +40,6 @@ def test_timeline_drives_the_head(scene_and_path):
 
 def test_animate_command(scene_and_path, tmp_path):
     import cv2
-
     from nurbsface.app.cli import main
 
     _, path = scene_and_path
@@ -63,3 +61,41 @@ def test_bad_project_is_one_clear_error(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bad.json" in err and "Traceback" not in err and len(err.strip().splitlines()) == 1
     assert bad.read_bytes() == before and not (tmp_path / "x.mp4").exists()
+
+
+def test_new_project_from_video_baked_and_reloaded(tmp_path):
+    from nurbsface.app.cli import main
+
+    from tests.conftest import shared_file
+
+    video = shared_file("video/single_face.mp4")
+    proj = tmp_path / "lip.json"
+    assert main(["new", str(proj), "--video", str(video), "--bake", "--quiet"]) == 0
+    p = Project.load(proj)
+    assert p.gains.rows, "a new project has the built-in head's default gains"
+    assert p.timeline.duration == pytest.approx(72 / 30)
+    tracks = [t for t in p.timeline.tracks if t.target_kind == "muscle"]
+    assert {t.target for t in tracks} >= {"jaw"}
+    assert not p.timeline.lip_source.enabled  # baked: the keys drive, the source is off
+    scene = Scene.from_project(p)
+    lm = scene.mesh.landmarks
+    gaps = [scene.vertices_at(t)[lm["upper_lip_bottom"], 1] - scene.vertices_at(t)[lm["lower_lip_top"], 1]
+            for t in (0.1, 1.5)]
+    assert gaps[1] > gaps[0] + 3.0  # the speaker's mouth is open at 1.5 s, closed at 0.1 s
+    # the project file round-trips byte for byte
+    before = proj.read_bytes()
+    p.save(proj)
+    assert proj.read_bytes() == before
+
+
+def test_new_project_on_another_head_gets_its_own_gains(tmp_path, makehuman_obj):
+    from nurbsface.app.cli import main
+
+    from tests.conftest import TEST_DATA
+
+    proj = tmp_path / "mh.json"
+    assert main(["new", str(proj), "--mesh", str(makehuman_obj), "--landmarks",
+                 str(TEST_DATA / "makehuman_head.landmarks.json")]) == 0
+    p = Project.load(proj)
+    assert p.mesh_path() == makehuman_obj.resolve()
+    assert "jaw" in p.gains.rows and p.gains.rows != Project().gains.rows
