@@ -656,6 +656,21 @@ class EditorController(QObject):
         ev = AUEvent(str(au), t, t + onset, t + onset + apex, t + onset + apex + offset, float(intensity))
         return self.push(AddEvent(self.timeline, ev))
 
+    def move_event(self, index: int, start: float) -> bool:
+        """Shift AU event ``index`` (position in timeline.events) to begin at ``start`` (s);
+        a drag merges into one undo step."""
+        from nurbsface.core.commands import EditEvent
+
+        ev = self.timeline.events[index]
+        dt = float(start) - ev.start
+        return self.push(EditEvent(self.timeline, ev, start=ev.start + dt, apex_start=ev.apex_start + dt,
+                                   apex_end=ev.apex_end + dt, end=ev.end + dt))
+
+    def delete_event(self, index: int) -> bool:
+        from nurbsface.core.commands import RemoveEvent
+
+        return self.push(RemoveEvent(self.timeline, self.timeline.events[index]))
+
     def set_duration(self, d: float) -> bool:
         from nurbsface.core.commands import SetValue
 

@@ -242,6 +242,8 @@ class MainWindow(QMainWindow):
         tv.dragFinished.connect(g(c.end_drag))
         tv.keyDeleteRequested.connect(g(c.delete_key))
         tv.interpRequested.connect(g(c.set_interp))
+        tv.eventDragged.connect(g(c.move_event))
+        tv.eventDeleteRequested.connect(g(c.delete_event))
         ap.keyRequested.connect(g(c.add_key))
         ap.keyAllClicked.connect(g(c.key_pose))
         c.timeChanged.connect(self._on_time_changed)
@@ -437,8 +439,8 @@ class MainWindow(QMainWindow):
             rows.append(RowData(tr.target_kind, tr.target, label,
                                 [(k.time, k.value, k.interp) for k in tr.keys]))
         by_au: dict[str, list] = {}
-        for e in tl.events:
-            by_au.setdefault(e.au, []).append((e.start, e.apex_start, e.apex_end, e.end, e.intensity))
+        for k, e in enumerate(tl.events):
+            by_au.setdefault(e.au, []).append((e.start, e.apex_start, e.apex_end, e.end, e.intensity, k))
         for au, evs in by_au.items():
             rows.append(RowData("event", au, f"{labels.get(au, 'AU' + au)} (events)", [], evs))
         lip = c.lip

@@ -36,7 +36,7 @@ class RowData:
     target: str
     label: str
     keys: list[tuple[float, float, str]] = field(default_factory=list)   # (t, value, interp)
-    events: list[tuple[float, float, float, float, float]] = field(default_factory=list)
+    events: list[tuple] = field(default_factory=list)  # (start, apex_start, apex_end, end, intensity, id)
     curve: list[tuple[float, float]] | None = None  # (t, value) samples, drawn as a line
 
 
@@ -47,6 +47,8 @@ class TimelineView(QWidget):
     dragFinished = Signal()
     keyDeleteRequested = Signal(str, str, float)
     interpRequested = Signal(str, str, float, str)
+    eventDragged = Signal(int, float)       # event id, new start (s)
+    eventDeleteRequested = Signal(int)      # event id
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -115,6 +117,17 @@ class TimelineView(QWidget):
         i = int((y - RULER_H) // ROW_H) + self.row_offset
         return i if 0 <= i < len(self.rows) else None
 
+    def event_at(self, pos):
+        """(row, event tuple) of the event bar under ``pos``, or None."""
+        i = self.row_at(pos.y())
+        if i is None:
+            return None
+        t = self.x_to_t(pos.x())
+        for ev in self.rows[i].events:
+            if ev[0] <= t <= ev[3] and len(ev) > 5:
+                return i, ev
+        return None
+
     def key_at(self, pos) -> tuple[int, float, float] | None:
         i = self.row_at(pos.y())
         if i is None:
@@ -153,7 +166,7 @@ class TimelineView(QWidget):
             p.save()
             p.setClipRect(QRectF(LABEL_W, r.top(), w - LABEL_W, ROW_H))
             p.fillRect(QRectF(LABEL_W - 1, r.top(), 1, ROW_H), QColor(70, 72, 80))
-            for (s, a0, a1, e, inten) in row.events:
+            for (s, a0, a1, e, inten, *_id) in row.events:
                 top = r.bottom() - 4 - inten * (ROW_H - 8)
                 poly = QPolygonF([QPointF(self.t_to_x(s), r.bottom() - 3), QPointF(self.t_to_x(a0), top),
                                   QPointF(self.t_to_x(a1), top), QPointF(self.t_to_x(e), r.bottom() - 3)])
@@ -235,6 +248,11 @@ class TimelineView(QWidget):
             self.keySelected.emit(row.kind, row.target, t)
             self.update()
             return
+        ev_hit = self.event_at(pos)
+        if ev_hit is not None:
+            self._drag = {"event": ev_hit[1][5], "start": ev_hit[1][0], "x0": pos.x(), "moved": False,
+                          "len": ev_hit[1][3] - ev_hit[1][0]}
+            return
         self.selected = None
         self._scrubbing = True
         self.scrubbed.emit(max(0.0, self.x_to_t(pos.x())))
@@ -246,6 +264,14 @@ class TimelineView(QWidget):
             return
         d = self._drag
         if d is None:
+            return
+        if "event" in d:
+            new = d["start"] + (pos.x() - d["x0"]) / self.px_per_s
+            new = round(max(0.0, min(self.duration - d["len"], new)) * self.fps) / self.fps
+            if new != d.get("cur", d["start"]):
+                d["cur"] = new
+                d["moved"] = True
+                self.eventDragged.emit(d["event"], new)
             return
         row = self.rows[d["row"]]
         if row.kind == "lip":
@@ -292,6 +318,12 @@ class TimelineView(QWidget):
     def _context_menu(self, ev) -> None:
         hit = self.key_at(ev.position())
         if hit is None:
+            e = self.event_at(ev.position())
+            if e is not None:
+                menu = QMenu(self)
+                a = menu.addAction("Delete AU event")
+                a.triggered.connect(lambda: self.eventDeleteRequested.emit(e[1][5]))
+                menu.popup(ev.globalPosition().toPoint())
             return
         i, t, _v = hit
         row = self.rows[i]

@@ -37,3 +37,18 @@ def test_bad_mesh_shows_an_error_and_the_window_stays_usable(window, tmp_path, q
     assert "nope.ply" in window.messages.text
     # still renders and picks after the errors
     assert window.viewport.render_now() > 0
+
+
+def test_opening_a_missing_project_from_the_command_line_keeps_the_editor(qtbot, tmp_path, head_mesh):
+    from nurbsface.app.main import create_window
+
+    win = create_window(str(tmp_path / "missing.nface"))
+    try:
+        win.ask_on_close = False
+        win.show()
+        qtbot.waitExposed(win)
+        assert "missing.nface" in win.messages.text
+        assert win.ctl.mesh is not None and win.ctl.muscles is not None  # the built-in head
+    finally:
+        win.close()
+    assert win.viewport.closed

@@ -87,6 +87,21 @@ def test_events_expression_key_pose_and_playback(window, qtbot):
     window.timeline_panel.btn_event.click()
     assert ctl.timeline.events[0].au == "4" and ctl.timeline.events[0].start == 0.4
     assert any(r.kind == "event" for r in window.timeline_rows())
+    # drag the event bar by 0.4 s: one undo step; then delete it
+    window._on_timeline_changed()
+    view = window.timeline_panel.view
+    row = next(i for i, r in enumerate(view.rows) if r.kind == "event")
+    y = round(view.row_rect(row).center().y())
+    x0 = view.t_to_x(0.6)
+    n = ctl.undo_stack.count()
+    QTest.mousePress(view, Qt.LeftButton, Qt.NoModifier, QPoint(round(x0), y))
+    QTest.mouseMove(view, QPoint(round(x0 + 0.2 * view.px_per_s), y))
+    QTest.mouseMove(view, QPoint(round(x0 + 0.4 * view.px_per_s), y))
+    QTest.mouseRelease(view, Qt.LeftButton, Qt.NoModifier, QPoint(round(x0 + 0.4 * view.px_per_s), y))
+    assert abs(ctl.timeline.events[0].start - 0.8) < 1.01 / ctl.timeline.fps
+    assert ctl.undo_stack.count() == n + 1
+    ctl.undo_stack.undo()
+    assert ctl.timeline.events[0].start == 0.4
     # frame steps
     window.act_next.trigger()
     assert abs(ctl.time - (0.4 + 1 / ctl.timeline.fps)) < 1e-9
