@@ -16,8 +16,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from nurbsface.core.errors import NurbsfaceError
 from PySide6.QtCore import QObject, QTimer, Signal
+
+from nurbsface.core.errors import NurbsfaceError
 
 from . import controllers_core as cc
 from .undo import EditorUndoStack
@@ -387,14 +388,19 @@ class EditorController(QObject):
                  "zone_angle": 40.0, "rs": 0.55 * length, "rf": 1.2 * length, "gain": 2.0,
                  "samples": 16, "zone_axis": "centroid", "lip": "both", "fat": []}
         else:
+            # like the template's orbicularis oris: every other point driven (raising all weights
+            # alike would leave a rational curve unchanged), gain 3
             r = float(np.linalg.norm(pts - pts.mean(axis=0), axis=1).mean())
+            cur = list(range(1, len(pts), 2))
             m = {"name": name, "type": "sphincter", "control_points": pts.tolist(),
-                 "current": list(range(len(pts))), "gains": [1.0] * len(pts), "degree": 3,
-                 "K": 1.0, "ra": 0.6 * r, "rb": 1.2 * r, "samples": 64}
+                 "current": cur, "gains": [3.0] * len(cur), "degree": 3,
+                 "K": 1.0, "ra": 0.5 * r, "rb": 1.4 * r, "samples": 64}
         data = self.muscles.data()
         data["muscles"] = list(data["muscles"]) + [m]
         self.pending_kind, self.pending = None, []
         ok = self._structure_edit(data, f"Add muscle {name}", select=name)
+        if ok:
+            self.status.emit(f"added {kind} muscle {name}: drive it with its slider, Ctrl+drag its points")
         if not ok:
             self.selectionChanged.emit()
         return ok

@@ -11,6 +11,7 @@ import importlib
 from pathlib import Path
 
 import numpy as np
+
 from nurbsface.core.errors import NurbsfaceError
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -13,8 +13,9 @@ from collections import OrderedDict
 from pathlib import Path
 
 import numpy as np
-from nurbsface.core.errors import NurbsfaceError
 from PySide6.QtCore import QObject, Signal
+
+from nurbsface.core.errors import NurbsfaceError
 
 from .workers import Worker, pool
 

@@ -16,8 +16,9 @@ import threading
 import time
 
 import numpy as np
-from nurbsface.core.errors import Cancelled, NurbsfaceError
 from PySide6.QtCore import QObject, Signal
+
+from nurbsface.core.errors import Cancelled, NurbsfaceError
 
 from .workers import Worker, pool
 

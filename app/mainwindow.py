@@ -6,13 +6,6 @@ import logging
 from pathlib import Path
 
 import numpy as np
-from nurbsface.widgets.aupanel import AUPanel
-from nurbsface.widgets.lippanel import LipReviewPanel, bgr_to_qimage
-from nurbsface.widgets.messagebar import MessageBar
-from nurbsface.widgets.musclepanel import MusclePanel
-from nurbsface.widgets.timeline import RowData
-from nurbsface.widgets.timelinedock import TimelinePanel
-from nurbsface.widgets.viewport import Viewport
 from PySide6.QtCore import QSettings, Qt, QTimer
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
@@ -24,6 +17,14 @@ from PySide6.QtWidgets import (
     QVBoxLayout,
     QWidget,
 )
+
+from nurbsface.widgets.aupanel import AUPanel
+from nurbsface.widgets.lippanel import LipReviewPanel, bgr_to_qimage
+from nurbsface.widgets.messagebar import MessageBar
+from nurbsface.widgets.musclepanel import MusclePanel
+from nurbsface.widgets.timeline import RowData
+from nurbsface.widgets.timelinedock import TimelinePanel
+from nurbsface.widgets.viewport import Viewport
 
 from .controllers import EditorController
 
@@ -701,9 +702,10 @@ class MainWindow(QMainWindow):
     def export_mp4(self, path: str | None = None) -> bool:
         """Render the timeline to MP4. VTK stays on the GUI thread, so this runs here with a
         progress dialog that keeps the window responsive and can cancel (Cancelled)."""
+        from PySide6.QtWidgets import QApplication, QProgressDialog
+
         from nurbsface.core import export as E
         from nurbsface.core.errors import Cancelled
-        from PySide6.QtWidgets import QApplication, QProgressDialog
 
         path = path or self._ask_path("Export MP4", "MP4 video (*.mp4)", save=True, suffix=".mp4")
         if not path:

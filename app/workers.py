@@ -13,8 +13,9 @@ import logging
 import threading
 import traceback
 
-from nurbsface.core.errors import Cancelled, NurbsfaceError
 from PySide6.QtCore import QObject, QRunnable, QThreadPool, Signal
+
+from nurbsface.core.errors import Cancelled, NurbsfaceError
 
 log = logging.getLogger(__name__)
 

@@ -110,8 +110,9 @@ class Viewport(QWidget):
 
     def __init__(self, parent=None, *, view: str = "front", interactive: bool = True):
         super().__init__(parent)
-        from nurbsface.core import render as core_render
         from pyvistaqt import QtInteractor
+
+        from nurbsface.core import render as core_render
 
         self._render_mod = core_render
         lay = QVBoxLayout(self)
@@ -209,22 +210,23 @@ class Viewport(QWidget):
             return
         import pyvista as pv
 
-        for name in ("curves", "cps", "cps_sel", "pending"):
+        for name in ("curves", "curve_sel", "cps", "cps_sel", "pending"):
             self.plotter.remove_actor(name, render=False)
         self._selected_muscle = selected
         self._cps = [(n, np.asarray(p, float)) for n, p in control_points if n == selected]
-        if curves:
-            pts, lines, cols = [], [], []
-            off = 0
-            for name, c in curves:
+        for actor_name, group, rgb, width in (
+                ("curves", [c for n, c in curves if n != selected], CURVE_RGB, 3),
+                ("curve_sel", [c for n, c in curves if n == selected], CURVE_SELECTED_RGB, 5)):
+            if not group:
+                continue
+            pts, lines, off = [], [], 0
+            for c in group:
                 c = np.asarray(c, float)
                 pts.append(c)
                 lines.append(np.r_[len(c), np.arange(off, off + len(c))])
-                cols.append(np.tile(CURVE_SELECTED_RGB if name == selected else CURVE_RGB, (len(c), 1)))
                 off += len(c)
             poly = pv.PolyData(np.vstack(pts), lines=np.concatenate(lines))
-            poly.point_data["rgb"] = np.vstack(cols).astype(np.uint8)
-            self.plotter.add_mesh(poly, scalars="rgb", rgb=True, line_width=4, name="curves",
+            self.plotter.add_mesh(poly, color=[v / 255 for v in rgb], line_width=width, name=actor_name,
                                   render_lines_as_tubes=True, lighting=False, show_scalar_bar=False,
                                   pickable=False, reset_camera=False, render=False)
         other = [p for n, p in control_points if n != selected]
@@ -240,7 +242,20 @@ class Viewport(QWidget):
             self.plotter.add_points(np.asarray(pending, float), color=[c / 255 for c in PENDING_RGB],
                                     point_size=14, render_points_as_spheres=True, name="pending",
                                     pickable=False, reset_camera=False, render=False)
+        for name in ("curve_sel", "cps_sel", "pending"):
+            self._draw_on_top(name)
         self.request_render()
+
+    def _draw_on_top(self, name: str) -> None:
+        """Muscle curves lie under the skin: offset their depth toward the camera so they stay
+        visible while editing (VTK coincident-topology offset, the usual overlay trick)."""
+        actor = self.plotter.actors.get(name)
+        if actor is None:
+            return
+        m = actor.GetMapper()
+        m.SetResolveCoincidentTopologyToPolygonOffset()
+        m.SetRelativeCoincidentTopologyLineOffsetParameters(0, -66000)
+        m.SetRelativeCoincidentTopologyPointOffsetParameter(-66000)
 
     # ------------------------------------------------------------------ camera
     def set_preset(self, view: str) -> None:

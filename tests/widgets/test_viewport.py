@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from nurbsface.core.render import BACKGROUND
 from PySide6.QtCore import QPoint, Qt
+
+from nurbsface.core.render import BACKGROUND
 
 
 def _skin_fraction(img: np.ndarray) -> float:
