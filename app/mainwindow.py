@@ -435,10 +435,12 @@ class MainWindow(QMainWindow):
             return []
         labels = {au: label for au, label, _ in c.facs.au_rows()}
         rows = []
+        ts = np.linspace(0.0, tl.duration, 240)
         for tr in tl.tracks:
             label = labels.get(tr.target, tr.target) if tr.target_kind == "au" else tr.target.replace("_", " ")
+            curve = list(zip(ts.tolist(), tr.evaluate_many(ts).tolist())) if len(tr) else None
             rows.append(RowData(tr.target_kind, tr.target, label,
-                                [(k.time, k.value, k.interp) for k in tr.keys]))
+                                [(k.time, k.value, k.interp) for k in tr.keys], [], curve))
         by_au: dict[str, list] = {}
         for k, e in enumerate(tl.events):
             by_au.setdefault(e.au, []).append((e.start, e.apex_start, e.apex_end, e.end, e.intensity, k))

@@ -173,13 +173,11 @@ class TimelineView(QWidget):
                 p.setPen(QPen(QColor(150, 220, 150), 1))
                 p.setBrush(QColor(90, 170, 90, 120))
                 p.drawPolygon(poly)
-            if row.curve:
-                p.setPen(QPen(QColor(200, 160, 255), 1.5))
+            if row.curve:  # the evaluated curve (interpolation visible), or the lip track
+                color = QColor(200, 160, 255) if row.kind == "lip" else QColor(135, 140, 158)
+                p.setPen(QPen(color, 1.5))
                 pts = [self.key_pos(i, t, v) for t, v in row.curve]
                 p.drawPolyline(QPolygonF(pts))
-            if len(row.keys) > 1:
-                p.setPen(QPen(QColor(120, 125, 140), 1))
-                p.drawPolyline(QPolygonF([self.key_pos(i, t, v) for t, v, _ in row.keys]))
             for t, v, interp in row.keys:
                 c = self.key_pos(i, t, v)
                 sel = self.selected == (row.kind, row.target, t)
