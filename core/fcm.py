@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["srgb_to_lab_luv", "lip_features", "SpatialFCM", "neighbour_terms"]
+__all__ = ["srgb_to_lab_luv", "lip_features", "lip_features_balanced", "SpatialFCM",
+           "neighbour_terms"]
 
 # sRGB -> XYZ (D65), IEC 61966-2-1.
 _M_RGB2XYZ = np.array([[0.4124564, 0.3575761, 0.1804375],
@@ -43,15 +44,8 @@ def _f(t: np.ndarray) -> np.ndarray:
     return np.where(t > d ** 3, np.cbrt(t), t / (3 * d * d) + 4.0 / 29.0)
 
 
-def srgb_to_lab_luv(rgb) -> tuple[np.ndarray, np.ndarray]:
-    """CIE L*a*b* and L*u*v* of sRGB colours under D65 (MATH.md §9).
-
-    ``rgb``: ``(..., 3)`` floats in [0, 1] (R, G, B order) or ``uint8`` in [0, 255].
-    Returns ``(lab, luv)``, each ``(..., 3)`` float64; L* in [0, 100].
-    sRGB red (1, 0, 0) gives Luv (53.23, 175.06, 37.76).
-    """
-    a = np.asarray(rgb)
-    lin = _LIN_LUT[a].astype(np.float64) if a.dtype == np.uint8 else _srgb_linear(a)
+def _lin_to_lab_luv(lin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """CIE L*a*b* and L*u*v* (D65) of linear sRGB ``(..., 3)`` (R, G, B)."""
     xyz = lin @ _M_RGB2XYZ.T
     fx, fy, fz = (_f(xyz[..., k] / _WHITE[k]) for k in range(3))
     L = 116.0 * fy - 16.0
@@ -62,6 +56,18 @@ def srgb_to_lab_luv(rgb) -> tuple[np.ndarray, np.ndarray]:
     vp = np.where(den > 1e-12, 9.0 * xyz[..., 1] / safe, _VN)
     luv = np.stack([L, 13.0 * L * (up - _UN), 13.0 * L * (vp - _VN)], axis=-1)
     return lab, luv
+
+
+def srgb_to_lab_luv(rgb) -> tuple[np.ndarray, np.ndarray]:
+    """CIE L*a*b* and L*u*v* of sRGB colours under D65 (MATH.md §9).
+
+    ``rgb``: ``(..., 3)`` floats in [0, 1] (R, G, B order) or ``uint8`` in [0, 255].
+    Returns ``(lab, luv)``, each ``(..., 3)`` float64; L* in [0, 100].
+    sRGB red (1, 0, 0) gives Luv (53.23, 175.06, 37.76).
+    """
+    a = np.asarray(rgb)
+    lin = _LIN_LUT[a].astype(np.float64) if a.dtype == np.uint8 else _srgb_linear(a)
+    return _lin_to_lab_luv(lin)
 
 
 def lip_features(bgr: np.ndarray, l_weight: float = 0.5) -> np.ndarray:
@@ -77,6 +83,36 @@ def lip_features(bgr: np.ndarray, l_weight: float = 0.5) -> np.ndarray:
     out[..., 1:3] = lab[..., 1:3]
     out[..., 3:5] = luv[..., 1:3]
     return out
+
+
+#: Linear-RGB grey the reference skin is mapped to by :func:`lip_features_balanced`
+#: (L* ≈ 66, a mid-tone: neither clipped nor dark).
+BALANCE_GREY = 0.35
+
+
+def lip_features_balanced(bgr: np.ndarray, ref_mask: np.ndarray, l_weight: float = 0.5):
+    """Colour features of :func:`lip_features` after a skin-referenced white balance.
+
+    A von Kries (diagonal) correction in linear RGB maps the median colour of the reference
+    pixels ``ref_mask`` ``(h, w)`` bool (the skin around the mouth) to the neutral grey
+    ``BALANCE_GREY``: skin becomes achromatic at a fixed lightness whatever the light's colour
+    and level or the person's skin tone, and the lips keep their colour *relative to that skin*
+    (the contrast the segmentation needs). Returns ``(x (h, w, 5) float32, ref_lab (3,))`` with
+    ``ref_lab`` the CIE L*a*b* of the reference colour before balancing (for presence checks).
+    """
+    rgb = bgr[..., ::-1]
+    lin = _LIN_LUT[rgb]                                    # (h, w, 3) float32
+    ref = np.median(lin[ref_mask], axis=0).astype(np.float64) if ref_mask.any() else \
+        np.median(lin.reshape(-1, 3), axis=0).astype(np.float64)
+    ref = np.maximum(ref, 1e-4)
+    ref_lab, _ = _lin_to_lab_luv(ref)
+    gains = (BALANCE_GREY / ref).astype(np.float32)
+    lab, luv = _lin_to_lab_luv(np.minimum(lin * gains, 1.0))
+    out = np.empty(bgr.shape[:2] + (5,), dtype=np.float32)
+    out[..., 0] = l_weight * lab[..., 0]
+    out[..., 1:3] = lab[..., 1:3]
+    out[..., 3:5] = luv[..., 1:3]
+    return out, ref_lab
 
 
 _SHIFTS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]

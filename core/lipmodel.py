@@ -24,7 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 
 __all__ = ["LipParams", "upper_curve", "lower_curve", "model_contour", "render_lip_mask",
-           "fit_lip_map", "DELTA_GRID", "XOFF_GRID"]
+           "fit_lip_map", "refine_region", "region_indicator", "DELTA_GRID",
+           "XOFF_GRID"]
 
 
 @dataclass
@@ -282,3 +283,223 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
     return LipParams(center=(float(cx), float(cy)), angle=float(ang), w=float(w), h1=h1,
                      h1_mid=h1_mid, h2=h2, x_off=x_off, delta=delta, skew=float(skew), gap=gap,
                      gap_center=gap_center, inner_w=inner_w, score=score)
+
+
+# ---------------------------------------------------------------------------------------------
+# Region fit (MATH.md §8.3)
+
+#: Parameters refined by :func:`refine_region`, in this order.
+REGION_PARAMS = ("cx", "cy", "w", "h1", "h2", "gap", "gap_center", "inner_w")
+
+
+def _band(d: np.ndarray, tau: float) -> np.ndarray:
+    """Logistic CDF of the vertical pixel footprint (soft step) of signed distances ``d`` px."""
+    return 1.0 / (1.0 + np.exp(-d / tau))
+
+
+def region_indicator(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: float, x_off_f: float,
+                     delta: float, skew: float, tau: float) -> np.ndarray:
+    """Soft lip indicator χ ∈ [0, 1] of the pixels ``(X, Y)`` (any shape, patch px, y down) for
+    region parameters ``q`` = (cx, cy, w, h1, h2, gap, gap_center, inner_w) (REGION_PARAMS), the
+    corner-line angle (radians), the Cupid's-bow offset as a fraction of w, δ and s.
+
+    χ = [F(y_u − y) − F(y_l − y)] · (1 − [F(y_hu − y) − F(y_hl − y)]): the area fraction of a
+    pixel with a logistic vertical footprint of scale ``tau`` px lying between the two outer
+    curves (MATH.md §8.2) and outside the inner opening (same δ, half-width inner_w, height gap
+    centred gap_center above the corner line). Smooth in q, so the region cost is too.
+    """
+    cx, cy, w, h1, h2, g, gc, iw = q
+    c, s = np.cos(angle), np.sin(angle)
+    dx, dy = X - cx, Y - cy
+    x = c * dx + s * dy
+    y = s * dx - c * dy                       # up
+    xi = x - skew * y
+    w = max(w, 1e-3)
+    xo = x_off_f * w
+    inv_d = 1.0 / delta
+    tu = np.maximum(1.0 - ((np.abs(xi) - xo) / (w - xo)) ** 2, 0.0)
+    tu = np.where(np.abs(xi) <= w, tu, 0.0)
+    tl = np.maximum(1.0 - (xi / w) ** 2, 0.0)
+    yu = h1 * tu ** inv_d
+    yl = -h2 * tl ** inv_d
+    chi = _band(yu - y, tau) - _band(yl - y, tau)
+    if g > 1e-3:
+        th = np.maximum(1.0 - (xi / max(iw, 1e-3)) ** 2, 0.0) ** inv_d
+        hh = 0.5 * g * th
+        hole = _band(gc + hh - y, tau) - _band(gc - hh - y, tau)
+        chi = chi * (1.0 - hole)
+    return chi
+
+
+def region_indicator_jac(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: float,
+                         x_off_f: float, delta: float, skew: float, tau: float):
+    """:func:`region_indicator` and its analytic Jacobian: ``(chi (N,), J (N, 8))`` for flat
+    pixel coordinates ``X, Y`` ``(N,)``; the columns follow :data:`REGION_PARAMS`."""
+    cx, cy, w, h1, h2, g, gc, iw = q
+    c, s = np.cos(angle), np.sin(angle)
+    dx, dy = X - cx, Y - cy
+    x = c * dx + s * dy
+    y = s * dx - c * dy
+    xi = x - skew * y
+    w = max(w, 1e-3)
+    iw = max(iw, 1e-3)
+    f = x_off_f
+    inv_d = 1.0 / delta
+    ax = np.abs(xi)
+    sg = np.sign(xi)
+    # d(xi)/d(cx), d(xi)/d(cy); d(y)/d(cx), d(y)/d(cy)
+    xi_cx, xi_cy = -c + skew * s, -s - skew * c
+    y_cx, y_cy = -s, c
+    a = (ax / w - f) / (1.0 - f)
+    tu = 1.0 - a * a
+    inu = (tu > 0) & (ax <= w)
+    tu = np.where(inu, tu, 0.0)
+    tuc = np.maximum(tu, 1e-3)
+    pu = tu ** inv_d
+    dpu = np.where(inu, inv_d * tuc ** (inv_d - 1.0), 0.0)          # d(pu)/d(tu)
+    tu_xi = -2.0 * a * sg / (w * (1.0 - f))
+    tu_w = 2.0 * a * ax / (w * w * (1.0 - f))
+    tl = 1.0 - (xi / w) ** 2
+    inl = tl > 0
+    tl = np.where(inl, tl, 0.0)
+    pl = tl ** inv_d
+    dpl = np.where(inl, inv_d * np.maximum(tl, 1e-3) ** (inv_d - 1.0), 0.0)
+    tl_xi = -2.0 * xi / (w * w)
+    tl_w = 2.0 * xi * xi / (w * w * w)
+    yu = h1 * pu
+    yl = -h2 * pl
+    Fu = _band(yu - y, tau)
+    Fl = _band(yl - y, tau)
+    dFu = Fu * (1.0 - Fu) / tau
+    dFl = Fl * (1.0 - Fl) / tau
+    chi_o = Fu - Fl
+    yu_xi = h1 * dpu * tu_xi
+    yl_xi = -h2 * dpl * tl_xi
+    N = X.shape[0]
+    Jo = np.zeros((N, 8))
+    Jo[:, 0] = dFu * (yu_xi * xi_cx - y_cx) - dFl * (yl_xi * xi_cx - y_cx)
+    Jo[:, 1] = dFu * (yu_xi * xi_cy - y_cy) - dFl * (yl_xi * xi_cy - y_cy)
+    Jo[:, 2] = dFu * (h1 * dpu * tu_w) - dFl * (-h2 * dpl * tl_w)
+    Jo[:, 3] = dFu * pu
+    Jo[:, 4] = dFl * pl
+    if g <= 1e-3:
+        # opening closed: only its growth matters (d chi / d gap at gap = 0)
+        th = np.maximum(1.0 - (xi / iw) ** 2, 0.0)
+        ph = th ** inv_d
+        Fh = _band(gc - y, tau)
+        Jo[:, 5] = -chi_o * (Fh * (1.0 - Fh) / tau) * ph
+        return chi_o, Jo
+    th = 1.0 - (xi / iw) ** 2
+    inh = th > 0
+    th = np.where(inh, th, 0.0)
+    ph = th ** inv_d
+    dph = np.where(inh, inv_d * np.maximum(th, 1e-3) ** (inv_d - 1.0), 0.0)
+    hh = 0.5 * g * ph
+    Ea = _band(gc + hh - y, tau)
+    Eb = _band(gc - hh - y, tau)
+    dEa = Ea * (1.0 - Ea) / tau
+    dEb = Eb * (1.0 - Eb) / tau
+    hole = Ea - Eb
+    hh_xi = 0.5 * g * dph * (-2.0 * xi / (iw * iw))
+    hh_iw = 0.5 * g * dph * (2.0 * xi * xi / (iw * iw * iw))
+    Jh = np.zeros((N, 8))
+    Jh[:, 0] = dEa * (hh_xi * xi_cx - y_cx) - dEb * (-hh_xi * xi_cx - y_cx)
+    Jh[:, 1] = dEa * (hh_xi * xi_cy - y_cy) - dEb * (-hh_xi * xi_cy - y_cy)
+    Jh[:, 5] = (dEa + dEb) * 0.5 * ph
+    Jh[:, 6] = dEa - dEb
+    Jh[:, 7] = (dEa + dEb) * hh_iw
+    keep = 1.0 - hole
+    J = Jo * keep[:, None] - Jh * chi_o[:, None]
+    return chi_o * keep, J
+
+
+def _clamp_q(q: np.ndarray) -> np.ndarray:
+    q = q.copy()
+    q[2] = max(q[2], 2.0)
+    q[3] = max(q[3], 0.3)
+    q[4] = max(q[4], 0.3)
+    q[5] = min(max(q[5], 0.0), q[3] + q[4])
+    q[7] = min(max(q[7], 0.2 * q[2]), q[2])
+    # the opening stays between the outer curves
+    q[6] = min(max(q[6], -q[4] + 0.5 * q[5]), q[3] - 0.5 * q[5])
+    return q
+
+
+def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.6, 0.4, 0.4),
+                  eps: float = 0.02, support: np.ndarray | None = None,
+                  free=None) -> LipParams:
+    """Refine a fit by minimising the region cost of MATH.md §8.3 on the probability map ``p``
+    ``(H, W)``: E(Θ) = −Σ_in log p − Σ_out log(1 − p).
+
+    For a binary inside-indicator χ, E equals (up to a constant) Σ |ℓ|·(χ − b)² with
+    ℓ = log(p/(1 − p)) and b = [p > 0.5]; with the soft indicator of :func:`region_indicator`
+    this is a smooth weighted least-squares problem, solved by damped Gauss–Newton steps
+    (Jacobian by central differences; the footprint scale ``taus`` shrinks per iteration for a
+    wide capture range first, then precision). ``support`` ``(H, W)`` bool optionally restricts
+    the pixels counted (the neighbourhood of the lip region). Refines (cx, cy, w, h1, h2, gap,
+    gap_center, inner_w) — :data:`REGION_PARAMS` — with the angle, δ, x_off/w and skew of
+    ``init`` kept; ``free`` (indices into REGION_PARAMS) limits the refined ones. Returns a new :class:`LipParams` (same units as ``p``).
+    """
+    H, W = p.shape
+    pc = np.clip(p, eps, 1.0 - eps)
+    ell = np.log(pc / (1.0 - pc))
+    # pixels counted: a box around the initial contour with room for the fit to move
+    # (outside it χ stays 0 and the cost does not depend on Θ)
+    cx0, cy0 = init.center
+    mx_ = 0.35 * init.w + 2.0
+    x0, x1 = int(max(cx0 - init.w - mx_, 0)), int(min(cx0 + init.w + mx_ + 1, W))
+    y0 = int(max(cy0 - 1.5 * init.h1 - mx_ * 0.6 - abs(init.angle) * init.w, 0))
+    y1 = int(min(cy0 + 1.5 * init.h2 + mx_ * 0.6 + abs(init.angle) * init.w + 1, H))
+    box = np.zeros((H, W), bool)
+    box[y0:y1, x0:x1] = True
+    if support is not None:
+        box &= support
+    idx = np.nonzero(box.ravel())[0]
+    Y = (idx // W).astype(np.float64)
+    X = (idx % W).astype(np.float64)
+    wt = np.abs(ell.ravel()[idx])
+    b = (ell.ravel()[idx] > 0).astype(np.float64)
+    ang, dl, sk = init.angle, init.delta, init.skew
+    xof = init.x_off / max(init.w, 1e-6)
+    q = np.array([init.center[0], init.center[1], init.w, init.h1, init.h2, init.gap,
+                  init.gap_center, max(init.inner_w, 0.3 * init.w)], dtype=np.float64)
+    q = _clamp_q(q)
+    fidx = None if free is None else np.asarray(free, dtype=np.intp)
+    n = len(q) if fidx is None else len(fidx)
+    for it in range(n_iter):
+        tau = taus[min(it, len(taus) - 1)]
+        chi0, J = region_indicator_jac(q, X, Y, ang, xof, dl, sk, tau)
+        r = chi0 - b
+        if fidx is not None:
+            J = J[:, fidx]
+        Jw = J * wt[:, None]
+        A = J.T @ Jw
+        g = Jw.T @ r
+        lam = 1e-3 * np.trace(A) / n + 1e-6
+        try:
+            step = -np.linalg.solve(A + lam * np.eye(n), g)
+        except np.linalg.LinAlgError:
+            break
+        # trust region: at most a fraction of the mouth size per iteration
+        lim = 0.15 * q[2]
+        mx = np.abs(step).max()
+        if mx > lim:
+            step *= lim / mx
+        e0 = float((wt * r * r).sum())
+        full = step if fidx is None else np.zeros(len(q))
+        if fidx is not None:
+            full[fidx] = step
+        step = full
+        for _ in range(3):
+            qn = _clamp_q(q + step)
+            rn = region_indicator(qn, X, Y, ang, xof, dl, sk, tau) - b
+            if float((wt * rn * rn).sum()) <= e0:
+                q = qn
+                break
+            step *= 0.5
+    cx, cy, w, h1, h2, g, gc, iw = q
+    h1_mid = float(upper_curve(0.0, w, h1, xof * w, dl))
+    return LipParams(center=(float(cx), float(cy)), angle=float(ang), w=float(w), h1=float(h1),
+                     h1_mid=h1_mid, h2=float(h2), x_off=float(xof * w), delta=float(dl),
+                     skew=float(sk), gap=float(g), gap_center=float(gc), inner_w=float(iw),
+                     score=init.score)

@@ -28,7 +28,7 @@ import io
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -36,8 +36,8 @@ import numpy as np
 from .atomic import atomic_write_json, atomic_write_text
 from .errors import FileFormatError, NurbsfaceError
 from .facetrack import FaceDetector
-from .fcm import SpatialFCM, lip_features
-from .lipmodel import fit_lip_map, inner_contour, model_contour
+from .fcm import SpatialFCM, lip_features_balanced
+from .lipmodel import fit_lip_map, inner_contour, model_contour, refine_region
 from .progress import ProgressFn, report
 
 __all__ = ["LipFrame", "LipTrack", "LipAnalyzer", "analyze_video", "lip_contour",
@@ -322,13 +322,83 @@ def _patch_affine(pose: _Pose, x_ext: float, up: float, down: float):
     return A, (PW, PH), S
 
 
+_CENTRAL_CACHE: dict = {}
+
+
+def _central_ellipse(PH: int, PW: int, up: float) -> np.ndarray:
+    """``(PH, PW)`` bool: the central mouth ellipse of a patch (semi-axes w and 0.45 w around
+    the predicted mouth centre); cached per patch shape."""
+    key = (PH, PW, up)
+    m = _CENTRAL_CACHE.get(key)
+    if m is None:
+        yy, xx = np.mgrid[0:PH, 0:PW]
+        ex = (xx - PW / 2.0) / (PATCH_W * 1.0)
+        ey = (yy - up * PATCH_W) / (PATCH_W * 0.45)
+        m = _CENTRAL_CACHE[key] = (ex * ex + ey * ey) <= 1.0
+    return m
+
+
 def _hue_chroma(lab_ab: np.ndarray) -> tuple[float, float]:
     a, b = float(lab_ab[0]), float(lab_ab[1])
     return math.degrees(math.atan2(b, a)), math.hypot(a, b)
 
 
-def _dark_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2):
-    """Mouth corners from the dark commissure line (patch columns ``(x_left, x_right)``).
+def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
+                  drift: int = 2):
+    """Mouth corners ``(x_left, y_left, x_right, y_right)`` in patch pixels.
+
+    The red lip region often stops short of the true corners, where the lips are thin and the
+    commissure is a dark shadow (in smiles, the dark gap beside the teeth). From each end of the
+    lip region the mouth is followed outward, one column at a time, allowing the followed row to
+    move by ±``drift`` rows a column (the corner line curves up in a smile), while the pixel is
+    lip (``p`` > 0.5) or dark: darker than the midpoint between the skin (``L_skin``) and the
+    mouth slit (the darkest pixels between the lip ends), adaptive to the face and the light.
+    The followed row moves only onto dark pixels (the commissure line). ``L``: L* of the patch
+    ``(H, W)``; ``mask`` the lip region; ``p`` the lip probability.
+    """
+    H, W = mask.shape
+    cols = np.nonzero(mask.any(axis=0))[0]
+    if len(cols) < 4:
+        return None
+    m = mask[:, cols]
+    top = np.argmax(m, axis=0)
+    bot = H - 1 - np.argmax(m[::-1], axis=0)
+    xl, xr = int(cols[0]), int(cols[-1])
+    L_slit = float(np.percentile(L[int(top.min()):int(bot.max()) + 1, xl:xr + 1], 5))
+    if L_skin - L_slit < 4.0:
+        return None
+    dk = (L_skin - L) / (L_skin - L_slit)          # 0 at skin, 1 at the slit
+    dark = dk > 0.5
+    ev = dark | (p > 0.5)
+    half = 0.5 * (xr - xl)
+    lim = max(int(0.7 * half), 1)
+    out = []
+    for x0, j, step in ((xl, 0, -1), (xr, -1, 1)):
+        rr = np.arange(int(top[j]), int(bot[j]) + 1)
+        y = int(rr[np.argmax(dk[rr, x0])]) if dark[rr, x0].any() else int(0.5 * (top[j] + bot[j]))
+        x, last, ly, miss = x0, x0, y, 0
+        for _ in range(lim):
+            x += step
+            if x < 0 or x >= W:
+                break
+            r = np.arange(max(y - drift, 0), min(y + drift + 1, H))
+            if ev[r, x].any():
+                jj = int(np.argmax(dk[r, x]))
+                if dark[r[jj], x]:
+                    y = int(r[jj])
+                last, ly, miss = x, y, 0
+            else:
+                miss += 1
+                if miss > 1:
+                    break
+        out += [last + 0.5 * step, float(ly)]
+    return out[0], out[1], out[2], out[3]
+
+
+def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2):
+    """Mouth corners from the dark commissure line, followed straight (``(x_l, y_l, x_r, y_r)``).
+
+    The stable estimate: it drives the tracked pose and the corner heights.
 
     The red lip region often stops short of the true corners, where the lips are thin and the
     line between them is a dark shadow. From each end of the lip region the corner line is
@@ -505,16 +575,14 @@ class LipAnalyzer:
         patch = cv2.warpAffine(src, M, (PW, PH), flags=cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_REPLICATE)
         t0 = self._t("warp", t0)
-        x = lip_features(patch, l_weight=0.25)
+        central = _central_ellipse(PH, PW, ext[1])
+        # skin-referenced white balance: the surround of the mouth becomes neutral grey
+        x, ref_lab = lip_features_balanced(patch, ~central, l_weight=0.25)
         t0 = self._t("features", t0)
         u, v, _ = self.fcm.fit(x, None if initial else self._proto,
                                max_iter=None if initial or self._proto is None else 8)
         t0 = self._t("fcm", t0)
         # lip cluster: the reddest cluster that is denser in the central ellipse
-        yy, xx = np.mgrid[0:PH, 0:PW]
-        ex = (xx - PW / 2.0) / (PATCH_W * 1.0)
-        ey = (yy - ext[1] * PATCH_W) / (PATCH_W * 0.45)
-        central = (ex * ex + ey * ey) <= 1.0
         inside = u[:, central].mean(axis=1)
         outside = u[:, ~central].mean(axis=1)
         a_star = v[:, 1]
@@ -522,17 +590,17 @@ class LipAnalyzer:
         if len(cand) == 0:
             return None
         lip = int(cand[np.argmax(a_star[cand])])
-        p = u[lip]
         # skin: the cluster with the most membership outside the central region
         others = [i for i in range(u.shape[0]) if i != lip]
         skin = others[int(np.argmax(outside[others]))]
-        skin_ab = v[skin, 1:3]
+        p = u[lip]
+        skin_ab = ref_lab[1:3]          # the surround's own colour, before balancing
         lip_ab = v[lip, 1:3]
         # presence checks on colour (generic skin, the face's own skin, lips redder)
         hue, chroma = _hue_chroma(skin_ab)
         if not (-5.0 <= hue <= 95.0 and chroma >= 5.0):
             return None
-        if lip_ab[0] - skin_ab[0] < 2.0:
+        if lip_ab[0] - v[skin, 1] < 2.0:
             return None
         if self._skin_ab is not None and not initial:
             if np.hypot(*(skin_ab - self._skin_ab)) > 10.0:
@@ -550,12 +618,43 @@ class LipAnalyzer:
         ok_c &= area >= 0.08 * area[ok_c].max()
         keep = np.concatenate([[False], ok_c])
         mask = keep[lab_img]
-        corners = _dark_corners(x[..., 0] * 4.0, mask, float(v[skin, 0] * 4.0))
+        Lp, Ls = x[..., 0] * 4.0, float(v[skin, 0] * 4.0)
+        corners = _line_corners(Lp, mask, Ls)
+        ends = _mouth_ends(Lp, mask, Ls, p)
         t0 = self._t("regions", t0)
         fit = fit_lip_map(p, mask, corners=corners)
         t0 = self._t("fit", t0)
         if fit is None:
             return None
+        meas = fit
+        if ends is not None:
+            # The mouth's ends (followed through lip and dark commissure pixels) give w and the
+            # height of the corner line; the angle stays the stable fit's, and the tracked pose
+            # follows the stable fit (feeding these back makes tracking drift).
+            ca = math.cos(fit.angle)
+            xl = min(ends[0], fit.center[0] - fit.w * ca)
+            xr = max(ends[2], fit.center[0] + fit.w * ca)
+            cxn = 0.5 * (xl + xr)
+            cyn = fit.center[1] + math.tan(fit.angle) * (cxn - fit.center[0])
+            wn = 0.5 * (xr - xl) / max(ca, 1e-6)
+            # the corner line's height from the commissure rows at the ends (mean of both:
+            # the angle stays the stable one)
+            ta = math.tan(fit.angle)
+            yl_line = fit.center[1] + ta * (ends[0] - fit.center[0])
+            yr_line = fit.center[1] + ta * (ends[2] - fit.center[0])
+            dy = 0.5 * ((ends[1] - yl_line) + (ends[3] - yr_line)) * ca   # down, px
+            dy = float(np.clip(dy, -0.5 * fit.h1, 0.5 * fit.h2))
+            cyn += dy / ca
+            h1n, h2n = max(fit.h1 + dy, 0.0), max(fit.h2 - dy, 0.0)
+            meas = replace(fit, center=(cxn, cyn - dy / ca), w=wn, x_off=fit.x_off * wn / fit.w,
+                           inner_w=min(fit.inner_w * wn / fit.w, wn))
+        # region fit of the inner opening (MATH.md §8.3) inside the outer model
+        t0 = time.perf_counter()
+        meas = refine_region(p, meas, free=(5, 6, 7))
+        t0 = self._t("region", t0)
+        if ends is not None:
+            meas = replace(meas, center=(meas.center[0], cyn), h1=h1n, h2=h2n,
+                           h1_mid=max(meas.h1_mid + dy, 0.0), gap_center=meas.gap_center - dy)
         # plausibility in patch units (w ≈ PATCH_W when tracking)
         w_p = fit.w
         lo, hi = (0.45, 2.2) if initial else (0.7, 1.45)
@@ -566,6 +665,7 @@ class LipAnalyzer:
         # back to image pixels
         Ainv = cv2.invertAffineTransform(A)
         c_img = Ainv @ np.array([fit.center[0], fit.center[1], 1.0])
+        m_img = Ainv @ np.array([meas.center[0], meas.center[1], 1.0])
         ang = pose.angle + fit.angle
         k = 1.0 / S
         w_img = fit.w * k
@@ -575,11 +675,11 @@ class LipAnalyzer:
         sep = float(np.linalg.norm(v[lip] - v[skin]))
         conf = float(np.clip(fit.score, 0, 1) * np.clip((sep - 4.0) / 10.0, 0.0, 1.0))
         conf = float(np.clip(conf * (1.0 if 0.03 < frac < 0.6 else 0.5), 0.0, 1.0))
-        rec = LipFrame(frame=0, time=0.0, found=True, w=w_img, h1=fit.h1 * k, h2=fit.h2 * k,
-                       x_off=fit.x_off * k, delta=fit.delta, skew=fit.skew,
-                       angle_deg=math.degrees(ang), center=(float(c_img[0]), float(c_img[1])),
-                       gap=fit.gap * k, confidence=conf, h1_mid=fit.h1_mid * k,
-                       gap_center=fit.gap_center * k, inner_w=fit.inner_w * k)
+        rec = LipFrame(frame=0, time=0.0, found=True, w=meas.w * k, h1=meas.h1 * k,
+                       h2=meas.h2 * k, x_off=meas.x_off * k, delta=meas.delta, skew=meas.skew,
+                       angle_deg=math.degrees(ang), center=(float(m_img[0]), float(m_img[1])),
+                       gap=meas.gap * k, confidence=conf, h1_mid=meas.h1_mid * k,
+                       gap_center=meas.gap_center * k, inner_w=meas.inner_w * k)
         self._attach_contours(rec)
         self._proto = v
         if self._skin_ab is None or initial:
