@@ -19,7 +19,7 @@ non-lip pixels between the lips along the corner-line normal at the centre.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -413,6 +413,27 @@ def region_indicator_jac(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: flo
     return chi_o * keep, J
 
 
+def _hole_terms(q, xi, y, chi_o, delta, tau):
+    """χ and its Jacobian in (gap, gap_center, inner_w) only, the outer indicator ``chi_o``
+    and the local coordinates ``xi, y`` (N,) given (the outer model is held fixed)."""
+    g, gc, iw = q[5], q[6], max(q[7], 1e-3)
+    inv_d = 1.0 / delta
+    th = 1.0 - (xi / iw) ** 2
+    inh = th > 0
+    th = np.where(inh, th, 0.0)
+    ph = th ** inv_d
+    Ea = _band(gc + 0.5 * g * ph - y, tau)
+    Eb = _band(gc - 0.5 * g * ph - y, tau)
+    dEa = Ea * (1.0 - Ea) / tau
+    dEb = Eb * (1.0 - Eb) / tau
+    J = np.empty((xi.shape[0], 3))
+    J[:, 0] = -chi_o * (dEa + dEb) * 0.5 * ph
+    J[:, 1] = -chi_o * (dEa - dEb)
+    dph = np.where(inh, inv_d * np.maximum(th, 1e-3) ** (inv_d - 1.0), 0.0)
+    J[:, 2] = -chi_o * (dEa + dEb) * 0.5 * g * dph * (2.0 * xi * xi / (iw * iw * iw))
+    return chi_o * (1.0 - (Ea - Eb)), J
+
+
 def _clamp_q(q: np.ndarray) -> np.ndarray:
     q = q.copy()
     q[2] = max(q[2], 2.0)
@@ -465,6 +486,8 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
                   init.gap_center, max(init.inner_w, 0.3 * init.w)], dtype=np.float64)
     q = _clamp_q(q)
     fidx = None if free is None else np.asarray(free, dtype=np.intp)
+    if fidx is not None and set(fidx.tolist()) == {5, 6, 7}:
+        return _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus)
     n = len(q) if fidx is None else len(fidx)
     for it in range(n_iter):
         tau = taus[min(it, len(taus) - 1)]
@@ -503,3 +526,54 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
                      h1_mid=h1_mid, h2=float(h2), x_off=float(xof * w), delta=float(dl),
                      skew=float(sk), gap=float(g), gap_center=float(gc), inner_w=float(iw),
                      score=init.score)
+
+
+def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus) -> LipParams:
+    """Fast path of :func:`refine_region` for the inner opening only (gap, gap_center,
+    inner_w): the outer indicator is computed once per footprint scale and the pixels outside
+    the outer contour (where the opening cannot act) are dropped."""
+    c, s = np.cos(ang), np.sin(ang)
+    dx, dy = X - q[0], Y - q[1]
+    y = s * dx - c * dy
+    xi = c * dx + s * dy - sk * y
+    cache = {}
+    for it in range(n_iter):
+        tau = taus[min(it, len(taus) - 1)]
+        if tau not in cache:
+            qo = q.copy()
+            qo[5] = 0.0
+            chi_o = region_indicator(qo, X, Y, ang, xof, dl, sk, tau)
+            k = chi_o > 1e-3
+            # outside the outer contour χ = χ_o ≈ 0 whatever the opening: constant cost
+            cache[tau] = (xi[k], y[k], chi_o[k], wt[k], b[k])
+        xk, yk, co, wk, bk = cache[tau]
+        if xk.size == 0:
+            break
+        chi, J = _hole_terms(q, xk, yk, co, dl, tau)
+        r = chi - bk
+        Jw = J * wk[:, None]
+        A = J.T @ Jw
+        g = Jw.T @ r
+        lam = 1e-3 * np.trace(A) / 3 + 1e-6
+        try:
+            step = -np.linalg.solve(A + lam * np.eye(3), g)
+        except np.linalg.LinAlgError:
+            break
+        lim = 0.15 * q[2]
+        mx = np.abs(step).max()
+        if mx > lim:
+            step *= lim / mx
+        e0 = float((wk * r * r).sum())
+        for _ in range(3):
+            qn = q.copy()
+            qn[5:8] += step
+            qn = _clamp_q(qn)
+            qn[:5] = q[:5]
+            rn = _hole_terms(qn, xk, yk, co, dl, tau)[0] - bk
+            if float((wk * rn * rn).sum()) <= e0:
+                q = qn
+                break
+            step *= 0.5
+    h1_mid = float(upper_curve(0.0, q[2], q[3], xof * q[2], dl))
+    return replace(init, h1_mid=h1_mid, gap=float(q[5]), gap_center=float(q[6]),
+                   inner_w=float(q[7]))

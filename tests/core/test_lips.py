@@ -151,3 +151,34 @@ def test_redetection_is_paced_while_lost():
     assert calls[:full] == [3] * full
     assert all(c == 1 for c in calls[full:])
     assert len(calls) == full + math.ceil((30 - full) / every)
+
+
+def test_region_fit_recovers_the_opening_from_a_poor_start():
+    """MATH.md §8.3 region cost, soft indicator: the inner opening (gap, its centre, its
+    half-width) is recovered from a start 50 % off, outer model held fixed."""
+    from dataclasses import replace
+
+    from nurbsface.core.lipmodel import refine_region, region_indicator, region_indicator_jac
+
+    H, W = 42, 68
+    truth = dict(center=(34.3, 17.6), angle=math.radians(3.0), w=20.0, h1=6.0, h2=8.0,
+                 x_off=0.18 * 20, delta=1.5, skew=0.0)
+    p = 0.05 + 0.9 * render_lip_mask((H, W), gap=5.0, gap_center=-1.0, inner_w=15.0, **truth)
+    fit = fit_lip_map(p, p > 0.5)
+    start = replace(fit, gap=2.5, gap_center=0.5, inner_w=10.0)
+    r = refine_region(p, start, free=(5, 6, 7))
+    assert r.gap == pytest.approx(5.0, abs=0.6)
+    assert r.gap_center == pytest.approx(-1.0, abs=0.6)
+    assert r.inner_w == pytest.approx(15.0, abs=2.0)
+    assert r.w == fit.w and r.h1 == fit.h1   # outer model untouched
+    # the analytic Jacobian matches central differences
+    yy, xx = np.mgrid[0:H, 0:W]
+    X, Y = xx.ravel().astype(float), yy.ravel().astype(float)
+    q = np.array([34.1, 17.2, 19.0, 6.5, 7.5, 3.0, -0.8, 14.0])
+    args = (0.05, 0.18, 1.5, 0.05, 0.6)
+    chi, J = region_indicator_jac(q, X, Y, *args)
+    for k in range(8):
+        d = np.zeros(8)
+        d[k] = 1e-5
+        fd = (region_indicator(q + d, X, Y, *args) - region_indicator(q - d, X, Y, *args)) / 2e-5
+        assert np.abs(fd - J[:, k]).max() < 1e-4
