@@ -17,7 +17,7 @@ from PySide6.QtCore import QObject, Signal
 
 from nurbsface.core.errors import NurbsfaceError
 
-from .workers import Worker, pool
+from .workers import Worker, pool, start
 
 log = logging.getLogger(__name__)
 
@@ -145,7 +145,7 @@ class LipReview(QObject):
         self.worker = w
         self.busyChanged.emit(True)
         self.progress.emit(0, 1, "analysing lips")
-        pool().start(w)
+        start(w)
         return True
 
     def cancel(self) -> None:

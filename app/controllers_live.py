@@ -20,7 +20,7 @@ from PySide6.QtCore import QObject, Signal
 
 from nurbsface.core.errors import Cancelled, NurbsfaceError
 
-from .workers import Worker, pool
+from .workers import Worker, pool, start
 
 log = logging.getLogger(__name__)
 
@@ -106,7 +106,7 @@ class LiveSession(QObject):
         w.signals.cancelled.connect(lambda: self._finish("stopped"))
         self.worker = w
         self._t_start = time.perf_counter()
-        pool().start(w)
+        start(w)
         self.started.emit()
         return True
 

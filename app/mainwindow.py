@@ -746,7 +746,7 @@ class MainWindow(QMainWindow):
         """glTF export in a worker (numpy only); returns the Worker."""
         from nurbsface.core import export as E
 
-        from .workers import Worker, pool
+        from .workers import Worker, start
 
         path = path or self._ask_path("Export glTF", "glTF binary (*.glb)", save=True, suffix=".glb")
         if not path:
@@ -759,7 +759,7 @@ class MainWindow(QMainWindow):
         w.signals.progress.connect(
             lambda d, t, label: self.statusBar().showMessage(f"glTF export: {label} {d}/{t}"))
         self._glb_worker = w
-        pool().start(w)
+        start(w)
         return w
 
     def file_import_mesh(self, path: str | None = None) -> bool:

@@ -73,3 +73,20 @@ class Worker(QRunnable):
 
 def pool() -> QThreadPool:
     return QThreadPool.globalInstance()
+
+
+_KEEP: list[tuple[Worker, list]] = []  # (worker, [time done]) kept alive past run()'s return
+
+
+def start(worker: Worker) -> None:
+    """Start ``worker`` on the global pool and keep it alive until the pool is surely done with
+    it (QThreadPool still reads the runnable just after ``run()`` returns, so the owner dropping
+    its reference in the ``done`` slot must not free it)."""
+    import time
+
+    now = time.monotonic()
+    _KEEP[:] = [(w, t) for w, t in _KEEP if not t or now - t[0] < 5.0]
+    stamp: list = []
+    worker.signals.done.connect(lambda: stamp.append(time.monotonic()))
+    _KEEP.append((worker, stamp))
+    pool().start(worker)
