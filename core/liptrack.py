@@ -654,7 +654,7 @@ class LipAnalyzer:
         t0 = self._t("region", t0)
         if ends is not None:
             meas = replace(meas, center=(meas.center[0], cyn), h1=h1n, h2=h2n,
-                           h1_mid=max(meas.h1_mid + dy, 0.0), gap_center=meas.gap_center - dy)
+                           h1_mid=max(meas.h1_mid + dy, 0.0), gap_center=meas.gap_center + dy)
         # plausibility in patch units (w ≈ PATCH_W when tracking)
         w_p = fit.w
         lo, hi = (0.45, 2.2) if initial else (0.7, 1.45)
