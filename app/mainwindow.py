@@ -184,6 +184,8 @@ class MainWindow(QMainWindow):
         m.addSeparator()
         for d in self.findChildren(QDockWidget):
             m.addAction(d.toggleViewAction())
+        self.menu_help = mb.addMenu("&Help")
+        self.menu_help.addAction(self._act("&Mouse and Keys", self.show_controls, "F1"))
 
     def _build_toolbar(self) -> None:
         tb = self.toolbar = self.addToolBar("Main")
@@ -608,6 +610,30 @@ class MainWindow(QMainWindow):
     def _update_title(self) -> None:
         name = self.ctl.path.name if self.ctl.path else "untitled"
         self.setWindowTitle(f"{name}{' *' if self.ctl.modified else ''} — nurbsface")
+
+    CONTROLS = (
+        "<b>Viewport</b>: left drag orbits, Shift+left drag or middle drag pans, wheel or right drag "
+        "zooms; R resets, 1-4 front / three-quarter / side / mouth.<br>"
+        "<b>Picking</b>: with <i>Pick on Skin</i> (P) on, or holding Ctrl, a click on the skin picks "
+        "the vertex under the mouse (a point of the muscle being added, or a landmark); a drag that "
+        "starts on a control point of the selected muscle slides it over the skin.<br>"
+        "<b>Muscles</b>: Linear… / Sphincter… then click the points (bony attachment first), Finish. "
+        "Double-click a name to rename it.<br>"
+        "<b>Animation</b>: sliders set a pose; K (or ◆) keys it at the playhead. Space plays, "
+        "Left/Right step a frame, Home goes to the start. On the timeline: click the ruler to scrub, "
+        "drag a key (Shift: its value), Delete removes it, right-click for its interpolation; drag an "
+        "AU event bar to move it; Ctrl+wheel zooms, Shift+wheel scrolls.<br>"
+        "<b>Lip-sync</b>: File ▸ Import Video analyses the lips in the background; the Lip-sync "
+        "review tab shows the video frame with its contour next to the 3D head; Bake makes keyframes; "
+        "Live… drives the head from a video at real speed or a camera.<br>"
+        "Ctrl+Z / Ctrl+Shift+Z undo and redo every edit.")
+
+    def show_controls(self) -> None:
+        box = QMessageBox(QMessageBox.Information, "Mouse and keys", self.CONTROLS, QMessageBox.Ok, self)
+        box.setTextFormat(Qt.RichText)
+        box.setModal(False)
+        box.open()
+        self._controls_box = box
 
     def show_error(self, text: str) -> None:
         log.warning("error shown: %s", text)
