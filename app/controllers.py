@@ -110,7 +110,7 @@ class EditorController(QObject):
         from nurbsface.core.project import Project
 
         self._install(Project(), cc.load_builtin_head())
-        self.status.emit("new project on the built-in head")
+        self.status.emit("new project on the built-in head — F1 shows the mouse and keys")
 
     def open_project(self, path, *, recover: bool = False) -> bool:
         """Load a project (or its autosave with ``recover``); False + error signal on failure."""
