@@ -14,9 +14,8 @@ import importlib
 import os
 import sys
 
-from nurbsface.core.errors import NurbsfaceError
-
 from nurbsface import __version__
+from nurbsface.core.errors import NurbsfaceError
 
 # Subcommand modules, in the order --help lists them.
 COMMAND_MODULES = [

@@ -13,6 +13,7 @@ import statistics
 import time
 
 import numpy as np
+
 from nurbsface.core.nurbs import NurbsCurve
 
 

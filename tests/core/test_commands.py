@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+
 from nurbsface.core.commands import (
     AddEvent,
     AddKeyframe,

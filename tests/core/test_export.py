@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from nurbsface.core import export as E
 from nurbsface.core import lipsync as L
 from nurbsface.core.errors import Cancelled, OutputExistsError

@@ -8,10 +8,10 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+
 from nurbsface.core.facs import EXPRESSION_NAMES, load_facs
 from nurbsface.core.mesh import load_mesh
 from nurbsface.core.placement import default_muscle_set, place_muscles
-
 from tests.conftest import TEST_DATA, shared_file
 
 FACS = load_facs()

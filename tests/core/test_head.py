@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from nurbsface.core.head import default_head_constants, default_head_mirror, load_default_head
-from nurbsface.core.mesh import LANDMARK_NAMES
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
+
+from nurbsface.core.head import default_head_constants, default_head_mirror, load_default_head
+from nurbsface.core.mesh import LANDMARK_NAMES
 
 
 @pytest.fixture(scope="module")

@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+
 from nurbsface.core.errors import FileFormatError
 from nurbsface.core.mesh import (
     LANDMARK_NAMES,
@@ -12,7 +13,6 @@ from nurbsface.core.mesh import (
     load_mesh,
     save_landmarks,
 )
-
 from tests.conftest import TEST_DATA
 
 

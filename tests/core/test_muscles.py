@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+
 from nurbsface.core.errors import FileFormatError
 from nurbsface.core.muscles import (
     FaceInfo,

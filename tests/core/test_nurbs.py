@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from nurbsface.core.nurbs import NurbsCurve, basis_matrix, clamped_knots
 
 geomdl = pytest.importorskip("geomdl")

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+
 from nurbsface.core.errors import FileFormatError
 from nurbsface.core.mesh import FaceMesh, load_landmarks, load_mesh
 from nurbsface.core.placement import (
@@ -16,7 +17,6 @@ from nurbsface.core.placement import (
     ray_hits,
 )
 from nurbsface.resources import resource_path
-
 from tests.conftest import TEST_DATA, shared_file
 
 MH_LANDMARKS = TEST_DATA / "makehuman_head.landmarks.json"

@@ -5,8 +5,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
-from nurbsface.app.cli import main
 
+from nurbsface.app.cli import main
 from tests.conftest import TEST_DATA, shared_file
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+
 from nurbsface.core import project as project_mod
 from nurbsface.core.commands import SetValue, UndoStack
 from nurbsface.core.errors import FileFormatError, NurbsfaceError

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from nurbsface.core.camera import project, view_camera
 from nurbsface.core.mesh import FaceMesh
 from nurbsface.core.render import OffscreenRenderer, contact_sheet, parse_size, render_png

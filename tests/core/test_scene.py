@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+
 from nurbsface.core.commands import AddEvent, AddKeyframe
 from nurbsface.core.project import Project
 from nurbsface.core.scene import Scene
@@ -40,6 +41,7 @@ def test_timeline_drives_the_head(scene_and_path):
 
 def test_animate_command(scene_and_path, tmp_path):
     import cv2
+
     from nurbsface.app.cli import main
 
     _, path = scene_and_path
@@ -65,7 +67,6 @@ def test_bad_project_is_one_clear_error(tmp_path, capsys):
 
 def test_new_project_from_video_baked_and_reloaded(tmp_path):
     from nurbsface.app.cli import main
-
     from tests.conftest import shared_file
 
     video = shared_file("video/single_face.mp4")
@@ -90,7 +91,6 @@ def test_new_project_from_video_baked_and_reloaded(tmp_path):
 
 def test_new_project_on_another_head_gets_its_own_gains(tmp_path, makehuman_obj):
     from nurbsface.app.cli import main
-
     from tests.conftest import TEST_DATA
 
     proj = tmp_path / "mh.json"

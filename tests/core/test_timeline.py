@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.interpolate import PchipInterpolator
+
 from nurbsface.core.errors import FileFormatError
 from nurbsface.core.timeline import (
     AUEvent,
@@ -17,7 +19,6 @@ from nurbsface.core.timeline import (
     bake_track,
     rdp_indices,
 )
-from scipy.interpolate import PchipInterpolator
 
 T = np.array([0.0, 0.3, 1.0, 1.5, 2.5, 3.0])
 V = np.array([0.0, 1.0, 0.2, 0.2, 0.9, 0.4])
