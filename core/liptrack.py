@@ -481,6 +481,7 @@ class LipAnalyzer:
         self._proto: np.ndarray | None = None
         self._skin_ab: np.ndarray | None = None
         self._face_w: float | None = None
+        self._face_angle: float | None = None
         self._euro = None
 
     def _t(self, key, t0):
@@ -521,6 +522,7 @@ class LipAnalyzer:
             if box is not None:
                 (mc, mw, ma) = box.mouth()
                 self._face_w = box.size
+                self._face_angle = box.angle
                 self._proto = None
                 self._skin_ab = None
                 pose = _Pose(np.array(mc, dtype=np.float64), mw, ma)
@@ -667,6 +669,10 @@ class LipAnalyzer:
         c_img = Ainv @ np.array([fit.center[0], fit.center[1], 1.0])
         m_img = Ainv @ np.array([meas.center[0], meas.center[1], 1.0])
         ang = pose.angle + fit.angle
+        # MATH.md §8.3: |θ| ≤ 30° — the corner line against the face's roll at detection; a
+        # larger turn means the fit has left the mouth (hand over to the detector)
+        if self._face_angle is not None and abs(ang - self._face_angle) > math.radians(30.0):
+            return None
         k = 1.0 / S
         w_img = fit.w * k
         if self._face_w is not None and not (0.06 * self._face_w <= w_img <= 0.45 * self._face_w):
