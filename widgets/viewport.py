@@ -121,8 +121,9 @@ class Viewport(QWidget):
         self.plotter = QtInteractor(self, auto_update=False, multi_samples=0)
         lay.addWidget(self.plotter)
         self.plotter.set_background([c / 255 for c in core_render.BACKGROUND])
-        # pyvista's default light kit; enable_lightkit() on top costs ~30% more per frame under
-        # the software renderer for no visible gain.
+        # Key + fill camera lights (core.render.add_lights): the offscreen renders' lighting, and
+        # a third cheaper per frame than pyvista's five-light kit under a software renderer.
+        core_render.add_lights(self.plotter)
         self.plotter._key_press_event_callbacks.clear() if hasattr(self.plotter, "_key_press_event_callbacks") else None
         self._filter = _MouseFilter(self)
         self.plotter.installEventFilter(self._filter)
