@@ -61,6 +61,41 @@ class FaceDetector:
         self.angles = [0.0] + ([-angle_step, angle_step] if angle_step else [])
         self.min_neighbors = int(min_neighbors)
 
+    #: :meth:`detect_near`: face size in the work patch (pixels) and the patch side (face sizes).
+    NEAR_FACE_PX, NEAR_SIDE = 48, 2.0
+
+    def detect_near(self, frame_bgr: np.ndarray, center, size: float,
+                    angle: float) -> FaceBox | None:
+        """A face near an expected box (verification while tracking): centre ``(x, y)`` and
+        ``size`` in image pixels, roll ``angle`` (radians). Only a rotated, rescaled patch of
+        ``NEAR_SIDE`` face sizes around the centre is searched (the face ``NEAR_FACE_PX``
+        pixels wide, upright), for faces of 0.7-1.45 times the expected size: about a
+        millisecond instead of a whole-frame search. Returns the face closest to the expected
+        centre, with the given roll, or None."""
+        import cv2
+
+        k = self.NEAR_FACE_PX / max(float(size), 1.0)
+        side = int(round(self.NEAR_SIDE * self.NEAR_FACE_PX))
+        c, s = np.cos(angle), np.sin(angle)
+        # patch = k R(-angle) (img - centre) + side/2
+        A = np.array([[c * k, s * k, 0.0], [-s * k, c * k, 0.0]])
+        A[:, 2] = side / 2.0 - A[:, :2] @ np.asarray(center, dtype=np.float64)
+        patch = cv2.warpAffine(frame_bgr, A, (side, side), flags=cv2.INTER_AREA
+                               if k < 1 else cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        g = cv2.equalizeHist(patch if patch.ndim == 2 else
+                             cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY))
+        lo, hi = int(0.7 * self.NEAR_FACE_PX), int(1.45 * self.NEAR_FACE_PX)
+        boxes = self._cascade.detectMultiScale(g, 1.1, self.min_neighbors, minSize=(lo, lo),
+                                               maxSize=(hi, hi))
+        if len(boxes) == 0:
+            return None
+        b = min(boxes, key=lambda b: (b[0] + b[2] / 2.0 - side / 2.0) ** 2
+                + (b[1] + b[3] / 2.0 - side / 2.0) ** 2)
+        x, y, bw, bh = (float(t) for t in b)
+        Ainv = cv2.invertAffineTransform(A)
+        px, py = Ainv @ np.array([x + bw / 2.0, y + bh / 2.0, 1.0])
+        return FaceBox(center=(float(px), float(py)), size=bw / k, angle=float(angle))
+
     def detect(self, frame_bgr: np.ndarray, angles=None) -> FaceBox | None:
         import cv2
 

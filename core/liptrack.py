@@ -35,7 +35,7 @@ import numpy as np
 
 from .atomic import atomic_write_json, atomic_write_text
 from .errors import FileFormatError, NurbsfaceError
-from .facetrack import FaceDetector
+from .facetrack import MOUTH_Y, FaceDetector
 from .fcm import SpatialFCM, lip_features_balanced
 from .lipmodel import fit_lip_map, inner_contour, model_contour, refine_region
 from .progress import ProgressFn, report
@@ -56,6 +56,15 @@ INIT_X, INIT_UP, INIT_DOWN = 1.7, 0.8, 1.3
 #: Re-detection pacing while the mouth is lost: every roll angle on each of the first
 #: REDETECT_FULL lost frames, then one angle on every REDETECT_EVERY-th frame.
 REDETECT_FULL, REDETECT_EVERY = 3, 3
+
+#: Face verification while tracking (seconds between checks): the face detector searches only
+#: near the face the tracked mouth implies (:meth:`FaceDetector.detect_near`); a mouth that is
+#: no longer where that face's mouth is (centre off by more than VERIFY_TOL face sizes along
+#: either face axis, or a half-width outside VERIFY_W face sizes) has drifted (onto the nose,
+#: the chin, a smile crease) and the tracker restarts from that face.
+VERIFY_PERIOD = 0.25
+VERIFY_TOL = 0.1
+VERIFY_W = (0.11, 0.3)
 
 _NUM_FIELDS = ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg", "gap", "confidence")
 
@@ -482,7 +491,28 @@ class LipAnalyzer:
         self._skin_ab: np.ndarray | None = None
         self._face_w: float | None = None
         self._face_angle: float | None = None
+        self._verified = -math.inf
         self._euro = None
+
+    def _verify(self, frame, pose: _Pose):
+        """The face near where the tracked mouth ``pose`` implies it (FaceBox or None)."""
+        t0 = time.perf_counter()
+        a, size = self._face_angle or 0.0, self._face_w
+        oy = (MOUTH_Y - 0.5) * size
+        fc = pose.center - np.array([-math.sin(a) * oy, math.cos(a) * oy])
+        box = self.detector.detect_near(frame, fc, size, a)
+        self._t("verify", t0)
+        return box
+
+    @staticmethod
+    def _consistent(pose: _Pose, box) -> bool:
+        """Is the tracked mouth ``pose`` the mouth of the face ``box``? (VERIFY_TOL, VERIFY_W)"""
+        (mc, _, _) = box.mouth()
+        c, s = math.cos(box.angle), math.sin(box.angle)
+        d = (pose.center - np.asarray(mc)) / box.size
+        dx, dy = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+        return (abs(dx) <= VERIFY_TOL and abs(dy) <= VERIFY_TOL
+                and VERIFY_W[0] <= pose.w / box.size <= VERIFY_W[1])
 
     def _t(self, key, t0):
         t1 = time.perf_counter()
@@ -501,19 +531,27 @@ class LipAnalyzer:
             self.reset()
             return LipFrame(frame=idx, time=t)
         res = None
+        box = None
         if self._pose is not None:
             res = self._analyse(frame_bgr, self._pose, initial=False)
             if res is None:
                 self.reset()
+            elif self._face_w is not None and t - self._verified >= VERIFY_PERIOD:
+                box = self._verify(frame_bgr, res[1])
+                self._verified = t
+                if box is not None and not self._consistent(res[1], box):
+                    res = None
+                    self.reset()
+                else:
+                    box = None
         if res is None:
             # Re-detection while lost: the first REDETECT_FULL frames try every roll angle;
             # after that a single angle every REDETECT_EVERY-th frame, cycling through the angles, so a
             # scene without a face costs a fraction of a detection per frame and a face that
             # comes back is found within REDETECT_EVERY x (number of angles) frames.
-            box = None
             lost = self._lost - REDETECT_FULL   # < 0: still in the full-search frames
             angles = self.detector.angles
-            if lost < 0 or lost % REDETECT_EVERY == 0:
+            if box is None and (lost < 0 or lost % REDETECT_EVERY == 0):
                 t0 = time.perf_counter()
                 box = self.detector.detect(
                     frame_bgr, None if lost < 0 else
@@ -523,6 +561,7 @@ class LipAnalyzer:
                 (mc, mw, ma) = box.mouth()
                 self._face_w = box.size
                 self._face_angle = box.angle
+                self._verified = t
                 self._proto = None
                 self._skin_ab = None
                 pose = _Pose(np.array(mc, dtype=np.float64), mw, ma)

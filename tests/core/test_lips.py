@@ -182,3 +182,35 @@ def test_region_fit_recovers_the_opening_from_a_poor_start():
         d[k] = 1e-5
         fd = (region_indicator(q + d, X, Y, *args) - region_indicator(q - d, X, Y, *args)) / 2e-5
         assert np.abs(fd - J[:, k]).max() < 1e-4
+
+
+@pytest.mark.shared_data
+def test_tracker_that_drifted_off_the_mouth_is_put_back_by_face_verification():
+    """A tracked mouth moved onto the nose is caught by the face check (liptrack VERIFY_*):
+    the nearby face search finds the face, the mouth is not where that face's mouth is, and
+    the analyser restarts on the real mouth within the same frame."""
+    import cv2
+
+    from nurbsface.core.liptrack import _Pose
+    from nurbsface.core.video import open_video
+    from tests.conftest import shared_file
+
+    cv2.setNumThreads(1)
+    frames = [f.copy() for _, f in zip(range(3), open_video(shared_file("video/single_face.mp4")))]
+    det_box = LipAnalyzer().detector.detect(frames[0])
+    assert det_box is not None
+    near = LipAnalyzer().detector.detect_near(frames[0], det_box.center, det_box.size, 0.0)
+    assert near is not None
+    assert math.dist(near.center, det_box.center) < 0.1 * det_box.size
+    assert 0.8 < near.size / det_box.size < 1.25
+    an = LipAnalyzer()
+    r0 = an.process(frames[0], 0.0)
+    assert r0.found
+    good = np.array(r0.center)
+    # put the tracked mouth on the nose (0.22 face sizes up), then let a check fall due
+    an._pose = _Pose(good - [0.0, 0.22 * an._face_w], an._pose.w, an._pose.angle)
+    assert not an._consistent(an._pose, near)
+    assert an._consistent(_Pose(good, r0.w, 0.0), near)
+    an._verified = -math.inf
+    r1 = an.process(frames[1], 1 / 30)
+    assert r1.found and math.dist(r1.center, good) < 0.3 * r0.w
