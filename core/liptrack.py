@@ -347,6 +347,30 @@ def _central_ellipse(PH: int, PW: int, up: float) -> np.ndarray:
     return m
 
 
+#: Floor of the per-feature skin spread in :func:`_feature_scale` (feature units, ~1 CIELAB
+#: just-noticeable difference): a flat synthetic surround must not blow a feature up.
+SPREAD_FLOOR = 1.0
+
+
+def _feature_scale(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
+    """Per-feature weights ``(F,)`` float32 that give the surround skin the same spread in every
+    feature (contrast normalisation for the clustering).
+
+    ``x`` ``(h, w, F)`` features, ``ref`` ``(h, w)`` bool the surround. Each feature is divided
+    by its robust spread over the surround (1.4826 x the median absolute deviation, at least
+    ``SPREAD_FLOOR``), so a feature counts by its lip/skin contrast relative to the skin's own
+    variation (camera noise, stubble, shading) — in dim or coloured light the white balance
+    amplifies the noise of the weak channel (blue under warm light: b*, v*), which would
+    otherwise dominate the FCMS distances. The weights are rescaled to a geometric mean of 1
+    (FCMS is invariant to a common scale). The skin-referenced white balance
+    (:func:`~nurbsface.core.fcm.lip_features_balanced`) has already put skin at the origin.
+    """
+    d = np.abs(x[:, 1:] - x[:, :-1]).reshape(-1, x.shape[-1])
+    mad = np.maximum(1.4826 / math.sqrt(2.0) * np.median(d, axis=0), SPREAD_FLOOR)
+    w = 1.0 / mad
+    return (w / np.exp(np.log(w).mean())).astype(np.float32)
+
+
 def _hue_chroma(lab_ab: np.ndarray) -> tuple[float, float]:
     a, b = float(lab_ab[0]), float(lab_ab[1])
     return math.degrees(math.atan2(b, a)), math.hypot(a, b)
@@ -619,9 +643,11 @@ class LipAnalyzer:
         central = _central_ellipse(PH, PW, ext[1])
         # skin-referenced white balance: the surround of the mouth becomes neutral grey
         x, ref_lab = lip_features_balanced(patch, ~central, l_weight=0.25)
+        sc = _feature_scale(x, ~central)
         t0 = self._t("features", t0)
-        u, v, _ = self.fcm.fit(x, None if initial else self._proto,
-                               max_iter=None if initial or self._proto is None else 8)
+        v0 = None if initial or self._proto is None else self._proto * sc
+        u, v, _ = self.fcm.fit(x * sc, v0, max_iter=None if v0 is None else 8)
+        v = v / sc
         t0 = self._t("fcm", t0)
         # lip cluster: the reddest cluster that is denser in the central ellipse
         inside = u[:, central].mean(axis=1)
