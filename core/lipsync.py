@@ -423,8 +423,9 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     """Default gains for a head, from the head alone (no video).
 
     The calibration of :func:`calibrate` run on synthetic lip changes drawn independently and
-    uniformly from the range speech covers (width -15 %..+25 %, upper lip -5..+15 %, lower lip
-    -5..+25 %, opening 0..35 % of the mouth width): S is then the best sparse linear inverse of
+    uniformly from the range speech and smiles cover (width -20 %..+45 %: a broad smile widens
+    the mouth by some 40 %; upper lip -5..+15 %, lower lip -5..+30 %, opening 0..40 % of the
+    mouth width): S is then the best sparse linear inverse of
     this head's lip response, coupling included (a smile's corners rising also lowers h1), with no
     clip's statistics in it: first linearised (bounded least squares per sample, then NNLS), then
     refined through the true non-linear response (:class:`LipResponse`). Deterministic.
@@ -432,8 +433,8 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     camera = camera or default_camera(mesh)
     groups, J = response_matrix(mesh, deform, names, camera, size)
     rng = np.random.default_rng(seed)
-    lo = np.array([-0.15, -0.05, -0.05, 0.0])
-    hi = np.array([0.25, 0.15, 0.25, 0.35])
+    lo = np.array([-0.20, -0.05, -0.05, 0.0])
+    hi = np.array([0.45, 0.15, 0.30, 0.40])
     q = rng.uniform(lo, hi, size=(samples, 4))
     qd = {k: q[:, i] for i, k in enumerate(FIDELITY_PARAMS)}
     qd.update(x_off=np.zeros(samples), delta=np.zeros(samples))
