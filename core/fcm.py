@@ -224,7 +224,7 @@ class SpatialFCM:
         v = self.init_prototypes(xt) if v0 is None else np.array(v0, dtype=np.float64)
         u = self.memberships(xt, r, v)
         it = 0
-        for it in range(1, (max_iter or self.max_iter) + 1):
+        for it in range(1, (max_iter or self.max_iter) + 1):  # noqa: B007 - the count is returned
             um = u * u if self.m == 2.0 else u ** self.m
             v = (um @ xt) / np.maximum(um.sum(axis=1, keepdims=True), 1e-12)
             un = self.memberships(xt, r, v)

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_write_json, atomic_write_text
-from .errors import FileFormatError, NurbsfaceError
+from .errors import FileFormatError
 from .facetrack import MOUTH_Y, FaceDetector
 from .fcm import SpatialFCM, lip_features_balanced
 from .lipmodel import fit_lip_map, inner_contour, model_contour, refine_region

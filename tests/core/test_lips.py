@@ -11,8 +11,13 @@ import pytest
 
 from nurbsface.core.errors import FileFormatError
 from nurbsface.core.fcm import SpatialFCM, srgb_to_lab_luv
-from nurbsface.core.lipmodel import (fit_lip_map, lower_curve, model_contour, render_lip_mask,
-                                     upper_curve)
+from nurbsface.core.lipmodel import (
+    fit_lip_map,
+    lower_curve,
+    model_contour,
+    render_lip_mask,
+    upper_curve,
+)
 from nurbsface.core.liptrack import LipAnalyzer, LipFrame, LipTrack, analyze_video, lip_contour
 
 

@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+
 from nurbsface.core.errors import FileFormatError
 from nurbsface.core.lipsync import (
     FEATURES,
@@ -15,7 +16,6 @@ from nurbsface.core.lipsync import (
     normalise,
     track_arrays,
 )
-
 from tests.conftest import shared_file
 
 
