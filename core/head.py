@@ -20,6 +20,7 @@ import numpy as np
 
 from ..resources import resource_path
 from .errors import FileFormatError
+from .jsonio import read_json
 from .mesh import FaceMesh, load_landmarks
 
 __all__ = ["load_default_head", "default_head_constants", "default_head_mirror", "DEFAULT_HEAD_NAME", "HEAD_GROUPS"]
@@ -94,12 +95,7 @@ def default_head_mirror() -> np.ndarray:
 @lru_cache(maxsize=1)
 def _constants() -> str:
     path = resource_path(_PARAMS)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FileFormatError(path, "no such file") from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FileFormatError(path, f"not valid JSON ({exc})") from None
+    data = read_json(path, "head parameters file")
     if not isinstance(data, dict) or data.get("format") != "nurbsface-head-params":
         raise FileFormatError(path, "expected 'nurbsface-head-params'", "format")
     if data.get("version") != 1:

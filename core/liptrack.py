@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -37,6 +36,7 @@ from .atomic import atomic_write_json, atomic_write_text
 from .errors import FileFormatError
 from .facetrack import MOUTH_Y, FaceDetector
 from .fcm import SpatialFCM, lip_features_balanced
+from .jsonio import read_json
 from .lipmodel import fit_lip_map, inner_contour, model_contour, refine_region
 from .progress import ProgressFn, report
 
@@ -227,17 +227,7 @@ class LipTrack:
     def load(cls, path) -> LipTrack:
         """Read and validate a track file (FileFormatError naming the file and field)."""
         p = Path(path)
-        try:
-            text = p.read_text(encoding="utf-8")
-        except FileNotFoundError:
-            raise FileFormatError(p, "no such file") from None
-        except (OSError, UnicodeDecodeError) as exc:
-            raise FileFormatError(p, f"cannot be read ({exc})") from None
-        try:
-            d = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise FileFormatError(p, f"not valid JSON ({exc.msg} at line {exc.lineno})") from None
-        return cls.from_dict(d, p)
+        return cls.from_dict(read_json(p, "lip track file"), p)
 
     def to_csv(self, path=None) -> str:
         """CSV text (one row a frame; empty cells where not found); written atomically if

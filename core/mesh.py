@@ -7,7 +7,6 @@ subject's left at +x. Quads and polygons are triangulated (fan). Every reading p
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,6 +14,7 @@ import numpy as np
 
 from .atomic import atomic_write_json
 from .errors import FileFormatError
+from .jsonio import read_json
 
 __all__ = [
     "FaceMesh",
@@ -267,15 +267,7 @@ LANDMARKS_VERSION = 1
 def load_landmarks(path, n_vertices: int | None = None, required=LANDMARK_NAMES) -> dict[str, int]:
     """Read ``{"format": "nurbsface-landmarks", "version": 1, "landmarks": {name: index}}``."""
     path = Path(path)
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FileFormatError(path, "no such file") from None
-    except OSError as exc:
-        raise FileFormatError(path, f"cannot read: {exc.strerror or exc}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FileFormatError(path, f"not valid JSON ({exc})") from None
-    return landmarks_from_dict(data, path, n_vertices, required)
+    return landmarks_from_dict(read_json(path, "landmarks file"), path, n_vertices, required)
 
 
 def landmarks_from_dict(data, source, n_vertices=None, required=LANDMARK_NAMES) -> dict[str, int]:

@@ -24,7 +24,6 @@ Models announce changes with psygnal: ``Control.changed(field)`` and
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -34,6 +33,7 @@ from psygnal import Signal
 
 from .atomic import atomic_write_json
 from .errors import FileFormatError
+from .jsonio import read_json
 from .nurbs import NurbsCurve, rational_points, uniform_params
 
 __all__ = [
@@ -1162,15 +1162,7 @@ class MuscleSet:
     def load(cls, path, mesh=None) -> MuscleSet:
         """Read a muscle set file (FileFormatError on any problem); bind to ``mesh`` if given."""
         path = Path(path)
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise FileFormatError(path, "no such file") from None
-        except OSError as exc:
-            raise FileFormatError(path, f"cannot read: {exc.strerror or exc}") from None
-        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-            raise FileFormatError(path, f"not valid JSON ({exc})") from None
-        ms = cls.from_dict(data, path)
+        ms = cls.from_dict(read_json(path, "muscle set file"), path)
         if mesh is not None:
             ms.bind(mesh)
         return ms

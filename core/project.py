@@ -40,6 +40,7 @@ from psygnal import Signal
 
 from .atomic import atomic_path
 from .errors import FileFormatError, NurbsfaceError
+from .jsonio import read_json
 from .lipsync import Gains
 from .timeline import Reader, Timeline
 
@@ -415,29 +416,8 @@ def _validate_muscles(path: Path, muscles: dict) -> None:
         raise FileFormatError(path, str(exc) or type(exc).__name__, "muscles") from None
 
 
-def _reject_constant(name: str):
-    raise ValueError(f"{name} is not allowed in JSON")
-
-
 def _read_json(path: Path):
-    try:
-        raw = path.read_bytes()
-    except FileNotFoundError:
-        raise FileFormatError(path, "no such file") from None
-    except IsADirectoryError:
-        raise FileFormatError(path, "is a folder, not a project file") from None
-    except OSError as exc:
-        raise FileFormatError(path, f"cannot read: {exc.strerror or exc}") from None
-    try:
-        text = raw.decode("utf-8")
-    except UnicodeDecodeError as exc:
-        raise FileFormatError(path, f"not UTF-8 text (byte {exc.start})") from None
-    try:
-        return json.loads(text, parse_constant=_reject_constant)
-    except json.JSONDecodeError as exc:
-        raise FileFormatError(path, f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
-    except (ValueError, RecursionError) as exc:
-        raise FileFormatError(path, f"not valid JSON: {exc}") from None
+    return read_json(path, "project file")
 
 
 def _write_json_atomic(target: Path, data) -> None:

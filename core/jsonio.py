@@ -1,0 +1,41 @@
+"""Reading JSON data files with one clear error per problem (files are data, never code).
+
+Every loader of the project (landmarks, muscle sets, FACS tables, lip tracks, projects, the
+head's parameters) reads through :func:`read_json`, so a missing file, a folder, bytes that are
+not UTF-8, broken JSON, NaN/Infinity or absurd nesting all give the same kind of one-line
+:class:`~nurbsface.core.errors.FileFormatError` naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .errors import FileFormatError
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not allowed (numbers must be finite)")
+
+
+def read_json(path, what: str = "data file"):
+    """Parse the JSON file at ``path``; FileFormatError naming the file on any problem."""
+    path = Path(path)
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:
+        raise FileFormatError(path, "no such file") from None
+    except IsADirectoryError:
+        raise FileFormatError(path, f"is a folder, not a {what}") from None
+    except OSError as exc:
+        raise FileFormatError(path, f"cannot read: {exc.strerror or exc}") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise FileFormatError(path, f"not UTF-8 text (byte {exc.start})") from None
+    try:
+        return json.loads(text, parse_constant=_reject_constant)
+    except json.JSONDecodeError as exc:
+        raise FileFormatError(path, f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    except (ValueError, RecursionError) as exc:
+        raise FileFormatError(path, f"not valid JSON: {exc}") from None
