@@ -9,6 +9,16 @@ class NurbsfaceError(Exception):
     """Base of every error meant for the user: the message names the file and the problem."""
 
 
+_CONTROL = {i: f"\\x{i:02x}" for i in list(range(32)) + [127]}
+_CONTROL.update({10: "\\n", 13: "\\r", 9: "\\t"})
+
+
+def one_line(text: str) -> str:
+    """``text`` with control characters (newlines included) escaped, so a message built from a
+    file's own field names or values stays one line."""
+    return str(text).translate(_CONTROL)
+
+
 class FileFormatError(NurbsfaceError, ValueError):
     """A file that cannot be read or does not hold valid data.
 
@@ -19,9 +29,9 @@ class FileFormatError(NurbsfaceError, ValueError):
         self.path = None if path is None else Path(path)
         self.problem = problem
         self.field = field
-        where = "" if path is None else f"{path}: "
-        what = f"{field}: " if field else ""
-        super().__init__(f"{where}{what}{problem}")
+        where = "" if path is None else f"{one_line(path)}: "
+        what = f"{one_line(field)}: " if field else ""
+        super().__init__(f"{where}{what}{one_line(problem)}")
 
 
 class OutputExistsError(NurbsfaceError, FileExistsError):

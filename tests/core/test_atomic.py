@@ -41,3 +41,13 @@ def test_nan_is_refused(tmp_path):
     with pytest.raises(ValueError):
         atomic_write_json(tmp_path / "x.json", {"a": float("nan")})
     assert not (tmp_path / "x.json").exists()
+
+
+def test_file_errors_stay_one_line():
+    """A field name taken from a damaged file cannot break the one-line error (found by the
+    project fuzzer: a key holding a newline)."""
+    from nurbsface.core.errors import FileFormatError
+
+    e = FileFormatError("p.json", "unknown field\nreally", "gains.\n\x07x")
+    assert "\n" not in str(e) and "\x07" not in str(e)
+    assert str(e) == "p.json: gains.\\n\\x07x: unknown field\\nreally"
