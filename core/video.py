@@ -33,6 +33,11 @@ _MAX_FAILED_READS = 3
 
 
 def _cv2():
+    import os
+
+    # FFmpeg prints its own complaints ("moov atom not found") on stderr for damaged files;
+    # the reader reports those as one clear error instead. Set before OpenCV opens a capture.
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
     import cv2
 
     return cv2
