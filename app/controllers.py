@@ -153,6 +153,7 @@ class EditorController(QObject):
             log.warning("autosave failed: %s", exc)
 
     def _install(self, project, mesh) -> None:
+        self._bind_views()
         if self._timeline is not None:
             try:
                 self._timeline.changed.disconnect(self._on_timeline_changed)
@@ -224,6 +225,23 @@ class EditorController(QObject):
                      lip_track=self.lip.track if res is not None else None, lip_result=res)
 
     # ------------------------------------------------------------------ edits
+    _views_bound = False
+
+    def _bind_views(self) -> None:
+        """Wire the timeline panel's event-handle and lip-offset controls to this controller
+        (:func:`~nurbsface.app.controllers_timeline.bind_timeline_panel`), once. The main window
+        does not call it itself yet: the panel is found among the parent window's children."""
+        parent = self.parent()
+        if self._views_bound or parent is None:
+            return
+        from nurbsface.widgets.timelinedock import TimelinePanel
+
+        from .controllers_timeline import bind_timeline_panel
+
+        for panel in parent.findChildren(TimelinePanel):
+            bind_timeline_panel(self, panel)
+            self._views_bound = True
+
     def push(self, cmd) -> bool:
         """Run a core Command through the undo stack (the only way widgets change the models)."""
         return self.undo_stack.push_command(cmd)
@@ -671,6 +689,50 @@ class EditorController(QObject):
         dt = float(start) - ev.start
         return self.push(EditEvent(self.timeline, ev, start=ev.start + dt, apex_start=ev.apex_start + dt,
                                    apex_end=ev.apex_end + dt, end=ev.end + dt))
+
+    def edit_event(self, index: int, changes: dict | None = None, **fields) -> bool:
+        """Set fields of AU event ``index`` (``start``, ``apex_start``, ``apex_end``, ``end`` in
+        s, ``intensity`` in [0, 1]; absolute values) through one :class:`EditEvent`: the edits of
+        one handle drag merge into one undo step (until :meth:`end_drag`). An edit breaking
+        start <= apex_start <= apex_end <= end or the intensity range is refused with an error
+        message and changes nothing."""
+        from nurbsface.core.commands import EditEvent
+
+        fields = {**(changes or {}), **fields}
+        tl = self.timeline
+        if tl is None or not 0 <= index < len(tl.events):
+            self.error.emit(f"no AU event {index}")
+            return False
+        ev = tl.events[index]
+        bad = set(fields) - {"start", "apex_start", "apex_end", "end", "intensity"}
+        if bad:
+            self.error.emit(f"AU event: unknown field(s) {', '.join(sorted(bad))}")
+            return False
+        fields = {k: float(v) for k, v in fields.items() if float(v) != getattr(ev, k)}
+        if not fields:
+            return True
+        try:
+            cmd = EditEvent(tl, ev, **fields)
+        except NurbsfaceError as exc:
+            self.error.emit(str(exc))
+            return False
+        return self.push(cmd)
+
+    def set_lip_offset(self, seconds: float) -> bool:
+        """The lip track's time offset (``LipSource.offset``, s added to timeline time to get
+        track time); consecutive changes merge into one undo step (until :meth:`end_drag`)."""
+        from nurbsface.core.commands import SetValue
+
+        tl = self.timeline
+        if tl is None or tl.lip_source is None:
+            self.error.emit("no lip track: import a video first")
+            return False
+        v = float(seconds)
+        if v == tl.lip_source.offset:
+            return True
+        return self.push(SetValue(tl, lambda t: t.lip_source.offset,
+                                  lambda t, o: t.set_lip_source(t.lip_source.replace(offset=o)), v,
+                                  text="Lip offset", merge_key=("lip-offset", id(tl))))
 
     def delete_event(self, index: int) -> bool:
         from nurbsface.core.commands import RemoveEvent

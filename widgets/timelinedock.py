@@ -1,4 +1,10 @@
-"""The timeline dock: transport bar (play/pause, step, time, key, AU events, duration) + TimelineView."""
+"""The timeline dock: transport bar (play/pause, step, time, key, AU events, lip offset, duration)
++ TimelineView.
+
+``lipOffsetChanged(seconds)`` asks for a new lip-track offset (``LipSource.offset``: seconds added
+to timeline time to get track time, the sync nudge); ``lipOffsetFinished()`` ends one run of spin
+steps (one undo step). :meth:`TimelinePanel.set_lip_offset` shows the model's value.
+"""
 
 from __future__ import annotations
 
@@ -23,6 +29,8 @@ class TimelinePanel(QWidget):
     keyPoseRequested = Signal()
     addEventRequested = Signal(str)
     durationChanged = Signal(float)
+    lipOffsetChanged = Signal(float)
+    lipOffsetFinished = Signal()
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -60,6 +68,18 @@ class TimelinePanel(QWidget):
         self.btn_event.setToolTip("An onset / apex / offset event of this AU starting at the playhead")
         bar.addWidget(self.btn_event)
         bar.addStretch(1)
+        self.lip_offset_label = QLabel("Lip offset")
+        bar.addWidget(self.lip_offset_label)
+        self.lip_offset = QDoubleSpinBox()
+        self.lip_offset.setRange(-600.0, 600.0)
+        self.lip_offset.setDecimals(3)
+        self.lip_offset.setSuffix(" s")
+        self.lip_offset.setKeyboardTracking(False)
+        self.lip_offset.setToolTip("Lip-track sync nudge: seconds added to the timeline time to get the "
+                                   "video's time (positive: the video plays earlier). Steps are one frame.")
+        self.lip_offset.setEnabled(False)
+        bar.addWidget(self.lip_offset)
+        bar.addSpacing(12)
         bar.addWidget(QLabel("Duration"))
         self.duration = QDoubleSpinBox()
         self.duration.setRange(0.1, 3600.0)
@@ -81,6 +101,8 @@ class TimelinePanel(QWidget):
         self.btn_event.clicked.connect(lambda: self.addEventRequested.emit(self.event_au.currentData() or ""))
         self.duration.valueChanged.connect(self.durationChanged)
         self.btn_fit.clicked.connect(self.view.fit)
+        self.lip_offset.valueChanged.connect(self.lipOffsetChanged)
+        self.lip_offset.editingFinished.connect(self.lipOffsetFinished)
 
     def set_aus(self, rows: list[tuple[str, str, str]]) -> None:
         self.event_au.clear()
@@ -101,3 +123,15 @@ class TimelinePanel(QWidget):
         self.duration.blockSignals(True)
         self.duration.setValue(d)
         self.duration.blockSignals(False)
+
+    def set_lip_offset(self, offset: float | None, fps: float) -> None:
+        """Show the lip source's offset (s; None: no lip track, the box is disabled); the step is
+        one frame at ``fps``."""
+        box = self.lip_offset
+        box.blockSignals(True)
+        box.setSingleStep(1.0 / fps if fps > 0 else 0.04)
+        box.setEnabled(offset is not None)
+        box.setValue(0.0 if offset is None else float(offset))
+        frames = "" if offset is None else f" ({float(offset) * fps:+.1f} frames)"
+        box.setToolTip(box.toolTip().split("\n")[0] + (f"\nnow{frames}" if frames else ""))
+        box.blockSignals(False)

@@ -1,0 +1,49 @@
+"""Wiring of the timeline panel's edit controls to the :class:`EditorController`.
+
+:func:`bind_timeline_panel` connects what the main window's ``_connect`` does not (yet):
+
+- ``TimelineView.eventEdited(id, changes)`` -> :meth:`EditorController.edit_event` (a handle or
+  the intensity of an AU event dragged, or the event dialog; merged into one undo step, the
+  view's ``dragFinished`` already ends the run);
+- ``TimelineView.statusMessage`` -> the controller's ``status``;
+- ``TimelinePanel.lipOffsetChanged(s)`` -> :meth:`EditorController.set_lip_offset`,
+  ``lipOffsetFinished`` -> ``end_drag``; and back: the spin box shows the lip source's offset on
+  every timeline change (undo included).
+
+Every slot is guarded: an exception is logged and reported through ``ctl.error``, never raised
+into Qt.
+"""
+
+from __future__ import annotations
+
+import logging
+
+log = logging.getLogger(__name__)
+
+
+def _guarded(ctl, fn):
+    def slot(*args):
+        try:
+            fn(*args)
+        except Exception as exc:  # noqa: BLE001 - a Qt slot never raises
+            log.exception("timeline edit failed")
+            ctl.error.emit(str(exc) or type(exc).__name__)
+
+    return slot
+
+
+def bind_timeline_panel(ctl, panel) -> None:
+    """Connect ``panel`` (a :class:`~nurbsface.widgets.timelinedock.TimelinePanel`) to ``ctl``."""
+    view = panel.view
+    view.eventEdited.connect(_guarded(ctl, lambda i, ch: ctl.edit_event(int(i), dict(ch))))
+    view.statusMessage.connect(ctl.status)
+    panel.lipOffsetChanged.connect(_guarded(ctl, ctl.set_lip_offset))
+    panel.lipOffsetFinished.connect(_guarded(ctl, ctl.end_drag))
+
+    def show_offset():
+        tl = ctl.timeline
+        if tl is not None:
+            panel.set_lip_offset(tl.lip_source.offset if tl.lip_source is not None else None, tl.fps)
+
+    ctl.timelineChanged.connect(_guarded(ctl, show_offset))
+    ctl.lipChanged.connect(_guarded(ctl, show_offset))
