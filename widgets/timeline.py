@@ -513,7 +513,8 @@ class TimelineView(QWidget):
             if e is not None:
                 menu = QMenu(self)
                 a = menu.addAction("Delete AU event")
-                a.triggered.connect(lambda: self.eventDeleteRequested.emit(e[1][5]))
+                a.triggered.connect(lambda: (setattr(self, "selected_event", None),
+                                             self.eventDeleteRequested.emit(e[1][5])))
                 menu.popup(ev.globalPosition().toPoint())
             return
         i, t, _v = hit

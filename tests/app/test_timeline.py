@@ -197,7 +197,7 @@ def test_handles_are_clamped_by_their_neighbours(window):
     assert _times(ctl.timeline.events[0]) == before
 
 
-def test_intensity_from_the_plateau_edge_and_with_shift(window):
+def test_intensity_by_the_plateau_edge_or_shift_and_the_event_dialog(window):
     ctl, view, row = _event_view(window)
     pts = view.event_points(row, view.rows[row].events[0])
     top = pts["intensity"]
@@ -214,10 +214,7 @@ def test_intensity_from_the_plateau_edge_and_with_shift(window):
     ctl.undo_stack.undo()
     ctl.undo_stack.undo()
     assert ctl.timeline.events[0].intensity == 1.0 and ctl.undo_stack.index() == n
-
-
-def test_event_dialog_edits_the_five_numbers_in_one_step(window, qtbot):
-    ctl, view, row = _event_view(window)
+    # a double-click opens the dialog with the five numbers (one undo step on OK)
     bar = view.rows[row].events[0]
     c = view.event_points(row, bar)["intensity"]
     QTest.mouseDClick(view, Qt.LeftButton, Qt.NoModifier, QPoint(round(c.x()), round(c.y()) + 6))
@@ -230,10 +227,10 @@ def test_event_dialog_edits_the_five_numbers_in_one_step(window, qtbot):
     b[2].setValue(1.6)
     b[1].setValue(0.8)
     b[4].setValue(0.7)
-    n = ctl.undo_stack.count()
+    n = ctl.undo_stack.index()
     dlg.accept()
     assert _times(ctl.timeline.events[0]) == (0.4, 0.8, 1.6, 2.0, 0.7)
-    assert ctl.undo_stack.count() == n + 1
+    assert ctl.undo_stack.index() == n + 1 == ctl.undo_stack.count()
     ctl.undo_stack.undo()
     assert _times(ctl.timeline.events[0]) == (0.4, 0.65, 1.15, 1.5, 1.0)
 
