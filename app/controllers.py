@@ -153,7 +153,6 @@ class EditorController(QObject):
             log.warning("autosave failed: %s", exc)
 
     def _install(self, project, mesh) -> None:
-        self._bind_views()
         if self._timeline is not None:
             try:
                 self._timeline.changed.disconnect(self._on_timeline_changed)
@@ -225,23 +224,6 @@ class EditorController(QObject):
                      lip_track=self.lip.track if res is not None else None, lip_result=res)
 
     # ------------------------------------------------------------------ edits
-    _views_bound = False
-
-    def _bind_views(self) -> None:
-        """Wire the timeline panel's event-handle and lip-offset controls to this controller
-        (:func:`~nurbsface.app.controllers_timeline.bind_timeline_panel`), once. The main window
-        does not call it itself yet: the panel is found among the parent window's children."""
-        parent = self.parent()
-        if self._views_bound or parent is None:
-            return
-        from nurbsface.widgets.timelinedock import TimelinePanel
-
-        from .controllers_timeline import bind_timeline_panel
-
-        for panel in parent.findChildren(TimelinePanel):
-            bind_timeline_panel(self, panel)
-            self._views_bound = True
-
     def push(self, cmd) -> bool:
         """Run a core Command through the undo stack (the only way widgets change the models)."""
         return self.undo_stack.push_command(cmd)

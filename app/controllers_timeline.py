@@ -1,6 +1,6 @@
 """Wiring of the timeline panel's edit controls to the :class:`EditorController`.
 
-:func:`bind_timeline_panel` connects what the main window's ``_connect`` does not (yet):
+:func:`bind_timeline_panel` connects, for the main window's ``_connect``:
 
 - ``TimelineView.eventEdited(id, changes)`` -> :meth:`EditorController.edit_event` (a handle or
   the intensity of an AU event dragged, or the event dialog; merged into one undo step, the

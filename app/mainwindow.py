@@ -201,7 +201,10 @@ class MainWindow(QMainWindow):
         tb.addSeparator()
 
     def _connect(self) -> None:
+        from .controllers_timeline import bind_timeline_panel
+
         c = self.ctl
+        bind_timeline_panel(c, self.timeline_panel)  # event handles, lip offset
         c.meshReplaced.connect(self._on_mesh_replaced)
         c.deformed.connect(self._on_deformed)
         c.error.connect(self.show_error)
