@@ -35,7 +35,7 @@ def validate():
     node, npm = shutil.which("node"), shutil.which("npm")
     if node is None:
         pytest.skip("Node.js is not installed: cannot run the Khronos glTF-Validator")
-    if not (TOOLS / "node_modules" / "gltf-validator").is_dir():
+    if not all((TOOLS / "node_modules" / m).is_dir() for m in ("gltf-validator", "three")):
         assert npm is not None, "node is present but npm is not: cannot install gltf-validator"
         r = subprocess.run([npm, "ci", "--prefix", str(TOOLS), "--no-audit", "--no-fund"],
                            capture_output=True, text=True, timeout=300)
@@ -52,6 +52,40 @@ def validate():
         return rep
 
     return run
+
+
+@pytest.fixture(scope="module")
+def three_read(validate):
+    """``three_read(path) -> {meshes, animations}`` as three.js's GLTFLoader (what web viewers
+    use) sees the file (tools/three_read.mjs; installed with the validator)."""
+    node = shutil.which("node")
+
+    def run(path: Path) -> dict:
+        r = subprocess.run([node, str(TOOLS / "three_read.mjs"), str(path)], capture_output=True,
+                           text=True, timeout=120, cwd=TOOLS)
+        assert r.returncode == 0, f"three.js could not load {path}: {r.stderr}"
+        return json.loads(r.stdout)
+
+    return run
+
+
+def test_three_js_reads_names_targets_and_animation(builtin_scene, lip_scene, three_read, tmp_path):
+    out = tmp_path / "expr.glb"
+    E.export_glb(builtin_scene, out, expressions=True)
+    d = three_read(out)
+    heads = [m for m in d["meshes"] if m["name"] == "head"]
+    assert len(heads) == 1 and heads[0]["morphTargets"] == list(EXPRESSION_NAMES)
+    assert heads[0]["vertices"] == len(_skin_vid(builtin_scene.mesh))
+    assert {m["name"] for m in d["meshes"]} >= {"eye_l", "eye_r"}
+    anim = d["animations"][0]
+    assert anim["duration"] == pytest.approx(len(EXPRESSION_NAMES) * E.EXPRESSION_PERIOD, abs=1e-4)
+    assert anim["tracks"] == ["head.morphTargetInfluences"]
+    out = tmp_path / "lip.glb"
+    res = E.export_glb(lip_scene, out)
+    d = three_read(out)
+    head = next(m for m in d["meshes"] if m["name"] == "head")
+    assert head["morphTargets"] == res["targets"] and "AU12 Lip corner puller" in head["morphTargets"]
+    assert d["animations"][0]["duration"] == pytest.approx((N_FRAMES - 1) / FPS, abs=1e-4)
 
 
 def _tiny_glb(path: Path, wrong_max: bool) -> None:
