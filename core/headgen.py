@@ -1062,23 +1062,16 @@ def _raycast_vertex(V, F, origin, direction, cand=None):
     ``cand``: optional vertex subset to choose from (default: the hit triangle's corners).
     Returns the vertex index, or -1 when the ray misses.
     """
+    from .geometry import ray_hits
+
     o, d = np.asarray(origin, float), np.asarray(direction, float)
-    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    e1, e2 = b - a, c - a
-    p = np.cross(d, e2)
-    det = np.einsum("ij,ij->i", e1, p)
-    ok = np.abs(det) > 1e-12
-    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
-    s = o - a
-    u = np.einsum("ij,ij->i", s, p) * inv
-    q = np.cross(s, e1)
-    v = (q @ d) * inv
-    t = np.einsum("ij,ij->i", e2, q) * inv
-    hit = ok & (u >= -1e-9) & (v >= -1e-9) & (u + v <= 1 + 1e-9) & (t > 0)
-    if not hit.any():
+    t, idx = ray_hits(V[F], o, d)
+    front = t > 0
+    if not front.any():
         return -1
-    k = np.nonzero(hit)[0][np.argmin(t[hit])]
-    x = o + t[k] * d
+    j = int(np.argmin(np.where(front, t, np.inf)))
+    k = idx[j]
+    x = o + t[j] * d
     tri = F[k] if cand is None else cand
     return int(tri[np.argmin(((V[tri] - x) ** 2).sum(1))])
 

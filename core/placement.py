@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import FileFormatError
+from .geometry import ray_hits
 from .mesh import FaceMesh
 from .muscles import FaceInfo, JawControl, LinearMuscle, LipSeal, MuscleSet, SphincterMuscle
 
@@ -65,31 +66,6 @@ def face_frame(points: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, f
 
 
 # --------------------------------------------------------------------------- projection
-def ray_hits(tri: np.ndarray, origin: np.ndarray, direction: np.ndarray, bary: bool = False):
-    """All intersections of the line ``origin + t direction`` with triangles ``(m, 3, 3)``.
-
-    Moller-Trumbore, vectorised. Returns ``(t (k,), triangle index (k,))`` (t may be negative);
-    with ``bary=True`` also the barycentric coordinates ``(k, 3)`` of the hits.
-    """
-    e1 = tri[:, 1] - tri[:, 0]
-    e2 = tri[:, 2] - tri[:, 0]
-    p = np.cross(direction, e2)
-    det = np.einsum("ij,ij->i", e1, p)
-    ok = np.abs(det) > 1e-18
-    inv = np.zeros_like(det)
-    inv[ok] = 1.0 / det[ok]
-    s = origin - tri[:, 0]
-    u = np.einsum("ij,ij->i", s, p) * inv
-    q = np.cross(s, e1)
-    v = (q @ direction) * inv
-    t = np.einsum("ij,ij->i", e2, q) * inv
-    tol = 1e-9  # a ray through a shared edge (the midline) must hit at least one side
-    hit = ok & (u >= -tol) & (v >= -tol) & (u + v <= 1 + tol)
-    if bary:
-        return t[hit], np.nonzero(hit)[0], np.stack([1 - u[hit] - v[hit], u[hit], v[hit]], 1)
-    return t[hit], np.nonzero(hit)[0]
-
-
 def project_points(mesh: FaceMesh, skin_faces: np.ndarray, points: np.ndarray, rays: np.ndarray,
                    depth: np.ndarray, max_dist: float = np.inf) -> np.ndarray:
     """Project points ``(k, 3)`` onto the skin along ``rays`` ``(k, 3)`` (nearest intersection),
