@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from nurbsface.app.cliargs import VIEWS, size_arg
 from nurbsface.core.errors import NurbsfaceError
 
 
@@ -19,8 +20,8 @@ def register(sub) -> None:
     p.add_argument("project", type=Path, help="project file (.json)")
     p.add_argument("--out", required=True, type=Path, help="MP4 to write")
     p.add_argument("--fps", type=float, help="frame rate (default: the timeline's)")
-    p.add_argument("--size", help="WIDTHxHEIGHT (default: the project's)")
-    p.add_argument("--view", help="camera preset (default: the project's)")
+    p.add_argument("--size", type=size_arg, help="WIDTHxHEIGHT (default: the project's)")
+    p.add_argument("--view", choices=VIEWS, help="camera preset (default: the project's)")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -29,19 +30,11 @@ def register(sub) -> None:
 def run(args) -> int:
     from nurbsface.app.progressbar import TerminalProgress
     from nurbsface.core.project import Project
-    from nurbsface.core.render import VIEWS, parse_size
     from nurbsface.core.scene import Scene, render_animation
 
     if args.out.exists() and not args.force:
         raise NurbsfaceError(f"{args.out}: already exists (use --force to overwrite)")
-    size = None
-    if args.size:
-        try:
-            size = parse_size(args.size)
-        except ValueError as exc:
-            raise NurbsfaceError(str(exc)) from None
-    if args.view and args.view not in VIEWS:
-        raise NurbsfaceError(f"unknown view {args.view!r} (choose from {', '.join(VIEWS)})")
+    size = args.size
     scene = Scene.from_project(Project.load(args.project))
     with TerminalProgress("animate", enabled=not args.quiet) as bar:
         n = render_animation(scene, args.out, fps=args.fps, size=size, view=args.view, progress=bar)

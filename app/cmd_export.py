@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from nurbsface.app.cliargs import VIEWS, size_arg
 from nurbsface.core.errors import NurbsfaceError, OutputExistsError
 
 
@@ -41,8 +42,8 @@ def register(sub) -> None:
     p.add_argument("--obj-seq", type=Path, metavar="DIR", help="folder of one OBJ per frame")
     p.add_argument("--csv", type=Path, help="CSV: one row per frame (AUs, muscles, lip parameters)")
     p.add_argument("--fps", type=float, help="frame rate (default: the timeline's)")
-    p.add_argument("--size", help="WIDTHxHEIGHT of MP4/PNG frames (default: the project's)")
-    p.add_argument("--view", help="camera preset of MP4/PNG frames (default: the project's)")
+    p.add_argument("--size", type=size_arg, help="WIDTHxHEIGHT of MP4/PNG frames (default: the project's)")
+    p.add_argument("--view", choices=VIEWS, help="camera preset of MP4/PNG frames (default: the project's)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=run)
@@ -60,7 +61,6 @@ def _load_scene(arg: str):
 def run(args) -> int:
     from nurbsface.app.progressbar import TerminalProgress
     from nurbsface.core import export as E
-    from nurbsface.core.render import VIEWS, parse_size
 
     outs = [(k, getattr(args, k)) for k in ("glb", "mp4", "png_seq", "obj_seq", "csv")
             if getattr(args, k) is not None]
@@ -83,14 +83,7 @@ def run(args) -> int:
     for p in paths:
         if p.exists() and not args.force:
             raise OutputExistsError(p)
-    size = None
-    if args.size:
-        try:
-            size = parse_size(args.size)
-        except ValueError as exc:
-            raise NurbsfaceError(str(exc)) from None
-    if args.view and args.view not in VIEWS:
-        raise NurbsfaceError(f"unknown view {args.view!r} (choose from {', '.join(VIEWS)})")
+    size = args.size
     scene = _load_scene(args.project)
     common = {"fps": args.fps, "force": args.force}
     for kind, path in outs:
