@@ -39,6 +39,21 @@ def _srgb_linear(c: np.ndarray) -> np.ndarray:
 _LIN_LUT = _srgb_linear(np.arange(256) / 255.0).astype(np.float32)
 
 
+def median_axis0(a: np.ndarray) -> np.ndarray:
+    """``np.median(a, axis=0)`` of ``a`` ``(n, k)`` (n >= 1, no NaN), bit for bit, in about a
+    seventh of the time: one partition of the contiguous ``(k, n)`` transpose, and for even n
+    the lower middle value as the maximum of the lower part (what ``np.median`` averages)."""
+    t = np.ascontiguousarray(a.T)
+    n = t.shape[1]
+    h = n // 2
+    part = np.partition(t, h, axis=1)
+    hi = part[:, h]
+    if n % 2:
+        return hi.copy()
+    lo = part[:, :h].max(axis=1)
+    return (lo + hi) / t.dtype.type(2)
+
+
 def _f(t: np.ndarray) -> np.ndarray:
     d = 6.0 / 29.0
     return np.where(t > d ** 3, np.cbrt(t), t / (3 * d * d) + 4.0 / 29.0)
@@ -102,8 +117,7 @@ def lip_features_balanced(bgr: np.ndarray, ref_mask: np.ndarray, l_weight: float
     """
     rgb = bgr[..., ::-1]
     lin = _LIN_LUT[rgb]                                    # (h, w, 3) float32
-    ref = np.median(lin[ref_mask], axis=0).astype(np.float64) if ref_mask.any() else \
-        np.median(lin.reshape(-1, 3), axis=0).astype(np.float64)
+    ref = median_axis0(lin[ref_mask] if ref_mask.any() else lin.reshape(-1, 3)).astype(np.float64)
     ref = np.maximum(ref, 1e-4)
     ref_lab, _ = _lin_to_lab_luv(ref)
     gains = (BALANCE_GREY / ref).astype(np.float32)
@@ -129,19 +143,19 @@ def _shift(a: np.ndarray, dy: int, dx: int) -> np.ndarray:
 _VALID_CACHE: dict[tuple[int, int], np.ndarray] = {}
 
 
-def _valid(h: int, w: int) -> np.ndarray:
-    """``(8, h, w)`` float32: 1 where neighbour l exists (MATH.md §9: at borders average over
-    the neighbours that exist). Cached per shape."""
+def _valid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(valid (8, h, w), count (h, w))`` float32: 1 where neighbour l exists (MATH.md §9: at
+    borders average over the neighbours that exist) and the number that do. Cached per shape."""
     key = (h, w)
-    v = _VALID_CACHE.get(key)
-    if v is None:
+    vc = _VALID_CACHE.get(key)
+    if vc is None:
         v = np.zeros((8, h, w), np.float32)
         r = np.arange(h)[:, None]
         s = np.arange(w)[None, :]
         for k, (dy, dx) in enumerate(_SHIFTS):
             v[k] = ((r + dy >= 0) & (r + dy < h) & (s + dx >= 0) & (s + dx < w))
-        _VALID_CACHE[key] = v
-    return v
+        vc = _VALID_CACHE[key] = (v, v.sum(axis=0))
+    return vc
 
 
 def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
@@ -155,9 +169,11 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
     """
     h, w, F = x.shape
     x = np.asarray(x, dtype=np.float32)
-    valid = _valid(h, w)
-    cnt = valid.sum(axis=0)
-    xp = np.pad(x, ((1, 1), (1, 1), (0, 0)), mode="edge")
+    valid, cnt = _valid(h, w)
+    xp = np.empty((h + 2, w + 2, F), np.float32)    # edge-replicated copy (np.pad "edge")
+    xp[1:-1, 1:-1] = x
+    xp[0, 1:-1], xp[-1, 1:-1] = x[0], x[-1]
+    xp[:, 0], xp[:, -1] = xp[:, 1], xp[:, -2]
     xn = np.stack([xp[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] for dy, dx in _SHIFTS])  # (8,h,w,F)
     diff = xn - x[None]
     dist = np.sqrt(np.einsum("lhwf,lhwf->lhw", diff, diff))  # (8, h, w)
@@ -211,14 +227,21 @@ class SpatialFCM:
     def memberships(self, xt: np.ndarray, r: np.ndarray, v: np.ndarray) -> np.ndarray:
         """``u`` ``(c, N)`` from the dissimilarities D_i = |x̃ − v_i|² + r (MATH.md §9)."""
         # |x̃ − v|² = |x̃|² − 2 x̃·v + |v|² (one matrix product instead of a (c, N, F) array)
+        # (|x̃|² + r and the contiguous x̃ᵀ are cached per x̃; 2v·x̃ = (2v)·x̃ exactly)
         x2 = getattr(self, "_x2", None)
         if x2 is None or x2.shape[0] != xt.shape[0] or self._x2_src is not xt:
             x2 = np.einsum("nf,nf->n", xt, xt) + r
-            self._x2, self._x2_src = x2, xt
-        d = (x2[None, :] - 2.0 * (v @ xt.T)) + (v * v).sum(axis=1)[:, None]
-        d = np.maximum(d, 1e-9)
-        inv = 1.0 / d if self.m == 2.0 else d ** (-1.0 / (self.m - 1.0))
-        return inv / inv.sum(axis=0, keepdims=True)
+            self._x2, self._x2_src, self._xtT = x2, xt, np.ascontiguousarray(xt.T)
+        d = (2.0 * v) @ self._xtT                      # (c, N)
+        np.subtract(x2[None, :], d, out=d)
+        d += (v * v).sum(axis=1)[:, None]
+        np.maximum(d, 1e-9, out=d)
+        if self.m == 2.0:
+            np.divide(1.0, d, out=d)
+        else:
+            d **= -1.0 / (self.m - 1.0)
+        d /= d.sum(axis=0, keepdims=True)
+        return d
 
     def fit_terms(self, xt: np.ndarray, r: np.ndarray, v0=None, max_iter=None):
         v = self.init_prototypes(xt) if v0 is None else np.array(v0, dtype=np.float64)

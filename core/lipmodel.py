@@ -238,41 +238,49 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
     h2 = float(max(h2g[di], 0.0))
     h1_mid = float(upper_curve(0.0, w, h1, x_off, delta))
     rms = float(np.sqrt(tot[di, xj] / (2 * len(cols))))
-    # Inner opening: the longest non-lip run inside the outer boundary, central columns.
+    # Inner opening: the longest non-lip run inside the outer boundary, central columns
+    # (all columns at once: runs of p < 0.5 between the top and bottom lip rows).
     central = np.abs(xi_u) <= 0.25 * w
-    gaps, gcs = [], []
-    inner_cols = []
-    for j in range(len(cols)):
-        t0, b0 = int(top_i[j]), int(bot_i[j])
-        if b0 - t0 < 2:
-            continue
-        seg = p[t0:b0 + 1, cols[j]] < 0.5
-        if not seg.any():
-            if central[j]:
-                gaps.append(0.0)
-                gcs.append(0.5 * (ut_y[j] + ub_y[j]))
-            continue
-        # longest run of True in seg
-        d = np.diff(np.concatenate([[0], seg.astype(np.int8), [0]]))
-        st = np.nonzero(d == 1)[0]
-        en = np.nonzero(d == -1)[0]
+    n_c = len(cols)
+    use = (bot_i - top_i) >= 2                                   # (n,) columns with room
+    rows = np.arange(H)[:, None]
+    seg = (p[:, cols] < 0.5) & (rows >= top_i) & (rows <= bot_i) & use
+    z = np.zeros((n_c, H + 2), np.int8)
+    z[:, 1:-1] = seg.T
+    d = np.diff(z, axis=1)                                        # (n, H + 1)
+    jc, st = np.nonzero(d == 1)        # runs in column order, then row order: [st, en)
+    en = np.nonzero(d == -1)[1]
+    has = np.zeros(n_c, bool)
+    has[jc] = True
+    gaps_l, gcs_l = [], []
+    empty_c = use & ~has & central
+    if empty_c.any():
+        gaps_l.append(np.zeros(int(empty_c.sum())))
+        gcs_l.append(0.5 * (ut_y[empty_c] + ub_y[empty_c]))
+    inner_cols = np.nonzero(has)[0]
+    if len(jc):
         L = en - st
-        r = int(np.argmax(L))
-        a0, a1 = t0 + st[r], t0 + en[r] - 1   # first and last non-lip rows
+        lmax = np.zeros(n_c, L.dtype)
+        np.maximum.at(lmax, jc, L)
+        first = np.nonzero(L == lmax[jc])[0]
+        first = first[np.unique(jc[first], return_index=True)[1]]   # first longest run
+        jr, a0, a1 = jc[first], st[first], en[first] - 1   # first and last non-lip rows
+        cc = cols[jr]
         # sub-pixel: crossing above a0 and below a1
-        pa, pb = p[a0 - 1, cols[j]], p[a0, cols[j]]
-        ya = a0 - 1 + np.clip((pa - 0.5) / max(pa - pb, 1e-6), 0, 1)
-        pc, pd = p[a1, cols[j]], p[a1 + 1, cols[j]]
-        yb2 = a1 + np.clip((0.5 - pc) / max(pd - pc, 1e-6), 0, 1)
-        g = max(float(yb2 - ya), 0.0)
-        inner_cols.append(j)
-        if central[j]:
-            gaps.append(g * abs(c))  # along the corner-line normal
-            ymid = 0.5 * (ya + yb2)
-            gcs.append(float(s * dx[j] - c * (ymid - cy)))
-    gap = float(np.median(gaps)) if gaps else 0.0
-    gap_center = float(np.median(gcs)) if gcs else 0.0
-    if inner_cols:
+        pa, pb = p[a0 - 1, cc], p[a0, cc]
+        ya = a0 - 1 + np.clip((pa - 0.5) / np.maximum(pa - pb, 1e-6), 0, 1)
+        pc, pd = p[a1, cc], p[a1 + 1, cc]
+        yb2 = a1 + np.clip((0.5 - pc) / np.maximum(pd - pc, 1e-6), 0, 1)
+        g = np.maximum(yb2 - ya, 0.0)
+        cen = central[jr]
+        gaps_l.append(g[cen] * abs(c))                 # along the corner-line normal
+        ymid = 0.5 * (ya[cen] + yb2[cen])
+        gcs_l.append(s * dx[jr[cen]] - c * (ymid - cy))
+    gaps = np.concatenate(gaps_l) if gaps_l else np.zeros(0)
+    gcs = np.concatenate(gcs_l) if gcs_l else np.zeros(0)
+    gap = float(np.median(gaps)) if gaps.size else 0.0
+    gap_center = float(np.median(gcs)) if gcs.size else 0.0
+    if inner_cols.size:
         xi_in = xi_u[inner_cols]
         inner_w = float(min(max(np.abs(xi_in).max(), 0.3 * w), w))
     else:
@@ -413,24 +421,31 @@ def region_indicator_jac(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: flo
     return chi_o * keep, J
 
 
-def _hole_terms(q, xi, y, chi_o, delta, tau):
+def _hole_terms(q, xi, y, chi_o, delta, tau, xi2x2=None, jac: bool = True):
     """χ and its Jacobian in (gap, gap_center, inner_w) only, the outer indicator ``chi_o``
-    and the local coordinates ``xi, y`` (N,) given (the outer model is held fixed)."""
+    and the local coordinates ``xi, y`` (N,) given (the outer model is held fixed).
+    ``xi2x2`` optionally the precomputed ``2 xi²``; ``jac=False`` returns χ alone."""
     g, gc, iw = q[5], q[6], max(q[7], 1e-3)
     inv_d = 1.0 / delta
     th = 1.0 - (xi / iw) ** 2
     inh = th > 0
     th = np.where(inh, th, 0.0)
     ph = th ** inv_d
-    Ea = _band(gc + 0.5 * g * ph - y, tau)
-    Eb = _band(gc - 0.5 * g * ph - y, tau)
+    hg = 0.5 * g
+    Ea = _band(gc + hg * ph - y, tau)
+    Eb = _band(gc - hg * ph - y, tau)
+    if not jac:
+        return chi_o * (1.0 - (Ea - Eb))
     dEa = Ea * (1.0 - Ea) / tau
     dEb = Eb * (1.0 - Eb) / tau
     J = np.empty((xi.shape[0], 3))
-    J[:, 0] = -chi_o * (dEa + dEb) * 0.5 * ph
+    t = -chi_o * (dEa + dEb) * 0.5
+    J[:, 0] = t * ph
     J[:, 1] = -chi_o * (dEa - dEb)
     dph = np.where(inh, inv_d * np.maximum(th, 1e-3) ** (inv_d - 1.0), 0.0)
-    J[:, 2] = -chi_o * (dEa + dEb) * 0.5 * g * dph * (2.0 * xi * xi / (iw * iw * iw))
+    if xi2x2 is None:
+        xi2x2 = 2.0 * xi * xi
+    J[:, 2] = t * g * dph * (xi2x2 / (iw * iw * iw))
     return chi_o * (1.0 - (Ea - Eb)), J
 
 
@@ -462,8 +477,6 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
     ``init`` kept; ``free`` (indices into REGION_PARAMS) limits the refined ones. Returns a new :class:`LipParams` (same units as ``p``).
     """
     H, W = p.shape
-    pc = np.clip(p, eps, 1.0 - eps)
-    ell = np.log(pc / (1.0 - pc))
     # pixels counted: a box around the initial contour with room for the fit to move
     # (outside it χ stays 0 and the cost does not depend on Θ)
     cx0, cy0 = init.center
@@ -471,15 +484,24 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
     x0, x1 = int(max(cx0 - init.w - mx_, 0)), int(min(cx0 + init.w + mx_ + 1, W))
     y0 = int(max(cy0 - 1.5 * init.h1 - mx_ * 0.6 - abs(init.angle) * init.w, 0))
     y1 = int(min(cy0 + 1.5 * init.h2 + mx_ * 0.6 + abs(init.angle) * init.w + 1, H))
-    box = np.zeros((H, W), bool)
-    box[y0:y1, x0:x1] = True
-    if support is not None:
+    if support is None:   # the box itself, in raster order
+        rr = np.arange(H, dtype=np.float64)[y0:y1]
+        cc = np.arange(W, dtype=np.float64)[x0:x1]
+        Y = np.repeat(rr, len(cc))
+        X = np.tile(cc, len(rr))
+        pb = p[y0:y1, x0:x1].ravel()
+    else:
+        box = np.zeros((H, W), bool)
+        box[y0:y1, x0:x1] = True
         box &= support
-    idx = np.nonzero(box.ravel())[0]
-    Y = (idx // W).astype(np.float64)
-    X = (idx % W).astype(np.float64)
-    wt = np.abs(ell.ravel()[idx])
-    b = (ell.ravel()[idx] > 0).astype(np.float64)
+        idx = np.nonzero(box.ravel())[0]
+        Y = (idx // W).astype(np.float64)
+        X = (idx % W).astype(np.float64)
+        pb = p.ravel()[idx]
+    pc = np.clip(pb, eps, 1.0 - eps)
+    ell = np.log(pc / (1.0 - pc))
+    wt = np.abs(ell)
+    b = (ell > 0).astype(np.float64)
     ang, dl, sk = init.angle, init.delta, init.skew
     xof = init.x_off / max(init.w, 1e-6)
     q = np.array([init.center[0], init.center[1], init.w, init.h1, init.h2, init.gap,
@@ -530,33 +552,43 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
 
 def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus) -> LipParams:
     """Fast path of :func:`refine_region` for the inner opening only (gap, gap_center,
-    inner_w): the outer indicator is computed once per footprint scale and the pixels outside
-    the outer contour (where the opening cannot act) are dropped."""
+    inner_w): the outer indicator is computed once per footprint scale (its geometry once) and
+    the pixels outside the outer contour (where the opening cannot act) are dropped."""
     c, s = np.cos(ang), np.sin(ang)
     dx, dy = X - q[0], Y - q[1]
     y = s * dx - c * dy
     xi = c * dx + s * dy - sk * y
+    # the outer indicator's signed distances (region_indicator with the opening closed)
+    w = max(q[2], 1e-3)
+    xo = xof * w
+    inv_d = 1.0 / dl
+    axi = np.abs(xi)
+    tu = np.maximum(1.0 - ((axi - xo) / (w - xo)) ** 2, 0.0)
+    tu = np.where(axi <= w, tu, 0.0)
+    tl = np.maximum(1.0 - (xi / w) ** 2, 0.0)
+    d_up = q[3] * tu ** inv_d - y
+    d_lo = -q[4] * tl ** inv_d - y
+    eye3 = np.eye(3)
     cache = {}
     for it in range(n_iter):
         tau = taus[min(it, len(taus) - 1)]
         if tau not in cache:
-            qo = q.copy()
-            qo[5] = 0.0
-            chi_o = region_indicator(qo, X, Y, ang, xof, dl, sk, tau)
+            chi_o = _band(d_up, tau) - _band(d_lo, tau)
             k = chi_o > 1e-3
             # outside the outer contour χ = χ_o ≈ 0 whatever the opening: constant cost
-            cache[tau] = (xi[k], y[k], chi_o[k], wt[k], b[k])
-        xk, yk, co, wk, bk = cache[tau]
+            xk = xi[k]
+            cache[tau] = (xk, y[k], chi_o[k], wt[k], b[k], 2.0 * xk * xk)
+        xk, yk, co, wk, bk, x2k = cache[tau]
         if xk.size == 0:
             break
-        chi, J = _hole_terms(q, xk, yk, co, dl, tau)
+        chi, J = _hole_terms(q, xk, yk, co, dl, tau, x2k)
         r = chi - bk
         Jw = J * wk[:, None]
         A = J.T @ Jw
         g = Jw.T @ r
-        lam = 1e-3 * np.trace(A) / 3 + 1e-6
+        lam = 1e-3 * (A[0, 0] + A[1, 1] + A[2, 2]) / 3 + 1e-6
         try:
-            step = -np.linalg.solve(A + lam * np.eye(3), g)
+            step = -np.linalg.solve(A + lam * eye3, g)
         except np.linalg.LinAlgError:
             break
         lim = 0.15 * q[2]
@@ -569,7 +601,7 @@ def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus) -> LipPar
             qn[5:8] += step
             qn = _clamp_q(qn)
             qn[:5] = q[:5]
-            rn = _hole_terms(qn, xk, yk, co, dl, tau)[0] - bk
+            rn = _hole_terms(qn, xk, yk, co, dl, tau, jac=False) - bk
             if float((wk * rn * rn).sum()) <= e0:
                 q = qn
                 break

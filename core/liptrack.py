@@ -35,7 +35,7 @@ import numpy as np
 from .atomic import atomic_write_json, atomic_write_text
 from .errors import FileFormatError
 from .facetrack import MOUTH_Y, FaceDetector
-from .fcm import SpatialFCM, lip_features_balanced
+from .fcm import SpatialFCM, lip_features_balanced, median_axis0
 from .jsonio import read_json
 from .lipmodel import fit_lip_map, inner_contour, model_contour, refine_region
 from .progress import ProgressFn, report
@@ -356,7 +356,7 @@ def _feature_scale(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
     (:func:`~nurbsface.core.fcm.lip_features_balanced`) has already put skin at the origin.
     """
     d = np.abs(x[:, 1:] - x[:, :-1]).reshape(-1, x.shape[-1])
-    mad = np.maximum(1.4826 / math.sqrt(2.0) * np.median(d, axis=0), SPREAD_FLOOR)
+    mad = np.maximum(1.4826 / math.sqrt(2.0) * median_axis0(d), SPREAD_FLOOR)
     w = 1.0 / mad
     return (w / np.exp(np.log(w).mean())).astype(np.float32)
 
