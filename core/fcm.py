@@ -140,6 +140,10 @@ def _shift(a: np.ndarray, dy: int, dx: int) -> np.ndarray:
     return a[ys][:, xs]
 
 
+#: The 4 shifts s whose distances also give those of −s: (s, index of s, index of −s).
+_PAIRS = [((dy, dx), _SHIFTS.index((dy, dx)), _SHIFTS.index((-dy, -dx)))
+          for dy, dx in [(0, 1), (1, -1), (1, 0), (1, 1)]]
+
 _VALID_CACHE: dict[tuple[int, int], np.ndarray] = {}
 
 
@@ -174,9 +178,19 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
     xp[1:-1, 1:-1] = x
     xp[0, 1:-1], xp[-1, 1:-1] = x[0], x[-1]
     xp[:, 0], xp[:, -1] = xp[:, 1], xp[:, -2]
-    xn = np.stack([xp[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] for dy, dx in _SHIFTS])  # (8,h,w,F)
-    diff = xn - x[None]
-    dist = np.sqrt(np.einsum("lhwf,lhwf->lhw", diff, diff))  # (8, h, w)
+    # Δ_l = |x_l − x|, from 4 shifts: the distance to neighbour −s is the one of the pixel
+    # there to its neighbour +s (same squares, exactly)
+    dist = np.empty((8, h, w), np.float32)
+    E = np.empty((h + 2, w + 2), np.float32)
+    for (dy, dx), lp, lm in _PAIRS:
+        c0, c1 = max(0, -dx), w + 2 - max(0, dx)
+        r1 = h + 2 - dy
+        d = xp[dy:, c0 + dx:c1 + dx] - xp[:r1, c0:c1]
+        e = E[:r1, c0:c1]
+        np.einsum("hwf,hwf->hw", d, d, out=e)
+        np.sqrt(e, out=e)
+        dist[lp] = E[1:h + 1, 1:w + 1]
+        dist[lm] = E[1 - dy:h + 1 - dy, 1 - dx:w + 1 - dx]
     avg = (dist * valid).sum(axis=0) / cnt
     mu = float(avg.mean())
     flat = avg.ravel()
@@ -190,10 +204,17 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
     lam *= valid
     oml = valid - lam  # (1 − λ_l) for the neighbours that exist
     lsum = lam.sum(axis=0)
-    xt = (lsum[..., None] * x + np.einsum("lhw,lhwf->hwf", oml, xn)) / cnt[..., None]
-    x2 = np.einsum("hwf,hwf->hw", x, x)
-    xn2 = np.einsum("lhwf,lhwf->lhw", xn, xn)
-    q = (lsum * x2 + (oml * xn2).sum(axis=0)) / cnt
+    # Σ_l (1 − λ_l) x_l in feature-major layout (long inner loops), then back to (h, w, F)
+    xpF = np.ascontiguousarray(xp.transpose(2, 0, 1))       # (F, h+2, w+2)
+    acc = oml[0] * xpF[:, :h, :w]
+    tmp = np.empty_like(acc)
+    for l, (dy, dx) in enumerate(_SHIFTS[1:], 1):
+        np.multiply(oml[l], xpF[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w], out=tmp)
+        acc += tmp
+    xt = np.ascontiguousarray(((lsum * xpF[:, 1:-1, 1:-1] + acc) / cnt).transpose(1, 2, 0))
+    x2p = np.einsum("hwf,hwf->hw", xp, xp)                  # |x|² of the padded image
+    xn2 = np.stack([x2p[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] for dy, dx in _SHIFTS])
+    q = (lsum * x2p[1:-1, 1:-1] + (oml * xn2).sum(axis=0)) / cnt
     r = np.maximum(q - np.einsum("hwf,hwf->hw", xt, xt), 0.0)
     return (xt.reshape(-1, F).astype(np.float64), r.reshape(-1).astype(np.float64),
             float(lam.sum() / valid.sum()))
