@@ -54,6 +54,28 @@ def median_axis0(a: np.ndarray) -> np.ndarray:
     return (lo + hi) / t.dtype.type(2)
 
 
+def percentile_f32(a: np.ndarray, pct: float) -> float:
+    """``float(np.percentile(a, pct))`` (linear method) of a float32 array ``a`` (any shape,
+    at least one element, no NaN), bit for bit: the same float32 virtual index, weight and
+    interpolation as NumPy's, from one partition, without its per-call overhead."""
+    flat = np.asarray(a, dtype=np.float32).ravel()
+    n = flat.size
+    vi = np.float32(n - 1) * (np.float32(pct) / np.float32(100))
+    lo_i = int(np.floor(vi))
+    hi_i = lo_i + 1
+    if vi >= n - 1:
+        lo_i = hi_i = n - 1
+    elif vi < 0:
+        lo_i = hi_i = 0
+    gamma = np.float32(float(vi) - lo_i)
+    part = np.partition(flat, (lo_i, hi_i) if hi_i != lo_i else lo_i)
+    lo, hi = part[lo_i], part[hi_i]
+    d = hi - lo
+    if gamma >= 0.5:
+        return float(hi - d * (np.float32(1) - gamma))
+    return float(lo + d * gamma)
+
+
 def _f(t: np.ndarray) -> np.ndarray:
     d = 6.0 / 29.0
     return np.where(t > d ** 3, np.cbrt(t), t / (3 * d * d) + 4.0 / 29.0)
@@ -115,18 +137,38 @@ def lip_features_balanced(bgr: np.ndarray, ref_mask: np.ndarray, l_weight: float
     (the contrast the segmentation needs). Returns ``(x (h, w, 5) float32, ref_lab (3,))`` with
     ``ref_lab`` the CIE L*a*b* of the reference colour before balancing (for presence checks).
     """
-    rgb = bgr[..., ::-1]
-    lin = _LIN_LUT[rgb]                                    # (h, w, 3) float32
+    if bgr.dtype == np.uint8 and bgr.ndim == 3 and bgr.shape[2] == 3 and bgr.flags.c_contiguous:
+        import cv2
+
+        lin = cv2.LUT(bgr, _LIN_LUT)[..., ::-1]           # (h, w, 3) float32, R G B
+    else:
+        lin = _LIN_LUT[bgr[..., ::-1]]
     ref = median_axis0(lin[ref_mask] if ref_mask.any() else lin.reshape(-1, 3)).astype(np.float64)
     ref = np.maximum(ref, 1e-4)
     ref_lab, _ = _lin_to_lab_luv(ref)
     gains = (BALANCE_GREY / ref).astype(np.float32)
-    lab, luv = _lin_to_lab_luv(np.minimum(lin * gains, 1.0))
-    out = np.empty(bgr.shape[:2] + (5,), dtype=np.float32)
-    out[..., 0] = l_weight * lab[..., 0]
-    out[..., 1:3] = lab[..., 1:3]
-    out[..., 3:5] = luv[..., 1:3]
-    return out, ref_lab
+    return _features_from_lin(np.minimum(lin * gains, 1.0), l_weight), ref_lab
+
+
+def _features_from_lin(lin: np.ndarray, l_weight: float) -> np.ndarray:
+    """:func:`lip_features` of linear sRGB ``lin`` ``(h, w, 3)``: ``(h, w, 5)`` float32, the
+    arithmetic of :func:`_lin_to_lab_luv` written straight into the feature array."""
+    xyz = lin @ _M_RGB2XYZ.T
+    f = _f(xyz / _WHITE)
+    fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
+    L = 116.0 * fy - 16.0
+    out = np.empty(lin.shape[:2] + (5,), dtype=np.float32)
+    out[..., 0] = l_weight * L
+    out[..., 1] = 500.0 * (fx - fy)
+    out[..., 2] = 200.0 * (fy - fz)
+    X, Y = xyz[..., 0], xyz[..., 1]
+    den = X + 15.0 * Y + 3.0 * xyz[..., 2]
+    ok = den > 1e-12
+    safe = np.where(ok, den, 1.0)
+    L13 = 13.0 * L
+    out[..., 3] = L13 * (np.where(ok, 4.0 * X / safe, _UN) - _UN)
+    out[..., 4] = L13 * (np.where(ok, 9.0 * Y / safe, _VN) - _VN)
+    return out
 
 
 _SHIFTS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]

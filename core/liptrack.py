@@ -35,7 +35,7 @@ import numpy as np
 from .atomic import atomic_write_json, atomic_write_text
 from .errors import FileFormatError
 from .facetrack import MOUTH_Y, FaceDetector
-from .fcm import SpatialFCM, lip_features_balanced, median_axis0
+from .fcm import SpatialFCM, lip_features_balanced, median_axis0, percentile_f32
 from .jsonio import read_json
 from .lipmodel import fit_lip_map, inner_contour, model_contour, refine_region
 from .progress import ProgressFn, report
@@ -387,7 +387,7 @@ def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
     top = np.argmax(m, axis=0)
     bot = H - 1 - np.argmax(m[::-1], axis=0)
     xl, xr = int(cols[0]), int(cols[-1])
-    L_slit = float(np.percentile(L[int(top.min()):int(bot.max()) + 1, xl:xr + 1], 5))
+    L_slit = percentile_f32(L[int(top.min()):int(bot.max()) + 1, xl:xr + 1], 5)
     if L_skin - L_slit < 4.0:
         return None
     dk = (L_skin - L) / (L_skin - L_slit)          # 0 at skin, 1 at the slit
@@ -397,18 +397,21 @@ def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
     lim = max(int(0.7 * half), 1)
     out = []
     for x0, j, step in ((xl, 0, -1), (xr, -1, 1)):
-        rr = np.arange(int(top[j]), int(bot[j]) + 1)
-        y = int(rr[np.argmax(dk[rr, x0])]) if dark[rr, x0].any() else int(0.5 * (top[j] + bot[j]))
+        r0 = int(top[j])
+        col = slice(r0, int(bot[j]) + 1)
+        y = r0 + int(np.argmax(dk[col, x0])) if dark[col, x0].any() else \
+            int(0.5 * (top[j] + bot[j]))
         x, last, ly, miss = x0, x0, y, 0
         for _ in range(lim):
             x += step
             if x < 0 or x >= W:
                 break
-            r = np.arange(max(y - drift, 0), min(y + drift + 1, H))
-            if ev[r, x].any():
-                jj = int(np.argmax(dk[r, x]))
-                if dark[r[jj], x]:
-                    y = int(r[jj])
+            r0 = max(y - drift, 0)
+            r1 = min(y + drift + 1, H)
+            if ev[r0:r1, x].any():
+                yy = r0 + int(np.argmax(dk[r0:r1, x]))
+                if dark[yy, x]:
+                    y = yy
                 last, ly, miss = x, y, 0
             else:
                 miss += 1
@@ -444,12 +447,14 @@ def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2)
     ys = np.rint(yl + (yr - yl) * (xs - xl) / max(xr - xl, 1)).astype(int)
     rows = np.clip(ys[None, :] + np.arange(-band, band + 1)[:, None], 0, H - 1)
     bmin = L[rows, xs[None, :]].min(axis=0)                       # (W,)
-    L_slit = float(np.median(bmin[cols]))
+    L_slit = float(median_axis0(bmin[cols][:, None])[0])
     if L_skin - L_slit < 4.0:
         return None
     thr = L_slit + 0.5 * (L_skin - L_slit)
     half = 0.5 * (xr - xl)
     lim = max(int(0.8 * half), 1)
+
+    below = (bmin < thr).tolist()      # (float32 comparison, as bmin[x] < thr)
 
     def walk(start, step):
         x, last, miss = start, start, 0
@@ -457,7 +462,7 @@ def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2)
             x += step
             if x < 0 or x >= W:
                 break
-            if bmin[x] < thr:
+            if below[x]:
                 last, miss = x, 0
             else:
                 miss += 1
@@ -470,11 +475,11 @@ def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2)
     reach = max(int(round(0.35 * max(half, 4.0))), 2)
 
     def corner_y(xc, step):
-        cs = np.clip(np.array([xc, xc - step, xc - 2 * step]), 0, W - 1)
+        cs = [min(max(int(c), 0), W - 1) for c in (xc, xc - step, xc - 2 * step)]
         y0 = int(ys[int(xc)])
-        r = np.arange(max(y0 - reach, 0), min(y0 + reach + 1, H))
-        prof = L[np.ix_(r, cs)].mean(axis=1)
-        return float(r[int(np.argmin(prof))])
+        r0 = max(y0 - reach, 0)
+        prof = L[r0:max(min(y0 + reach + 1, H), r0), cs].mean(axis=1)
+        return float(r0 + int(np.argmin(prof)))
 
     return float(cl), corner_y(cl, -1), float(cr), corner_y(cr, 1)
 
