@@ -421,32 +421,48 @@ def region_indicator_jac(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: flo
     return chi_o * keep, J
 
 
-def _hole_terms(q, xi, y, chi_o, delta, tau, xi2x2=None, jac: bool = True):
-    """χ and its Jacobian in (gap, gap_center, inner_w) only, the outer indicator ``chi_o``
-    and the local coordinates ``xi, y`` (N,) given (the outer model is held fixed).
-    ``xi2x2`` optionally the precomputed ``2 xi²``; ``jac=False`` returns χ alone."""
+def _band_tmp(d: np.ndarray, tau: float) -> np.ndarray:
+    """:func:`_band` of a temporary ``d`` (overwritten): the same operations, in place."""
+    np.negative(d, out=d)
+    d /= tau
+    np.exp(d, out=d)
+    d += 1.0
+    return np.divide(1.0, d, out=d)
+
+
+def _hole_chi(q, xi, y, chi_o, delta, tau):
+    """χ of :func:`_hole_terms` and the intermediate terms its Jacobian needs."""
     g, gc, iw = q[5], q[6], max(q[7], 1e-3)
     inv_d = 1.0 / delta
     th = 1.0 - (xi / iw) ** 2
     inh = th > 0
     th = np.where(inh, th, 0.0)
     ph = th ** inv_d
-    hg = 0.5 * g
-    Ea = _band(gc + hg * ph - y, tau)
-    Eb = _band(gc - hg * ph - y, tau)
-    if not jac:
-        return chi_o * (1.0 - (Ea - Eb))
+    hph = 0.5 * g * ph
+    Ea = _band_tmp((gc + hph) - y, tau)
+    Eb = _band_tmp((gc - hph) - y, tau)
+    return chi_o * (1.0 - (Ea - Eb)), (g, iw, inv_d, th, inh, ph, Ea, Eb)
+
+
+def _hole_jac(state, chi_o, tau, xi2x2) -> np.ndarray:
+    """The ``(N, 3)`` Jacobian of :func:`_hole_terms` from :func:`_hole_chi`'s state."""
+    g, iw, inv_d, th, inh, ph, Ea, Eb = state
     dEa = Ea * (1.0 - Ea) / tau
     dEb = Eb * (1.0 - Eb) / tau
-    J = np.empty((xi.shape[0], 3))
+    J = np.empty((th.shape[0], 3))
     t = -chi_o * (dEa + dEb) * 0.5
     J[:, 0] = t * ph
     J[:, 1] = -chi_o * (dEa - dEb)
     dph = np.where(inh, inv_d * np.maximum(th, 1e-3) ** (inv_d - 1.0), 0.0)
-    if xi2x2 is None:
-        xi2x2 = 2.0 * xi * xi
     J[:, 2] = t * g * dph * (xi2x2 / (iw * iw * iw))
-    return chi_o * (1.0 - (Ea - Eb)), J
+    return J
+
+
+def _hole_terms(q, xi, y, chi_o, delta, tau):
+    """χ and its Jacobian in (gap, gap_center, inner_w) only, the outer indicator ``chi_o``
+    and the local coordinates ``xi, y`` (N,) given (the outer model is held fixed)."""
+    chi, st = _hole_chi(q, xi, y, chi_o, delta, tau)
+    return chi, _hole_jac(st, chi_o, tau, 2.0 * xi * xi)
 
 
 def _clamp_q(q: np.ndarray) -> np.ndarray:
@@ -570,6 +586,7 @@ def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus) -> LipPar
     d_lo = -q[4] * tl ** inv_d - y
     eye3 = np.eye(3)
     cache = {}
+    last = None
     for it in range(n_iter):
         tau = taus[min(it, len(taus) - 1)]
         if tau not in cache:
@@ -581,7 +598,11 @@ def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus) -> LipPar
         xk, yk, co, wk, bk, x2k = cache[tau]
         if xk.size == 0:
             break
-        chi, J = _hole_terms(q, xk, yk, co, dl, tau, x2k)
+        if last is not None and last[0] == tau and last[1] is q:
+            chi, st = last[2], last[3]      # the line search's accepted point, same scale
+        else:
+            chi, st = _hole_chi(q, xk, yk, co, dl, tau)
+        J = _hole_jac(st, co, tau, x2k)
         r = chi - bk
         Jw = J * wk[:, None]
         A = J.T @ Jw
@@ -601,9 +622,11 @@ def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus) -> LipPar
             qn[5:8] += step
             qn = _clamp_q(qn)
             qn[:5] = q[:5]
-            rn = _hole_terms(qn, xk, yk, co, dl, tau, jac=False) - bk
+            chn, stn = _hole_chi(qn, xk, yk, co, dl, tau)
+            rn = chn - bk
             if float((wk * rn * rn).sum()) <= e0:
                 q = qn
+                last = (tau, q, chn, stn)
                 break
             step *= 0.5
     h1_mid = float(upper_curve(0.0, q[2], q[3], xof * q[2], dl))

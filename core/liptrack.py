@@ -333,8 +333,15 @@ def _central_ellipse(PH: int, PW: int, up: float) -> np.ndarray:
         yy, xx = np.mgrid[0:PH, 0:PW]
         ex = (xx - PW / 2.0) / (PATCH_W * 1.0)
         ey = (yy - up * PATCH_W) / (PATCH_W * 0.45)
-        m = _CENTRAL_CACHE[key] = (ex * ex + ey * ey) <= 1.0
-    return m
+        m = (ex * ex + ey * ey) <= 1.0
+        m = _CENTRAL_CACHE[key] = (m, ~m)
+    return m[0]
+
+
+def _surround(PH: int, PW: int, up: float) -> np.ndarray:
+    """``(PH, PW)`` bool: the complement of :func:`_central_ellipse` (cached with it)."""
+    _central_ellipse(PH, PW, up)
+    return _CENTRAL_CACHE[(PH, PW, up)][1]
 
 
 #: Floor of the per-feature skin spread in :func:`_feature_scale` (feature units, ~1 CIELAB
@@ -359,6 +366,11 @@ def _feature_scale(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
     mad = np.maximum(1.4826 / math.sqrt(2.0) * median_axis0(d), SPREAD_FLOOR)
     w = 1.0 / mad
     return (w / np.exp(np.log(w).mean())).astype(np.float32)
+
+
+def _clip01(v: float) -> float:
+    """``float(np.clip(v, 0, 1))`` of a scalar, without the array machinery."""
+    return float(min(max(v, 0.0), 1.0))
 
 
 def _hue_chroma(lab_ab: np.ndarray) -> tuple[float, float]:
@@ -635,10 +647,10 @@ class LipAnalyzer:
         patch = cv2.warpAffine(src, M, (PW, PH), flags=cv2.INTER_LINEAR,
                                borderMode=cv2.BORDER_REPLICATE)
         t0 = self._t("warp", t0)
-        central = _central_ellipse(PH, PW, ext[1])
+        central, around = _central_ellipse(PH, PW, ext[1]), _surround(PH, PW, ext[1])
         # skin-referenced white balance: the surround of the mouth becomes neutral grey
-        x, ref_lab = lip_features_balanced(patch, ~central, l_weight=0.25)
-        sc = _feature_scale(x, ~central)
+        x, ref_lab = lip_features_balanced(patch, around, l_weight=0.25)
+        sc = _feature_scale(x, around)
         t0 = self._t("features", t0)
         v0 = None if initial or self._proto is None else self._proto * sc
         u, v, _ = self.fcm.fit(x * sc, v0, max_iter=None if v0 is None else 8)
@@ -646,7 +658,7 @@ class LipAnalyzer:
         t0 = self._t("fcm", t0)
         # lip cluster: the reddest cluster that is denser in the central ellipse
         inside = u[:, central].mean(axis=1)
-        outside = u[:, ~central].mean(axis=1)
+        outside = u[:, around].mean(axis=1)
         a_star = v[:, 1]
         cand = np.nonzero(inside > outside * 1.2)[0]
         if len(cand) == 0:
@@ -668,7 +680,7 @@ class LipAnalyzer:
             if np.hypot(*(skin_ab - self._skin_ab)) > 10.0:
                 return None
         mask = p > 0.5
-        n, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.astype(np.uint8), 8)
+        n, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.view(np.uint8), 8)
         # lip regions: components whose centroid lies in the predicted mouth box
         cx0, cy0 = PW / 2.0, ext[1] * PATCH_W
         area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
@@ -705,7 +717,7 @@ class LipAnalyzer:
             yl_line = fit.center[1] + ta * (ends[0] - fit.center[0])
             yr_line = fit.center[1] + ta * (ends[2] - fit.center[0])
             dy = 0.5 * ((ends[1] - yl_line) + (ends[3] - yr_line)) * ca   # down, px
-            dy = float(np.clip(dy, -0.5 * fit.h1, 0.5 * fit.h2))
+            dy = float(min(max(dy, -0.5 * fit.h1), 0.5 * fit.h2))
             cyn += dy / ca
             h1n, h2n = max(fit.h1 + dy, 0.0), max(fit.h2 - dy, 0.0)
             meas = replace(fit, center=(cxn, cyn - dy / ca), w=wn, x_off=fit.x_off * wn / fit.w,
@@ -738,9 +750,10 @@ class LipAnalyzer:
         if self._face_w is not None and not (0.06 * self._face_w <= w_img <= 0.45 * self._face_w):
             return None
         frac = float(mask.mean())
-        sep = float(np.linalg.norm(v[lip] - v[skin]))
-        conf = float(np.clip(fit.score, 0, 1) * np.clip((sep - 4.0) / 10.0, 0.0, 1.0))
-        conf = float(np.clip(conf * (1.0 if 0.03 < frac < 0.6 else 0.5), 0.0, 1.0))
+        dv = v[lip] - v[skin]
+        sep = math.sqrt(float(dv @ dv))
+        conf = _clip01(fit.score) * _clip01((sep - 4.0) / 10.0)
+        conf = _clip01(conf * (1.0 if 0.03 < frac < 0.6 else 0.5))
         rec = LipFrame(frame=0, time=0.0, found=True, w=meas.w * k, h1=meas.h1 * k,
                        h2=meas.h2 * k, x_off=meas.x_off * k, delta=meas.delta, skew=meas.skew,
                        angle_deg=math.degrees(ang), center=(float(m_img[0]), float(m_img[1])),
@@ -753,9 +766,9 @@ class LipAnalyzer:
         else:  # follow slow light changes
             self._skin_ab = 0.95 * self._skin_ab + 0.05 * skin_ab
         # next pose: the mouth found here; the scale follows w but at most 15 % a frame
-        w_next = float(np.clip(w_img, pose.w / 1.15, pose.w * 1.15)) if not initial else w_img
+        w_next = float(min(max(w_img, pose.w / 1.15), pose.w * 1.15)) if not initial else w_img
         if self._face_w is not None:
-            w_next = float(np.clip(w_next, 0.11 * self._face_w, 0.3 * self._face_w))
+            w_next = float(min(max(w_next, 0.11 * self._face_w), 0.3 * self._face_w))
         new_pose = _Pose(np.array([c_img[0], c_img[1]]), w_next, ang)
         self._t("finish", t0)
         return rec, new_pose
