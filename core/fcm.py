@@ -145,7 +145,10 @@ def lip_features_balanced(bgr: np.ndarray, ref_mask: np.ndarray, l_weight: float
         lin = _LIN_LUT[bgr[..., ::-1]]
     ref = median_axis0(lin[ref_mask] if ref_mask.any() else lin.reshape(-1, 3)).astype(np.float64)
     ref = np.maximum(ref, 1e-4)
-    ref_lab, _ = _lin_to_lab_luv(ref)
+    # L*a*b* of the one reference colour (the arithmetic of _lin_to_lab_luv, on scalars)
+    f = _f((ref @ _M_RGB2XYZ.T) / _WHITE)
+    fx, fy, fz = float(f[0]), float(f[1]), float(f[2])
+    ref_lab = np.array([116.0 * fy - 16.0, 500.0 * (fx - fy), 200.0 * (fy - fz)])
     gains = (BALANCE_GREY / ref).astype(np.float32)
     return _features_from_lin(np.minimum(lin * gains, 1.0), l_weight), ref_lab
 

@@ -129,6 +129,7 @@ def render_lip_mask(shape, center, angle, w, h1, h2, x_off, delta, skew=0.0, gap
 #: 0 ≤ x_off < w/2).
 DELTA_GRID = np.array([1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0])
 XOFF_GRID = np.array([0.0, 0.06, 0.12, 0.18, 0.24, 0.30, 0.36, 0.42])
+_INV_DELTA = 1.0 / DELTA_GRID[:, None, None]      # (nd, 1, 1)
 
 
 def _crossing_top(p: np.ndarray, idx: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -177,8 +178,8 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
     colmax = np.where(colany, (p * mask).max(axis=0), 0.0)
     pl = p[:, xl_c - 1].max() if xl_c > 0 else 0.0
     pr = p[:, xr_c + 1].max() if xr_c < W - 1 else 0.0
-    fl = np.clip((colmax[xl_c] - 0.5) / max(colmax[xl_c] - min(pl, 0.5), 1e-6), 0, 1)
-    fr = np.clip((colmax[xr_c] - 0.5) / max(colmax[xr_c] - min(pr, 0.5), 1e-6), 0, 1)
+    fl = min(max((colmax[xl_c] - 0.5) / max(colmax[xl_c] - min(pl, 0.5), 1e-6), 0.0), 1.0)
+    fr = min(max((colmax[xr_c] - 0.5) / max(colmax[xr_c] - min(pr, 0.5), 1e-6), 0.0), 1.0)
     xl = xl_c - fl
     xr = xr_c + fr
     corner_ys = None
@@ -215,13 +216,13 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
         myl = (ub_y * lo_w).sum() / sw_l
         if myu - myl > 1e-6:
             # area centroid height is half the height-weighted mean height
-            skew = float(np.clip(2.0 * (mxu - mxl) / (myu - myl), -0.5, 0.5))
+            skew = float(min(max(2.0 * (mxu - mxl) / (myu - myl), -0.5), 0.5))
     xi_u = ut_x - skew * ut_y
     xi_l = ub_x - skew * ub_y
     yu = np.clip(ut_y, 0.0, None)
     yl = np.clip(-ub_y, 0.0, None)
     # Closed-form heights on the (δ, x_off) grid: y = h·g(ξ) ⇒ h = Σ g y / Σ g².
-    inv_d = 1.0 / DELTA_GRID[:, None, None]
+    inv_d = _INV_DELTA
     xo = XOFF_GRID[None, :, None] * w
     au = np.abs(np.clip(xi_u, -w, w))[None, None, :]
     gu = np.maximum(1.0 - ((au - xo) / (w - xo)) ** 2, 0.0) ** inv_d       # (nd, nx, n)
@@ -287,7 +288,7 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
         inner_w = 0.8 * w
     if gap <= 0.0:
         inner_w = 0.8 * w
-    score = float(np.clip(1.0 - rms / max(0.25 * (h1 + h2), 1.0), 0.0, 1.0))
+    score = float(min(max(1.0 - rms / max(0.25 * (h1 + h2), 1.0), 0.0), 1.0))
     return LipParams(center=(float(cx), float(cy)), angle=float(ang), w=float(w), h1=h1,
                      h1_mid=h1_mid, h2=h2, x_off=x_off, delta=delta, skew=float(skew), gap=gap,
                      gap_center=gap_center, inner_w=inner_w, score=score)
