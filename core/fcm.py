@@ -317,7 +317,8 @@ class SpatialFCM:
             um = u * u if self.m == 2.0 else u ** self.m
             v = (um @ xt) / np.maximum(um.sum(axis=1, keepdims=True), 1e-12)
             un = self.memberships(xt, r, v)
-            du = float(np.abs(un - u).max())
+            np.subtract(un, u, out=um)          # um is free again: max |Δu| in place
+            du = float(np.abs(um, out=um).max())
             u = un
             if du < self.tol:
                 break

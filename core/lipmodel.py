@@ -440,16 +440,18 @@ def _hole_chi(q, xi, y, chi_o, delta, tau):
     th = np.where(inh, th, 0.0)
     ph = th ** inv_d
     hph = 0.5 * g * ph
-    Ea = _band_tmp((gc + hph) - y, tau)
-    Eb = _band_tmp((gc - hph) - y, tau)
-    return chi_o * (1.0 - (Ea - Eb)), (g, iw, inv_d, th, inh, ph, Ea, Eb)
+    E = np.empty((2, xi.shape[0]))          # both logistic bands in one pass
+    np.add(gc, hph, out=E[0])
+    np.subtract(gc, hph, out=E[1])
+    E -= y
+    Ea, Eb = _band_tmp(E, tau)
+    return chi_o * (1.0 - (Ea - Eb)), (g, iw, inv_d, th, inh, ph, E)
 
 
 def _hole_jac(state, chi_o, tau, xi2x2) -> np.ndarray:
     """The ``(N, 3)`` Jacobian of :func:`_hole_terms` from :func:`_hole_chi`'s state."""
-    g, iw, inv_d, th, inh, ph, Ea, Eb = state
-    dEa = Ea * (1.0 - Ea) / tau
-    dEb = Eb * (1.0 - Eb) / tau
+    g, iw, inv_d, th, inh, ph, E = state
+    dEa, dEb = E * (1.0 - E) / tau
     J = np.empty((th.shape[0], 3))
     t = -chi_o * (dEa + dEb) * 0.5
     J[:, 0] = t * ph
@@ -583,15 +585,15 @@ def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus) -> LipPar
     tu = np.maximum(1.0 - ((axi - xo) / (w - xo)) ** 2, 0.0)
     tu = np.where(axi <= w, tu, 0.0)
     tl = np.maximum(1.0 - (xi / w) ** 2, 0.0)
-    d_up = q[3] * tu ** inv_d - y
-    d_lo = -q[4] * tl ** inv_d - y
+    d_ul = np.stack([q[3] * tu ** inv_d - y, -q[4] * tl ** inv_d - y])   # (2, N)
     eye3 = np.eye(3)
     cache = {}
     last = None
     for it in range(n_iter):
         tau = taus[min(it, len(taus) - 1)]
         if tau not in cache:
-            chi_o = _band(d_up, tau) - _band(d_lo, tau)
+            F_u, F_l = _band(d_ul, tau)
+            chi_o = F_u - F_l
             k = chi_o > 1e-3
             # outside the outer contour χ = χ_o ≈ 0 whatever the opening: constant cost
             xk = xi[k]
