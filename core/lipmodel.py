@@ -468,6 +468,23 @@ def _hole_terms(q, xi, y, chi_o, delta, tau):
     return chi, _hole_jac(st, chi_o, tau, 2.0 * xi * xi)
 
 
+try:  # the gufunc behind np.linalg.solve, without its ~20 µs of per-call wrapping
+    from numpy.linalg import _umath_linalg as _ulinalg
+
+    def _solve_small(A: np.ndarray, b: np.ndarray):
+        """``np.linalg.solve(A, b)`` for a small float64 system (the same LAPACK routine, bit
+        for bit), or None where that raises LinAlgError (singular: a non-finite result; the
+        damped Gauss-Newton matrices here are positive definite, so in practice never)."""
+        x = _ulinalg.solve1(A, b, signature="dd->d")
+        return x if np.isfinite(x).all() else None
+except (ImportError, AttributeError):  # pragma: no cover - other NumPy layouts
+    def _solve_small(A: np.ndarray, b: np.ndarray):
+        try:
+            return np.linalg.solve(A, b)
+        except np.linalg.LinAlgError:
+            return None
+
+
 def _clamp_q(q: np.ndarray) -> np.ndarray:
     q = q.copy()
     q[2] = max(q[2], 2.0)
@@ -611,10 +628,10 @@ def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus) -> LipPar
         A = J.T @ Jw
         g = Jw.T @ r
         lam = 1e-3 * (A[0, 0] + A[1, 1] + A[2, 2]) / 3 + 1e-6
-        try:
-            step = -np.linalg.solve(A + lam * eye3, g)
-        except np.linalg.LinAlgError:
+        step = _solve_small(A + lam * eye3, g)
+        if step is None:
             break
+        step = -step
         lim = 0.15 * q[2]
         mx = np.abs(step).max()
         if mx > lim:
