@@ -245,7 +245,12 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
         lam = np.full_like(dist, 0.5)
     else:
         sigma = max((d95 - mu) / np.log(4.0), 1e-6) * sigma_scale
-        lam = 1.0 / (1.0 + np.exp(-(dist - mu) / np.float32(sigma)))
+        lam = dist - mu                      # 1/(1 + exp(−(Δ − μ)/σ)), in place
+        np.negative(lam, out=lam)
+        lam /= np.float32(sigma)
+        np.exp(lam, out=lam)
+        lam += 1.0
+        np.divide(1.0, lam, out=lam)
     lam *= valid
     oml = valid - lam  # (1 − λ_l) for the neighbours that exist
     lsum = lam.sum(axis=0)

@@ -175,11 +175,12 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
     yb = _crossing_bottom(p, bot_i, cols)
     xl_c, xr_c = cols[0], cols[-1]
     # Sub-pixel horizontal extent from the 0.5 crossing of the column maxima.
-    colmax = np.where(colany, (p * mask).max(axis=0), 0.0)
+    cml = (p[:, xl_c] * mask[:, xl_c]).max()     # lip-pixel maxima of the end columns
+    cmr = (p[:, xr_c] * mask[:, xr_c]).max()
     pl = p[:, xl_c - 1].max() if xl_c > 0 else 0.0
     pr = p[:, xr_c + 1].max() if xr_c < W - 1 else 0.0
-    fl = min(max((colmax[xl_c] - 0.5) / max(colmax[xl_c] - min(pl, 0.5), 1e-6), 0.0), 1.0)
-    fr = min(max((colmax[xr_c] - 0.5) / max(colmax[xr_c] - min(pr, 0.5), 1e-6), 0.0), 1.0)
+    fl = min(max((cml - 0.5) / max(cml - min(pl, 0.5), 1e-6), 0.0), 1.0)
+    fr = min(max((cmr - 0.5) / max(cmr - min(pr, 0.5), 1e-6), 0.0), 1.0)
     xl = xl_c - fl
     xr = xr_c + fr
     corner_ys = None

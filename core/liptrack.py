@@ -378,8 +378,17 @@ def _hue_chroma(lab_ab: np.ndarray) -> tuple[float, float]:
     return math.degrees(math.atan2(b, a)), math.hypot(a, b)
 
 
+def _lip_columns(mask: np.ndarray):
+    """``(cols, top, bot)`` of a lip mask ``(H, W)``: the columns holding lip pixels and the
+    first and last lip row in each."""
+    H = mask.shape[0]
+    cols = np.nonzero(mask.any(axis=0))[0]
+    m = mask[:, cols]
+    return cols, np.argmax(m, axis=0), H - 1 - np.argmax(m[::-1], axis=0)
+
+
 def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
-                  drift: int = 2):
+                  drift: int = 2, lip_cols=None):
     """Mouth corners ``(x_left, y_left, x_right, y_right)`` in patch pixels.
 
     The red lip region often stops short of the true corners, where the lips are thin and the
@@ -389,15 +398,13 @@ def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
     lip (``p`` > 0.5) or dark: darker than the midpoint between the skin (``L_skin``) and the
     mouth slit (the darkest pixels between the lip ends), adaptive to the face and the light.
     The followed row moves only onto dark pixels (the commissure line). ``L``: L* of the patch
-    ``(H, W)``; ``mask`` the lip region; ``p`` the lip probability.
+    ``(H, W)``; ``mask`` the lip region; ``p`` the lip probability; ``lip_cols`` optionally
+    :func:`_lip_columns` of ``mask``.
     """
     H, W = mask.shape
-    cols = np.nonzero(mask.any(axis=0))[0]
+    cols, top, bot = _lip_columns(mask) if lip_cols is None else lip_cols
     if len(cols) < 4:
         return None
-    m = mask[:, cols]
-    top = np.argmax(m, axis=0)
-    bot = H - 1 - np.argmax(m[::-1], axis=0)
     xl, xr = int(cols[0]), int(cols[-1])
     L_slit = percentile_f32(L[int(top.min()):int(bot.max()) + 1, xl:xr + 1], 5)
     if L_skin - L_slit < 4.0:
@@ -414,15 +421,19 @@ def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
         y = r0 + int(np.argmax(dk[col, x0])) if dark[col, x0].any() else \
             int(0.5 * (top[j] + bot[j]))
         x, last, ly, miss = x0, x0, y, 0
+        # the columns this walk can reach, as Python lists (a few scalar reads per column)
+        a, b = (max(x0 - lim, 0), x0) if step < 0 else (x0 + 1, min(x0 + lim + 1, W))
+        dkc, evc = dk[:, a:b].T.tolist(), ev[:, a:b].T.tolist()
         for _ in range(lim):
             x += step
             if x < 0 or x >= W:
                 break
             r0 = max(y - drift, 0)
             r1 = min(y + drift + 1, H)
-            if ev[r0:r1, x].any():
-                yy = r0 + int(np.argmax(dk[r0:r1, x]))
-                if dark[yy, x]:
+            if any(evc[x - a][r0:r1]):
+                seg = dkc[x - a][r0:r1]
+                yy = r0 + seg.index(max(seg))          # first maximum, as np.argmax
+                if seg[yy - r0] > 0.5:                 # dark
                     y = yy
                 last, ly, miss = x, y, 0
             else:
@@ -433,7 +444,8 @@ def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
     return out[0], out[1], out[2], out[3]
 
 
-def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2):
+def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2,
+                  lip_cols=None):
     """Mouth corners from the dark commissure line, followed straight (``(x_l, y_l, x_r, y_r)``).
 
     The stable estimate: it drives the tracked pose and the corner heights.
@@ -442,15 +454,13 @@ def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2)
     line between them is a dark shadow. From each end of the lip region the corner line is
     followed outward while its darkest pixel (within ±``band`` rows) stays darker than the
     midpoint between the mouth slit (darkest pixels inside the lips) and the skin, adaptive
-    to the face and the light. ``L``: L* of the patch ``(H, W)``; ``mask`` the lip region.
+    to the face and the light. ``L``: L* of the patch ``(H, W)``; ``mask`` the lip region;
+    ``lip_cols`` optionally :func:`_lip_columns` of ``mask``.
     """
     H, W = mask.shape
-    cols = np.nonzero(mask.any(axis=0))[0]
+    cols, top, bot = _lip_columns(mask) if lip_cols is None else lip_cols
     if len(cols) < 4:
         return None
-    m = mask[:, cols]
-    top = np.argmax(m, axis=0)
-    bot = H - 1 - np.argmax(m[::-1], axis=0)
     mid = 0.5 * (top + bot)
     k = min(2, len(cols))
     xl, xr = cols[0], cols[-1]
@@ -693,8 +703,9 @@ class LipAnalyzer:
         keep = np.concatenate([[False], ok_c])
         mask = keep[lab_img]
         Lp, Ls = x[..., 0] * 4.0, float(v[skin, 0] * 4.0)
-        corners = _line_corners(Lp, mask, Ls)
-        ends = _mouth_ends(Lp, mask, Ls, p)
+        lip_cols = _lip_columns(mask)
+        corners = _line_corners(Lp, mask, Ls, lip_cols=lip_cols)
+        ends = _mouth_ends(Lp, mask, Ls, p, lip_cols=lip_cols)
         t0 = self._t("regions", t0)
         fit = fit_lip_map(p, mask, corners=corners)
         t0 = self._t("fit", t0)
