@@ -192,9 +192,10 @@ _PAIRS = [((dy, dx), _SHIFTS.index((dy, dx)), _SHIFTS.index((-dy, -dx)))
 _VALID_CACHE: dict[tuple[int, int], np.ndarray] = {}
 
 
-def _valid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(valid (8, h, w), count (h, w))`` float32: 1 where neighbour l exists (MATH.md §9: at
-    borders average over the neighbours that exist) and the number that do. Cached per shape."""
+def _valid(h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.float32]:
+    """``(valid (8, h, w), count (h, w), total)`` float32: 1 where neighbour l exists (MATH.md
+    §9: at borders average over the neighbours that exist), the number that do per pixel and in
+    all. Cached per shape."""
     key = (h, w)
     vc = _VALID_CACHE.get(key)
     if vc is None:
@@ -203,7 +204,7 @@ def _valid(h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
         s = np.arange(w)[None, :]
         for k, (dy, dx) in enumerate(_SHIFTS):
             v[k] = ((r + dy >= 0) & (r + dy < h) & (s + dx >= 0) & (s + dx < w))
-        vc = _VALID_CACHE[key] = (v, v.sum(axis=0))
+        vc = _VALID_CACHE[key] = (v, v.sum(axis=0), v.sum())
     return vc
 
 
@@ -218,7 +219,7 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
     """
     h, w, F = x.shape
     x = np.asarray(x, dtype=np.float32)
-    valid, cnt = _valid(h, w)
+    valid, cnt, nvalid = _valid(h, w)
     xp = np.empty((h + 2, w + 2, F), np.float32)    # edge-replicated copy (np.pad "edge")
     xp[1:-1, 1:-1] = x
     xp[0, 1:-1], xp[-1, 1:-1] = x[0], x[-1]
@@ -263,11 +264,16 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
         acc += tmp
     xt = np.ascontiguousarray(((lsum * xpF[:, 1:-1, 1:-1] + acc) / cnt).transpose(1, 2, 0))
     x2p = np.einsum("hwf,hwf->hw", xp, xp)                  # |x|² of the padded image
-    xn2 = np.stack([x2p[1 + dy:1 + dy + h, 1 + dx:1 + dx + w] for dy, dx in _SHIFTS])
-    q = (lsum * x2p[1:-1, 1:-1] + (oml * xn2).sum(axis=0)) / cnt
+    # Σ_l (1 − λ_l)|x_l|², summed in the order of .sum(axis=0) over the stacked shifts
+    s2 = oml[0] * x2p[:h, :w]
+    t2 = np.empty_like(s2)
+    for l, (dy, dx) in enumerate(_SHIFTS[1:], 1):
+        np.multiply(oml[l], x2p[1 + dy:1 + dy + h, 1 + dx:1 + dx + w], out=t2)
+        s2 += t2
+    q = (lsum * x2p[1:-1, 1:-1] + s2) / cnt
     r = np.maximum(q - np.einsum("hwf,hwf->hw", xt, xt), 0.0)
     return (xt.reshape(-1, F).astype(np.float64), r.reshape(-1).astype(np.float64),
-            float(lam.sum() / valid.sum()))
+            float(lam.sum() / nvalid))
 
 
 class SpatialFCM:
