@@ -524,10 +524,10 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
     if support is None:   # the box itself, in raster order
         rr = np.arange(H, dtype=np.float64)[y0:y1]
         cc = np.arange(W, dtype=np.float64)[x0:x1]
-        Y = np.repeat(rr, len(cc))
-        X = np.tile(cc, len(rr))
+        grid, X, Y = (rr, cc), None, None     # X, Y made only where needed
         pb = p[y0:y1, x0:x1].ravel()
     else:
+        grid = None
         box = np.zeros((H, W), bool)
         box[y0:y1, x0:x1] = True
         box &= support
@@ -546,7 +546,10 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
     q = _clamp_q(q)
     fidx = None if free is None else np.asarray(free, dtype=np.intp)
     if fidx is not None and set(fidx.tolist()) == {5, 6, 7}:
-        return _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus)
+        return _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus, grid)
+    if X is None:
+        Y = np.repeat(grid[0], len(grid[1]))
+        X = np.tile(grid[1], len(grid[0]))
     n = len(q) if fidx is None else len(fidx)
     for it in range(n_iter):
         tau = taus[min(it, len(taus) - 1)]
@@ -587,14 +590,21 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
                      score=init.score)
 
 
-def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus) -> LipParams:
+def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus,
+                 grid=None) -> LipParams:
     """Fast path of :func:`refine_region` for the inner opening only (gap, gap_center,
     inner_w): the outer indicator is computed once per footprint scale (its geometry once) and
-    the pixels outside the outer contour (where the opening cannot act) are dropped."""
+    the pixels outside the outer contour (where the opening cannot act) are dropped.
+    ``grid`` ``(rows, cols)``: the pixels are that box in raster order (X, Y unused)."""
     c, s = np.cos(ang), np.sin(ang)
-    dx, dy = X - q[0], Y - q[1]
-    y = s * dx - c * dy
-    xi = c * dx + s * dy - sk * y
+    if grid is not None:   # the same products, once per row / column of the box
+        dxr, dyr = grid[1] - q[0], grid[0] - q[1]
+        y = ((s * dxr)[None, :] - (c * dyr)[:, None]).ravel()
+        xi = ((c * dxr)[None, :] + (s * dyr)[:, None]).ravel() - sk * y
+    else:
+        dx, dy = X - q[0], Y - q[1]
+        y = s * dx - c * dy
+        xi = c * dx + s * dy - sk * y
     # the outer indicator's signed distances (region_indicator with the opening closed)
     w = max(q[2], 1e-3)
     xo = xof * w
