@@ -23,6 +23,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from .fcm import median_axis0
+
 __all__ = ["LipParams", "upper_curve", "lower_curve", "model_contour", "render_lip_mask",
            "fit_lip_map", "refine_region", "region_indicator", "DELTA_GRID",
            "XOFF_GRID"]
@@ -139,7 +141,7 @@ def _crossing_top(p: np.ndarray, idx: np.ndarray, cols: np.ndarray) -> np.ndarra
     p1 = p[i1, cols]
     p0 = np.where(idx > 0, p[i0, cols], 0.0)
     den = np.maximum(p1 - p0, 1e-6)
-    f = np.clip((p1 - 0.5) / den, 0.0, 1.0)
+    f = np.minimum(np.maximum((p1 - 0.5) / den, 0.0), 1.0)
     return i1 - f
 
 
@@ -150,7 +152,7 @@ def _crossing_bottom(p: np.ndarray, idx: np.ndarray, cols: np.ndarray) -> np.nda
     p1 = p[i1, cols]
     p2 = np.where(idx < H - 1, p[i2, cols], 0.0)
     den = np.maximum(p1 - p2, 1e-6)
-    f = np.clip((p1 - 0.5) / den, 0.0, 1.0)
+    f = np.minimum(np.maximum((p1 - 0.5) / den, 0.0), 1.0)
     return i1 + f
 
 
@@ -205,8 +207,8 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
     ut_y = s * dx - c * (yt - cy)
     ub_x = c * dx + s * (yb - cy)
     ub_y = s * dx - c * (yb - cy)
-    up_w = np.clip(ut_y, 0.0, None)
-    lo_w = np.clip(-ub_y, 0.0, None)
+    up_w = np.maximum(ut_y, 0.0)
+    lo_w = np.maximum(-ub_y, 0.0)
     # Skewness: the shear x = ξ + s·y moves the centroid of each lip by s·(its mean height).
     sw_u, sw_l = up_w.sum(), lo_w.sum()
     skew = 0.0
@@ -220,16 +222,16 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
             skew = float(min(max(2.0 * (mxu - mxl) / (myu - myl), -0.5), 0.5))
     xi_u = ut_x - skew * ut_y
     xi_l = ub_x - skew * ub_y
-    yu = np.clip(ut_y, 0.0, None)
-    yl = np.clip(-ub_y, 0.0, None)
+    yu = np.maximum(ut_y, 0.0)
+    yl = np.maximum(-ub_y, 0.0)
     # Closed-form heights on the (δ, x_off) grid: y = h·g(ξ) ⇒ h = Σ g y / Σ g².
     inv_d = _INV_DELTA
     xo = XOFF_GRID[None, :, None] * w
-    au = np.abs(np.clip(xi_u, -w, w))[None, None, :]
+    au = np.abs(np.minimum(np.maximum(xi_u, -w), w))[None, None, :]
     gu = np.maximum(1.0 - ((au - xo) / (w - xo)) ** 2, 0.0) ** inv_d       # (nd, nx, n)
     h1g = (gu * yu).sum(-1) / np.maximum((gu * gu).sum(-1), 1e-9)
     ru = ((h1g[..., None] * gu - yu) ** 2).sum(-1)                           # (nd, nx)
-    tl = np.maximum(1.0 - (np.clip(xi_l, -w, w) / w) ** 2, 0.0)[None, :] ** inv_d[:, 0]
+    tl = np.maximum(1.0 - (np.minimum(np.maximum(xi_l, -w), w) / w) ** 2, 0.0)[None, :] ** inv_d[:, 0]
     h2g = (tl * yl).sum(-1) / np.maximum((tl * tl).sum(-1), 1e-9)
     rl = ((h2g[:, None] * tl - yl) ** 2).sum(-1)                             # (nd,)
     tot = ru + rl[:, None]
@@ -270,9 +272,9 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
         cc = cols[jr]
         # sub-pixel: crossing above a0 and below a1
         pa, pb = p[a0 - 1, cc], p[a0, cc]
-        ya = a0 - 1 + np.clip((pa - 0.5) / np.maximum(pa - pb, 1e-6), 0, 1)
+        ya = a0 - 1 + np.minimum(np.maximum((pa - 0.5) / np.maximum(pa - pb, 1e-6), 0), 1)
         pc, pd = p[a1, cc], p[a1 + 1, cc]
-        yb2 = a1 + np.clip((0.5 - pc) / np.maximum(pd - pc, 1e-6), 0, 1)
+        yb2 = a1 + np.minimum(np.maximum((0.5 - pc) / np.maximum(pd - pc, 1e-6), 0), 1)
         g = np.maximum(yb2 - ya, 0.0)
         cen = central[jr]
         gaps_l.append(g[cen] * abs(c))                 # along the corner-line normal
@@ -280,8 +282,8 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
         gcs_l.append(s * dx[jr[cen]] - c * (ymid - cy))
     gaps = np.concatenate(gaps_l) if gaps_l else np.zeros(0)
     gcs = np.concatenate(gcs_l) if gcs_l else np.zeros(0)
-    gap = float(np.median(gaps)) if gaps.size else 0.0
-    gap_center = float(np.median(gcs)) if gcs.size else 0.0
+    gap = float(median_axis0(gaps[:, None])[0]) if gaps.size else 0.0      # = np.median
+    gap_center = float(median_axis0(gcs[:, None])[0]) if gcs.size else 0.0
     if inner_cols.size:
         xi_in = xi_u[inner_cols]
         inner_w = float(min(max(np.abs(xi_in).max(), 0.3 * w), w))
@@ -535,7 +537,7 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
         Y = (idx // W).astype(np.float64)
         X = (idx % W).astype(np.float64)
         pb = p.ravel()[idx]
-    pc = np.clip(pb, eps, 1.0 - eps)
+    pc = np.minimum(np.maximum(pb, eps), 1.0 - eps)
     ell = np.log(pc / (1.0 - pc))
     wt = np.abs(ell)
     b = (ell > 0).astype(np.float64)

@@ -467,7 +467,7 @@ def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2,
     yl, yr = mid[:k].mean(), mid[-k:].mean()
     xs = np.arange(W)
     ys = np.rint(yl + (yr - yl) * (xs - xl) / max(xr - xl, 1)).astype(int)
-    rows = np.clip(ys[None, :] + np.arange(-band, band + 1)[:, None], 0, H - 1)
+    rows = np.minimum(np.maximum(ys[None, :] + np.arange(-band, band + 1)[:, None], 0), H - 1)
     bmin = L[rows, xs[None, :]].min(axis=0)                       # (W,)
     L_slit = float(median_axis0(bmin[cols][:, None])[0])
     if L_skin - L_slit < 4.0:
