@@ -480,7 +480,10 @@ try:  # the gufunc behind np.linalg.solve, without its ~20 µs of per-call wrapp
         damped Gauss-Newton matrices here are positive definite, so in practice never)."""
         x = _ulinalg.solve1(A, b, signature="dd->d")
         return x if np.isfinite(x).all() else None
-except (ImportError, AttributeError):  # pragma: no cover - other NumPy layouts
+
+    if not np.array_equal(_solve_small(np.eye(3) * 2.0, np.ones(3)), np.full(3, 0.5)):
+        raise ImportError("unexpected numpy.linalg._umath_linalg")
+except (ImportError, AttributeError, TypeError):  # pragma: no cover - other NumPy layouts
     def _solve_small(A: np.ndarray, b: np.ndarray):
         try:
             return np.linalg.solve(A, b)
