@@ -471,24 +471,13 @@ def _hole_terms(q, xi, y, chi_o, delta, tau):
     return chi, _hole_jac(st, chi_o, tau, 2.0 * xi * xi)
 
 
-try:  # the gufunc behind np.linalg.solve, without its ~20 µs of per-call wrapping
-    from numpy.linalg import _umath_linalg as _ulinalg
-
-    def _solve_small(A: np.ndarray, b: np.ndarray):
-        """``np.linalg.solve(A, b)`` for a small float64 system (the same LAPACK routine, bit
-        for bit), or None where that raises LinAlgError (singular: a non-finite result; the
-        damped Gauss-Newton matrices here are positive definite, so in practice never)."""
-        x = _ulinalg.solve1(A, b, signature="dd->d")
-        return x if np.isfinite(x).all() else None
-
-    if not np.array_equal(_solve_small(np.eye(3) * 2.0, np.ones(3)), np.full(3, 0.5)):
-        raise ImportError("unexpected numpy.linalg._umath_linalg")
-except (ImportError, AttributeError, TypeError):  # pragma: no cover - other NumPy layouts
-    def _solve_small(A: np.ndarray, b: np.ndarray):
-        try:
-            return np.linalg.solve(A, b)
-        except np.linalg.LinAlgError:
-            return None
+def _solve_small(A: np.ndarray, b: np.ndarray):
+    """``np.linalg.solve(A, b)``, or None for a singular system. (A private NumPy gufunc would
+    save ~20 us a call; the public API is kept so a NumPy upgrade cannot break the tracker.)"""
+    try:
+        return np.linalg.solve(A, b)
+    except np.linalg.LinAlgError:
+        return None
 
 
 def _clamp_q(q: np.ndarray) -> np.ndarray:
