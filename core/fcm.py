@@ -259,16 +259,16 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
     xpF = np.ascontiguousarray(xp.transpose(2, 0, 1))       # (F, h+2, w+2)
     acc = oml[0] * xpF[:, :h, :w]
     tmp = np.empty_like(acc)
-    for l, (dy, dx) in enumerate(_SHIFTS[1:], 1):
-        np.multiply(oml[l], xpF[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w], out=tmp)
+    for k, (dy, dx) in enumerate(_SHIFTS[1:], 1):
+        np.multiply(oml[k], xpF[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w], out=tmp)
         acc += tmp
     xt = np.ascontiguousarray(((lsum * xpF[:, 1:-1, 1:-1] + acc) / cnt).transpose(1, 2, 0))
     x2p = np.einsum("hwf,hwf->hw", xp, xp)                  # |x|² of the padded image
     # Σ_l (1 − λ_l)|x_l|², summed in the order of .sum(axis=0) over the stacked shifts
     s2 = oml[0] * x2p[:h, :w]
     t2 = np.empty_like(s2)
-    for l, (dy, dx) in enumerate(_SHIFTS[1:], 1):
-        np.multiply(oml[l], x2p[1 + dy:1 + dy + h, 1 + dx:1 + dx + w], out=t2)
+    for k, (dy, dx) in enumerate(_SHIFTS[1:], 1):
+        np.multiply(oml[k], x2p[1 + dy:1 + dy + h, 1 + dx:1 + dx + w], out=t2)
         s2 += t2
     q = (lsum * x2p[1:-1, 1:-1] + s2) / cnt
     r = np.maximum(q - np.einsum("hwf,hwf->hw", xt, xt), 0.0)
