@@ -12,12 +12,12 @@ out (noted in each expression's ``doc``).
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import FileFormatError
+from .jsonio import check_header, read_json
 
 __all__ = ["FORMAT", "VERSION", "ActionUnit", "Expression", "FacsTable", "load_facs",
            "EXPRESSION_NAMES", "combine"]
@@ -68,11 +68,7 @@ class FacsTable:
     # -- (de)serialisation
     @classmethod
     def from_dict(cls, d, source="facs") -> FacsTable:
-        if not isinstance(d, dict) or d.get("format") != FORMAT:
-            raise FileFormatError(source, f"expected {FORMAT!r}", "format")
-        if d.get("version") != VERSION:
-            raise FileFormatError(source, f"unsupported version {d.get('version')!r} (this build reads 1)",
-                                  "version")
+        check_header(d, source, FORMAT, VERSION, "FACS table")
         aus_d = d.get("aus")
         if not isinstance(aus_d, dict) or not aus_d:
             raise FileFormatError(source, "must be an object {AU number: {...}}", "aus")
@@ -158,10 +154,4 @@ def load_facs(path=None) -> FacsTable:
 
         path = resource_path("facs.json")
     path = Path(path)
-    try:
-        d = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FileFormatError(path, "no such file") from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FileFormatError(path, f"cannot read as JSON ({exc})") from None
-    return FacsTable.from_dict(d, path)
+    return FacsTable.from_dict(read_json(path, "FACS table"), path)

@@ -20,7 +20,7 @@ import numpy as np
 
 from ..resources import resource_path
 from .errors import FileFormatError
-from .jsonio import read_json
+from .jsonio import check_header, read_json
 from .mesh import FaceMesh, load_landmarks
 
 __all__ = ["load_default_head", "default_head_constants", "default_head_mirror", "DEFAULT_HEAD_NAME", "HEAD_GROUPS"]
@@ -96,10 +96,7 @@ def default_head_mirror() -> np.ndarray:
 def _constants() -> str:
     path = resource_path(_PARAMS)
     data = read_json(path, "head parameters file")
-    if not isinstance(data, dict) or data.get("format") != "nurbsface-head-params":
-        raise FileFormatError(path, "expected 'nurbsface-head-params'", "format")
-    if data.get("version") != 1:
-        raise FileFormatError(path, f"unsupported version {data.get('version')!r}", "version")
+    check_header(data, path, "nurbsface-head-params", 1, "head parameters file")
     if not isinstance(data.get("constants"), dict):
         raise FileFormatError(path, "must be an object", "constants")
     return json.dumps(data["constants"])

@@ -39,3 +39,16 @@ def read_json(path, what: str = "data file"):
         raise FileFormatError(path, f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
     except (ValueError, RecursionError) as exc:
         raise FileFormatError(path, f"not valid JSON: {exc}") from None
+
+
+def check_header(data, source, fmt: str, version: int, what: str = "data file") -> dict:
+    """The top of every versioned data file: an object with ``format == fmt`` and a ``version``
+    this build reads. Returns ``data``; FileFormatError naming the file and the field otherwise."""
+    if not isinstance(data, dict):
+        raise FileFormatError(source, f"not a {what} (the top level must be a JSON object)")
+    if data.get("format") != fmt:
+        raise FileFormatError(source, f"expected {fmt!r}, got {data.get('format')!r}", "format")
+    if data.get("version") != version:
+        raise FileFormatError(source, f"unsupported version {data.get('version')!r} "
+                              f"(this build reads {version})", "version")
+    return data

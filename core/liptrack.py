@@ -36,7 +36,7 @@ from .atomic import atomic_write_json, atomic_write_text
 from .errors import FileFormatError
 from .facetrack import MOUTH_Y, FaceDetector
 from .fcm import SpatialFCM, lip_features_balanced, median_axis0, percentile_f32
-from .jsonio import read_json
+from .jsonio import check_header, read_json
 from .lipmodel import fit_lip_map, inner_contour, model_contour, refine_region
 from .progress import ProgressFn, report
 
@@ -195,13 +195,7 @@ class LipTrack:
 
     @classmethod
     def from_dict(cls, d, path=None) -> LipTrack:
-        if not isinstance(d, dict):
-            raise FileFormatError(path, "not a lip track (the top level must be an object)")
-        if d.get("format") != TRACK_FORMAT:
-            raise FileFormatError(path, f"must be {TRACK_FORMAT!r}", "format")
-        if d.get("version") != TRACK_VERSION:
-            raise FileFormatError(path, f"unsupported version {d.get('version')!r} "
-                                  f"(this program reads {TRACK_VERSION})", "version")
+        check_header(d, path, TRACK_FORMAT, TRACK_VERSION, "lip track")
         video = d.get("video")
         if not isinstance(video, str):
             raise FileFormatError(path, "must be a string", "video")

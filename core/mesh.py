@@ -14,7 +14,7 @@ import numpy as np
 
 from .atomic import atomic_write_json
 from .errors import FileFormatError
-from .jsonio import read_json
+from .jsonio import check_header, read_json
 
 __all__ = [
     "FaceMesh",
@@ -271,13 +271,7 @@ def load_landmarks(path, n_vertices: int | None = None, required=LANDMARK_NAMES)
 
 
 def landmarks_from_dict(data, source, n_vertices=None, required=LANDMARK_NAMES) -> dict[str, int]:
-    if not isinstance(data, dict):
-        raise FileFormatError(source, "must be a JSON object")
-    if data.get("format") != LANDMARKS_FORMAT:
-        raise FileFormatError(source, f"expected {LANDMARKS_FORMAT!r}, got {data.get('format')!r}", "format")
-    if data.get("version") != LANDMARKS_VERSION:
-        raise FileFormatError(source, f"unsupported version {data.get('version')!r} (this build reads 1)",
-                              "version")
+    check_header(data, source, LANDMARKS_FORMAT, LANDMARKS_VERSION, "landmarks file")
     lm = data.get("landmarks")
     if not isinstance(lm, dict):
         raise FileFormatError(source, "must be an object {name: vertex_index}", "landmarks")

@@ -33,7 +33,7 @@ from psygnal import Signal
 
 from .atomic import atomic_write_json
 from .errors import FileFormatError
-from .jsonio import read_json
+from .jsonio import check_header, read_json
 from .nurbs import NurbsCurve, rational_points, uniform_params
 
 __all__ = [
@@ -1123,13 +1123,7 @@ class MuscleSet:
 
     @classmethod
     def from_dict(cls, d, source="muscles") -> MuscleSet:
-        if not isinstance(d, dict):
-            raise FileFormatError(source, "must be a JSON object")
-        if d.get("format") != FORMAT:
-            raise FileFormatError(source, f"expected {FORMAT!r}, got {d.get('format')!r}", "format")
-        if d.get("version") != VERSION:
-            raise FileFormatError(source, f"unsupported version {d.get('version')!r} (this build reads 1)",
-                                  "version")
+        check_header(d, source, FORMAT, VERSION, "muscle set")
         face = FaceInfo.from_dict(d.get("face"), source)
         sg = d.get("skin_groups", ["skin", "body"])
         if not isinstance(sg, list) or not all(isinstance(g, str) for g in sg):

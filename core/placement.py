@@ -25,6 +25,7 @@ import numpy as np
 
 from .errors import FileFormatError
 from .geometry import ray_hits
+from .jsonio import check_header, read_json
 from .mesh import FaceMesh
 from .muscles import FaceInfo, JawControl, LinearMuscle, LipSeal, MuscleSet, SphincterMuscle
 
@@ -101,16 +102,8 @@ def project_points(mesh: FaceMesh, skin_faces: np.ndarray, points: np.ndarray, r
 def load_template(path=None) -> dict:
     """Read and check a muscle template (FileFormatError naming file and field)."""
     path = Path(path) if path is not None else default_template_path()
-    try:
-        d = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise FileFormatError(path, "no such file") from None
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise FileFormatError(path, f"cannot read as JSON ({exc})") from None
-    if not isinstance(d, dict) or d.get("format") != TEMPLATE_FORMAT:
-        raise FileFormatError(path, f"expected {TEMPLATE_FORMAT!r}", "format")
-    if d.get("version") != TEMPLATE_VERSION:
-        raise FileFormatError(path, f"unsupported version {d.get('version')!r}", "version")
+    d = check_header(read_json(path, "muscle template"), path, TEMPLATE_FORMAT, TEMPLATE_VERSION,
+                     "muscle template")
     if not isinstance(d.get("muscles"), list):
         raise FileFormatError(path, "must be a list", "muscles")
     for i, m in enumerate(d["muscles"]):
