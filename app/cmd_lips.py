@@ -1,6 +1,6 @@
 """``nurbsface lips VIDEO --out track.json [--csv track.csv] [--overlay overlay.mp4]``.
 
-Measures Liew's lip parameters in every frame (core/liptrack.py) and writes the track file
+Measures Liew's lip parameters in every frame (core/lips/track.py) and writes the track file
 (``nurbsface-liptrack`` v1), optionally a CSV and an overlay video with the fitted contours.
 Exit codes: 0 success, 1 bad input (one-line error), 2 no frame had lips (the track is still
 written, every frame ``found: false``). Outputs are written atomically: a failed run leaves
@@ -31,7 +31,7 @@ def register(subparsers) -> None:
 
 def run(args) -> int:
     from nurbsface.app.progressbar import TerminalProgress
-    from nurbsface.core.liptrack import analyze_video, draw_lip_overlay
+    from nurbsface.core.lips.track import analyze_video, draw_lip_overlay
     from nurbsface.core.video import VideoWriter, open_video
 
     src = Path(args.video)

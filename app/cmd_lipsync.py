@@ -42,7 +42,7 @@ def run(args) -> int:
             raise NurbsfaceError(f"{out}: already exists (use --force to overwrite)")
     track = mesh = muscles = gains = None
     if args.track is not None:
-        from nurbsface.core.liptrack import LipTrack
+        from nurbsface.core.lips.track import LipTrack
 
         track = LipTrack.load(args.track)
     if args.project is not None:

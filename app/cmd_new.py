@@ -55,7 +55,7 @@ def run(args) -> int:
         project = Project()
     tl = Timeline(fps=args.fps, duration=args.duration)
     if args.video is not None:
-        from nurbsface.core.liptrack import analyze_video
+        from nurbsface.core.lips.track import analyze_video
 
         with TerminalProgress("lips", enabled=not args.quiet) as bar:
             track = analyze_video(args.video, progress=bar)

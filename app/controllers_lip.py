@@ -70,7 +70,7 @@ def analyse(path, mesh, muscle_data: dict, gains, progress):
     """Worker body (pure numpy/OpenCV, no VTK): lip track, lip-sync result and its 3D
     measurement on a private copy of the muscle set. Returns (track, result, gains)."""
     from nurbsface.core import lipsync as L
-    from nurbsface.core.liptrack import analyze_video
+    from nurbsface.core.lips.track import analyze_video
     from nurbsface.core.muscles import MuscleSet
 
     def sub(done, total, label=""):
@@ -191,7 +191,7 @@ class LipReview(QObject):
     def sync(self) -> None:
         """Re-derive the track/result/frames from the project (after import, undo, open)."""
         from nurbsface.core import lipsync as L
-        from nurbsface.core.liptrack import LipTrack
+        from nurbsface.core.lips.track import LipTrack
 
         proj = self.ctl.project
         src = None if proj is None else proj.timeline.lip_source
@@ -259,7 +259,7 @@ class LipReview(QObject):
 
     def frame_image(self, i: int) -> np.ndarray | None:
         """The video frame ``i`` with its extracted lip contour drawn (BGR), or None."""
-        from nurbsface.core.liptrack import draw_lip_overlay
+        from nurbsface.core.lips.track import draw_lip_overlay
 
         if self.frames is None or self.track is None:
             return None

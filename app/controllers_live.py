@@ -3,7 +3,7 @@ per-frame lip analysis; the latency from frame capture to rendered head is measu
 
 Threads: a pool worker reads frames on the source's clock (a file is paced to its fps, frames
 are never queued: when the analysis or the GUI falls behind, frames are dropped, as a camera
-would) and runs :class:`~nurbsface.core.liptrack.LipAnalyzer` on each (OpenCV/numpy only). The
+would) and runs :class:`~nurbsface.core.lips.track.LipAnalyzer` on each (OpenCV/numpy only). The
 newest result is handed to the GUI thread through a one-slot mailbox; the GUI maps it to muscle
 activations (lipsync: normalise by a running neutral reference, features, S), deforms, renders
 synchronously and stamps the latency = render done - frame captured (one ``perf_counter`` clock).
@@ -128,7 +128,7 @@ class LiveSession(QObject):
     # ------------------------------------------------------------------ worker thread
     def _run(self, cap, fps: float, progress):
         """Pool thread: read at real speed, analyse, post the newest result."""
-        from nurbsface.core.liptrack import LipAnalyzer
+        from nurbsface.core.lips.track import LipAnalyzer
 
         an = LipAnalyzer(smooth=True)
         t0 = time.perf_counter()
@@ -179,7 +179,7 @@ class LiveSession(QObject):
             acts = self.activations(rec)
             self.ctl.set_live_activations(acts)
             self.ctl.flush()
-            from nurbsface.core.liptrack import draw_lip_overlay
+            from nurbsface.core.lips.track import draw_lip_overlay
 
             self.last_frame = draw_lip_overlay(frame, rec)
             self.render_fn()

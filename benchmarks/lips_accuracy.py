@@ -29,8 +29,8 @@ def main(argv=None) -> int:
     import cv2
 
     cv2.setNumThreads(1)
-    from nurbsface.core.lipeval import compare_track, format_row, load_reference
-    from nurbsface.core.liptrack import analyze_video, draw_lip_overlay
+    from nurbsface.core.lips.evaluate import compare_track, format_row, load_reference
+    from nurbsface.core.lips.track import analyze_video, draw_lip_overlay
     from nurbsface.core.video import open_video
 
     ap = argparse.ArgumentParser()

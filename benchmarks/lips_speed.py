@@ -22,7 +22,7 @@ def main(argv=None) -> int:
     import cv2
 
     cv2.setNumThreads(1)
-    from nurbsface.core.liptrack import LipAnalyzer
+    from nurbsface.core.lips.track import LipAnalyzer
     from nurbsface.core.video import open_video
 
     argv = sys.argv[1:] if argv is None else argv

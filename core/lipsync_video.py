@@ -74,7 +74,7 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
     has it. ``head_size``: side of the square 3D panel in pixels (default: the video's height).
     Returns the :class:`LipSyncRun` (its ``report()`` is the JSON report).
     """
-    from .liptrack import analyze_video, draw_lip_overlay
+    from .lips.track import analyze_video, draw_lip_overlay
     from .render import OffscreenRenderer
     from .video import VideoWriter, open_video
 

@@ -39,7 +39,7 @@ def load_project_head(project) -> FaceMesh:
 
 
 def _track_of(source, folder: Path | None):
-    from .liptrack import LipTrack
+    from .lips.track import LipTrack
 
     if source is None or not getattr(source, "enabled", True):
         return None

@@ -238,7 +238,7 @@ def test_intensity_by_the_plateau_edge_or_shift_and_the_event_dialog(window):
 # --------------------------------------------------------------------------- lip offset
 def _synthetic_lip_source():
     """A 2 s, 25 fps lip track: mouth closed, opening wide over 0.8..1.2 s."""
-    from nurbsface.core.liptrack import LipFrame, LipTrack
+    from nurbsface.core.lips.track import LipFrame, LipTrack
     from nurbsface.core.timeline import LipSource
 
     frames = []

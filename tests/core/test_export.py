@@ -16,7 +16,7 @@ from nurbsface.core import export as E
 from nurbsface.core import lipsync as L
 from nurbsface.core.errors import Cancelled, OutputExistsError
 from nurbsface.core.facs import EXPRESSION_NAMES
-from nurbsface.core.liptrack import LipFrame, LipTrack
+from nurbsface.core.lips.track import LipFrame, LipTrack
 from nurbsface.core.project import Project, RenderSettings
 from nurbsface.core.scene import Scene
 from nurbsface.core.timeline import AUEvent, Keyframe, LipSource, Timeline, Track

@@ -10,15 +10,15 @@ import numpy as np
 import pytest
 
 from nurbsface.core.errors import FileFormatError
-from nurbsface.core.fcm import SpatialFCM, srgb_to_lab_luv
-from nurbsface.core.lipmodel import (
+from nurbsface.core.lips.fcm import SpatialFCM, srgb_to_lab_luv
+from nurbsface.core.lips.model import (
     fit_lip_map,
     lower_curve,
     model_contour,
     render_lip_mask,
     upper_curve,
 )
-from nurbsface.core.liptrack import LipAnalyzer, LipFrame, LipTrack, analyze_video, lip_contour
+from nurbsface.core.lips.track import LipAnalyzer, LipFrame, LipTrack, analyze_video, lip_contour
 
 
 def test_luv_of_srgb_red():
@@ -139,8 +139,8 @@ def test_track_roundtrip_and_validation(tmp_path):
 
 def test_redetection_is_paced_while_lost():
     """No face: every angle on the first lost frames, then one angle every few frames."""
-    from nurbsface.core import liptrack
-    from nurbsface.core.facetrack import FaceDetector
+    from nurbsface.core.lips import track as liptrack
+    from nurbsface.core.lips.detect import FaceDetector
 
     calls = []
 
@@ -163,7 +163,7 @@ def test_region_fit_recovers_the_opening_from_a_poor_start():
     half-width) is recovered from a start 50 % off, outer model held fixed."""
     from dataclasses import replace
 
-    from nurbsface.core.lipmodel import refine_region, region_indicator, region_indicator_jac
+    from nurbsface.core.lips.model import refine_region, region_indicator, region_indicator_jac
 
     H, W = 42, 68
     truth = dict(center=(34.3, 17.6), angle=math.radians(3.0), w=20.0, h1=6.0, h2=8.0,
@@ -196,7 +196,7 @@ def test_tracker_that_drifted_off_the_mouth_is_put_back_by_face_verification():
     the analyser restarts on the real mouth within the same frame."""
     import cv2
 
-    from nurbsface.core.liptrack import _Pose
+    from nurbsface.core.lips.track import _Pose
     from nurbsface.core.video import open_video
     from tests.conftest import shared_file
 

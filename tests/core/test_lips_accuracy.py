@@ -10,8 +10,8 @@ from __future__ import annotations
 import cv2
 import pytest
 
-from nurbsface.core.lipeval import compare_track, format_row, load_reference
-from nurbsface.core.liptrack import analyze_video
+from nurbsface.core.lips.evaluate import compare_track, format_row, load_reference
+from nurbsface.core.lips.track import analyze_video
 from tests.conftest import shared_file
 
 cv2.setNumThreads(1)

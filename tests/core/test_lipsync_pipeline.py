@@ -21,7 +21,7 @@ def rig():
 
 @pytest.fixture(scope="module")
 def single_track():
-    from nurbsface.core.liptrack import analyze_video
+    from nurbsface.core.lips.track import analyze_video
 
     return analyze_video(shared_file("video/single_face.mp4"))
 

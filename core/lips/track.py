@@ -3,14 +3,14 @@
 Pipeline per frame (:class:`LipAnalyzer`):
 
 1. Mouth pose (centre, half-width, angle) from the previous frame; when there is none (start,
-   or the mouth was lost) from :class:`~nurbsface.core.facetrack.FaceDetector`.
+   or the mouth was lost) from :class:`~nurbsface.core.lips.detect.FaceDetector`.
 2. A small rotation-normalised mouth patch (half-width ≈ ``PATCH_W`` patch pixels) is cut with
    one ``cv2.warpAffine`` (area-averaged first when the mouth is large).
-3. Spatial fuzzy c-means (:class:`~nurbsface.core.fcm.SpatialFCM`, c = 3) on (L*/4, a*, b*, u*,
+3. Spatial fuzzy c-means (:class:`~nurbsface.core.lips.fcm.SpatialFCM`, c = 3) on (L*/4, a*, b*, u*,
    v*), warm-started from the previous frame's prototypes. The lip cluster is the reddest (a*)
    cluster that is denser in the central mouth ellipse than outside it; p = its membership.
 4. The connected lip region of p > 0.5 near the predicted mouth; Liew's model is fitted to it
-   analytically (:func:`~nurbsface.core.lipmodel.fit_lip_map`), and mapped back to the image.
+   analytically (:func:`~nurbsface.core.lips.model.fit_lip_map`), and mapped back to the image.
 5. Presence checks (cheap, every frame): skin-like surround (Lab hue and chroma), the surround
    colour close to the face's own skin colour recorded at detection, lips redder than skin,
    plausible shape and size, continuity with the previous frame. A failed check reports
@@ -32,13 +32,13 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_write_json, atomic_write_text
-from .errors import FileFormatError
-from .facetrack import MOUTH_Y, FaceDetector
+from ..atomic import atomic_write_json, atomic_write_text
+from ..errors import FileFormatError
+from .detect import MOUTH_Y, FaceDetector
 from .fcm import SpatialFCM, lip_features_balanced, median_axis0, percentile_f32
-from .jsonio import check_header, read_json
-from .lipmodel import fit_lip_map, inner_contour, model_contour, refine_region
-from .progress import ProgressFn, report
+from ..jsonio import check_header, read_json
+from .model import fit_lip_map, inner_contour, model_contour, refine_region
+from ..progress import ProgressFn, report
 
 __all__ = ["LipFrame", "LipTrack", "LipAnalyzer", "analyze_video", "lip_contour",
            "draw_lip_overlay", "TRACK_FORMAT", "TRACK_VERSION"]
@@ -354,7 +354,7 @@ def _feature_scale(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
     amplifies the noise of the weak channel (blue under warm light: b*, v*), which would
     otherwise dominate the FCMS distances. The weights are rescaled to a geometric mean of 1
     (FCMS is invariant to a common scale). The skin-referenced white balance
-    (:func:`~nurbsface.core.fcm.lip_features_balanced`) has already put skin at the origin.
+    (:func:`~nurbsface.core.lips.fcm.lip_features_balanced`) has already put skin at the origin.
     """
     d = np.abs(x[:, 1:] - x[:, :-1]).reshape(-1, x.shape[-1])
     mad = np.maximum(1.4826 / math.sqrt(2.0) * median_axis0(d), SPREAD_FLOOR)
@@ -872,7 +872,7 @@ def analyze_video(path, progress: ProgressFn | None = None, *, smooth: bool = Tr
     Raises :class:`~nurbsface.core.errors.FileFormatError` for a file that is not a readable
     video. ``progress(done, total, label)`` is called now and then (it may raise Cancelled).
     """
-    from .video import open_video
+    from ..video import open_video
 
     reader = open_video(path)
     an = analyzer or LipAnalyzer()

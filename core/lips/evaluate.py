@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import FileFormatError
+from ..errors import FileFormatError
 
 __all__ = ["load_reference", "compare_track", "format_row"]
 
