@@ -19,8 +19,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def main() -> None:
-    from nurbsface.core.lipsync_video import default_rig, render_lipsync
     from nurbsface.core.lips.track import analyze_video
+    from nurbsface.core.lipsync_video import default_rig, render_lipsync
 
     video = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / ".." / "shared" / "data" / "video" / "single_face.mp4"
     mesh, muscles = default_rig()

@@ -34,11 +34,11 @@ import numpy as np
 
 from ..atomic import atomic_write_json, atomic_write_text
 from ..errors import FileFormatError
+from ..jsonio import check_header, read_json
+from ..progress import ProgressFn, report
 from .detect import MOUTH_Y, FaceDetector
 from .fcm import SpatialFCM, lip_features_balanced, median_axis0, percentile_f32
-from ..jsonio import check_header, read_json
 from .model import fit_lip_map, inner_contour, model_contour, refine_region
-from ..progress import ProgressFn, report
 
 __all__ = ["LipFrame", "LipTrack", "LipAnalyzer", "analyze_video", "lip_contour",
            "draw_lip_overlay", "TRACK_FORMAT", "TRACK_VERSION"]
