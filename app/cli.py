@@ -25,6 +25,7 @@ COMMAND_MODULES = [
     "nurbsface.app.cmd_animate",
     "nurbsface.app.cmd_new",
     "nurbsface.app.cmd_export",
+    "nurbsface.app.cmd_batch",
 ]
 
 HEADLESS_HINT = """headless commands (see nurbsface --help):
