@@ -56,6 +56,9 @@ def register(sub) -> None:
                         "restarted and its video reported failed")
     p.add_argument("--retries", type=int, default=1,
                    help="local cluster: times a video whose worker died is tried again")
+    p.add_argument("--in-flight", type=int, metavar="N",
+                   help="videos submitted at a time (default: the cluster's worker threads; "
+                        "give more for an adaptive cluster that scales on pending work)")
     p.add_argument("--force", action="store_true", help="redo videos already done")
     p.add_argument("--fail-fast", action="store_true", help="stop at the first failed video")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
@@ -133,6 +136,8 @@ def run(args) -> int:
     from nurbsface.app.progressbar import TerminalProgress
     from nurbsface.core import batch as B
 
+    if args.in_flight is not None and args.in_flight < 1:
+        raise NurbsfaceError(f"--in-flight must be >= 1, got {args.in_flight}")
     options = B.BatchOptions(jobs=tuple(j.strip() for j in args.jobs.split(",") if j.strip()),
                              csv=args.csv, calibrate=args.calibrate, head_size=args.head_size)
     out_dir = args.out_dir.expanduser().resolve()
@@ -163,7 +168,8 @@ def run(args) -> int:
 
         with TerminalProgress("batch", enabled=not args.quiet) as bar:
             res = B.run_batch(items, out_dir, client, options=options, force=args.force,
-                              fail_fast=args.fail_fast, progress=bar, on_row=on_row)
+                              fail_fast=args.fail_fast, progress=bar, on_row=on_row,
+                              in_flight=args.in_flight)
     except KeyboardInterrupt as exc:
         what = "terminated" if isinstance(exc, _Terminated) else "interrupted"
         print(f"\nnurbsface: batch {what}: finished videos are in {out_dir / B.MANIFEST_NAME}; "

@@ -619,10 +619,19 @@ def _worker_lost_row(item: VideoItem, options: dict, exc: BaseException) -> dict
     return row
 
 
+def _capacity(client, in_flight: int | None) -> int:
+    if in_flight:
+        return int(in_flight)
+    try:
+        return max(1, sum(client.nthreads().values()))
+    except Exception:  # the scheduler is briefly unreachable: keep one video going
+        return 1
+
+
 def run_batch(items: Sequence[VideoItem], out_dir, client, *,
               options: BatchOptions | None = None, force: bool = False, fail_fast: bool = False,
               progress: ProgressFn | None = None, on_row: Callable[[dict], None] | None = None,
-              task: Callable | None = None) -> BatchResult:
+              task: Callable | None = None, in_flight: int | None = None) -> BatchResult:
     """Process ``items`` on the Dask ``client``: one task per video not already done.
 
     ``out_dir`` must be reachable by the workers at the same path (a shared filesystem).
@@ -630,6 +639,14 @@ def run_batch(items: Sequence[VideoItem], out_dir, client, *,
     the first failed video. ``progress(done, total, label)`` after each finished video;
     ``on_row(row)`` too, after its row is in the manifest. ``task`` replaces
     :func:`process_video` (same signature and return, importable on the workers).
+
+    ``in_flight``: videos submitted at a time; default the cluster's worker threads (asked
+    again after every video, so workers that join or leave count). No more than that: Dask
+    counts a task as having killed a worker when it was merely queued on a worker that died
+    (``KilledWorker`` after ``allowed-failures`` deaths), so with one video per worker thread
+    only the video that made its worker run out of memory is blamed. An adaptive cluster that
+    scales on pending work wants a larger number.
+
     KeyboardInterrupt (Ctrl+C, or SIGTERM turned into it by the caller) cancels the tasks in
     flight and propagates; what finished is in the manifest.
     """
@@ -646,21 +663,40 @@ def run_batch(items: Sequence[VideoItem], out_dir, client, *,
         todo, result.skipped = plan(items, man.latest(), out_dir, options, force)
         total = len(todo)
         report(progress, 0, total, "")
-        futures = {}
-        for it in todo:
+        queue = iter(todo)
+        running: dict = {}
+        seq = [0]
+        ac = as_completed()
+
+        def submit_one() -> bool:
+            it = next(queue, None)
+            if it is None:
+                return False
             fut = client.submit(task, str(it.path), str(out_dir), it.rel, opts, pure=False,
-                                key=f"nurbsface-batch-{len(futures)}-{os.urandom(4).hex()}")
-            futures[fut] = it
+                                key=f"nurbsface-batch-{seq[0]}-{os.urandom(4).hex()}")
+            seq[0] += 1
+            running[fut] = it
+            ac.add(fut)
+            return True
+
+        def refill() -> None:
+            want = _capacity(client, in_flight) - len(running)
+            for _ in range(max(want, 0 if running else 1)):
+                if not submit_one():
+                    break
+
         n_failed = 0
         try:
-            for fut in as_completed(list(futures)):
-                it = futures[fut]
+            refill()
+            for fut in ac:
+                it = running.pop(fut)
                 if fut.status == "finished":
                     row = fut.result()
                 elif fut.status == "cancelled":
                     continue
                 else:
                     row = _worker_lost_row(it, opts, fut.exception())
+                fut.release()
                 man.append(row)
                 result.rows.append(row)
                 if row.get("status") != "done":
@@ -674,10 +710,10 @@ def run_batch(items: Sequence[VideoItem], out_dir, client, *,
                 if fail_fast and row.get("status") != "done":
                     result.stopped = True
                     break
+                refill()
         finally:
-            left = [f for f in futures if not f.done()]
-            if left:
-                client.cancel(left)
+            if running:
+                client.cancel(list(running))
     result.seconds = time.perf_counter() - t0
     return result
 
