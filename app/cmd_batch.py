@@ -87,6 +87,7 @@ def _connect(args, out_dir: Path):
             client = Client(args.scheduler, timeout="20s")
         except (OSError, TimeoutError, ValueError) as exc:
             raise NurbsfaceError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
+        client.register_plugin(B.single_thread_plugin())
         return client, None
     if args.workers is not None and not 1 <= args.workers <= 1024:
         raise NurbsfaceError(f"--workers must be in [1, 1024], got {args.workers}")

@@ -180,7 +180,8 @@ def _inside(p: Path, folder: Path | None) -> bool:
 def find_videos(inputs: Iterable, *, out_dir=None) -> list[VideoItem]:
     """The videos named by ``inputs``: video files, folders (searched recursively for files with
     a video suffix, :data:`nurbsface.core.video.VIDEO_SUFFIXES`; hidden files and anything inside
-    ``out_dir`` skipped) or text files (``.txt``/``.lst``/``.list``) listing paths, one a line,
+    ``out_dir`` skipped when it lies below the folder, and ``*.lipsync.mp4`` files inside
+    ``out_dir`` always) or text files (``.txt``/``.lst``/``.list``) listing paths, one a line,
     relative to the list's folder, ``#`` comments.
 
     The outputs mirror the input layout: a video found in folder ``F`` writes under
@@ -205,12 +206,17 @@ def find_videos(inputs: Iterable, *, out_dir=None) -> list[VideoItem]:
         p = Path(raw).expanduser()
         if p.is_dir():
             root = p.resolve()
+            # DIR below the searched folder: not searched (its lipsync MP4s are outputs)
+            skip_dir = out_res if out_res is not None and not _inside(root, out_res) else None
             for dirpath, dirnames, filenames in os.walk(root):
                 d = Path(dirpath)
                 dirnames[:] = sorted(n for n in dirnames if not n.startswith(".")
-                                     and not _inside((d / n).resolve(), out_res))
+                                     and not _inside((d / n).resolve(), skip_dir))
+                in_out = _inside(d.resolve(), out_res)
                 for n in sorted(filenames):
                     if n.startswith(".") or Path(n).suffix.lower() not in VIDEO_SUFFIXES:
+                        continue
+                    if in_out and n.endswith(".lipsync.mp4"):  # an output of an earlier batch
                         continue
                     add_file(d / n, root)
         elif p.is_file() and _is_list_file(p):
@@ -738,20 +744,29 @@ def local_cluster(n_workers: int | None = None, *, memory_limit="auto", allowed_
                             silence_logs=logging.ERROR if silence_logs is None else silence_logs)
 
 
+def _warm_worker() -> None:
+    """Import what a video task needs (numpy, OpenCV, PyAV, the lip tracker), so a worker pays
+    its imports when it starts, not inside the first video's timing; OpenCV to one thread."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    from . import video  # noqa: F401
+    from .lips import track  # noqa: F401
+
+
 def single_thread_plugin():
     """A Dask worker plugin (``client.register_plugin(single_thread_plugin())``) that keeps
-    OpenCV to one thread in each worker process: with one single-threaded worker per core,
-    OpenCV's own pool would only oversubscribe the cores. Dask applies it again to a worker its
-    nanny restarts. (BLAS threads are already one: the nanny sets ``OMP_NUM_THREADS=1``.)"""
+    OpenCV to one thread in each worker process (one task per worker thread already uses the
+    cores; OpenCV's own pool would only oversubscribe them) and imports the lip tracker ahead.
+    Dask applies it to every worker, those that join later and those its nanny restarts.
+    (BLAS threads are already one: the nanny sets ``OMP_NUM_THREADS=1``.)"""
     from distributed import WorkerPlugin
 
     class SingleThreadWorker(WorkerPlugin):
         name = "nurbsface-single-thread"
 
         def setup(self, worker):
-            import cv2
-
-            cv2.setNumThreads(1)
+            _warm_worker()
 
     return SingleThreadWorker()
 
