@@ -47,8 +47,8 @@ def register(sub) -> None:
                    help="lipsync/project: fit the gains S to each video")
     p.add_argument("--head-size", type=int, help="lipsync: side of the 3D panel in pixels")
     p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on this existing Dask scheduler (tcp://host:8786) instead of a "
-                        "local cluster")
+                   help="run on this existing Dask scheduler (tcp://host:8786, or the JSON file "
+                        "of 'dask scheduler --scheduler-file') instead of a local cluster")
     p.add_argument("--workers", type=int,
                    help="local cluster: worker processes (default: one per core)")
     p.add_argument("--memory-limit", default="auto",
@@ -83,8 +83,12 @@ def _connect(args, out_dir: Path):
 
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
     if args.scheduler:
+        sched = Path(args.scheduler).expanduser()
         try:
-            client = Client(args.scheduler, timeout="20s")
+            if sched.suffix == ".json" and sched.is_file():  # dask scheduler --scheduler-file
+                client = Client(scheduler_file=str(sched), timeout="20s")
+            else:
+                client = Client(args.scheduler, timeout="20s")
         except (OSError, TimeoutError, ValueError) as exc:
             raise NurbsfaceError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
         client.register_plugin(B.single_thread_plugin())
