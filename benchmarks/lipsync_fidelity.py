@@ -1,0 +1,141 @@
+"""End-to-end lip-sync fidelity: the posed head's mouth against the clip's MediaPipe reference.
+
+Run: OMP_NUM_THREADS=1 python benchmarks/lipsync_fidelity.py [CLIP ...]
+
+For each shared clip with a face: analyse the lips, drive the built-in head with the default
+gains (the same ``drive`` the lip-sync render uses), deform the head at every frame, project its
+lip landmarks through the lip-sync panel's camera and compare with the reference
+(``*.mediapipe.json``), not with the project's own track:
+
+- width: correlation of the head's corner-to-corner distance with the reference ``half_width``;
+- corner lift: (mean height of the two mouth corners - height of the inner midline point of the
+  upper lip) / mouth width; on the reference the corners are ``outer[0]``/``outer[10]`` and the
+  inner midline point ``inner[5]``. Heights are taken along the corner line's normal (up), so a
+  rolled head (tilt18) measures the same as an upright one. Correlation, and the median absolute
+  error after removing each series' median (mouth widths);
+- opening: correlation of the head's lip opening with ``inner_gap``.
+
+Goals (issue 11): width corr >= 0.85, lift corr >= 0.85 with median error <= 0.015, opening
+corr >= 0.9 on every clip. Correlations are scale-free, so the head's pixels and the video's
+need no common unit. Frames count where both the track and the reference have lips.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+DATA = (ROOT / ".." / "shared" / "data" / "video").resolve()
+
+CLIPS = [
+    "single_face.mp4",
+    "face_noface.mov",
+    "variants/single_face_tilt18.mp4",
+    "variants/single_face_closeup.mp4",
+    "variants/single_face_dimwarm.mp4",
+    "speakers/GRID_swiz3n.mp4",
+    "speakers/VideoReTalking_face5.mp4",
+]
+
+
+def _lift_2d(corner_a, corner_b, inner_mid):
+    """Corner lift in mouth widths from image points (y down): (..., 2) arrays."""
+    a, b, m = (np.asarray(x, float) for x in (corner_a, corner_b, inner_mid))
+    axis = b - a
+    width = np.linalg.norm(axis, axis=-1)
+    ax = axis / width[..., None]
+    up = np.stack([ax[..., 1], -ax[..., 0]], axis=-1)  # image y points down
+    if np.mean(up[..., 1]) > 0:  # corner order reversed: keep "up" pointing up the picture
+        up = -up
+    centre = (a + b) / 2
+    h_mid = np.einsum("...i,...i->...", m - centre, up)
+    return -h_mid / width, width
+
+
+def reference_series(ref_frames):
+    """Per-frame reference (width, lift, opening) with NaN where MediaPipe found no face."""
+    n = len(ref_frames)
+    width, lift, gap = np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan)
+    for i, r in enumerate(ref_frames):
+        if not r.get("face"):
+            continue
+        outer, inner = np.asarray(r["outer"], float), np.asarray(r["inner"], float)
+        lift[i], _ = _lift_2d(outer[0], outer[10], inner[5])
+        width[i] = 2 * float(r["half_width"])
+        gap[i] = float(r["inner_gap"])
+    return width, lift, gap
+
+
+def head_series(pts2d):
+    """(T, 6, 2) projected lip landmarks (core.lipsync.LIP_LANDMARKS order) -> width, lift, gap."""
+    from nurbsface.core import lipsync as L
+
+    m = L.measure_2d(*(pts2d[:, k, :] for k in range(6)))
+    lift, width = _lift_2d(pts2d[:, 0], pts2d[:, 1], pts2d[:, 3])
+    return width, lift, m["gap"]
+
+
+def _corr(a, b):
+    ok = np.isfinite(a) & np.isfinite(b)
+    if ok.sum() < 3 or np.std(a[ok]) == 0 or np.std(b[ok]) == 0:
+        return float("nan")
+    return float(np.corrcoef(a[ok], b[ok])[0, 1])
+
+
+def fidelity(track, ref_frames, mesh, muscle_set, gains=None) -> dict:
+    """The issue-11 figures of one clip (see the module docstring)."""
+    from nurbsface.core import lipsync as L
+
+    result = L.drive(track, gains if gains is not None else L.default_gains())
+    n = min(len(track.frames), len(ref_frames))
+    camera = L.default_camera(mesh)
+    size = (480, 480)
+    idx = L.lip_landmarks(mesh)
+    pts = np.repeat(mesh.vertices[idx][None], n, axis=0)
+    for i in range(n):
+        if result.found[i]:
+            pts[i] = muscle_set.deform(result.activation_at(i))[idx]
+    flat = L.project(pts.reshape(-1, 3), camera, size).reshape(n, 6, 2)
+    hw, hl, hg = head_series(flat)
+    rw, rl, rg = reference_series(ref_frames[:n])
+    use = result.found[:n] & np.isfinite(rw)
+    hw, hl, hg = (np.where(use, x, np.nan) for x in (hw, hl, hg))
+    dl = (hl - np.nanmedian(hl)) - (rl - np.nanmedian(rl[use]))
+    return {"frames": int(use.sum()),
+            "width_corr": _corr(hw, rw), "lift_corr": _corr(hl, rl),
+            "lift_err": float(np.nanmedian(np.abs(dl[use]))) if use.any() else float("nan"),
+            "open_corr": _corr(hg, rg)}
+
+
+def main(argv=None) -> int:
+    import cv2
+
+    cv2.setNumThreads(1)
+    from nurbsface.core.lips.evaluate import load_reference
+    from nurbsface.core.lips.track import analyze_video
+    from nurbsface.core.lipsync_video import default_rig
+
+    clips = list(argv if argv is not None else sys.argv[1:]) or CLIPS
+    if not DATA.exists():
+        print(f"shared data missing: {DATA}", file=sys.stderr)
+        return 2
+    mesh, muscle_set = default_rig()
+    print(f"{'clip':28s} {'frames':>6s} {'width r':>8s} {'lift r':>7s} {'lift err':>9s} "
+          f"{'open r':>7s}   (goals: >=0.85, >=0.85, <=0.015, >=0.9)")
+    for clip in clips:
+        vid = DATA / clip
+        ref = vid.with_name(vid.stem + ".mediapipe.json")
+        t0 = time.perf_counter()
+        track = analyze_video(vid)
+        f = fidelity(track, load_reference(ref), mesh, muscle_set)
+        print(f"{Path(clip).stem:28s} {f['frames']:6d} {f['width_corr']:8.3f} {f['lift_corr']:7.3f} "
+              f"{f['lift_err']:9.4f} {f['open_corr']:7.3f}   ({time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
