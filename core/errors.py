@@ -37,9 +37,9 @@ class FileFormatError(NurbsfaceError, ValueError):
 class OutputExistsError(NurbsfaceError, FileExistsError):
     """An export would overwrite an existing file and ``force`` was not given."""
 
-    def __init__(self, path):
+    def __init__(self, path, what: str = "already exists"):
         self.path = Path(path)
-        super().__init__(f"{path}: already exists (use --force to overwrite)")
+        super().__init__(f"{one_line(path)}: {what} (use --force to overwrite)")
 
 
 class Cancelled(NurbsfaceError):

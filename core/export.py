@@ -40,16 +40,13 @@ import contextlib
 import csv
 import heapq
 import io
-import os
-import shutil
-import tempfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_path
+from .atomic import OutputPlan, atomic_path, is_temp_path
 from .errors import NurbsfaceError, OutputExistsError
 from .mesh import FaceMesh
 from .progress import ProgressFn, report
@@ -71,45 +68,29 @@ _GENERATOR = "nurbsface export"
 
 # --------------------------------------------------------------------------- atomic folders
 @contextlib.contextmanager
-def atomic_folder(path, *, force: bool = False) -> Iterator[Path]:
-    """Yield a fresh temp folder beside ``path``; on success it replaces ``path``.
+def atomic_folder(path, *, force: bool = False, pattern: str = "*") -> Iterator[Path]:
+    """Yield a fresh temp folder beside ``path``; on success its files move into ``path``.
 
-    ``force=False`` refuses (:class:`OutputExistsError`) when ``path`` exists. On an exception
-    the temp folder is deleted and ``path`` is left as it was. With ``force`` an existing
-    ``path`` is moved aside, the new folder renamed into place, then the old one deleted.
+    Only the files written into the temp folder are added to ``path`` (same-named ones are
+    replaced); nothing else in ``path`` is ever deleted. ``force=False`` refuses
+    (:class:`OutputExistsError`-like one-line error) when ``path`` already holds files named like
+    ``pattern``. On an exception the temp folder is deleted and ``path`` is left as it was.
+    When ``path`` is itself the temporary of an :class:`~nurbsface.core.atomic.OutputPlan`, it
+    is used directly (the plan moves the files at the end of the run).
     """
     path = Path(path)
-    if path.exists() and not force:
-        raise OutputExistsError(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent))
-    try:
-        yield tmp
-        old = None
-        if path.exists() or path.is_symlink():
-            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=parent))
-            os.rmdir(old)
-            os.replace(path, old)
-        try:
-            os.replace(tmp, path)
-        except BaseException:
-            if old is not None:
-                os.replace(old, path)
-            raise
-        if old is not None:
-            if old.is_dir() and not old.is_symlink():
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                old.unlink()
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+    if is_temp_path(path):
+        path.mkdir(exist_ok=True)
+        yield path
+        return
+    with OutputPlan(force=force) as plan:
+        plan.folder(path, pattern)
+        yield plan.temp(path)
 
 
 def _check_target(path, force: bool) -> Path:
     path = Path(path)
-    if path.exists() and not force:
+    if path.exists() and not force and not is_temp_path(path):
         raise OutputExistsError(path)
     return path
 
@@ -921,7 +902,7 @@ def export_obj_sequence(scene, folder, *, fps: float | None = None, colors: bool
         col = np.asarray(mesh.vertex_colors, float) / 255.0
     files = []
     faces_text = _obj_faces_text(mesh, parts)
-    with atomic_folder(folder, force=force) as tmp:
+    with atomic_folder(folder, force=force, pattern="frame_*.obj") as tmp:
         for i, t in enumerate(times):
             v = scene.muscles.deform(_acts_dict(names, acts[i]))
             name = f"frame_{i:05d}.obj"
@@ -951,7 +932,7 @@ def export_png_sequence(scene, folder, *, fps: float | None = None, size=None, v
     names = list(scene.muscles.names)
     acts = _activation_matrix(scene, times)
     files = []
-    with atomic_folder(folder, force=force) as tmp, \
+    with atomic_folder(folder, force=force, pattern="frame_*.png") as tmp, \
             OffscreenRenderer(scene.mesh, size, view, background=rs.background,
                               antialias=antialias) as r:
         for i in range(len(times)):

@@ -411,14 +411,21 @@ def test_failure_mid_export_leaves_nothing(lip_scene, tmp_path, kind):
     assert out.read_text() == "keep" and len(list(tmp_path.iterdir())) == 1
 
 
-def test_atomic_folder_replaces_with_force(tmp_path):
+def test_atomic_folder_only_adds_with_force(tmp_path):
+    """An output folder receives the files written and nothing else changes (issue 13 item 1:
+    --force once deleted the whole folder, the user's project and notes with it)."""
     target = tmp_path / "seq"
     target.mkdir()
     (target / "old.txt").write_text("old")
-    with E.atomic_folder(target, force=True) as tmp:
+    (target / "new.txt").write_text("previous")
+    with pytest.raises(OutputExistsError):
+        with E.atomic_folder(target, force=False, pattern="new.*"):
+            pass
+    with E.atomic_folder(target, force=True, pattern="new.*") as tmp:
         (tmp / "new.txt").write_text("new")
-        assert (target / "old.txt").exists()
-    assert [p.name for p in target.iterdir()] == ["new.txt"]
+        assert (target / "new.txt").read_text() == "previous"
+    assert sorted(p.name for p in target.iterdir()) == ["new.txt", "old.txt"]
+    assert (target / "old.txt").read_text() == "old" and (target / "new.txt").read_text() == "new"
     assert [p.name for p in tmp_path.iterdir()] == ["seq"]
 
 
