@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from nurbsface.app.cliargs import VIEWS, size_arg
-from nurbsface.core.errors import NurbsfaceError
+from nurbsface.app.cliargs import VIEWS, fps_arg, out_path, project_inputs, size_arg
 
 
 def register(sub) -> None:
@@ -18,8 +17,8 @@ def register(sub) -> None:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("project", type=Path, help="project file (.json)")
-    p.add_argument("--out", required=True, type=Path, help="MP4 to write")
-    p.add_argument("--fps", type=float, help="frame rate (default: the timeline's)")
+    p.add_argument("--out", required=True, type=out_path, help="MP4 to write")
+    p.add_argument("--fps", type=fps_arg, help="frame rate (default: the timeline's)")
     p.add_argument("--size", type=size_arg, help="WIDTHxHEIGHT (default: the project's)")
     p.add_argument("--view", choices=VIEWS, help="camera preset (default: the project's)")
     p.add_argument("--force", action="store_true", help="overwrite an existing file")
@@ -29,14 +28,19 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from nurbsface.app.progressbar import TerminalProgress
+    from nurbsface.core.atomic import OutputPlan
     from nurbsface.core.project import Project
     from nurbsface.core.scene import Scene, render_animation
 
-    if args.out.exists() and not args.force:
-        raise NurbsfaceError(f"{args.out}: already exists (use --force to overwrite)")
     size = args.size
-    scene = Scene.from_project(Project.load(args.project))
-    with TerminalProgress("animate", enabled=not args.quiet) as bar:
-        n = render_animation(scene, args.out, fps=args.fps, size=size, view=args.view, progress=bar)
+    with OutputPlan(force=args.force, inputs=[args.project]) as plan:
+        plan.file(args.out)  # checked before the project is even read
+        project = Project.load(args.project)
+        for p in project_inputs(project):
+            plan.add_input(p)
+        scene = Scene.from_project(project)
+        with TerminalProgress("animate", enabled=not args.quiet) as bar:
+            n = render_animation(scene, plan.temp(args.out), fps=args.fps, size=size,
+                                 view=args.view, progress=bar, force=True)
     print(f"wrote {args.out}: {n} frames")
     return 0

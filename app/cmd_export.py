@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from nurbsface.app.cliargs import VIEWS, size_arg
-from nurbsface.core.errors import NurbsfaceError, OutputExistsError
+from nurbsface.app.cliargs import VIEWS, fps_arg, int_range, out_path, project_inputs, size_arg
+from nurbsface.core.errors import NurbsfaceError
 
 
 def register(sub) -> None:
@@ -26,22 +26,22 @@ def register(sub) -> None:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("project", help="project file (.json) or 'builtin'")
-    p.add_argument("--glb", type=Path, help="glTF 2.0 binary to write")
+    p.add_argument("--glb", type=out_path, help="glTF 2.0 binary to write")
     p.add_argument("--per-muscle", action="store_true", help="glb: one extra target per muscle")
     p.add_argument("--baked", action="store_true",
                    help="glb: targets are sampled frames of the exact deformation")
     p.add_argument("--inbetweens", metavar="L1,L2", default="",
                    help="glb: extra AU/muscle targets at these intensities in (0, 1), e.g. "
                         "0.25,0.5 (the muscles are not linear: in-betweens cut the rig's error)")
-    p.add_argument("--max-targets", type=int, default=64, help="glb --baked: most sampled targets")
+    p.add_argument("--max-targets", type=int_range(1, 4096), default=64, help="glb --baked: most sampled targets")
     p.add_argument("--expressions", action="store_true",
                    help="glb: the expressions as targets and an animation cycling through them")
-    p.add_argument("--report", type=Path, help="glb: write the summary and rig error as JSON")
-    p.add_argument("--mp4", type=Path, help="MP4 render of the timeline")
-    p.add_argument("--png-seq", type=Path, metavar="DIR", help="folder of one PNG per frame")
-    p.add_argument("--obj-seq", type=Path, metavar="DIR", help="folder of one OBJ per frame")
-    p.add_argument("--csv", type=Path, help="CSV: one row per frame (AUs, muscles, lip parameters)")
-    p.add_argument("--fps", type=float, help="frame rate (default: the timeline's)")
+    p.add_argument("--report", type=out_path, help="glb: write the summary and rig error as JSON")
+    p.add_argument("--mp4", type=out_path, help="MP4 render of the timeline")
+    p.add_argument("--png-seq", type=out_path, metavar="DIR", help="folder of one PNG per frame")
+    p.add_argument("--obj-seq", type=out_path, metavar="DIR", help="folder of one OBJ per frame")
+    p.add_argument("--csv", type=out_path, help="CSV: one row per frame (AUs, muscles, lip parameters)")
+    p.add_argument("--fps", type=fps_arg, help="frame rate (default: the timeline's)")
     p.add_argument("--size", type=size_arg, help="WIDTHxHEIGHT of MP4/PNG frames (default: the project's)")
     p.add_argument("--view", choices=VIEWS, help="camera preset of MP4/PNG frames (default: the project's)")
     p.add_argument("--force", action="store_true", help="overwrite existing outputs")
@@ -49,13 +49,12 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def _load_scene(arg: str):
+def _load_project(arg: str):
     from nurbsface.core.project import Project
-    from nurbsface.core.scene import Scene
 
     if arg == "builtin" and not Path(arg).exists():
-        return Scene.from_project(Project())
-    return Scene.from_project(Project.load(Path(arg)))
+        return Project()
+    return Project.load(Path(arg))
 
 
 def run(args) -> int:
@@ -75,38 +74,54 @@ def run(args) -> int:
         raise NurbsfaceError(f"--inbetweens must be numbers like 0.25,0.5, got {args.inbetweens!r}") from None
     if not all(0 < x <= 1 for x in levels):
         raise NurbsfaceError(f"--inbetweens must be in (0, 1), got {args.inbetweens!r}")
-    if args.fps is not None and not 0 < args.fps <= 1000:
-        raise NurbsfaceError(f"--fps must be in (0, 1000], got {args.fps:g}")
-    paths = [p for _, p in outs] + ([args.report] if args.report else [])
-    if len({p.resolve() for p in paths}) != len(paths):
-        raise NurbsfaceError("two outputs have the same path")
-    for p in paths:
-        if p.exists() and not args.force:
-            raise OutputExistsError(p)
-    size = args.size
-    scene = _load_scene(args.project)
-    common = {"fps": args.fps, "force": args.force}
-    for kind, path in outs:
-        with TerminalProgress(f"export {kind.replace('_', '-')}", enabled=not args.quiet) as bar:
-            if kind == "glb":
-                res = E.export_glb(scene, path, per_muscle=args.per_muscle, baked=args.baked,
-                                   expressions=args.expressions, max_targets=args.max_targets,
-                                   levels=levels, progress=bar, **common)
-            elif kind == "mp4":
-                res = E.export_mp4(scene, path, size=size, view=args.view, progress=bar, **common)
-            elif kind == "png_seq":
-                res = E.export_png_sequence(scene, path, size=size, view=args.view, progress=bar,
-                                            **common)
-            elif kind == "obj_seq":
-                res = E.export_obj_sequence(scene, path, progress=bar, **common)
-            else:
-                res = E.export_csv(scene, path, progress=bar, **common)
-        print(_summary(kind, path, res))
-        if kind == "glb" and args.report:
-            from nurbsface.core.atomic import atomic_write_json
+    from nurbsface.core.atomic import OutputPlan
+    from nurbsface.core.scene import Scene
 
-            atomic_write_json(args.report, res, force=args.force)
-            print(f"wrote {args.report}")
+    size = args.size
+    inputs = [] if args.project == "builtin" and not Path(args.project).exists() else [args.project]
+    with OutputPlan(force=args.force, inputs=inputs) as plan:
+        # every output checked (exists, is an input, folder writable, space) before any work
+        for kind, path in outs:
+            if kind == "png_seq":
+                plan.folder(path, "frame_*.png")
+            elif kind == "obj_seq":
+                plan.folder(path, "frame_*.obj")
+            else:
+                plan.file(path)
+        if args.report:
+            plan.file(args.report)
+        project = _load_project(args.project)
+        for p in project_inputs(project):
+            plan.add_input(p)
+        scene = Scene.from_project(project)
+        common = {"fps": args.fps, "force": True}
+        lines = []
+        for kind, path in outs:
+            tmp = plan.temp(path)
+            with TerminalProgress(f"export {kind.replace('_', '-')}", enabled=not args.quiet) as bar:
+                if kind == "glb":
+                    res = E.export_glb(scene, tmp, per_muscle=args.per_muscle, baked=args.baked,
+                                       expressions=args.expressions, max_targets=args.max_targets,
+                                       levels=levels, progress=bar, **common)
+                elif kind == "mp4":
+                    res = E.export_mp4(scene, tmp, size=size, view=args.view, progress=bar, **common)
+                elif kind == "png_seq":
+                    res = E.export_png_sequence(scene, tmp, size=size, view=args.view, progress=bar,
+                                                **common)
+                elif kind == "obj_seq":
+                    res = E.export_obj_sequence(scene, tmp, progress=bar, **common)
+                else:
+                    res = E.export_csv(scene, tmp, progress=bar, **common)
+            res["path"] = str(path)
+            lines.append(_summary(kind, path, res))
+            if kind == "glb" and args.report:
+                from nurbsface.core.atomic import atomic_write_json
+
+                atomic_write_json(plan.temp(args.report), res, force=True)
+                lines.append(f"wrote {args.report}")
+    # printed once every output is in place (a failure above leaves all of them as they were)
+    for line in lines:
+        print(line)
     return 0
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from nurbsface.core.errors import NurbsfaceError
+from nurbsface.app.cliargs import int_range, out_path, project_inputs
 
 
 def register(sub) -> None:
@@ -21,13 +21,13 @@ def register(sub) -> None:
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
     p.add_argument("video", type=Path, help="input video (MP4, MOV, ...)")
-    p.add_argument("--out", required=True, type=Path, help="side-by-side MP4 to write")
+    p.add_argument("--out", required=True, type=out_path, help="side-by-side MP4 to write")
     p.add_argument("--project", type=Path, help="project file: its head, muscles, gains and lip track")
-    p.add_argument("--report", type=Path, help="write the fidelity report (JSON) here")
+    p.add_argument("--report", type=out_path, help="write the fidelity report (JSON) here")
     p.add_argument("--track", type=Path, help="reuse a lip track JSON made by 'nurbsface lips'")
     p.add_argument("--calibrate", action="store_true",
                    help="fit the gains S to this video by least squares before rendering")
-    p.add_argument("--head-size", type=int, help="side of the 3D panel in pixels (default: video height)")
+    p.add_argument("--head-size", type=int_range(64, 4096), help="side of the 3D panel in pixels (default: video height)")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -35,31 +35,38 @@ def register(sub) -> None:
 
 def run(args) -> int:
     from nurbsface.app.progressbar import TerminalProgress
+    from nurbsface.core.atomic import OutputPlan
     from nurbsface.core.lipsync_video import render_lipsync, write_report
 
-    for out in [args.out] + ([args.report] if args.report else []):
-        if out.exists() and not args.force:
-            raise NurbsfaceError(f"{out}: already exists (use --force to overwrite)")
-    track = mesh = muscles = gains = None
-    if args.track is not None:
-        from nurbsface.core.lips.track import LipTrack
+    with OutputPlan(force=args.force, inputs=[args.video, args.project, args.track]) as plan:
+        plan.file(args.out)
+        if args.report:
+            plan.file(args.report)
+        track = mesh = muscles = gains = None
+        if args.track is not None:
+            from nurbsface.core.lips.track import LipTrack
 
-        track = LipTrack.load(args.track)
-    if args.project is not None:
-        from nurbsface.core.project import Project
-        from nurbsface.core.scene import Scene
+            track = LipTrack.load(args.track)
+        if args.project is not None:
+            from nurbsface.core.project import Project
+            from nurbsface.core.scene import Scene
 
-        scene = Scene.from_project(Project.load(args.project))
-        mesh, muscles, gains = scene.mesh, scene.muscles, scene.project.gains
-        if track is None and scene.lip_track is not None:
-            src = scene.project.video
-            if src is None or Path(src).resolve() == args.video.resolve():
-                track = scene.lip_track
-    with TerminalProgress("lipsync", enabled=not args.quiet) as bar:
-        run_ = render_lipsync(args.video, args.out, track=track, mesh=mesh, muscle_set=muscles,
-                              gains=gains, calibrate=args.calibrate, progress=bar, force=True,
-                              head_size=args.head_size)
-    rep = run_.report()
+            project = Project.load(args.project)
+            for p in project_inputs(project):
+                plan.add_input(p)
+            scene = Scene.from_project(project)
+            mesh, muscles, gains = scene.mesh, scene.muscles, scene.project.gains
+            if track is None and scene.lip_track is not None:
+                src = scene.project.video
+                if src is None or Path(src).resolve() == args.video.resolve():
+                    track = scene.lip_track
+        with TerminalProgress("lipsync", enabled=not args.quiet) as bar:
+            run_ = render_lipsync(args.video, plan.temp(args.out), track=track, mesh=mesh,
+                                  muscle_set=muscles, gains=gains, calibrate=args.calibrate,
+                                  progress=bar, force=True, head_size=args.head_size)
+        rep = run_.report()
+        if args.report:
+            write_report(plan.temp(args.report), run_)
     med = rep.get("median_error", {})
     print(f"wrote {args.out}: {run_.frames} frames at {run_.fps:g} fps "
           f"({rep.get('render_fps', 0):.1f} frames/s rendered)")
@@ -67,6 +74,5 @@ def run(args) -> int:
         print("median fidelity error: w {w:.1%} (relative), h1 {h1:.1%}, h2 {h2:.1%}, "
               "opening {gap:.1%} (of the mouth width)".format(**med))
     if args.report:
-        write_report(args.report, run_)
         print(f"wrote {args.report}")
     return 0

@@ -5,7 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from nurbsface.app.cliargs import float_range, fps_arg, out_path
 from nurbsface.core.errors import NurbsfaceError
+
+#: longest timeline ``new`` makes without a video (s)
+MAX_DURATION = 3600.0
 
 
 def register(sub) -> None:
@@ -17,20 +21,32 @@ def register(sub) -> None:
                     "stored as the timeline's lip source (and --bake into muscle keyframes).",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("project", type=Path, help="project file to write (.json)")
+    p.add_argument("project", type=out_path, help="project file to write (.json)")
     p.add_argument("--mesh", type=Path, help="head mesh (default: the built-in head)")
     p.add_argument("--landmarks", type=Path, help="landmarks JSON for --mesh")
     p.add_argument("--video", type=Path, help="video to lip-sync to")
     p.add_argument("--calibrate", action="store_true", help="fit the gains S to the video")
     p.add_argument("--bake", action="store_true", help="bake the lip track into muscle keyframes")
-    p.add_argument("--fps", type=float, default=25.0, help="timeline frame rate (video: its own)")
-    p.add_argument("--duration", type=float, default=5.0, help="timeline length in s (video: its own)")
+    p.add_argument("--fps", type=fps_arg, default=25.0, help="timeline frame rate (video: its own)")
+    p.add_argument("--duration", type=float_range(0.0, MAX_DURATION, lo_open=True), default=5.0, help="timeline length in s (video: its own)")
     p.add_argument("--force", action="store_true", help="overwrite an existing project file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
 def run(args) -> int:
+    from nurbsface.core.atomic import OutputPlan
+
+    with OutputPlan(force=args.force, inputs=[args.mesh, args.landmarks, args.video]) as plan:
+        plan.file(args.project)  # checked before the analysis starts
+        project = _build(args)
+        project.save(plan.temp(args.project))
+    project.path = args.project.resolve()
+    print(f"wrote {args.project}")
+    return 0
+
+
+def _build(args):
     from nurbsface.app.progressbar import TerminalProgress
     from nurbsface.core import lipsync as L
     from nurbsface.core.commands import BakeLipTrack
@@ -40,8 +56,6 @@ def run(args) -> int:
     from nurbsface.core.scene import Scene
     from nurbsface.core.timeline import LipSource, Timeline
 
-    if args.project.exists() and not args.force:
-        raise NurbsfaceError(f"{args.project}: already exists (use --force to overwrite)")
     if args.mesh is not None:
         if args.landmarks is None:
             raise NurbsfaceError("--mesh needs --landmarks (the muscles are placed from them)")
@@ -60,7 +74,11 @@ def run(args) -> int:
         with TerminalProgress("lips", enabled=not args.quiet) as bar:
             track = analyze_video(args.video, progress=bar)
         if not any(f.found for f in track.frames):
-            raise NurbsfaceError(f"{args.video}: no lips found in any frame")
+            from nurbsface.core.video import is_grayscale_video
+
+            hint = (" (the video is grayscale: lips are found by their colour, use a colour video)"
+                    if is_grayscale_video(args.video) else "")
+            raise NurbsfaceError(f"{args.video}: no lips found in any frame{hint}")
         tl = Timeline(fps=float(track.fps), duration=len(track.frames) / float(track.fps),
                       lip_source=LipSource(data=track.to_dict()))
         project.video = args.video.resolve()
@@ -73,6 +91,4 @@ def run(args) -> int:
             scene = Scene.from_project(project)
         if args.bake:
             BakeLipTrack(project.timeline, scene.lip_bake_tracks()).do()
-    project.save(args.project)
-    print(f"wrote {args.project}")
-    return 0
+    return project

@@ -12,8 +12,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from nurbsface.app.cliargs import float_range, image_path, out_path, size_arg
 from nurbsface.core.errors import NurbsfaceError
-from nurbsface.core.render import VIEWS, parse_size
+from nurbsface.core.render import VIEWS
 
 
 def register(sub) -> None:
@@ -24,21 +25,22 @@ def register(sub) -> None:
                     "neutral or with an expression / action units / muscle activations.",
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
     )
-    p.add_argument("--out", type=Path, help="PNG file to write (not with --all-expressions)")
+    p.add_argument("--out", type=image_path, help="PNG file to write (not with --all-expressions)")
     p.add_argument("--mesh", type=Path, help="head mesh (OBJ, PLY, STL, glTF/GLB); default: built-in head")
     p.add_argument("--landmarks", type=Path, help="landmarks JSON for --mesh (needed for muscles)")
-    p.add_argument("--size", default="1024x1024", help="image size WIDTHxHEIGHT")
+    p.add_argument("--size", type=size_arg, default="1024x1024", help="image size WIDTHxHEIGHT")
     p.add_argument("--view", default="front", choices=VIEWS, help="camera preset")
     p.add_argument("--expression", help="expression name, e.g. happiness, sadness, surprise, fear, "
                    "anger, disgust, 'bite lip', 'close mouth'")
-    p.add_argument("--intensity", type=float, default=1.0, help="expression intensity in [0, 1]")
+    p.add_argument("--intensity", type=float_range(0.0, 1.0), default=1.0, help="expression intensity in [0, 1]")
     p.add_argument("--au", action="append", default=[], metavar="AU[=I]",
                    help="FACS action unit with intensity in [0, 1] (default 1), repeatable: --au 12=0.8")
     p.add_argument("--muscle", action="append", default=[], metavar="NAME=A",
                    help="muscle activation in [0, 1], repeatable: --muscle zygomaticus_major_l=0.6")
     p.add_argument("--all-expressions", action="store_true",
                    help="render neutral and every expression into --out-dir, plus contact_sheet.png")
-    p.add_argument("--out-dir", type=Path, help="folder for --all-expressions")
+    p.add_argument("--out-dir", type=out_path, help="folder for --all-expressions")
+    p.add_argument("--force", action="store_true", help="overwrite existing images")
     p.add_argument("--show-muscles", action="store_true", help="draw muscle curves and control points")
     p.set_defaults(func=run)
 
@@ -66,7 +68,7 @@ def _pairs(items, what) -> dict[str, float]:
             v = float(val) if eq else 1.0
         except ValueError:
             raise NurbsfaceError(f"--{what} {it!r}: {val!r} is not a number") from None
-        if not 0.0 <= v <= 1.0:
+        if not 0.0 <= v <= 1.0:  # NaN fails too
             raise NurbsfaceError(f"--{what} {it!r}: the value must be in [0, 1]")
         out[name.strip()] = v
     return out
@@ -101,12 +103,16 @@ def activations_from_args(args, ms, facs) -> dict[str, float]:
 
 
 def run(args) -> int:
+    from nurbsface.core.atomic import OutputPlan
+
+    with OutputPlan(force=args.force, inputs=[args.mesh, args.landmarks]) as plan:
+        return _run(args, plan)
+
+
+def _run(args, plan) -> int:
     from nurbsface.core.render import OffscreenRenderer, contact_sheet, save_png
 
-    try:
-        size = parse_size(args.size)
-    except ValueError as exc:
-        raise NurbsfaceError(str(exc)) from None
+    size = args.size
     posed = bool(args.expression or args.au or args.muscle)
     if args.all_expressions:
         if args.out_dir is None:
@@ -116,6 +122,8 @@ def run(args) -> int:
                                  "--expression, --au and --muscle")
     elif args.out is None:
         raise NurbsfaceError("--out FILE.png is required (or --all-expressions --out-dir DIR)")
+    else:
+        plan.file(args.out)
     mesh = load_head(args.mesh, args.landmarks)
     need_muscles = posed or args.all_expressions or args.show_muscles
     ms = facs = None
@@ -130,14 +138,17 @@ def run(args) -> int:
         from nurbsface.core.facs import EXPRESSION_NAMES
 
         names = ["neutral"] + [e for e in EXPRESSION_NAMES if e in facs.expressions]
-        for e in names:
+        files = [f"{_safe_name(e)}.png" for e in names] + ["contact_sheet.png"]
+        plan.folder(args.out_dir, names=files)
+        tmp_dir = plan.temp(args.out_dir)
+        for e, f in zip(names, files):
             acts = {} if e == "neutral" else facs.expression(e, ms.names)
-            jobs.append((e, acts, args.out_dir / f"{_safe_name(e)}.png"))
-        args.out_dir.mkdir(parents=True, exist_ok=True)
+            jobs.append((e, acts, tmp_dir / f))
     else:
         acts = activations_from_args(args, ms, facs) if posed else {}
-        jobs.append((args.expression or "pose", acts, args.out))
+        jobs.append((args.expression or "pose", acts, plan.temp(args.out)))
     images = []
+    lines: list[str] = []
     with OffscreenRenderer(mesh, size, args.view) as r:
         overlay: list = []
         for label, acts, path in jobs:
@@ -152,9 +163,13 @@ def run(args) -> int:
             img = r.render(verts)
             save_png(path, img)
             images.append((label, img))
-            print(f"wrote {path} ({size[0]}x{size[1]}, view {args.view})")
+            real = args.out if args.out is not None else args.out_dir / path.name
+            lines.append(f"wrote {real} ({size[0]}x{size[1]}, view {args.view})")
     if args.all_expressions:
-        sheet = args.out_dir / "contact_sheet.png"
+        sheet = plan.temp(args.out_dir) / "contact_sheet.png"
         save_png(sheet, contact_sheet([i for _, i in images], [lab for lab, _ in images], columns=3))
-        print(f"wrote {sheet}")
+        lines.append(f"wrote {args.out_dir / 'contact_sheet.png'}")
+    plan.commit()
+    for line in lines:
+        print(line)
     return 0

@@ -403,10 +403,13 @@ def _rename_in(exc: BaseException, outs) -> None:
             text = text.replace(a, b)
         return scrub_temp_names(text)
 
-    if isinstance(exc, OSError):
+    if isinstance(exc, NurbsfaceError):
+        if exc.args:
+            with contextlib.suppress(Exception):
+                exc.args = (fix(exc.args[0]),) + tuple(exc.args[1:])
+    elif isinstance(exc, OSError):
         with contextlib.suppress(Exception):
-            exc.filename = fix(exc.filename)
-            exc.filename2 = fix(exc.filename2)
-    elif isinstance(exc, NurbsfaceError) and exc.args:
-        with contextlib.suppress(Exception):
-            exc.args = (fix(exc.args[0]),) + tuple(exc.args[1:])
+            if exc.filename is not None:
+                exc.filename = fix(str(exc.filename))
+            if exc.filename2 is not None:
+                exc.filename2 = fix(str(exc.filename2))
