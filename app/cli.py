@@ -274,10 +274,28 @@ def _unknown_command(arg: str, known: list[str]) -> int:
     return _error(f"unknown command {arg!r}{hint}")
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    from nurbsface.core.errors import NurbsfaceWarning
+
+    if issubclass(category, NurbsfaceWarning):
+        print(f"nurbsface: warning: {error_line(message)}", file=sys.stderr)
+    else:
+        _default_showwarning(message, category, filename, lineno, file, line)
+
+
+_default_showwarning = None
+
+
 def _quiet_numpy() -> None:
     """Degenerate input (a zero-area triangle, an empty track) is handled by the code that
-    meets it; numpy's RuntimeWarnings about it would only flood stderr."""
+    meets it; numpy's RuntimeWarnings about it would only flood stderr. A
+    :class:`~nurbsface.core.errors.NurbsfaceWarning` prints as one ``warning:`` line."""
     import warnings
+
+    global _default_showwarning
+    if _default_showwarning is None:
+        _default_showwarning = warnings.showwarning
+        warnings.showwarning = _show_warning
 
     warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"numpy(\.|$)")
     warnings.filterwarnings("ignore", category=RuntimeWarning, module=r"nurbsface(\.|$)")

@@ -42,5 +42,10 @@ class OutputExistsError(NurbsfaceError, FileExistsError):
         super().__init__(f"{one_line(path)}: {what} (use --force to overwrite)")
 
 
+class NurbsfaceWarning(UserWarning):
+    """Something the user should know about that did not stop the work (damaged video frames
+    skipped, ...): the CLI prints it as one ``nurbsface: warning:`` line."""
+
+
 class Cancelled(NurbsfaceError):
     """Long work stopped because the user cancelled it."""

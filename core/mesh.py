@@ -147,6 +147,33 @@ class FaceMesh:
 
 
 # --------------------------------------------------------------------------- OBJ
+#: largest vertex index an OBJ face may use (far beyond any head mesh, inside int32)
+_MAX_OBJ_INDEX = 2**31 - 1
+#: largest mesh or landmarks file read (bytes)
+MAX_MESH_BYTES = 256 * 1024 * 1024
+#: most vertices a head mesh may have
+MAX_VERTICES = 2_000_000
+MAX_LANDMARKS_BYTES = 8 * 1024 * 1024
+
+
+def _check_size(path: Path, limit: int, what: str) -> None:
+    """Refuse non-regular files (a FIFO or device would block or never end) and files larger
+    than ``limit`` before reading them."""
+    import stat
+
+    try:
+        st = path.stat()
+    except OSError as exc:
+        raise FileFormatError(path, f"cannot read: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(st.st_mode):
+        raise FileFormatError(path, f"is a folder, not a {what}")
+    if not stat.S_ISREG(st.st_mode):
+        raise FileFormatError(path, f"is not a regular file (a device or pipe), not a {what}")
+    if st.st_size > limit:
+        raise FileFormatError(path, f"is {st.st_size / 1e6:.0f} MB, larger than a {what} can be "
+                              f"({limit / 1e6:.0f} MB)")
+
+
 def _load_obj(path: Path) -> FaceMesh:
     try:
         text = path.read_text(encoding="utf-8", errors="replace")
@@ -167,6 +194,8 @@ def _load_obj(path: Path) -> FaceMesh:
             parts = rest.split()
             if len(parts) < 3:
                 raise FileFormatError(path, f"line {lineno}: vertex needs 3 coordinates")
+            if len(verts) >= MAX_VERTICES:
+                raise FileFormatError(path, f"more than {MAX_VERTICES} vertices: not a head mesh")
             try:
                 verts.append([float(parts[0]), float(parts[1]), float(parts[2])])
             except ValueError:
@@ -178,7 +207,10 @@ def _load_obj(path: Path) -> FaceMesh:
                 try:
                     i = int(s)
                 except ValueError:
-                    raise FileFormatError(path, f"line {lineno}: bad face index {tok!r}") from None
+                    raise FileFormatError(path, f"line {lineno}: bad face index {tok[:40]!r}") from None
+                if i == 0 or abs(i) > _MAX_OBJ_INDEX:
+                    raise FileFormatError(path, f"line {lineno}: face index {s[:24]} out of range "
+                                          "(OBJ indices start at 1)")
                 idx.append(i - 1 if i > 0 else len(verts) + i)
             if len(idx) < 3:
                 raise FileFormatError(path, f"line {lineno}: a face needs at least 3 vertices")
@@ -253,9 +285,14 @@ def load_mesh(path, landmarks=None) -> FaceMesh:
     suffix = path.suffix.lower()
     if suffix not in MESH_SUFFIXES:
         raise FileFormatError(path, f"unknown mesh format {suffix!r} (use one of {', '.join(MESH_SUFFIXES)})")
+    _check_size(path, MAX_MESH_BYTES, "mesh file")
     mesh = _load_obj(path) if suffix == ".obj" else _load_trimesh(path)
+    if mesh.n_vertices > MAX_VERTICES or mesh.n_faces > 2 * MAX_VERTICES:
+        raise FileFormatError(path, f"{mesh.n_vertices} vertices, {mesh.n_faces} faces: more than "
+                              f"a head mesh can have here ({MAX_VERTICES} vertices)")
     if landmarks is not None:
         mesh.landmarks = load_landmarks(landmarks, mesh.n_vertices)
+        check_landmark_geometry(mesh.vertices, mesh.landmarks, landmarks)
     return mesh
 
 
@@ -267,7 +304,41 @@ LANDMARKS_VERSION = 1
 def load_landmarks(path, n_vertices: int | None = None, required=LANDMARK_NAMES) -> dict[str, int]:
     """Read ``{"format": "nurbsface-landmarks", "version": 1, "landmarks": {name: index}}``."""
     path = Path(path)
+    _check_size(path, MAX_LANDMARKS_BYTES, "landmarks file")
     return landmarks_from_dict(read_json(path, "landmarks file"), path, n_vertices, required)
+
+
+def check_landmark_geometry(vertices: np.ndarray, landmarks: dict[str, int], source) -> None:
+    """The landmarks make a face the muscle placement can use: two separate eyes side by side,
+    the mouth below the eyes, two separate mouth corners. FileFormatError naming ``source``."""
+    need = ("eye_inner_l", "eye_outer_l", "eye_inner_r", "eye_outer_r", "mouth_corner_l",
+            "mouth_corner_r", "upper_lip_bottom", "lower_lip_top")
+    if any(k not in landmarks for k in need):
+        return  # the missing ones are reported where they are needed
+    v = np.asarray(vertices, float)
+    p = {k: v[landmarks[k]] for k in need}
+    size = float(np.ptp(v, axis=0).max()) or 1.0
+    eps = 1e-6 * size
+    el = (p["eye_inner_l"] + p["eye_outer_l"]) / 2
+    er = (p["eye_inner_r"] + p["eye_outer_r"]) / 2
+    x = el - er
+    up = np.array([0.0, 1.0, 0.0])
+    xn = float(np.linalg.norm(x))
+    if xn <= eps:
+        raise FileFormatError(source, "the left and right eye are at the same place", "landmarks")
+    x = x / xn
+    if abs(float(up @ x)) > 0.95:
+        raise FileFormatError(source, "the eyes are one above the other, not side by side "
+                              "(the mesh must be y up, facing +z)", "landmarks")
+    y = up - (up @ x) * x
+    y /= np.linalg.norm(y)
+    mc = (p["upper_lip_bottom"] + p["lower_lip_top"]) / 2
+    if not float(((el + er) / 2 - mc) @ y) > eps:
+        raise FileFormatError(source, "the mouth is not below the eyes (the mesh must be y up)",
+                              "landmarks")
+    if landmarks["mouth_corner_l"] == landmarks["mouth_corner_r"] or \
+            float(np.linalg.norm(p["mouth_corner_l"] - p["mouth_corner_r"])) <= eps:
+        raise FileFormatError(source, "both mouth corners are on the same vertex", "landmarks")
 
 
 def landmarks_from_dict(data, source, n_vertices=None, required=LANDMARK_NAMES) -> dict[str, int]:

@@ -3,8 +3,13 @@
 * :func:`open_video` -> :class:`VideoReader`: OpenCV ``VideoCapture`` with validation. Every
   reading problem (missing path, a folder, an empty file, a file that is not a video, a video
   whose first frame cannot be decoded) is a :class:`~nurbsface.core.errors.FileFormatError`
-  naming the file. Iteration yields BGR ``uint8`` frames ``(h, w, 3)`` and stops at the first
-  frame that cannot be decoded (a truncated file never hangs; ``reader.truncated`` tells).
+  naming the file. Iteration yields BGR ``uint8`` frames ``(h, w, 3)`` at the constant rate
+  ``reader.fps``, placed by the frames' own timestamps (decoded with PyAV): a variable-frame-rate
+  video is resampled (a frame held or dropped where the rate changes) so frame ``i`` is at
+  ``i / fps`` s; a damaged stretch in the middle is skipped (the last good frame held over it)
+  and decoding goes on after it (``reader.frames_lost`` counts the frames lost; a
+  :class:`~nurbsface.core.errors.NurbsfaceWarning` says so); a truncated file never hangs
+  (``reader.truncated`` tells). ``reader.grayscale`` is True for a video without colour.
 * :class:`VideoWriter`: H.264 MP4 (yuv420p, even sizes, readable by OpenCV) with PyAV, written
   atomically through :func:`nurbsface.core.atomic.atomic_path`, with optional audio
   pass-through from a source file (copied when MP4 can hold the codec, else AAC).
@@ -21,9 +26,9 @@ from pathlib import Path
 import numpy as np
 
 from .atomic import atomic_path
-from .errors import FileFormatError, NurbsfaceError
+from .errors import FileFormatError, NurbsfaceError, NurbsfaceWarning
 
-__all__ = ["VideoReader", "VideoWriter", "open_video", "VIDEO_SUFFIXES"]
+__all__ = ["VideoReader", "VideoWriter", "open_video", "is_grayscale_video", "VIDEO_SUFFIXES"]
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm", ".mpg", ".mpeg", ".wmv")
 
@@ -55,6 +60,9 @@ class VideoReader:
     def __init__(self, path, cap, first: np.ndarray):
         cv2 = _cv2()
         self.path = Path(path)
+        self.frames_lost = 0
+        self.variable_rate = False
+        self.grayscale = _is_gray(first)
         fps = float(cap.get(cv2.CAP_PROP_FPS) or 0.0)
         self.fps = fps if math.isfinite(fps) and 0.0 < fps < 1000.0 else 30.0
         n = cap.get(cv2.CAP_PROP_FRAME_COUNT)
@@ -73,6 +81,100 @@ class VideoReader:
         return self.frame_count
 
     def __iter__(self) -> Iterator[np.ndarray]:
+        frames = self._iter_av()
+        try:
+            first = next(frames)
+        except _NoAv:
+            yield from self._iter_cv()
+            return
+        except StopIteration:
+            return
+        self.close()
+        yield first
+        yield from frames
+
+    def _iter_av(self) -> Iterator[np.ndarray]:
+        """Decode with PyAV, skip damaged packets, place frames by their timestamps."""
+        try:
+            import av
+            import av.logging
+
+            av.logging.set_level(av.logging.PANIC)  # damaged packets are counted, not printed
+            container = av.open(str(self.path))
+        except Exception:  # noqa: BLE001 - fall back to OpenCV's own decoding
+            raise _NoAv() from None
+        try:
+            streams = container.streams.video
+            if not streams:
+                raise _NoAv()
+            stream = streams[0]
+            stream.thread_type = "AUTO"
+            step = 1.0 / self.fps
+            n_out = 0      # frames yielded
+            errors = 0     # packets that failed to decode
+            held = 0       # output slots filled by holding the previous frame
+            t0 = None
+            prev = None
+            prev_t = None
+            deltas: list[float] = []
+            failed_run = 0
+            for pkt in container.demux(stream):
+                try:
+                    decoded = pkt.decode()
+                    failed_run = 0
+                except av.error.FFmpegError:
+                    errors += 1
+                    failed_run += 1
+                    if failed_run > 100000:
+                        break
+                    continue
+                for fr in decoded:
+                    img = fr.to_ndarray(format="bgr24")
+                    if n_out == 0 and prev is None:
+                        if (img.shape[1], img.shape[0]) != self.size:
+                            raise _NoAv()  # rotated by OpenCV (display matrix): use OpenCV
+                    t = fr.time
+                    if t is None or not math.isfinite(t):
+                        t = (prev_t + step) if prev_t is not None else 0.0
+                    if t0 is None:
+                        t0 = t
+                    t -= t0
+                    if prev_t is not None and t > prev_t:
+                        deltas.append(t - prev_t)
+                    if prev_t is not None and t <= prev_t - 0.5 * step:
+                        continue  # out of order after damage: drop it
+                    # hold the previous frame over slots this frame is late for
+                    while prev is not None and n_out * step < t - 0.5 * step:
+                        n_out += 1
+                        held += 1
+                        yield prev
+                    prev, prev_t = img, t
+                    if t >= n_out * step - 0.5 * step:
+                        n_out += 1
+                        yield img
+                    # else: earlier than the next slot (a faster stretch): kept as prev only
+            if prev is not None and n_out == 0:
+                n_out += 1
+                yield prev
+        finally:
+            container.close()
+            self.frames_read = n_out if t0 is not None else 0
+            if deltas and not self.variable_rate:
+                d = np.asarray(deltas)
+                med = float(np.median(d))
+                self.variable_rate = bool(med > 0 and np.mean(np.abs(d - med) > 0.25 * med) > 0.05)
+            self.frames_lost = int(errors) if t0 is not None else 0
+            self.truncated = bool(self.frame_count and self.frames_read < 0.9 * self.frame_count - 2)
+            if t0 is not None and errors:
+                import warnings
+
+                warnings.warn(NurbsfaceWarning(
+                    f"{self.path}: {errors} damaged frame{'s' if errors != 1 else ''} could not be "
+                    f"decoded and were skipped (the previous frame is held over them)"),
+                    stacklevel=2)
+            del held
+
+    def _iter_cv(self) -> Iterator[np.ndarray]:
         cv2 = _cv2()
         cap, first = self._cap, self._first
         self._cap = self._first = None
@@ -121,6 +223,28 @@ class VideoReader:
         return False
 
 
+class _NoAv(Exception):
+    """PyAV cannot decode this file (or would give other frames than OpenCV): use OpenCV."""
+
+
+def _is_gray(frame: np.ndarray) -> bool:
+    """True when a BGR frame has no colour (every pixel's channels within 2 levels)."""
+    f = np.asarray(frame)
+    if f.ndim == 2 or f.shape[2] == 1:
+        return True
+    f = f[::4, ::4, :3].astype(np.int16)
+    return bool(np.abs(f[..., 0] - f[..., 1]).max() <= 2 and np.abs(f[..., 1] - f[..., 2]).max() <= 2)
+
+
+def is_grayscale_video(path) -> bool:
+    """True when the first frame of the video at ``path`` has no colour."""
+    r = open_video(path)
+    try:
+        return r.grayscale
+    finally:
+        r.close()
+
+
 def _as_bgr(frame: np.ndarray) -> np.ndarray:
     if frame.ndim == 2:
         return np.repeat(frame[:, :, None], 3, axis=2)
@@ -161,7 +285,40 @@ def open_video(path) -> VideoReader:
     if not ok or first is None or first.size == 0:
         cap.release()
         raise FileFormatError(p, "holds no decodable frame (truncated, damaged or not a video)")
-    return VideoReader(p, cap, first)
+    reader = VideoReader(p, cap, first)
+    _probe_rate(reader)
+    return reader
+
+
+def _probe_rate(reader: VideoReader) -> None:
+    """A variable-frame-rate video gets the rate its timestamps need (FFmpeg's guessed rate,
+    e.g. 30 for a clip mixing 30 and 24 fps stretches), not the average OpenCV reports: frames
+    are then placed by their timestamps (held where the source is slower) and frame ``i`` is at
+    ``i / fps`` s. Constant-rate videos are left as OpenCV opened them."""
+    try:
+        import av
+
+        with av.open(str(reader.path)) as c:
+            if not c.streams.video:
+                return
+            s = c.streams.video[0]
+            avg = float(s.average_rate) if s.average_rate else 0.0
+            guess = float(s.guessed_rate or s.base_rate or 0)
+            if s.duration is not None and s.time_base is not None:
+                dur = float(s.duration * s.time_base)
+            elif c.duration is not None:
+                dur = c.duration / 1e6
+            else:
+                dur = 0.0
+    except Exception:  # noqa: BLE001 - keep OpenCV's view of the file
+        return
+    if not (avg > 0 and math.isfinite(guess) and 1.0 <= guess <= 240.0):
+        return
+    if abs(guess / avg - 1.0) > 0.01 and guess > avg:
+        reader.variable_rate = True
+        reader.fps = guess
+        if dur > 0:
+            reader.frame_count = int(round(dur * guess))
 
 
 def _looks_like_text(head: bytes) -> bool:
@@ -224,6 +381,7 @@ class VideoWriter:
         import av
 
         src = Path(src)
+        self._audio_src = src
         if not src.exists():
             raise FileFormatError(src, "no such file (audio source)")
         try:
@@ -299,7 +457,12 @@ class VideoWriter:
                 raise NurbsfaceError(f"{self.path}: no frames to write")
             for pkt in self._vs.encode(None):
                 self._out.mux(pkt)
-            self._mux_audio()
+            try:
+                self._mux_audio()
+            except av_errors() as exc:
+                src = getattr(self, "_audio_src", None)
+                raise FileFormatError(src, f"its audio cannot be copied (damaged audio stream: "
+                                      f"{getattr(exc, 'strerror', None) or exc})") from None
             self._out.close()
             self._close_audio_in()
         except BaseException as exc:
@@ -339,6 +502,16 @@ class VideoWriter:
         else:
             self._abort(ev if ev is not None else et())
         return False
+
+
+def av_errors() -> tuple[type[BaseException], ...]:
+    """The exception types PyAV raises for damaged media."""
+    try:
+        import av
+
+        return (av.error.FFmpegError, ValueError)
+    except ImportError:  # pragma: no cover
+        return (ValueError,)
 
 
 def is_video_path(path) -> bool:
