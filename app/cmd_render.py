@@ -143,7 +143,7 @@ def run(args) -> int:
         for label, acts, path in jobs:
             verts = ms.deform(acts) if ms is not None else mesh.vertices
             for a in overlay:
-                r.plotter.remove_actor(a)
+                r.plotter.remove_actor(a, render=False)
             overlay = []
             if args.show_muscles:
                 from nurbsface.core.render_muscles import add_muscles

@@ -37,9 +37,11 @@ BACKGROUND = (38, 41, 48)
 
 
 def _pv():
+    """pyvista, imported lazily. Never touches pyvista's global state (``pyvista.OFF_SCREEN``):
+    offscreen plotters ask for it themselves (``Plotter(off_screen=True)``); a global switch
+    would turn the editor's on-screen viewports into off-screen windows that show black."""
     import pyvista as pv
 
-    pv.OFF_SCREEN = True
     return pv
 
 

@@ -67,7 +67,9 @@ def muscle_overlay(ms: MuscleSet, vertices: np.ndarray, faces: np.ndarray,
 
 def add_muscles(plotter, ms: MuscleSet, vertices: np.ndarray, faces: np.ndarray,
                 activations: dict | None = None) -> list:
-    """Add the overlay of :func:`muscle_overlay` to a pyvista plotter; returns the actors."""
+    """Add the overlay of :func:`muscle_overlay` to a pyvista plotter; returns the actors.
+
+    Adds with ``render=False``: the caller renders once when the picture is complete."""
     import pyvista as pv
 
     ov = muscle_overlay(ms, vertices, faces, activations)
@@ -77,11 +79,12 @@ def add_muscles(plotter, ms: MuscleSet, vertices: np.ndarray, faces: np.ndarray,
         pts = np.vstack([line, line[:1]]) if closed else line
         poly = pv.lines_from_points(pts)
         actors.append(plotter.add_mesh(poly.tube(radius=0.007 * S), color=COLORS[kind],
-                                       smooth_shading=True, ambient=0.3))
+                                       smooth_shading=True, ambient=0.3, render=False))
     for kind in ("point", "reference", "fat"):
         pts = [p for k, p in ov["points"] if k == kind]
         if pts:
             r = 0.016 * S if kind != "point" else 0.012 * S
             glyphs = pv.PolyData(np.array(pts)).glyph(geom=pv.Sphere(radius=r), scale=False, orient=False)
-            actors.append(plotter.add_mesh(glyphs, color=COLORS[kind], smooth_shading=True, ambient=0.3))
+            actors.append(plotter.add_mesh(glyphs, color=COLORS[kind], smooth_shading=True, ambient=0.3,
+                                           render=False))
     return actors
