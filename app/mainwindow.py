@@ -525,8 +525,8 @@ class MainWindow(QMainWindow):
             mp.set_landmarks(list(LANDMARK_NAMES), set(c.mesh.landmarks), c.landmark_target)
         sel = c.selected
         if c.muscles is not None and sel is not None and sel in c.muscles.names:
-            if mp._current != sel:
-                mp.set_muscles(list(self._muscle_signature()), sel)
+            if mp._current != sel or mp.current_name() != sel:
+                mp.select(sel)
             ctrl = c.muscles.control(sel)
             params = c.muscles.params(sel)
             values = {p: getattr(ctrl, p) for p in params}
@@ -540,8 +540,8 @@ class MainWindow(QMainWindow):
                 self._param_sig = psig
                 mp.show_params(sel, params, values, n, fat=fat)
         else:
-            if mp._current:
-                mp.set_muscles(list(self._muscle_signature()), None)
+            if mp._current or mp.current_name():
+                mp.select(None)
             self._param_sig = None
             mp.show_params(None, {}, {})
         self._update_overlay()

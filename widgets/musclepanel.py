@@ -6,11 +6,12 @@ Like every widget here it holds no model: :meth:`MusclePanel.set_muscles` and
 
 from __future__ import annotations
 
-from PySide6.QtCore import Qt, Signal
+from PySide6.QtCore import QEvent, Qt, QTimer, Signal
 from PySide6.QtWidgets import (
     QCheckBox,
     QComboBox,
     QDoubleSpinBox,
+    QFrame,
     QFormLayout,
     QGroupBox,
     QHBoxLayout,
@@ -19,6 +20,7 @@ from PySide6.QtWidgets import (
     QListWidget,
     QListWidgetItem,
     QPushButton,
+    QScrollArea,
     QSpinBox,
     QVBoxLayout,
     QWidget,
@@ -71,7 +73,7 @@ class MusclePanel(QWidget):
         lay = QVBoxLayout(self)
         lay.setContentsMargins(4, 4, 4, 4)
         self.list = QListWidget()
-        self.list.setMinimumHeight(160)
+        self.list.setMinimumHeight(90)
         self.list.currentItemChanged.connect(self._on_current)
         self.list.itemChanged.connect(self._on_item_renamed)
         lay.addWidget(self.list, 2)
@@ -86,6 +88,9 @@ class MusclePanel(QWidget):
         self.btn_dup.clicked.connect(lambda: self._emit_sel(self.duplicateRequested))
         self.btn_mirror.clicked.connect(lambda: self._emit_sel(self.mirrorRequested))
         self.btn_del.clicked.connect(lambda: self._emit_sel(self.deleteRequested))
+        # Delete / Backspace in the list delete the highlighted muscle (the same as the button);
+        # plain letters go to the list's type-ahead search, not to the window's one-key shortcuts
+        self.list.installEventFilter(self)
 
         self.add_box = QGroupBox("Add a muscle")
         al = QVBoxLayout(self.add_box)
@@ -134,7 +139,15 @@ class MusclePanel(QWidget):
         self.param_box = QGroupBox("Parameters")
         self.form = QFormLayout(self.param_box)
         self.form.setFieldGrowthPolicy(QFormLayout.AllNonFixedFieldsGrow)
-        lay.addWidget(self.param_box, 3)
+        # the form of a muscle is taller than a laptop screen allows: it scrolls instead of
+        # growing the dock (and the window) past the screen
+        self.param_scroll = QScrollArea()
+        self.param_scroll.setWidgetResizable(True)
+        self.param_scroll.setFrameShape(QFrame.NoFrame)
+        self.param_scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
+        self.param_scroll.setWidget(self.param_box)
+        self.param_scroll.setMinimumHeight(90)
+        lay.addWidget(self.param_scroll, 3)
         self.highlight = QCheckBox("Highlight the influence region")
         self.highlight.setChecked(True)
         self.highlight.toggled.connect(self.highlightToggled)
@@ -145,29 +158,94 @@ class MusclePanel(QWidget):
         self.set_adding(None, 0)
 
     # ------------------------------------------------------------------ list
+    def eventFilter(self, obj, ev):  # noqa: N802 - Qt API
+        if obj is self.list and self.list.state() != QListWidget.EditingState:
+            t = ev.type()
+            if t == QEvent.ShortcutOverride and ev.text() and ev.text().isprintable() \
+                    and not ev.modifiers() & (Qt.ControlModifier | Qt.AltModifier | Qt.MetaModifier):
+                ev.accept()  # the list's type-ahead search gets the letter, not a window shortcut
+                return True
+            if t == QEvent.KeyPress and ev.key() in (Qt.Key_Delete, Qt.Key_Backspace) \
+                    and not ev.modifiers() & (Qt.ControlModifier | Qt.AltModifier):
+                self._emit_sel(self.deleteRequested)
+                return True
+        return super().eventFilter(obj, ev)
+
     def set_muscles(self, names: list[tuple[str, str]], selected: str | None) -> None:
-        """``names``: (name, kind) pairs."""
+        """``names``: (name, kind) pairs. Updates the list in place: rows that stay keep their
+        item (and the scroll position); the row of ``selected`` becomes current and is scrolled
+        into view. Never emits :attr:`selected` (the caller already knows)."""
         self._filling = True
         try:
-            self.list.clear()
-            for name, kind in names:
-                it = QListWidgetItem(f"{name}")
-                it.setData(Qt.UserRole, name)
-                it.setToolTip(f"{kind} — double-click to rename")
-                it.setFlags(it.flags() | Qt.ItemIsEditable)
-                self.list.addItem(it)
-                if name == selected:
-                    self.list.setCurrentItem(it)
+            lw = self.list
+            for i, (name, kind) in enumerate(names):
+                it = lw.item(i)
+                if it is None or it.data(Qt.UserRole) != name:
+                    j = next((k for k in range(i + 1, lw.count()) if lw.item(k).data(Qt.UserRole) == name), None)
+                    if j is not None:
+                        it = lw.takeItem(j)
+                    else:
+                        it = QListWidgetItem()
+                        it.setData(Qt.UserRole, name)
+                        it.setFlags(it.flags() | Qt.ItemIsEditable)
+                    lw.insertItem(i, it)
+                if it.text() != name:
+                    it.setText(name)
+                tip = f"{kind} — double-click to rename"
+                if it.toolTip() != tip:
+                    it.setToolTip(tip)
+            while lw.count() > len(names):
+                lw.takeItem(lw.count() - 1)
+            self._select_row(selected)
         finally:
             self._filling = False
-        self._current = selected or ""
+
+    def select(self, name: str | None) -> None:
+        """Make ``name``'s row current and visible (no signal)."""
+        self._filling = True
+        try:
+            self._select_row(name)
+        finally:
+            self._filling = False
+
+    def _select_row(self, selected: str | None) -> None:
+        lw = self.list
+        row = next((k for k in range(lw.count()) if lw.item(k).data(Qt.UserRole) == selected), -1) \
+            if selected else -1
+        if row >= 0:
+            it = lw.item(row)
+            if lw.currentItem() is not it:
+                lw.setCurrentItem(it)
+            it.setSelected(True)
+            lw.scrollToItem(it)
+            # again once Qt has laid out rows inserted in this turn (its delayed layout moves them)
+            QTimer.singleShot(0, self, self._scroll_to_current)
+        elif lw.currentItem() is not None or lw.selectedItems():
+            lw.setCurrentItem(None)
+            lw.clearSelection()
+        self._current = selected if row >= 0 else ""
         for b in (self.btn_dup, self.btn_mirror, self.btn_del):
-            b.setEnabled(bool(selected))
+            b.setEnabled(row >= 0)
+
+    def _scroll_to_current(self) -> None:
+        it = self.list.currentItem()
+        if it is not None:
+
+            self.list.scrollToItem(it)
+
+    def current_name(self) -> str:
+        """The muscle of the highlighted row ("" for none): the one every action uses."""
+        it = self.list.currentItem()
+        return it.data(Qt.UserRole) if it is not None and it.isSelected() else ""
 
     def _on_current(self, cur, _prev) -> None:
         if self._filling:
             return
-        self.selected.emit(cur.data(Qt.UserRole) if cur is not None else "")
+        name = cur.data(Qt.UserRole) if cur is not None else ""
+        self._current = name
+        for b in (self.btn_dup, self.btn_mirror, self.btn_del):
+            b.setEnabled(bool(name))
+        self.selected.emit(name)
 
     def _on_item_renamed(self, item) -> None:
         if self._filling:
@@ -178,8 +256,9 @@ class MusclePanel(QWidget):
             self.renameRequested.emit(old, new)
 
     def _emit_sel(self, signal) -> None:
-        if self._current:
-            signal.emit(self._current)
+        name = self.current_name() or self._current
+        if name:
+            signal.emit(name)
 
     def set_adding(self, kind: str | None, n_points: int) -> None:
         adding = kind is not None
