@@ -656,22 +656,42 @@ class MainWindow(QMainWindow):
             path, _ = QFileDialog.getOpenFileName(self, title, "", flt)
         return path or None
 
-    def _maybe_save(self) -> bool:
-        """True when it is fine to drop the current document (saved, discarded, or not asked)."""
+    def _maybe_save(self, action: str = "closing") -> bool:
+        """True when it is fine to drop the current document (saved, discarded, or not asked).
+        Every action that replaces the document (New, Open, Open Recent, Import Mesh, Quit)
+        asks here first."""
         if not self.ask_on_close or not self.ctl.modified:
             return True
-        r = QMessageBox.question(self, "Unsaved changes", "Save changes to the current project?",
-                                 QMessageBox.Save | QMessageBox.Discard | QMessageBox.Cancel)
-        if r == QMessageBox.Save:
+        r = self.ask_unsaved(action)
+        if r == "save":
             return self.file_save()
-        return r == QMessageBox.Discard
+        return r == "discard"
+
+    def ask_unsaved(self, action: str) -> str:
+        """'save' | 'discard' | 'cancel': the unsaved-changes prompt, naming the file."""
+        name = self.ctl.path.name if self.ctl.path else "the untitled project"
+        box = QMessageBox(QMessageBox.Warning, "Unsaved changes",
+                          f"Save the changes to {name} before {action}?", QMessageBox.NoButton, self)
+        box.setInformativeText("Your changes are lost if you don't save them.")
+        b_save = box.addButton("&Save", QMessageBox.AcceptRole)
+        b_discard = box.addButton("&Don't Save", QMessageBox.DestructiveRole)
+        b_cancel = box.addButton("&Cancel", QMessageBox.RejectRole)
+        box.setDefaultButton(b_save)
+        box.setEscapeButton(b_cancel)
+        self._unsaved_box = box
+        try:
+            box.exec()
+        finally:
+            self._unsaved_box = None
+        clicked = box.clickedButton()
+        return "save" if clicked is b_save else "discard" if clicked is b_discard else "cancel"
 
     def file_new(self) -> None:
-        if self._maybe_save():
+        if self._maybe_save("starting a new project"):
             self.ctl.new_document()
 
     def file_open(self, path: str | None = None) -> bool:
-        if not self._maybe_save():
+        if not self._maybe_save("opening another project"):
             return False
         path = path or self._ask_path("Open project", PROJECT_FILTER)
         if not path:
@@ -792,6 +812,9 @@ class MainWindow(QMainWindow):
         return w
 
     def file_import_mesh(self, path: str | None = None) -> bool:
+        """Import a mesh as the head of a new project (asks about unsaved work first)."""
+        if not self._maybe_save("importing a mesh (it starts a new project)"):
+            return False
         path = path or self._ask_path("Import mesh", MESH_FILTER)
         return bool(path) and self.ctl.import_mesh(path)
 

@@ -5,7 +5,6 @@ from __future__ import annotations
 import json
 
 import numpy as np
-from PySide6.QtWidgets import QMessageBox
 
 
 def _edit(window):
@@ -63,12 +62,12 @@ def test_close_asks_about_unsaved_changes(window, monkeypatch):
     _edit(window)
     window.ask_on_close = True
     asked = []
-    answers = iter([QMessageBox.Cancel, QMessageBox.Discard])
-    monkeypatch.setattr(QMessageBox, "question", lambda *a, **k: asked.append(a[2]) or next(answers))
+    answers = iter(["cancel", "discard"])
+    monkeypatch.setattr(window, "ask_unsaved", lambda action: asked.append(action) or next(answers))
     window.close()
     assert window.isVisible() and not window.viewport.closed  # cancelled: still open
     window.close()
-    assert len(asked) == 2 and "Save changes" in asked[0]
+    assert asked == ["closing", "closing"]
     assert not window.isVisible() and window.viewport.closed  # discarded: closed, plotter closed
 
 
