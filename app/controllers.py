@@ -112,12 +112,14 @@ class EditorController(QObject):
         self._install(Project(), cc.load_builtin_head())
         self.status.emit("new project on the built-in head — F1 shows the mouse and keys")
 
-    def open_project(self, path, *, recover: bool = False) -> bool:
-        """Load a project (or its autosave with ``recover``); False + error signal on failure."""
+    def open_project(self, path, *, recover: bool = False, project=None) -> bool:
+        """Load a project (or its autosave with ``recover``); False + error signal on failure.
+        ``project``: an already loaded Project to install instead (the window's relink flow)."""
         from nurbsface.core import project as core_project
 
         try:
-            proj = (core_project.load_recovery(path) if recover else core_project.Project.load(path))
+            proj = project if project is not None else (
+                core_project.load_recovery(path) if recover else core_project.Project.load(path))
             mesh = cc.load_project_mesh(proj)
         except (NurbsfaceError, OSError, ValueError) as exc:
             self.error.emit(str(exc))

@@ -705,12 +705,106 @@ class MainWindow(QMainWindow):
             auto = None
         if auto is not None:
             recover = self.ask_recover(path, auto)
-        ok = self.ctl.open_project(path, recover=recover)
+        proj, missing = self._load_for_relink(path, recover)
+        if missing:
+            choices = self.ask_relink(Path(path).name, missing)
+            if choices is None:
+                self.statusBar().showMessage(f"did not open {Path(path).name}", 8000)
+                return False
+            dropped = self._apply_relink(proj, missing, choices)
+            ok = self.ctl.open_project(path, recover=recover, project=proj)
+        else:
+            dropped = []
+            ok = self.ctl.open_project(path, recover=recover)
         if ok:
             self._add_recent(path)
+            if recover or missing:
+                # recovered or relinked work is not what the file on disk holds: show it as
+                # unsaved ("*", asked about on close) until it is saved
+                self.ctl.undo_stack.resetClean()
+                self._update_title()
+            notes = []
             if recover:
-                self.show_info(f"recovered the unsaved changes of {Path(path).name} from its autosave")
+                notes.append(f"recovered the unsaved changes of {Path(path).name} from its autosave")
+            if missing:
+                relinked = [m.label.lower() for m in missing if m.label.lower() not in dropped]
+                if relinked:
+                    notes.append(f"relinked the {', '.join(relinked)}")
+                if dropped:
+                    notes.append(f"opened without the {', '.join(dropped)} (not found); "
+                                 "save to keep the new links")
+                else:
+                    notes.append("save to keep the new links")
+            if notes:
+                self.show_info("; ".join(notes))
         return ok
+
+    # -- moved files
+    def _load_for_relink(self, path, recover: bool):
+        """(project loaded without checking its files, [MissingFile]) when the project refers to
+        files that are not there; (None, []) when all are there or it cannot be read at all (the
+        controller's own load then reports the problem)."""
+        from nurbsface.core import project as core_project
+        from nurbsface.widgets.relinkdialog import MissingFile, find_moved
+
+        try:
+            proj = (core_project.load_recovery(path, check_files=False) if recover
+                    else core_project.Project.load(path, check_files=False))
+        except Exception:  # noqa: BLE001 - reported by ctl.open_project
+            return None, []
+        folders = [Path(path).parent]
+        missing = []
+
+        def check(key, label, p, required, flt):
+            if p is not None and isinstance(p, Path) and not p.is_file():
+                missing.append(MissingFile(key, label, p, required, flt, find_moved(p, folders)))
+
+        mesh = proj.mesh
+        check("mesh", "Mesh", mesh if isinstance(mesh, Path) else None, True, MESH_FILTER)
+        check("landmarks", "Landmarks", proj.landmarks if isinstance(proj.landmarks, Path) else None, False,
+              "Landmarks (*.json);;All files (*)")
+        check("video", "Video", proj.video, False, VIDEO_FILTER)
+        lip = proj.timeline.lip_source
+        check("lip_track", "Lip track", lip.path if lip is not None else None, False,
+              "Lip tracks (*.json);;All files (*)")
+        return proj, missing
+
+    def ask_relink(self, name: str, missing) -> dict | None:
+        """The relink dialog: {key: Path | None} or None when cancelled."""
+        from nurbsface.widgets.relinkdialog import RelinkDialog
+
+        dlg = RelinkDialog(name, missing, self)
+        self._relink_dialog = dlg
+        try:
+            ok = dlg.exec() == RelinkDialog.Accepted
+        finally:
+            self._relink_dialog = None
+            dlg.deleteLater()
+        return dict(dlg.choices) if ok else None
+
+    @staticmethod
+    def _apply_relink(proj, missing, choices) -> list[str]:
+        """Point ``proj`` at the located files; returns the labels of those left out."""
+        import dataclasses
+
+        dropped = []
+        for m in missing:
+            new = choices.get(m.key)
+            if new is not None and not Path(new).is_file():
+                new = None
+            if new is None:
+                dropped.append(m.label.lower())
+            if m.key == "mesh":
+                proj.mesh = Path(new).resolve()
+            elif m.key == "landmarks":
+                proj.landmarks = None if new is None else Path(new).resolve()
+            elif m.key == "video":
+                proj.video = None if new is None else Path(new).resolve()
+            elif m.key == "lip_track":
+                lip = proj.timeline.lip_source
+                proj.timeline.set_lip_source(
+                    None if new is None else dataclasses.replace(lip, path=Path(new).resolve()))
+        return dropped
 
     def ask_recover(self, path, auto) -> bool:
         """Offer the autosave newer than the project (tests replace this)."""
