@@ -723,6 +723,44 @@ class SphincterMuscle(Control):
         b.add(out, b.data["f"] * de[b.data["j"]])
 
 
+_TEETH_WORDS = ("teeth", "tooth", "gum", "dent")
+
+
+def split_teeth_groups(mesh, face: FaceInfo) -> dict[str, np.ndarray]:
+    """Vertex groups of ``mesh`` with every unsplit teeth group (a name with teeth / tooth /
+    gum and neither "upper" nor "lower") divided into ``<name>:upper`` and ``<name>:lower``.
+
+    Each connected piece (a tooth) goes whole to the side of the slit its centroid is on: below
+    the plane through the jaw axis and the mouth centre (:meth:`FaceInfo.lower_weight` > 1/2)
+    is the lower jaw. Returns {name: vertex indices} of all groups (the split ones added).
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    out = {k: mesh.group_vertices(k) for k in mesh.groups}
+    for g in list(mesh.groups):
+        n = g.lower()
+        if not any(k in n for k in _TEETH_WORDS) or "upper" in n or "lower" in n:
+            continue
+        F = mesh.faces[mesh.groups[g]]
+        vid = out[g]
+        if len(vid) == 0:
+            continue
+        loc = np.full(mesh.n_vertices, -1, np.int64)
+        loc[vid] = np.arange(len(vid))
+        e = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
+        k = len(vid)
+        adj = coo_matrix((np.ones(len(e)), (loc[e[:, 0]], loc[e[:, 1]])), shape=(k, k))
+        _, lab = connected_components(adj, directed=False)
+        cent = np.stack([np.bincount(lab, weights=mesh.vertices[vid, c]) for c in range(3)], 1)
+        cent /= np.bincount(lab)[:, None]
+        low = face.lower_weight(cent, band_mid=max(face.lip_gap, 1e-3 * face.scale),
+                                band_side=0.45 * face.scale) > 0.5
+        out[g + ":lower"] = vid[low[lab]]
+        out[g + ":upper"] = vid[~low[lab]]
+    return out
+
+
 class JawControl(Control):
     """Jaw opening (AU 26 jaw drop / AU 27 mouth stretch): a rotation about the TMJ axis.
 
@@ -732,7 +770,10 @@ class JawControl(Control):
     band ``band_mid * lip_gap`` between the corners and a wide smooth band ``band_side * scale``
     over the cheeks (:meth:`FaceInfo.lower_weight`), fading out behind the pivot
     (``back * scale``) and down the neck (``neck * scale`` below the chin level). Vertices of the
-    mesh groups ``rigid_groups`` (lower teeth, tongue) move rigidly with the jaw.
+    mesh groups ``rigid_groups`` and those named like lower-jaw parts (:meth:`jaw_groups`:
+    lower teeth and gums, tongue) move rigidly with the jaw; the upper teeth stay with the skull.
+    Between the mouth corners nothing above the slit follows the jaw (the mouth's roof and the
+    upper lip's inner surface stay).
     """
 
     TYPE = "jaw"
@@ -779,15 +820,37 @@ class JawControl(Control):
         chin_y = fc.to_local(fc.mouth_center[None])[0][1] - 0.75 * S
         w *= smoothstep((q[:, 2] - (piv[2] - self.back * S)) / max(self.back * S, _EPS))
         w *= 1.0 - smoothstep((chin_y - q[:, 1]) / max(self.neck * S, _EPS))
-        return w
+        # Behind the lips the plane through the jaw axis rises above the slit, so the upper lip's
+        # inner surface and the roof of the mouth would follow the jaw (a curtain across an
+        # open mouth). Between the mouth corners nothing above the slit line (the parabola
+        # through the corners and the inner lip mid-point) follows the jaw.
+        keys = fc.to_local(np.stack([fc.mouth_corner_r, fc.mouth_center, fc.mouth_corner_l]))
+        coef = np.polyfit(keys[:, 0], keys[:, 1], 2)
+        half = max(0.5 * abs(keys[2, 0] - keys[0, 0]), _EPS)
+        h_in = np.polyval(coef, np.clip(q[:, 0], keys[0, 0], keys[2, 0])) - q[:, 1]
+        w_in = smoothstep(0.5 + h_in / max(0.45 * fc.lip_gap, 1e-3 * S))
+        lat = 1.0 - smoothstep((np.abs(q[:, 0] - keys[1, 0]) / half - 1.0) / 0.3)
+        return w * (1.0 - lat * (1.0 - w_in))
+
+    def jaw_groups(self, groups) -> list[str]:
+        """Names of the mesh groups that ride the jaw rigidly: the listed ``rigid_groups`` and
+        any group named like a lower-jaw part (``tongue``; ``teeth``/``tooth``/``gum`` with
+        ``lower``, e.g. ``teeth_lower``, ``helper-lower-teeth``, or the ``<name>:lower`` part
+        :func:`split_teeth_groups` makes of an unsplit teeth group)."""
+        out = [g for g in self.rigid_groups if g in groups]
+        for g in groups:
+            n = g.lower()
+            if g not in out and ("tongue" in n or (any(k in n for k in _TEETH_WORDS)
+                                                   and "lower" in n)):
+                out.append(g)
+        return out
 
     def _bind(self, ctx):
         C = ctx.vertices[ctx.skin]
         w = np.zeros(len(ctx.vertices))
         w[ctx.skin] = self.weight_field(ctx, C)
-        for g in self.rigid_groups:
-            if g in ctx.groups:
-                w[ctx.groups[g]] = 1.0
+        for g in self.jaw_groups(ctx.groups):
+            w[ctx.groups[g]] = 1.0
         idx = np.nonzero(w > 1e-9)[0]
         F = w[idx, None] * (ctx.vertices[idx] - ctx.face.jaw_pivot)
         return _Binding(idx, F=np.ascontiguousarray(F), axis=ctx.face.axes[0].copy())
@@ -967,7 +1030,7 @@ class MuscleSet:
         """
         if mesh is not None:
             vertices = mesh.vertices
-            grp = {k: mesh.group_vertices(k) for k in mesh.groups}
+            grp = split_teeth_groups(mesh, self.face)
             names = [g for g in self.skin_groups if g in mesh.groups]
             if skin is None:
                 skin = mesh.group_vertices(*names) if names else np.arange(mesh.n_vertices)

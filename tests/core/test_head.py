@@ -122,7 +122,7 @@ def test_triangles_are_even_sized_and_well_shaped(skin):
 
 
 def test_split_long_edges_and_flips_keep_a_closed_surface():
-    from nurbsface.core.headgen import flip_to_delaunay, signed_volume, split_long_edges
+    from nurbsface.headgen import flip_to_delaunay, signed_volume, split_long_edges
 
     # an octahedron of radius 10 with edges of 14.1 mm
     V = np.array([[10, 0, 0], [-10, 0, 0], [0, 10, 0], [0, -10, 0], [0, 0, 10], [0, 0, -10]], float)
@@ -301,7 +301,7 @@ def test_load_default_head_returns_independent_copies():
 # --------------------------------------------------------------------------- reproducibility
 def test_generator_reproduces_the_shipped_head_coarsely(head):
     """A coarse (2 mm) build from the same table puts every landmark near the shipped one."""
-    from nurbsface.core.headgen import generate
+    from nurbsface.headgen import generate
 
     g = generate(grid_mm=2.0)
     V = g["vertices"].astype(float)
@@ -320,7 +320,7 @@ def test_generator_reproduces_the_shipped_head_coarsely(head):
 
 
 def test_cli_writes_the_three_files(tmp_path, capsys):
-    from nurbsface.core.headgen import main
+    from nurbsface.headgen import main
     from nurbsface.core.mesh import load_landmarks
 
     assert main(["--out", str(tmp_path), "--grid", "3"]) == 0

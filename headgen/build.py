@@ -2,8 +2,10 @@
 
 Build-time code (the result is committed as ``resources/default_head.npz``); regenerate with::
 
-    python -m nurbsface.core.headgen --out resources/          # 1 mm grid, ~1 min on one core
-    python -m nurbsface.core.headgen --out /tmp/h --grid 3     # coarse, a few seconds
+    python -m nurbsface.headgen --out resources/          # 1 mm grid, ~1 min on one core
+    python -m nurbsface.headgen --out /tmp/h --grid 3     # coarse, a few seconds
+    python -m nurbsface.headgen --out resources/ --reuse-skin resources/default_head.npz
+                                      # keep the skin, rebuild the rest (seconds)
 
 Method (docs/HEAD.md): every form derives from the anatomical table :data:`PARAMS` (millimetres,
 y up, face toward +z, subject's left = +x, eye line y = 0, eyeball centres at z = 0).
@@ -24,7 +26,9 @@ y up, face toward +z, subject's left = +x, eye line y = 0, eyeball centres at z 
    is mirrored: the skin is exactly left-right symmetric (``mirror`` index). The lip slit is then
    narrowed to the rest gap by moving lip vertices toward the mouth line (no vertex is shared by
    the lips).
-4. The eyeballs are separate UV spheres with a corneal bulge, coloured sclera/iris/pupil.
+4. The eyeballs are separate UV spheres with a corneal bulge, coloured sclera/iris/pupil; the
+   teeth, gums and tongue are separate closed superellipsoid meshes fitted into the mouth
+   cavity (:mod:`.mouth`).
 5. Landmarks are picked by rules over the anatomical constants (never by index).
 
 vtk is imported lazily inside the functions that use it.
@@ -41,9 +45,10 @@ from pathlib import Path
 
 import numpy as np
 
-from .progress import ProgressFn, report
+from ..core.progress import ProgressFn, report
 
-__all__ = ["PARAMS", "generate", "save_head", "derived_constants", "main"]
+__all__ = ["PARAMS", "assemble", "build_skin", "derived_constants", "generate", "main",
+           "reassemble", "save_head", "skin_of"]
 
 FORMAT = "nurbsface-head-params"
 VERSION = 1
@@ -151,8 +156,27 @@ PARAMS: dict = {
         "blend": 4.0,
     },
     "jaw_pivot": [51.0, -24.0, -62.0],          # temporomandibular joint centre (left; mirror)
+    # teeth, gums and tongue inside the mouth cavity (headgen/mouth.py): per tooth
+    # [kind, width along the arch, height from the biting edge to the neck, depth, biting-edge y]
+    "teeth": {
+        "n_lat": 14, "n_lon": 16, "expo": 2.6, "gap": 0.25, "clearance": 0.8,
+        "gum_n_lat": 8, "gum_n_lon": 14, "gum_expo": 2.4, "gum_height": 4.0,
+        "gum_overlap": 0.6, "gum_thick": 0.8,
+        "upper": {"labial_z": 8.0, "arch_radius": 16.0, "teeth": [
+            ["incisor", 8.0, 10.0, 5.0, -76.6], ["incisor", 6.4, 9.0, 4.6, -76.0],
+            ["canine", 7.0, 9.5, 6.0, -76.3], ["premolar", 6.4, 7.5, 7.0, -75.6],
+            ["premolar", 6.2, 7.0, 7.2, -75.3]]},
+        "lower": {"labial_z": 3.8, "arch_radius": 14.0, "teeth": [
+            ["incisor", 5.2, 8.0, 4.4, -74.9], ["incisor", 5.8, 8.0, 4.6, -75.0],
+            ["canine", 6.6, 8.5, 5.6, -75.2], ["premolar", 6.6, 7.5, 6.6, -76.1],
+            ["premolar", 6.8, 7.0, 7.0, -76.2]]},
+        "tongue": {"centre": [0.0, -80.5, -6.0], "radii": [11.0, 3.2, 6.0], "expo": 2.3,
+                   "tip_narrow": 0.35, "groove": 0.5, "tip_drop": 0.6, "n_lat": 16, "n_lon": 24},
+    },
     "colors": {
         "skin": [226, 178, 152], "lip": [196, 112, 108], "mouth": [120, 45, 50],
+        "tooth": [236, 230, 214], "tooth_neck": [214, 200, 172], "gum": [200, 104, 112],
+        "tongue": [196, 100, 106], "tongue_under": [160, 70, 80],
         "brow": [118, 84, 66], "conjunctiva": [205, 132, 126], "lash": [62, 44, 38], "nostril": [140, 82, 78],
         "sclera": [238, 236, 230], "iris": [92, 66, 44], "iris_ring": [50, 36, 26],
         "pupil": [14, 12, 12],
@@ -1062,7 +1086,7 @@ def _raycast_vertex(V, F, origin, direction, cand=None):
     ``cand``: optional vertex subset to choose from (default: the hit triangle's corners).
     Returns the vertex index, or -1 when the ray misses.
     """
-    from .geometry import ray_hits
+    from ..core.geometry import ray_hits
 
     o, d = np.asarray(origin, float), np.asarray(direction, float)
     t, idx = ray_hits(V[F], o, d)
@@ -1222,15 +1246,7 @@ def derived_constants(P: dict) -> dict:
     }
 
 
-def generate(params: dict | None = None, grid_mm: float | None = None,
-             progress: ProgressFn | None = None) -> dict:
-    """Build the head. Returns a dict of arrays and metadata.
-
-    Keys: vertices (n,3) float32 mm, faces (m,3) int32, colors (n,3) uint8, group_skin /
-    group_eye_l / group_eye_r (k,) int32 face indices, mirror (n,) int32 index of each vertex's
-    mirror image (x -> -x; the mesh is exactly symmetric), landmarks {name: vertex index},
-    params (the table used), constants (see :func:`derived_constants`), stats.
-    """
+def _prepare(params: dict | None, grid_mm: float | None) -> dict:
     P = copy.deepcopy(PARAMS if params is None else params)
     if grid_mm is not None:
         P["grid_mm"] = float(grid_mm)
@@ -1239,21 +1255,45 @@ def generate(params: dict | None = None, grid_mm: float | None = None,
         # a coarse build keeps the slit at least two voxels wide and fewer vertices
         P["mouth"]["slit_gap"] = max(P["mouth"]["slit_gap"], 2.05 * h)
         P["target_skin_vertices"] = int(P["target_skin_vertices"] / (h * h))
+    return P
+
+
+def build_skin(P: dict, progress: ProgressFn | None = None):
+    """The skin surface: SDF, marching cubes, finishing, slit narrowed (the slow part).
+
+    Returns (V (n, 3) float64 mm, rounded to float32 as it is stored; F (m, 3) int64; timings).
+    """
     t0 = time.perf_counter()
-    d, grid = build_field(P, h, progress)
+    d, grid = build_field(P, P["grid_mm"], progress)
     t1 = time.perf_counter()
     V, F = mesh_field(d, grid, P, progress)
     del d
     V = _close_slit(P, V, F)
+    # the head is stored in float32: everything after this point works on the stored skin, so
+    # that :func:`assemble` on a shipped skin reproduces the shipped head bit for bit
+    V = V.astype(np.float32).astype(np.float64)
     t2 = time.perf_counter()
+    return V, np.asarray(F, np.int64), {"field_s": round(t1 - t0, 2), "mesh_s": round(t2 - t1, 2)}
+
+
+def assemble(P: dict, V: np.ndarray, F: np.ndarray) -> dict:
+    """Everything after the skin mesh (fast, deterministic): skin colours, eyeballs, teeth, gums
+    and tongue (:mod:`.mouth`), landmarks, mirror index, constants. Returns the head dict of
+    :func:`generate` (without timings).
+    """
+    from .mouth import mouth_parts
+
+    V = np.asarray(V, np.float64)
+    F = np.asarray(F, np.int64)
     col = skin_colors(P, V)
     n_skin = len(V)
     parts_V, parts_F, parts_C = [V], [F], [col]
     groups = {"skin": np.arange(len(F))}
     nf = len(F)
     nv = n_skin
-    for name, side in (("eye_l", 1.0), ("eye_r", -1.0)):
-        ev, ef, ecol = eyeball_mesh(P, side)
+    extra = [(name, *eyeball_mesh(P, side)) for name, side in (("eye_l", 1.0), ("eye_r", -1.0))]
+    extra += mouth_parts(P)
+    for name, ev, ef, ecol in extra:
         parts_V.append(ev)
         parts_F.append(ef + nv)
         parts_C.append(ecol)
@@ -1280,16 +1320,52 @@ def generate(params: dict | None = None, grid_mm: float | None = None,
         "landmarks": landmarks,
         "params": P,
         "constants": consts,
-        "stats": {"field_s": round(t1 - t0, 2), "mesh_s": round(t2 - t1, 2),
-                  "total_s": round(time.perf_counter() - t0, 2),
-                  "vertices": int(len(Vall)), "faces": int(len(Fall)),
-                  "skin_vertices": n_skin, "grid_mm": h},
+        "stats": {"vertices": int(len(Vall)), "faces": int(len(Fall)),
+                  "skin_vertices": n_skin, "grid_mm": P["grid_mm"]},
     }
+
+
+def generate(params: dict | None = None, grid_mm: float | None = None,
+             progress: ProgressFn | None = None) -> dict:
+    """Build the head. Returns a dict of arrays and metadata.
+
+    Keys: vertices (n,3) float32 mm, faces (m,3) int32, colors (n,3) uint8, group_skin /
+    group_eye_l / group_eye_r / group_teeth_upper / group_gums_upper / group_teeth_lower /
+    group_gums_lower / group_tongue (k,) int32 face indices, mirror (n,) int32 index of each
+    vertex's mirror image (x -> -x; the mesh is exactly symmetric), landmarks {name: vertex
+    index}, params (the table used), constants (see :func:`derived_constants`), stats.
+    """
+    P = _prepare(params, grid_mm)
+    t0 = time.perf_counter()
+    V, F, times = build_skin(P, progress)
+    head = assemble(P, V, F)
+    head["stats"] = {**times, "total_s": round(time.perf_counter() - t0, 2), **head["stats"]}
+    return head
+
+
+def skin_of(npz_path) -> tuple[np.ndarray, np.ndarray]:
+    """(V float64, F int64) of the skin group of a saved head (``save_head``'s npz)."""
+    with np.load(npz_path, allow_pickle=False) as z:
+        F = z["faces"][z["group_skin"]].astype(np.int64)
+        n = int(F.max()) + 1
+        return z["vertices"][:n].astype(np.float64), F
+
+
+def reassemble(npz_path, params: dict | None = None) -> dict:
+    """Fast path: rebuild every part but the skin on the skin of a saved head (seconds).
+
+    Gives the same head as :func:`generate` when the skin-shaping parameters are unchanged.
+    """
+    P = _prepare(params, None)
+    V, F = skin_of(npz_path)
+    head = assemble(P, V, F)
+    head["stats"]["reused_skin"] = True
+    return head
 
 
 def save_head(head: dict, out_dir, stem: str = "default_head") -> list[Path]:
     """Write ``stem.npz`` (compressed), ``stem.landmarks.json`` and ``stem.params.json``."""
-    from .atomic import atomic_path, atomic_write_json
+    from ..core.atomic import atomic_path, atomic_write_json
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -1304,21 +1380,28 @@ def save_head(head: dict, out_dir, stem: str = "default_head") -> list[Path]:
                            "landmarks": {k: int(v) for k, v in sorted(head["landmarks"].items())}})
     pj = out / f"{stem}.params.json"
     atomic_write_json(pj, {"format": FORMAT, "version": VERSION,
-                           "generator": "nurbsface.core.headgen",
+                           "generator": "nurbsface.headgen",
                            "constants": head["constants"], "stats": head["stats"],
                            "params": head["params"]})
     return [npz, lm, pj]
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m nurbsface.core.headgen",
+    ap = argparse.ArgumentParser(prog="python -m nurbsface.headgen",
                                  description="Generate the built-in default head.")
     ap.add_argument("--out", default=None, help="output folder (default: the package resources)")
     ap.add_argument("--grid", type=float, default=None, metavar="MM",
                     help=f"grid spacing in mm (default {PARAMS['grid_mm']}; 3 for a fast coarse build)")
+    ap.add_argument("--reuse-skin", default=None, metavar="NPZ",
+                    help="fast path: keep the skin of this saved head (e.g. resources/"
+                         "default_head.npz) and rebuild the colours, eyes, teeth, gums, tongue, "
+                         "landmarks (valid while the skin's parameters are unchanged)")
     args = ap.parse_args(argv)
     if args.grid is not None and not (0.3 <= args.grid <= 6.0):
         print("error: --grid must be between 0.3 and 6 mm", file=sys.stderr)
+        return 2
+    if args.reuse_skin is not None and args.grid is not None:
+        print("error: --reuse-skin keeps the saved skin's grid: do not give --grid", file=sys.stderr)
         return 2
     if args.out is None:
         from ..resources import RESOURCES
@@ -1329,11 +1412,19 @@ def main(argv=None) -> int:
     def prog(done, total, label):
         print(f"  [{done}/{total}] {label}", file=sys.stderr, flush=True)
 
-    head = generate(grid_mm=args.grid, progress=prog)
+    if args.reuse_skin is not None:
+        try:
+            head = reassemble(args.reuse_skin)
+        except (OSError, KeyError, ValueError) as exc:
+            print(f"error: {args.reuse_skin}: cannot read the saved head's skin ({exc})",
+                  file=sys.stderr)
+            return 2
+    else:
+        head = generate(grid_mm=args.grid, progress=prog)
     paths = save_head(head, out)
     st = head["stats"]
     print(f"{st['vertices']} vertices ({st['skin_vertices']} skin), {st['faces']} faces, "
-          f"{st['total_s']} s; wrote " + ", ".join(str(p) for p in paths))
+          f"{st.get('total_s', '-')} s; wrote " + ", ".join(str(p) for p in paths))
     print(json.dumps({k: int(v) for k, v in head["landmarks"].items()}))
     return 0
 
