@@ -59,10 +59,16 @@ from .camera import Camera, project, view_camera
 from .mesh import FaceMesh
 
 PARAMS = ("w", "h1", "h2", "x_off", "delta", "gap")
+#: mouth-shape measures of :mod:`nurbsface.core.lips.shape` (optional: old tracks and callers
+#: without them get zero features): corner lift (mouth widths), lip thickness (pixels)
+SHAPE_PARAMS = ("lift", "thickness")
 FEATURES = ("w+", "w-", "h1+", "h1-", "h2+", "h2-", "x_off+", "x_off-", "delta+", "delta-",
-            "gap+")
+            "gap+", "lift+", "lift-", "round+")
 #: what the fidelity measurement compares
 FIDELITY_PARAMS = ("w", "h1", "h2", "gap")
+#: what calibration and the default gains fit: the fidelity parameters, the corner lift and the
+#: rounding (normalised, :func:`normalise`)
+FIT_PARAMS = FIDELITY_PARAMS + ("lift", "round")
 LIP_LANDMARKS = ("mouth_corner_l", "mouth_corner_r", "upper_lip_top", "upper_lip_bottom",
                  "lower_lip_top", "lower_lip_bottom")
 
@@ -71,22 +77,36 @@ LIP_LANDMARKS = ("mouth_corner_l", "mouth_corner_r", "upper_lip_top", "upper_lip
 def track_arrays(track) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """Per-frame arrays of a lip track (a LipTrack, its dict, or a list of frame dicts).
 
-    Returns ``({param: (T,) float64}, found: (T,) bool)``; frames not found hold NaN.
+    Returns ``({param: (T,) float64}, found: (T,) bool)`` over :data:`PARAMS` and
+    :data:`SHAPE_PARAMS`; frames not found hold NaN. Tracks written before the shape measures
+    existed get ``lift``/``thickness`` computed from their stored fit (``gap_center``, ``h1_mid``;
+    NaN when those are missing too).
     """
+    from .lips.shape import corner_lift, lip_thickness
+
     if hasattr(track, "to_dict"):
         track = track.to_dict()
     frames = track["frames"] if isinstance(track, Mapping) else list(track)
     t = len(frames)
-    out = {k: np.full(t, np.nan) for k in PARAMS}
+    extra = ("gap_center", "h1_mid")
+    out = {k: np.full(t, np.nan) for k in PARAMS + SHAPE_PARAMS + extra}
     found = np.zeros(t, bool)
     for i, fr in enumerate(frames):
         if not fr.get("found"):
             continue
         found[i] = True
-        for k in PARAMS:
+        for k in PARAMS + SHAPE_PARAMS + extra:
             v = fr.get(k)
             out[k][i] = np.nan if v is None else float(v)
     found &= np.isfinite(out["w"]) & (np.nan_to_num(out["w"]) > 0)
+    gc, h1m = out.pop("gap_center"), out.pop("h1_mid")
+    miss = found & ~np.isfinite(out["lift"])
+    if miss.any():
+        out["lift"][miss] = corner_lift(out["w"][miss], out["gap"][miss], gc[miss])
+    miss = found & ~np.isfinite(out["thickness"])
+    if miss.any():
+        h1 = np.where(np.isfinite(h1m), h1m, out["h1"])
+        out["thickness"][miss] = lip_thickness(h1[miss], out["h2"][miss], out["gap"][miss])
     return out, found
 
 
@@ -113,29 +133,52 @@ def neutral_reference(arrays: dict[str, np.ndarray], found: np.ndarray, frame: i
         k = max(1, int(round(fraction * len(idx))))
         sel = idx[np.argsort(score, kind="stable")[:k]]
     return {p: float(np.nanmedian(arrays[p][sel])) if np.any(np.isfinite(arrays[p][sel])) else 0.0
-            for p in PARAMS}
+            for p in PARAMS + SHAPE_PARAMS if p in arrays}
 
 
 def normalise(arrays: Mapping[str, np.ndarray], p0: Mapping[str, float]) -> dict[str, np.ndarray]:
-    """Dimensionless changes from neutral (module docstring). Arrays in, arrays out."""
+    """Dimensionless changes from neutral (module docstring). Arrays in, arrays out.
+
+    The shape measures, when both ``arrays`` and ``p0`` have them (else NaN, i.e. zero
+    features): ``q_lift = lift - lift0`` (corner lift, already in mouth widths) and the rounding
+    ``q_round = thickness / (2 w) - thickness0 / (2 w0)``: the lips' thickness per mouth width
+    rising means the width falls while the lips stay thick (a pucker, an "oo"); a smile thins
+    and widens the lips (negative), a jaw opening leaves it about unchanged.
+    """
     w0 = float(p0["w"])
     if not w0 > 0:
         raise ValueError("neutral half-width must be > 0")
-    q = {"w": np.asarray(arrays["w"], float) / w0 - 1.0}
+    w = np.asarray(arrays["w"], float)
+    q = {"w": w / w0 - 1.0}
     for k in ("h1", "h2", "gap", "x_off"):
         q[k] = (np.asarray(arrays[k], float) - float(p0[k])) / (2 * w0)
     q["delta"] = np.asarray(arrays["delta"], float) - float(p0["delta"])
+    nan = np.full(np.shape(w), np.nan)
+    q["lift"] = (np.asarray(arrays["lift"], float) - float(p0["lift"])
+                 if "lift" in arrays and "lift" in p0 else nan)
+    if "thickness" in arrays and "thickness" in p0:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            q["round"] = (np.asarray(arrays["thickness"], float) / (2 * w)
+                          - float(p0["thickness"]) / (2 * w0))
+    else:
+        q["round"] = nan.copy()
     return q
 
 
 def features(q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Signed parts of the normalised parameters (the columns of S); NaN -> 0."""
+    """Signed parts of the normalised parameters (the columns of S); NaN or absent -> 0."""
     f = {}
-    for k in ("w", "h1", "h2", "x_off", "delta"):
+    for k in ("w", "h1", "h2", "x_off", "delta", "lift"):
+        if k not in q:
+            f[k + "+"] = f[k + "-"] = np.zeros_like(np.asarray(q["w"], float))
+            continue
         v = np.nan_to_num(np.asarray(q[k], float))
         f[k + "+"] = np.maximum(v, 0.0)
         f[k + "-"] = np.maximum(-v, 0.0)
     f["gap+"] = np.maximum(np.nan_to_num(np.asarray(q["gap"], float)), 0.0)
+    r = q.get("round")
+    f["round+"] = (np.maximum(np.nan_to_num(np.asarray(r, float)), 0.0) if r is not None
+                   else np.zeros_like(f["gap+"]))
     return f
 
 
@@ -220,7 +263,9 @@ def measure_2d(corner_l, corner_r, upper_top, upper_bottom, lower_top, lower_bot
     (..., 2) arrays in, arrays out: ``w`` half the corner distance; ``h1`` the height of the top of
     the upper lip above the corner line; ``h2`` the depth of the bottom of the lower lip below it;
     ``gap`` the opening between the inner lip edges along the corner-line normal (>= 0);
-    ``center`` and ``angle_deg``.
+    ``lift`` the corner lift (:mod:`nurbsface.core.lips.shape`: the corners' height above the
+    upper lip's inner midline point ``upper_bottom``, in mouth widths); ``thickness`` the upper
+    plus lower lip heights at the midline (pixels); ``center`` and ``angle_deg``.
     """
     cl, cr = np.asarray(corner_l, float), np.asarray(corner_r, float)
     centre = (cl + cr) / 2
@@ -233,8 +278,11 @@ def measure_2d(corner_l, corner_r, upper_top, upper_bottom, lower_top, lower_bot
         return np.einsum("...i,...i->...", np.asarray(p, float) - centre, up)
 
     gap = height(upper_bottom) - height(lower_top)
+    h_ub = height(upper_bottom)
+    thick = (height(upper_top) - h_ub) + (height(lower_top) - height(lower_bottom))
     return {"w": half, "h1": height(upper_top), "h2": -height(lower_bottom),
-            "gap": np.maximum(gap, 0.0), "center": centre,
+            "gap": np.maximum(gap, 0.0), "lift": -h_ub / (2 * half),
+            "thickness": np.maximum(thick, 0.0), "center": centre,
             "angle_deg": np.degrees(np.arctan2(ax[..., 1], ax[..., 0]))}
 
 
@@ -305,14 +353,76 @@ class LipSyncResult:
         return rep
 
 
-def drive(track, gains: Gains) -> LipSyncResult:
-    """Muscle activations for every frame of a lip track (frames without lips: all zero)."""
+#: Frames without lips (no face, a covered mouth): the last activations are held for
+#: EASE_HOLD_S seconds, then eased to neutral over EASE_OUT_S seconds; when the lips come back the
+#: head eases from where it was to the measured mouth over EASE_IN_S seconds. Eases are
+#: smoothstep (3 s^2 - 2 s^3) blends, so neither the activations nor their rate jump (no snap in
+#: the side-by-side video, in baked keys or in the timeline). Seconds, not frames: the same
+#: motion at any frame rate.
+EASE_HOLD_S = 0.1
+EASE_OUT_S = 0.2
+EASE_IN_S = 0.1
+
+
+def _smoothstep(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * (3.0 - 2.0 * x)
+
+
+def frame_times(track, n: int) -> np.ndarray:
+    """Times (seconds) of the ``n`` frames of a track: the frames' own ``time`` fields, else
+    ``index / fps`` (a LipTrack's or its dict's ``fps``; 25 when there is none)."""
+    fps = getattr(track, "fps", None)
+    if fps is None and isinstance(track, Mapping):
+        fps = track.get("fps")
+    frames = getattr(track, "frames", None)
+    if frames is None:
+        frames = track["frames"] if isinstance(track, Mapping) else list(track)
+    try:
+        t = np.array([float(f["time"] if isinstance(f, Mapping) else f.time) for f in frames[:n]])
+        if len(t) == n and np.all(np.isfinite(t)) and np.all(np.diff(t) > 0):
+            return t
+    except (KeyError, TypeError, ValueError, AttributeError):
+        pass
+    return np.arange(n) / float(fps or 25.0)
+
+
+def ease_missing(acts: Mapping[str, np.ndarray], found: np.ndarray, times: np.ndarray,
+                 hold: float = EASE_HOLD_S, ease_out: float = EASE_OUT_S,
+                 ease_in: float = EASE_IN_S) -> dict[str, np.ndarray]:
+    """Activations (T,) per muscle with the frames without lips filled (module constants
+    EASE_*): held, then eased to zero; the first frames with lips after a gap (or after the
+    clip's start without lips) ease in from the filled value. Vectorised over frames."""
+    found = np.asarray(found, bool)
+    t = np.asarray(times, float)
+    n = len(found)
+    idx = np.arange(n)
+    last_found = np.maximum.accumulate(np.where(found, idx, -1))
+    last_missing = np.maximum.accumulate(np.where(~found, idx, -1))
+    has = last_found >= 0
+    lf = np.maximum(last_found, 0)
+    e_out = t - t[lf]
+    k_out = np.where(has, 1.0 - _smoothstep((e_out - hold) / max(ease_out, 1e-9)), 0.0)
+    lm = np.maximum(last_missing, 0)
+    w_in = np.where(last_missing >= 0, _smoothstep((t - t[lm]) / max(ease_in, 1e-9)), 1.0)
+    out = {}
+    for m, a in acts.items():
+        a = np.where(found, np.asarray(a, float), 0.0)
+        filled = np.where(found, a, k_out * a[lf])          # missing frames: hold, ease out
+        out[m] = np.where(found, w_in * a + (1.0 - w_in) * filled[lm], filled)
+    return out
+
+
+def drive(track, gains: Gains, *, hold: float = EASE_HOLD_S, ease_out: float = EASE_OUT_S,
+          ease_in: float = EASE_IN_S) -> LipSyncResult:
+    """Muscle activations for every frame of a lip track. Frames without lips hold the last
+    activations and ease to neutral (:func:`ease_missing`; ``ease_out=0`` and ``hold=0`` snap to
+    neutral as before)."""
     arrays, found = track_arrays(track)
     p0 = neutral_reference(arrays, found, gains.neutral_frame, gains.relaxed_fraction)
     q = normalise(arrays, p0)
     acts = activations_from_features(gains, features(q))
-    for a in acts.values():
-        a[~found] = 0.0
+    acts = ease_missing(acts, found, frame_times(track, len(found)), hold, ease_out, ease_in)
     return LipSyncResult(found, p0, q, acts)
 
 
@@ -339,6 +449,13 @@ def measure_result(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, came
     return result
 
 
+def neutral_3d(measured: Mapping) -> dict[str, float]:
+    """The neutral reference of a head's own lip measurement (:func:`measure_3d` of the rest
+    mesh): its pixels for :func:`normalise`, no Cupid's-bow offset or shape exponent."""
+    return ({k: float(measured[k]) for k in ("w", "h1", "h2", "gap") + SHAPE_PARAMS}
+            | {"x_off": 0.0, "delta": 0.0})
+
+
 def default_camera(mesh: FaceMesh) -> Camera:
     """The camera of the lip-sync panel (the mouth well visible)."""
     return view_camera(mesh, "lower-face")
@@ -348,9 +465,10 @@ def default_camera(mesh: FaceMesh) -> Camera:
 #: the sparse pattern of S: muscle group -> the lip features it may respond to. A group is one
 #: unknown for both sides (the video's lip parameters are symmetric measures).
 PATTERN: dict[str, tuple[str, ...]] = {
-    "zygomaticus_major": ("w+",),
+    "zygomaticus_major": ("w+", "lift+"),
     "risorius": ("w+",),
-    "orbicularis_oris": ("w-", "x_off-"),
+    "depressor_anguli_oris": ("lift-",),
+    "orbicularis_oris": ("w-", "x_off-", "round+"),
     "levator_labii_superioris": ("h1+",),
     "depressor_labii_inferioris": ("h2+", "gap+"),
     "mentalis": ("h2-", "delta+"),
@@ -360,6 +478,7 @@ PATTERN: dict[str, tuple[str, ...]] = {
 PRIMARY: dict[str, tuple[str, float]] = {
     "zygomaticus_major": ("w+", 0.6),
     "risorius": ("w+", 0.4),
+    "depressor_anguli_oris": ("lift-", 1.0),
     "orbicularis_oris": ("w-", 1.0),
     "levator_labii_superioris": ("h1+", 1.0),
     "depressor_labii_inferioris": ("h2+", 1.0),
@@ -380,10 +499,10 @@ def group_members(group: str, names) -> list[str]:
 def response_matrix(mesh: FaceMesh, deform: DeformFn, names, camera: Camera, size,
                     level: float = 0.5) -> tuple[list[str], np.ndarray]:
     """How each muscle group moves the 3D lips: ``J[k, g] = d q_k / d a_g`` (secant from rest to
-    ``level``), k over :data:`FIDELITY_PARAMS`. Returns (groups present, J (4, G))."""
+    ``level``), k over :data:`FIT_PARAMS`. Returns (groups present, J (6, G))."""
     idx = lip_landmarks(mesh)
     base = measure_3d(mesh, mesh.vertices, camera, size)
-    p0 = {k: float(base[k]) for k in ("w", "h1", "h2", "gap")} | {"x_off": 0.0, "delta": 0.0}
+    p0 = neutral_3d(base)
     groups, cols = [], []
     for g in PATTERN:
         mem = group_members(g, names)
@@ -395,7 +514,7 @@ def response_matrix(mesh: FaceMesh, deform: DeformFn, names, camera: Camera, siz
         m2.update(x_off=0.0, delta=0.0)
         q = normalise(m2, p0)
         groups.append(g)
-        cols.append([float(q[k]) / level for k in FIDELITY_PARAMS])
+        cols.append([float(q[k]) / level for k in FIT_PARAMS])
     return groups, np.array(cols).T
 
 
@@ -425,7 +544,9 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     The calibration of :func:`calibrate` run on synthetic lip changes drawn independently and
     uniformly from the range speech and smiles cover (width -20 %..+45 %: a broad smile widens
     the mouth by some 40 %; upper lip -5..+15 %, lower lip -5..+30 %, opening 0..40 % of the
-    mouth width): S is then the best sparse linear inverse of
+    mouth width; corner lift -0.08..+0.10 mouth widths: a frown to a broad smile; rounding
+    -0.12..+0.10: a broad smile's thinned lips to a pucker): S is then the best sparse linear
+    inverse of
     this head's lip response, coupling included (a smile's corners rising also lowers h1), with no
     clip's statistics in it: first linearised (bounded least squares per sample, then NNLS), then
     refined through the true non-linear response (:class:`LipResponse`). Deterministic.
@@ -433,10 +554,10 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     camera = camera or default_camera(mesh)
     groups, J = response_matrix(mesh, deform, names, camera, size)
     rng = np.random.default_rng(seed)
-    lo = np.array([-0.20, -0.05, -0.05, 0.0])
-    hi = np.array([0.45, 0.15, 0.30, 0.40])
-    q = rng.uniform(lo, hi, size=(samples, 4))
-    qd = {k: q[:, i] for i, k in enumerate(FIDELITY_PARAMS)}
+    lo = np.array([-0.20, -0.05, -0.05, 0.0, -0.08, -0.12])
+    hi = np.array([0.45, 0.15, 0.30, 0.40, 0.10, 0.10])
+    q = rng.uniform(lo, hi, size=(samples, len(FIT_PARAMS)))
+    qd = {k: q[:, i] for i, k in enumerate(FIT_PARAMS)}
     qd.update(x_off=np.zeros(samples), delta=np.zeros(samples))
     linear = Gains(_fit_gains(q, features(qd), J, groups, names))
     if not refine:
@@ -493,8 +614,7 @@ class LipResponse:
             for k, a in enumerate(self.a[1:], start=1):
                 v = deform({m: float(a) for m in self.members[g]})
                 self.table[gi, k] = v[self.idx] - self.base
-        neutral = measure_2d(*project(self.base, camera, self.size))
-        self.p0 = {k: float(neutral[k]) for k in ("w", "h1", "h2", "gap")} | {"x_off": 0.0, "delta": 0.0}
+        self.p0 = neutral_3d(measure_2d(*project(self.base, camera, self.size)))
 
     def points(self, acts: np.ndarray) -> np.ndarray:
         """acts (T, G) in [0, 1] -> lip landmarks (T, 6, 3)."""
@@ -527,7 +647,7 @@ def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, 
                    start: dict[tuple[str, str], float], loss: str = "soft_l1") -> dict[tuple[str, str], float]:
     """Gains (>= 0, on the sparse pattern) minimising the 3D-vs-target lip differences through
     the true response (scipy ``least_squares``, robust loss so a few tracking glitches do not
-    steer the fit). q_target (T, 4) in the order of FIDELITY_PARAMS."""
+    steer the fit). q_target (T, 6) in the order of FIT_PARAMS (NaN: that target not used)."""
     from scipy.optimize import least_squares
 
     slots = _pattern_slots(resp.groups)
@@ -536,10 +656,14 @@ def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, 
     G = np.zeros((len(slots), len(resp.groups)))
     G[np.arange(len(slots)), gidx] = 1.0
 
+    use = np.isfinite(q_target)
+    target = np.nan_to_num(q_target)
+
     def residual(x):
         acts = (F * x[None, :]) @ G
         q = resp.q(acts)
-        return np.concatenate([q[k] - q_target[:, i] for i, k in enumerate(FIDELITY_PARAMS)])
+        return np.concatenate([np.where(use[:, i], np.nan_to_num(q[k]) - target[:, i], 0.0)
+                               for i, k in enumerate(FIT_PARAMS)])
 
     x0 = np.array([start.get(s, 0.0) for s in slots])
     sol = least_squares(residual, x0, bounds=(0.0, np.inf), loss=loss, f_scale=0.02,
@@ -569,7 +693,7 @@ def calibrate(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, names,
     """Fit S so the 3D lips follow this track (beyond the paper).
 
     The fidelity residual of every frame with lips (3D minus video normalised parameters,
-    :data:`FIDELITY_PARAMS`) is minimised over the non-zero entries of S (:data:`PATTERN`,
+    :data:`FIT_PARAMS`: the corner lift and rounding too, where the track has them) is minimised over the non-zero entries of S (:data:`PATTERN`,
     non-negative) through the head's true lip response (:class:`LipResponse`) with a robust
     least-squares solver, starting from ``base`` (default: the shipped defaults).
     """
@@ -579,8 +703,9 @@ def calibrate(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, names,
         raise ValueError("the lip track has no frame with lips: nothing to calibrate on")
     resp = LipResponse(mesh, deform, names, camera, size)
     base = base or default_gains()
-    q = np.stack([np.nan_to_num(result.q_video[k][found]) for k in FIDELITY_PARAMS], axis=1)
-    feats = features({k: result.q_video[k][found] for k in PARAMS})
+    q = np.stack([np.asarray(result.q_video[k][found], float) if k in ("lift", "round")
+                  else np.nan_to_num(result.q_video[k][found]) for k in FIT_PARAMS], axis=1)
+    feats = features({k: v[found] for k, v in result.q_video.items()})
     x = _fit_nonlinear(resp, q, feats, _slots_from_gains(base, resp.groups, names))
     return Gains(_rows_from_slots(x, names), base.neutral_frame, base.relaxed_fraction)
 

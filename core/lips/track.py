@@ -39,6 +39,7 @@ from ..progress import ProgressFn, report
 from .detect import MOUTH_Y, FaceDetector
 from .fcm import SpatialFCM, lip_features_balanced, median_axis0, percentile_f32
 from .model import fit_lip_map, inner_contour, model_contour, refine_region
+from .shape import annotate_frame
 
 __all__ = ["LipFrame", "LipTrack", "LipAnalyzer", "analyze_video", "lip_contour",
            "draw_lip_overlay", "TRACK_FORMAT", "TRACK_VERSION"]
@@ -76,7 +77,8 @@ class LipFrame:
     ``found`` False means no lips in this frame: then every measurement is None.
     ``h1`` is Liew's upper-lip peak height above the corner line, ``h1_mid`` the upper-lip
     height at the centre line (the reference's h_upper is measured there), ``h2`` the lower-lip
-    depth, ``gap`` the inner opening along the corner-line normal. ``outer``/``inner`` are the
+    depth, ``gap`` the inner opening along the corner-line normal. ``lift`` (mouth widths) and
+    ``thickness`` (pixels): corner lift and lip thickness (:mod:`.shape`). ``outer``/``inner`` are the
     fitted contours ``[[x, y], ...]`` (optional, for drawing).
     """
 
@@ -96,6 +98,8 @@ class LipFrame:
     h1_mid: float | None = None
     gap_center: float | None = None
     inner_w: float | None = None
+    lift: float | None = None
+    thickness: float | None = None
     outer: list | None = None
     inner: list | None = None
 
@@ -107,7 +111,7 @@ class LipFrame:
         d["center"] = None if self.center is None else [round(float(c), 3) for c in self.center]
         d["gap"] = None if self.gap is None else round(float(self.gap), 4)
         d["confidence"] = round(float(self.confidence), 4)
-        for k in ("h1_mid", "gap_center", "inner_w"):
+        for k in ("h1_mid", "gap_center", "inner_w", "lift", "thickness"):
             v = getattr(self, k)
             if v is not None:
                 d[k] = round(float(v), 4)
@@ -130,7 +134,7 @@ class LipFrame:
         if not isinstance(found, bool):
             raise FileFormatError(path, "must be true or false", f"{where}.found")
         kw = {}
-        for k in _NUM_FIELDS + ("h1_mid", "gap_center", "inner_w"):
+        for k in _NUM_FIELDS + ("h1_mid", "gap_center", "inner_w", "lift", "thickness"):
             v = d.get(k)
             if v is None:
                 kw[k] = None
@@ -785,6 +789,7 @@ class LipAnalyzer:
                                   rec.skew, n=n + 1).tolist()
         rec.inner = inner_contour(rec.center, a, rec.inner_w, rec.gap, rec.gap_center,
                                   rec.delta, rec.skew, n=n).tolist()
+        annotate_frame(rec)  # corner lift and lip thickness (shape.py, issue 11)
 
     def _one_euro(self, rec: LipFrame, t: float) -> LipFrame:
         keys = ("w", "h1", "h2", "gap", "x_off", "h1_mid")
