@@ -34,7 +34,11 @@ table with the anatomy deciding where the extracted text is doubtful:
   height down (h2-) -> mentalis (raises and protrudes the lower lip);
 - x_off (Cupid's-bow offset) down -> orbicularis oris (rounding);
 - delta (lower-lip shape) -> mentalis, small;
-- the inner mouth opening (gap+) -> the jaw (AU 26/27), which the outer contour alone cannot give.
+- the inner mouth opening (gap+) -> the jaw (AU 26/27), which the outer contour alone cannot give;
+- corner lift (issue 11; :mod:`nurbsface.core.lips.shape`: the corners' height above the upper
+  lip's inner midline, in mouth widths) up (lift+) -> zygomaticus major (a smile), down (lift-)
+  -> depressor anguli oris (a frown); rounding (round+: the lips' thickness per mouth width
+  rising, the width falling while the lips stay thick) -> orbicularis oris (a pucker).
 
 **Fidelity.** The same parameters are measured on the 3D result (:func:`measure_3d`): the lip
 landmarks of the deformed head are projected through the render camera

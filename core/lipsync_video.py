@@ -120,7 +120,7 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
         for i, frame in enumerate(reader):
             rec = frames[i] if i < n else None
             ta = time.perf_counter()
-            if rec is not None and rec.found:
+            if i < n:  # frames without lips: held, then eased to neutral (lipsync.drive)
                 v = muscle_set.deform(result.activation_at(i))
                 pts[i] = v[idx]
             else:
@@ -143,7 +143,7 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
                 _label(right, "fidelity  w {w:.0%}  h1 {h1:.0%}  h2 {h2:.0%}  gap {gap:.0%}".format(**err),
                        out_h - 12, 0.45)
             else:
-                _label(right, "no lips in this frame: neutral head", out_h - 12, 0.45)
+                _label(right, "no lips in this frame: held, easing to neutral", out_h - 12, 0.45)
             writer.write(canvas)
             written += 1
             report(progress, n + i + 1, 2 * n, "rendering")
