@@ -68,6 +68,8 @@ PARAMS = ("w", "h1", "h2", "x_off", "delta", "gap")
 SHAPE_PARAMS = ("lift", "thickness")
 FEATURES = ("w+", "w-", "h1+", "h1-", "h2+", "h2-", "x_off+", "x_off-", "delta+", "delta-",
             "gap+", "lift+", "lift-", "round+")
+#: the features of the shape measures (fitted after the others, :func:`derive_default_gains`)
+SHAPE_FEATURES = ("lift+", "lift-", "round+")
 #: what the fidelity measurement compares
 FIDELITY_PARAMS = ("w", "h1", "h2", "gap")
 #: what calibration and the default gains fit: the fidelity parameters, the corner lift and the
@@ -563,19 +565,37 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     q = rng.uniform(lo, hi, size=(samples, len(FIT_PARAMS)))
     qd = {k: q[:, i] for i, k in enumerate(FIT_PARAMS)}
     qd.update(x_off=np.zeros(samples), delta=np.zeros(samples))
-    linear = Gains(_fit_gains(q, features(qd), J, groups, names))
+    feats = features(qd)
+    # stage 1: the lip-parameter rows alone, on their own targets (the shape features at zero)
+    k = len(FIDELITY_PARAMS)
+    lin = _fit_gains(q[:, :k], feats, J[:k], groups, names, skip=SHAPE_FEATURES)
     if not refine:
-        return linear
+        # stage 2 (linear): the shape rows on what stage 1 leaves of all the targets
+        acts1 = activations_from_features(Gains(lin), feats)
+        res = q.copy()
+        for gi, g in enumerate(groups):
+            a = acts1.get(group_members(g, names)[0], np.zeros(samples))
+            res -= np.outer(a, J[:, gi])
+        shape_rows = _fit_gains(res, feats, J, groups, names,
+                                skip=tuple(f for f in FEATURES if f not in SHAPE_FEATURES))
+        for m, r in shape_rows.items():
+            lin.setdefault(m, {}).update(r)
+        return Gains(lin)
     resp = LipResponse(mesh, deform, names, camera, size)
-    x = _fit_nonlinear(resp, q, features(qd), _slots_from_gains(linear, resp.groups, names),
-                       loss="linear")
+    q1 = q.copy()
+    q1[:, k:] = np.nan
+    x = _fit_nonlinear(resp, q1, feats, _slots_from_gains(Gains(lin), resp.groups, names),
+                       loss="linear", free=lambda s: s[1] not in SHAPE_FEATURES)
+    # stage 2: the corner-lift and rounding rows on all the targets, stage 1's rows fixed
+    x = _fit_nonlinear(resp, q, feats, x, loss="linear", free=lambda s: s[1] in SHAPE_FEATURES)
     return Gains(_rows_from_slots(x, names))
 
 
 def _fit_gains(q: np.ndarray, feats: Mapping[str, np.ndarray], J: np.ndarray, groups: list[str],
-               names, ridge: float = 1e-3) -> dict[str, dict[str, float]]:
+               names, ridge: float = 1e-3, skip=()) -> dict[str, dict[str, float]]:
     """Steps 2 and 3 of :func:`calibrate`: per-sample bounded least squares for the activations,
-    then non-negative least squares of each group's activations on its pattern features."""
+    then non-negative least squares of each group's activations on its pattern features
+    (features in ``skip`` left out)."""
     from scipy.optimize import lsq_linear, nnls
 
     A = np.vstack([J, np.sqrt(ridge) * np.eye(len(groups))])
@@ -585,7 +605,9 @@ def _fit_gains(q: np.ndarray, feats: Mapping[str, np.ndarray], J: np.ndarray, gr
         acts[t] = lsq_linear(A, np.concatenate([q[t], pad]), bounds=(0.0, 1.0), method="bvls").x
     rows: dict[str, dict[str, float]] = {}
     for gi, g in enumerate(groups):
-        cols = PATTERN[g]
+        cols = [f for f in PATTERN[g] if f not in skip]
+        if not cols:
+            continue
         F = np.stack([feats[f] for f in cols], axis=1)
         coef, _ = nnls(F, acts[:, gi])
         row = {f: round(float(c), 4) for f, c in zip(cols, coef) if c > 1e-4}
@@ -648,10 +670,12 @@ def _pattern_slots(groups) -> list[tuple[str, str]]:
 
 
 def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, np.ndarray],
-                   start: dict[tuple[str, str], float], loss: str = "soft_l1") -> dict[tuple[str, str], float]:
+                   start: dict[tuple[str, str], float], loss: str = "soft_l1",
+                   free=None) -> dict[tuple[str, str], float]:
     """Gains (>= 0, on the sparse pattern) minimising the 3D-vs-target lip differences through
     the true response (scipy ``least_squares``, robust loss so a few tracking glitches do not
-    steer the fit). q_target (T, 6) in the order of FIT_PARAMS (NaN: that target not used)."""
+    steer the fit). q_target (T, 6) in the order of FIT_PARAMS (NaN: that target not used).
+    ``free``: a predicate on a slot ``(group, feature)``; the others stay at ``start``."""
     from scipy.optimize import least_squares
 
     slots = _pattern_slots(resp.groups)
@@ -669,10 +693,19 @@ def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, 
         return np.concatenate([np.where(use[:, i], np.nan_to_num(q[k]) - target[:, i], 0.0)
                                for i, k in enumerate(FIT_PARAMS)])
 
-    x0 = np.array([start.get(s, 0.0) for s in slots])
-    sol = least_squares(residual, x0, bounds=(0.0, np.inf), loss=loss, f_scale=0.02,
+    x_all = np.array([start.get(s, 0.0) for s in slots])
+    fit = np.array([free is None or bool(free(s)) for s in slots])
+    x0 = x_all[fit]
+
+    def residual_free(xf):
+        x = x_all.copy()
+        x[fit] = xf
+        return residual(x)
+
+    sol = least_squares(residual_free, x0, bounds=(0.0, np.inf), loss=loss, f_scale=0.02,
                         diff_step=1e-3, max_nfev=200)
-    return {s: float(v) for s, v in zip(slots, sol.x)}
+    x_all[fit] = sol.x
+    return {s: float(v) for s, v in zip(slots, x_all)}
 
 
 def _rows_from_slots(x: dict[tuple[str, str], float], names) -> dict[str, dict[str, float]]:
