@@ -22,6 +22,8 @@ VIDEOS = [  # (video, reference, first no-face frame or None)
     ("variants/single_face_tilt18.mp4", "variants/single_face_tilt18.mediapipe.json", None),
     ("variants/single_face_closeup.mp4", "variants/single_face_closeup.mediapipe.json", None),
     ("variants/single_face_dimwarm.mp4", "variants/single_face_dimwarm.mediapipe.json", None),
+    ("speakers/GRID_swiz3n.mp4", "speakers/GRID_swiz3n.mediapipe.json", None),
+    ("speakers/VideoReTalking_face5.mp4", "speakers/VideoReTalking_face5.mediapipe.json", None),
 ]
 
 
