@@ -1,4 +1,12 @@
-"""Face detection for the lip tracker: OpenCV's Haar cascade, made to work on tilted and cut faces.
+"""Face detection for the lip tracker: YuNet (default) and OpenCV's Haar cascade (fallback).
+
+:class:`YuNetDetector` runs the YuNet CNN face detector (Wu, Peng & Yu 2023; weights shipped in
+``resources/``, see its README) through OpenCV's ``cv2.FaceDetectorYN``. It gives a face box and
+five points; the eye line gives the roll and the two mouth corners the prior for the lip fit.
+:func:`default_detector` returns it, or the Haar detector below when the weights cannot be loaded
+(an OpenCV build without the dnn module): Haar stays only as that fallback.
+
+Haar:
 
 The frontal cascade that ships inside the OpenCV wheel (``cv2.data``) finds upright, whole
 faces. :class:`FaceDetector` runs it on a downsampled grey frame padded by replication (so a
@@ -14,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["FaceBox", "FaceDetector"]
+__all__ = ["FaceBox", "FaceDetector", "YuNetDetector", "default_detector"]
 
 # Standard frontal-face proportions in a Haar face box (fractions of the box): mouth centre and
 # mouth half-width (open smiles make it larger; the tracker measures the real one).
@@ -29,9 +37,19 @@ class FaceBox:
     center: tuple[float, float]
     size: float
     angle: float
+    #: ``(5, 2)`` image points (YuNet): eye on the image's left, other eye, nose tip, mouth
+    #: corner on the image's left, other mouth corner; None for a Haar box.
+    landmarks: np.ndarray | None = None
+    score: float = 1.0
 
     def mouth(self) -> tuple[tuple[float, float], float, float]:
-        """``(centre (x, y), half_width, angle)`` of the mouth predicted from the box."""
+        """``(centre (x, y), half_width, angle)`` of the mouth predicted from the box: from the
+        two mouth-corner points when the detector gives them (the angle is then the eye line's,
+        steadier than the short corner line), else from standard face proportions."""
+        if self.landmarks is not None:
+            a, b = self.landmarks[3], self.landmarks[4]
+            hw = 0.5 * float(np.hypot(*(b - a)))
+            return ((float(a[0] + b[0]) / 2, float(a[1] + b[1]) / 2), hw, self.angle)
         c, s = np.cos(self.angle), np.sin(self.angle)
         ox = (MOUTH_X - 0.5) * self.size
         oy = (MOUTH_Y - 0.5) * self.size
@@ -133,3 +151,113 @@ class FaceDetector:
             roll = np.deg2rad(a_deg)
             return FaceBox(center=(float(fx), float(fy)), size=float(bw / sc), angle=float(roll))
         return None
+
+
+def _weights_path():
+    from ...resources import resource_path   # nurbsface.resources
+
+    return resource_path(YUNET_WEIGHTS)
+
+
+#: YuNet weights file in resources/ (provenance and licence: resources/README.md).
+YUNET_WEIGHTS = "yunet_s_320_320.onnx"
+
+
+class YuNetDetector:
+    """``detect(frame_bgr) -> FaceBox | None``: the largest face found by YuNet.
+
+    ``work_width``: the longer image side is resized to this many pixels before detection
+    (YuNet was measured here at 320 px: every face frame of the shared clips found, no false
+    face, 3-6 ms a frame on one core); ``score``: YuNet's confidence threshold (0.6, the value
+    OpenCV's own sample uses). YuNet handles roll by itself (no rotated passes: ``angles`` is
+    ``[0.0]`` for the analyser's re-detection pacing).
+    """
+
+    #: :meth:`detect_near`: face width in the searched patch (pixels) and the patch side (face sizes).
+    NEAR_FACE_PX, NEAR_SIDE = 72, 2.2
+
+    def __init__(self, work_width: int = 320, score: float = 0.6, weights=None):
+        import cv2
+
+        path = str(weights or _weights_path())
+        self._net = cv2.FaceDetectorYN.create(path, "", (work_width, work_width), float(score),
+                                              0.3, 50)
+        self.work_width = int(work_width)
+        self.angles = [0.0]
+        self._size = None
+
+    def _run(self, img: np.ndarray) -> np.ndarray | None:
+        """Raw YuNet rows ``(n, 15)`` on ``img`` (already at the working size) or None."""
+        h, w = img.shape[:2]
+        if (w, h) != self._size:
+            self._net.setInputSize((w, h))
+            self._size = (w, h)
+        _, faces = self._net.detect(img)
+        return faces if faces is not None and len(faces) else None
+
+    @staticmethod
+    def _box(row: np.ndarray, A_inv: np.ndarray) -> FaceBox:
+        """A FaceBox in image pixels from a YuNet row found in an image mapped by ``A_inv``
+        (2x3, work -> image; a similarity)."""
+        r = row.astype(np.float64)
+        pts = np.concatenate([[r[:2], r[:2] + r[2:4] / 2], r[4:14].reshape(5, 2)])
+        pts = pts @ A_inv[:, :2].T + A_inv[:, 2]
+        k = float(np.hypot(*A_inv[:, 0]))
+        lm = pts[2:]
+        eye = lm[1] - lm[0]
+        return FaceBox(center=(float(pts[1, 0]), float(pts[1, 1])), size=float(row[2]) * k,
+                       angle=float(np.arctan2(eye[1], eye[0])), landmarks=lm,
+                       score=float(row[14]))
+
+    def detect(self, frame_bgr: np.ndarray, angles=None) -> FaceBox | None:
+        import cv2
+
+        if frame_bgr.ndim == 2:
+            frame_bgr = cv2.cvtColor(frame_bgr, cv2.COLOR_GRAY2BGR)
+        h, w = frame_bgr.shape[:2]
+        sc = min(self.work_width / max(h, w), 1.0)
+        img = frame_bgr if sc == 1.0 else cv2.resize(
+            frame_bgr, (max(int(round(w * sc)), 8), max(int(round(h * sc)), 8)),
+            interpolation=cv2.INTER_AREA)
+        faces = self._run(img)
+        if faces is None:
+            return None
+        row = faces[int(np.argmax(faces[:, 2] * faces[:, 3]))]
+        sx, sy = w / img.shape[1], h / img.shape[0]
+        return self._box(row, np.array([[sx, 0.0, 0.0], [0.0, sy, 0.0]]))
+
+    def detect_near(self, frame_bgr: np.ndarray, center, size: float,
+                    angle: float = 0.0) -> FaceBox | None:
+        """A face near an expected one (re-anchoring while tracking): only an upright square of
+        ``NEAR_SIDE`` face sizes around ``center`` is searched, rescaled so the face is
+        ``NEAR_FACE_PX`` wide (about a third of a whole-frame search). Returns the face closest
+        to the expected centre, or None. ``angle`` is accepted for the Haar interface."""
+        import cv2
+
+        k = self.NEAR_FACE_PX / max(float(size), 1.0)
+        side = int(round(self.NEAR_SIDE * self.NEAR_FACE_PX))
+        A = np.array([[k, 0.0, 0.0], [0.0, k, 0.0]])
+        A[:, 2] = side / 2.0 - k * np.asarray(center, dtype=np.float64)
+        patch = cv2.warpAffine(frame_bgr, A, (side, side), flags=cv2.INTER_AREA if k < 1
+                               else cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        if patch.ndim == 2:
+            patch = cv2.cvtColor(patch, cv2.COLOR_GRAY2BGR)
+        faces = self._run(patch)
+        if faces is None:
+            return None
+        cx = faces[:, 0] + faces[:, 2] / 2 - side / 2
+        cy = faces[:, 1] + faces[:, 3] / 2 - side / 2
+        row = faces[int(np.argmin(cx * cx + cy * cy))]
+        return self._box(row, cv2.invertAffineTransform(A))
+
+
+def default_detector():
+    """YuNet, or the Haar detector when YuNet cannot be loaded (then a warning is logged)."""
+    try:
+        return YuNetDetector()
+    except Exception as exc:   # an OpenCV without dnn, or missing weights
+        import logging
+
+        logging.getLogger(__name__).warning("YuNet face detector unavailable (%s); using Haar",
+                                            str(exc).splitlines()[0] if str(exc) else exc)
+        return FaceDetector()

@@ -36,7 +36,7 @@ from ..atomic import atomic_write_json, atomic_write_text
 from ..errors import FileFormatError
 from ..jsonio import check_header, read_json
 from ..progress import ProgressFn, report
-from .detect import MOUTH_Y, FaceDetector
+from .detect import FaceDetector, YuNetDetector, default_detector
 from .fcm import SpatialFCM, lip_features_balanced, median_axis0, percentile_f32
 from .model import fit_lip_map, inner_contour, model_contour, refine_region
 
@@ -96,8 +96,10 @@ class LipFrame:
     h1_mid: float | None = None
     gap_center: float | None = None
     inner_w: float | None = None
-    outer: list | None = None
-    inner: list | None = None
+    outer: list | np.ndarray | None = None
+    inner: list | np.ndarray | None = None
+    #: Why the frame has no lips (``found`` False): "no face", "error: ...", a gate's name.
+    reason: str | None = None
 
     def to_dict(self) -> dict:
         d = {"frame": int(self.frame), "time": round(float(self.time), 6), "found": bool(self.found)}
@@ -115,6 +117,8 @@ class LipFrame:
             d["outer"] = [[round(float(x), 2), round(float(y), 2)] for x, y in self.outer]
         if self.inner is not None:
             d["inner"] = [[round(float(x), 2), round(float(y), 2)] for x, y in self.inner]
+        if self.reason is not None:
+            d["reason"] = str(self.reason)
         return d
 
     @classmethod
@@ -166,8 +170,12 @@ class LipFrame:
                 raise FileFormatError(path, "must be a list of [x, y]", f"{where}.{k}")
             contours[k] = a.tolist()
         conf = kw.pop("confidence")
+        reason = d.get("reason")
+        if reason is not None and not isinstance(reason, str):
+            raise FileFormatError(path, "must be a string", f"{where}.reason")
+        # unknown keys (fields added by later versions) are ignored
         return cls(frame=frame, time=t, found=found, center=c,
-                   confidence=0.0 if conf is None else conf, **kw, **contours)
+                   confidence=0.0 if conf is None else conf, reason=reason, **kw, **contours)
 
 
 @dataclass
@@ -508,15 +516,17 @@ class LipAnalyzer:
     :func:`analyze_video` instead smooths offline with a centred filter.
     """
 
-    def __init__(self, smooth: bool = False, detector: FaceDetector | None = None,
+    def __init__(self, smooth: bool = False,
+                 detector: YuNetDetector | FaceDetector | None = None,
                  contour_points: int = 20):
-        self.detector = detector or FaceDetector()
+        self.detector = detector or default_detector()
         self.fcm = SpatialFCM(c=3, m=2.0, tol=1e-2, max_iter=30)
         self.smooth = smooth
         self.n_contour = contour_points
         self.frame_index = 0
         self._lost = 0   # consecutive frames without lips (paces re-detection)
         self.timings: dict[str, float] = {}
+        self.debug: dict | None = None   # a dict: the last patch and clusters are put in it
         self.reset()
 
     def reset(self) -> None:
@@ -526,6 +536,7 @@ class LipAnalyzer:
         self._skin_ab: np.ndarray | None = None
         self._face_w: float | None = None
         self._face_angle: float | None = None
+        self._mouth_off = np.zeros(2)   # mouth centre - face centre, face axes, face sizes
         self._verified = -math.inf
         self._euro = None
 
@@ -533,8 +544,9 @@ class LipAnalyzer:
         """The face near where the tracked mouth ``pose`` implies it (FaceBox or None)."""
         t0 = time.perf_counter()
         a, size = self._face_angle or 0.0, self._face_w
-        oy = (MOUTH_Y - 0.5) * size
-        fc = pose.center - np.array([-math.sin(a) * oy, math.cos(a) * oy])
+        c, s = math.cos(a), math.sin(a)
+        ox, oy = self._mouth_off * size
+        fc = pose.center - np.array([c * ox - s * oy, s * ox + c * oy])
         box = self.detector.detect_near(frame, fc, size, a)
         self._t("verify", t0)
         return box
@@ -556,15 +568,40 @@ class LipAnalyzer:
 
     # -- main entry -------------------------------------------------------------------------
     def process(self, frame_bgr: np.ndarray, t: float | None = None) -> LipFrame:
-        """Analyse one BGR ``uint8`` frame ``(h, w, 3)``; ``t`` its time in seconds."""
+        """Analyse one BGR ``uint8`` frame ``(h, w, 3)``; ``t`` its time in seconds.
+
+        Never raises on a frame: a failure inside the analysis becomes a not-found frame whose
+        ``reason`` names the exception, and the tracker starts afresh on the next frame."""
         idx = self.frame_index
         self.frame_index += 1
         if t is None:
             t = float(idx)
-        if frame_bgr is None or frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or \
-                frame_bgr.shape[0] < 16 or frame_bgr.shape[1] < 16:
+        self._why = None
+        try:
+            return self._process(frame_bgr, idx, float(t))
+        except Exception as exc:   # issue 10 item 4: never a traceback on a frame
             self.reset()
-            return LipFrame(frame=idx, time=t)
+            self._lost += 1
+            msg = str(exc).splitlines()[0] if str(exc) else ""
+            return LipFrame(frame=idx, time=float(t),
+                            reason=f"error: {type(exc).__name__}: {msg}"[:160])
+
+    def _fail(self, reason: str):
+        """Record why the current frame has no lips (first reason wins); returns None."""
+        if self._why is None:
+            self._why = reason
+        return None
+
+    def _process(self, frame_bgr, idx: int, t: float) -> LipFrame:
+        if (not isinstance(frame_bgr, np.ndarray) or frame_bgr.dtype != np.uint8
+                or frame_bgr.ndim not in (2, 3) or frame_bgr.shape[0] < 16
+                or frame_bgr.shape[1] < 16 or (frame_bgr.ndim == 3 and frame_bgr.shape[2] != 3)):
+            self.reset()
+            return LipFrame(frame=idx, time=t, reason="not a BGR uint8 frame of 16x16 or more")
+        if frame_bgr.ndim == 2:
+            import cv2
+
+            frame_bgr = cv2.cvtColor(frame_bgr, cv2.COLOR_GRAY2BGR)
         res = None
         box = None
         if self._pose is not None:
@@ -575,7 +612,7 @@ class LipAnalyzer:
                 box = self._verify(frame_bgr, res[1])
                 self._verified = t
                 if box is not None and not self._consistent(res[1], box):
-                    res = None
+                    res = self._fail("the mouth drifted from the face")
                     self.reset()
                 else:
                     box = None
@@ -586,16 +623,22 @@ class LipAnalyzer:
             # comes back is found within REDETECT_EVERY x (number of angles) frames.
             lost = self._lost - REDETECT_FULL   # < 0: still in the full-search frames
             angles = self.detector.angles
+            ran = False
             if box is None and (lost < 0 or lost % REDETECT_EVERY == 0):
                 t0 = time.perf_counter()
                 box = self.detector.detect(
                     frame_bgr, None if lost < 0 else
                     [angles[(lost // REDETECT_EVERY) % len(angles)]])
                 self._t("detect", t0)
+                ran = True
             if box is not None:
+                self._why = None
                 (mc, mw, ma) = box.mouth()
                 self._face_w = box.size
                 self._face_angle = box.angle
+                ca, sa = math.cos(box.angle), math.sin(box.angle)
+                d = (np.asarray(mc) - np.asarray(box.center)) / box.size
+                self._mouth_off = np.array([ca * d[0] + sa * d[1], -sa * d[0] + ca * d[1]])
                 self._verified = t
                 self._proto = None
                 self._skin_ab = None
@@ -606,9 +649,11 @@ class LipAnalyzer:
                     res = res2 if res2 is not None else res
                 if res is None:
                     self.reset()
+            elif ran:
+                self._why = "no face"
         if res is None:
             self._lost += 1
-            return LipFrame(frame=idx, time=t)
+            return LipFrame(frame=idx, time=t, reason=self._why or "lost")
         self._lost = 0
         rec, pose = res
         self._pose = pose
@@ -635,7 +680,7 @@ class LipAnalyzer:
             x1 = int(min(math.ceil(corners[0].max()) + 2, frame.shape[1]))
             y1 = int(min(math.ceil(corners[1].max()) + 2, frame.shape[0]))
             if x1 - x0 < 4 or y1 - y0 < 4:
-                return None
+                return self._fail("patch outside the frame")
             crop = frame[y0:y1, x0:x1]
             nw, nh = max(int(round((x1 - x0) * f)), 2), max(int(round((y1 - y0) * f)), 2)
             src = cv2.resize(crop, (nw, nh), interpolation=cv2.INTER_AREA)
@@ -664,9 +709,11 @@ class LipAnalyzer:
         inside = u[:, central].mean(axis=1)
         outside = u[:, around].mean(axis=1)
         a_star = v[:, 1]
+        if self.debug is not None:
+            self.debug.update(patch=patch, u=u, v=v, inside=inside, outside=outside)
         cand = np.nonzero(inside > outside * 1.2)[0]
         if len(cand) == 0:
-            return None
+            return self._fail("no cluster denser at the mouth")
         lip = int(cand[np.argmax(a_star[cand])])
         # skin: the cluster with the most membership outside the central region
         others = [i for i in range(u.shape[0]) if i != lip]
@@ -677,12 +724,12 @@ class LipAnalyzer:
         # presence checks on colour (generic skin, the face's own skin, lips redder)
         hue, chroma = _hue_chroma(skin_ab)
         if not (-5.0 <= hue <= 95.0 and chroma >= 5.0):
-            return None
+            return self._fail("surround is not skin-coloured")
         if lip_ab[0] - v[skin, 1] < 2.0:
-            return None
+            return self._fail("lips not redder than skin")
         if self._skin_ab is not None and not initial:
             if np.hypot(*(skin_ab - self._skin_ab)) > 10.0:
-                return None
+                return self._fail("surround colour left the face's skin")
         mask = p > 0.5
         n, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.view(np.uint8), 8)
         # lip regions: components whose centroid lies in the predicted mouth box
@@ -692,7 +739,7 @@ class LipAnalyzer:
         dyc = (cent[1:, 1] - cy0) / PATCH_W
         ok_c = (area >= 6) & (dxc <= 1.0) & (dyc >= -0.7) & (dyc <= 1.0)
         if not ok_c.any():
-            return None
+            return self._fail("no lip region near the mouth")
         ok_c &= area >= 0.08 * area[ok_c].max()
         keep = np.concatenate([[False], ok_c])
         mask = keep[lab_img]
@@ -704,7 +751,7 @@ class LipAnalyzer:
         fit = fit_lip_map(p, mask, corners=corners)
         t0 = self._t("fit", t0)
         if fit is None:
-            return None
+            return self._fail("lip model fit failed")
         meas = fit
         if ends is not None:
             # The mouth's ends (followed through lip and dark commissure pixels) give w and the
@@ -738,9 +785,9 @@ class LipAnalyzer:
         w_p = fit.w
         lo, hi = (0.45, 2.2) if initial else (0.7, 1.45)
         if not (lo * PATCH_W <= w_p <= hi * PATCH_W):
-            return None
+            return self._fail("implausible width")
         if fit.h1 + fit.h2 < 0.12 * w_p or fit.h1 + fit.h2 > 2.0 * w_p:
-            return None
+            return self._fail("implausible height")
         # back to image pixels
         Ainv = cv2.invertAffineTransform(A)
         c_img = Ainv @ np.array([fit.center[0], fit.center[1], 1.0])
@@ -749,11 +796,11 @@ class LipAnalyzer:
         # MATH.md §8.3: |θ| ≤ 30° — the corner line against the face's roll at detection; a
         # larger turn means the fit has left the mouth (hand over to the detector)
         if self._face_angle is not None and abs(ang - self._face_angle) > math.radians(30.0):
-            return None
+            return self._fail("corner line turned from the face")
         k = 1.0 / S
         w_img = fit.w * k
         if self._face_w is not None and not (0.06 * self._face_w <= w_img <= 0.45 * self._face_w):
-            return None
+            return self._fail("width implausible for the face")
         frac = float(mask.mean())
         dv = v[lip] - v[skin]
         sep = math.sqrt(float(dv @ dv))
@@ -782,9 +829,9 @@ class LipAnalyzer:
         a = math.radians(rec.angle_deg)
         n = self.n_contour // 2
         rec.outer = model_contour(rec.center, a, rec.w, rec.h1, rec.h2, rec.x_off, rec.delta,
-                                  rec.skew, n=n + 1).tolist()
+                                  rec.skew, n=n + 1).astype(np.float32)
         rec.inner = inner_contour(rec.center, a, rec.inner_w, rec.gap, rec.gap_center,
-                                  rec.delta, rec.skew, n=n).tolist()
+                                  rec.delta, rec.skew, n=n).astype(np.float32)
 
     def _one_euro(self, rec: LipFrame, t: float) -> LipFrame:
         keys = ("w", "h1", "h2", "gap", "x_off", "h1_mid")
