@@ -154,7 +154,7 @@ class FaceDetector:
 
 
 def _weights_path():
-    from ...resources import resource_path   # nurbsface.resources
+    from ...resources import resource_path  # nurbsface.resources
 
     return resource_path(YUNET_WEIGHTS)
 

@@ -63,6 +63,14 @@ REDETECT_FULL, REDETECT_EVERY = 3, 3
 #: either face axis, or a half-width outside VERIFY_W face sizes) has drifted (onto the nose,
 #: the chin, a smile crease) and the tracker restarts from that face.
 VERIFY_PERIOD = 0.25
+#: A doubtful frame is verified at once, not at the next period: the measured half-width changed
+#: by more than the factor DOUBT_W from the tracked one, or the centre moved by more than
+#: DOUBT_MOVE half-widths (a real mouth does neither between two frames at video rates).
+DOUBT_W, DOUBT_MOVE = 1.25, 0.35
+#: The tracked half-width against the detector's mouth-corner half-width (a re-anchoring face
+#: box with landmarks): outside this ratio the tracker has grown onto the cheeks or shrunk onto
+#: the opening (YuNet's corners were measured within 6-23 % of the reference half-width).
+VERIFY_CORNER_W = (0.65, 1.6)
 VERIFY_TOL = 0.1
 VERIFY_W = (0.11, 0.3)
 
@@ -554,12 +562,24 @@ class LipAnalyzer:
     @staticmethod
     def _consistent(pose: _Pose, box) -> bool:
         """Is the tracked mouth ``pose`` the mouth of the face ``box``? (VERIFY_TOL, VERIFY_W)"""
-        (mc, _, _) = box.mouth()
+        (mc, mw, _) = box.mouth()
         c, s = math.cos(box.angle), math.sin(box.angle)
         d = (pose.center - np.asarray(mc)) / box.size
         dx, dy = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+        if box.landmarks is not None and not (
+                VERIFY_CORNER_W[0] <= pose.w / max(mw, 1e-6) <= VERIFY_CORNER_W[1]):
+            return False
         return (abs(dx) <= VERIFY_TOL and abs(dy) <= VERIFY_TOL
                 and VERIFY_W[0] <= pose.w / box.size <= VERIFY_W[1])
+
+    def _doubtful(self, res) -> bool:
+        """Is the frame's measurement ``res`` a jump from the tracked pose (DOUBT_W, DOUBT_MOVE)?"""
+        rec, pose = res[0], self._pose
+        if rec.w is None or pose is None:
+            return False
+        r = rec.w / max(pose.w, 1e-6)
+        move = math.hypot(rec.center[0] - pose.center[0], rec.center[1] - pose.center[1])
+        return not (1.0 / DOUBT_W <= r <= DOUBT_W) or move > DOUBT_MOVE * pose.w
 
     def _t(self, key, t0):
         t1 = time.perf_counter()
@@ -608,7 +628,8 @@ class LipAnalyzer:
             res = self._analyse(frame_bgr, self._pose, initial=False)
             if res is None:
                 self.reset()
-            elif self._face_w is not None and t - self._verified >= VERIFY_PERIOD:
+            elif self._face_w is not None and (t - self._verified >= VERIFY_PERIOD
+                                               or self._doubtful(res)):
                 box = self._verify(frame_bgr, res[1])
                 self._verified = t
                 if box is not None and not self._consistent(res[1], box):
