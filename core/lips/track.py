@@ -53,6 +53,12 @@ PATCH_X, PATCH_UP, PATCH_DOWN = 1.7, 0.8, 1.3
 #: Wider patch used right after a detection (the box only roughly predicts the mouth).
 INIT_X, INIT_UP, INIT_DOWN = 1.7, 0.8, 1.3
 
+#: Acquisition tries the detector's mouth prior, then the prior moved down by these multiples
+#: of its half-width (along the face's vertical axis): the detector's corner points sit high
+#: when a moustache hides the upper lip (they were measured 0.45 half-widths above the
+#: reference on GRID_swiz3n), never far below the mouth.
+ACQUIRE_SHIFTS = (0.0, 0.5)
+
 #: Re-detection pacing while the mouth is lost: every roll angle on each of the first
 #: REDETECT_FULL lost frames, then one angle on every REDETECT_EVERY-th frame.
 REDETECT_FULL, REDETECT_EVERY = 3, 3
@@ -544,6 +550,7 @@ class LipAnalyzer:
         self._skin_ab: np.ndarray | None = None
         self._face_w: float | None = None
         self._face_angle: float | None = None
+        self._anchor_w: float | None = None   # detector's mouth half-width (patch scale)
         self._mouth_off = np.zeros(2)   # mouth centre - face centre, face axes, face sizes
         self._verified = -math.inf
         self._euro = None
@@ -636,6 +643,9 @@ class LipAnalyzer:
                     res = self._fail("the mouth drifted from the face")
                     self.reset()
                 else:
+                    if box is not None and box.landmarks is not None:
+                        self._anchor_w = box.mouth()[1]
+                        self._pose.w = res[1].w = self._anchor_w
                     box = None
         if res is None:
             # Re-detection while lost: the first REDETECT_FULL frames try every roll angle;
@@ -657,14 +667,20 @@ class LipAnalyzer:
                 (mc, mw, ma) = box.mouth()
                 self._face_w = box.size
                 self._face_angle = box.angle
+                self._anchor_w = mw if box.landmarks is not None else None
                 ca, sa = math.cos(box.angle), math.sin(box.angle)
                 d = (np.asarray(mc) - np.asarray(box.center)) / box.size
                 self._mouth_off = np.array([ca * d[0] + sa * d[1], -sa * d[0] + ca * d[1]])
                 self._verified = t
                 self._proto = None
                 self._skin_ab = None
-                pose = _Pose(np.array(mc, dtype=np.float64), mw, ma)
-                res = self._analyse(frame_bgr, pose, initial=True)
+                res = None
+                for k in ACQUIRE_SHIFTS:   # the prior, then lower (see ACQUIRE_SHIFTS)
+                    c0 = np.array(mc, dtype=np.float64) + k * mw * np.array(
+                        [-math.sin(ma), math.cos(ma)])
+                    res = self._analyse(frame_bgr, _Pose(c0, mw, ma), initial=True)
+                    if res is not None:
+                        break
                 if res is not None:   # refine on a patch centred on the found mouth
                     res2 = self._analyse(frame_bgr, res[1], initial=False)
                     res = res2 if res2 is not None else res
@@ -839,7 +855,14 @@ class LipAnalyzer:
         else:  # follow slow light changes
             self._skin_ab = 0.95 * self._skin_ab + 0.05 * skin_ab
         # next pose: the mouth found here; the scale follows w but at most 15 % a frame
-        w_next = float(min(max(w_img, pose.w / 1.15), pose.w * 1.15)) if not initial else w_img
+        if self._anchor_w is not None:
+            # The patch scale is the detector's mouth-corner half-width (ANCHOR_SCALE): the
+            # geometric cue decides the scale, so a colour boundary that shrinks onto the
+            # opening or grows onto the cheeks cannot feed back into the next patch.
+            w_next = self._anchor_w
+        else:
+            w_next = float(min(max(w_img, pose.w / 1.15), pose.w * 1.15)) if not initial \
+                else w_img
         if self._face_w is not None:
             w_next = float(min(max(w_next, 0.11 * self._face_w), 0.3 * self._face_w))
         new_pose = _Pose(np.array([c_img[0], c_img[1]]), w_next, ang)
