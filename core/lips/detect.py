@@ -193,7 +193,10 @@ class YuNetDetector:
             self._net.setInputSize((w, h))
             self._size = (w, h)
         _, faces = self._net.detect(img)
-        return faces if faces is not None and len(faces) else None
+        if faces is None:
+            return None
+        faces = faces[np.isfinite(faces).all(axis=1) & (faces[:, 2] > 1) & (faces[:, 3] > 1)]
+        return faces if len(faces) else None
 
     @staticmethod
     def _box(row: np.ndarray, A_inv: np.ndarray) -> FaceBox:

@@ -59,6 +59,12 @@ INIT_X, INIT_UP, INIT_DOWN = 1.7, 0.8, 1.3
 #: reference on GRID_swiz3n), never far below the mouth.
 ACQUIRE_SHIFTS = (0.0, 0.5)
 
+#: Presence gate: the lip and skin cluster prototypes must differ by at least SEP_MIN feature
+#: units (balanced Lab/Luv features; a few CIELAB just-noticeable differences). Below it the
+#: "lips" are skin-coloured (a hand, a cheek-coloured cover, heavy blur): not found. Confidence
+#: rises from 0 at SEP_MIN to full at SEP_MIN + 10.
+SEP_MIN = 4.0
+
 #: Re-detection pacing while the mouth is lost: every roll angle on each of the first
 #: REDETECT_FULL lost frames, then one angle on every REDETECT_EVERY-th frame.
 REDETECT_FULL, REDETECT_EVERY = 3, 3
@@ -841,7 +847,11 @@ class LipAnalyzer:
         frac = float(mask.mean())
         dv = v[lip] - v[skin]
         sep = math.sqrt(float(dv @ dv))
-        conf = _clip01(fit.score) * _clip01((sep - 4.0) / 10.0)
+        if fit.score <= 0.0:   # contour rms error >= a quarter of the lip height: no lip shape
+            return self._fail("the lip model does not fit the region")
+        if sep < SEP_MIN:   # colour gives no evidence of lips here (a cover, a blur)
+            return self._fail("lips indistinguishable from skin")
+        conf = _clip01(fit.score) * _clip01((sep - SEP_MIN) / 10.0)
         conf = _clip01(conf * (1.0 if 0.03 < frac < 0.6 else 0.5))
         rec = LipFrame(frame=0, time=0.0, found=True, w=meas.w * k, h1=meas.h1 * k,
                        h2=meas.h2 * k, x_off=meas.x_off * k, delta=meas.delta, skew=meas.skew,
