@@ -1,8 +1,10 @@
-"""Speed of the lip analysis on one core at 640x360 (issue 4).
+"""Speed of the lip analysis on one core, every shared clip (issue 10).
 
-Run: OMP_NUM_THREADS=1 python benchmarks/lips_speed.py [VIDEO]
-Decodes the frames once (baseline, timed), then analyses the same in-memory frames with a
-fresh LipAnalyzer; prints decode fps, analysis fps, the ratio, and milliseconds per stage.
+Run: OMP_NUM_THREADS=1 python benchmarks/lips_speed.py [VIDEO ...]
+For each clip: decodes the frames once (timed: the decode baseline), brings them to 360 px
+height (640x360 for the 16:9 clips; the others keep their aspect), then analyses the same
+in-memory frames with a fresh LipAnalyzer (best of 3). Prints decode fps, analysis fps, the
+ratio analysis/decode, milliseconds per stage, and the slowest clip (the figure of the issue).
 """
 
 from __future__ import annotations
@@ -15,26 +17,26 @@ from pathlib import Path
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT = (ROOT / ".." / "shared" / "data" / "video" / "single_face.mp4").resolve()
+DATA = (ROOT / ".." / "shared" / "data" / "video").resolve()
+CLIPS = ["single_face.mp4", "face_noface.mov", "no_face.mp4", "variants/single_face_tilt18.mp4",
+         "variants/single_face_closeup.mp4", "variants/single_face_dimwarm.mp4",
+         "speakers/GRID_swiz3n.mp4", "speakers/VideoReTalking_face5.mp4"]
 
 
-def main(argv=None) -> int:
+def bench(path: Path, reps: int = 3):
     import cv2
 
-    cv2.setNumThreads(1)
     from nurbsface.core.lips.track import LipAnalyzer
     from nurbsface.core.video import open_video
 
-    argv = sys.argv[1:] if argv is None else argv
-    path = Path(argv[0]) if argv else DEFAULT
-    reps = 3
     t0 = time.perf_counter()
-    frames = [f.copy() for f in open_video(path)]
+    frames = [f for f in open_video(path)]
     t_dec = time.perf_counter() - t0
     n = len(frames)
     h, w = frames[0].shape[:2]
-    if (w, h) != (640, 360):
-        frames = [cv2.resize(f, (640, 360), interpolation=cv2.INTER_AREA) for f in frames]
+    if h != 360:
+        size = (int(round(w * 360 / h)), 360)
+        frames = [cv2.resize(f, size, interpolation=cv2.INTER_AREA) for f in frames]
     best = None
     for _ in range(reps):
         an = LipAnalyzer()
@@ -46,13 +48,29 @@ def main(argv=None) -> int:
         if best is None or dt < best[0]:
             best = (dt, dict(an.timings), found)
     dt, timings, found = best
-    print(f"video {path.name}: {n} frames at 640x360, lips found in {found}")
-    print(f"decode (baseline): {n / t_dec:8.1f} fps  {1000 * t_dec / n:6.2f} ms/frame")
-    print(f"lip analysis     : {n / dt:8.1f} fps  {1000 * dt / n:6.2f} ms/frame")
-    print(f"ratio analysis/decode time: {dt / t_dec:.2f}  (decode + analysis: "
-          f"{n / (dt + t_dec):.1f} fps)")
-    print("per stage (ms/frame): " + ", ".join(
-        f"{k} {1000 * v / n:.3f}" for k, v in sorted(timings.items(), key=lambda kv: -kv[1])))
+    size = frames[0].shape[1], frames[0].shape[0]
+    return dict(name=path.name, n=n, size=size, found=found, dec_fps=n / t_dec, fps=n / dt,
+                ratio=dt / t_dec, stages=", ".join(
+                    f"{k} {1000 * v / n:.2f}" for k, v in
+                    sorted(timings.items(), key=lambda kv: -kv[1])))
+
+
+def main(argv=None) -> int:
+    import cv2
+
+    cv2.setNumThreads(1)
+    argv = sys.argv[1:] if argv is None else argv
+    paths = [Path(a) for a in argv] or [DATA / c for c in CLIPS]
+    rows = []
+    for p in paths:
+        r = bench(p)
+        rows.append(r)
+        print(f"{r['name']:28s} {r['n']:4d} frames {r['size'][0]}x{r['size'][1]} found "
+              f"{r['found']:4d} | decode {r['dec_fps']:7.1f} fps | analysis {r['fps']:7.1f} fps"
+              f" | analysis/decode time {r['ratio']:.2f}\n    per stage (ms/frame): "
+              f"{r['stages']}")
+    slow = min(rows, key=lambda r: r["fps"])
+    print(f"slowest: {slow['name']} {slow['fps']:.1f} fps of analysis")
     return 0
 
 
