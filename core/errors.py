@@ -37,9 +37,14 @@ class FileFormatError(NurbsfaceError, ValueError):
 class OutputExistsError(NurbsfaceError, FileExistsError):
     """An export would overwrite an existing file and ``force`` was not given."""
 
-    def __init__(self, path):
+    def __init__(self, path, what: str = "already exists"):
         self.path = Path(path)
-        super().__init__(f"{path}: already exists (use --force to overwrite)")
+        super().__init__(f"{one_line(path)}: {what} (use --force to overwrite)")
+
+
+class NurbsfaceWarning(UserWarning):
+    """Something the user should know about that did not stop the work (damaged video frames
+    skipped, ...): the CLI prints it as one ``nurbsface: warning:`` line."""
 
 
 class Cancelled(NurbsfaceError):
