@@ -98,8 +98,10 @@ def _connect(args, out_dir: Path):
     if not 0 <= args.retries <= 100:
         raise NurbsfaceError(f"--retries must be in [0, 100], got {args.retries}")
     try:
+        # workers' own log lines (tracebacks of connections closing at Ctrl+C) stay quiet:
+        # every video's problem is its row's one-line error
         cluster = B.local_cluster(args.workers, memory_limit=args.memory_limit,
-                                  allowed_failures=args.retries)
+                                  allowed_failures=args.retries, silence_logs=logging.CRITICAL)
     except ValueError as exc:
         raise NurbsfaceError(f"--memory-limit {args.memory_limit!r}: {exc}") from None
     client = Client(cluster)

@@ -24,8 +24,8 @@ only the video and the figures repeat exactly); ``project`` is ``nurbsface new -
 per video and shared by the jobs (``render_lipsync`` would compute the very same track).
 
 **Atomic per video.** Every output of a video is written to a temporary file beside its target
-(:func:`nurbsface.core.atomic.atomic_path`) and renamed onto it only after all of that video's
-jobs succeeded; a failure removes them all. Temporaries left by a worker that was killed are
+(one :class:`nurbsface.core.atomic.OutputPlan` per video) and renamed onto it only after all of
+that video's jobs succeeded; a failure removes them all. Temporaries left by a worker that was killed are
 removed the next time that video is processed.
 
 **Manifest.** ``DIR/batch-manifest.jsonl`` gets one JSON line per finished video (appended by
@@ -59,7 +59,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .atomic import atomic_path, atomic_write_json, atomic_write_text
+from .atomic import OutputPlan, atomic_write_json, atomic_write_text
 from .errors import NurbsfaceError, one_line
 from .progress import ProgressFn, report
 
@@ -103,8 +103,8 @@ class BatchOptions:
         object.__setattr__(self, "jobs", tuple(j for j in JOBS if j in jobs))
         if self.csv and "lips" not in self.jobs:
             raise NurbsfaceError("--csv needs the lips job (--jobs lips,...)")
-        if self.head_size is not None and not 16 <= int(self.head_size) <= 4096:
-            raise NurbsfaceError(f"--head-size must be in [16, 4096] pixels, got {self.head_size}")
+        if self.head_size is not None and not 64 <= int(self.head_size) <= 4096:
+            raise NurbsfaceError(f"--head-size must be in [64, 4096] pixels, got {self.head_size}")
 
     def to_dict(self) -> dict:
         return {"jobs": list(self.jobs), "csv": bool(self.csv), "calibrate": bool(self.calibrate),
@@ -260,7 +260,9 @@ def _finite(x):
 
 def _clean_stale_temps(targets: Iterable[Path]) -> None:
     """Remove temporaries of ``targets`` left by an earlier, killed attempt (the names
-    :func:`atomic_path` gives: ``.<name>.<random>.tmp<suffix>``, nested ones with two dots)."""
+    core/atomic.py gives: ``.<name>.<tag>.tmp<suffix>``, nested ones with two dots), whatever
+    process made them: the manifest lock says no other batch writes here, and a worker killed
+    on another host has a pid that means nothing on this one."""
     by_folder: dict[Path, list[str]] = {}
     for t in targets:
         by_folder.setdefault(t.parent, []).append(t.name)
@@ -319,7 +321,11 @@ def _run_jobs(src: Path, tmp: dict[str, Path], options: BatchOptions, timings: d
                      "median_confidence": _median(f.confidence for f in found),
                      "fps": float(track.fps), "notes": list(track.notes)}
     if not found:
-        raise NurbsfaceError(f"{src}: no lips found in any frame")
+        from .video import is_grayscale_video
+
+        hint = (" (the video is grayscale: lips are found by their colour, use a colour video)"
+                if is_grayscale_video(src) else "")
+        raise NurbsfaceError(f"{src}: no lips found in any frame{hint}")  # as `nurbsface new`
     if "lips" in tmp:
         track.save(tmp["lips"])
         if "lips_csv" in tmp:
@@ -394,14 +400,14 @@ def process_video(path: str, out_dir: str, rel: str, options: dict) -> dict:
         st = src.stat()
         row["size"], row["mtime_ns"] = int(st.st_size), int(st.st_mtime_ns)
         targets = output_paths(out_dir, rel, opts)
-        if any(p.resolve() == src.resolve() for p in targets.values()):
-            raise NurbsfaceError(f"{src}: an output would overwrite the input video")
         _clean_stale_temps(targets.values())
-        figures: dict = {}
-        with contextlib.ExitStack() as stack:
-            tmp = {k: stack.enter_context(atomic_path(p)) for k, p in targets.items()}
+        for p in targets.values():
+            p.parent.mkdir(parents=True, exist_ok=True)
+        # one transaction per video: every output checked (not an input, space) and written to
+        # a temporary beside it; all renamed into place only when every job succeeded
+        with OutputPlan(force=True, inputs=[src]) as plan:
+            tmp = {k: plan.temp(plan.file(p)) for k, p in targets.items()}
             figures = _run_jobs(src, tmp, opts, timings)
-        # leaving the stack renamed every temporary onto its target
         row["figures"] = figures
         row["outputs"] = {k: Path(p).relative_to(Path(out_dir)).as_posix()
                           for k, p in targets.items()}

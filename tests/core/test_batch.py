@@ -264,7 +264,7 @@ def test_killed_batch_resumes_with_only_the_unfinished(cluster, clips, tmp_path)
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, err.decode()[-2000:]
-    assert b"Traceback" not in err
+    assert b"Traceback" not in err, err.decode()[-3000:]
     before = _rows(out)
     done_before = {r["rel"] for r in before if r["status"] == "done"}
     assert 1 <= len(done_before) < len(names), "the batch was not stopped midway"
