@@ -105,7 +105,7 @@ def _connect(args, out_dir: Path):
     except ValueError as exc:
         raise NurbsfaceError(f"--memory-limit {args.memory_limit!r}: {exc}") from None
     client = Client(cluster)
-    client.register_plugin(B.single_thread_plugin())
+    client.register_plugin(B.single_thread_plugin(ignore_sigint=True))
     return client, cluster
 
 

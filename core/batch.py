@@ -760,12 +760,16 @@ def _warm_worker() -> None:
     from .lips import track  # noqa: F401
 
 
-def single_thread_plugin():
+def single_thread_plugin(*, ignore_sigint: bool = False):
     """A Dask worker plugin (``client.register_plugin(single_thread_plugin())``) that keeps
     OpenCV to one thread in each worker process (one task per worker thread already uses the
     cores; OpenCV's own pool would only oversubscribe them) and imports the lip tracker ahead.
     Dask applies it to every worker, those that join later and those its nanny restarts.
-    (BLAS threads are already one: the nanny sets ``OMP_NUM_THREADS=1``.)"""
+    (BLAS threads are already one: the nanny sets ``OMP_NUM_THREADS=1``.)
+
+    ``ignore_sigint``: the workers ignore Ctrl+C (for a local cluster, whose worker processes
+    share the terminal: the client alone handles it and closes them, instead of every worker
+    printing its own KeyboardInterrupt)."""
     from distributed import WorkerPlugin
 
     class SingleThreadWorker(WorkerPlugin):
@@ -773,6 +777,11 @@ def single_thread_plugin():
 
         def setup(self, worker):
             _warm_worker()
+            if ignore_sigint:
+                import signal
+
+                with contextlib.suppress(ValueError):  # not the main thread: leave it
+                    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     return SingleThreadWorker()
 
