@@ -50,15 +50,15 @@ def register(sub) -> None:
                    help="run on this existing Dask scheduler (tcp://host:8786, or the JSON file "
                         "of 'dask scheduler --scheduler-file') instead of a local cluster")
     p.add_argument("--workers", type=int,
-                   help="local cluster: worker processes (default: one per core)")
+                   help="local cluster: worker processes, one per core if not given")
     p.add_argument("--memory-limit", default="auto",
                    help="local cluster: memory per worker (e.g. 2GiB); a worker above it is "
                         "restarted and its video reported failed")
     p.add_argument("--retries", type=int, default=1,
                    help="local cluster: times a video whose worker died is tried again")
     p.add_argument("--in-flight", type=int, metavar="N",
-                   help="videos submitted at a time (default: the cluster's worker threads; "
-                        "give more for an adaptive cluster that scales on pending work)")
+                   help="videos submitted at a time, the cluster's worker threads if not given "
+                        "(give more for an adaptive cluster that scales on pending work)")
     p.add_argument("--force", action="store_true", help="redo videos already done")
     p.add_argument("--fail-fast", action="store_true", help="stop at the first failed video")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")

@@ -149,6 +149,10 @@ def main(argv=None) -> int:
         print(f"{'dask, 2 workers':24s} {t2:8.2f} {n / t2:9.2f} {t_direct / t2:9.2f}x"
               f"   (cluster start {s2:.1f} s, not counted)")
         print(f"speedup 2 workers / 1 worker: {t1 / t2:.2f}x (goal >= 1.7x on 2 quiet cores)")
+        inside = {name: sum((r.get("timings") or {}).get("total", 0.0) for r in rows)
+                  for name, rows in (("direct", direct), ("1 worker", rows1))}
+        print(f"time inside the task, summed: direct {inside['direct']:.2f} s, "
+              f"1 worker {inside['1 worker']:.2f} s (the rest of the 1-worker time is Dask's)")
         print(f"Dask cost per video: {(t1 - t_direct) / n * 1000:+.0f} ms "
               f"({(t1 - t_direct) / t_direct:+.1%} of the direct time; "
               f"direct {t_direct / n * 1000:.0f} ms a video)")
