@@ -525,8 +525,8 @@ class MainWindow(QMainWindow):
             mp.set_landmarks(list(LANDMARK_NAMES), set(c.mesh.landmarks), c.landmark_target)
         sel = c.selected
         if c.muscles is not None and sel is not None and sel in c.muscles.names:
-            if mp._current != sel:
-                mp.set_muscles(list(self._muscle_signature()), sel)
+            if mp._current != sel or mp.current_name() != sel:
+                mp.select(sel)
             ctrl = c.muscles.control(sel)
             params = c.muscles.params(sel)
             values = {p: getattr(ctrl, p) for p in params}
@@ -540,8 +540,8 @@ class MainWindow(QMainWindow):
                 self._param_sig = psig
                 mp.show_params(sel, params, values, n, fat=fat)
         else:
-            if mp._current:
-                mp.set_muscles(list(self._muscle_signature()), None)
+            if mp._current or mp.current_name():
+                mp.select(None)
             self._param_sig = None
             mp.show_params(None, {}, {})
         self._update_overlay()
@@ -656,22 +656,42 @@ class MainWindow(QMainWindow):
             path, _ = QFileDialog.getOpenFileName(self, title, "", flt)
         return path or None
 
-    def _maybe_save(self) -> bool:
-        """True when it is fine to drop the current document (saved, discarded, or not asked)."""
+    def _maybe_save(self, action: str = "closing") -> bool:
+        """True when it is fine to drop the current document (saved, discarded, or not asked).
+        Every action that replaces the document (New, Open, Open Recent, Import Mesh, Quit)
+        asks here first."""
         if not self.ask_on_close or not self.ctl.modified:
             return True
-        r = QMessageBox.question(self, "Unsaved changes", "Save changes to the current project?",
-                                 QMessageBox.Save | QMessageBox.Discard | QMessageBox.Cancel)
-        if r == QMessageBox.Save:
+        r = self.ask_unsaved(action)
+        if r == "save":
             return self.file_save()
-        return r == QMessageBox.Discard
+        return r == "discard"
+
+    def ask_unsaved(self, action: str) -> str:
+        """'save' | 'discard' | 'cancel': the unsaved-changes prompt, naming the file."""
+        name = self.ctl.path.name if self.ctl.path else "the untitled project"
+        box = QMessageBox(QMessageBox.Warning, "Unsaved changes",
+                          f"Save the changes to {name} before {action}?", QMessageBox.NoButton, self)
+        box.setInformativeText("Your changes are lost if you don't save them.")
+        b_save = box.addButton("&Save", QMessageBox.AcceptRole)
+        b_discard = box.addButton("&Don't Save", QMessageBox.DestructiveRole)
+        b_cancel = box.addButton("&Cancel", QMessageBox.RejectRole)
+        box.setDefaultButton(b_save)
+        box.setEscapeButton(b_cancel)
+        self._unsaved_box = box
+        try:
+            box.exec()
+        finally:
+            self._unsaved_box = None
+        clicked = box.clickedButton()
+        return "save" if clicked is b_save else "discard" if clicked is b_discard else "cancel"
 
     def file_new(self) -> None:
-        if self._maybe_save():
+        if self._maybe_save("starting a new project"):
             self.ctl.new_document()
 
     def file_open(self, path: str | None = None) -> bool:
-        if not self._maybe_save():
+        if not self._maybe_save("opening another project"):
             return False
         path = path or self._ask_path("Open project", PROJECT_FILTER)
         if not path:
@@ -685,12 +705,106 @@ class MainWindow(QMainWindow):
             auto = None
         if auto is not None:
             recover = self.ask_recover(path, auto)
-        ok = self.ctl.open_project(path, recover=recover)
+        proj, missing = self._load_for_relink(path, recover)
+        if missing:
+            choices = self.ask_relink(Path(path).name, missing)
+            if choices is None:
+                self.statusBar().showMessage(f"did not open {Path(path).name}", 8000)
+                return False
+            dropped = self._apply_relink(proj, missing, choices)
+            ok = self.ctl.open_project(path, recover=recover, project=proj)
+        else:
+            dropped = []
+            ok = self.ctl.open_project(path, recover=recover)
         if ok:
             self._add_recent(path)
+            if recover or missing:
+                # recovered or relinked work is not what the file on disk holds: show it as
+                # unsaved ("*", asked about on close) until it is saved
+                self.ctl.undo_stack.resetClean()
+                self._update_title()
+            notes = []
             if recover:
-                self.show_info(f"recovered the unsaved changes of {Path(path).name} from its autosave")
+                notes.append(f"recovered the unsaved changes of {Path(path).name} from its autosave")
+            if missing:
+                relinked = [m.label.lower() for m in missing if m.label.lower() not in dropped]
+                if relinked:
+                    notes.append(f"relinked the {', '.join(relinked)}")
+                if dropped:
+                    notes.append(f"opened without the {', '.join(dropped)} (not found); "
+                                 "save to keep the new links")
+                else:
+                    notes.append("save to keep the new links")
+            if notes:
+                self.show_info("; ".join(notes))
         return ok
+
+    # -- moved files
+    def _load_for_relink(self, path, recover: bool):
+        """(project loaded without checking its files, [MissingFile]) when the project refers to
+        files that are not there; (None, []) when all are there or it cannot be read at all (the
+        controller's own load then reports the problem)."""
+        from nurbsface.core import project as core_project
+        from nurbsface.widgets.relinkdialog import MissingFile, find_moved
+
+        try:
+            proj = (core_project.load_recovery(path, check_files=False) if recover
+                    else core_project.Project.load(path, check_files=False))
+        except Exception:  # noqa: BLE001 - reported by ctl.open_project
+            return None, []
+        folders = [Path(path).parent]
+        missing = []
+
+        def check(key, label, p, required, flt):
+            if p is not None and isinstance(p, Path) and not p.is_file():
+                missing.append(MissingFile(key, label, p, required, flt, find_moved(p, folders)))
+
+        mesh = proj.mesh
+        check("mesh", "Mesh", mesh if isinstance(mesh, Path) else None, True, MESH_FILTER)
+        check("landmarks", "Landmarks", proj.landmarks if isinstance(proj.landmarks, Path) else None, False,
+              "Landmarks (*.json);;All files (*)")
+        check("video", "Video", proj.video, False, VIDEO_FILTER)
+        lip = proj.timeline.lip_source
+        check("lip_track", "Lip track", lip.path if lip is not None else None, False,
+              "Lip tracks (*.json);;All files (*)")
+        return proj, missing
+
+    def ask_relink(self, name: str, missing) -> dict | None:
+        """The relink dialog: {key: Path | None} or None when cancelled."""
+        from nurbsface.widgets.relinkdialog import RelinkDialog
+
+        dlg = RelinkDialog(name, missing, self)
+        self._relink_dialog = dlg
+        try:
+            ok = dlg.exec() == RelinkDialog.Accepted
+        finally:
+            self._relink_dialog = None
+            dlg.deleteLater()
+        return dict(dlg.choices) if ok else None
+
+    @staticmethod
+    def _apply_relink(proj, missing, choices) -> list[str]:
+        """Point ``proj`` at the located files; returns the labels of those left out."""
+        import dataclasses
+
+        dropped = []
+        for m in missing:
+            new = choices.get(m.key)
+            if new is not None and not Path(new).is_file():
+                new = None
+            if new is None:
+                dropped.append(m.label.lower())
+            if m.key == "mesh":
+                proj.mesh = Path(new).resolve()
+            elif m.key == "landmarks":
+                proj.landmarks = None if new is None else Path(new).resolve()
+            elif m.key == "video":
+                proj.video = None if new is None else Path(new).resolve()
+            elif m.key == "lip_track":
+                lip = proj.timeline.lip_source
+                proj.timeline.set_lip_source(
+                    None if new is None else dataclasses.replace(lip, path=Path(new).resolve()))
+        return dropped
 
     def ask_recover(self, path, auto) -> bool:
         """Offer the autosave newer than the project (tests replace this)."""
@@ -792,6 +906,9 @@ class MainWindow(QMainWindow):
         return w
 
     def file_import_mesh(self, path: str | None = None) -> bool:
+        """Import a mesh as the head of a new project (asks about unsaved work first)."""
+        if not self._maybe_save("importing a mesh (it starts a new project)"):
+            return False
         path = path or self._ask_path("Import mesh", MESH_FILTER)
         return bool(path) and self.ctl.import_mesh(path)
 
