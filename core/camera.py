@@ -83,7 +83,13 @@ def view_camera(mesh: FaceMesh, view: str = "front", view_angle: float = 30.0) -
     direction = direction / np.linalg.norm(direction)
     dist = 0.5 * size / np.tan(np.radians(view_angle) / 2)
     pos = centre + direction * dist
-    return Camera(tuple(map(float, pos)), tuple(map(float, centre)), (0.0, 1.0, 0.0), float(view_angle))
+    return Camera(_xyz(pos), _xyz(centre), (0.0, 1.0, 0.0), float(view_angle))
+
+
+def _xyz(v) -> tuple[float, float, float]:
+    """A (3,) array as a tuple of three Python floats."""
+    x, y, z = (float(c) for c in np.asarray(v, dtype=float).reshape(3))
+    return x, y, z
 
 
 def project(points: np.ndarray, cam: Camera, size: tuple[int, int]) -> np.ndarray:
