@@ -36,9 +36,10 @@ from ..atomic import atomic_write_json, atomic_write_text
 from ..errors import FileFormatError
 from ..jsonio import check_header, read_json
 from ..progress import ProgressFn, report
-from .detect import MOUTH_Y, FaceDetector
+from .detect import FaceDetector, YuNetDetector, default_detector
 from .fcm import SpatialFCM, lip_features_balanced, median_axis0, percentile_f32
 from .model import fit_lip_map, inner_contour, model_contour, refine_region
+from .shape import annotate_frame
 
 __all__ = ["LipFrame", "LipTrack", "LipAnalyzer", "analyze_video", "lip_contour",
            "draw_lip_overlay", "TRACK_FORMAT", "TRACK_VERSION"]
@@ -53,6 +54,18 @@ PATCH_X, PATCH_UP, PATCH_DOWN = 1.7, 0.8, 1.3
 #: Wider patch used right after a detection (the box only roughly predicts the mouth).
 INIT_X, INIT_UP, INIT_DOWN = 1.7, 0.8, 1.3
 
+#: Acquisition tries the detector's mouth prior, then the prior moved down by these multiples
+#: of its half-width (along the face's vertical axis): the detector's corner points sit high
+#: when a moustache hides the upper lip (they were measured 0.45 half-widths above the
+#: reference on GRID_swiz3n), never far below the mouth.
+ACQUIRE_SHIFTS = (0.0, 0.5)
+
+#: Presence gate: the lip and skin cluster prototypes must differ by at least SEP_MIN feature
+#: units (balanced Lab/Luv features; a few CIELAB just-noticeable differences). Below it the
+#: "lips" are skin-coloured (a hand, a cheek-coloured cover, heavy blur): not found. Confidence
+#: rises from 0 at SEP_MIN to full at SEP_MIN + 10.
+SEP_MIN = 4.0
+
 #: Re-detection pacing while the mouth is lost: every roll angle on each of the first
 #: REDETECT_FULL lost frames, then one angle on every REDETECT_EVERY-th frame.
 REDETECT_FULL, REDETECT_EVERY = 3, 3
@@ -63,6 +76,14 @@ REDETECT_FULL, REDETECT_EVERY = 3, 3
 #: either face axis, or a half-width outside VERIFY_W face sizes) has drifted (onto the nose,
 #: the chin, a smile crease) and the tracker restarts from that face.
 VERIFY_PERIOD = 0.25
+#: A doubtful frame is verified at once, not at the next period: the measured half-width changed
+#: by more than the factor DOUBT_W from the tracked one, or the centre moved by more than
+#: DOUBT_MOVE half-widths (a real mouth does neither between two frames at video rates).
+DOUBT_W, DOUBT_MOVE = 1.25, 0.35
+#: The tracked half-width against the detector's mouth-corner half-width (a re-anchoring face
+#: box with landmarks): outside this ratio the tracker has grown onto the cheeks or shrunk onto
+#: the opening (YuNet's corners were measured within 6-23 % of the reference half-width).
+VERIFY_CORNER_W = (0.65, 1.6)
 VERIFY_TOL = 0.1
 VERIFY_W = (0.11, 0.3)
 
@@ -76,7 +97,8 @@ class LipFrame:
     ``found`` False means no lips in this frame: then every measurement is None.
     ``h1`` is Liew's upper-lip peak height above the corner line, ``h1_mid`` the upper-lip
     height at the centre line (the reference's h_upper is measured there), ``h2`` the lower-lip
-    depth, ``gap`` the inner opening along the corner-line normal. ``outer``/``inner`` are the
+    depth, ``gap`` the inner opening along the corner-line normal. ``lift`` (mouth widths) and
+    ``thickness`` (pixels): corner lift and lip thickness (:mod:`.shape`). ``outer``/``inner`` are the
     fitted contours ``[[x, y], ...]`` (optional, for drawing).
     """
 
@@ -96,8 +118,12 @@ class LipFrame:
     h1_mid: float | None = None
     gap_center: float | None = None
     inner_w: float | None = None
-    outer: list | None = None
-    inner: list | None = None
+    lift: float | None = None
+    thickness: float | None = None
+    outer: list | np.ndarray | None = None
+    inner: list | np.ndarray | None = None
+    #: Why the frame has no lips (``found`` False): "no face", "error: ...", a gate's name.
+    reason: str | None = None
 
     def to_dict(self) -> dict:
         d = {"frame": int(self.frame), "time": round(float(self.time), 6), "found": bool(self.found)}
@@ -107,7 +133,7 @@ class LipFrame:
         d["center"] = None if self.center is None else [round(float(c), 3) for c in self.center]
         d["gap"] = None if self.gap is None else round(float(self.gap), 4)
         d["confidence"] = round(float(self.confidence), 4)
-        for k in ("h1_mid", "gap_center", "inner_w"):
+        for k in ("h1_mid", "gap_center", "inner_w", "lift", "thickness"):
             v = getattr(self, k)
             if v is not None:
                 d[k] = round(float(v), 4)
@@ -115,6 +141,8 @@ class LipFrame:
             d["outer"] = [[round(float(x), 2), round(float(y), 2)] for x, y in self.outer]
         if self.inner is not None:
             d["inner"] = [[round(float(x), 2), round(float(y), 2)] for x, y in self.inner]
+        if self.reason is not None:
+            d["reason"] = str(self.reason)
         return d
 
     @classmethod
@@ -130,7 +158,7 @@ class LipFrame:
         if not isinstance(found, bool):
             raise FileFormatError(path, "must be true or false", f"{where}.found")
         kw = {}
-        for k in _NUM_FIELDS + ("h1_mid", "gap_center", "inner_w"):
+        for k in _NUM_FIELDS + ("h1_mid", "gap_center", "inner_w", "lift", "thickness"):
             v = d.get(k)
             if v is None:
                 kw[k] = None
@@ -166,8 +194,12 @@ class LipFrame:
                 raise FileFormatError(path, "must be a list of [x, y]", f"{where}.{k}")
             contours[k] = a.tolist()
         conf = kw.pop("confidence")
+        reason = d.get("reason")
+        if reason is not None and not isinstance(reason, str):
+            raise FileFormatError(path, "must be a string", f"{where}.reason")
+        # unknown keys (fields added by later versions) are ignored
         return cls(frame=frame, time=t, found=found, center=c,
-                   confidence=0.0 if conf is None else conf, **kw, **contours)
+                   confidence=0.0 if conf is None else conf, reason=reason, **kw, **contours)
 
 
 @dataclass
@@ -508,15 +540,17 @@ class LipAnalyzer:
     :func:`analyze_video` instead smooths offline with a centred filter.
     """
 
-    def __init__(self, smooth: bool = False, detector: FaceDetector | None = None,
+    def __init__(self, smooth: bool = False,
+                 detector: YuNetDetector | FaceDetector | None = None,
                  contour_points: int = 20):
-        self.detector = detector or FaceDetector()
+        self.detector = detector or default_detector()
         self.fcm = SpatialFCM(c=3, m=2.0, tol=1e-2, max_iter=30)
         self.smooth = smooth
         self.n_contour = contour_points
         self.frame_index = 0
         self._lost = 0   # consecutive frames without lips (paces re-detection)
         self.timings: dict[str, float] = {}
+        self.debug: dict | None = None   # a dict: the last patch and clusters are put in it
         self.reset()
 
     def reset(self) -> None:
@@ -526,6 +560,8 @@ class LipAnalyzer:
         self._skin_ab: np.ndarray | None = None
         self._face_w: float | None = None
         self._face_angle: float | None = None
+        self._anchor_w: float | None = None   # detector's mouth half-width (patch scale)
+        self._mouth_off = np.zeros(2)   # mouth centre - face centre, face axes, face sizes
         self._verified = -math.inf
         self._euro = None
 
@@ -533,8 +569,9 @@ class LipAnalyzer:
         """The face near where the tracked mouth ``pose`` implies it (FaceBox or None)."""
         t0 = time.perf_counter()
         a, size = self._face_angle or 0.0, self._face_w
-        oy = (MOUTH_Y - 0.5) * size
-        fc = pose.center - np.array([-math.sin(a) * oy, math.cos(a) * oy])
+        c, s = math.cos(a), math.sin(a)
+        ox, oy = self._mouth_off * size
+        fc = pose.center - np.array([c * ox - s * oy, s * ox + c * oy])
         box = self.detector.detect_near(frame, fc, size, a)
         self._t("verify", t0)
         return box
@@ -542,12 +579,24 @@ class LipAnalyzer:
     @staticmethod
     def _consistent(pose: _Pose, box) -> bool:
         """Is the tracked mouth ``pose`` the mouth of the face ``box``? (VERIFY_TOL, VERIFY_W)"""
-        (mc, _, _) = box.mouth()
+        (mc, mw, _) = box.mouth()
         c, s = math.cos(box.angle), math.sin(box.angle)
         d = (pose.center - np.asarray(mc)) / box.size
         dx, dy = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+        if box.landmarks is not None and not (
+                VERIFY_CORNER_W[0] <= pose.w / max(mw, 1e-6) <= VERIFY_CORNER_W[1]):
+            return False
         return (abs(dx) <= VERIFY_TOL and abs(dy) <= VERIFY_TOL
                 and VERIFY_W[0] <= pose.w / box.size <= VERIFY_W[1])
+
+    def _doubtful(self, res) -> bool:
+        """Is the frame's measurement ``res`` a jump from the tracked pose (DOUBT_W, DOUBT_MOVE)?"""
+        rec, pose = res[0], self._pose
+        if rec.w is None or pose is None:
+            return False
+        r = rec.w / max(pose.w, 1e-6)
+        move = math.hypot(rec.center[0] - pose.center[0], rec.center[1] - pose.center[1])
+        return not (1.0 / DOUBT_W <= r <= DOUBT_W) or move > DOUBT_MOVE * pose.w
 
     def _t(self, key, t0):
         t1 = time.perf_counter()
@@ -556,28 +605,57 @@ class LipAnalyzer:
 
     # -- main entry -------------------------------------------------------------------------
     def process(self, frame_bgr: np.ndarray, t: float | None = None) -> LipFrame:
-        """Analyse one BGR ``uint8`` frame ``(h, w, 3)``; ``t`` its time in seconds."""
+        """Analyse one BGR ``uint8`` frame ``(h, w, 3)``; ``t`` its time in seconds.
+
+        Never raises on a frame: a failure inside the analysis becomes a not-found frame whose
+        ``reason`` names the exception, and the tracker starts afresh on the next frame."""
         idx = self.frame_index
         self.frame_index += 1
         if t is None:
             t = float(idx)
-        if frame_bgr is None or frame_bgr.ndim != 3 or frame_bgr.shape[2] != 3 or \
-                frame_bgr.shape[0] < 16 or frame_bgr.shape[1] < 16:
+        self._why = None
+        try:
+            return self._process(frame_bgr, idx, float(t))
+        except Exception as exc:   # issue 10 item 4: never a traceback on a frame
             self.reset()
-            return LipFrame(frame=idx, time=t)
+            self._lost += 1
+            msg = str(exc).splitlines()[0] if str(exc) else ""
+            return LipFrame(frame=idx, time=float(t),
+                            reason=f"error: {type(exc).__name__}: {msg}"[:160])
+
+    def _fail(self, reason: str):
+        """Record why the current frame has no lips (first reason wins); returns None."""
+        if self._why is None:
+            self._why = reason
+        return None
+
+    def _process(self, frame_bgr, idx: int, t: float) -> LipFrame:
+        if (not isinstance(frame_bgr, np.ndarray) or frame_bgr.dtype != np.uint8
+                or frame_bgr.ndim not in (2, 3) or frame_bgr.shape[0] < 16
+                or frame_bgr.shape[1] < 16 or (frame_bgr.ndim == 3 and frame_bgr.shape[2] != 3)):
+            self.reset()
+            return LipFrame(frame=idx, time=t, reason="not a BGR uint8 frame of 16x16 or more")
+        if frame_bgr.ndim == 2:
+            import cv2
+
+            frame_bgr = cv2.cvtColor(frame_bgr, cv2.COLOR_GRAY2BGR)
         res = None
         box = None
         if self._pose is not None:
             res = self._analyse(frame_bgr, self._pose, initial=False)
             if res is None:
                 self.reset()
-            elif self._face_w is not None and t - self._verified >= VERIFY_PERIOD:
+            elif self._face_w is not None and (t - self._verified >= VERIFY_PERIOD
+                                               or self._doubtful(res)):
                 box = self._verify(frame_bgr, res[1])
                 self._verified = t
                 if box is not None and not self._consistent(res[1], box):
-                    res = None
+                    res = self._fail("the mouth drifted from the face")
                     self.reset()
                 else:
+                    if box is not None and box.landmarks is not None:
+                        self._anchor_w = box.mouth()[1]
+                        self._pose.w = res[1].w = self._anchor_w
                     box = None
         if res is None:
             # Re-detection while lost: the first REDETECT_FULL frames try every roll angle;
@@ -586,29 +664,43 @@ class LipAnalyzer:
             # comes back is found within REDETECT_EVERY x (number of angles) frames.
             lost = self._lost - REDETECT_FULL   # < 0: still in the full-search frames
             angles = self.detector.angles
+            ran = False
             if box is None and (lost < 0 or lost % REDETECT_EVERY == 0):
                 t0 = time.perf_counter()
                 box = self.detector.detect(
                     frame_bgr, None if lost < 0 else
                     [angles[(lost // REDETECT_EVERY) % len(angles)]])
                 self._t("detect", t0)
+                ran = True
             if box is not None:
+                self._why = None
                 (mc, mw, ma) = box.mouth()
                 self._face_w = box.size
                 self._face_angle = box.angle
+                self._anchor_w = mw if box.landmarks is not None else None
+                ca, sa = math.cos(box.angle), math.sin(box.angle)
+                d = (np.asarray(mc) - np.asarray(box.center)) / box.size
+                self._mouth_off = np.array([ca * d[0] + sa * d[1], -sa * d[0] + ca * d[1]])
                 self._verified = t
                 self._proto = None
                 self._skin_ab = None
-                pose = _Pose(np.array(mc, dtype=np.float64), mw, ma)
-                res = self._analyse(frame_bgr, pose, initial=True)
+                res = None
+                for k in ACQUIRE_SHIFTS:   # the prior, then lower (see ACQUIRE_SHIFTS)
+                    c0 = np.array(mc, dtype=np.float64) + k * mw * np.array(
+                        [-math.sin(ma), math.cos(ma)])
+                    res = self._analyse(frame_bgr, _Pose(c0, mw, ma), initial=True)
+                    if res is not None:
+                        break
                 if res is not None:   # refine on a patch centred on the found mouth
                     res2 = self._analyse(frame_bgr, res[1], initial=False)
                     res = res2 if res2 is not None else res
                 if res is None:
                     self.reset()
+            elif ran:
+                self._why = "no face"
         if res is None:
             self._lost += 1
-            return LipFrame(frame=idx, time=t)
+            return LipFrame(frame=idx, time=t, reason=self._why or "lost")
         self._lost = 0
         rec, pose = res
         self._pose = pose
@@ -635,7 +727,7 @@ class LipAnalyzer:
             x1 = int(min(math.ceil(corners[0].max()) + 2, frame.shape[1]))
             y1 = int(min(math.ceil(corners[1].max()) + 2, frame.shape[0]))
             if x1 - x0 < 4 or y1 - y0 < 4:
-                return None
+                return self._fail("patch outside the frame")
             crop = frame[y0:y1, x0:x1]
             nw, nh = max(int(round((x1 - x0) * f)), 2), max(int(round((y1 - y0) * f)), 2)
             src = cv2.resize(crop, (nw, nh), interpolation=cv2.INTER_AREA)
@@ -664,9 +756,11 @@ class LipAnalyzer:
         inside = u[:, central].mean(axis=1)
         outside = u[:, around].mean(axis=1)
         a_star = v[:, 1]
+        if self.debug is not None:
+            self.debug.update(patch=patch, u=u, v=v, inside=inside, outside=outside)
         cand = np.nonzero(inside > outside * 1.2)[0]
         if len(cand) == 0:
-            return None
+            return self._fail("no cluster denser at the mouth")
         lip = int(cand[np.argmax(a_star[cand])])
         # skin: the cluster with the most membership outside the central region
         others = [i for i in range(u.shape[0]) if i != lip]
@@ -677,12 +771,12 @@ class LipAnalyzer:
         # presence checks on colour (generic skin, the face's own skin, lips redder)
         hue, chroma = _hue_chroma(skin_ab)
         if not (-5.0 <= hue <= 95.0 and chroma >= 5.0):
-            return None
+            return self._fail("surround is not skin-coloured")
         if lip_ab[0] - v[skin, 1] < 2.0:
-            return None
+            return self._fail("lips not redder than skin")
         if self._skin_ab is not None and not initial:
             if np.hypot(*(skin_ab - self._skin_ab)) > 10.0:
-                return None
+                return self._fail("surround colour left the face's skin")
         mask = p > 0.5
         n, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.view(np.uint8), 8)
         # lip regions: components whose centroid lies in the predicted mouth box
@@ -692,7 +786,7 @@ class LipAnalyzer:
         dyc = (cent[1:, 1] - cy0) / PATCH_W
         ok_c = (area >= 6) & (dxc <= 1.0) & (dyc >= -0.7) & (dyc <= 1.0)
         if not ok_c.any():
-            return None
+            return self._fail("no lip region near the mouth")
         ok_c &= area >= 0.08 * area[ok_c].max()
         keep = np.concatenate([[False], ok_c])
         mask = keep[lab_img]
@@ -704,7 +798,7 @@ class LipAnalyzer:
         fit = fit_lip_map(p, mask, corners=corners)
         t0 = self._t("fit", t0)
         if fit is None:
-            return None
+            return self._fail("lip model fit failed")
         meas = fit
         if ends is not None:
             # The mouth's ends (followed through lip and dark commissure pixels) give w and the
@@ -738,9 +832,9 @@ class LipAnalyzer:
         w_p = fit.w
         lo, hi = (0.45, 2.2) if initial else (0.7, 1.45)
         if not (lo * PATCH_W <= w_p <= hi * PATCH_W):
-            return None
+            return self._fail("implausible width")
         if fit.h1 + fit.h2 < 0.12 * w_p or fit.h1 + fit.h2 > 2.0 * w_p:
-            return None
+            return self._fail("implausible height")
         # back to image pixels
         Ainv = cv2.invertAffineTransform(A)
         c_img = Ainv @ np.array([fit.center[0], fit.center[1], 1.0])
@@ -749,15 +843,19 @@ class LipAnalyzer:
         # MATH.md §8.3: |θ| ≤ 30° — the corner line against the face's roll at detection; a
         # larger turn means the fit has left the mouth (hand over to the detector)
         if self._face_angle is not None and abs(ang - self._face_angle) > math.radians(30.0):
-            return None
+            return self._fail("corner line turned from the face")
         k = 1.0 / S
         w_img = fit.w * k
         if self._face_w is not None and not (0.06 * self._face_w <= w_img <= 0.45 * self._face_w):
-            return None
+            return self._fail("width implausible for the face")
         frac = float(mask.mean())
         dv = v[lip] - v[skin]
         sep = math.sqrt(float(dv @ dv))
-        conf = _clip01(fit.score) * _clip01((sep - 4.0) / 10.0)
+        if fit.score <= 0.0:   # contour rms error >= a quarter of the lip height: no lip shape
+            return self._fail("the lip model does not fit the region")
+        if sep < SEP_MIN:   # colour gives no evidence of lips here (a cover, a blur)
+            return self._fail("lips indistinguishable from skin")
+        conf = _clip01(fit.score) * _clip01((sep - SEP_MIN) / 10.0)
         conf = _clip01(conf * (1.0 if 0.03 < frac < 0.6 else 0.5))
         rec = LipFrame(frame=0, time=0.0, found=True, w=meas.w * k, h1=meas.h1 * k,
                        h2=meas.h2 * k, x_off=meas.x_off * k, delta=meas.delta, skew=meas.skew,
@@ -771,7 +869,14 @@ class LipAnalyzer:
         else:  # follow slow light changes
             self._skin_ab = 0.95 * self._skin_ab + 0.05 * skin_ab
         # next pose: the mouth found here; the scale follows w but at most 15 % a frame
-        w_next = float(min(max(w_img, pose.w / 1.15), pose.w * 1.15)) if not initial else w_img
+        if self._anchor_w is not None:
+            # The patch scale is the detector's mouth-corner half-width (ANCHOR_SCALE): the
+            # geometric cue decides the scale, so a colour boundary that shrinks onto the
+            # opening or grows onto the cheeks cannot feed back into the next patch.
+            w_next = self._anchor_w
+        else:
+            w_next = float(min(max(w_img, pose.w / 1.15), pose.w * 1.15)) if not initial \
+                else w_img
         if self._face_w is not None:
             w_next = float(min(max(w_next, 0.11 * self._face_w), 0.3 * self._face_w))
         new_pose = _Pose(np.array([c_img[0], c_img[1]]), w_next, ang)
@@ -782,9 +887,10 @@ class LipAnalyzer:
         a = math.radians(rec.angle_deg)
         n = self.n_contour // 2
         rec.outer = model_contour(rec.center, a, rec.w, rec.h1, rec.h2, rec.x_off, rec.delta,
-                                  rec.skew, n=n + 1).tolist()
+                                  rec.skew, n=n + 1).astype(np.float32)
         rec.inner = inner_contour(rec.center, a, rec.inner_w, rec.gap, rec.gap_center,
-                                  rec.delta, rec.skew, n=n).tolist()
+                                  rec.delta, rec.skew, n=n).astype(np.float32)
+        annotate_frame(rec)  # corner lift and lip thickness (shape.py, issue 11)
 
     def _one_euro(self, rec: LipFrame, t: float) -> LipFrame:
         keys = ("w", "h1", "h2", "gap", "x_off", "h1_mid")
