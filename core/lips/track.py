@@ -25,14 +25,17 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_write_json, atomic_write_text
+from ..atomic import atomic_write_text
 from ..errors import FileFormatError
 from ..jsonio import check_header, read_json
 from ..progress import ProgressFn, report
@@ -85,6 +88,41 @@ DOUBT_W, DOUBT_MOVE = 1.25, 0.35
 VERIFY_CORNER_W = (0.65, 1.6)
 VERIFY_TOL = 0.1
 VERIFY_W = (0.11, 0.3)
+
+#: Stage *patch*: area-average the frame first when the patch samples it more coarsely than
+#: this (patch px per image px), so the warp does not alias.
+AREA_AVERAGE_BELOW = 0.5
+#: Stage *segment*: weight of L* in the features (lightness varies with shading more than the
+#: chromatic channels), and the FCM iterations of a warm start from the last frame.
+L_WEIGHT = 0.25
+FCM_WARM_ITER = 8
+#: Stage *choose clusters*: a lip cluster's mean membership inside the central mouth ellipse
+#: must exceed DENSER_INSIDE x its mean membership around it.
+DENSER_INSIDE = 1.2
+#: Colour gates: the mouth's surround must look like skin (CIELAB hue in SKIN_HUE degrees,
+#: chroma >= SKIN_CHROMA_MIN: every human skin tone is a warm hue between red and yellow), the
+#: lip prototype redder than the skin's by LIP_REDDER a* units, and the surround within
+#: SKIN_DRIFT (a*, b*) of the face's skin colour recorded at acquisition (followed slowly, by
+#: SKIN_FOLLOW a frame, for changes of light).
+SKIN_HUE, SKIN_CHROMA_MIN = (-5.0, 95.0), 5.0
+LIP_REDDER = 2.0
+SKIN_DRIFT, SKIN_FOLLOW = 10.0, 0.05
+#: Stage *regions*: lip components must have their centroid in the box |x| <= REGION_BOX[0],
+#: REGION_BOX[1] <= y <= REGION_BOX[2] (half-widths around the predicted centre, y down), at
+#: least REGION_MIN_AREA patch px and REGION_MIN_SHARE of the largest such component.
+REGION_BOX = (1.0, -0.7, 1.0)
+REGION_MIN_AREA, REGION_MIN_SHARE = 6, 0.08
+#: Shape gates, in half-widths of the patch: fitted w (right after a detection, and while
+#: tracking), lip height h1 + h2 as a fraction of w; the corner line within MAX_TURN degrees of
+#: the face's roll (MATH.md §8.3); w as a fraction of the face box width.
+PLAUSIBLE_W_INIT, PLAUSIBLE_W = (0.45, 2.2), (0.7, 1.45)
+PLAUSIBLE_H = (0.12, 2.0)
+MAX_TURN = 30.0
+FACE_W = (0.06, 0.45)
+#: Confidence halves when the lip region covers less or more than this share of the patch.
+LIP_SHARE = (0.03, 0.6)
+#: Without a detector anchor the patch scale follows the measured w by at most this factor a frame.
+SCALE_STEP = 1.15
 
 _NUM_FIELDS = ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg", "gap", "confidence")
 
@@ -217,9 +255,7 @@ class LipTrack:
         return sum(f.found for f in self.frames) / max(len(self.frames), 1)
 
     def to_dict(self) -> dict:
-        return {"format": TRACK_FORMAT, "version": TRACK_VERSION, "video": self.video,
-                "fps": float(self.fps), "frame_size": [int(self.frame_size[0]), int(self.frame_size[1])],
-                "frames": [f.to_dict() for f in self.frames]}
+        return {**self.to_dict_header(), "frames": [f.to_dict() for f in self.frames]}
 
     @classmethod
     def from_dict(cls, d, path=None) -> LipTrack:
@@ -242,8 +278,19 @@ class LipTrack:
         return cls(video=video, fps=float(fps), frame_size=(fs[0], fs[1]), frames=out)
 
     def save(self, path) -> None:
-        """Write the track as JSON, atomically."""
-        atomic_write_json(path, self.to_dict(), indent=None)
+        """Write the track as JSON, atomically. The text is built one frame at a time (the same
+        JSON as ``to_dict``), so an hour-long track never exists as one big nested object."""
+        head = self.to_dict_header()
+        dumps = partial(json.dumps, allow_nan=False, ensure_ascii=False)
+        text = dumps(head)[:-1] + ', "frames": [' + ", ".join(
+            dumps(f.to_dict()) for f in self.frames) + "]}\n"
+        atomic_write_text(path, text)
+
+    def to_dict_header(self) -> dict:
+        """The file's fields other than ``frames``."""
+        return {"format": TRACK_FORMAT, "version": TRACK_VERSION, "video": self.video,
+                "fps": float(self.fps),
+                "frame_size": [int(self.frame_size[0]), int(self.frame_size[1])]}
 
     @classmethod
     def load(cls, path) -> LipTrack:
@@ -331,6 +378,59 @@ class _Pose:
     angle: float         # radians
 
 
+@dataclass
+class _Patch:
+    """Stage *patch* output: the BGR mouth patch, the image->patch affine ``A`` (2x3), its scale
+    ``S`` (patch px per image px), the extent above the centre ``up`` (half-widths) and the
+    central ellipse / its surround masks."""
+    img: np.ndarray
+    A: np.ndarray
+    S: float
+    up: float
+    central: np.ndarray
+    around: np.ndarray
+
+
+@dataclass
+class _Segmentation:
+    """Stage *segment* output: balanced features ``x`` (h, w, F), the surround's own Lab colour
+    ``ref_lab``, FCM memberships ``u`` (c, h, w) and prototypes ``v`` (c, F)."""
+    x: np.ndarray
+    ref_lab: np.ndarray
+    u: np.ndarray
+    v: np.ndarray
+
+
+@dataclass
+class _Clusters:
+    """Stage *choose clusters* output: lip and skin cluster indices, the lip probability ``p``,
+    the surround colour ``skin_ab`` and the lip-skin prototype distance ``sep``."""
+    lip: int
+    skin: int
+    p: np.ndarray
+    skin_ab: np.ndarray
+    sep: float
+
+
+@dataclass
+class _Region:
+    """Stage *regions* output: lip probability, the lip mask, corner estimates (patch px)."""
+    p: np.ndarray
+    mask: np.ndarray
+    corners: tuple | None
+    ends: tuple | None
+
+
+@dataclass
+class _Fitted:
+    """Stage *fit* output: the stable fit, the measurement widened to the mouth's ends, the
+    corner line's height correction ``dy`` (patch px, down) and its centre row ``cy_line``."""
+    fit: object
+    meas: object
+    dy: float | None = None
+    cy_line: float | None = None
+
+
 def _patch_affine(pose: _Pose, x_ext: float, up: float, down: float):
     """Affine ``A`` (2x3) mapping image -> patch and the patch size (W, H), PATCH_W px per w."""
     S = PATCH_W / max(pose.w, 1e-6)
@@ -343,27 +443,13 @@ def _patch_affine(pose: _Pose, x_ext: float, up: float, down: float):
     return A, (PW, PH), S
 
 
-_CENTRAL_CACHE: dict = {}
-
-
 def _central_ellipse(PH: int, PW: int, up: float) -> np.ndarray:
     """``(PH, PW)`` bool: the central mouth ellipse of a patch (semi-axes w and 0.45 w around
-    the predicted mouth centre); cached per patch shape."""
-    key = (PH, PW, up)
-    m = _CENTRAL_CACHE.get(key)
-    if m is None:
-        yy, xx = np.mgrid[0:PH, 0:PW]
-        ex = (xx - PW / 2.0) / (PATCH_W * 1.0)
-        ey = (yy - up * PATCH_W) / (PATCH_W * 0.45)
-        m = (ex * ex + ey * ey) <= 1.0
-        m = _CENTRAL_CACHE[key] = (m, ~m)
-    return m[0]
-
-
-def _surround(PH: int, PW: int, up: float) -> np.ndarray:
-    """``(PH, PW)`` bool: the complement of :func:`_central_ellipse` (cached with it)."""
-    _central_ellipse(PH, PW, up)
-    return _CENTRAL_CACHE[(PH, PW, up)][1]
+    the predicted mouth centre)."""
+    yy, xx = np.mgrid[0:PH, 0:PW]
+    ex = (xx - PW / 2.0) / PATCH_W
+    ey = (yy - up * PATCH_W) / (PATCH_W * 0.45)
+    return (ex * ex + ey * ey) <= 1.0
 
 
 #: Floor of the per-feature skin spread in :func:`_feature_scale` (feature units, ~1 CIELAB
@@ -563,14 +649,12 @@ class LipAnalyzer:
 
     def _verify(self, frame, pose: _Pose):
         """The face near where the tracked mouth ``pose`` implies it (FaceBox or None)."""
-        t0 = time.perf_counter()
         a, size = self._face_angle or 0.0, self._face_w
         c, s = math.cos(a), math.sin(a)
         ox, oy = self._mouth_off * size
         fc = pose.center - np.array([c * ox - s * oy, s * ox + c * oy])
-        box = self.detector.detect_near(frame, fc, size, a)
-        self._t("verify", t0)
-        return box
+        with self._timed("verify"):
+            return self.detector.detect_near(frame, fc, size, a)
 
     @staticmethod
     def _consistent(pose: _Pose, box) -> bool:
@@ -593,11 +677,6 @@ class LipAnalyzer:
         r = rec.w / max(pose.w, 1e-6)
         move = math.hypot(rec.center[0] - pose.center[0], rec.center[1] - pose.center[1])
         return not (1.0 / DOUBT_W <= r <= DOUBT_W) or move > DOUBT_MOVE * pose.w
-
-    def _t(self, key, t0):
-        t1 = time.perf_counter()
-        self.timings[key] = self.timings.get(key, 0.0) + (t1 - t0)
-        return t1
 
     # -- main entry -------------------------------------------------------------------------
     def process(self, frame_bgr: np.ndarray, t: float | None = None) -> LipFrame:
@@ -662,11 +741,10 @@ class LipAnalyzer:
             angles = self.detector.angles
             ran = False
             if box is None and (lost < 0 or lost % REDETECT_EVERY == 0):
-                t0 = time.perf_counter()
-                box = self.detector.detect(
-                    frame_bgr, None if lost < 0 else
-                    [angles[(lost // REDETECT_EVERY) % len(angles)]])
-                self._t("detect", t0)
+                with self._timed("detect"):
+                    box = self.detector.detect(
+                        frame_bgr, None if lost < 0 else
+                        [angles[(lost // REDETECT_EVERY) % len(angles)]])
                 ran = True
             if box is not None:
                 self._why = None
@@ -705,17 +783,55 @@ class LipAnalyzer:
             rec = self._one_euro(rec, t)
         return rec
 
-    # -- one frame at a known pose -----------------------------------------------------------
+    # -- one frame at a known pose: the stages --------------------------------------------------
+    @contextmanager
+    def _timed(self, stage: str):
+        """Adds the wall time of the block to ``timings[stage]`` (seconds)."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - t0
+
     def _analyse(self, frame, pose: _Pose, initial: bool):
+        """Lips at ``pose`` in ``frame``: ``(LipFrame, next pose)`` or None (the reason is
+        recorded by :meth:`_fail`). ``initial``: right after a detection (wider tolerances)."""
+        with self._timed("warp"):
+            patch = self._cut_patch(frame, pose, initial)
+        if patch is None:
+            return self._fail("patch outside the frame")
+        with self._timed("features"):
+            x, ref_lab, sc = self._features(patch)
+        with self._timed("fcm"):
+            seg = self._segment(x, ref_lab, sc, initial)
+        cl = self._choose_clusters(patch, seg)
+        if cl is None or not self._colour_gates(seg, cl, initial):
+            return None
+        with self._timed("regions"):
+            region = self._lip_region(patch, seg, cl)
+        if region is None:
+            return self._fail("no lip region near the mouth")
+        with self._timed("fit"):
+            fitted = self._fit(region)
+        if fitted is None:
+            return self._fail("lip model fit failed")
+        with self._timed("region"):
+            meas = self._opening(region, fitted)
+        with self._timed("finish"):
+            if not self._shape_gates(fitted.fit, patch, pose, initial, region, cl):
+                return None
+            return self._to_image(patch, pose, fitted.fit, meas, region, seg, cl, initial)
+
+    def _cut_patch(self, frame, pose: _Pose, initial: bool) -> _Patch | None:
+        """Stage *patch*: the rotation-normalised mouth patch (PATCH_W px per half-width),
+        area-averaged first when the mouth is large so the warp does not alias."""
         import cv2
 
-        t0 = time.perf_counter()
         ext = (INIT_X, INIT_UP, INIT_DOWN) if initial else (PATCH_X, PATCH_UP, PATCH_DOWN)
         A, (PW, PH), S = _patch_affine(pose, *ext)
+        M = A
         src = frame
-        if S < 0.5:  # area-average first so the warp does not alias
-            f = S * 1.6
-            # crop the region the patch covers, then downsample it
+        if S < AREA_AVERAGE_BELOW:
             Ainv = cv2.invertAffineTransform(A)
             corners = Ainv @ np.array([[0, 0, 1], [PW, 0, 1], [0, PH, 1], [PW, PH, 1]], float).T
             x0 = int(max(math.floor(corners[0].min()) - 2, 0))
@@ -723,161 +839,192 @@ class LipAnalyzer:
             x1 = int(min(math.ceil(corners[0].max()) + 2, frame.shape[1]))
             y1 = int(min(math.ceil(corners[1].max()) + 2, frame.shape[0]))
             if x1 - x0 < 4 or y1 - y0 < 4:
-                return self._fail("patch outside the frame")
-            crop = frame[y0:y1, x0:x1]
+                return None
+            f = S * 1.6   # downsample to 1.6x the patch resolution, then warp
             nw, nh = max(int(round((x1 - x0) * f)), 2), max(int(round((y1 - y0) * f)), 2)
-            src = cv2.resize(crop, (nw, nh), interpolation=cv2.INTER_AREA)
+            src = cv2.resize(frame[y0:y1, x0:x1], (nw, nh), interpolation=cv2.INTER_AREA)
             fx, fy = nw / (x1 - x0), nh / (y1 - y0)
             # patch = A (img) and img = (small / f) + (x0, y0)
-            B = A.copy()
-            B[:, 0] = A[:, 0] / fx
-            B[:, 1] = A[:, 1] / fy
-            B[:, 2] = A[:, 2] + A[:, :2] @ np.array([x0, y0], float)
-            M = B
-        else:
-            M = A
-        patch = cv2.warpAffine(src, M, (PW, PH), flags=cv2.INTER_LINEAR,
-                               borderMode=cv2.BORDER_REPLICATE)
-        t0 = self._t("warp", t0)
-        central, around = _central_ellipse(PH, PW, ext[1]), _surround(PH, PW, ext[1])
-        # skin-referenced white balance: the surround of the mouth becomes neutral grey
-        x, ref_lab = lip_features_balanced(patch, around, l_weight=0.25)
-        sc = _feature_scale(x, around)
-        t0 = self._t("features", t0)
+            M = A.copy()
+            M[:, 0] = A[:, 0] / fx
+            M[:, 1] = A[:, 1] / fy
+            M[:, 2] = A[:, 2] + A[:, :2] @ np.array([x0, y0], float)
+        img = cv2.warpAffine(src, M, (PW, PH), flags=cv2.INTER_LINEAR,
+                             borderMode=cv2.BORDER_REPLICATE)
+        central = _central_ellipse(PH, PW, ext[1])
+        return _Patch(img=img, A=A, S=S, up=ext[1], central=central, around=~central)
+
+    def _features(self, patch: _Patch):
+        """Stage *segment* (features): skin-referenced white balance (the surround of the mouth
+        becomes neutral grey) and the per-feature contrast normalisation."""
+        x, ref_lab = lip_features_balanced(patch.img, patch.around, l_weight=L_WEIGHT)
+        return x, ref_lab, _feature_scale(x, patch.around)
+
+    def _segment(self, x, ref_lab, sc, initial: bool) -> _Segmentation:
+        """Stage *segment*: spatial FCM (c = 3), warm-started from the last frame's prototypes."""
         v0 = None if initial or self._proto is None else self._proto * sc
-        u, v, _ = self.fcm.fit(x * sc, v0, max_iter=None if v0 is None else 8)
-        v = v / sc
-        t0 = self._t("fcm", t0)
-        # lip cluster: the reddest cluster that is denser in the central ellipse
-        inside = u[:, central].mean(axis=1)
-        outside = u[:, around].mean(axis=1)
-        a_star = v[:, 1]
+        u, v, _ = self.fcm.fit(x * sc, v0, max_iter=None if v0 is None else FCM_WARM_ITER)
+        return _Segmentation(x=x, ref_lab=ref_lab, u=u, v=v / sc)
+
+    def _choose_clusters(self, patch: _Patch, seg: _Segmentation) -> _Clusters | None:
+        """Stage *choose clusters*. The lip cluster is the reddest (a*) of the clusters denser
+        in the central mouth ellipse than around it (by DENSER_INSIDE): position decides which
+        clusters can be lips, colour which of them. Skin: the other cluster with the most
+        membership around the mouth."""
+        u, v = seg.u, seg.v
+        inside = u[:, patch.central].mean(axis=1)
+        outside = u[:, patch.around].mean(axis=1)
         if self.debug is not None:
-            self.debug.update(patch=patch, u=u, v=v, inside=inside, outside=outside)
-        cand = np.nonzero(inside > outside * 1.2)[0]
+            self.debug.update(patch=patch.img, u=u, v=v, inside=inside, outside=outside)
+        cand = np.nonzero(inside > outside * DENSER_INSIDE)[0]
         if len(cand) == 0:
             return self._fail("no cluster denser at the mouth")
-        lip = int(cand[np.argmax(a_star[cand])])
-        # skin: the cluster with the most membership outside the central region
+        lip = int(cand[np.argmax(v[cand, 1])])
         others = [i for i in range(u.shape[0]) if i != lip]
         skin = others[int(np.argmax(outside[others]))]
-        p = u[lip]
-        skin_ab = ref_lab[1:3]          # the surround's own colour, before balancing
-        lip_ab = v[lip, 1:3]
-        # presence checks on colour (generic skin, the face's own skin, lips redder)
-        hue, chroma = _hue_chroma(skin_ab)
-        if not (-5.0 <= hue <= 95.0 and chroma >= 5.0):
-            return self._fail("surround is not skin-coloured")
-        if lip_ab[0] - v[skin, 1] < 2.0:
-            return self._fail("lips not redder than skin")
-        if self._skin_ab is not None and not initial:
-            if np.hypot(*(skin_ab - self._skin_ab)) > 10.0:
-                return self._fail("surround colour left the face's skin")
-        mask = p > 0.5
-        n, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.view(np.uint8), 8)
-        # lip regions: components whose centroid lies in the predicted mouth box
-        cx0, cy0 = PW / 2.0, ext[1] * PATCH_W
+        dv = v[lip] - v[skin]
+        return _Clusters(lip=lip, skin=skin, p=u[lip], skin_ab=seg.ref_lab[1:3],
+                         sep=math.sqrt(float(dv @ dv)))
+
+    def _colour_gates(self, seg: _Segmentation, cl: _Clusters, initial: bool) -> bool:
+        """Stage *presence gates* (colour): a skin-coloured surround (SKIN_HUE, SKIN_CHROMA_MIN),
+        lips redder than skin (LIP_REDDER), the surround still the face's own skin colour
+        (SKIN_DRIFT, after the first frame)."""
+        hue, chroma = _hue_chroma(cl.skin_ab)
+        if not (SKIN_HUE[0] <= hue <= SKIN_HUE[1] and chroma >= SKIN_CHROMA_MIN):
+            return bool(self._fail("surround is not skin-coloured"))
+        if seg.v[cl.lip, 1] - seg.v[cl.skin, 1] < LIP_REDDER:
+            return bool(self._fail("lips not redder than skin"))
+        if self._skin_ab is not None and not initial and \
+                np.hypot(*(cl.skin_ab - self._skin_ab)) > SKIN_DRIFT:
+            return bool(self._fail("surround colour left the face's skin"))
+        return True
+
+    def _lip_region(self, patch: _Patch, seg: _Segmentation, cl: _Clusters) -> _Region | None:
+        """Stage *regions*: the connected components of p > 0.5 whose centroid lies in the
+        predicted mouth box (REGION_BOX), without specks (REGION_MIN_AREA, REGION_MIN_SHARE of
+        the largest); the mouth corners along the dark commissure line."""
+        import cv2
+
+        PH, PW = cl.p.shape
+        mask = cl.p > 0.5
+        _, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.view(np.uint8), 8)
+        cx0, cy0 = PW / 2.0, patch.up * PATCH_W
         area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
         dxc = np.abs(cent[1:, 0] - cx0) / PATCH_W
         dyc = (cent[1:, 1] - cy0) / PATCH_W
-        ok_c = (area >= 6) & (dxc <= 1.0) & (dyc >= -0.7) & (dyc <= 1.0)
-        if not ok_c.any():
-            return self._fail("no lip region near the mouth")
-        ok_c &= area >= 0.08 * area[ok_c].max()
-        keep = np.concatenate([[False], ok_c])
-        mask = keep[lab_img]
-        Lp, Ls = x[..., 0] * 4.0, float(v[skin, 0] * 4.0)
+        bx, by0, by1 = REGION_BOX
+        ok = (area >= REGION_MIN_AREA) & (dxc <= bx) & (dyc >= by0) & (dyc <= by1)
+        if not ok.any():
+            return None
+        ok &= area >= REGION_MIN_SHARE * area[ok].max()
+        mask = np.concatenate([[False], ok])[lab_img]
+        L, L_skin = seg.x[..., 0] / L_WEIGHT, float(seg.v[cl.skin, 0] / L_WEIGHT)
         lip_cols = _lip_columns(mask)
-        corners = _line_corners(Lp, mask, Ls, lip_cols=lip_cols)
-        ends = _mouth_ends(Lp, mask, Ls, p, lip_cols=lip_cols)
-        t0 = self._t("regions", t0)
-        fit = fit_lip_map(p, mask, corners=corners)
-        t0 = self._t("fit", t0)
+        return _Region(p=cl.p, mask=mask, corners=_line_corners(L, mask, L_skin, lip_cols=lip_cols),
+                       ends=_mouth_ends(L, mask, L_skin, cl.p, lip_cols=lip_cols))
+
+    def _fit(self, region: _Region) -> _Fitted | None:
+        """Stage *fit*: Liew's model fitted to the lip region (the stable fit, which drives the
+        tracked pose), then widened to the mouth's ends followed through the dark commissure
+        (w and the corner line's height; the angle stays the stable fit's: feeding these back
+        into the pose makes tracking drift)."""
+        fit = fit_lip_map(region.p, region.mask, corners=region.corners)
         if fit is None:
-            return self._fail("lip model fit failed")
-        meas = fit
-        if ends is not None:
-            # The mouth's ends (followed through lip and dark commissure pixels) give w and the
-            # height of the corner line; the angle stays the stable fit's, and the tracked pose
-            # follows the stable fit (feeding these back makes tracking drift).
-            ca = math.cos(fit.angle)
-            xl = min(ends[0], fit.center[0] - fit.w * ca)
-            xr = max(ends[2], fit.center[0] + fit.w * ca)
-            cxn = 0.5 * (xl + xr)
-            cyn = fit.center[1] + math.tan(fit.angle) * (cxn - fit.center[0])
-            wn = 0.5 * (xr - xl) / max(ca, 1e-6)
-            # the corner line's height from the commissure rows at the ends (mean of both:
-            # the angle stays the stable one)
-            ta = math.tan(fit.angle)
-            yl_line = fit.center[1] + ta * (ends[0] - fit.center[0])
-            yr_line = fit.center[1] + ta * (ends[2] - fit.center[0])
-            dy = 0.5 * ((ends[1] - yl_line) + (ends[3] - yr_line)) * ca   # down, px
-            dy = float(min(max(dy, -0.5 * fit.h1), 0.5 * fit.h2))
-            cyn += dy / ca
-            h1n, h2n = max(fit.h1 + dy, 0.0), max(fit.h2 - dy, 0.0)
-            meas = replace(fit, center=(cxn, cyn - dy / ca), w=wn, x_off=fit.x_off * wn / fit.w,
-                           inner_w=min(fit.inner_w * wn / fit.w, wn))
-        # region fit of the inner opening (MATH.md §8.3) inside the outer model
-        t0 = time.perf_counter()
-        meas = refine_region(p, meas, free=(5, 6, 7))
-        t0 = self._t("region", t0)
-        if ends is not None:
-            meas = replace(meas, center=(meas.center[0], cyn), h1=h1n, h2=h2n,
-                           h1_mid=max(meas.h1_mid + dy, 0.0), gap_center=meas.gap_center + dy)
-        # plausibility in patch units (w ≈ PATCH_W when tracking)
+            return None
+        ends = region.ends
+        if ends is None:
+            return _Fitted(fit=fit, meas=fit)
+        ca, ta = math.cos(fit.angle), math.tan(fit.angle)
+        xl = min(ends[0], fit.center[0] - fit.w * ca)
+        xr = max(ends[2], fit.center[0] + fit.w * ca)
+        cxn = 0.5 * (xl + xr)
+        cyn = fit.center[1] + ta * (cxn - fit.center[0])
+        wn = 0.5 * (xr - xl) / max(ca, 1e-6)
+        # the corner line's height from the commissure rows at both ends (their mean)
+        yl_line = fit.center[1] + ta * (ends[0] - fit.center[0])
+        yr_line = fit.center[1] + ta * (ends[2] - fit.center[0])
+        dy = 0.5 * ((ends[1] - yl_line) + (ends[3] - yr_line)) * ca   # down, px
+        dy = float(min(max(dy, -0.5 * fit.h1), 0.5 * fit.h2))
+        meas = replace(fit, center=(cxn, cyn), w=wn, x_off=fit.x_off * wn / fit.w,
+                       inner_w=min(fit.inner_w * wn / fit.w, wn))
+        return _Fitted(fit=fit, meas=meas, dy=dy, cy_line=cyn + dy / ca)
+
+    def _opening(self, region: _Region, fitted: _Fitted):
+        """Stage *opening*: region fit of the inner opening (MATH.md §8.3) inside the outer
+        model, then the corner-line height correction of :meth:`_fit`."""
+        meas = refine_region(region.p, fitted.meas, free=(5, 6, 7))
+        if fitted.dy is None:
+            return meas
+        dy = fitted.dy
+        return replace(meas, center=(meas.center[0], fitted.cy_line),
+                       h1=max(fitted.fit.h1 + dy, 0.0), h2=max(fitted.fit.h2 - dy, 0.0),
+                       h1_mid=max(meas.h1_mid + dy, 0.0), gap_center=meas.gap_center + dy)
+
+    def _shape_gates(self, fit, patch: _Patch, pose: _Pose, initial: bool, region: _Region,
+                     cl: _Clusters) -> bool:
+        """Stage *presence gates* (shape): plausible width and height in patch units
+        (PLAUSIBLE_W, PLAUSIBLE_H), the corner line within MAX_TURN of the face's roll
+        (MATH.md §8.3), a width plausible for the face (FACE_W), a model that fits at all, and
+        lips that differ from skin in colour (SEP_MIN)."""
         w_p = fit.w
-        lo, hi = (0.45, 2.2) if initial else (0.7, 1.45)
+        lo, hi = PLAUSIBLE_W_INIT if initial else PLAUSIBLE_W
         if not (lo * PATCH_W <= w_p <= hi * PATCH_W):
-            return self._fail("implausible width")
-        if fit.h1 + fit.h2 < 0.12 * w_p or fit.h1 + fit.h2 > 2.0 * w_p:
-            return self._fail("implausible height")
-        # back to image pixels
-        Ainv = cv2.invertAffineTransform(A)
+            return bool(self._fail("implausible width"))
+        if not (PLAUSIBLE_H[0] * w_p <= fit.h1 + fit.h2 <= PLAUSIBLE_H[1] * w_p):
+            return bool(self._fail("implausible height"))
+        ang = pose.angle + fit.angle
+        if self._face_angle is not None and abs(ang - self._face_angle) > math.radians(MAX_TURN):
+            return bool(self._fail("corner line turned from the face"))
+        w_img = fit.w / patch.S
+        if self._face_w is not None and not (
+                FACE_W[0] * self._face_w <= w_img <= FACE_W[1] * self._face_w):
+            return bool(self._fail("width implausible for the face"))
+        if fit.score <= 0.0:   # contour rms error >= a quarter of the lip height: no lip shape
+            return bool(self._fail("the lip model does not fit the region"))
+        if cl.sep < SEP_MIN:   # colour gives no evidence of lips here (a cover, a blur)
+            return bool(self._fail("lips indistinguishable from skin"))
+        return True
+
+    def _to_image(self, patch: _Patch, pose: _Pose, fit, meas, region: _Region,
+                  seg: _Segmentation, cl: _Clusters, initial: bool):
+        """Stage *to image*: the measurement in image pixels, its confidence, the state kept
+        for the next frame (prototypes, the face's skin colour, the next pose)."""
+        import cv2
+
+        Ainv = cv2.invertAffineTransform(patch.A)
         c_img = Ainv @ np.array([fit.center[0], fit.center[1], 1.0])
         m_img = Ainv @ np.array([meas.center[0], meas.center[1], 1.0])
         ang = pose.angle + fit.angle
-        # MATH.md §8.3: |θ| ≤ 30° — the corner line against the face's roll at detection; a
-        # larger turn means the fit has left the mouth (hand over to the detector)
-        if self._face_angle is not None and abs(ang - self._face_angle) > math.radians(30.0):
-            return self._fail("corner line turned from the face")
-        k = 1.0 / S
+        k = 1.0 / patch.S
         w_img = fit.w * k
-        if self._face_w is not None and not (0.06 * self._face_w <= w_img <= 0.45 * self._face_w):
-            return self._fail("width implausible for the face")
-        frac = float(mask.mean())
-        dv = v[lip] - v[skin]
-        sep = math.sqrt(float(dv @ dv))
-        if fit.score <= 0.0:   # contour rms error >= a quarter of the lip height: no lip shape
-            return self._fail("the lip model does not fit the region")
-        if sep < SEP_MIN:   # colour gives no evidence of lips here (a cover, a blur)
-            return self._fail("lips indistinguishable from skin")
-        conf = _clip01(fit.score) * _clip01((sep - SEP_MIN) / 10.0)
-        conf = _clip01(conf * (1.0 if 0.03 < frac < 0.6 else 0.5))
+        frac = float(region.mask.mean())
+        conf = _clip01(fit.score) * _clip01((cl.sep - SEP_MIN) / 10.0)
+        conf = _clip01(conf * (1.0 if LIP_SHARE[0] < frac < LIP_SHARE[1] else 0.5))
         rec = LipFrame(frame=0, time=0.0, found=True, w=meas.w * k, h1=meas.h1 * k,
                        h2=meas.h2 * k, x_off=meas.x_off * k, delta=meas.delta, skew=meas.skew,
                        angle_deg=math.degrees(ang), center=(float(m_img[0]), float(m_img[1])),
                        gap=meas.gap * k, confidence=conf, h1_mid=meas.h1_mid * k,
                        gap_center=meas.gap_center * k, inner_w=meas.inner_w * k)
         self._attach_contours(rec)
-        self._proto = v
+        self._proto = seg.v
         if self._skin_ab is None or initial:
-            self._skin_ab = skin_ab.copy()
+            self._skin_ab = cl.skin_ab.copy()
         else:  # follow slow light changes
-            self._skin_ab = 0.95 * self._skin_ab + 0.05 * skin_ab
-        # next pose: the mouth found here; the scale follows w but at most 15 % a frame
+            self._skin_ab = (1 - SKIN_FOLLOW) * self._skin_ab + SKIN_FOLLOW * cl.skin_ab
         if self._anchor_w is not None:
-            # The patch scale is the detector's mouth-corner half-width (ANCHOR_SCALE): the
-            # geometric cue decides the scale, so a colour boundary that shrinks onto the
-            # opening or grows onto the cheeks cannot feed back into the next patch.
+            # The patch scale is the detector's mouth-corner half-width: the geometric cue
+            # decides the scale, so a colour boundary that shrinks onto the opening or grows
+            # onto the cheeks cannot feed back into the next patch.
             w_next = self._anchor_w
-        else:
-            w_next = float(min(max(w_img, pose.w / 1.15), pose.w * 1.15)) if not initial \
-                else w_img
+        elif initial:
+            w_next = w_img
+        else:   # the scale follows w, at most SCALE_STEP a frame
+            w_next = float(min(max(w_img, pose.w / SCALE_STEP), pose.w * SCALE_STEP))
         if self._face_w is not None:
-            w_next = float(min(max(w_next, 0.11 * self._face_w), 0.3 * self._face_w))
-        new_pose = _Pose(np.array([c_img[0], c_img[1]]), w_next, ang)
-        self._t("finish", t0)
-        return rec, new_pose
+            w_next = float(min(max(w_next, VERIFY_W[0] * self._face_w),
+                               VERIFY_W[1] * self._face_w))
+        return rec, _Pose(np.array([c_img[0], c_img[1]]), w_next, ang)
 
     def _attach_contours(self, rec: LipFrame) -> None:
         a = math.radians(rec.angle_deg)
