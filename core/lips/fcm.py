@@ -39,43 +39,6 @@ def _srgb_linear(c: np.ndarray) -> np.ndarray:
 _LIN_LUT = _srgb_linear(np.arange(256) / 255.0).astype(np.float32)
 
 
-def median_axis0(a: np.ndarray) -> np.ndarray:
-    """``np.median(a, axis=0)`` of ``a`` ``(n, k)`` (n >= 1, no NaN), bit for bit, in about a
-    seventh of the time: one partition of the contiguous ``(k, n)`` transpose, and for even n
-    the lower middle value as the maximum of the lower part (what ``np.median`` averages)."""
-    t = np.ascontiguousarray(a.T)
-    n = t.shape[1]
-    h = n // 2
-    part = np.partition(t, h, axis=1)
-    hi = part[:, h]
-    if n % 2:
-        return hi.copy()
-    lo = part[:, :h].max(axis=1)
-    return (lo + hi) / t.dtype.type(2)
-
-
-def percentile_f32(a: np.ndarray, pct: float) -> float:
-    """``float(np.percentile(a, pct))`` (linear method) of a float32 array ``a`` (any shape,
-    at least one element, no NaN), bit for bit: the same float32 virtual index, weight and
-    interpolation as NumPy's, from one partition, without its per-call overhead."""
-    flat = np.asarray(a, dtype=np.float32).ravel()
-    n = flat.size
-    vi = np.float32(n - 1) * (np.float32(pct) / np.float32(100))
-    lo_i = int(np.floor(vi))
-    hi_i = lo_i + 1
-    if vi >= n - 1:
-        lo_i = hi_i = n - 1
-    elif vi < 0:
-        lo_i = hi_i = 0
-    gamma = np.float32(float(vi) - lo_i)
-    part = np.partition(flat, (lo_i, hi_i) if hi_i != lo_i else lo_i)
-    lo, hi = part[lo_i], part[hi_i]
-    d = hi - lo
-    if gamma >= 0.5:
-        return float(hi - d * (np.float32(1) - gamma))
-    return float(lo + d * gamma)
-
-
 def _f(t: np.ndarray) -> np.ndarray:
     d = 6.0 / 29.0
     return np.where(t > d ** 3, np.cbrt(t), t / (3 * d * d) + 4.0 / 29.0)
@@ -143,7 +106,7 @@ def lip_features_balanced(bgr: np.ndarray, ref_mask: np.ndarray, l_weight: float
         lin = cv2.LUT(bgr, _LIN_LUT)[..., ::-1]           # (h, w, 3) float32, R G B
     else:
         lin = _LIN_LUT[bgr[..., ::-1]]
-    ref = median_axis0(lin[ref_mask] if ref_mask.any() else lin.reshape(-1, 3)).astype(np.float64)
+    ref = np.median(lin[ref_mask] if ref_mask.any() else lin.reshape(-1, 3), axis=0).astype(np.float64)
     ref = np.maximum(ref, 1e-4)
     # L*a*b* of the one reference colour (the arithmetic of _lin_to_lab_luv, on scalars)
     f = _f((ref @ _M_RGB2XYZ.T) / _WHITE)
@@ -301,15 +264,15 @@ class SpatialFCM:
         t = np.linspace(-1.5, 1.5, self.c)
         return mean[None, :] + t[:, None] * axis[None, :]
 
-    def memberships(self, xt: np.ndarray, r: np.ndarray, v: np.ndarray) -> np.ndarray:
-        """``u`` ``(c, N)`` from the dissimilarities D_i = |x̃ − v_i|² + r (MATH.md §9)."""
+    def memberships(self, xt: np.ndarray, r: np.ndarray, v: np.ndarray, x2=None,
+                    xtT=None) -> np.ndarray:
+        """``u`` ``(c, N)`` from the dissimilarities D_i = |x̃ − v_i|² + r (MATH.md §9).
+        ``x2`` = |x̃|² + r and ``xtT`` = x̃ᵀ may be given (computed once per image by
+        :meth:`fit_terms`)."""
         # |x̃ − v|² = |x̃|² − 2 x̃·v + |v|² (one matrix product instead of a (c, N, F) array)
-        # (|x̃|² + r and the contiguous x̃ᵀ are cached per x̃; 2v·x̃ = (2v)·x̃ exactly)
-        x2 = getattr(self, "_x2", None)
-        if x2 is None or x2.shape[0] != xt.shape[0] or self._x2_src is not xt:
+        if x2 is None:
             x2 = np.einsum("nf,nf->n", xt, xt) + r
-            self._x2, self._x2_src, self._xtT = x2, xt, np.ascontiguousarray(xt.T)
-        d = (2.0 * v) @ self._xtT                      # (c, N)
+        d = (2.0 * v) @ (xt.T if xtT is None else xtT)          # (c, N)
         np.subtract(x2[None, :], d, out=d)
         d += (v * v).sum(axis=1)[:, None]
         np.maximum(d, 1e-9, out=d)
@@ -322,14 +285,15 @@ class SpatialFCM:
 
     def fit_terms(self, xt: np.ndarray, r: np.ndarray, v0=None, max_iter=None):
         v = self.init_prototypes(xt) if v0 is None else np.array(v0, dtype=np.float64)
-        u = self.memberships(xt, r, v)
+        x2 = np.einsum("nf,nf->n", xt, xt) + r
+        xtT = np.ascontiguousarray(xt.T)
+        u = self.memberships(xt, r, v, x2, xtT)
         it = 0
         for it in range(1, (max_iter or self.max_iter) + 1):  # noqa: B007 - the count is returned
             um = u * u if self.m == 2.0 else u ** self.m
             v = (um @ xt) / np.maximum(um.sum(axis=1, keepdims=True), 1e-12)
-            un = self.memberships(xt, r, v)
-            np.subtract(un, u, out=um)          # um is free again: max |Δu| in place
-            du = float(np.abs(um, out=um).max())
+            un = self.memberships(xt, r, v, x2, xtT)
+            du = float(np.abs(un - u).max())
             u = un
             if du < self.tol:
                 break

@@ -23,8 +23,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .fcm import median_axis0
-
 __all__ = ["LipParams", "upper_curve", "lower_curve", "model_contour", "render_lip_mask",
            "fit_lip_map", "refine_region", "region_indicator", "DELTA_GRID",
            "XOFF_GRID"]
@@ -282,8 +280,8 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
         gcs_l.append(s * dx[jr[cen]] - c * (ymid - cy))
     gaps = np.concatenate(gaps_l) if gaps_l else np.zeros(0)
     gcs = np.concatenate(gcs_l) if gcs_l else np.zeros(0)
-    gap = float(median_axis0(gaps[:, None])[0]) if gaps.size else 0.0      # = np.median
-    gap_center = float(median_axis0(gcs[:, None])[0]) if gcs.size else 0.0
+    gap = float(np.median(gaps)) if gaps.size else 0.0
+    gap_center = float(np.median(gcs)) if gcs.size else 0.0
     if inner_cols.size:
         xi_in = xi_u[inner_cols]
         inner_w = float(min(max(np.abs(xi_in).max(), 0.3 * w), w))

@@ -40,7 +40,7 @@ from ..errors import FileFormatError
 from ..jsonio import check_header, read_json
 from ..progress import ProgressFn, report
 from .detect import FaceDetector, YuNetDetector, default_detector
-from .fcm import SpatialFCM, lip_features_balanced, median_axis0, percentile_f32
+from .fcm import SpatialFCM, lip_features_balanced
 from .model import fit_lip_map, inner_contour, model_contour, refine_region
 
 __all__ = ["LipFrame", "LipTrack", "LipAnalyzer", "analyze_video", "lip_contour",
@@ -471,7 +471,7 @@ def _feature_scale(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
     (:func:`~nurbsface.core.lips.fcm.lip_features_balanced`) has already put skin at the origin.
     """
     d = np.abs(x[:, 1:] - x[:, :-1]).reshape(-1, x.shape[-1])
-    mad = np.maximum(1.4826 / math.sqrt(2.0) * median_axis0(d), SPREAD_FLOOR)
+    mad = np.maximum(1.4826 / math.sqrt(2.0) * np.median(d, axis=0), SPREAD_FLOOR)
     w = 1.0 / mad
     return (w / np.exp(np.log(w).mean())).astype(np.float32)
 
@@ -514,7 +514,7 @@ def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
     if len(cols) < 4:
         return None
     xl, xr = int(cols[0]), int(cols[-1])
-    L_slit = percentile_f32(L[int(top.min()):int(bot.max()) + 1, xl:xr + 1], 5)
+    L_slit = float(np.percentile(L[int(top.min()):int(bot.max()) + 1, xl:xr + 1], 5))
     if L_skin - L_slit < 4.0:
         return None
     dk = (L_skin - L) / (L_skin - L_slit)          # 0 at skin, 1 at the slit
@@ -529,18 +529,15 @@ def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
         y = r0 + int(np.argmax(dk[col, x0])) if dark[col, x0].any() else \
             int(0.5 * (top[j] + bot[j]))
         x, last, ly, miss = x0, x0, y, 0
-        # the columns this walk can reach, as Python lists (a few scalar reads per column)
-        a, b = (max(x0 - lim, 0), x0) if step < 0 else (x0 + 1, min(x0 + lim + 1, W))
-        dkc, evc = dk[:, a:b].T.tolist(), ev[:, a:b].T.tolist()
         for _ in range(lim):
             x += step
             if x < 0 or x >= W:
                 break
             r0 = max(y - drift, 0)
             r1 = min(y + drift + 1, H)
-            if any(evc[x - a][r0:r1]):
-                seg = dkc[x - a][r0:r1]
-                yy = r0 + seg.index(max(seg))          # first maximum, as np.argmax
+            if ev[r0:r1, x].any():
+                seg = dk[r0:r1, x]
+                yy = r0 + int(np.argmax(seg))
                 if seg[yy - r0] > 0.5:                 # dark
                     y = yy
                 last, ly, miss = x, y, 0
@@ -577,14 +574,14 @@ def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2,
     ys = np.rint(yl + (yr - yl) * (xs - xl) / max(xr - xl, 1)).astype(int)
     rows = np.minimum(np.maximum(ys[None, :] + np.arange(-band, band + 1)[:, None], 0), H - 1)
     bmin = L[rows, xs[None, :]].min(axis=0)                       # (W,)
-    L_slit = float(median_axis0(bmin[cols][:, None])[0])
+    L_slit = float(np.median(bmin[cols]))
     if L_skin - L_slit < 4.0:
         return None
     thr = L_slit + 0.5 * (L_skin - L_slit)
     half = 0.5 * (xr - xl)
     lim = max(int(0.8 * half), 1)
 
-    below = (bmin < thr).tolist()      # (float32 comparison, as bmin[x] < thr)
+    below = bmin < thr
 
     def walk(start, step):
         x, last, miss = start, start, 0
