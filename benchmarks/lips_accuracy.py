@@ -42,11 +42,14 @@ def main(argv=None) -> int:
     if not DATA.exists():
         print(f"shared data missing: {DATA}", file=sys.stderr)
         return 2
+    pooled = []   # (confidence, error) of every found frame with a reference face
     for vid, ref, nf in VIDEOS:
         t0 = time.perf_counter()
         track = analyze_video(DATA / vid)
         dt = time.perf_counter() - t0
-        m = compare_track(track, load_reference(DATA / ref), noface_from=nf)
+        refs = load_reference(DATA / ref)
+        m = compare_track(track, refs, noface_from=nf)
+        pooled += confidence_errors(track, refs, nf)
         print(format_row(Path(vid).name, m) + f"  ({len(track.frames)} frames, {dt:.1f} s)")
         if "bias" in m:
             print("    median signed error (% of mouth width): " + ", ".join(
@@ -58,7 +61,52 @@ def main(argv=None) -> int:
                 if i % args.every == 0 or (nf and nf - 2 <= i <= nf + 2):
                     cv2.imwrite(str(out / f"{Path(vid).stem}_{i:03d}.png"),
                                 draw_lip_overlay(img, track.frames[i]))
+    print_confidence_table(pooled)
     return 0
+
+
+#: Confidence bins of the confidence-versus-error table.
+CONF_BINS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.01)
+
+
+def confidence_errors(track, refs, noface_from):
+    """``[(confidence, error)]`` of the found frames that have a reference face; error = mean of
+    |w - ref|/ref and |h1|, |h2|, |gap| errors as fractions of the reference mouth width."""
+    out = []
+    by = {f.frame: f for f in track.frames}
+    for r in refs:
+        i = int(r["frame"])
+        f = by.get(i)
+        if not r.get("face") or f is None or not f.found or (noface_from and i >= noface_from):
+            continue
+        mw = 2 * r["half_width"]
+        e = (abs(f.w - r["half_width"]) / r["half_width"] + abs(f.h1_mid - r["h_upper"]) / mw
+             + abs(f.h2 - r["h_lower"]) / mw + abs(f.gap - r["inner_gap"]) / mw) / 4
+        out.append((f.confidence, e))
+    return out
+
+
+def print_confidence_table(pairs):
+    import numpy as np
+
+    if not pairs:
+        return
+    a = np.array(pairs)
+    print("error against the reference by confidence (all clips pooled; error = mean of the w, "
+          "h1, h2, gap errors):")
+    for lo, hi in zip(CONF_BINS[:-1], CONF_BINS[1:]):
+        sel = a[(a[:, 0] >= lo) & (a[:, 0] < hi), 1]
+        if len(sel):
+            print(f"    confidence {lo:.1f}-{min(hi, 1.0):.1f}: {len(sel):4d} frames, median error "
+                  f"{100 * np.median(sel):5.1f} %, 90th percentile {100 * np.percentile(sel, 90):5.1f} %")
+    print(f"    Spearman correlation of confidence and error: {_spearman(a[:, 0], a[:, 1]):+.2f}")
+
+
+def _spearman(x, y):
+    import numpy as np
+
+    rx, ry = np.argsort(np.argsort(x)), np.argsort(np.argsort(y))
+    return float(np.corrcoef(rx, ry)[0, 1])
 
 
 if __name__ == "__main__":

@@ -99,6 +99,9 @@ FCM_WARM_ITER = 8
 #: Stage *choose clusters*: a lip cluster's mean membership inside the central mouth ellipse
 #: must exceed DENSER_INSIDE x its mean membership around it.
 DENSER_INSIDE = 1.2
+#: Teeth (opening, not lips): L* at least TEETH_DL above the skin prototype's and chroma at most
+#: TEETH_CHROMA after the skin-referenced white balance.
+TEETH_DL, TEETH_CHROMA = 15.0, 8.0
 #: Colour gates: the mouth's surround must look like skin (CIELAB hue in SKIN_HUE degrees,
 #: chroma >= SKIN_CHROMA_MIN: every human skin tone is a warm hue between red and yellow), the
 #: lip prototype redder than the skin's by LIP_REDDER a* units, and the surround within
@@ -880,7 +883,17 @@ class LipAnalyzer:
         others = [i for i in range(u.shape[0]) if i != lip]
         skin = others[int(np.argmax(outside[others]))]
         dv = v[lip] - v[skin]
-        return _Clusters(lip=lip, skin=skin, p=u[lip], skin_ab=seg.ref_lab[1:3],
+        p = u[lip]
+        # Teeth are opening, never lips: much lighter than the face's skin and near-neutral
+        # after the skin-referenced white balance (TEETH_DL, TEETH_CHROMA). A bright, unsaturated
+        # pixel can join the lip cluster when the lips are pale or the skin is dark; lightness
+        # and neutrality decide there, not the cluster.
+        L = seg.x[..., 0] / L_WEIGHT
+        chroma = np.hypot(seg.x[..., 1], seg.x[..., 2])
+        teeth = (L >= v[skin, 0] / L_WEIGHT + TEETH_DL) & (chroma <= TEETH_CHROMA)
+        if teeth.any():
+            p = np.where(teeth, 0.0, p)
+        return _Clusters(lip=lip, skin=skin, p=p, skin_ab=seg.ref_lab[1:3],
                          sep=math.sqrt(float(dv @ dv)))
 
     def _colour_gates(self, seg: _Segmentation, cl: _Clusters, initial: bool) -> bool:

@@ -132,3 +132,23 @@ def test_analyser_never_raises(src, idx, angle, scale, tx, ty, gain, bias, blur,
             assert rec.w > 0 and np.isfinite([rec.w, rec.h1, rec.h2, rec.gap]).all()
         else:
             assert rec.reason and not rec.reason.startswith("error"), rec.reason
+
+
+def test_frame_reason_round_trips_and_unknown_fields_are_tolerated():
+    from nurbsface.core.lips.track import LipFrame
+
+    f = LipFrame(frame=3, time=0.1, reason="no face")
+    d = f.to_dict()
+    assert d["reason"] == "no face"
+    assert LipFrame.from_dict(d).reason == "no face"
+    # a later version's optional fields (e.g. corner lift, rounding) do not break reading
+    g = LipFrame.from_dict({**d, "corner_lift": 0.2, "rounding": None})
+    assert g.frame == 3 and not g.found
+
+
+def test_broken_frames_are_not_found_with_a_reason():
+    an = LipAnalyzer()
+    for bad in (None, np.zeros((8, 8, 3), np.uint8), np.zeros((40, 40, 4), np.uint8),
+                np.zeros((40, 40, 3), np.float32), np.full((60, 80), 128, np.uint8)):
+        rec = an.process(bad, 0.0)
+        assert not rec.found and rec.reason
