@@ -42,6 +42,7 @@ from ..progress import ProgressFn, report
 from .detect import FaceDetector, YuNetDetector, default_detector
 from .fcm import SpatialFCM, lip_features_balanced
 from .model import fit_lip_map, inner_contour, model_contour, refine_region
+from .shape import annotate_frame
 
 __all__ = ["LipFrame", "LipTrack", "LipAnalyzer", "analyze_video", "lip_contour",
            "draw_lip_overlay", "TRACK_FORMAT", "TRACK_VERSION"]
@@ -137,7 +138,8 @@ class LipFrame:
     ``found`` False means no lips in this frame: then every measurement is None.
     ``h1`` is Liew's upper-lip peak height above the corner line, ``h1_mid`` the upper-lip
     height at the centre line (the reference's h_upper is measured there), ``h2`` the lower-lip
-    depth, ``gap`` the inner opening along the corner-line normal. ``outer``/``inner`` are the
+    depth, ``gap`` the inner opening along the corner-line normal. ``lift`` (mouth widths) and
+    ``thickness`` (pixels): corner lift and lip thickness (:mod:`.shape`). ``outer``/``inner`` are the
     fitted contours ``[[x, y], ...]`` (optional, for drawing).
     """
 
@@ -157,6 +159,8 @@ class LipFrame:
     h1_mid: float | None = None
     gap_center: float | None = None
     inner_w: float | None = None
+    lift: float | None = None
+    thickness: float | None = None
     outer: list | np.ndarray | None = None
     inner: list | np.ndarray | None = None
     #: Why the frame has no lips (``found`` False): "no face", "error: ...", a gate's name.
@@ -170,7 +174,7 @@ class LipFrame:
         d["center"] = None if self.center is None else [round(float(c), 3) for c in self.center]
         d["gap"] = None if self.gap is None else round(float(self.gap), 4)
         d["confidence"] = round(float(self.confidence), 4)
-        for k in ("h1_mid", "gap_center", "inner_w"):
+        for k in ("h1_mid", "gap_center", "inner_w", "lift", "thickness"):
             v = getattr(self, k)
             if v is not None:
                 d[k] = round(float(v), 4)
@@ -195,7 +199,7 @@ class LipFrame:
         if not isinstance(found, bool):
             raise FileFormatError(path, "must be true or false", f"{where}.found")
         kw = {}
-        for k in _NUM_FIELDS + ("h1_mid", "gap_center", "inner_w"):
+        for k in _NUM_FIELDS + ("h1_mid", "gap_center", "inner_w", "lift", "thickness"):
             v = d.get(k)
             if v is None:
                 kw[k] = None
@@ -1043,6 +1047,7 @@ class LipAnalyzer:
                                   rec.skew, n=n + 1).astype(np.float32)
         rec.inner = inner_contour(rec.center, a, rec.inner_w, rec.gap, rec.gap_center,
                                   rec.delta, rec.skew, n=n).astype(np.float32)
+        annotate_frame(rec)  # corner lift and lip thickness (shape.py, issue 11)
 
     def _one_euro(self, rec: LipFrame, t: float) -> LipFrame:
         keys = ("w", "h1", "h2", "gap", "x_off", "h1_mid")
