@@ -5,6 +5,8 @@ For each clip: decodes the frames once (timed: the decode baseline), brings them
 height (640x360 for the 16:9 clips; the others keep their aspect), then analyses the same
 in-memory frames with a fresh LipAnalyzer (best of 3). Prints decode fps, analysis fps, the
 ratio analysis/decode, milliseconds per stage, and the slowest clip (the figure of the issue).
+Times are CPU times of this single-threaded process (CLOCK); the per-stage figures are wall
+times (the analyser's own timings), so on a loaded machine they add up to more.
 """
 
 from __future__ import annotations
@@ -15,6 +17,11 @@ import time
 from pathlib import Path
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+#: CPU time of this process: the benchmark runs single-threaded (OMP_NUM_THREADS=1,
+#: cv2.setNumThreads(1)), so this is one core's time, and unlike wall time it does not count the
+#: time other processes on a shared machine take the core away.
+CLOCK = time.process_time
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = (ROOT / ".." / "shared" / "data" / "video").resolve()
@@ -29,9 +36,9 @@ def bench(path: Path, reps: int = 3):
     from nurbsface.core.lips.track import LipAnalyzer
     from nurbsface.core.video import open_video
 
-    t0 = time.perf_counter()
+    t0 = CLOCK()
     frames = [f for f in open_video(path)]
-    t_dec = time.perf_counter() - t0
+    t_dec = CLOCK() - t0
     n = len(frames)
     h, w = frames[0].shape[:2]
     if h != 360:
@@ -40,11 +47,11 @@ def bench(path: Path, reps: int = 3):
     best = None
     for _ in range(reps):
         an = LipAnalyzer()
-        t0 = time.perf_counter()
+        t0 = CLOCK()
         found = 0
         for i, f in enumerate(frames):
             found += an.process(f, i / 30.0).found
-        dt = time.perf_counter() - t0
+        dt = CLOCK() - t0
         if best is None or dt < best[0]:
             best = (dt, dict(an.timings), found)
     dt, timings, found = best

@@ -1,20 +1,33 @@
 """Lip tracking in colour video: Liew's lip model per frame, the LipTrack file (MATH.md §8-§9).
 
-Pipeline per frame (:class:`LipAnalyzer`):
+Pipeline per frame (:class:`LipAnalyzer`; each stage a method passing a small dataclass, its
+thresholds named constants below, its time in ``LipAnalyzer.timings`` by :meth:`LipAnalyzer._timed`):
 
-1. Mouth pose (centre, half-width, angle) from the previous frame; when there is none (start,
-   or the mouth was lost) from :class:`~nurbsface.core.lips.detect.FaceDetector`.
-2. A small rotation-normalised mouth patch (half-width ≈ ``PATCH_W`` patch pixels) is cut with
-   one ``cv2.warpAffine`` (area-averaged first when the mouth is large).
-3. Spatial fuzzy c-means (:class:`~nurbsface.core.lips.fcm.SpatialFCM`, c = 3) on (L*/4, a*, b*, u*,
-   v*), warm-started from the previous frame's prototypes. The lip cluster is the reddest (a*)
-   cluster that is denser in the central mouth ellipse than outside it; p = its membership.
-4. The connected lip region of p > 0.5 near the predicted mouth; Liew's model is fitted to it
-   analytically (:func:`~nurbsface.core.lips.model.fit_lip_map`), and mapped back to the image.
-5. Presence checks (cheap, every frame): skin-like surround (Lab hue and chroma), the surround
-   colour close to the face's own skin colour recorded at detection, lips redder than skin,
-   plausible shape and size, continuity with the previous frame. A failed check reports
-   ``found = False`` for that frame (no numbers) and hands over to the face detector.
+1. *Locate*: the mouth pose (centre, half-width, angle) from the previous frame; on acquisition,
+   when the track is doubtful (a jump in width or centre: DOUBT_W, DOUBT_MOVE) and every
+   VERIFY_PERIOD seconds, from the YuNet face detector
+   (:class:`~nurbsface.core.lips.detect.YuNetDetector`): its eye line gives the roll, its two
+   mouth corners the centre and the patch scale (the geometric cue decides the scale; colour
+   decides the contour). Acquisition also tries the prior moved down (ACQUIRE_SHIFTS).
+2. *Patch*: a rotation-normalised mouth patch (half-width = ``PATCH_W`` patch pixels), one
+   ``cv2.warpAffine`` (area-averaged first when the mouth is large).
+3. *Segment*: spatial fuzzy c-means (:class:`~nurbsface.core.lips.fcm.SpatialFCM`, c = 3) on
+   (L*/4, a*, b*, u*, v*) after a skin-referenced white balance (the mouth's own surround is the
+   neutral point, so the model adapts to each face and light), contrast-normalised by the
+   skin's own spread, warm-started from the previous frame.
+4. *Choose clusters*: position decides which clusters can be lips (denser in the central
+   ellipse), colour which of them (the reddest); teeth (light and neutral) are opening.
+5. *Presence gates* (colour): skin-like surround, lips redder than skin, the surround still the
+   face's own skin colour.
+6. *Regions* and *fit*: the connected lip region near the predicted mouth; Liew's model fitted
+   analytically (:func:`~nurbsface.core.lips.model.fit_lip_map`), widened to the mouth's ends.
+7. *Opening*: region fit of the inner opening (:func:`~nurbsface.core.lips.model.refine_region`).
+8. *Presence gates* (shape): plausible size and turn, a model that fits, lips that differ
+   from skin (SEP_MIN: a hand or a cheek-coloured cover over the mouth fails here or in 4-5).
+9. *To image*: the measurement in image pixels, its confidence, the state for the next frame.
+
+A failed gate, or any exception inside the analysis, gives ``found = False`` with a ``reason``
+(never a traceback) and hands over to the detector.
 
 :func:`analyze_video` runs the analyser over a file and then smooths each parameter with a
 centred (zero-lag) filter inside runs of found frames. :class:`LipTrack` is the track model
