@@ -269,9 +269,10 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
         jr, a0, a1 = jc[first], st[first], en[first] - 1   # first and last non-lip rows
         cc = cols[jr]
         # sub-pixel: crossing above a0 and below a1
-        pa, pb = p[a0 - 1, cc], p[a0, cc]
+        # (rows clamped: a run touching the patch edge must not wrap or run off it)
+        pa, pb = p[np.maximum(a0 - 1, 0), cc], p[a0, cc]
         ya = a0 - 1 + np.minimum(np.maximum((pa - 0.5) / np.maximum(pa - pb, 1e-6), 0), 1)
-        pc, pd = p[a1, cc], p[a1 + 1, cc]
+        pc, pd = p[a1, cc], p[np.minimum(a1 + 1, H - 1), cc]
         yb2 = a1 + np.minimum(np.maximum((0.5 - pc) / np.maximum(pd - pc, 1e-6), 0), 1)
         g = np.maximum(yb2 - ya, 0.0)
         cen = central[jr]

@@ -152,3 +152,16 @@ def test_broken_frames_are_not_found_with_a_reason():
                 np.zeros((40, 40, 3), np.float32), np.full((60, 80), 128, np.uint8)):
         rec = an.process(bad, 0.0)
         assert not rec.found and rec.reason
+
+
+def test_fit_with_an_opening_that_touches_the_patch_edge():
+    """A lip mask whose non-lip run reaches the patch's last row (found by a grown region)
+    used to index past the patch."""
+    from nurbsface.core.lips.model import fit_lip_map
+
+    H, W = 12, 40
+    yy, xx = np.mgrid[0:H, 0:W]
+    mask = (np.abs(xx - 20) < 15) & (yy >= 3)
+    p = np.where(mask, 0.9, 0.05)
+    p[8:, 10:30] = 0.1        # the opening runs to the bottom row
+    fit_lip_map(p, mask)      # must not raise (None or a fit)
