@@ -430,6 +430,7 @@ class _Clusters:
     p: np.ndarray
     skin_ab: np.ndarray
     sep: float
+    teeth: np.ndarray | None = None
 
 
 @dataclass
@@ -911,7 +912,7 @@ class LipAnalyzer:
         if teeth.any():
             p = np.where(teeth, 0.0, p)
         return _Clusters(lip=lip, skin=skin, p=p, skin_ab=seg.ref_lab[1:3],
-                         sep=math.sqrt(float(dv @ dv)))
+                         sep=math.sqrt(float(dv @ dv)), teeth=teeth)
 
     def _colour_gates(self, seg: _Segmentation, cl: _Clusters, initial: bool) -> bool:
         """Stage *presence gates* (colour): a skin-coloured surround (SKIN_HUE, SKIN_CHROMA_MIN),
@@ -946,6 +947,16 @@ class LipAnalyzer:
             return None
         ok &= area >= REGION_MIN_SHARE * area[ok].max()
         mask = np.concatenate([[False], ok])[lab_img]
+        if cl.teeth is not None and cl.teeth.any():
+            # Teeth that touch the lips are inside the mouth: the outer contour encloses them
+            # (and the opening fit sees them as opening), also where the upper lip above them
+            # is too thin or dark to segment.
+            n_t, lab_t = cv2.connectedComponents(cl.teeth.view(np.uint8), connectivity=8)
+            near = cv2.dilate(mask.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
+            touch = np.zeros(n_t, bool)
+            touch[np.unique(lab_t[near & cl.teeth])] = True
+            touch[0] = False
+            mask = mask | touch[lab_t]
         L, L_skin = seg.x[..., 0] / L_WEIGHT, float(seg.v[cl.skin, 0] / L_WEIGHT)
         lip_cols = _lip_columns(mask)
         return _Region(p=cl.p, mask=mask, corners=_line_corners(L, mask, L_skin, lip_cols=lip_cols),
