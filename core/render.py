@@ -26,7 +26,8 @@ import numpy as np
 from .atomic import atomic_path
 from .camera import VIEWS, Camera, view_camera
 
-__all__ = ["VIEWS", "Camera", "OffscreenRenderer", "add_head", "add_lights", "visible_subset", "apply_camera", "contact_sheet",
+__all__ = ["MATERIALS", "VIEWS", "Camera", "OffscreenRenderer", "add_head", "face_materials",
+           "group_material", "add_lights", "visible_subset", "apply_camera", "contact_sheet",
            "parse_size", "polydata", "render_image", "render_png", "save_png", "set_view",
            "update_normals", "view_camera"]
 from .errors import NurbsfaceError
@@ -68,30 +69,124 @@ def polydata(vertices: np.ndarray, faces: np.ndarray):
     return pv.PolyData(np.asarray(vertices, dtype=float), flat)
 
 
+#: Surface materials by kind: VTK lighting coefficients and the colour used when the mesh has no
+#: vertex colours. Enamel is brighter and glossier than skin, the eyes wet, gums and tongue moist.
+MATERIALS: dict[str, dict] = {
+    "skin": {"ambient": 0.12, "diffuse": 0.85, "specular": 0.15, "specular_power": 12.0,
+             "rgb": SKIN_RGB},
+    "teeth": {"ambient": 0.22, "diffuse": 0.85, "specular": 0.45, "specular_power": 40.0,
+              "rgb": (236, 230, 214)},
+    "gums": {"ambient": 0.16, "diffuse": 0.85, "specular": 0.3, "specular_power": 24.0,
+             "rgb": (200, 104, 112)},
+    "tongue": {"ambient": 0.16, "diffuse": 0.85, "specular": 0.3, "specular_power": 20.0,
+               "rgb": (196, 100, 106)},
+    "eyes": {"ambient": 0.15, "diffuse": 0.85, "specular": 0.55, "specular_power": 50.0,
+             "rgb": (238, 236, 230)},
+}
+
+
+def group_material(name: str) -> str:
+    """Material kind of a mesh group from its name (``skin`` for anything unrecognised):
+    teeth / tooth -> teeth, gum -> gums, tongue, eye / cornea / iris / sclera -> eyes."""
+    n = name.lower()
+    if "tongue" in n:
+        return "tongue"
+    if "gum" in n:
+        return "gums"
+    if "teeth" in n or "tooth" in n:
+        return "teeth"
+    if "eye" in n and "brow" not in n and "lash" not in n and "lid" not in n or any(
+            k in n for k in ("cornea", "iris", "sclera", "pupil")):
+        return "eyes"
+    return "skin"
+
+
+def face_materials(mesh: FaceMesh) -> np.ndarray:
+    """(m,) index into ``list(MATERIALS)`` of each face's material (by its group's name)."""
+    kinds = list(MATERIALS)
+    out = np.zeros(mesh.n_faces, np.int64)
+    for g, idx in mesh.groups.items():
+        out[np.asarray(idx, np.int64)] = kinds.index(group_material(g))
+    return out
+
+
 def head_colors(mesh: FaceMesh) -> np.ndarray:
-    """(n, 3) uint8 vertex colours: the mesh's own or a uniform skin tone."""
+    """(n, 3) uint8 vertex colours: the mesh's own, else each material's colour (skin tone for
+    vertices of no recognised group)."""
     if mesh.vertex_colors is not None and len(mesh.vertex_colors) == mesh.n_vertices:
         return np.asarray(mesh.vertex_colors, dtype=np.uint8)
-    return np.tile(np.array(SKIN_RGB, dtype=np.uint8), (mesh.n_vertices, 1))
+    rgb = np.tile(np.array(SKIN_RGB, dtype=np.uint8), (mesh.n_vertices, 1))
+    for g, idx in mesh.groups.items():
+        kind = group_material(g)
+        if kind != "skin" and len(idx):
+            rgb[np.unique(mesh.faces[np.asarray(idx, np.int64)])] = MATERIALS[kind]["rgb"]
+    return rgb
 
 
 @dataclass
 class HeadActors:
-    """What :func:`add_head` put in a plotter: update ``poly.points`` in place per frame."""
+    """What :func:`add_head` put in a plotter: update ``poly.points`` in place per frame
+    (then ``poly.Modified()``). ``actor`` draws the skin; ``parts`` {material: actor} the other
+    materials (teeth, gums, tongue, eyes), fed from ``poly`` through a cell extraction."""
 
     poly: object
     actor: object
+    parts: dict | None = None
+
+
+def _set_material(prop, kind: str) -> None:
+    m = MATERIALS[kind]
+    prop.SetAmbient(m["ambient"])
+    prop.SetDiffuse(m["diffuse"])
+    prop.SetSpecular(m["specular"])
+    prop.SetSpecularPower(m["specular_power"])
+    prop.SetInterpolationToPhong()
 
 
 def add_head(plotter, mesh: FaceMesh, vertices: np.ndarray | None = None, *, colors=None,
              specular: float = 0.15) -> HeadActors:
-    """Add the head as one smooth-shaded actor with per-vertex colours."""
+    """Add the head, smooth-shaded with per-vertex colours, one actor per material
+    (:data:`MATERIALS`, chosen by group name: :func:`group_material`). A mesh whose groups are
+    all skin is one actor drawing ``poly`` directly."""
     poly = polydata(mesh.vertices if vertices is None else vertices, mesh.faces)
     poly.point_data["rgb"] = head_colors(mesh) if colors is None else np.asarray(colors, np.uint8)
-    actor = plotter.add_mesh(poly, scalars="rgb", rgb=True, smooth_shading=True, specular=specular,
-                             specular_power=12, ambient=0.12, diffuse=0.85, show_scalar_bar=False,
-                             name="head")
-    return HeadActors(poly, actor)
+    mats = face_materials(mesh)
+    kinds = list(MATERIALS)
+    present = [kinds[k] for k in np.unique(mats)]
+    if present == ["skin"]:
+        actor = plotter.add_mesh(poly, scalars="rgb", rgb=True, smooth_shading=True,
+                                 specular=specular, specular_power=12, ambient=0.12, diffuse=0.85,
+                                 show_scalar_bar=False, name="head")
+        return HeadActors(poly, actor, {})
+    import vtk
+
+    update_normals(poly)
+    actors = {}
+    for kind in present:
+        ids = vtk.vtkIdList()
+        for i in np.nonzero(mats == kinds.index(kind))[0]:
+            ids.InsertNextId(int(i))
+        ex = vtk.vtkExtractCells()
+        ex.SetInputData(poly)
+        ex.SetCellList(ids)
+        geo = vtk.vtkGeometryFilter()
+        geo.SetInputConnection(ex.GetOutputPort())
+        mapper = vtk.vtkPolyDataMapper()
+        mapper.SetInputConnection(geo.GetOutputPort())
+        mapper.SetScalarModeToUsePointFieldData()
+        mapper.SelectColorArray("rgb")
+        mapper.SetColorModeToDirectScalars()
+        mapper.ScalarVisibilityOn()
+        actor = vtk.vtkActor()
+        actor.SetMapper(mapper)
+        _set_material(actor.GetProperty(), kind)
+        if kind == "skin":
+            actor.GetProperty().SetSpecular(specular)
+        plotter.add_actor(actor, name="head" if kind == "skin" else f"head_{kind}",
+                          reset_camera=False)
+        actors[kind] = actor
+    main = actors.get("skin", next(iter(actors.values())))
+    return HeadActors(poly, main, {k: a for k, a in actors.items() if a is not main})
 
 
 def add_lights(plotter) -> None:
@@ -109,6 +204,7 @@ def update_normals(poly) -> None:
     n = poly.compute_normals(point_normals=True, cell_normals=False, split_vertices=False,
                              consistent_normals=False, auto_orient_normals=False, inplace=False)
     poly.point_data["Normals"] = n.point_data["Normals"]
+    poly.point_data.active_normals_name = "Normals"
 
 
 def set_view(plotter, mesh: FaceMesh, view: str = "front", *, view_angle: float = 30.0) -> Camera:
@@ -127,7 +223,19 @@ def apply_camera(plotter, c: Camera) -> None:
     plotter.reset_camera_clipping_range()
 
 
-def visible_subset(mesh: FaceMesh, cam: Camera, size, margin: float = 0.15):
+def _kept_groups(mesh: FaceMesh, kept: np.ndarray) -> dict:
+    """Groups of ``mesh`` renumbered to the faces ``mesh.faces[kept]`` (kept: (m,) bool)."""
+    new = np.cumsum(kept) - 1
+    out = {}
+    for g, idx in mesh.groups.items():
+        idx = np.asarray(idx, np.int64)
+        idx = idx[kept[idx]]
+        out[g] = new[idx]
+    return out
+
+
+def visible_subset(mesh: FaceMesh, cam: Camera, size, margin: float = 0.15,
+                   return_kept: bool = False):
     """Vertices and triangles of ``mesh`` a fixed camera can see (with a margin).
 
     Returns ``(used (k,) sorted vertex indices, faces (m, 3) original indices)``: triangles with
@@ -153,6 +261,8 @@ def visible_subset(mesh: FaceMesh, cam: Camera, size, margin: float = 0.15):
         np.linalg.norm(fn, axis=1) * np.linalg.norm(to_cam, axis=1) + 1e-12)
     keep = ok_v[f].any(axis=1) & (cosang > -0.25)
     faces = f[keep]
+    if return_kept:
+        return np.unique(faces), faces, keep
     return np.unique(faces), faces
 
 
@@ -175,15 +285,19 @@ class OffscreenRenderer:
         self.mesh = mesh
         self._used = None
         if cull:
-            used, faces = visible_subset(mesh, view_camera(mesh, view), size, cull_margin)
+            used, faces, faces_kept = visible_subset(mesh, view_camera(mesh, view), size,
+                                                     cull_margin, return_kept=True)
             if len(faces):
                 self._used = used
                 remap = np.full(mesh.n_vertices, -1, np.int64)
                 remap[used] = np.arange(len(used))
                 vc = None if mesh.vertex_colors is None else mesh.vertex_colors[used]
                 colors = None if colors is None else np.asarray(colors)[used]
+                if colors is None and vc is None:
+                    colors = head_colors(mesh)[used]
                 mesh = FaceMesh(mesh.vertices[used], remap[faces], vertex_colors=vc,
-                                landmarks={}, name=mesh.name)
+                                groups=_kept_groups(mesh, faces_kept), landmarks={},
+                                name=mesh.name)
         self.size = (int(size[0]), int(size[1]))
         import vtk
 

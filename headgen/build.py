@@ -164,17 +164,16 @@ PARAMS: dict = {
         "gum_overlap": 0.6, "gum_thick": 0.8,
         "upper": {"labial_z": 8.0, "arch_radius": 16.0, "teeth": [
             ["incisor", 8.0, 10.0, 5.0, -76.6], ["incisor", 6.4, 9.0, 4.6, -76.0],
-            ["canine", 7.0, 9.5, 6.0, -76.3], ["premolar", 6.4, 7.5, 7.0, -75.6],
-            ["premolar", 6.2, 7.0, 7.2, -75.3]]},
+            ["canine", 7.0, 9.5, 6.0, -76.3], ["premolar", 6.4, 7.5, 7.0, -75.6]]},
         "lower": {"labial_z": 3.8, "arch_radius": 14.0, "teeth": [
             ["incisor", 5.2, 8.0, 4.4, -74.9], ["incisor", 5.8, 8.0, 4.6, -75.0],
-            ["canine", 6.6, 8.5, 5.6, -75.2], ["premolar", 6.6, 7.5, 6.6, -76.1],
-            ["premolar", 6.8, 7.0, 7.0, -76.2]]},
+            ["canine", 6.6, 8.5, 5.6, -75.2], ["premolar", 6.6, 7.5, 6.6, -76.1]]},
         "tongue": {"centre": [0.0, -80.5, -6.0], "radii": [11.0, 3.2, 6.0], "expo": 2.3,
                    "tip_narrow": 0.35, "groove": 0.5, "tip_drop": 0.6, "n_lat": 16, "n_lon": 24},
     },
     "colors": {
         "skin": [226, 178, 152], "lip": [196, 112, 108], "mouth": [120, 45, 50],
+        "mouth_front": [176, 78, 84],
         "tooth": [236, 230, 214], "tooth_neck": [214, 200, 172], "gum": [200, 104, 112],
         "tongue": [196, 100, 106], "tongue_under": [160, 70, 80],
         "brow": [118, 84, 66], "conjunctiva": [205, 132, 126], "lash": [62, 44, 38], "nostril": [140, 82, 78],
@@ -1035,7 +1034,13 @@ def skin_colors(P, V):
              * (zb > cz - rz - 3.0))
     skin = np.asarray(C["skin"], float)
     col = skin * (1 - lip[:, None]) + np.asarray(C["lip"], float) * lip[:, None]
-    col = col * (1 - inner[:, None]) + np.asarray(C["mouth"], float) * inner[:, None]
+    # the mouth's inside: moist pink near the lips, darker toward the back and the cheeks (it
+    # reads as a mouth, not a hole, and the stretched side walls of an open mouth stay dim)
+    depth = np.clip((M["slit_back_z"] + 2.0 - zb) / 16.0, 0.0, 1.0)
+    side = np.clip((ax - 0.55 * M["corner_x"]) / (0.4 * M["corner_x"]), 0.0, 1.0)
+    shade = (1.0 - 0.45 * depth) * (1.0 - 0.5 * side)
+    mouth = np.asarray(C["mouth_front"], float) * shade[:, None]
+    col = col * (1 - inner[:, None]) + mouth * inner[:, None]
     # eyebrows: a soft darker band above the brow ridge
     Ey = P["eye"]
     u = ax - Ey["x"]

@@ -152,6 +152,8 @@ def _arch_row(P, upper: bool):
     up = np.array([0.0, 1.0, 0.0]) if upper else np.array([0.0, -1.0, 0.0])
     U, Fu = superellipsoid(T["n_lat"], T["n_lon"], T["expo"])
     G, Fg = superellipsoid(T["gum_n_lat"], T["gum_n_lon"], T["gum_expo"])
+    if not upper:   # the local frame (along, down, out) is left-handed: keep faces outward
+        Fu, Fg = Fu[:, ::-1].copy(), Fg[:, ::-1].copy()
     margin = T["clearance"]
     teeth, gums = [], []
     s = 0.5 * T["gap"]

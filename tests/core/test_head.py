@@ -7,7 +7,8 @@ import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
-from nurbsface.core.head import default_head_constants, default_head_mirror, load_default_head
+from nurbsface.core.head import (HEAD_GROUPS, default_head_constants, default_head_mirror,
+                                 load_default_head)
 from nurbsface.core.mesh import LANDMARK_NAMES
 
 
@@ -61,9 +62,9 @@ def test_size_and_finite(head, skin):
     assert 20000 <= len(V) <= 80000
     assert np.all(np.isfinite(head.vertices))
     assert head.name == "default_head"
-    assert set(head.groups) >= {"skin", "eye_l", "eye_r"}
+    assert set(head.groups) == set(HEAD_GROUPS)
     # the groups partition the faces
-    allf = np.concatenate([head.groups[g] for g in ("skin", "eye_l", "eye_r")])
+    allf = np.concatenate([head.groups[g] for g in HEAD_GROUPS])
     assert np.array_equal(np.sort(allf), np.arange(head.n_faces))
 
 
@@ -336,3 +337,130 @@ def test_cli_writes_the_three_files(tmp_path, capsys):
     assert p["format"] == "nurbsface-head-params" and p["params"]["grid_mm"] == 3.0
     assert main(["--out", str(tmp_path), "--grid", "0.01"]) == 2     # refused, no traceback
     assert "--grid" in capsys.readouterr().err
+
+
+def test_reassembling_the_shipped_skin_reproduces_the_shipped_head_bit_for_bit(head):
+    """Everything after the skin mesh (colours, eyes, teeth, gums, tongue, landmarks, mirror) is
+    rebuilt from the current table on the shipped skin and must equal the shipped file exactly;
+    the skin itself is covered by the coarse build above and the full build (python -m
+    nurbsface.headgen) writes the same skin."""
+    from nurbsface.headgen import reassemble
+    from nurbsface.resources import resource_path
+
+    g = reassemble(resource_path("default_head.npz"))
+    with np.load(resource_path("default_head.npz"), allow_pickle=False) as z:
+        keys = [k for k in z.files if k != "format_version"]
+        assert set(keys) == {k for k, v in g.items() if isinstance(v, np.ndarray)}
+        for k in keys:
+            assert g[k].dtype == z[k].dtype and np.array_equal(g[k], z[k]), k
+    assert g["landmarks"] == head.landmarks
+
+
+# --------------------------------------------------------------------------- mouth parts
+def _z_parity(points, tri):
+    """(k,) number of triangles a ray from each point toward +z crosses (xy point-in-triangle)."""
+    out = np.zeros(len(points), np.int64)
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    lo = np.minimum(np.minimum(a, b), c)[:, :2]
+    hi = np.maximum(np.maximum(a, b), c)[:, :2]
+    for s in range(0, len(points), 256):
+        p = points[s : s + 256]
+        box = np.all((p[:, None, :2] >= lo[None]) & (p[:, None, :2] <= hi[None]), axis=2)
+        pi, ti = np.nonzero(box)
+        if not len(pi):
+            continue
+        A, B, C, P = a[ti], b[ti], c[ti], p[pi]
+        d = (B[:, 0] - A[:, 0]) * (C[:, 1] - A[:, 1]) - (B[:, 1] - A[:, 1]) * (C[:, 0] - A[:, 0])
+        ok = np.abs(d) > 1e-12
+        d = np.where(ok, d, 1.0)
+        u = ((P[:, 0] - A[:, 0]) * (C[:, 1] - A[:, 1]) - (P[:, 1] - A[:, 1]) * (C[:, 0] - A[:, 0])) / d
+        v = ((B[:, 0] - A[:, 0]) * (P[:, 1] - A[:, 1]) - (B[:, 1] - A[:, 1]) * (P[:, 0] - A[:, 0])) / d
+        inside = ok & (u >= 0) & (v >= 0) & (u + v <= 1)
+        zt = A[:, 2] + u * (B[:, 2] - A[:, 2]) + v * (C[:, 2] - A[:, 2])
+        hit = inside & (zt > P[:, 2])
+        out[s:] [: len(p)] += np.bincount(pi[hit], minlength=len(p))
+    return out
+
+
+MOUTH = ("teeth_upper", "gums_upper", "teeth_lower", "gums_lower", "tongue")
+
+
+def test_mouth_parts_are_closed_and_inside_the_mouth_cavity(head, skin, consts):
+    V, Fs = skin
+    ym = consts["mouth_line_y"]
+    for g in MOUTH:
+        F = head.faces[head.groups[g]]
+        edges, counts = _edges(F)
+        assert len(F) > 200 and np.all(counts == 2), g            # closed pieces
+        a, b, c = (head.vertices[F[:, k]] for k in range(3))
+        assert np.einsum("ij,ij->i", a, np.cross(b, c)).sum() > 0, g   # outward
+    pv = head.group_vertices(*MOUTH)
+    P = head.vertices[pv]
+    # behind the lips, around the mouth line, within the mouth's width
+    assert P[:, 2].max() < head.vertices[head.landmarks["upper_lip_bottom"], 2] - 8
+    assert np.all(np.abs(P[:, 1] - ym) < 14) and np.abs(P[:, 0]).max() < consts["mouth_half_width"]
+    # every part vertex is in the air of the mouth cavity, not in the flesh: a ray toward +z
+    # crosses the closed skin an even number of times
+    cz = V[Fs].mean(axis=1)
+    near = (np.abs(cz[:, 0]) < 40) & (np.abs(cz[:, 1] - ym) < 30) & (cz[:, 2] > -40)
+    par = _z_parity(P[::2], V[Fs[near]])
+    assert np.all(par % 2 == 0), f"{np.sum(par % 2 == 1)} mouth-part vertices inside the skin"
+    # the incisors' biting edges meet near the mouth line, upper in front of lower (overjet)
+    up = head.vertices[head.group_vertices("teeth_upper")]
+    lo = head.vertices[head.group_vertices("teeth_lower")]
+    assert ym - 4 < up[:, 1].min() < ym and ym - 3 < lo[:, 1].max() < ym + 1
+    assert up[:, 2].max() > lo[:, 2].max() + 2
+
+
+@pytest.fixture(scope="module")
+def posed(head):
+    from nurbsface.core.facs import load_facs
+    from nurbsface.core.placement import muscles_for
+
+    ms = muscles_for(head)
+    facs = load_facs()
+    out = {"neutral": ms.deform({})}
+    for e in ("close mouth", "bite lip", "surprise", "happiness", "disgust"):
+        out[e] = ms.deform(facs.expression(e, ms.names))
+    return out
+
+
+def test_jaw_moves_lower_teeth_gums_tongue_rigidly_and_leaves_the_upper_teeth(head, posed):
+    from nurbsface.core.muscles import rodrigues
+
+    V0, V1 = head.vertices, posed["surprise"]
+    for g in ("teeth_upper", "gums_upper"):
+        vi = head.group_vertices(g)
+        assert np.abs(V1[vi] - V0[vi]).max() < 1e-9, g
+    vi = head.group_vertices("teeth_lower", "gums_lower", "tongue")
+    d = V1[vi] - V0[vi]
+    assert np.linalg.norm(d, axis=1).min() > 1.0                 # the jaw opened
+    # one rotation about the jaw axis maps all of them (rigid): fit it and check the residual
+    piv = np.asarray(default_head_constants()["jaw_pivot_l"]) * [0, 1, 1]
+    A, B = V0[vi] - piv, V1[vi] - piv
+    cr = A[:, 1] * B[:, 2] - A[:, 2] * B[:, 1]
+    ang = np.arctan2(cr, np.einsum("ij,ij->i", A[:, 1:], B[:, 1:]))
+    R = rodrigues(np.array([1.0, 0.0, 0.0]), float(np.median(ang)))
+    assert np.abs(A @ R.T - B).max() < 1e-6
+    # the mouth's roof does not follow the jaw (no curtain of skin across the open mouth)
+    ub = head.landmarks["upper_lip_bottom"]
+    assert abs(V1[ub, 1] - V0[ub, 1]) < 1.5
+
+
+@pytest.mark.parametrize("pose", ["neutral", "close mouth", "bite lip", "surprise", "happiness",
+                                  "disgust"])
+def test_lips_do_not_cross_the_teeth(head, posed, consts, pose):
+    """No lip vertex is inside a tooth or gum in the posed head (ray parity against the posed
+    teeth and gums, which are closed)."""
+    V = posed[pose]
+    ym, W = consts["mouth_line_y"], consts["mouth_half_width"]
+    n_skin = int(head.faces[head.groups["skin"]].max()) + 1
+    S = head.vertices[:n_skin]
+    # the lips: skin in front of the mouth cavity (its front is at the slit's back, z' = 4 mm)
+    zb = S[:, 2] + S[:, 0] ** 2 / (2 * 42.0)
+    lips = np.nonzero((np.abs(S[:, 0]) < W + 2) & (np.abs(S[:, 1] - ym) < 16) & (zb > 4.0))[0]
+    assert len(lips) > 500
+    F = head.faces[np.concatenate([head.groups[g] for g in MOUTH[:4]])]
+    par = _z_parity(V[lips], V[F])
+    bad = lips[par % 2 == 1]
+    assert len(bad) == 0, f"{pose}: {len(bad)} lip vertices inside the teeth, e.g. {V[bad[:3]]}"
