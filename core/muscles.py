@@ -731,8 +731,8 @@ def split_teeth_groups(mesh, face: FaceInfo) -> dict[str, np.ndarray]:
     gum and neither "upper" nor "lower") divided into ``<name>:upper`` and ``<name>:lower``.
 
     Each connected piece (a tooth) goes whole to the side of the slit its centroid is on: below
-    the plane through the jaw axis and the mouth centre (:meth:`FaceInfo.lower_weight` > 1/2)
-    is the lower jaw. Returns {name: vertex indices} of all groups (the split ones added).
+    the slit line (the parabola through the mouth corners and the inner lip mid-point, in the
+    face frame) is the lower jaw. Returns {name: vertex indices} of all groups (the split ones added).
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
@@ -754,8 +754,12 @@ def split_teeth_groups(mesh, face: FaceInfo) -> dict[str, np.ndarray]:
         _, lab = connected_components(adj, directed=False)
         cent = np.stack([np.bincount(lab, weights=mesh.vertices[vid, c]) for c in range(3)], 1)
         cent /= np.bincount(lab)[:, None]
-        low = face.lower_weight(cent, band_mid=max(face.lip_gap, 1e-3 * face.scale),
-                                band_side=0.45 * face.scale) > 0.5
+        keys = face.to_local(np.stack([face.mouth_corner_r, face.mouth_center,
+                                       face.mouth_corner_l]))
+        q = face.to_local(cent)
+        slit = np.polyval(np.polyfit(keys[:, 0], keys[:, 1], 2),
+                          np.clip(q[:, 0], keys[0, 0], keys[2, 0]))
+        low = q[:, 1] < slit
         out[g + ":lower"] = vid[low[lab]]
         out[g + ":upper"] = vid[~low[lab]]
     return out

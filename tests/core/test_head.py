@@ -464,3 +464,34 @@ def test_lips_do_not_cross_the_teeth(head, posed, consts, pose):
     par = _z_parity(V[lips], V[F])
     bad = lips[par % 2 == 1]
     assert len(bad) == 0, f"{pose}: {len(bad)} lip vertices inside the teeth, e.g. {V[bad[:3]]}"
+
+
+def test_unsplit_teeth_group_is_split_per_tooth_by_the_slit(head):
+    """An imported head with one "teeth" group: pieces below the slit ride the jaw, the others
+    stay; the material of every mouth group is chosen by name."""
+    from nurbsface.core.mesh import FaceMesh
+    from nurbsface.core.muscles import JawControl, split_teeth_groups
+    from nurbsface.core.placement import muscles_for
+    from nurbsface.core.render import group_material
+
+    g = dict(head.groups)
+    teeth = np.concatenate([g.pop("teeth_upper"), g.pop("teeth_lower")])
+    g["teeth"] = teeth
+    mesh = FaceMesh(head.vertices, head.faces, groups=g, vertex_colors=head.vertex_colors,
+                    landmarks=head.landmarks)
+    ms = muscles_for(mesh)
+    parts = split_teeth_groups(mesh, ms.face)
+    assert set(parts["teeth:upper"]) == set(head.group_vertices("teeth_upper"))
+    assert set(parts["teeth:lower"]) == set(head.group_vertices("teeth_lower"))
+    jaw = next(c for c in ms.controls.values() if isinstance(c, JawControl))
+    assert "teeth:lower" in jaw.jaw_groups(parts) and "teeth:upper" not in jaw.jaw_groups(parts)
+    assert {"helper-lower-teeth", "helper-tongue"} <= set(jaw.jaw_groups(
+        {"helper-upper-teeth": 0, "helper-lower-teeth": 0, "helper-tongue": 0, "body": 0}))
+    assert "helper-upper-teeth" not in jaw.jaw_groups({"helper-upper-teeth": 0})
+    assert [group_material(n) for n in ("teeth_upper", "helper-lower-teeth", "gums_lower",
+                                        "tongue", "helper-l-eye", "eye_r", "skin", "eyebrows")] \
+        == ["teeth", "teeth", "gums", "tongue", "eyes", "eyes", "skin", "skin"]
+    V = ms.deform({jaw.name: 1.0})
+    up, lo = parts["teeth:upper"], parts["teeth:lower"]
+    assert np.abs(V[up] - head.vertices[up]).max() < 1e-9
+    assert np.linalg.norm(V[lo] - head.vertices[lo], axis=1).min() > 1.0
