@@ -163,11 +163,11 @@ PARAMS: dict = {
         "gum_n_lat": 8, "gum_n_lon": 14, "gum_expo": 2.4, "gum_height": 4.0,
         "gum_overlap": 0.6, "gum_thick": 0.8,
         "upper": {"labial_z": 8.0, "arch_radius": 16.0, "teeth": [
-            ["incisor", 8.0, 10.0, 5.0, -76.6], ["incisor", 6.4, 9.0, 4.6, -76.0],
-            ["canine", 7.0, 9.5, 6.0, -76.3], ["premolar", 6.4, 7.5, 7.0, -75.6]]},
+            ["incisor", 8.0, 10.5, 5.0, -77.4], ["incisor", 6.4, 9.5, 4.6, -76.8],
+            ["canine", 7.0, 10.0, 6.0, -77.0], ["premolar", 6.4, 8.0, 7.0, -76.2]]},
         "lower": {"labial_z": 3.8, "arch_radius": 14.0, "teeth": [
-            ["incisor", 5.2, 8.0, 4.4, -74.9], ["incisor", 5.8, 8.0, 4.6, -75.0],
-            ["canine", 6.6, 8.5, 5.6, -75.2], ["premolar", 6.6, 7.5, 6.6, -76.1]]},
+            ["incisor", 5.2, 7.5, 4.4, -75.7], ["incisor", 5.8, 7.5, 4.6, -75.8],
+            ["canine", 6.6, 8.0, 5.6, -76.0], ["premolar", 6.6, 7.0, 6.6, -76.8]]},
         "tongue": {"centre": [0.0, -80.5, -6.0], "radii": [11.0, 3.2, 6.0], "expo": 2.3,
                    "tip_narrow": 0.35, "groove": 0.5, "tip_drop": 0.6, "n_lat": 16, "n_lon": 24},
     },
@@ -1038,9 +1038,16 @@ def skin_colors(P, V):
     # reads as a mouth, not a hole, and the stretched side walls of an open mouth stay dim)
     depth = np.clip((M["slit_back_z"] + 2.0 - zb) / 16.0, 0.0, 1.0)
     side = np.clip((ax - 0.55 * M["corner_x"]) / (0.4 * M["corner_x"]), 0.0, 1.0)
-    shade = (1.0 - 0.45 * depth) * (1.0 - 0.5 * side)
+    shade = (1.0 - 0.45 * depth) * (1.0 - 0.7 * side)
     mouth = np.asarray(C["mouth_front"], float) * shade[:, None]
     col = col * (1 - inner[:, None]) + mouth * inner[:, None]
+    # the slit's walls (the lips' inner mucosa, seen when the mouth opens): the vermilion turns
+    # into the mouth's colour going in, and darkens toward the corners
+    zf = M["lower_lip"][2]
+    into = np.clip((zf - 4.0 - zb) / 6.0, 0.0, 1.0) * (np.abs(y - ym) < 3.0) * (ax < M["corner_x"] + 1.0)
+    into = into * (zb > M["slit_back_z"] - 1.0)
+    wall = np.asarray(C["mouth_front"], float) * (1.0 - 0.55 * side)[:, None]
+    col = col * (1 - into[:, None]) + wall * into[:, None]
     # eyebrows: a soft darker band above the brow ridge
     Ey = P["eye"]
     u = ax - Ey["x"]
