@@ -814,7 +814,9 @@ class JawControl(Control):
             raise FileFormatError(source, "must be a list of group names", f"muscles.{kw['name']}.rigid_groups")
         return cls(rigid_groups=rg, **kw)
 
-    def weight_field(self, ctx, pts) -> np.ndarray:
+    def weight_field(self, ctx, pts, normals=None) -> np.ndarray:
+        """(k,) jaw weight of ``(k, 3)`` points; ``normals`` (k, 3): their surface normals (the
+        override above the slit then applies to downward-facing surfaces only)."""
         fc = ctx.face
         S = fc.scale
         w = fc.lower_weight(pts, band_mid=max(self.band_mid * fc.lip_gap, 1e-3 * S),
@@ -826,14 +828,19 @@ class JawControl(Control):
         w *= 1.0 - smoothstep((chin_y - q[:, 1]) / max(self.neck * S, _EPS))
         # Behind the lips the plane through the jaw axis rises above the slit, so the upper lip's
         # inner surface and the roof of the mouth would follow the jaw (a curtain across an
-        # open mouth). Between the mouth corners nothing above the slit line (the parabola
-        # through the corners and the inner lip mid-point) follows the jaw.
+        # open mouth). Between the mouth corners no downward-facing surface above the slit line
+        # (the parabola through the corners and the inner lip mid-point) follows the jaw; an
+        # upward-facing one above it (a lower lip's lining curling up behind the teeth, as on
+        # MakeHuman heads) belongs to the jaw and keeps its weight.
         keys = fc.to_local(np.stack([fc.mouth_corner_r, fc.mouth_center, fc.mouth_corner_l]))
         coef = np.polyfit(keys[:, 0], keys[:, 1], 2)
         half = max(0.5 * abs(keys[2, 0] - keys[0, 0]), _EPS)
         h_in = np.polyval(coef, np.clip(q[:, 0], keys[0, 0], keys[2, 0])) - q[:, 1]
         w_in = smoothstep(0.5 + h_in / max(0.45 * fc.lip_gap, 1e-3 * S))
         lat = 1.0 - smoothstep((np.abs(q[:, 0] - keys[1, 0]) / half - 1.0) / 0.3)
+        if normals is not None:
+            ny = np.asarray(normals, float) @ fc.axes[1]
+            lat = lat * smoothstep((0.2 - ny) / 0.4)
         return w * (1.0 - lat * (1.0 - w_in))
 
     def jaw_groups(self, groups) -> list[str]:
@@ -852,7 +859,8 @@ class JawControl(Control):
     def _bind(self, ctx):
         C = ctx.vertices[ctx.skin]
         w = np.zeros(len(ctx.vertices))
-        w[ctx.skin] = self.weight_field(ctx, C)
+        nrm = None if ctx.normals is None else ctx.normals[ctx.skin]
+        w[ctx.skin] = self.weight_field(ctx, C, nrm)
         for g in self.jaw_groups(ctx.groups):
             w[ctx.groups[g]] = 1.0
         idx = np.nonzero(w > 1e-9)[0]
@@ -1032,8 +1040,10 @@ class MuscleSet:
         Skin = vertices of the mesh groups named in ``skin_groups`` (all vertices when the mesh
         has none of them). Returns self.
         """
+        normals = None
         if mesh is not None:
             vertices = mesh.vertices
+            normals = mesh.vertex_normals()
             grp = split_teeth_groups(mesh, self.face)
             names = [g for g in self.skin_groups if g in mesh.groups]
             if skin is None:
@@ -1042,7 +1052,7 @@ class MuscleSet:
         v = np.array(vertices, dtype=float, order="C")  # a private copy: views may write theirs
         v.setflags(write=False)
         skin = np.arange(len(v)) if skin is None else np.asarray(skin, dtype=np.int64)
-        self._ctx = _Context(v, skin, groups or {}, self.face)
+        self._ctx = _Context(v, skin, groups or {}, self.face, normals)
         self._bound.clear()
         self._dirty = set(self.controls)
         self._out = None
