@@ -551,8 +551,8 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     uniformly from the range speech and smiles cover (width -20 %..+45 %: a broad smile widens
     the mouth by some 40 %; upper lip -5..+15 %, lower lip -5..+30 %, opening 0..40 % of the
     mouth width; corner lift -0.08..+0.10 mouth widths: a frown to a broad smile; rounding
-    -0.12..+0.10: a broad smile's thinned lips to a pucker): S is then the best sparse linear
-    inverse of
+    -0.12..+0.10: a broad smile's thinned lips to a pucker; the lip heights, measured from the
+    corner line, move with the corners): S is then the best sparse linear inverse of
     this head's lip response, coupling included (a smile's corners rising also lowers h1), with no
     clip's statistics in it: first linearised (bounded least squares per sample, then NNLS), then
     refined through the true non-linear response (:class:`LipResponse`). Deterministic.
@@ -563,6 +563,11 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     lo = np.array([-0.20, -0.05, -0.05, 0.0, -0.08, -0.12])
     hi = np.array([0.45, 0.15, 0.30, 0.40, 0.10, 0.10])
     q = rng.uniform(lo, hi, size=(samples, len(FIT_PARAMS)))
+    # h1 and h2 are heights above / below the corner line: corners rising by ``lift`` lower the
+    # upper lip's height above them and deepen the lower lip's by as much (geometry, not a
+    # statistic), so the drawn lip heights are taken relative to lips that stay put
+    q[:, 1] -= q[:, 4]
+    q[:, 2] += q[:, 4]
     qd = {k: q[:, i] for i, k in enumerate(FIT_PARAMS)}
     qd.update(x_off=np.zeros(samples), delta=np.zeros(samples))
     feats = features(qd)
@@ -584,10 +589,13 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     resp = LipResponse(mesh, deform, names, camera, size)
     q1 = q.copy()
     q1[:, k:] = np.nan
+    def late(slot):
+        return slot[1] in SHAPE_FEATURES
+
     x = _fit_nonlinear(resp, q1, feats, _slots_from_gains(Gains(lin), resp.groups, names),
-                       loss="linear", free=lambda s: s[1] not in SHAPE_FEATURES)
+                       loss="linear", free=lambda s: not late(s))
     # stage 2: the corner-lift and rounding rows on all the targets, stage 1's rows fixed
-    x = _fit_nonlinear(resp, q, feats, x, loss="linear", free=lambda s: s[1] in SHAPE_FEATURES)
+    x = _fit_nonlinear(resp, q, feats, x, loss="linear", free=late)
     return Gains(_rows_from_slots(x, names))
 
 

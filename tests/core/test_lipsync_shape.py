@@ -1,0 +1,206 @@
+"""Corner lift and rounding from the video, their mapping to the corner muscles, and the easing
+of frames without lips (issue 11 items 2 and 3)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from nurbsface.core import lipsync as L
+from nurbsface.core.lips import shape
+from nurbsface.core.lips.model import inner_contour, model_contour
+from nurbsface.core.lips.track import LipFrame, LipTrack
+from tests.conftest import shared_file
+
+
+def _frame(i=0, *, w=30.0, h1=9.0, h2=11.0, gap=0.0, gap_center=0.0, h1_mid=8.0, angle=0.0,
+           center=(100.0, 120.0), found=True, fps=25.0):
+    f = LipFrame(frame=i, time=i / fps, found=found)
+    if not found:
+        return f
+    f.w, f.h1, f.h2, f.gap, f.gap_center, f.h1_mid = w, h1, h2, gap, gap_center, h1_mid
+    f.x_off, f.delta, f.skew, f.angle_deg, f.center = 0.2 * w, 2.0, 0.0, angle, center
+    f.inner_w, f.confidence = 0.8 * w, 1.0
+    a = math.radians(angle)
+    f.outer = model_contour(center, a, w, h1, h2, f.x_off, 2.0, n=25).tolist()
+    f.inner = inner_contour(center, a, f.inner_w, gap, gap_center, 2.0, n=25).tolist()
+    shape.annotate_frame(f)
+    return f
+
+
+# --------------------------------------------------------------------------- the measurement
+@pytest.mark.parametrize("angle", [0.0, 18.0, -25.0])
+def test_corner_lift_of_known_geometry(angle):
+    # corners on the corner line (height 0); opening centred 4 px BELOW the line, 6 px tall:
+    # the upper inner edge at the midline is 1 px below the corners -> lift = +1 / 60
+    f = _frame(w=30.0, gap=6.0, gap_center=-4.0, angle=angle)
+    assert f.lift == pytest.approx(1.0 / 60.0)
+    assert shape.lift_from_contours(f.outer, f.inner) == pytest.approx(f.lift, abs=2e-3)
+    # a frown: the opening above the corners
+    g = _frame(w=30.0, gap=6.0, gap_center=3.0, angle=angle)
+    assert g.lift == pytest.approx(-6.0 / 60.0)
+    assert shape.lift_from_contours(g.outer, g.inner) == pytest.approx(g.lift, abs=2e-3)
+    # thickness: upper + lower vermilion at the midline
+    assert f.thickness == pytest.approx(8.0 + 11.0 - 6.0)
+
+
+def test_lift_from_points_is_rotation_and_scale_free():
+    a, b, m = np.array([0.0, 0.0]), np.array([60.0, 0.0]), np.array([30.0, 3.0])  # y down
+    lift, width = shape.lift_from_points(a, b, m)
+    assert width == pytest.approx(60.0) and lift == pytest.approx(0.05)  # corners 3 px higher
+    rot = np.array([[math.cos(0.4), -math.sin(0.4)], [math.sin(0.4), math.cos(0.4)]])
+    lift2, _ = shape.lift_from_points(2 * rot @ b, 2 * rot @ a, 2 * rot @ m)  # order swapped too
+    assert lift2 == pytest.approx(lift)
+    many = shape.lift_from_points(np.stack([a, a]), np.stack([b, b]), np.stack([m, a + (b - a) / 2]))[0]
+    assert many == pytest.approx([0.05, 0.0])
+
+
+def test_track_file_carries_the_new_fields_and_old_tracks_still_load():
+    f = _frame(gap=6.0, gap_center=-4.0)
+    d = f.to_dict()
+    assert d["lift"] == pytest.approx(f.lift, abs=1e-4) and "thickness" in d
+    back = LipFrame.from_dict(d)
+    assert back.lift == pytest.approx(f.lift, abs=1e-4)
+    old = {k: v for k, v in d.items() if k not in ("lift", "thickness")}
+    g = LipFrame.from_dict(old)
+    assert g.lift is None and g.thickness is None
+    # the lip-sync driver computes the lift of an old track from its stored fit
+    arrays, found = L.track_arrays([old, old])
+    assert found.all() and arrays["lift"][0] == pytest.approx(f.lift, abs=1e-4)
+    # and an old track without the opening's centre simply has no lift (zero features)
+    older = {k: v for k, v in old.items() if k != "gap_center"}
+    arrays, _ = L.track_arrays([older])
+    assert np.isnan(arrays["lift"][0])
+    q = L.normalise(arrays, L.neutral_reference(arrays, np.array([True])))
+    assert L.features(q)["lift+"][0] == 0.0
+
+
+def test_video_lift_follows_the_reference_on_a_shared_clip():
+    """Per-frame corner lift of the tracker against MediaPipe's (outer[0], outer[10], inner[5])."""
+    from nurbsface.core.lips.evaluate import load_reference
+    from nurbsface.core.lips.track import analyze_video
+
+    track = analyze_video(shared_file("video/single_face.mp4"))
+    ref = load_reference(shared_file("video/single_face.mediapipe.json"))
+    n = min(len(track.frames), len(ref))
+    mine, theirs = np.full(n, np.nan), np.full(n, np.nan)
+    for i in range(n):
+        f, r = track.frames[i], ref[i]
+        if f.found and f.lift is not None and r.get("face"):
+            mine[i] = f.lift
+            o, inn = np.asarray(r["outer"]), np.asarray(r["inner"])
+            theirs[i] = shape.lift_from_points(o[0], o[10], inn[5])[0]
+    ok = np.isfinite(mine) & np.isfinite(theirs)
+    r = np.corrcoef(mine[ok], theirs[ok])[0, 1]
+    err = np.median(np.abs((mine[ok] - np.median(mine[ok])) - (theirs[ok] - np.median(theirs[ok]))))
+    print(f"\nsingle_face.mp4: video corner lift vs reference r {r:.3f}, median error {err:.4f} "
+          f"mouth widths over {ok.sum()} frames")
+    assert ok.sum() > 60
+    assert r > 0.5 and err < 0.015
+
+
+# --------------------------------------------------------------------------- the mapping
+@pytest.fixture(scope="module")
+def rig():
+    from nurbsface.core.head import load_default_head
+    from nurbsface.core.placement import place_muscles
+
+    mesh = load_default_head()
+    return mesh, place_muscles(mesh)
+
+
+def _pose_last(rig, frames):
+    """Drive the head with the default gains; lip landmarks (6, 3) of the rest head and of the
+    track's last frame."""
+    mesh, ms = rig
+    r = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), L.default_gains())
+    idx = L.lip_landmarks(mesh)
+    return mesh.vertices[idx], ms.deform(r.activation_at(len(frames) - 1))[idx], r
+
+
+def _neutral_frames(k=10):
+    return [_frame(i, gap=0.0, gap_center=0.0) for i in range(k)]
+
+
+def test_a_smile_in_the_video_raises_the_heads_corners(rig):
+    # wider, corners above the lip line (closed smile), lips a little thinner
+    smile = _frame(10, w=36.0, h1=8.0, h2=10.0, h1_mid=7.0, gap=0.0, gap_center=-3.0)
+    rest, pose, r = _pose_last(rig, _neutral_frames() + [smile])
+    assert r.activations["zygomaticus_major_l"][-1] > 0.05
+    up = 1  # the head's y axis points up
+    corners = [0, 1]
+    assert np.all(pose[corners, up] - rest[corners, up] > 0.3), pose[corners, up] - rest[corners, up]
+    lift = lambda p: np.mean(p[corners, up]) - p[3, up]  # noqa: E731 - corners above the inner upper lip
+    assert lift(pose) > lift(rest)
+
+
+def test_a_frown_in_the_video_lowers_the_heads_corners(rig):
+    frown = _frame(10, w=30.0, gap=0.0, gap_center=3.0)
+    rest, pose, r = _pose_last(rig, _neutral_frames() + [frown])
+    assert r.activations["depressor_anguli_oris_l"][-1] > 0.02
+    assert r.activations.get("zygomaticus_major_l", np.zeros(11))[-1] == 0.0
+    assert np.all(pose[[0, 1], 1] - rest[[0, 1], 1] < -0.2), pose[[0, 1], 1] - rest[[0, 1], 1]
+
+
+def test_a_pucker_in_the_video_narrows_the_heads_mouth(rig):
+    pucker = _frame(10, w=24.0, h1=9.0, h2=11.0, h1_mid=8.5, gap=0.0, gap_center=0.0)
+    rest, pose, r = _pose_last(rig, _neutral_frames() + [pucker])
+    q = {k: v[-1] for k, v in r.q_video.items()}
+    assert q["round"] > 0.05 and q["w"] < -0.15
+    assert r.activations["orbicularis_oris"][-1] > 0.3
+    width = lambda p: np.linalg.norm(p[0] - p[1])  # noqa: E731
+    assert width(pose) < 0.9 * width(rest)
+
+
+# --------------------------------------------------------------------------- easing
+def _gap_track(fps, lost_s=1.0, before_s=1.0, after_s=1.0, smile=True):
+    n0, n1, n2 = (int(round(s * fps)) for s in (before_s, lost_s, after_s))
+    kw = dict(w=36.0, gap=10.0, gap_center=-8.0) if smile else {}
+    frames = [_frame(i, fps=fps, **(kw if i >= n0 // 2 else {})) for i in range(n0)]
+    frames += [_frame(n0 + i, fps=fps, found=False) for i in range(n1)]
+    frames += [_frame(n0 + n1 + i, fps=fps) for i in range(n2)]
+    return LipTrack("synthetic.mp4", fps, (200, 200), frames), (n0, n1, n2)
+
+
+def test_missing_frames_hold_then_ease_to_neutral_without_a_jump():
+    for fps in (25.0, 60.0):
+        track, (n0, n1, n2) = _gap_track(fps)
+        r = L.drive(track, L.default_gains())
+        a = np.stack(list(r.activations.values()))            # (muscles, T)
+        last = a[:, n0 - 1]
+        assert last.max() > 0.3                                 # the mouth was open and smiling
+        t = np.arange(a.shape[1]) / fps
+        lost = slice(n0, n0 + n1)
+        held = (t[lost] - t[n0 - 1]) <= L.EASE_HOLD_S
+        assert np.allclose(a[:, lost][:, held], last[:, None])  # held
+        gone = (t[lost] - t[n0 - 1]) >= L.EASE_HOLD_S + L.EASE_OUT_S
+        assert np.allclose(a[:, lost][:, gone], 0.0)            # then neutral
+        # no snap: the largest step while easing is a fraction of the whole change, and it is
+        # the same motion in seconds at either frame rate
+        step = np.abs(np.diff(a[:, n0 - 1:n0 + n1 + n2], axis=1)).max()
+        assert step < 2.0 / (L.EASE_OUT_S * fps) * last.max() + 1e-9
+        # coming back: eased in from neutral, not snapped to the measured mouth
+        back = a[:, n0 + n1]
+        assert np.abs(back).max() < 0.5 * max(np.abs(a[:, -1]).max(), 1e-9) + 1e-9
+        assert np.allclose(a[:, -1], a[:, -2])                  # settled on the measurement
+
+
+def test_easing_reaches_the_baked_keys(rig):
+    """Scene.lip_bake_tracks keys carry the eased activations: no snap across the gap."""
+    from types import SimpleNamespace
+
+    from nurbsface.core.scene import Scene
+
+    mesh, ms = rig
+    fps = 25.0
+    track, (n0, n1, n2) = _gap_track(fps)
+    project = SimpleNamespace(timeline=SimpleNamespace(lip_source=SimpleNamespace(offset=0.0)))
+    scene = Scene(project, mesh, ms, None, track, L.drive(track, L.default_gains()))
+    tracks = {t.target: t for t in scene.lip_bake_tracks(tolerance=0.005)}
+    times = np.arange(n0 + n1 + n2) / fps
+    zm = tracks["zygomaticus_major_l"].evaluate_many(times)
+    assert zm[n0 - 1] > 0.1
+    assert zm[n0 + 1] == pytest.approx(zm[n0 - 1], abs=0.01)       # held in the keys
+    steps = np.abs(np.diff(zm[n0 - 1:]))
+    assert steps.max() < 0.5 * zm[n0 - 1]                            # eased, not snapped
+    assert zm[n0 + n1 - 1] == pytest.approx(0.0, abs=0.01)           # neutral by the gap's end
