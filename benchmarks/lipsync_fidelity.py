@@ -1,6 +1,9 @@
 """End-to-end lip-sync fidelity: the posed head's mouth against the clip's MediaPipe reference.
 
-Run: OMP_NUM_THREADS=1 python benchmarks/lipsync_fidelity.py [CLIP ...]
+Run: OMP_NUM_THREADS=1 python benchmarks/lipsync_fidelity.py [--tracks DIR] [CLIP ...]
+
+``--tracks DIR``: reuse ``DIR/<clip stem>.track.json`` (written there on the first run), so
+re-measuring after a change of the mapping does not re-analyse the videos.
 
 For each shared clip with a face: analyse the lips, drive the built-in head with the default
 gains (the same ``drive`` the lip-sync render uses), deform the head at every frame, project its
@@ -18,6 +21,11 @@ lip landmarks through the lip-sync panel's camera and compare with the reference
 Goals (issue 11): width corr >= 0.85, lift corr >= 0.85 with median error <= 0.015, opening
 corr >= 0.9 on every clip. Correlations are scale-free, so the head's pixels and the video's
 need no common unit. Frames count where both the track and the reference have lips.
+
+Baseline in the same run: the same default gains without the corner-lift and rounding rows
+(``lipsync.SHAPE_FEATURES``), i.e. the mapping before issue 11 item 2; the ratios printed are
+after / baseline of the lift error. A third line per clip, ``video``, is the tracker's own
+corner lift (``LipFrame.lift``) against the reference: the ceiling the head can reach.
 """
 
 from __future__ import annotations
@@ -43,17 +51,10 @@ CLIPS = [
 
 
 def _lift_2d(corner_a, corner_b, inner_mid):
-    """Corner lift in mouth widths from image points (y down): (..., 2) arrays."""
-    a, b, m = (np.asarray(x, float) for x in (corner_a, corner_b, inner_mid))
-    axis = b - a
-    width = np.linalg.norm(axis, axis=-1)
-    ax = axis / width[..., None]
-    up = np.stack([ax[..., 1], -ax[..., 0]], axis=-1)  # image y points down
-    if np.mean(up[..., 1]) > 0:  # corner order reversed: keep "up" pointing up the picture
-        up = -up
-    centre = (a + b) / 2
-    h_mid = np.einsum("...i,...i->...", m - centre, up)
-    return -h_mid / width, width
+    """Corner lift in mouth widths from image points (y down): (..., 2) arrays -> (lift, width)."""
+    from nurbsface.core.lips.shape import lift_from_points
+
+    return lift_from_points(corner_a, corner_b, inner_mid)
 
 
 def reference_series(ref_frames):
@@ -111,29 +112,79 @@ def fidelity(track, ref_frames, mesh, muscle_set, gains=None) -> dict:
             "open_corr": _corr(hg, rg)}
 
 
+def video_lift(track, ref_frames) -> dict:
+    """The tracker's own per-frame corner lift against the reference (correlation, median error
+    after median removal): what the head can at best follow."""
+    _, rl, _ = reference_series(ref_frames)
+    n = min(len(track.frames), len(rl))
+    vl = np.array([f.lift if f.found and f.lift is not None else np.nan for f in track.frames[:n]],
+                  float)
+    use = np.isfinite(vl) & np.isfinite(rl[:n])
+    d = (vl - np.nanmedian(vl[use])) - (rl[:n] - np.nanmedian(rl[:n][use])) if use.any() else vl
+    return {"lift_corr": _corr(np.where(use, vl, np.nan), rl[:n]),
+            "lift_err": float(np.median(np.abs(d[use]))) if use.any() else float("nan")}
+
+
+def without_shape_rows(gains):
+    """The gains without the corner-lift / rounding features (the pre-issue-11 mapping)."""
+    from nurbsface.core import lipsync as L
+
+    rows = {m: {f: g for f, g in r.items() if f not in L.SHAPE_FEATURES} for m, r in gains.rows.items()}
+    return L.Gains({m: r for m, r in rows.items() if r}, gains.neutral_frame, gains.relaxed_fraction)
+
+
+def _load_or_analyse(vid: Path, cache: Path | None):
+    from nurbsface.core.lips.track import LipTrack, analyze_video
+
+    if cache is None:
+        return analyze_video(vid)
+    p = cache / (vid.stem + ".track.json")
+    if p.exists():
+        return LipTrack.load(p)
+    track = analyze_video(vid)
+    cache.mkdir(parents=True, exist_ok=True)
+    track.save(p)
+    return track
+
+
 def main(argv=None) -> int:
+    import argparse
+
     import cv2
 
     cv2.setNumThreads(1)
+    from nurbsface.core import lipsync as L
     from nurbsface.core.lips.evaluate import load_reference
-    from nurbsface.core.lips.track import analyze_video
     from nurbsface.core.lipsync_video import default_rig
 
-    clips = list(argv if argv is not None else sys.argv[1:]) or CLIPS
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("clips", nargs="*")
+    ap.add_argument("--tracks", type=Path, help="cache folder of lip tracks")
+    args = ap.parse_args(argv)
+    clips = args.clips or CLIPS
     if not DATA.exists():
         print(f"shared data missing: {DATA}", file=sys.stderr)
         return 2
     mesh, muscle_set = default_rig()
-    print(f"{'clip':28s} {'frames':>6s} {'width r':>8s} {'lift r':>7s} {'lift err':>9s} "
+    gains = L.default_gains()
+    base = without_shape_rows(gains)
+    print(f"{'clip':28s} {'':8s} {'frames':>6s} {'width r':>8s} {'lift r':>7s} {'lift err':>9s} "
           f"{'open r':>7s}   (goals: >=0.85, >=0.85, <=0.015, >=0.9)")
     for clip in clips:
         vid = DATA / clip
-        ref = vid.with_name(vid.stem + ".mediapipe.json")
+        ref = load_reference(vid.with_name(vid.stem + ".mediapipe.json"))
         t0 = time.perf_counter()
-        track = analyze_video(vid)
-        f = fidelity(track, load_reference(ref), mesh, muscle_set)
-        print(f"{Path(clip).stem:28s} {f['frames']:6d} {f['width_corr']:8.3f} {f['lift_corr']:7.3f} "
-              f"{f['lift_err']:9.4f} {f['open_corr']:7.3f}   ({time.perf_counter() - t0:.1f} s)")
+        track = _load_or_analyse(vid, args.tracks)
+        f0 = fidelity(track, ref, mesh, muscle_set, base)
+        f = fidelity(track, ref, mesh, muscle_set, gains)
+        v = video_lift(track, ref)
+        name = Path(clip).stem
+        for label, x in (("baseline", f0), ("default", f)):
+            print(f"{name:28s} {label:8s} {x['frames']:6d} {x['width_corr']:8.3f} {x['lift_corr']:7.3f} "
+                  f"{x['lift_err']:9.4f} {x['open_corr']:7.3f}")
+        print(f"{name:28s} {'video':8s} {'':6s} {'':8s} {v['lift_corr']:7.3f} {v['lift_err']:9.4f}"
+              f"   lift err after/baseline {f['lift_err'] / f0['lift_err']:.2f}"
+              f"  ({time.perf_counter() - t0:.1f} s)")
     return 0
 
 
