@@ -143,7 +143,7 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
                 _label(right, "fidelity  w {w:.0%}  h1 {h1:.0%}  h2 {h2:.0%}  gap {gap:.0%}".format(**err),
                        out_h - 12, 0.45)
             else:
-                _label(right, "no lips in this frame: held, easing to neutral", out_h - 12, 0.45)
+                _label(right, "no lips: held, easing to neutral", out_h - 12, 0.45)
             writer.write(canvas)
             written += 1
             report(progress, n + i + 1, 2 * n, "rendering")
