@@ -25,9 +25,10 @@ signed parts of the normalised parameters (``"w+"`` is ``max(q_w, 0)``, ``"w-"``
 ``max(-q_w, 0)``, ...) to a muscle activation, clipped to [0, 1]. The pattern follows the paper's
 table with the anatomy deciding where the extracted text is doubtful:
 
-- width up (w+) -> zygomaticus major and risorius, both sides (their lateral pulls add; the
-  depressor anguli oris's downward pull would cancel the zygomatic's upward one, so the paper's
-  "ZM + DAO" is read as "the corners move out"); width down (w-) -> orbicularis oris (pucker);
+- width up (w+) -> zygomaticus major and risorius, both sides (their lateral pulls add), and the
+  depressor anguli oris (the paper's "ZM + DAO": its downward pull cancels the zygomatic's
+  upward one, so the corners move out without rising unless the video's corner lift says so;
+  the fit decides how much); width down (w-) -> orbicularis oris (pucker);
 - upper-lip height up (h1+) -> levator labii superioris (it lifts the upper lip; the paper's
   "h1 -> mentalis" is the swap MATH.md suspects: mentalis has no insertion in the upper lip);
 - lower-lip height up (h2+) -> depressor labii inferioris (draws the lower lip down), lower-lip
@@ -473,7 +474,7 @@ def default_camera(mesh: FaceMesh) -> Camera:
 PATTERN: dict[str, tuple[str, ...]] = {
     "zygomaticus_major": ("w+", "lift+"),
     "risorius": ("w+",),
-    "depressor_anguli_oris": ("lift-",),
+    "depressor_anguli_oris": ("lift-", "w+"),
     "orbicularis_oris": ("w-", "x_off-", "round+"),
     "levator_labii_superioris": ("h1+",),
     "depressor_labii_inferioris": ("h2+", "gap+"),
@@ -594,8 +595,10 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
 
     x = _fit_nonlinear(resp, q1, feats, _slots_from_gains(Gains(lin), resp.groups, names),
                        loss="linear", free=lambda s: not late(s))
-    # stage 2: the corner-lift and rounding rows on all the targets, stage 1's rows fixed
+    # stage 2: the corner-lift and rounding rows on all the targets, stage 1's rows fixed;
+    # stage 3: every entry together from there (the coupled optimum near the staged one)
     x = _fit_nonlinear(resp, q, feats, x, loss="linear", free=late)
+    x = _fit_nonlinear(resp, q, feats, x, loss="linear")
     return Gains(_rows_from_slots(x, names))
 
 
