@@ -41,7 +41,6 @@ class MainWindow(QMainWindow):
     def __init__(self, controller: EditorController | None = None, parent=None):
         super().__init__(parent)
         self.setWindowTitle("nurbsface")
-        self.resize(1400, 900)
         self.ask_on_close = True
         self.ctl = controller or EditorController(self)
         self.ctl.setParent(self)
@@ -52,6 +51,8 @@ class MainWindow(QMainWindow):
         self.messages = MessageBar(central)
         lay.addWidget(self.messages)
         self.viewport = Viewport(central)
+        # the docks give way before the 3D view does (a 1280x720 screen keeps a usable view)
+        self.viewport.setMinimumSize(360, 260)
         lay.addWidget(self.viewport, 1)
         self.setCentralWidget(central)
         self._closed = False
@@ -65,7 +66,7 @@ class MainWindow(QMainWindow):
         self.dock_aus.raise_()
         self.timeline_panel = TimelinePanel()
         self.dock_timeline = self._dock("Timeline", self.timeline_panel, Qt.BottomDockWidgetArea)
-        self.resizeDocks([self.dock_timeline], [250], Qt.Vertical)
+        self.resizeDocks([self.dock_timeline], [200], Qt.Vertical)
         self.resizeDocks([self.dock_muscles, self.dock_aus], [330, 330], Qt.Horizontal)
         self.show_influence = True
         self._overlay_timer = QTimer(self)
@@ -82,6 +83,25 @@ class MainWindow(QMainWindow):
         self.perf_label = QLabel("")
         self.statusBar().addPermanentWidget(self.perf_label)
         self._connect()
+        self.fit_to_screen()
+
+    def fit_to_screen(self, available=None) -> None:
+        """Never open larger than the screen (a 1366x768 laptop): the default size, shrunk to
+        the available area (``available``: a QRect, for tests), and docks sized to match."""
+        from PySide6.QtGui import QGuiApplication
+
+        if available is None:
+            scr = self.screen() or QGuiApplication.primaryScreen()
+            if scr is None:
+                return
+            available = scr.availableGeometry()
+        frame_w, frame_h = 16, 40  # window decorations, roughly
+        w = min(1400, available.width() - frame_w)
+        h = min(900, available.height() - frame_h)
+        self.resize(max(w, self.minimumSizeHint().width()), max(h, self.minimumSizeHint().height()))
+        side = 330 if w >= 1366 else 300
+        self.resizeDocks([self.dock_muscles, self.dock_aus], [side, side], Qt.Horizontal)
+        self.resizeDocks([self.dock_timeline], [200 if h >= 800 else 160], Qt.Vertical)
 
     def _dock(self, title: str, widget, area) -> QDockWidget:
         d = QDockWidget(title, self)
@@ -523,6 +543,9 @@ class MainWindow(QMainWindow):
             from nurbsface.core.mesh import LANDMARK_NAMES
 
             mp.set_landmarks(list(LANDMARK_NAMES), set(c.mesh.landmarks), c.landmark_target)
+            # the built-in head has its landmarks: the box only matters for an imported head
+            builtin = c.project is not None and not isinstance(c.project.mesh, Path)
+            mp.lm_box.setVisible(not builtin or c.landmark_target is not None)
         sel = c.selected
         if c.muscles is not None and sel is not None and sel in c.muscles.names:
             if mp._current != sel or mp.current_name() != sel:

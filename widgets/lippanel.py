@@ -40,7 +40,7 @@ class ImageView(QWidget):
         super().__init__(parent)
         self.image: QImage | None = None
         self.placeholder = placeholder
-        self.setMinimumSize(200, 150)
+        self.setMinimumSize(160, 120)
         self.setSizePolicy(QSizePolicy.Expanding, QSizePolicy.Expanding)
 
     def set_image(self, img: QImage | None) -> None:

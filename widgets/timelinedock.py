@@ -53,7 +53,7 @@ class TimelinePanel(QWidget):
         for b in (self.btn_start, self.btn_prev, self.btn_play, self.btn_next):
             bar.addWidget(b)
         self.time_label = QLabel("0.00 s")
-        self.time_label.setMinimumWidth(120)
+        self.time_label.setMinimumWidth(96)
         bar.addWidget(self.time_label)
         bar.addSpacing(12)
         self.btn_key = QPushButton("\u25c6 Key pose")
@@ -62,7 +62,8 @@ class TimelinePanel(QWidget):
         bar.addSpacing(12)
         bar.addWidget(QLabel("AU event:"))
         self.event_au = QComboBox()
-        self.event_au.setMinimumWidth(160)
+        self.event_au.setSizeAdjustPolicy(QComboBox.AdjustToMinimumContentsLengthWithIcon)
+        self.event_au.setMinimumContentsLength(14)
         bar.addWidget(self.event_au)
         self.btn_event = QPushButton("Add")
         self.btn_event.setToolTip("An onset / apex / offset event of this AU starting at the playhead")
@@ -112,7 +113,7 @@ class TimelinePanel(QWidget):
     def set_playing(self, playing: bool) -> None:
         self.btn_play.blockSignals(True)
         self.btn_play.setChecked(playing)
-        self.btn_play.setText("\u23f8 Pause" if playing else "\u25b6 Play")
+        self.btn_play.setText("\u275a\u275a Pause" if playing else "\u25b6 Play")
         self.btn_play.blockSignals(False)
 
     def set_time(self, t: float, fps: float, duration: float) -> None:
