@@ -938,18 +938,37 @@ class MainWindow(QMainWindow):
     def _settings(self) -> QSettings:
         return QSettings(QSettings.defaultFormat(), QSettings.UserScope, "nurbsface", "editor")
 
+    MAX_RECENT = 8
+
+    def recent_files(self) -> list[str]:
+        """The Open Recent list, newest first. QSettings returns a one-item list as a plain
+        string (INI and native formats): normalise, never iterate over a string's characters."""
+        v = self._settings().value("recent")
+        if v is None:
+            return []
+        if isinstance(v, str):
+            v = [v]
+        out = []
+        for p in v if isinstance(v, (list, tuple)) else []:
+            if isinstance(p, str) and p and p not in out:
+                out.append(p)
+        return out[: self.MAX_RECENT]
+
     def _add_recent(self, path) -> None:
-        s = self._settings()
-        items = [p for p in (s.value("recent") or []) if p != str(path)]
-        s.setValue("recent", [str(Path(path).resolve())] + items[:7])
+        p = str(Path(path).resolve())
+        items = [q for q in self.recent_files() if q != p]
+        self._settings().setValue("recent", [p] + items[: self.MAX_RECENT - 1])
 
     def _fill_recent(self) -> None:
         self.menu_recent.clear()
-        items = self._settings().value("recent") or []
-        if isinstance(items, str):
-            items = [items]
-        for p in items:
-            a = self.menu_recent.addAction(p)
+        items = self.recent_files()
+        for i, p in enumerate(items):
+            label = f"{Path(p).name}  ({Path(p).parent})"
+            label = f"&{i + 1} {label}" if i < 9 else label
+            a = self.menu_recent.addAction(label)
+            a.setToolTip(p)
+            a.setStatusTip(p)
+            a.setData(p)
             a.triggered.connect(self._guard(lambda p=p: self.file_open(p)))
         if not items:
             self.menu_recent.addAction("(none)").setEnabled(False)
