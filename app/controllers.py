@@ -212,7 +212,7 @@ class EditorController(QObject):
 
     @property
     def modified(self) -> bool:
-        return not self.undo_stack.isClean()
+        return self.undo_stack.document_modified()
 
     def make_scene(self):
         """A core Scene of the current document (a private copy of the muscle set) for export."""
@@ -548,9 +548,11 @@ class EditorController(QObject):
         old = dict(self.overrides)
         new = dict(old)
         new[(kind, target)] = float(value)
-        self.push(CallbackCommand(lambda: self._set_overrides(new), lambda: self._set_overrides(old),
-                                  text=f"Set {'AU' if kind == 'au' else ''}{target}",
-                                  merge_key=("pose", kind, target)))
+        cmd = CallbackCommand(lambda: self._set_overrides(new), lambda: self._set_overrides(old),
+                              text=f"Set {'AU' if kind == 'au' else ''}{target}",
+                              merge_key=("pose", kind, target))
+        cmd.pose_only = True  # undoable, but poses are not saved: not a document change
+        self.push(cmd)
 
     def apply_expression(self, name: str) -> None:
         """Set the sliders to a basic expression (one undo step)."""
@@ -563,8 +565,10 @@ class EditorController(QObject):
             new[("au", au)] = float(aus.get(au, 0.0))
         for m, a in self.facs.expression_muscles(name).items():
             new[("muscle", m)] = a
-        self.push(CallbackCommand(lambda: self._set_overrides(new), lambda: self._set_overrides(old),
-                                  text=f"Expression: {name}"))
+        cmd = CallbackCommand(lambda: self._set_overrides(new), lambda: self._set_overrides(old),
+                              text=f"Expression: {name}")
+        cmd.pose_only = True
+        self.push(cmd)
 
     def reset_pose(self) -> None:
         from nurbsface.core.commands import CallbackCommand
@@ -572,8 +576,10 @@ class EditorController(QObject):
         if not self.overrides:
             return
         old = dict(self.overrides)
-        self.push(CallbackCommand(lambda: self._set_overrides({}), lambda: self._set_overrides(old),
-                                  text="Neutral pose"))
+        cmd = CallbackCommand(lambda: self._set_overrides({}), lambda: self._set_overrides(old),
+                              text="Neutral pose")
+        cmd.pose_only = True
+        self.push(cmd)
 
     def slider_values(self) -> dict[tuple[str, str], float]:
         """What each slider shows: the pose where set, else the timeline's value at the playhead."""

@@ -6,9 +6,11 @@ import logging
 from pathlib import Path
 
 import numpy as np
-from PySide6.QtCore import QSettings, Qt, QTimer
+from PySide6.QtCore import QEvent, QObject, QSettings, Qt, QTimer
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
+    QAbstractSlider,
+    QAbstractSpinBox,
     QDockWidget,
     QFileDialog,
     QLabel,
@@ -84,6 +86,10 @@ class MainWindow(QMainWindow):
         self.statusBar().addPermanentWidget(self.perf_label)
         self._connect()
         self.fit_to_screen()
+        from PySide6.QtWidgets import QApplication
+
+        self._keyguard = _WidgetKeysFirst(self)
+        QApplication.instance().installEventFilter(self._keyguard)
 
     def fit_to_screen(self, available=None) -> None:
         """Never open larger than the screen (a 1366x768 laptop): the default size, shrunk to
@@ -153,7 +159,7 @@ class MainWindow(QMainWindow):
         self.act_undo = self.ctl.undo_stack.createUndoAction(self, "&Undo")
         self.act_undo.setShortcut(QKeySequence.Undo)
         self.act_redo = self.ctl.undo_stack.createRedoAction(self, "&Redo")
-        self.act_redo.setShortcut(QKeySequence.Redo)
+        self.act_redo.setShortcuts([QKeySequence("Ctrl+Shift+Z"), QKeySequence("Ctrl+Y")])
         self.act_reset = self._act("&Reset View", self.viewport.reset_view, "R",
                                    tip="Front view, framed on the face")
         self.act_front = self._act("&Front", lambda: self.viewport.set_preset("front"), "1")
@@ -161,9 +167,9 @@ class MainWindow(QMainWindow):
         self.act_side = self._act("&Side", lambda: self.viewport.set_preset("side"), "3")
         self.act_mouth = self._act("&Mouth", lambda: self.viewport.set_preset("mouth"), "4")
         self.act_play = self._act("&Play / Pause", self.ctl.toggle_play, "Space")
-        self.act_next = self._act("&Next Frame", lambda: self.ctl.step(1), "Right")
-        self.act_prev = self._act("P&revious Frame", lambda: self.ctl.step(-1), "Left")
-        self.act_home = self._act("To the &Start", lambda: (self.ctl.pause(), self.ctl.set_time(0.0)), "Home")
+        self.act_next = self._act("&Next Frame", lambda: self._step(1), "Right")
+        self.act_prev = self._act("P&revious Frame", lambda: self._step(-1), "Left")
+        self.act_home = self._act("To the &Start", lambda: self._step(-10**9), "Home")
         self.act_key = self._act("&Key Pose", self.ctl.key_pose, "K",
                                  tip="Keyframe the sliders you set, at the playhead")
         self.act_show_muscles = self._act("Show &Muscles", self._update_overlay, "M", checkable=True,
@@ -211,8 +217,17 @@ class MainWindow(QMainWindow):
         tb = self.toolbar = self.addToolBar("Main")
         tb.setObjectName("MainToolbar")
         tb.setMovable(False)
-        for a in (self.act_undo, self.act_redo):
+        # Undo/Redo as fixed-size icons (their text, "Undo Set AU12", changes with every command
+        # and would shift the buttons after them): the text is the tooltip
+        from PySide6.QtWidgets import QStyle, QToolButton
+
+        style = self.style()
+        for a, icon in ((self.act_undo, QStyle.SP_ArrowBack), (self.act_redo, QStyle.SP_ArrowForward)):
+            a.setIcon(style.standardIcon(icon))
             tb.addAction(a)
+            btn = tb.widgetForAction(a)
+            if isinstance(btn, QToolButton):
+                btn.setToolButtonStyle(Qt.ToolButtonIconOnly)
         tb.addSeparator()
         for a in (self.act_reset, self.act_front, self.act_threeq, self.act_side, self.act_mouth):
             tb.addAction(a)
@@ -230,6 +245,8 @@ class MainWindow(QMainWindow):
         c.error.connect(self.show_error)
         c.status.connect(lambda s: self.statusBar().showMessage(s, 8000))
         c.documentChanged.connect(self._update_title)
+        c.undo_stack.indexChanged.connect(self._on_undo_index)
+        c.status.connect(self._clear_old_error)
         self.viewport.rendered.connect(self._on_rendered)
         c.musclesChanged.connect(self._on_muscles_changed)
         c.selectionChanged.connect(self._on_selection_changed)
@@ -244,8 +261,8 @@ class MainWindow(QMainWindow):
         mp = self.muscle_panel
         mp.selected.connect(g(c.select_muscle))
         mp.addRequested.connect(g(self._start_add))
-        mp.finishAddRequested.connect(g(c.finish_add))
-        mp.cancelAddRequested.connect(g(c.cancel_add))
+        mp.finishAddRequested.connect(g(self._finish_add))
+        mp.cancelAddRequested.connect(g(self._cancel_add))
         mp.renameRequested.connect(g(c.rename_muscle))
         mp.duplicateRequested.connect(g(c.duplicate_muscle))
         mp.mirrorRequested.connect(g(c.mirror_muscle))
@@ -355,7 +372,7 @@ class MainWindow(QMainWindow):
         """Render the head of the live frame now (the latency is measured after this)."""
         import time as _time
 
-        panel = self.dock_lips.isVisible()
+        panel = self.lip_panel_shown()
         now = _time.perf_counter()
         if not panel or now - getattr(self, "_live_main_t", 0.0) >= self.LIVE_MAIN_VIEW_S:
             self.viewport.render_now()
@@ -395,9 +412,14 @@ class MainWindow(QMainWindow):
             off = self.ctl.timeline.lip_source.offset if self.ctl.timeline.lip_source else 0.0
             self._scrub(i / float(lip.track.fps) - off)
 
+    def lip_panel_shown(self) -> bool:
+        """The review panel is on screen: a dock tabbed behind another is "visible" to Qt but
+        parked outside the window, and its 3D view must not render."""
+        return self.dock_lips.isVisible() and not self.lip_panel.visibleRegion().isEmpty()
+
     def _on_lip_visibility(self, visible: bool) -> None:
-        if visible:
-            self._update_lip_frame()
+        if visible:  # once Qt has moved the tab's widgets into place
+            QTimer.singleShot(0, self, self._guard(self._update_lip_frame))
 
     def _on_lip_changed(self) -> None:
         lip = self.ctl.lip
@@ -416,7 +438,7 @@ class MainWindow(QMainWindow):
         """Video frame + contour, 3D head and fidelity at the playhead (when the panel shows)."""
         lip = self.ctl.lip
         lp = self.lip_panel
-        if self._closed or not self.dock_lips.isVisible() or self.ctl.vertices is None:
+        if self._closed or not self.lip_panel_shown() or self.ctl.vertices is None:
             return
         if self.live.running:
             return  # live frames are shown by _render_live
@@ -436,11 +458,18 @@ class MainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ timeline
     def _step(self, n: int) -> None:
-        if n <= -10**8:
-            self.ctl.pause()
-            self.ctl.set_time(0.0)
-        else:
-            self.ctl.step(n)
+        """Step ``n`` frames (``-10**9``: to the start). When the playhead cannot move (Left at
+        frame 0, Right at the end) nothing happens: the slider pose stays."""
+        c = self.ctl
+        tl = c.timeline
+        if tl is None:
+            return
+        c.pause()
+        target = 0.0 if n <= -10**8 else c.time + n / tl.fps
+        target = max(0.0, min(target, tl.duration))
+        if abs(round(target * tl.fps) - round(c.time * tl.fps)) < 1:
+            return
+        c.set_time(target)
 
     def _scrub(self, t: float) -> None:
         self.ctl.pause()
@@ -491,6 +520,9 @@ class MainWindow(QMainWindow):
         tl = self.ctl.timeline
         if tl is None:
             return
+        # Bake (and its undo) switch the lip source on/off through the timeline: the checkbox follows
+        lip = self.ctl.lip
+        self.lip_panel.set_has_track(lip.track is not None, lip.enabled)
         view = self.timeline_panel.view
         refit = abs(view.duration - tl.duration) > 1e-9
         view.set_model(self.timeline_rows(), tl.duration, tl.fps)
@@ -508,11 +540,27 @@ class MainWindow(QMainWindow):
         self.act_pick.setChecked(True)
         self._toggle_pick()
 
+    def _end_pick(self) -> None:
+        """Pick on Skin goes off when the picking task ends: a left drag orbits again."""
+        if self.ctl.pending_kind is None and self.ctl.landmark_target is None:
+            self.act_pick.setChecked(False)
+            self._toggle_pick()
+
+    def _finish_add(self, name: str = "") -> None:
+        self.ctl.finish_add(name)
+        self._end_pick()
+
+    def _cancel_add(self) -> None:
+        self.ctl.cancel_add()
+        self._end_pick()
+
     def _pick_landmarks(self, name: str) -> None:
         self.ctl.set_landmark_target(name or None)
         if name:
             self.act_pick.setChecked(True)
             self._toggle_pick()
+        else:
+            self._end_pick()
 
     def _set_show_influence(self, on: bool) -> None:
         self.show_influence = bool(on)
@@ -600,8 +648,12 @@ class MainWindow(QMainWindow):
 
     def _fill_sliders(self) -> None:
         c = self.ctl
-        muscles = [] if c.muscles is None else [(n, n.replace("_", " ")) for n in c.muscles.names]
+        # muscle names as the list shows them (one spelling everywhere)
+        muscles = [] if c.muscles is None else [(n, n) for n in c.muscles.names]
         self.au_panel.set_targets(c.facs.au_rows(), muscles)
+        self.au_panel.set_hint("" if muscles else
+                               "This head has no muscles yet, so the AU sliders and expressions do "
+                               "nothing: place the muscle template (Muscles ▸ Landmarks) or add muscles.")
         self.au_panel.set_expressions(c.facs.expressions())
         self.timeline_panel.set_aus(c.facs.au_rows())
         self._refresh_sliders()
@@ -624,7 +676,7 @@ class MainWindow(QMainWindow):
 
     def _on_deformed(self) -> None:
         if self.ctl.vertices is not None:
-            if self.live.running and self.dock_lips.isVisible():
+            if self.live.running and self.lip_panel_shown():
                 self.viewport.set_vertices(self.ctl.vertices, render=False)
             else:
                 self.viewport.set_vertices(self.ctl.vertices)
@@ -632,6 +684,14 @@ class MainWindow(QMainWindow):
 
     def _on_rendered(self, dt: float) -> None:
         self.perf_label.setText(f"deform {self.ctl.last_deform_s * 1e3:.1f} ms · render {dt * 1e3:.1f} ms")
+
+    def _on_undo_index(self, _i: int) -> None:
+        if self._closed:
+            return
+        try:
+            self._update_title()
+        except RuntimeError:  # the stack is being destroyed with the window
+            pass
 
     def _update_title(self) -> None:
         name = self.ctl.path.name if self.ctl.path else "untitled"
@@ -661,7 +721,18 @@ class MainWindow(QMainWindow):
         box.open()
         self._controls_box = box
 
+    def _clear_old_error(self, _text: str = "") -> None:
+        """A later success clears an error shown more than a moment ago."""
+        import time as _time
+
+        if self.messages.kind == "error" and self.messages.isVisible() \
+                and _time.monotonic() - getattr(self, "_error_t", 0.0) > 1.0:
+            self.messages.hide()
+
     def show_error(self, text: str) -> None:
+        import time as _time
+
+        self._error_t = _time.monotonic()
         log.warning("error shown: %s", text)
         self.messages.show_message(text, "error")
         self.statusBar().showMessage(text, 10000)
@@ -1006,12 +1077,36 @@ class MainWindow(QMainWindow):
         if self._closed:
             return
         self._closed = True
+        from PySide6.QtWidgets import QApplication
+
+        app = QApplication.instance()
+        if app is not None:
+            app.removeEventFilter(self._keyguard)
         self._overlay_timer.stop()
         self.live.stop()
         self.live.wait()
         self.ctl.shutdown()
         self.lip_panel.shutdown()
         self.viewport.shutdown()
+
+
+class _WidgetKeysFirst(QObject):
+    """The focused slider or spin box gets its own keys (arrows, Home/End, Page Up/Down) before
+    the window's one-key shortcuts (Left/Right step frames, Home goes to the start)."""
+
+    KEYS = {Qt.Key_Left, Qt.Key_Right, Qt.Key_Up, Qt.Key_Down, Qt.Key_Home, Qt.Key_End,
+            Qt.Key_PageUp, Qt.Key_PageDown}
+
+    def eventFilter(self, obj, ev):  # noqa: N802 - Qt API
+        try:
+            if ev.type() == QEvent.ShortcutOverride and ev.key() in self.KEYS \
+                    and not ev.modifiers() & (Qt.ControlModifier | Qt.AltModifier) \
+                    and isinstance(obj, (QAbstractSlider, QAbstractSpinBox)) and obj.hasFocus():
+                ev.accept()
+                return True
+        except Exception:  # noqa: BLE001 - never raise into Qt
+            pass
+        return False
 
 
 def keyboard_focus_policy(widget) -> None:

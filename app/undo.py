@@ -77,6 +77,17 @@ class EditorUndoStack(QUndoStack):
         self.push(wrapper)
         return wrapper.error is None
 
+    def document_modified(self) -> bool:
+        """True when a command that changes the document lies between the clean state and now.
+        Commands whose core command has ``pose_only = True`` (slider poses, expressions: not
+        saved in a project) do not count. A stack made unclean by ``resetClean()`` is modified."""
+        clean = self.cleanIndex()
+        if clean < 0:
+            return True
+        lo, hi = sorted((clean, self.index()))
+        return any(not getattr(getattr(self.command(k), "cmd", None), "pose_only", False)
+                   for k in range(lo, hi))
+
     def break_merge(self) -> None:
         """The next command will not merge with the current top (end of a drag)."""
         self._serial += 1

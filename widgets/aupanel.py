@@ -112,6 +112,11 @@ class AUPanel(QWidget):
         self.btn_reset.clicked.connect(self.resetClicked)
         tools.addWidget(self.btn_reset)
         lay.addLayout(tools)
+        self.hint = QLabel("")
+        self.hint.setWordWrap(True)
+        self.hint.setStyleSheet("color: #e0a040;")
+        self.hint.hide()
+        lay.addWidget(self.hint)
         self.scroll = QScrollArea()
         self.scroll.setWidgetResizable(True)
         self.inner = QWidget()
@@ -169,7 +174,30 @@ class AUPanel(QWidget):
             self.rows[("muscle", name)] = row
             self.inner_lay.addWidget(row)
         self.inner_lay.addStretch(1)
+        self._align_labels()
         self._apply_filter(self.filter.text())
+
+    LABEL_MAX_PX = 190
+
+    def _align_labels(self) -> None:
+        """One label width per panel, so every slider track starts in the same column; long
+        muscle names are elided (the tooltip has the whole name)."""
+        if not self.rows:
+            return
+        fm = next(iter(self.rows.values())).label.fontMetrics()
+        full = {k: r.label.text() for k, r in self.rows.items()}
+        w = min(max(fm.horizontalAdvance(t) for t in full.values()) + 6, self.LABEL_MAX_PX)
+        for k, r in self.rows.items():
+            r.label.setFixedWidth(w)
+            if fm.horizontalAdvance(full[k]) + 6 > w:
+                r.label.setText(fm.elidedText(full[k], Qt.ElideMiddle, w - 6))
+                r.label.setToolTip(f"{full[k]}: {r.label.toolTip()}" if r.label.toolTip() != full[k] else full[k])
+            r.full_label = full[k]
+
+    def set_hint(self, text: str) -> None:
+        """A note above the sliders ("" hides it), e.g. that AU sliders need muscles."""
+        self.hint.setText(text)
+        self.hint.setVisible(bool(text))
 
     def set_values(self, values: dict[tuple[str, str], float], keyed: set | None = None) -> None:
         """Show values (no signals). Rows not in ``values`` show 0."""
@@ -183,5 +211,5 @@ class AUPanel(QWidget):
     def _apply_filter(self, text: str) -> None:
         t = text.strip().lower()
         for (_kind, target), row in self.rows.items():
-            row.setVisible(not t or t in target.lower() or t in row.label.text().lower()
+            row.setVisible(not t or t in target.lower() or t in getattr(row, "full_label", row.label.text()).lower()
                            or t in row.label.toolTip().lower())

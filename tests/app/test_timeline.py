@@ -110,15 +110,23 @@ def test_events_expression_key_pose_and_playback(window, qtbot):
     # play at real speed, the head follows
     ctl.set_duration(1.2)
     ctl.set_time(0.0)
+    # Load-independent (issue 15): the wall clock drives the playhead, so a loaded machine shows
+    # fewer frames but never plays faster than real time, never goes backwards, and ends on the
+    # last frame; how many frames a given wall time renders is a benchmark, not a test.
     renders = window.viewport.render_count
+    shown: list[float] = []
+    ctl.timeChanged.connect(shown.append)
     t0 = time.perf_counter()
     window.act_play.trigger()
     assert ctl.playing
-    qtbot.waitUntil(lambda: not ctl.playing, timeout=5000)
+    qtbot.waitUntil(lambda: not ctl.playing, timeout=60000)
     wall = time.perf_counter() - t0
-    assert 1.1 < wall < 2.5  # real speed (the software renderer may lag a little)
-    assert ctl.time == 1.2
-    assert window.viewport.render_count - renders >= 3
+    ctl.timeChanged.disconnect(shown.append)
+    assert wall >= 1.2 - 2 / ctl.timeline.fps  # not faster than real time
+    assert ctl.time == 1.2 and shown and shown[-1] == 1.2
+    assert all(b > a for a, b in zip(shown, shown[1:])), "the playhead went backwards"
+    qtbot.waitUntil(lambda: window.viewport.render_count > renders, timeout=10000)
+    assert np.allclose(window.viewport.vertices, ctl.vertices_at(1.2), atol=1e-4)
 
 
 # --------------------------------------------------------------------------- AU event handles
