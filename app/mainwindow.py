@@ -604,8 +604,11 @@ class MainWindow(QMainWindow):
             pts = c.muscles.control_points(sel)
             n = 0 if pts is None else len(pts)
             fat = getattr(ctrl, "fat", None)
-            psig = (sel, n, tuple(params))
+            # the form is rebuilt only when its shape changes (another kind or point count):
+            # clicking through muscles of one kind just refills the values
+            psig = (n, tuple(params), fat is not None)
             if psig == getattr(self, "_param_sig", None):
+                mp.current_params_for(sel)
                 mp.update_values(values, fat)
             else:
                 self._param_sig = psig

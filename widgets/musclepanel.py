@@ -11,8 +11,8 @@ from PySide6.QtWidgets import (
     QCheckBox,
     QComboBox,
     QDoubleSpinBox,
-    QFrame,
     QFormLayout,
+    QFrame,
     QGroupBox,
     QHBoxLayout,
     QLabel,
@@ -344,6 +344,10 @@ class MusclePanel(QWidget):
             self.form.addRow(QLabel(f"<i>{n_points} control points — Ctrl+drag one on the skin to move it</i>"))
         finally:
             self._filling = False
+
+    def current_params_for(self, name: str) -> None:
+        """The form (same shape) now edits muscle ``name``."""
+        self.param_box.setTitle(f"Parameters — {name}" if name else "Parameters")
 
     def update_values(self, values: dict, fat=None) -> None:
         """Show new values in the existing editors (no signals, focus kept)."""

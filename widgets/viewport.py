@@ -206,46 +206,68 @@ class Viewport(QWidget):
     def set_overlay(self, curves: list[tuple[str, np.ndarray]], control_points: list[tuple[str, np.ndarray]],
                     selected: str | None = None, pending: np.ndarray | None = None) -> None:
         """Draw muscle curves ((k, 3) polylines) and control points ((m, 3)); ``selected`` is
-        highlighted and its points can be dragged; ``pending`` are points of a muscle being added."""
+        highlighted and its points can be dragged; ``pending`` are points of a muscle being added.
+
+        The five overlay actors are made once; later calls replace their geometry in place
+        (``shallow_copy`` into the same PolyData) and hide the empty ones, which costs a small
+        fraction of removing and re-adding actors through pyvista on every selection change."""
         if self._closed:
             return
+        self._selected_muscle = selected
+        control_points = [(n, np.asarray(p, float).reshape(-1, 3)) for n, p in control_points]
+        control_points = [(n, p) for n, p in control_points if len(p)]
+        curves = [(n, np.asarray(c, float).reshape(-1, 3)) for n, c in curves]
+        curves = [(n, c) for n, c in curves if len(c) >= 2]
+        self._cps = [(n, p) for n, p in control_points if n == selected]
+        for actor_name, group in (("curves", [c for n, c in curves if n != selected]),
+                                  ("curve_sel", [c for n, c in curves if n == selected])):
+            self._set_overlay_geometry(actor_name, group, lines=True)
+        self._set_overlay_geometry("cps", [p for n, p in control_points if n != selected])
+        self._set_overlay_geometry("cps_sel", [p for _, p in self._cps])
+        self._set_overlay_geometry("pending", [] if pending is None or not len(pending)
+                                   else [np.asarray(pending, float).reshape(-1, 3)])
+        self.request_render()
+
+    #: actor name -> (rgb, line width or point size)
+    _OVERLAY_STYLE = {"curves": (CURVE_RGB, 3), "curve_sel": (CURVE_SELECTED_RGB, 5),
+                      "cps": (POINT_RGB, 9), "cps_sel": (POINT_SELECTED_RGB, 15), "pending": (PENDING_RGB, 14)}
+
+    def _set_overlay_geometry(self, name: str, group: list, lines: bool = False) -> None:
         import pyvista as pv
 
-        for name in ("curves", "curve_sel", "cps", "cps_sel", "pending"):
-            self.plotter.remove_actor(name, render=False)
-        self._selected_muscle = selected
-        self._cps = [(n, np.asarray(p, float)) for n, p in control_points if n == selected]
-        for actor_name, group, rgb, width in (
-                ("curves", [c for n, c in curves if n != selected], CURVE_RGB, 3),
-                ("curve_sel", [c for n, c in curves if n == selected], CURVE_SELECTED_RGB, 5)):
-            if not group:
-                continue
-            pts, lines, off = [], [], 0
+        actor = self.plotter.actors.get(name)
+        if not group:
+            if actor is not None:
+                actor.SetVisibility(False)
+            return
+        if lines:
+            pts, cells, off = [], [], 0
             for c in group:
-                c = np.asarray(c, float)
                 pts.append(c)
-                lines.append(np.r_[len(c), np.arange(off, off + len(c))])
+                cells.append(np.r_[len(c), np.arange(off, off + len(c))])
                 off += len(c)
-            poly = pv.PolyData(np.vstack(pts), lines=np.concatenate(lines))
-            self.plotter.add_mesh(poly, color=[v / 255 for v in rgb], line_width=width, name=actor_name,
-                                  render_lines_as_tubes=True, lighting=False, show_scalar_bar=False,
-                                  pickable=False, reset_camera=False, render=False)
-        other = [p for n, p in control_points if n != selected]
-        if other:
-            self.plotter.add_points(np.vstack(other), color=[c / 255 for c in POINT_RGB], point_size=9,
-                                    render_points_as_spheres=True, name="cps", pickable=False,
-                                    reset_camera=False, render=False)
-        if self._cps:
-            self.plotter.add_points(np.vstack([p for _, p in self._cps]), color=[c / 255 for c in POINT_SELECTED_RGB],
-                                    point_size=15, render_points_as_spheres=True, name="cps_sel",
-                                    pickable=False, reset_camera=False, render=False)
-        if pending is not None and len(pending):
-            self.plotter.add_points(np.asarray(pending, float), color=[c / 255 for c in PENDING_RGB],
-                                    point_size=14, render_points_as_spheres=True, name="pending",
-                                    pickable=False, reset_camera=False, render=False)
-        for name in ("curve_sel", "cps_sel", "pending"):
+            poly = pv.PolyData(np.vstack(pts), lines=np.concatenate(cells))
+        else:
+            poly = pv.PolyData(np.vstack(group))
+        polys = self.__dict__.setdefault("_overlay_polys", {})
+        if actor is not None and name in polys:
+            polys[name].shallow_copy(poly)
+            polys[name].Modified()
+            actor.SetVisibility(True)
+            return
+        rgb, width = self._OVERLAY_STYLE[name]
+        color = [v / 255 for v in rgb]
+        if lines:
+            self.plotter.add_mesh(poly, color=color, line_width=width, name=name, render_lines_as_tubes=True,
+                                  lighting=False, show_scalar_bar=False, pickable=False, reset_camera=False,
+                                  render=False)
+        else:
+            self.plotter.add_points(poly, color=color, point_size=width, render_points_as_spheres=True,
+                                    name=name, pickable=False, reset_camera=False, render=False)
+        mapper = self.plotter.actors[name].GetMapper()
+        polys[name] = pv.wrap(mapper.GetInput()) if mapper.GetInput() is not None else poly
+        if name in ("curve_sel", "cps_sel", "pending"):
             self._draw_on_top(name)
-        self.request_render()
 
     def _draw_on_top(self, name: str) -> None:
         """Muscle curves lie under the skin: offset their depth toward the camera so they stay

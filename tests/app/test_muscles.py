@@ -80,12 +80,14 @@ def test_dragging_a_control_point_slides_it_over_the_skin(window, qtbot):
     end = vp.world_to_display(ctl.rest[target])[0]
     n_cmds = ctl.undo_stack.count()
     before = ctl.muscles.control_points("zyg_test_l")[1].copy()
-    QTest.mousePress(vp.plotter, Qt.LeftButton, Qt.NoModifier, QPoint(round(start[0]), round(start[1])))
+    # Pick on Skin went off with Finish: Ctrl+drag moves a control point
+    assert not vp.pick_mode
+    QTest.mousePress(vp.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(start[0]), round(start[1])))
     assert vp._dragging == ("zyg_test_l", 1)
     for f in (0.3, 0.7, 1.0):
         p = start + f * (end - start)
         QTest.mouseMove(vp.plotter, QPoint(round(p[0]), round(p[1])))
-    QTest.mouseRelease(vp.plotter, Qt.LeftButton, Qt.NoModifier, QPoint(round(end[0]), round(end[1])))
+    QTest.mouseRelease(vp.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(end[0]), round(end[1])))
     cp = ctl.muscles.control_points("zyg_test_l")[1]
     vid = int(np.argmin(np.linalg.norm(ctl.rest - cp, axis=1)))
     assert np.allclose(cp, ctl.rest[vid])  # on a skin vertex

@@ -83,3 +83,26 @@ def test_normals_follow_the_moved_points(viewport, head_mesh):
     viewport.set_vertices(v)
     n = np.asarray(viewport.head.poly.point_data["Normals"])
     assert np.allclose(n, vertex_normals(v, head_mesh.faces), atol=1e-9)
+
+
+def test_overlay_actors_are_reused_and_follow_the_selection(viewport, head_mesh):
+    v = head_mesh.vertices
+    a = v[[10, 20, 30]]
+    b = v[[40, 50, 60, 70]]
+    curves = [("a", a), ("b", b)]
+    viewport.set_overlay(curves, [("a", a), ("b", b)], selected="a")
+    viewport.render_now()
+    sel = viewport.plotter.actors["cps_sel"]
+    assert np.allclose(np.asarray(sel.GetMapper().GetInput().GetPoints().GetData()), a)
+    viewport.set_overlay(curves, [("a", a), ("b", b)], selected="b")
+    viewport.render_now()
+    assert viewport.plotter.actors["cps_sel"] is sel  # the same actor, new geometry
+    assert np.allclose(np.asarray(sel.GetMapper().GetInput().GetPoints().GetData()), b)
+    assert sel.GetVisibility()
+    viewport.set_overlay(curves, [("a", a), ("b", b)], selected=None)
+    viewport.render_now()
+    assert not sel.GetVisibility() and viewport.plotter.actors["cps"].GetVisibility()
+    # an empty control-point array (a jaw control) draws nothing and does not fail
+    viewport.set_overlay([("j", np.zeros((0, 3)))], [("j", np.zeros((0, 3)))], selected="j")
+    viewport.render_now()
+    assert not viewport.plotter.actors["cps"].GetVisibility()

@@ -1,0 +1,229 @@
+"""Interactive latency of the editor, as ratios against a bare render of the same mesh (issue 15).
+
+Run under an X server (software OpenGL is what Xvfb gives):
+
+    OMP_NUM_THREADS=1 xvfb-run -a -s "-screen 0 1920x1080x24" python benchmarks/editor.py [--repeat N]
+        [--video ../shared/data/video/single_face.mp4] [--no-video]
+
+In one run, on the built-in head in the real main window (1366x768, the docks as a user has them):
+
+* ``bare render``: ``Viewport.render_now()`` of the main viewport with nothing changed (the
+  baseline: what one frame of the head costs this renderer);
+* ``slider drag``: an AU slider moved by one step (``QSlider.setValue`` as a drag does) until the
+  head is rendered with it;
+* ``expression click``: a mouse click on an expression button until rendered;
+* ``muscle list click``: a mouse click on a row of the muscle list until the overlay and the
+  influence highlight are rendered;
+* ``lip-review scrub``: a click on the lip parameter plot (a new frame: the video frame, the
+  contour, both heads) until rendered (needs the video's lip analysis, done once first);
+* ``playback``: frames shown per second while playing, with and without the review panel, against
+  the video's own rate.
+
+Each figure is the median wall time from the input event until the last render it causes, and the
+ratio to the bare render median. The goal under a software renderer: every interactive update
+under 50 ms and playback at the video's rate.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeat", type=int, default=15)
+    ap.add_argument("--video", default=str(ROOT.parent / "shared" / "data" / "video" / "single_face.mp4"))
+    ap.add_argument("--no-video", action="store_true", help="skip the lip-review figures")
+    ap.add_argument("--profile", default="", help="cProfile one interaction: slider|expression|muscle|scrub")
+    args = ap.parse_args()
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    if not os.environ.get("DISPLAY"):
+        print("needs an X server: run under xvfb-run -a", file=sys.stderr)
+        return 2
+    from PySide6.QtCore import QPoint, Qt
+    from PySide6.QtTest import QTest
+    from PySide6.QtWidgets import QApplication
+
+    app = QApplication.instance() or QApplication(sys.argv[:1])
+    from nurbsface.app.main import create_window
+
+    win = create_window(None)
+    win.ask_on_close = False
+    win.show()
+    win.setGeometry(0, 0, 1366, 768)
+    win.fit_to_screen()
+
+    def pump(seconds=0.0):
+        t = time.perf_counter()
+        app.processEvents()
+        while time.perf_counter() - t < seconds:
+            app.processEvents()
+
+    pump(0.5)
+    vp = win.viewport
+    hv = win.lip_panel.head_view
+    ctl = win.ctl
+    ctl.flush()
+    vp.render_now()
+
+    def settle():
+        """Process events until nothing is pending (the coalescing timers have all fired)."""
+        for _ in range(50):
+            app.processEvents()
+            if not (ctl._deform_timer.isActive() or vp._timer.isActive() or hv._timer.isActive()
+                    or win._overlay_timer.isActive()):
+                break
+        app.processEvents()
+
+    def timed(action) -> float:
+        """Seconds from ``action()`` (an input event) until its renders are done."""
+        settle()
+        if prof is not None and profiling[0]:
+            prof.enable()
+        t0 = time.perf_counter()
+        action()
+        settle()
+        dt = time.perf_counter() - t0
+        if prof is not None and profiling[0]:
+            prof.disable()
+        return dt
+
+    profiling = [False]
+
+    prof = None
+    if args.profile:
+        import cProfile
+
+        prof = cProfile.Profile()
+
+    def med(xs):
+        return float(np.median(xs)) * 1e3
+
+    n = args.repeat
+    # the baseline: the same head in the same viewport with nothing else drawn
+    overlay = [a for name, a in vp.plotter.actors.items() if name != "head"]
+    for a in overlay:
+        a.SetVisibility(False)
+    bare = [timed(vp.render_now) for _ in range(n)]
+    for a in overlay:
+        a.SetVisibility(True)
+    with_overlay = med([timed(vp.render_now) for _ in range(n)])
+    base = med(bare)
+    n_tri = len(ctl.mesh.faces)
+    print(f"built-in head: {ctl.mesh.n_vertices} vertices, {n_tri} triangles; viewport "
+          f"{vp.width()}x{vp.height()} px; {n} repeats; medians")
+    print(f"{'bare render':28s} {base:7.1f} ms   1.00x  (baseline: the head alone)")
+    print(f"{'render with muscle overlay':28s} {with_overlay:7.1f} ms  {with_overlay / base:5.2f}x")
+    results = {}
+
+    def report(name, xs, goal_ms=50.0):
+        m = med(xs)
+        results[name] = m
+        flag = "ok" if m <= goal_ms else f"goal {goal_ms:.0f} ms"
+        print(f"{name:28s} {m:7.1f} ms  {m / base:5.2f}x  p90 {np.percentile(xs, 90) * 1e3:6.1f} ms  {flag}")
+
+    # slider drag: one drag (sliderDown) of several steps; each step is one update
+    win.dock_aus.raise_()
+    pump(0.2)
+    row = win.au_panel.rows[("au", "12")]
+    profiling[0] = args.profile == "slider"
+    xs = []
+    row.slider.setSliderDown(True)
+    for i in range(n):
+        v = 100 + 37 * (i % 20)
+        xs.append(timed(lambda v=v: row.slider.setValue(v)))
+    row.slider.setSliderDown(False)
+    ctl.end_drag()
+    report("slider drag (AU12)", xs)
+
+    # expression click (real mouse click on the button)
+    profiling[0] = args.profile == "expression"
+    names = list(win.au_panel.expression_buttons)
+    xs = []
+    for i in range(n):
+        b = win.au_panel.expression_buttons[names[i % len(names)]]
+        xs.append(timed(lambda b=b: QTest.mouseClick(b, Qt.LeftButton)))
+    report("expression click", xs)
+
+    # muscle list click (mouse click on the row's visual rect)
+    profiling[0] = args.profile == "muscle"
+    lw = win.muscle_panel.list
+    xs = []
+    for i in range(n):
+        it = lw.item((5 + 7 * i) % lw.count())
+        lw.scrollToItem(it)
+        settle()
+        c = lw.visualItemRect(it).center()
+        xs.append(timed(lambda c=c: QTest.mouseClick(lw.viewport(), Qt.LeftButton, Qt.NoModifier, c)))
+    report("muscle list click", xs)
+    ctl.select_muscle(None)
+    settle()
+
+    # playback without the review panel
+    def playback(seconds=3.0):
+        ctl.set_duration(max(ctl.timeline.duration, seconds + 0.5))
+        ctl.set_time(0.0)
+        settle()
+        r0 = vp.render_count
+        shown = []
+        ctl.timeChanged.connect(shown.append)
+        ctl.play()
+        pump(seconds)
+        ctl.pause()
+        ctl.timeChanged.disconnect(shown.append)
+        settle()
+        return len(set(shown)) / seconds, (vp.render_count - r0) / seconds
+
+    fps = ctl.timeline.fps
+    f_shown, f_rend = playback()
+    results["playback"] = f_shown
+    print(f"{'playback (main view)':28s} {f_shown:7.1f} fps  (timeline {fps:g} fps; bare render alone "
+          f"would allow {1e3 / base:.1f} fps)")
+
+    if not args.no_video and Path(args.video).is_file():
+        print(f"analysing {Path(args.video).name} for the lip review (not timed)…", flush=True)
+        win.file_import_video(args.video)
+        t0 = time.perf_counter()
+        while ctl.lip.busy and time.perf_counter() - t0 < 600:
+            pump(0.1)
+        pump(0.3)
+        if ctl.lip.track is None:
+            print("lip analysis failed: no review figures")
+        else:
+            win.dock_lips.show()
+            win.dock_lips.raise_()
+            pump(0.3)
+            profiling[0] = args.profile == "scrub"
+            plot = win.lip_panel.plot
+            nf = len(ctl.lip.result.found)
+            xs = []
+            for i in range(n):
+                f = (3 + 11 * i) % max(nf - 1, 1)
+                x = round(plot._x(f))
+                y = plot.height() // 2
+                xs.append(timed(lambda x=x, y=y: QTest.mouseClick(plot, Qt.LeftButton, Qt.NoModifier, QPoint(x, y))))
+            report("lip-review scrub", xs)
+            vfps = float(ctl.lip.track.fps)
+            ctl.set_duration(max(ctl.timeline.duration, nf / vfps))
+            f_shown, _ = playback(min(3.0, nf / vfps - 0.2))
+            results["playback_review"] = f_shown
+            print(f"{'playback (review panel)':28s} {f_shown:7.1f} fps  (video {vfps:g} fps, "
+                  f"timeline {ctl.timeline.fps:g} fps)")
+    win.close()
+    if prof is not None:
+        import pstats
+
+        pstats.Stats(prof).sort_stats("cumulative").print_stats(30)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
