@@ -12,12 +12,12 @@ out (noted in each expression's ``doc``).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import FileFormatError
-from .jsonio import check_header, read_json
+import numpy as np
+
+from .jsonio import Reader, check_header, read_json
 
 __all__ = ["FORMAT", "VERSION", "ActionUnit", "Expression", "FacsTable", "load_facs",
            "EXPRESSION_NAMES", "combine"]
@@ -52,10 +52,8 @@ def combine(values) -> float:
     return 1.0 - p
 
 
-def _act(v, source, fld) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or not 0 <= v <= 1:
-        raise FileFormatError(source, f"must be a number in [0, 1], got {v!r}", fld)
-    return float(v)
+def _act(r: Reader, v, fld: str) -> float:
+    return r.number(v, fld, lo=0.0, hi=1.0)
 
 
 class FacsTable:
@@ -66,33 +64,38 @@ class FacsTable:
         self.expressions = expressions
 
     # -- (de)serialisation
+    #: the fields of an AU record and of an expression record (the file's top level is opaque:
+    #: ``format``, ``version``, ``doc``, ``aus``, ``expressions``)
+    AU_FIELDS = ("name", "muscles", "doc")
+    EXPRESSION_FIELDS = ("aus", "muscles", "doc")
+
     @classmethod
     def from_dict(cls, d, source="facs") -> FacsTable:
         check_header(d, source, FORMAT, VERSION, "FACS table")
-        aus_d = d.get("aus")
-        if not isinstance(aus_d, dict) or not aus_d:
-            raise FileFormatError(source, "must be an object {AU number: {...}}", "aus")
+        r = Reader(source)
+        aus_d = r.obj(d.get("aus"), "aus", opaque=True)
+        if not aus_d:
+            r.fail("aus", "must be an object {AU number: {...}}")
         aus = {}
         for k, a in aus_d.items():
-            if not isinstance(a, dict) or not isinstance(a.get("muscles"), dict):
-                raise FileFormatError(source, "needs 'muscles': {name: activation}", f"aus.{k}")
-            ms = {str(m): _act(v, source, f"aus.{k}.muscles.{m}") for m, v in a["muscles"].items()}
-            aus[str(k)] = ActionUnit(str(k), str(a.get("name", "")), ms)
-        ex_d = d.get("expressions", {})
-        if not isinstance(ex_d, dict):
-            raise FileFormatError(source, "must be an object", "expressions")
+            f = f"aus.{k}"
+            a = r.obj(a, f, required=("muscles",), optional=cls.AU_FIELDS)
+            ms = {str(m): _act(r, v, f"{f}.muscles.{m}")
+                  for m, v in r.obj(a["muscles"], f"{f}.muscles", opaque=True).items()}
+            aus[str(k)] = ActionUnit(str(k), r.string(a.get("name", ""), f"{f}.name", allow_empty=True), ms)
         exprs = {}
-        for name, e in ex_d.items():
-            if not isinstance(e, dict) or not isinstance(e.get("aus", {}), dict):
-                raise FileFormatError(source, "needs 'aus': {AU: intensity}", f"expressions.{name}")
+        for name, e in r.obj(d.get("expressions", {}), "expressions", opaque=True).items():
+            f = f"expressions.{name}"
+            e = r.obj(e, f, optional=cls.EXPRESSION_FIELDS)
             au = {}
-            for k, v in e.get("aus", {}).items():
+            for k, v in r.obj(e.get("aus", {}), f"{f}.aus", opaque=True).items():
                 if str(k) not in aus:
-                    raise FileFormatError(source, f"unknown AU {k!r}", f"expressions.{name}.aus")
-                au[str(k)] = _act(v, source, f"expressions.{name}.aus.{k}")
-            ms = {str(m): _act(v, source, f"expressions.{name}.muscles.{m}")
-                  for m, v in e.get("muscles", {}).items()}
-            exprs[str(name)] = Expression(str(name), au, ms, str(e.get("doc", "")))
+                    r.fail(f"{f}.aus", f"unknown AU {k!r}")
+                au[str(k)] = _act(r, v, f"{f}.aus.{k}")
+            ms = {str(m): _act(r, v, f"{f}.muscles.{m}")
+                  for m, v in r.obj(e.get("muscles", {}), f"{f}.muscles", opaque=True).items()}
+            exprs[str(name)] = Expression(str(name), au, ms, r.string(e.get("doc", ""), f"{f}.doc",
+                                                                       allow_empty=True))
         return cls(aus, exprs)
 
     def to_dict(self) -> dict:
@@ -135,6 +138,38 @@ class FacsTable:
             for n in self._expand(m, known):
                 parts.setdefault(n, []).append(float(a))
         return {n: combine(v) for n, v in parts.items()}
+
+    def pairs(self, known) -> dict[str, list[tuple[str, float]]]:
+        """``{au: [(muscle, a), ...]}`` with ``_*`` expanded over ``known``; muscles the set lacks
+        are left out (an imported head's partial set)."""
+        known = set(known)
+        out: dict[str, list[tuple[str, float]]] = {}
+        for au, unit in self.aus.items():
+            pairs = []
+            for m, a in unit.muscles.items():
+                try:
+                    pairs += [(n, float(a)) for n in self._expand(m, known)]
+                except ValueError:
+                    continue
+            out[au] = pairs
+        return out
+
+    def au_map(self, known):
+        """The timeline's ``au_to_muscles`` for a muscle set: ``{au: (n,) array}`` ->
+        ``{muscle: (n,) array}``, elementwise the saturating combination ``1 - prod(1 - i a)``
+        of :meth:`activations` (vectorised over time); AUs and muscles outside the table or the
+        set contribute nothing."""
+        pairs = self.pairs(known)
+
+        def au_to_muscles(au_values):
+            keep: dict[str, np.ndarray] = {}
+            for au, val in au_values.items():
+                for m, a in pairs.get(str(au).upper().removeprefix("AU"), ()):
+                    v = np.clip(np.asarray(val, dtype=float) * a, 0.0, 1.0)
+                    keep[m] = keep.get(m, 1.0) * (1.0 - v)
+            return {m: 1.0 - k for m, k in keep.items()}
+
+        return au_to_muscles
 
     def expression(self, name: str, known, intensity: float = 1.0) -> dict[str, float]:
         """Activations of a named expression (``ValueError`` for an unknown name)."""

@@ -56,6 +56,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .camera import Camera, project, view_camera
+from .jsonio import Reader, check_header, read_json
 from .mesh import FaceMesh
 
 PARAMS = ("w", "h1", "h2", "x_off", "delta", "gap")
@@ -69,22 +70,23 @@ LIP_LANDMARKS = ("mouth_corner_l", "mouth_corner_r", "upper_lip_top", "upper_lip
 
 # --------------------------------------------------------------------------- track access
 def track_arrays(track) -> tuple[dict[str, np.ndarray], np.ndarray]:
-    """Per-frame arrays of a lip track (a LipTrack, its dict, or a list of frame dicts).
+    """Per-frame arrays of a lip track (a LipTrack, its dict, or a list of frames / frame dicts).
 
     Returns ``({param: (T,) float64}, found: (T,) bool)``; frames not found hold NaN.
     """
-    if hasattr(track, "to_dict"):
-        track = track.to_dict()
-    frames = track["frames"] if isinstance(track, Mapping) else list(track)
+    frames = getattr(track, "frames", None)
+    if frames is None:
+        frames = track["frames"] if isinstance(track, Mapping) else list(track)
     t = len(frames)
     out = {k: np.full(t, np.nan) for k in PARAMS}
     found = np.zeros(t, bool)
     for i, fr in enumerate(frames):
-        if not fr.get("found"):
+        get = fr.get if isinstance(fr, Mapping) else lambda k, fr=fr: getattr(fr, k, None)
+        if not get("found"):
             continue
         found[i] = True
         for k in PARAMS:
-            v = fr.get(k)
+            v = get(k)
             out[k][i] = np.nan if v is None else float(v)
     found &= np.isfinite(out["w"]) & (np.nan_to_num(out["w"]) > 0)
     return out, found
@@ -156,34 +158,28 @@ class Gains:
         return {"rows": {m: {f: float(g) for f, g in sorted(r.items())} for m, r in sorted(self.rows.items())},
                 "neutral_frame": self.neutral_frame, "relaxed_fraction": float(self.relaxed_fraction)}
 
-    @classmethod
-    def from_dict(cls, d: Mapping, source="gains") -> Gains:
-        from .errors import FileFormatError
+    #: the fields of a stored gains record (``project["gains"]``, the default-gains file's "gains")
+    FIELDS = ("rows", "neutral_frame", "relaxed_fraction")
 
-        if not isinstance(d, Mapping):
-            raise FileFormatError(source, "must be an object", "gains")
-        rows = d.get("rows", {})
-        if not isinstance(rows, Mapping):
-            raise FileFormatError(source, "must be an object {muscle: {feature: gain}}", "gains.rows")
+    @classmethod
+    def from_dict(cls, d: Mapping, source="gains", field: str = "gains", complete: bool = False) -> Gains:
+        """Validate and build (FileFormatError naming ``source`` and ``field.rows.<muscle>``).
+        ``complete``: every field of :attr:`FIELDS` must be there (a saved project's record);
+        else only ``rows`` (the others default)."""
+        r = Reader(source)
+        obj = r.obj(d, field, required=cls.FIELDS if complete else ("rows",), optional=cls.FIELDS)
         out: dict[str, dict[str, float]] = {}
-        for m, r in rows.items():
-            if not isinstance(r, Mapping):
-                raise FileFormatError(source, "must be an object {feature: gain}", f"gains.rows.{m}")
+        for m, row in r.obj(obj["rows"], f"{field}.rows", opaque=True).items():
+            r.obj(row, f"{field}.rows.{m}", opaque=True)
             out[m] = {}
-            for f, g in r.items():
+            for f, g in row.items():
                 if f not in FEATURES:
-                    raise FileFormatError(source, f"unknown lip feature {f!r} (one of {', '.join(FEATURES)})",
-                                          f"gains.rows.{m}")
-                if isinstance(g, bool) or not isinstance(g, (int, float)) or not np.isfinite(g):
-                    raise FileFormatError(source, "gain must be a finite number", f"gains.rows.{m}.{f}")
-                out[m][f] = float(g)
-        nf = d.get("neutral_frame")
-        if nf is not None and (isinstance(nf, bool) or not isinstance(nf, int) or nf < 0):
-            raise FileFormatError(source, "must be null or a frame index >= 0", "gains.neutral_frame")
-        rf = d.get("relaxed_fraction", 0.2)
-        if isinstance(rf, bool) or not isinstance(rf, (int, float)) or not 0 < rf <= 1:
-            raise FileFormatError(source, "must be a number in (0, 1]", "gains.relaxed_fraction")
-        return cls(out, nf, float(rf))
+                    r.fail(f"{field}.rows.{m}", f"unknown lip feature {f!r} (one of {', '.join(FEATURES)})")
+                out[m][f] = r.number(g, f"{field}.rows.{m}.{f}")
+        nf = r.optional(obj.get("neutral_frame"), f"{field}.neutral_frame", r.integer, lo=0)
+        rf = r.number(obj.get("relaxed_fraction", 0.2), f"{field}.relaxed_fraction", lo=0.0,
+                      lo_open=True, hi=1.0)
+        return cls(out, nf, rf)
 
     def matrix(self, muscles: list[str]) -> np.ndarray:
         """Dense S of shape (len(muscles), len(FEATURES))."""
@@ -238,17 +234,56 @@ def measure_2d(corner_l, corner_r, upper_top, upper_bottom, lower_top, lower_bot
             "angle_deg": np.degrees(np.arctan2(ax[..., 1], ax[..., 0]))}
 
 
-def measure_3d(mesh: FaceMesh, vertices: np.ndarray, camera: Camera, size: tuple[int, int]) -> dict:
-    """The lip parameters of a (deformed) head as the render camera sees it, in pixels.
-
-    ``vertices``: (n, 3) or (T, n, 3). The six lip landmarks are projected with
-    :func:`camera.project`; returns :func:`measure_2d` of them.
-    """
-    idx = lip_landmarks(mesh)
-    v = np.asarray(vertices, float)
-    pts = v[..., idx, :]
+def measure_points(pts: np.ndarray, camera: Camera, size: tuple[int, int]) -> dict:
+    """The lip parameters, in pixels, of the six lip landmark positions ``(..., 6, 3)`` as the
+    render camera sees them (:func:`camera.project`, then :func:`measure_2d`)."""
+    pts = np.asarray(pts, float)
     flat = project(pts.reshape(-1, 3), camera, size).reshape(pts.shape[:-1] + (2,))
     return measure_2d(*(flat[..., i, :] for i in range(6)))
+
+
+def measure_3d(mesh: FaceMesh, vertices: np.ndarray, camera: Camera, size: tuple[int, int]) -> dict:
+    """The lip parameters of a (deformed) head ``(n, 3)`` or ``(T, n, 3)`` in pixels
+    (:func:`measure_points` of its lip landmarks); :class:`LipMeasurer` normalises them."""
+    return measure_points(np.asarray(vertices, float)[..., lip_landmarks(mesh), :], camera, size)
+
+
+class LipMeasurer:
+    """The one measurer of the 3D lips: the six lip landmarks of a head as the render camera
+    sees them -> the normalised lip parameters (the same ``q`` as the video's, :func:`normalise`,
+    against the neutral head's own measurement).
+
+    ``q_points(pts)``: lip landmark positions ``(6, 3)`` or ``(T, 6, 3)``; ``q(vertices)``: whole
+    meshes ``(n, 3)`` or ``(T, n, 3)``; ``errors(q_video, q_3d, found)``: the per-frame fidelity.
+    Used by the lip-sync render, the editor's fidelity read-out, the gain fit and
+    :func:`measure_result`.
+    """
+
+    def __init__(self, mesh: FaceMesh, camera: Camera, size: tuple[int, int]):
+        self.idx = lip_landmarks(mesh)
+        self.camera, self.size = camera, tuple(size)
+        self.neutral_points = np.asarray(mesh.vertices, float)[self.idx]
+        neutral = self._measure(self.neutral_points)
+        self.p0 = {k: float(neutral[k]) for k in ("w", "h1", "h2", "gap")} | {"x_off": 0.0, "delta": 0.0}
+
+    def _measure(self, pts: np.ndarray) -> dict:
+        return measure_points(pts, self.camera, self.size)
+
+    def q_points(self, pts: np.ndarray) -> dict[str, np.ndarray]:
+        """Normalised lip parameters of lip landmark positions (6, 3) or (T, 6, 3)."""
+        m = self._measure(pts)
+        zero = np.zeros(np.shape(m["w"]))
+        m.update(x_off=zero, delta=zero)
+        return normalise(m, self.p0)
+
+    def q(self, vertices: np.ndarray) -> dict[str, np.ndarray]:
+        """Normalised lip parameters of a head ``(n, 3)`` or heads ``(T, n, 3)``."""
+        return self.q_points(np.asarray(vertices, float)[..., self.idx, :])
+
+    @staticmethod
+    def errors(q_video: Mapping[str, np.ndarray], q_3d: Mapping[str, np.ndarray],
+               found: np.ndarray) -> dict[str, np.ndarray]:
+        return fidelity_errors(q_video, q_3d, found)
 
 
 def fidelity_errors(q_video: Mapping[str, np.ndarray], q_3d: Mapping[str, np.ndarray],
@@ -321,22 +356,86 @@ def measure_result(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, came
     """Deform the head at every frame, measure its lips, fill ``q_3d`` and ``errors``."""
     from .progress import report
 
-    idx = lip_landmarks(mesh)
+    meas = LipMeasurer(mesh, camera, size)
     t = len(result.found)
-    neutral = measure_3d(mesh, mesh.vertices, camera, size)
-    pts = np.repeat(mesh.vertices[idx][None], t, axis=0)
+    pts = np.repeat(meas.neutral_points[None], t, axis=0)
     for i in range(t):
         if result.found[i]:
-            pts[i] = deform(result.activation_at(i))[idx]
+            pts[i] = deform(result.activation_at(i))[meas.idx]
         report(progress, i + 1, t, "measuring the 3D lips")
-    flat = project(pts.reshape(-1, 3), camera, size).reshape(t, 6, 2)
-    m3 = measure_2d(*(flat[:, i, :] for i in range(6)))
-    p0_3d = {k: float(neutral[k]) for k in ("w", "h1", "h2", "gap")}
-    p0_3d.update(x_off=0.0, delta=0.0)
-    m3.update(x_off=np.zeros(t), delta=np.zeros(t))
-    result.q_3d = normalise(m3, p0_3d)
-    result.errors = fidelity_errors(result.q_video, result.q_3d, result.found)
+    result.q_3d = meas.q_points(pts)
+    result.errors = meas.errors(result.q_video, result.q_3d, result.found)
     return result
+
+
+def lip_timeline_fn(track, result: LipSyncResult):
+    """The per-frame activations of a lip-sync result as a timeline source (``lip_fn`` of
+    :meth:`Timeline.evaluate_many`): frame k at k / fps, linear between frames."""
+    from .timeline import sampled_fn
+
+    times = np.arange(len(result.found)) / float(track.fps)
+    return sampled_fn(times, result.activations)
+
+
+def bake_lip_tracks(track, result: LipSyncResult, offset: float = 0.0, tolerance: float = 0.01,
+                    interp: str = "linear"):
+    """The lip-driven activations as editable muscle keyframe tracks (for
+    ``commands.BakeLipTrack``): one track per driven muscle, within ``tolerance`` of every frame,
+    on timeline time (track time minus the lip source's ``offset``)."""
+    from .timeline import bake_tracks
+
+    times = np.arange(len(result.found)) / float(track.fps) - float(offset)
+    keep = times >= 0
+    acts = {m: np.asarray(a)[keep] for m, a in result.activations.items() if np.any(a > 1e-4)}
+    return bake_tracks(times[keep], acts, "muscle", tolerance, interp)
+
+
+def drive_for(project, track, known=None, gains: Gains | None = None) -> LipSyncResult | None:
+    """The lip-sync result of ``track`` with the project's gains (:func:`gains_for`), restricted
+    to the muscle names ``known``; None when the track has no frame with lips."""
+    if track is None or not any(f.found for f in track.frames):
+        return None
+    result = drive(track, gains if gains is not None else gains_for(project))
+    if known is not None:
+        known = set(known)
+        result.activations = {m: a for m, a in result.activations.items() if m in known}
+    return result
+
+
+class LipStream:
+    """The streaming driver (live mode): one lip frame at a time -> muscle activations, with
+    the same normalisation and gains as :func:`drive`.
+
+    The neutral reference is the median of the most relaxed ``gains.relaxed_fraction`` of the
+    frames seen so far (:func:`neutral_reference`), frozen once ``warmup`` frames with lips were
+    seen (a live source has no "whole track" to rank). Activations are zero for frames without
+    lips.
+    """
+
+    WARMUP = 12  # found frames before the running neutral reference is frozen
+
+    def __init__(self, gains: Gains, known=None, warmup: int = WARMUP, fraction: float | None = None):
+        self.gains = gains
+        self.known = None if known is None else set(known)
+        self.warmup = int(warmup)
+        self.fraction = float(gains.relaxed_fraction if fraction is None else fraction)
+        self.rows: list[dict[str, float]] = []
+        self.p0: dict[str, float] | None = None
+
+    def push(self, frame) -> dict[str, float]:
+        """Activations for one LipFrame (or frame dict)."""
+        arrays, found = track_arrays([frame])
+        if not found[0] or any(not np.isfinite(arrays[k][0]) for k in PARAMS):
+            return {}
+        p0 = self.p0
+        if p0 is None:
+            self.rows.append({k: float(arrays[k][0]) for k in PARAMS})
+            seen = {k: np.array([r[k] for r in self.rows]) for k in PARAMS}
+            p0 = neutral_reference(seen, np.ones(len(self.rows), bool), None, self.fraction)
+            if len(self.rows) >= self.warmup:
+                self.p0 = p0
+        acts = activations_from_features(self.gains, features(normalise(arrays, p0)))
+        return {m: float(a[0]) for m, a in acts.items() if self.known is None or m in self.known}
 
 
 def default_camera(mesh: FaceMesh) -> Camera:
@@ -381,19 +480,13 @@ def response_matrix(mesh: FaceMesh, deform: DeformFn, names, camera: Camera, siz
                     level: float = 0.5) -> tuple[list[str], np.ndarray]:
     """How each muscle group moves the 3D lips: ``J[k, g] = d q_k / d a_g`` (secant from rest to
     ``level``), k over :data:`FIDELITY_PARAMS`. Returns (groups present, J (4, G))."""
-    idx = lip_landmarks(mesh)
-    base = measure_3d(mesh, mesh.vertices, camera, size)
-    p0 = {k: float(base[k]) for k in ("w", "h1", "h2", "gap")} | {"x_off": 0.0, "delta": 0.0}
+    meas = LipMeasurer(mesh, camera, size)
     groups, cols = [], []
     for g in PATTERN:
         mem = group_members(g, names)
         if not mem:
             continue
-        v = deform({m: level for m in mem})
-        pts = project(v[idx], camera, size)
-        m2 = measure_2d(*pts)
-        m2.update(x_off=0.0, delta=0.0)
-        q = normalise(m2, p0)
+        q = meas.q(deform({m: level for m in mem}))
         groups.append(g)
         cols.append([float(q[k]) / level for k in FIDELITY_PARAMS])
     return groups, np.array(cols).T
@@ -402,18 +495,32 @@ def response_matrix(mesh: FaceMesh, deform: DeformFn, names, camera: Camera, siz
 def default_gains() -> Gains:
     """The shipped default gains for the built-in head (resources/lipsync_gains.json, made by
     :func:`derive_default_gains`; ``python -m nurbsface.core.lipsync`` regenerates it)."""
-    import json
-
     from ..resources import resource_path
 
     p = resource_path(DEFAULT_GAINS_FILE)
-    try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return Gains()
-    return Gains.from_dict(data.get("gains", {}), p)
+    data = check_header(read_json(p, "gains file"), p, GAINS_FORMAT, GAINS_VERSION, "gains file")
+    return Gains.from_dict(data.get("gains"), p)
 
 
+def gains_for(project, mesh: FaceMesh | None = None, muscles=None) -> Gains:
+    """The gains S a project drives its head with: the project's own, or (when it has no rows)
+    the default gains: measured on ``mesh`` with ``muscles`` (:func:`derive_default_gains`) when a
+    head other than the built-in one is given, else the shipped defaults."""
+    if project is not None and project.gains.rows:
+        return project.gains
+    if mesh is not None and muscles is not None and not _is_builtin(mesh):
+        return derive_default_gains(mesh, muscles.deform, muscles.names)
+    return default_gains()
+
+
+def _is_builtin(mesh: FaceMesh) -> bool:
+    from .head import DEFAULT_HEAD_NAME
+
+    return mesh.source is None and mesh.name == DEFAULT_HEAD_NAME
+
+
+GAINS_FORMAT = "nurbsface-lipsync-gains"
+GAINS_VERSION = 1
 DEFAULT_GAINS_FILE = "lipsync_gains.json"
 
 
@@ -493,8 +600,7 @@ class LipResponse:
             for k, a in enumerate(self.a[1:], start=1):
                 v = deform({m: float(a) for m in self.members[g]})
                 self.table[gi, k] = v[self.idx] - self.base
-        neutral = measure_2d(*project(self.base, camera, self.size))
-        self.p0 = {k: float(neutral[k]) for k in ("w", "h1", "h2", "gap")} | {"x_off": 0.0, "delta": 0.0}
+        self.measurer = LipMeasurer(mesh, camera, self.size)
 
     def points(self, acts: np.ndarray) -> np.ndarray:
         """acts (T, G) in [0, 1] -> lip landmarks (T, 6, 3)."""
@@ -511,12 +617,7 @@ class LipResponse:
 
     def q(self, acts: np.ndarray) -> dict[str, np.ndarray]:
         """Normalised 3D lip parameters for activations (T, G)."""
-        pts = self.points(acts)
-        t = len(pts)
-        flat = project(pts.reshape(-1, 3), self.camera, self.size).reshape(t, 6, 2)
-        m = measure_2d(*(flat[:, i, :] for i in range(6)))
-        m.update(x_off=np.zeros(t), delta=np.zeros(t))
-        return normalise(m, self.p0)
+        return self.measurer.q_points(self.points(acts))
 
 
 def _pattern_slots(groups) -> list[tuple[str, str]]:
@@ -601,7 +702,7 @@ def _main(argv=None) -> int:
     mesh = load_default_head()
     ms = place_muscles(mesh)
     g = derive_default_gains(mesh, ms.deform, ms.names)
-    atomic_write_json(args.out, {"format": "nurbsface-lipsync-gains", "version": 1,
+    atomic_write_json(args.out, {"format": GAINS_FORMAT, "version": GAINS_VERSION,
                                  "doc": "derive_default_gains on the built-in head",
                                  "gains": g.to_dict()})
     print(f"wrote {args.out}")

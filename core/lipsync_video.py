@@ -53,14 +53,14 @@ def _label(img: np.ndarray, text: str, y: int, scale: float = 0.5) -> None:
 
 
 def default_rig(mesh: FaceMesh | None = None, muscle_set=None):
-    """The built-in head and its muscle set (or the given ones, the set bound to the mesh)."""
+    """The head and its muscle set: the built-in head unless ``mesh`` is given, the muscle set
+    of :func:`nurbsface.core.placement.muscles_for` unless ``muscle_set`` is given (bound)."""
     from .head import load_default_head
-    from .placement import place_muscles
+    from .placement import muscles_for
 
     if mesh is None:
         mesh = load_default_head()
-    if muscle_set is None:
-        muscle_set = place_muscles(mesh)
+    muscle_set = muscles_for(mesh) if muscle_set is None else muscle_set.bind(mesh)
     return mesh, muscle_set
 
 
@@ -91,7 +91,7 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
     if not any(f.found for f in frames):
         raise NurbsfaceError(f"{video_path}: no lips found in any frame: nothing to lip-sync")
     mesh, muscle_set = default_rig(mesh, muscle_set)
-    gains = gains if gains is not None else L.default_gains()
+    gains = gains if gains is not None else L.gains_for(None, mesh, muscle_set)
     result = L.drive(track, gains)
     side = int(head_size or reader.size[1])
     side += side & 1
@@ -104,11 +104,10 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
         result = L.drive(track, gains)
         seconds["calibration"] = time.perf_counter() - t1
 
-    idx = L.lip_landmarks(mesh)
+    meas = L.LipMeasurer(mesh, camera, size)
+    idx = meas.idx
     n = len(frames)
-    pts = np.repeat(mesh.vertices[idx][None], n, axis=0)
-    neutral = L.measure_3d(mesh, mesh.vertices, camera, size)
-    p0_3d = {k: float(neutral[k]) for k in ("w", "h1", "h2", "gap")} | {"x_off": 0.0, "delta": 0.0}
+    pts = np.repeat(meas.neutral_points[None], n, axis=0)
     out_w = reader.size[0] + side
     out_h = max(reader.size[1], side)
     t_loop = time.perf_counter()
@@ -136,9 +135,7 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
             right = canvas[:, reader.size[0]:]
             _label(right, f"3D head  frame {i}", 20 * max(1, out_h // 360))
             if rec is not None and rec.found:
-                m = L.measure_2d(*L.project(pts[i], camera, size))
-                m.update(x_off=0.0, delta=0.0)
-                q3 = L.normalise(m, p0_3d)
+                q3 = meas.q_points(pts[i])
                 err = {k: abs(float(q3[k]) - float(result.q_video[k][i])) for k in L.FIDELITY_PARAMS}
                 _label(right, "fidelity  w {w:.0%}  h1 {h1:.0%}  h2 {h2:.0%}  gap {gap:.0%}".format(**err),
                        out_h - 12, 0.45)
@@ -151,11 +148,8 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
     seconds["deform"] = t_deform
     seconds["render_3d"] = t_render
     # fidelity over all frames from the stored lip landmark positions
-    flat = L.project(pts.reshape(-1, 3), camera, size).reshape(n, 6, 2)
-    m3 = L.measure_2d(*(flat[:, k, :] for k in range(6)))
-    m3.update(x_off=np.zeros(n), delta=np.zeros(n))
-    result.q_3d = L.normalise(m3, p0_3d)
-    result.errors = L.fidelity_errors(result.q_video, result.q_3d, result.found)
+    result.q_3d = meas.q_points(pts)
+    result.errors = meas.errors(result.q_video, result.q_3d, result.found)
     seconds["total"] = time.perf_counter() - t0
     return LipSyncRun(result, gains, written, reader.fps, seconds)
 

@@ -33,7 +33,7 @@ from psygnal import Signal
 
 from .atomic import atomic_write_json
 from .errors import FileFormatError
-from .jsonio import check_header, read_json
+from .jsonio import Reader, check_header, read_json
 from .nurbs import NurbsCurve, rational_points, uniform_params
 
 __all__ = [
@@ -213,9 +213,9 @@ class FaceInfo:
             if k not in d:
                 raise FileFormatError(source, "missing", f"face.{k}")
             if k in shapes:
-                kw[k] = _array(d[k], shapes[k], source, f"face.{k}")
+                kw[k] = Reader(source).numbers(d[k], f"face.{k}", shapes[k])
             else:
-                kw[k] = _number(d[k], source, f"face.{k}", lo=0.0, strict=(k == "scale"))
+                kw[k] = Reader(source).number(d[k], f"face.{k}", lo=0.0, lo_open=(k == "scale"))
         return cls(**kw)
 
     def mirror_x(self, pts) -> np.ndarray:
@@ -261,46 +261,6 @@ class FaceInfo:
             band_mid = min(band_mid, 0.98 * sep)
         band = band_mid + (band_side - band_mid) * smoothstep((t - side_start) / (side_end - side_start))
         return smoothstep(0.5 + h / np.maximum(band, _EPS))
-
-
-# =========================================================================== validation helpers
-def _number(v, source, field, lo=None, hi=None, strict=False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise FileFormatError(source, f"must be a finite number, got {v!r}", field)
-    if lo is not None and (v < lo or (strict and v <= lo)):
-        raise FileFormatError(source, f"must be {'>' if strict else '>='} {lo}, got {v!r}", field)
-    if hi is not None and v > hi:
-        raise FileFormatError(source, f"must be <= {hi}, got {v!r}", field)
-    return float(v)
-
-
-def _int(v, source, field, lo=None, hi=None) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise FileFormatError(source, f"must be an integer, got {v!r}", field)
-    if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise FileFormatError(source, f"must be in [{lo}, {hi}], got {v!r}", field)
-    return int(v)
-
-
-def _array(v, shape, source, field) -> np.ndarray:
-    try:
-        a = np.array(v, dtype=float)
-    except (TypeError, ValueError):
-        raise FileFormatError(source, "must be an array of numbers", field) from None
-    if any(s is not None and s != t for s, t in zip(shape, a.shape)) or a.ndim != len(shape):
-        raise FileFormatError(source, f"must have shape {tuple('n' if s is None else s for s in shape)}, "
-                              f"got {a.shape}", field)
-    if not np.all(np.isfinite(a)):
-        raise FileFormatError(source, "contains NaN or infinite values", field)
-    return a
-
-
-def _str(v, source, field, choices=None) -> str:
-    if not isinstance(v, str) or not v:
-        raise FileFormatError(source, f"must be a non-empty string, got {v!r}", field)
-    if choices is not None and v not in choices:
-        raise FileFormatError(source, f"must be one of {', '.join(choices)}, got {v!r}", field)
-    return v
 
 
 class _Binding:
@@ -420,7 +380,7 @@ class Control:
 def _common_fields(d, source, cls) -> dict:
     if not isinstance(d, dict):
         raise FileFormatError(source, "each muscle must be an object", "muscles")
-    name = _str(d.get("name"), source, "muscles[].name")
+    name = Reader(source).string(d.get("name"), "muscles[].name")
     f = f"muscles.{name}"
     kw: dict[str, Any] = {"name": name}
     for p, spec in cls.PARAMS.items():
@@ -432,11 +392,11 @@ def _common_fields(d, source, cls) -> dict:
             raise FileFormatError(source, "missing", f"{f}.{p}")
         v = d[p]
         if kind == "float":
-            kw[p] = _number(v, source, f"{f}.{p}", spec[1], spec[2])
+            kw[p] = Reader(source).number(v, f"{f}.{p}", spec[1], spec[2])
         elif kind == "int":
-            kw[p] = _int(v, source, f"{f}.{p}", spec[1], spec[2])
+            kw[p] = Reader(source).integer(v, f"{f}.{p}", spec[1], spec[2])
         elif kind == "str":
-            kw[p] = _str(v, source, f"{f}.{p}", spec[1])
+            kw[p] = Reader(source).string(v, f"{f}.{p}") if spec[1] is None else Reader(source).choice(v, f"{f}.{p}", spec[1])
         elif kind == "bool":
             if not isinstance(v, bool):
                 raise FileFormatError(source, f"must be true or false, got {v!r}", f"{f}.{p}")
@@ -541,7 +501,7 @@ class LinearMuscle(Control):
     def from_dict(cls, d, source="muscles") -> LinearMuscle:
         kw = _common_fields(d, source, cls)
         f = f"muscles.{kw['name']}"
-        pts = _array(d.get("control_points"), (None, 3), source, f"{f}.control_points")
+        pts = Reader(source).numbers(d.get("control_points"), f"{f}.control_points", (None, 3))
         n = len(pts)
         if not 3 <= n <= 5:
             raise FileFormatError(source, f"a linear muscle has 3 to 5 control points, got {n}",
@@ -561,11 +521,11 @@ class LinearMuscle(Control):
         for i, e in enumerate(fat):
             if not isinstance(e, dict):
                 raise FileFormatError(source, "must be an object {index, coupling}", f"{f}.fat[{i}]")
-            fl.append({"index": _int(e.get("index"), source, f"{f}.fat[{i}].index", 0, n - 1),
-                       "coupling": _number(e.get("coupling"), source, f"{f}.fat[{i}].coupling", 0.0, 100.0)})
+            fl.append({"index": Reader(source).integer(e.get("index"), f"{f}.fat[{i}].index", 0, n - 1),
+                       "coupling": Reader(source).number(e.get("coupling"), f"{f}.fat[{i}].coupling", 0.0, 100.0)})
         w0 = None
         if "weights0" in d:
-            w0 = _array(d["weights0"], (n,), source, f"{f}.weights0")
+            w0 = Reader(source).numbers(d["weights0"], f"{f}.weights0", (n,))
             if np.any(w0 <= 0):
                 raise FileFormatError(source, "weights must be > 0", f"{f}.weights0")
         return cls(control_points=pts, fat=fl, weights0=w0, **kw)
@@ -675,7 +635,7 @@ class SphincterMuscle(Control):
     def from_dict(cls, d, source="muscles") -> SphincterMuscle:
         kw = _common_fields(d, source, cls)
         f = f"muscles.{kw['name']}"
-        pts = _array(d.get("control_points"), (None, 3), source, f"{f}.control_points")
+        pts = Reader(source).numbers(d.get("control_points"), f"{f}.control_points", (None, 3))
         n = len(pts)
         if n < kw["degree"] + 1 or n < 4:
             raise FileFormatError(source, f"a closed curve of degree {kw['degree']} needs at least "
@@ -684,15 +644,15 @@ class SphincterMuscle(Control):
         gains = d.get("gains")
         if not isinstance(cur, list) or not cur:
             raise FileFormatError(source, "must be a non-empty list of control point indices", f"{f}.current")
-        cur = [_int(c, source, f"{f}.current", 0, n - 1) for c in cur]
+        cur = [Reader(source).integer(c, f"{f}.current", 0, n - 1) for c in cur]
         if not isinstance(gains, list) or len(gains) != len(cur):
             raise FileFormatError(source, "must list one gain per current control point", f"{f}.gains")
-        gains = [_number(g, source, f"{f}.gains", 0.0, 1e3) for g in gains]
+        gains = [Reader(source).number(g, f"{f}.gains", 0.0, 1e3) for g in gains]
         if not kw["ra"] > 0 or not kw["rb"] > 0:
             raise FileFormatError(source, "ra and rb must be > 0", f"{f}.ra")
         w0 = None
         if "weights0" in d:
-            w0 = _array(d["weights0"], (n,), source, f"{f}.weights0")
+            w0 = Reader(source).numbers(d["weights0"], f"{f}.weights0", (n,))
             if np.any(w0 <= 0):
                 raise FileFormatError(source, "weights must be > 0", f"{f}.weights0")
         return cls(control_points=pts, current=cur, gains=gains, weights0=w0, **kw)

@@ -268,17 +268,55 @@ def default_muscle_set(mesh: FaceMesh | None = None) -> MuscleSet:
     return MuscleSet.load(resource_path(DEFAULT_MUSCLES), load_default_head() if mesh is None else mesh)
 
 
-def muscles_for(mesh: FaceMesh) -> MuscleSet:
-    """The muscle set of a head: the shipped set for the built-in head, else the template placed
-    on ``mesh`` (which needs landmarks)."""
+def muscles_for(mesh: FaceMesh, project=None, *, empty_ok: bool = False) -> MuscleSet:
+    """The one decision of which muscle set a head gets (CLI, export, lip-sync, editor), bound
+    to ``mesh``:
+
+    1. the project's own muscle set, when ``project`` has one;
+    2. the shipped set (resources/muscles_default.json) for the built-in head;
+    3. the template placed on ``mesh`` from its landmarks (:func:`place_muscles`);
+    4. with ``empty_ok`` (the editor, where landmarks can be picked later) an empty set on the
+       face frame of :func:`face_info_for` when the mesh lacks the landmarks to place it;
+       otherwise a :class:`FileFormatError` naming the mesh.
+    """
     from .head import DEFAULT_HEAD_NAME
 
+    ms = None if project is None else project.muscle_set()
+    if ms is not None:
+        return ms.bind(mesh)
     if mesh.source is None and mesh.name == DEFAULT_HEAD_NAME:
         return default_muscle_set(mesh)
-    if not mesh.landmarks:
-        raise FileFormatError(mesh.source or mesh.name,
-                              "muscles need the mesh's landmarks (give --landmarks FILE.json)", "landmarks")
-    return place_muscles(mesh)
+    try:
+        if not mesh.landmarks:
+            raise FileFormatError(mesh.source or mesh.name, "muscles need the mesh's landmarks "
+                                  "(give --landmarks FILE.json)", "landmarks")
+        return place_muscles(mesh)
+    except FileFormatError:
+        if not empty_ok:
+            raise
+    return MuscleSet([], face_info_for(mesh)).bind(mesh)
+
+
+def face_info_for(mesh: FaceMesh) -> FaceInfo:
+    """A FaceInfo for any mesh: from its landmarks when it has them, else from its bounding box
+    (y up, face toward +z), so that muscles can be added by hand to a mesh without landmarks."""
+    v = mesh.vertices
+    lm = mesh.landmarks
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    size = hi - lo
+    if all(k in lm for k in ("eye_inner_l", "eye_inner_r", "mouth_corner_l", "mouth_corner_r")):
+        origin = (v[lm["eye_inner_l"]] + v[lm["eye_inner_r"]]) / 2
+        cl, cr = v[lm["mouth_corner_l"]], v[lm["mouth_corner_r"]]
+        ub = v[lm["upper_lip_bottom"]] if "upper_lip_bottom" in lm else (cl + cr) / 2
+        lt = v[lm["lower_lip_top"]] if "lower_lip_top" in lm else (cl + cr) / 2
+        scale = float(np.linalg.norm(origin - (ub + lt) / 2))
+    else:
+        origin = np.array([(lo[0] + hi[0]) / 2, lo[1] + 0.62 * size[1], hi[2] - 0.15 * size[2]])
+        scale = 0.22 * size[1]
+        ub = lt = origin - (0.0, scale, -0.02 * size[2])
+        cl, cr = ub + (0.2 * size[0], 0, -0.03 * size[2]), ub - (0.2 * size[0], 0, 0.03 * size[2])
+    jaw_pivot = np.array([origin[0], origin[1] - 0.6 * scale, origin[2] - 1.1 * scale])
+    return FaceInfo(origin, np.eye(3), scale, ub, lt, cl, cr, jaw_pivot)
 
 
 if __name__ == "__main__":  # pragma: no cover - regenerates the shipped set

@@ -39,10 +39,12 @@ from typing import Any
 from psygnal import Signal
 
 from .atomic import atomic_path
+from .camera import VIEWS as RENDER_VIEWS  # plain numpy module, no rendering import
 from .errors import FileFormatError, NurbsfaceError
-from .jsonio import read_json
+from .jsonio import Reader, read_json
 from .lipsync import Gains
-from .timeline import Reader, Timeline
+from .muscles import MuscleSet
+from .timeline import Timeline
 
 __all__ = [
     "PROJECT_FORMAT", "PROJECT_VERSION", "BUILTIN_MESH", "RENDER_VIEWS",
@@ -55,10 +57,6 @@ PROJECT_VERSION = 1
 BUILTIN_MESH = "builtin"
 LANDMARKS_FORMAT = "nurbsface-landmarks"
 LIPTRACK_FORMAT = "nurbsface-liptrack"
-try:  # plain numpy module, no rendering import
-    from .camera import VIEWS as RENDER_VIEWS
-except ImportError:  # pragma: no cover
-    RENDER_VIEWS = ("front", "three-quarter", "side", "mouth", "lower-face")
 
 _TOP_FIELDS = ("format", "version", "mesh", "landmarks", "muscles", "timeline", "video", "gains",
                "render")
@@ -80,6 +78,8 @@ def _iterencode(obj):
 class RenderSettings:
     """Output settings: ``size`` (w, h) pixels, camera ``view`` preset (core/camera.py VIEWS),
     ``background`` (r, g, b) 0-255, ``fps`` of rendered videos."""
+
+    FIELDS = ("size", "view", "background", "fps")  # the stored record's fields
 
     size: tuple[int, int] = (800, 800)
     view: str = "front"
@@ -127,7 +127,8 @@ class Project:
 
     - ``mesh``: ``"builtin"`` or an absolute :class:`Path`;
     - ``landmarks``: None, a Path, or an embedded ``{name: vertex_index}``;
-    - ``muscles``: None, the raw muscle-set dict, or a MuscleSet (see :meth:`muscle_set`);
+    - ``muscles``: None or a :class:`~nurbsface.core.muscles.MuscleSet` (a dict given is parsed
+      into one; it is serialised again only on save);
     - ``timeline``: :class:`Timeline` (its ``changed`` is relayed as ``field_changed("timeline")``);
     - ``video``: None or a Path; the lip track is ``timeline.lip_source``;
     - ``gains``: :class:`nurbsface.core.lipsync.Gains` (S of Tang eq. 13 + the neutral reference);
@@ -141,7 +142,7 @@ class Project:
 
     mesh = _field("mesh", '"builtin" or the absolute Path of the mesh file.')
     landmarks = _field("landmarks", "None, a Path, or an embedded {name: vertex_index}.")
-    muscles = _field("muscles", "None, the raw muscle-set dict, or a MuscleSet.")
+    muscles = _field("muscles", "None or the MuscleSet (a dict given is parsed into one).")
     timeline = _field("timeline", "The Timeline.")
     video = _field("video", "None or the absolute Path of the video.")
     gains = _field("gains", "lipsync.Gains: S of Tang eq. 13 and the neutral-reference choice.")
@@ -177,8 +178,12 @@ class Project:
                 return {str(k): int(v) for k, v in value.items()}
             return _abspath(value)
         if name == "muscles":
-            if isinstance(value, Mapping) and not isinstance(value.get("format"), str):
-                raise NurbsfaceError("muscle set dict needs a 'format' string")
+            if isinstance(value, Mapping):
+                if not isinstance(value.get("format"), str):
+                    raise NurbsfaceError("muscle set dict needs a 'format' string")
+                return MuscleSet.from_dict(dict(value), self.path or "project")
+            if value is not None and not isinstance(value, MuscleSet):
+                raise NurbsfaceError("muscles must be None, a MuscleSet or its dict")
             return value
         if name == "timeline":
             if not isinstance(value, Timeline):
@@ -210,9 +215,9 @@ class Project:
 
     def _watch_muscles(self, value) -> None:
         old = self._values.get("muscles")
-        if old is not None and not isinstance(old, Mapping) and hasattr(old, "changed"):
+        if old is not None:
             old.changed.disconnect(self._on_muscles_changed)
-        if value is not None and not isinstance(value, Mapping) and hasattr(value, "changed"):
+        if value is not None:
             value.changed.connect(self._on_muscles_changed)
 
     def _on_muscles_changed(self, *_args) -> None:
@@ -231,18 +236,9 @@ class Project:
         """The mesh file, or None for the built-in head."""
         return None if self.mesh == BUILTIN_MESH else self.mesh
 
-    def muscle_set(self):
-        """The muscle set as a ``nurbsface.core.muscles.MuscleSet`` (built lazily from the dict and
-        cached in ``muscles``), or None when the project has none."""
-        m = self._values["muscles"]
-        if m is None or not isinstance(m, Mapping):
-            return m
-        from . import muscles as _muscles  # lazy: core/muscles.py
-
-        ms = _muscles.MuscleSet.from_dict(m, self.path or "project")
-        self._watch_muscles(ms)
-        self._values["muscles"] = ms  # same content: no change event
-        return ms
+    def muscle_set(self) -> MuscleSet | None:
+        """The project's MuscleSet (``muscles``), or None when it has none."""
+        return self._values["muscles"]
 
     # --- serialisation ----------------------------------------------------------------------
     def to_dict(self, folder=None) -> dict:
@@ -264,15 +260,13 @@ class Project:
                                       "landmarks": dict(lm)}}
         else:
             landmarks = {"path": rel(lm)}
-        muscles = v["muscles"]
-        if muscles is not None and not isinstance(muscles, Mapping):
-            muscles = muscles.to_dict()
+        muscles = None if v["muscles"] is None else v["muscles"].to_dict()
         return {
             "format": PROJECT_FORMAT,
             "version": PROJECT_VERSION,
             "mesh": BUILTIN_MESH if v["mesh"] == BUILTIN_MESH else rel(v["mesh"]),
             "landmarks": landmarks,
-            "muscles": None if muscles is None else dict(muscles),
+            "muscles": muscles,
             "timeline": v["timeline"].to_dict(relpath=rel),
             "video": None if v["video"] is None else rel(v["video"]),
             "gains": v["gains"].to_dict(),
@@ -342,28 +336,19 @@ class Project:
 
         muscles = None
         if obj["muscles"] is not None:
-            muscles = r.obj(obj["muscles"], "muscles", required=("format",), opaque=True)
-            r.string(muscles["format"], "muscles.format")
-            _validate_muscles(path, muscles)
+            r.obj(obj["muscles"], "muscles", required=("format",), opaque=True)
+            r.string(obj["muscles"]["format"], "muscles.format")
+            muscles = _read_muscles(path, obj["muscles"])
 
         timeline = Timeline.from_dict(obj["timeline"], path, "timeline", resolve=resolve)
-        lip = timeline.lip_source
-        if lip is not None and lip.data is not None:
-            pass  # format checked by Timeline.from_dict; contents validated by core/lipsync.py
 
         video = None
         if obj["video"] is not None:
             video = resolve(r.string(obj["video"], "video"), "video")
 
-        r.obj(obj["gains"], "gains", required=("rows", "neutral_frame", "relaxed_fraction"))
-        try:
-            gains = Gains.from_dict(obj["gains"], path)
-        except FileFormatError:
-            raise
-        except (ValueError, TypeError, KeyError, ArithmeticError) as exc:
-            raise FileFormatError(path, str(exc) or type(exc).__name__, "gains") from None
+        gains = Gains.from_dict(obj["gains"], path, "gains", complete=True)
 
-        robj = r.obj(obj["render"], "render", required=("size", "view", "background", "fps"))
+        robj = r.obj(obj["render"], "render", required=RenderSettings.FIELDS)
         size = r.array(robj["size"], "render.size")
         if len(size) != 2:
             r.fail("render.size", f"must be [width, height], got {len(size)} numbers")
@@ -397,22 +382,15 @@ def _embedded_landmarks(r: Reader, data, field: str) -> dict[str, int]:
         raise FileFormatError(r.source, exc.problem, f"{field}.{exc.field}" if exc.field else field) from None
 
 
-def _validate_muscles(path: Path, muscles: dict) -> None:
-    """Let core/muscles.py validate the embedded muscle set when that module exists."""
+def _read_muscles(path: Path, muscles: dict) -> MuscleSet:
+    """The embedded muscle set, validated by core/muscles.py (fields named under ``muscles``)."""
     try:
-        from . import muscles as _muscles
-    except ImportError:
-        return
-    from_dict = getattr(getattr(_muscles, "MuscleSet", None), "from_dict", None)
-    if from_dict is None:
-        return
-    try:
-        from_dict(muscles, path)
+        return MuscleSet.from_dict(muscles, path)
     except FileFormatError as exc:
         field = "muscles" + (f".{exc.field}" if exc.field else "")
         raise FileFormatError(path, exc.problem, field) from None
     except (NurbsfaceError, ValueError, TypeError, KeyError, IndexError, ArithmeticError) as exc:
-        # the muscle module should raise FileFormatError itself; never let anything else out
+        # the muscle module raises FileFormatError itself; never let anything else out
         raise FileFormatError(path, str(exc) or type(exc).__name__, "muscles") from None
 
 

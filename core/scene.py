@@ -6,7 +6,6 @@ the editor, so "the head at time t" means the same thing everywhere.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -38,23 +37,36 @@ def load_project_head(project) -> FaceMesh:
     return mesh
 
 
-def _track_of(source, folder: Path | None):
-    from .lips.track import LipTrack
+def head_activations(timeline, times, au_to_muscles=None, lip_fn=None, known=None, *,
+                     overrides=None, live=None) -> dict[str, dict[str, np.ndarray]]:
+    """The one "head at time t": the timeline's AU tracks and events through FACS
+    (``au_to_muscles``, e.g. :meth:`FacsTable.au_map`), the lip source (``lip_fn``, e.g.
+    :func:`lipsync.lip_timeline_fn`) and the muscle tracks, with the editor's slider pose
+    (``overrides`` ``{(kind, target): value}``) and live mode's activations (``live``, in place of
+    the lip source) -> ``{"au": {au: (n,)}, "muscle": {m: (n,)}}``, muscles clipped to [0, 1]
+    and restricted to the names ``known`` (the muscle set's). The CLI, the exporters, the editor
+    and live mode all pose the head through this (:class:`Scene`); vertices are then
+    ``MuscleSet.deform`` of one frame's activations."""
+    res = timeline.evaluate_many(np.atleast_1d(np.asarray(times, float)), au_to_muscles, lip_fn,
+                                 overrides=overrides, live=live)
+    if known is not None:
+        known = set(known)
+        res["muscle"] = {m: v for m, v in res["muscle"].items() if m in known}
+    return res
 
-    if source is None or not getattr(source, "enabled", True):
-        return None
-    data = getattr(source, "data", None)
-    if data is not None:
-        return LipTrack.from_dict(data)
-    path = getattr(source, "path", None)
-    if path is None:
-        return None
-    return LipTrack.load(path)
+
+def frame_activations(res: dict, i: int) -> dict[str, float]:
+    """Frame ``i`` of :func:`head_activations`' muscle arrays as ``{muscle: float}``."""
+    return {m: float(v[i]) for m, v in res["muscle"].items()}
 
 
 @dataclass
 class Scene:
-    """Everything needed to pose the head of a project at any time."""
+    """Everything needed to pose the head of a project at any time.
+
+    ``from_project`` builds it for the CLI and the exporters; the editor builds one over its own
+    document (``Scene(project, mesh, muscles, facs)`` and :meth:`set_lip`).
+    """
 
     project: object
     mesh: FaceMesh
@@ -66,50 +78,45 @@ class Scene:
     @classmethod
     def from_project(cls, project) -> Scene:
         from .facs import load_facs
-        from .placement import place_muscles
+        from .placement import muscles_for
 
         mesh = load_project_head(project)
-        ms = project.muscle_set()
-        if ms is None:
-            if not {"mouth_corner_l", "mouth_corner_r", "eye_inner_l"} <= set(mesh.landmarks):
-                raise NurbsfaceError(f"{mesh.source or mesh.name}: no muscles and no landmarks to "
-                                     "place the muscle template with (give a landmarks file)")
-            ms = place_muscles(mesh)
-        else:
-            ms.bind(mesh)
-        facs = load_facs()
-        scene = cls(project, mesh, ms, facs)
-        scene.lip_track = _track_of(project.timeline.lip_source, project.folder)
-        if scene.lip_track is not None and any(f.found for f in scene.lip_track.frames):
-            scene.lip_result = L.drive(scene.lip_track, project.gains)
+        scene = cls(project, mesh, muscles_for(mesh, project), load_facs())
+        src = project.timeline.lip_source
+        track = src.track if src is not None and src.enabled else None
+        scene.set_lip(track, L.drive_for(project, track))
         return scene
+
+    def set_lip(self, track, result: L.LipSyncResult | None) -> None:
+        """The lip track and its lip-sync result (None: no lip source)."""
+        self.lip_track = track if result is not None else None
+        self.lip_result = result
 
     # -- evaluation
     def au_to_muscles(self, au_values: dict) -> dict:
         """FACS: {au: (n,)} -> {muscle: (n,)} for the muscles of this set."""
-        from .timeline import per_frame
-
-        known = set(self.muscles.names)
-        return per_frame(lambda aus: self.facs.activations(aus, known=known))(au_values)
+        return self.facs.au_map(self.muscles.names)(au_values)
 
     def lip_fn(self):
         """The lip track's per-frame activations as a timeline source (None without a track)."""
         if self.lip_result is None:
             return None
-        from .timeline import sampled_fn
+        return L.lip_timeline_fn(self.lip_track, self.lip_result)
 
-        fps = float(self.lip_track.fps)
-        times = np.arange(len(self.lip_result.found)) / fps
-        return sampled_fn(times, self.lip_result.activations)
+    def pose(self, times, *, overrides=None, live=None) -> dict[str, dict[str, np.ndarray]]:
+        """:func:`head_activations` of this project at ``times`` (seconds)."""
+        return head_activations(self.project.timeline, times, self.au_to_muscles, self.lip_fn(),
+                                self.muscles.names, overrides=overrides, live=live)
 
-    def activations_many(self, times) -> list[dict[str, float]]:
+    def activations_many(self, times, *, overrides=None, live=None) -> list[dict[str, float]]:
         """Muscle activations at each time (seconds), clipped to [0, 1]."""
-        tl = self.project.timeline
-        res = tl.evaluate_many(np.asarray(times, float), self.au_to_muscles, self.lip_fn())
-        known = set(self.muscles.names)
-        mus = {m: v for m, v in res["muscle"].items() if m in known}
-        n = len(np.atleast_1d(times))
-        return [{m: float(v[i]) for m, v in mus.items()} for i in range(n)]
+        res = self.pose(times, overrides=overrides, live=live)
+        return [frame_activations(res, i) for i in range(len(np.atleast_1d(times)))]
+
+    def activations_at(self, t: float, *, overrides=None, live=None) -> tuple[dict, dict]:
+        """(AU values, muscle activations) at one time, as floats."""
+        res = self.pose([float(t)], overrides=overrides, live=live)
+        return {k: float(v[0]) for k, v in res["au"].items()}, frame_activations(res, 0)
 
     def au_values_many(self, times) -> dict[str, np.ndarray]:
         tl = self.project.timeline
@@ -117,21 +124,16 @@ class Scene:
 
     def lip_bake_tracks(self, tolerance: float = 0.01, interp: str = "linear"):
         """The lip-driven muscle activations as editable keyframe tracks (for
-        ``commands.BakeLipTrack``): one muscle track per driven muscle, within ``tolerance`` of
-        every frame. Raises NurbsfaceError when the project has no lip track."""
-        from .timeline import bake_tracks
-
+        ``commands.BakeLipTrack``). Raises NurbsfaceError when the project has no lip track."""
         if self.lip_result is None:
             raise NurbsfaceError("the project has no lip track with lips in it to bake")
-        fps = float(self.lip_track.fps)
-        offset = float(getattr(self.project.timeline.lip_source, "offset", 0.0) or 0.0)
-        times = np.arange(len(self.lip_result.found)) / fps - offset
-        keep = times >= 0
-        acts = {m: a[keep] for m, a in self.lip_result.activations.items() if np.any(a > 1e-4)}
-        return bake_tracks(times[keep], acts, "muscle", tolerance, interp)
+        src = self.project.timeline.lip_source
+        return L.bake_lip_tracks(self.lip_track, self.lip_result, src.offset if src else 0.0,
+                                 tolerance, interp)
 
-    def vertices_at(self, t: float) -> np.ndarray:
-        return self.muscles.deform(self.activations_many([t])[0])
+    def vertices_at(self, t: float, *, overrides=None, live=None) -> np.ndarray:
+        """The head at time ``t`` (s): :meth:`activations_at` deformed."""
+        return self.muscles.deform(self.activations_at(t, overrides=overrides, live=live)[1])
 
     def frame_times(self, fps: float | None = None) -> np.ndarray:
         """Times of every output frame: the timeline's duration at ``fps`` (default: the

@@ -36,6 +36,7 @@ import numpy as np
 from psygnal import Signal
 
 from .errors import FileFormatError, NurbsfaceError
+from .jsonio import Reader
 
 __all__ = [
     "INTERPOLATIONS", "TARGET_KINDS", "Keyframe", "Track", "AUEvent", "LipSource", "Timeline",
@@ -374,31 +375,53 @@ class AUEvent:
 # --- lip source -----------------------------------------------------------------------------
 @dataclasses.dataclass(frozen=True)
 class LipSource:
-    """The lip track as a timeline source (data only; core/lipsync.py evaluates it).
+    """The lip track as a timeline source (core/lipsync.py turns it into activations).
 
     ``path``: the lip-track file (absolute in memory, stored relative in a project), or ``data``:
-    an embedded ``{"format": "nurbsface-liptrack", ...}`` dict (exactly one of the two, or
-    neither while no track is chosen). ``enabled``: add its muscle activations on evaluation.
-    ``offset``: seconds added to timeline time to get track time (sync nudge).
+    the embedded :class:`~nurbsface.core.lips.track.LipTrack` (a ``{"format":
+    "nurbsface-liptrack", ...}`` dict is parsed into one; it is serialised again only on save),
+    exactly one of the two, or neither while no track is chosen. ``enabled``: add its muscle
+    activations on evaluation. ``offset``: seconds added to timeline time to get track time
+    (sync nudge). :attr:`track` is the LipTrack either way (a file is read once, on first use).
     """
 
     path: Path | None = None
-    data: dict | None = None
+    data: Any = None  # LipTrack | None
     enabled: bool = True
     offset: float = 0.0
+    _loaded: Any = dataclasses.field(default=None, compare=False, repr=False)
 
     def __post_init__(self):
+        from .lips.track import LipTrack
+
         if self.path is not None and self.data is not None:
             raise TimelineError("lip source: give a path or embedded data, not both")
         if self.path is not None:
             object.__setattr__(self, "path", Path(self.path))
-        if self.data is not None and (not isinstance(self.data, dict)
-                                      or self.data.get("format") != "nurbsface-liptrack"):
-            raise TimelineError("lip source: embedded data must be a 'nurbsface-liptrack' object")
+        if isinstance(self.data, Mapping):
+            if self.data.get("format") != "nurbsface-liptrack":
+                raise TimelineError("lip source: embedded data must be a 'nurbsface-liptrack' object")
+            object.__setattr__(self, "data", LipTrack.from_dict(dict(self.data)))
+        elif self.data is not None and not isinstance(self.data, LipTrack):
+            raise TimelineError("lip source: embedded data must be a LipTrack")
         object.__setattr__(self, "enabled", bool(self.enabled))
         object.__setattr__(self, "offset", _finite(self.offset, "lip source offset"))
 
+    @property
+    def track(self):
+        """The LipTrack (embedded, or read from ``path`` once), or None without one."""
+        if self.data is not None:
+            return self.data
+        if self.path is None:
+            return None
+        if self._loaded is None:
+            from .lips.track import LipTrack
+
+            object.__setattr__(self, "_loaded", LipTrack.load(self.path))
+        return self._loaded
+
     def replace(self, **changes) -> LipSource:
+        changes.setdefault("_loaded", self._loaded if "path" not in changes else None)
         return dataclasses.replace(self, **changes)
 
 
@@ -622,13 +645,19 @@ class Timeline:
 
     def evaluate_many(self, times, au_to_muscles: AUToMuscles | None = None,
                       lip_fn: LipFn | None = None,
-                      muscle_range: tuple[float, float] | None = (0.0, 1.0)) -> dict[str, dict[str, np.ndarray]]:
+                      muscle_range: tuple[float, float] | None = (0.0, 1.0), *,
+                      overrides: Mapping[tuple[str, str], float] | None = None,
+                      live: Mapping[str, float] | None = None) -> dict[str, dict[str, np.ndarray]]:
         """Evaluate at ``times`` ((n,) seconds) -> ``{"au": {au: (n,)}, "muscle": {m: (n,)}}``.
 
         ``au_to_muscles(au_values)`` maps ``{au: (n,) array}`` to ``{muscle: (n,) array}`` (it must
         work elementwise on arrays; a linear FACS table does). ``lip_fn(track_times)`` gives
         ``{muscle: (n,)}`` from the lip track (called with ``times + lip_source.offset``, only when
         the lip source is enabled). See the module docstring for how the sources combine.
+
+        ``overrides`` ``{(kind, target): value}`` (the editor's slider pose): an AU value replaces
+        that AU's tracks and events, a muscle value replaces that muscle's own keyframe track.
+        ``live`` ``{muscle: activation}`` (live mode) replaces the lip source.
         """
         t = np.atleast_1d(np.asarray(times, dtype=float))
         if t.ndim != 1:
@@ -641,6 +670,12 @@ class Timeline:
         for e in self._events:
             au[e.au] = au.get(e.au, 0.0) + e.evaluate_many(t)
         au = {k: np.clip(np.broadcast_to(v, (n,)), 0.0, 1.0) for k, v in au.items()}
+        muscle_ov: dict[str, float] = {}
+        for (kind, target), v in (overrides or {}).items():
+            if kind == "au":
+                au[target] = np.full(n, float(v))
+            else:
+                muscle_ov[target] = float(v)
         muscle: dict[str, np.ndarray] = {}
 
         def add(name, values):
@@ -650,21 +685,29 @@ class Timeline:
         if au_to_muscles is not None and au:
             for m, val in au_to_muscles(dict(au)).items():
                 add(m, val)
-        if lip_fn is not None and self._lip is not None and self._lip.enabled:
+        if live is not None:
+            for m, val in live.items():
+                add(m, val)
+        elif lip_fn is not None and self._lip is not None and self._lip.enabled:
             for m, val in lip_fn(t + self._lip.offset).items():
                 add(m, val)
         for tr in self._tracks:
-            if tr.target_kind == "muscle" and len(tr):
+            if tr.target_kind == "muscle" and len(tr) and tr.target not in muscle_ov:
                 add(tr.target, tr.evaluate_many(t))
+        for m, v in muscle_ov.items():
+            add(m, v)
         if muscle_range is not None:
             muscle = {k: np.clip(v, *muscle_range) for k, v in muscle.items()}
         return {"au": au, "muscle": muscle}
 
     def evaluate(self, t: float, au_to_muscles: AUToMuscles | None = None,
                  lip_fn: LipFn | None = None,
-                 muscle_range: tuple[float, float] | None = (0.0, 1.0)) -> dict[str, dict[str, float]]:
+                 muscle_range: tuple[float, float] | None = (0.0, 1.0), *,
+                 overrides: Mapping[tuple[str, str], float] | None = None,
+                 live: Mapping[str, float] | None = None) -> dict[str, dict[str, float]]:
         """Evaluate at one time (s) -> ``{"au": {au: value}, "muscle": {m: value}}`` (floats)."""
-        res = self.evaluate_many(np.array([float(t)]), au_to_muscles, lip_fn, muscle_range)
+        res = self.evaluate_many(np.array([float(t)]), au_to_muscles, lip_fn, muscle_range,
+                                 overrides=overrides, live=live)
         return {kind: {k: float(v[0]) for k, v in d.items()} for kind, d in res.items()}
 
     # --- serialisation ----------------------------------------------------------------------
@@ -676,7 +719,7 @@ class Timeline:
             if self._lip.path is not None:
                 track = {"path": relpath(self._lip.path) if relpath else self._lip.path.as_posix()}
             elif self._lip.data is not None:
-                track = {"embedded": self._lip.data}
+                track = {"embedded": self._lip.data.to_dict()}
             lip = {"enabled": self._lip.enabled, "offset": self._lip.offset, "track": track}
         return {"fps": self._fps, "duration": self._duration,
                 "tracks": [tr.to_dict() for tr in self._tracks],
@@ -743,10 +786,14 @@ class Timeline:
                     stored = r.string(tobj["path"], f"{f}.track.path")
                     path = resolve(stored, f"{f}.track.path") if resolve else Path(stored)
                 else:
-                    data_ = r.obj(tobj["embedded"], f"{f}.track.embedded", opaque=True)
-                    if data_.get("format") != "nurbsface-liptrack":
-                        raise FileFormatError(source, "expected format 'nurbsface-liptrack', got "
-                                              f"{data_.get('format')!r}", f"{f}.track.embedded.format")
+                    from .lips.track import LipTrack
+
+                    where = f"{f}.track.embedded"
+                    try:
+                        data_ = LipTrack.from_dict(r.obj(tobj["embedded"], where, opaque=True), source)
+                    except FileFormatError as exc:
+                        raise FileFormatError(source, exc.problem,
+                                              f"{where}.{exc.field}" if exc.field else where) from None
             lip = LipSource(path=path, data=data_, enabled=enabled, offset=offset)
         return cls(fps, duration, tracks, events, lip)
 
@@ -754,99 +801,6 @@ class Timeline:
 def _au_sort_key(name: str):
     digits = "".join(ch for ch in name if ch.isdigit())
     return (int(digits) if digits else 10**9, name)
-
-
-# --- validation helper (shared with core/project.py) ----------------------------------------
-class Reader:
-    """Type checks for loaded JSON that raise :class:`FileFormatError` naming file and field."""
-
-    def __init__(self, source):
-        self.source = source
-
-    def fail(self, field: str, problem: str):
-        raise FileFormatError(self.source, problem, field)
-
-    def obj(self, x, field: str, required: Sequence[str] = (), optional: Sequence[str] = (),
-            opaque: bool = False) -> dict:
-        if not isinstance(x, dict):
-            self.fail(field, f"must be an object, got {_kind(x)}")
-        for k in required:
-            if k not in x:
-                self.fail(f"{field}.{k}" if field else k, "missing")
-        if not opaque:
-            allowed = set(required) | set(optional)
-            for k in x:
-                if k not in allowed:
-                    self.fail(f"{field}.{k}" if field else str(k), "unknown field")
-        return x
-
-    def array(self, x, field: str) -> list:
-        if not isinstance(x, list):
-            self.fail(field, f"must be an array, got {_kind(x)}")
-        return x
-
-    def string(self, x, field: str, allow_empty: bool = False) -> str:
-        if not isinstance(x, str):
-            self.fail(field, f"must be a string, got {_kind(x)}")
-        if not allow_empty and not x:
-            self.fail(field, "must not be empty")
-        return x
-
-    def boolean(self, x, field: str) -> bool:
-        if not isinstance(x, bool):
-            self.fail(field, f"must be true or false, got {_kind(x)}")
-        return x
-
-    def number(self, x, field: str, lo: float | None = None, hi: float | None = None,
-               lo_open: bool = False) -> float:
-        if isinstance(x, bool) or not isinstance(x, (int, float)):
-            self.fail(field, f"must be a number, got {_kind(x)}")
-        try:
-            x = float(x)
-        except OverflowError:
-            self.fail(field, "number too large")
-        if not math.isfinite(x):
-            self.fail(field, f"must be finite, got {x!r}")
-        if lo is not None and (x < lo or (lo_open and x == lo)):
-            self.fail(field, f"must be {'>' if lo_open else '>='} {lo:g}, got {x:g}")
-        if hi is not None and x > hi:
-            self.fail(field, f"must be <= {hi:g}, got {x:g}")
-        return x
-
-    def integer(self, x, field: str, lo: int | None = None, hi: int | None = None) -> int:
-        if isinstance(x, bool) or not isinstance(x, int):
-            self.fail(field, f"must be an integer, got {_kind(x)}")
-        if lo is not None and x < lo:
-            self.fail(field, f"must be >= {lo}, got {x}")
-        if hi is not None and x > hi:
-            self.fail(field, f"must be <= {hi}, got {x}")
-        return x
-
-    def choice(self, x, field: str, choices: Sequence[str]) -> str:
-        if not isinstance(x, str) or x not in choices:
-            self.fail(field, f"must be one of {', '.join(map(repr, choices))}, got {_short(x)}")
-        return x
-
-
-def _kind(x) -> str:
-    if x is None:
-        return "null"
-    if isinstance(x, bool):
-        return "a boolean"
-    if isinstance(x, (int, float)):
-        return f"the number {x!r}"
-    if isinstance(x, str):
-        return f"the string {_short(x)}"
-    if isinstance(x, list):
-        return "an array"
-    if isinstance(x, dict):
-        return "an object"
-    return type(x).__name__
-
-
-def _short(x) -> str:
-    s = repr(x)
-    return s if len(s) <= 40 else s[:37] + "..."
 
 
 # --- baking ---------------------------------------------------------------------------------

@@ -28,6 +28,9 @@ from nurbsface.core.commands import (
 from nurbsface.core.errors import NurbsfaceError
 from nurbsface.core.timeline import AUEvent, Keyframe, LipSource, Timeline, TimelineError, Track
 
+#: the smallest valid embedded lip track (no frames)
+TINY_TRACK = {"format": "nurbsface-liptrack", "version": 1, "video": "clip.mp4", "fps": 25.0, "frame_size": [64, 48], "frames": []}
+
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
 
 
@@ -46,7 +49,7 @@ def make_timeline() -> Timeline:
         Track("au", "12", [Keyframe(0, 0), Keyframe(1, 0.8), Keyframe(2, 0.2, "linear")]),
         Track("muscle", "jaw", [Keyframe(0.5, 0.1, "constant"), Keyframe(1.5, 0.6)]),
     ], events=[AUEvent("6", 0.5, 1.0, 1.5, 2.0, 0.7)],
-        lip_source=LipSource(data={"format": "nurbsface-liptrack"}, enabled=True))
+        lip_source=LipSource(data=TINY_TRACK, enabled=True))
 
 
 # --- stack ----------------------------------------------------------------------------------

@@ -34,6 +34,9 @@ from nurbsface.core.project import (
 )
 from nurbsface.core.timeline import AUEvent, Keyframe, LipSource, Timeline, Track
 
+#: the smallest valid embedded lip track (no frames)
+TINY_TRACK = {"format": "nurbsface-liptrack", "version": 1, "video": "clip.mp4", "fps": 25.0, "frame_size": [64, 48], "frames": []}
+
 ROOT = Path(__file__).resolve().parents[2]
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
@@ -73,7 +76,7 @@ def make_project(folder: Path, embedded: bool = False) -> Project:
         Track("au", "26", [Keyframe(0.2, 0.3, "constant")]),
         Track("muscle", "jaw", [Keyframe(0, 0.1), Keyframe(1 / 3, 0.4), Keyframe(2.0, 0.0)]),
     ], events=[AUEvent("6", 0.1, 0.4, 1.0, 1.6, 0.55)],
-        lip_source=(LipSource(data={"format": "nurbsface-liptrack", "version": 1, "frames": [[0.1, 0.2]]})
+        lip_source=(LipSource(data=TINY_TRACK)
                     if embedded else LipSource(path=folder / "clip.liptrack.json", offset=0.04)))
     gains = Gains({"zygomaticus_major_l": {"w+": 1.25}, "orbicularis_oris": {"w-": 0.8, "x_off-": 0.3}},
                   neutral_frame=3, relaxed_fraction=0.25)
@@ -127,7 +130,7 @@ def test_loaded_model_matches(saved):
     assert p.timeline.lip_source.offset == 0.04
     assert p.gains.rows["orbicularis_oris"]["w-"] == 0.8 and p.gains.neutral_frame == 3
     assert p.render.view == "three-quarter" and p.render.size == (640, 480)
-    assert p.muscles == muscle_dict()
+    assert p.muscles.to_dict() == muscle_dict()
     assert p.path == saved
 
 
@@ -350,7 +353,7 @@ CORRUPTIONS = [
     ("event order", _set(["timeline", "events", 0, "end"], 0.0), "timeline.events[0]", "start <= apex_start"),
     ("intensity", _set(["timeline", "events", 0, "intensity"], 1.5), "timeline.events[0].intensity", "must be <= 1"),
     ("unknown field", _set(["timeline", "tracks", 0, "colour"], "red"), "timeline.tracks[0].colour", "unknown field"),
-    ("gain type", _set(["gains", "rows", "orbicularis_oris", "w-"], "big"), "gains.rows.orbicularis_oris.w-", "finite number"),
+    ("gain type", _set(["gains", "rows", "orbicularis_oris", "w-"], "big"), "gains.rows.orbicularis_oris.w-", "must be a number"),
     ("muscles no format", _set(["muscles"], {"muscles": []}), "muscles.format", "missing"),
     ("muscle param", _set(["muscles", "muscles", 0, "type"], "bicep"), "muscles.muscles[0].type", "unknown type"),
     ("duplicate track", lambda d: d["timeline"]["tracks"].append(copy.deepcopy(d["timeline"]["tracks"][0])),

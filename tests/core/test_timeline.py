@@ -20,6 +20,9 @@ from nurbsface.core.timeline import (
     rdp_indices,
 )
 
+#: the smallest valid embedded lip track (no frames)
+TINY_TRACK = {"format": "nurbsface-liptrack", "version": 1, "video": "clip.mp4", "fps": 25.0, "frame_size": [64, 48], "frames": []}
+
 T = np.array([0.0, 0.3, 1.0, 1.5, 2.5, 3.0])
 V = np.array([0.0, 1.0, 0.2, 0.2, 0.9, 0.4])
 
@@ -158,7 +161,7 @@ def test_evaluate_combines_sources():
         Track("au", "12", [Keyframe(0, 0.6, "constant")]),
         Track("muscle", "jaw", [Keyframe(0, 0.1, "constant")]),
     ], events=[AUEvent("12", 0, 0, 2, 2, 0.7), AUEvent("26", 0, 0, 3, 3, 0.4)],
-        lip_source=LipSource(data={"format": "nurbsface-liptrack"}, offset=0.5))
+        lip_source=LipSource(data=TINY_TRACK, offset=0.5))
     seen = []
 
     def lip(times):
@@ -265,7 +268,7 @@ def test_bake_keeps_corners_and_endpoints():
 def test_to_dict_from_dict_roundtrip():
     tl = Timeline(fps=30, duration=2.5, tracks=[track_of("smooth"), Track("muscle", "jaw")],
                   events=[AUEvent("6", 0, 0.1, 0.2, 0.3, 0.4)],
-                  lip_source=LipSource(data={"format": "nurbsface-liptrack", "x": [1, 2]}, enabled=False))
+                  lip_source=LipSource(data=TINY_TRACK, enabled=False))
     d = tl.to_dict()
     tl2 = Timeline.from_dict(d, "p.json")
     assert tl2.to_dict() == d
@@ -312,7 +315,7 @@ def test_sampled_source_and_bake_tracks_reproduce_lip_activations():
     fps = 25.0
     frames = np.arange(100) / fps
     acts = {"orbicularis_oris": 0.5 + 0.3 * np.sin(frames * 3), "jaw": np.clip(np.sin(frames * 2), 0, 1)}
-    tl = Timeline(fps=fps, duration=4.0, lip_source=LipSource(data={"format": "nurbsface-liptrack"}))
+    tl = Timeline(fps=fps, duration=4.0, lip_source=LipSource(data=TINY_TRACK))
     lip = sampled_fn(frames, acts)
     live = tl.evaluate_many(tl.frame_times(), lip_fn=lip)["muscle"]
     np.testing.assert_allclose(live["jaw"], acts["jaw"], atol=1e-12)
