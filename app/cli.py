@@ -70,7 +70,7 @@ def _editor(argv: list[str]) -> int:
         return 0
     try:
         from nurbsface.app.main import run_editor
-    except ImportError as exc:  # the editor is not part of this build yet
+    except ImportError as exc:  # Qt or VTK cannot load (e.g. a system GL library is missing)
         print(f"nurbsface: the editor is not available: {exc}\n{HEADLESS_HINT}", file=sys.stderr)
         return 3
     return run_editor(args.project)

@@ -26,7 +26,8 @@ from nurbsface.widgets.timeline import RowData
 from nurbsface.widgets.timelinedock import TimelinePanel
 from nurbsface.widgets.viewport import Viewport
 
-from .controllers import EditorController
+from .editor import EditorController
+from .editor.slots import guarded
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +74,7 @@ class MainWindow(QMainWindow):
         self._overlay_timer.setSingleShot(True)
         self._overlay_timer.setInterval(0)
         self._overlay_timer.timeout.connect(self._guard(self._do_update_overlay))
-        from .controllers_live import LiveSession
+        from .editor.live import LiveSession
 
         self.live = LiveSession(self.ctl, self._render_live, self)
         self._build_actions()
@@ -104,16 +105,9 @@ class MainWindow(QMainWindow):
         return a
 
     def _guard(self, fn):
-        """Wrap a slot so that it never raises into Qt: errors go to the message bar."""
-
-        def slot(*args):
-            try:
-                fn()
-            except Exception as exc:  # noqa: BLE001
-                log.exception("action failed")
-                self.show_error(str(exc) or type(exc).__name__)
-
-        return slot
+        """``fn`` as a slot that never raises into Qt (errors go to the message bar); the
+        signal's arguments are dropped (an action's ``checked``)."""
+        return guarded(fn, self.show_error, args=False, what="action")
 
     def _build_actions(self) -> None:
         self.act_new = self._act("&New", self.file_new, QKeySequence.New)
@@ -201,7 +195,7 @@ class MainWindow(QMainWindow):
         tb.addSeparator()
 
     def _connect(self) -> None:
-        from .controllers_timeline import bind_timeline_panel
+        from .editor.timeline import bind_timeline_panel
 
         c = self.ctl
         bind_timeline_panel(c, self.timeline_panel)  # event handles, lip offset
@@ -276,15 +270,7 @@ class MainWindow(QMainWindow):
 
     def _guard_args(self, fn):
         """Like _guard, for slots with arguments."""
-
-        def slot(*args):
-            try:
-                fn(*args)
-            except Exception as exc:  # noqa: BLE001
-                log.exception("slot failed")
-                self.show_error(str(exc) or type(exc).__name__)
-
-        return slot
+        return guarded(fn, self.show_error)
 
     # ------------------------------------------------------------------ lip-sync review
     def file_import_video(self, path: str | None = None) -> bool:

@@ -1,8 +1,9 @@
 """Atomic writes: a temp file in the same folder, fsync, rename.
 
 A crash or an exception mid-write leaves the previous file (if any) untouched and no temp file
-behind. Use :func:`atomic_write_text`/``bytes`` for small files and :func:`atomic_path` for files
-written by a library (a video encoder, an image writer) that wants a path.
+behind. Use :func:`atomic_write_text`/``bytes`` for small files, :func:`atomic_path` for files
+written by a library (a video encoder, an image writer) that wants a path, and
+:func:`atomic_folder` for a folder of files (an image or OBJ sequence) that appears whole.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -86,3 +88,40 @@ def atomic_write_json(path, obj, *, force: bool = True, indent: int | None = 1) 
     """Serialise ``obj`` as JSON (no NaN allowed) and write it atomically."""
     text = json.dumps(obj, indent=indent, allow_nan=False, ensure_ascii=False)
     atomic_write_text(path, text + "\n", force=force)
+
+
+@contextlib.contextmanager
+def atomic_folder(path, *, force: bool = False) -> Iterator[Path]:
+    """Yield a fresh temp folder beside ``path``; on success it replaces ``path``.
+
+    ``force=False`` refuses (:class:`OutputExistsError`) when ``path`` exists. On an exception
+    the temp folder is deleted and ``path`` is left as it was. With ``force`` an existing
+    ``path`` is moved aside, the new folder renamed into place, then the old one deleted.
+    """
+    path = Path(path)
+    if path.exists() and not force:
+        raise OutputExistsError(path)
+    parent = path.parent if str(path.parent) else Path(".")
+    parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent))
+    try:
+        yield tmp
+        old = None
+        if path.exists() or path.is_symlink():
+            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=parent))
+            os.rmdir(old)
+            os.replace(path, old)
+        try:
+            os.replace(tmp, path)
+        except BaseException:
+            if old is not None:
+                os.replace(old, path)
+            raise
+        if old is not None:
+            if old.is_dir() and not old.is_symlink():
+                shutil.rmtree(old, ignore_errors=True)
+            else:
+                old.unlink()
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise

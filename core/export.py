@@ -36,20 +36,16 @@ deformation exactly at the sampled frames.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import heapq
 import io
-import os
-import shutil
-import tempfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_path
+from .atomic import atomic_folder, atomic_path
 from .errors import NurbsfaceError, OutputExistsError
 from .mesh import FaceMesh
 from .progress import ProgressFn, report
@@ -67,44 +63,6 @@ LIP_COLUMNS = ("w", "h1", "h2", "x_off", "delta", "gap")
 #: displacements below this (model units, per component) count as "not moving"
 MOVE_EPS = 1e-5
 _GENERATOR = "nurbsface export"
-
-
-# --------------------------------------------------------------------------- atomic folders
-@contextlib.contextmanager
-def atomic_folder(path, *, force: bool = False) -> Iterator[Path]:
-    """Yield a fresh temp folder beside ``path``; on success it replaces ``path``.
-
-    ``force=False`` refuses (:class:`OutputExistsError`) when ``path`` exists. On an exception
-    the temp folder is deleted and ``path`` is left as it was. With ``force`` an existing
-    ``path`` is moved aside, the new folder renamed into place, then the old one deleted.
-    """
-    path = Path(path)
-    if path.exists() and not force:
-        raise OutputExistsError(path)
-    parent = path.parent if str(path.parent) else Path(".")
-    parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".tmp", dir=parent))
-    try:
-        yield tmp
-        old = None
-        if path.exists() or path.is_symlink():
-            old = Path(tempfile.mkdtemp(prefix=f".{path.name}.", suffix=".old", dir=parent))
-            os.rmdir(old)
-            os.replace(path, old)
-        try:
-            os.replace(tmp, path)
-        except BaseException:
-            if old is not None:
-                os.replace(old, path)
-            raise
-        if old is not None:
-            if old.is_dir() and not old.is_symlink():
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                old.unlink()
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def _check_target(path, force: bool) -> Path:

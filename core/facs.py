@@ -154,6 +154,17 @@ class FacsTable:
             out[au] = pairs
         return out
 
+    def expression_muscles(self, name: str, known) -> dict[str, float]:
+        """The direct muscle activations of expression ``name`` over ``known`` (``_*`` expanded;
+        muscles the set lacks are left out)."""
+        out = {}
+        for m, a in self.expressions[name].muscles.items():
+            try:
+                out.update({n: float(a) for n in self._expand(m, set(known))})
+            except ValueError:
+                continue
+        return out
+
     def au_map(self, known):
         """The timeline's ``au_to_muscles`` for a muscle set: ``{au: (n,) array}`` ->
         ``{muscle: (n,) array}``, elementwise the saturating combination ``1 - prod(1 - i a)``

@@ -22,7 +22,6 @@ import numpy as np
 
 from .errors import FileFormatError
 
-
 #: the largest magnitude :meth:`Reader.numbers` accepts (coordinates, weights): beyond it
 #: products overflow float64
 MAX_COORDINATE = 1e12

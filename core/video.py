@@ -23,7 +23,8 @@ import numpy as np
 from .atomic import atomic_path
 from .errors import FileFormatError, NurbsfaceError
 
-__all__ = ["VideoReader", "VideoWriter", "open_video", "VIDEO_SUFFIXES"]
+__all__ = ["VideoReader", "VideoWriter", "FrameReader", "open_video", "open_frames", "open_camera",
+           "VIDEO_SUFFIXES"]
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm", ".mpg", ".mpeg", ".wmv")
 
@@ -162,6 +163,87 @@ def open_video(path) -> VideoReader:
         cap.release()
         raise FileFormatError(p, "holds no decodable frame (truncated, damaged or not a video)")
     return VideoReader(p, cap, first)
+
+
+class FrameReader:
+    """Frames of an opened video by index (seeking when not sequential) or one after another
+    (live mode), BGR ``uint8`` ``(h, w, 3)``. Made by :func:`open_frames` (a validated file) or
+    :func:`open_camera`; ``fps`` is 0 for a camera (no clock of its own)."""
+
+    def __init__(self, cap, path, fps: float, frame_count: int, first: np.ndarray | None = None):
+        self.path = None if path is None else Path(path)
+        self.fps = float(fps)
+        self.frame_count = int(frame_count)
+        self._cap = cap
+        self._first = first      # frame 0, already decoded by open_video
+        self._next = 0           # index of the frame the next read() returns
+
+    def read(self) -> np.ndarray | None:
+        """The next frame, or None at the end."""
+        if self._first is not None:
+            frame, self._first = self._first, None
+        else:
+            ok, frame = self._cap.read()
+            if not ok or frame is None:
+                return None
+        self._next += 1
+        return _as_bgr(frame)
+
+    def grab(self) -> bool:
+        """Skip the next frame without decoding it (False at the end)."""
+        if self._first is not None:
+            self._first = None
+        elif not self._cap.grab():
+            return False
+        self._next += 1
+        return True
+
+    def seek(self, index: int) -> None:
+        """Make frame ``index`` the next one :meth:`read` returns."""
+        index = int(index)
+        if index != self._next:
+            cv2 = _cv2()
+            self._first = None
+            self._cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+            self._next = index
+
+    def get(self, index: int) -> np.ndarray | None:
+        """Frame ``index`` (None outside the video)."""
+        if index < 0 or (self.frame_count and index >= self.frame_count):
+            return None
+        self.seek(index)
+        frame = self.read()
+        if frame is None:
+            self._next = -1  # position unknown: the next get seeks
+        return frame
+
+    def close(self) -> None:
+        self._cap.release()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def open_frames(path) -> FrameReader:
+    """A :class:`FrameReader` over a file validated by :func:`open_video`."""
+    r = open_video(path)
+    cap, first = r._cap, r._first
+    r._cap = r._first = None
+    return FrameReader(cap, r.path, r.fps, r.frame_count, first)
+
+
+def open_camera(index: int) -> FrameReader:
+    """A :class:`FrameReader` over camera ``index`` (NurbsfaceError when it cannot be opened)."""
+    cv2 = _cv2()
+    cap = cv2.VideoCapture(int(index))
+    if not cap.isOpened():
+        cap.release()
+        raise NurbsfaceError(f"camera {index}: cannot open it")
+    return FrameReader(cap, None, 0.0, 0)
 
 
 def _looks_like_text(head: bytes) -> bool:

@@ -62,7 +62,7 @@ def no_leaks(qapp):
 
 @pytest.fixture(scope="session")
 def head_mesh():
-    from nurbsface.app.controllers_core import load_builtin_head
+    from nurbsface.core.head import load_default_head as load_builtin_head
 
     try:
         return load_builtin_head()

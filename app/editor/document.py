@@ -6,6 +6,11 @@ Data flow: a widget asks the controller for an edit -> the controller pushes a c
 event (or the command's callback) marks the controller dirty -> one 0 ms QTimer later the mesh is
 deformed once and the viewport's points are moved in place. Many events in one event-loop turn give
 one deformation and one render.
+
+The head is posed by the core engine: :attr:`EditorController.scene` is a
+:class:`nurbsface.core.scene.Scene` over the open document, the same evaluation the CLI and the
+exporters use (:func:`nurbsface.core.scene.head_activations`), with the slider pose and live
+mode's activations passed in.
 """
 
 from __future__ import annotations
@@ -20,8 +25,9 @@ from PySide6.QtCore import QObject, QTimer, Signal
 
 from nurbsface.core.errors import NurbsfaceError
 
-from . import controllers_core as cc
-from .undo import EditorUndoStack
+from ..undo import EditorUndoStack
+from .facs import FacsView
+from .muscles import MuscleAdapter
 
 log = logging.getLogger(__name__)
 
@@ -57,9 +63,10 @@ class EditorController(QObject):
         self.undo_stack.cleanChanged.connect(self._on_clean_changed)
         self.project = None
         self.mesh = None
-        self.muscles = None  # a MuscleAdapter (controllers_core) or None
-        self.facs = cc.Facs()
-        from .controllers_lip import LipReview
+        self.muscles: MuscleAdapter | None = None
+        self.facs = FacsView()
+        self.scene = None  # core Scene of the open document (the engine that poses the head)
+        from .lipreview import LipReview
 
         self.lip = LipReview(self)
         self.lip.changed.connect(self._on_lip_changed)
@@ -107,18 +114,20 @@ class EditorController(QObject):
         self.new_document()
 
     def new_document(self) -> None:
+        from nurbsface.core.head import load_default_head
         from nurbsface.core.project import Project
 
-        self._install(Project(), cc.load_builtin_head())
+        self._install(Project(), load_default_head())
         self.status.emit("new project on the built-in head — F1 shows the mouse and keys")
 
     def open_project(self, path, *, recover: bool = False) -> bool:
         """Load a project (or its autosave with ``recover``); False + error signal on failure."""
         from nurbsface.core import project as core_project
+        from nurbsface.core.scene import load_project_head
 
         try:
             proj = (core_project.load_recovery(path) if recover else core_project.Project.load(path))
-            mesh = cc.load_project_mesh(proj)
+            mesh = load_project_head(proj)
         except (NurbsfaceError, OSError, ValueError) as exc:
             self.error.emit(str(exc))
             return False
@@ -130,7 +139,6 @@ class EditorController(QObject):
         if self.project is None:
             return False
         try:
-            cc.store_muscles(self.project, self.muscles)
             target = self.project.save(path)
         except (NurbsfaceError, OSError) as exc:
             self.error.emit(str(exc))
@@ -147,7 +155,6 @@ class EditorController(QObject):
         try:
             from nurbsface.core.project import write_autosave
 
-            cc.store_muscles(self.project, self.muscles)
             write_autosave(self.project)
         except Exception as exc:  # noqa: BLE001 - a timer slot never raises
             log.warning("autosave failed: %s", exc)
@@ -169,8 +176,11 @@ class EditorController(QObject):
         self.mesh = mesh
         self.rest = np.asarray(mesh.vertices, dtype=float)
         self.vertices = self.rest.copy()
-        self.muscles = cc.muscles_for(project, mesh, self._on_muscles_changed)
-        self.facs.set_muscles(self.muscles.names if self.muscles is not None else [])
+        from nurbsface.core.scene import Scene
+
+        self.muscles = MuscleAdapter(project, mesh, self._on_muscles_changed)
+        self.facs.set_muscles(self.muscles.names)
+        self.scene = Scene(project, mesh, self.muscles.muscle_set, self.facs.table)
         if self._project_conn is not None:
             try:
                 self._project_conn.field_changed.disconnect(self._on_project_field)
@@ -179,6 +189,7 @@ class EditorController(QObject):
         project.field_changed.connect(self._on_project_field)
         self._project_conn = project
         self.lip.sync()
+        self.scene.set_lip(self.lip.track, self.lip.result)
         self._autosave_timer.start()
         self.meshReplaced.emit()
         self.musclesChanged.emit()
@@ -197,8 +208,10 @@ class EditorController(QObject):
 
     def import_mesh(self, path) -> bool:
         """Load a mesh file as the head; False (and an error signal) when it cannot be read."""
+        from nurbsface.core.mesh import load_mesh
+
         try:
-            mesh = cc.load_mesh_file(path)
+            mesh = load_mesh(path)
         except (NurbsfaceError, OSError, ValueError) as exc:
             self.error.emit(str(exc))
             return False
@@ -213,15 +226,14 @@ class EditorController(QObject):
         return not self.undo_stack.isClean()
 
     def make_scene(self):
-        """A core Scene of the current document (a private copy of the muscle set) for export."""
-        from nurbsface.core.muscles import MuscleSet
-        from nurbsface.core.scene import Scene
+        """A core Scene of the current document with a private copy of the muscle set (for an
+        export running while the user edits)."""
+        import dataclasses
 
-        cc.store_muscles(self.project, self.muscles)
+        from nurbsface.core.muscles import MuscleSet
+
         ms = MuscleSet.from_dict(self.muscles.data()).bind(self.mesh)
-        res = self.lip.result if self.lip.enabled else None
-        return Scene(project=self.project, mesh=self.mesh, muscles=ms, facs=self.facs.table,
-                     lip_track=self.lip.track if res is not None else None, lip_result=res)
+        return dataclasses.replace(self.scene, muscles=ms)
 
     # ------------------------------------------------------------------ edits
     def push(self, cmd) -> bool:
@@ -235,6 +247,8 @@ class EditorController(QObject):
         self.documentChanged.emit()
 
     def _on_lip_changed(self) -> None:
+        if self.scene is not None:
+            self.scene.set_lip(self.lip.track, self.lip.result)
         self.lipChanged.emit()
         self.mark_dirty()
 
@@ -251,7 +265,9 @@ class EditorController(QObject):
         self.mark_dirty()
 
     def _on_muscles_changed(self) -> None:
-        if self.muscles is not None and list(self.facs.known) != self.muscles.names:
+        if self.scene is not None:
+            self.scene.muscles = self.muscles.muscle_set
+        if list(self.facs.known) != self.muscles.names:
             self.facs.set_muscles(self.muscles.names)
         self.musclesChanged.emit()
         self.mark_dirty()
@@ -290,9 +306,6 @@ class EditorController(QObject):
         return f"{base}_{i}"
 
     def start_add(self, kind: str) -> None:
-        if self.muscles is None:
-            self.error.emit("muscles are not available in this build (core/muscles.py)")
-            return
         self.pending_kind = kind
         self.pending = []
         self.selected = None  # so that clicks pick new points instead of grabbing old ones
@@ -336,12 +349,10 @@ class EditorController(QObject):
 
     def place_template(self) -> bool:
         """Replace the muscles by the built-in template placed from the landmarks (undoable)."""
-        placement = cc.core_module("placement")
-        if placement is None:
-            self.error.emit("muscle placement is not available in this build (core/placement.py)")
-            return False
+        from nurbsface.core.placement import place_muscles
+
         try:
-            ms = placement.place_muscles(self.mesh)
+            ms = place_muscles(self.mesh)
         except (NurbsfaceError, ValueError) as exc:
             self.error.emit(f"cannot place the muscle template: {exc}")
             return False
@@ -733,53 +744,33 @@ class EditorController(QObject):
         return self.facs.au_to_muscles(au_values)
 
     def lip_fn(self):
-        return None if self.live is not None else self.lip.lip_fn()
+        return self.scene.lip_fn() if self.scene is not None else None
 
     def set_live_activations(self, acts: dict[str, float] | None) -> None:
-        """Live mode: these muscle activations replace the lip track's (None: live off)."""
+        """Live mode: these muscle activations take the lip source's place (None: live off)."""
         self.live = None if acts is None else dict(acts)
         self.mark_dirty()
 
     def evaluate_timeline(self, t: float) -> dict:
-        """The core timeline's evaluation at ``t`` (AU values and muscle activations)."""
-        return self.timeline.evaluate(t, self.au_to_muscles, self.lip_fn())
+        """The core timeline's evaluation at ``t`` (AU values and muscle activations, no pose)."""
+        au, muscle = self.scene.activations_at(t)
+        return {"au": au, "muscle": muscle}
 
     def current_activations(self) -> tuple[dict[str, float], dict[str, float]]:
-        """(AU values, muscle activations) at the playhead, with the slider pose applied."""
-        tl = self.timeline
-        if tl is None:
+        """(AU values, muscle activations) at the playhead, with the slider pose and live mode
+        applied: the core engine's head at time t (:meth:`Scene.activations_at`)."""
+        if self.scene is None:
             return {}, {}
-        base = tl.evaluate(self.time, None, self.lip_fn())
-        au = dict(base["au"])
-        muscle_ov = {}
-        for (kind, target), v in self.overrides.items():
-            if kind == "au":
-                au[target] = v
-            else:
-                muscle_ov[target] = v
-        acts = {m: float(v) for m, v in base["muscle"].items()}
-        if au:
-            arr = {k: np.array([v]) for k, v in au.items()}
-            for m, val in self.au_to_muscles(arr).items():
-                acts[m] = acts.get(m, 0.0) + float(np.asarray(val).reshape(-1)[0])
-        if self.live is not None:
-            acts.update(self.live)
-        for m, v in muscle_ov.items():
-            # the slider sets the muscle's own track value: replace that part of the sum
-            acts[m] = acts.get(m, 0.0) - self._muscle_track_values().get(m, 0.0) + v
-        return au, acts
+        return self.scene.activations_at(self.time, overrides=self.overrides, live=self.live)
 
     def compute_vertices(self) -> np.ndarray:
-        """Deformed skin (n, 3) for the current activations; the rest shape without muscles."""
+        """Deformed skin (n, 3) for the current activations."""
         self.au_values, self.activations = self.current_activations()
-        if self.muscles is None:
-            return self.rest
-        return self.muscles.deform(self.activations)
+        return self.muscles.muscle_set.deform(self.activations)
 
     def vertices_at(self, t: float) -> np.ndarray:
-        """Skin at time ``t`` from the core timeline alone (no pose)."""
-        ev = self.evaluate_timeline(t)
-        return self.rest if self.muscles is None else self.muscles.deform(ev["muscle"])
+        """Skin at time ``t`` from the timeline alone (no pose): :meth:`Scene.vertices_at`."""
+        return self.scene.vertices_at(t)
 
     # ------------------------------------------------------------------ deformation
     def mark_dirty(self) -> None:

@@ -10,26 +10,17 @@
   ``lipOffsetFinished`` -> ``end_drag``; and back: the spin box shows the lip source's offset on
   every timeline change (undo included).
 
-Every slot is guarded: an exception is logged and reported through ``ctl.error``, never raised
-into Qt.
+Every slot is guarded (:func:`.slots.guarded`): an exception is logged and reported through
+``ctl.error``, never raised into Qt.
 """
 
 from __future__ import annotations
 
-import logging
-
-log = logging.getLogger(__name__)
+from .slots import guarded
 
 
 def _guarded(ctl, fn):
-    def slot(*args):
-        try:
-            fn(*args)
-        except Exception as exc:  # noqa: BLE001 - a Qt slot never raises
-            log.exception("timeline edit failed")
-            ctl.error.emit(str(exc) or type(exc).__name__)
-
-    return slot
+    return guarded(fn, ctl.error.emit, what="timeline edit")
 
 
 def bind_timeline_panel(ctl, panel) -> None:

@@ -1,9 +1,9 @@
 """Lip-sync review: import a video (analysis in the background), the lip track as a timeline
 source, per-frame video image + contour, fidelity of the 3D head, bake to keyframes.
 
-State lives in the project (``project.video`` and ``timeline.lip_source`` with the track
-embedded); this controller caches what is derived from it (the LipTrack, the lip-sync result
-with its per-frame 3D measurement, decoded video frames).
+State lives in the project (``project.video`` and ``timeline.lip_source`` holding the LipTrack);
+this controller keeps what is derived from it (the lip-sync result with its per-frame 3D
+measurement, decoded video frames).
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ from PySide6.QtCore import QObject, Signal
 
 from nurbsface.core.errors import NurbsfaceError
 
-from .workers import Worker, pool, start
+from ..workers import Worker, pool, start
 
 log = logging.getLogger(__name__)
 
@@ -26,36 +26,25 @@ PANEL_SIZE = (480, 480)  # the size the fidelity is measured at (pixels; only ra
 
 
 class FrameSource:
-    """Decoded frames of a video by index, with a small LRU cache (GUI thread only)."""
+    """Decoded frames of a video by index (core :class:`~nurbsface.core.video.FrameReader`, which
+    seeks) with a small LRU cache (GUI thread only)."""
 
     def __init__(self, path, cache: int = 48):
-        import cv2
+        from nurbsface.core.video import open_frames
 
         self.path = Path(path)
-        self.cap = cv2.VideoCapture(str(self.path))
-        if not self.cap.isOpened():
-            raise NurbsfaceError(f"{self.path}: cannot open the video")
-        self.n = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
-        self.fps = float(self.cap.get(cv2.CAP_PROP_FPS) or 25.0)
-        self._next = 0
+        self.reader = open_frames(self.path)
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._size = cache
 
     def get(self, i: int) -> np.ndarray | None:
         """BGR frame ``i`` (h, w, 3) uint8, or None past the end."""
-        import cv2
-
         i = int(i)
         if i in self._cache:
             self._cache.move_to_end(i)
             return self._cache[i]
-        if i < 0 or (self.n and i >= self.n):
-            return None
-        if i != self._next:
-            self.cap.set(cv2.CAP_PROP_POS_FRAMES, i)
-        ok, img = self.cap.read()
-        self._next = i + 1 if ok else -1
-        if not ok:
+        img = self.reader.get(i)
+        if img is None:
             return None
         self._cache[i] = img
         while len(self._cache) > self._size:
@@ -63,10 +52,10 @@ class FrameSource:
         return img
 
     def close(self) -> None:
-        self.cap.release()
+        self.reader.close()
 
 
-def analyse(path, mesh, muscle_data: dict, gains, progress):
+def analyse(path, mesh, muscle_data: dict, project, progress):
     """Worker body (pure numpy/OpenCV, no VTK): lip track, lip-sync result and its 3D
     measurement on a private copy of the muscle set. Returns (track, result, gains)."""
     from nurbsface.core import lipsync as L
@@ -80,19 +69,15 @@ def analyse(path, mesh, muscle_data: dict, gains, progress):
     if not any(f.found for f in track.frames):
         raise NurbsfaceError(f"{Path(path).name}: no lips found in any frame")
     ms = MuscleSet.from_dict(muscle_data).bind(mesh)
-    if not gains.rows:
-        gains = L.default_gains() if mesh.name == "default_head" else L.derive_default_gains(
-            mesh, ms.deform, ms.names)
-    result = L.drive(track, gains)
+    gains = L.gains_for(project, mesh, ms)
+    result = L.drive_for(project, track, ms.names, gains)
     n = len(result.found)
 
     def sub2(done, total, label=""):
         progress(n + done, 2 * n, "measuring the 3D lips")
 
-    camera = L.view_camera(mesh, PANEL_VIEW)
-    known = set(ms.names)
-    result.activations = {m: a for m, a in result.activations.items() if m in known}
-    L.measure_result(result, mesh, ms.deform, camera, PANEL_SIZE, progress=sub2)
+    L.measure_result(result, mesh, ms.deform, L.view_camera(mesh, PANEL_VIEW), PANEL_SIZE,
+                     progress=sub2)
     return track, result, gains
 
 
@@ -110,8 +95,9 @@ class LipReview(QObject):
         self.result = None
         self.frames: FrameSource | None = None
         self.worker: Worker | None = None
-        self._cache: dict[int, tuple] = {}
-        self._neutral3d = None
+        self._gains = None        # the gains self.result was driven with
+        self._analysed = None     # (track, result, gains) of a finished import, until synced
+        self._measurer = None     # core LipMeasurer of the panel camera (built on first use)
         self.last_error = ""
 
     # ------------------------------------------------------------------ import
@@ -135,8 +121,8 @@ class LipReview(QObject):
         if self.ctl.muscles is None:
             self.ctl.error.emit("lip-sync needs muscles")
             return False
-        mesh, data, gains = self.ctl.mesh, self.ctl.muscles.data(), self.ctl.project.gains
-        w = Worker(lambda progress: analyse(path, mesh, data, gains, progress), name="lip analysis")
+        mesh, data, proj = self.ctl.mesh, self.ctl.muscles.data(), self.ctl.project
+        w = Worker(lambda progress: analyse(path, mesh, data, proj, progress), name="lip analysis")
         w.signals.progress.connect(self.progress)
         w.signals.finished.connect(lambda res, p=path: self._finished(p, res))
         w.signals.failed.connect(self._failed)
@@ -169,10 +155,10 @@ class LipReview(QObject):
             from nurbsface.core.commands import MacroCommand, SetLipSource, SetValue
             from nurbsface.core.timeline import LipSource
 
-            data = track.to_dict()
-            self._cache[id(data)] = (data, track, result)
             proj, tl = self.ctl.project, self.ctl.timeline
-            cmds = [SetLipSource(tl, LipSource(data=data)),
+            # the analysed (and 3D-measured) result goes with this very track object
+            self._analysed = (track, result, gains)
+            cmds = [SetLipSource(tl, LipSource(data=track)),
                     SetValue(proj, "video", None, Path(path).resolve(), text="Set video")]
             if not proj.gains.rows:
                 cmds.append(SetValue(proj, "gains", None, gains, text="Set gains"))
@@ -189,30 +175,31 @@ class LipReview(QObject):
 
     # ------------------------------------------------------------------ state from the project
     def sync(self) -> None:
-        """Re-derive the track/result/frames from the project (after import, undo, open)."""
+        """Re-derive the lip-sync result and the video frames from the project (after import,
+        undo, open): the result is kept while the project's LipTrack and gains are the same
+        objects."""
         from nurbsface.core import lipsync as L
-        from nurbsface.core.lips.track import LipTrack
 
         proj = self.ctl.project
         src = None if proj is None else proj.timeline.lip_source
-        data = None if src is None else src.data
-        if data is None and src is not None and src.path is not None:
-            try:
-                data = LipTrack.load(src.path).to_dict()
-            except (NurbsfaceError, OSError) as exc:
-                self.ctl.error.emit(str(exc))
-        if data is None:
+        try:
+            track = None if src is None else src.track
+        except (NurbsfaceError, OSError) as exc:
+            self.ctl.error.emit(str(exc))
+            track = None
+        analysed = self._analysed
+        if track is None:
             new = (None, None)
-        elif id(data) in self._cache and self._cache[id(data)][0] is data:
-            new = self._cache[id(data)][1:]
+        elif analysed is not None and track is analysed[0]:
+            new = analysed[:2]
+            self._gains = analysed[2]
+            self._analysed = None
+        elif track is self.track and self.result is not None and self._gains is proj.gains:
+            new = (self.track, self.result)
         else:
-            track = LipTrack.from_dict(data)
-            gains = proj.gains if proj.gains.rows else L.default_gains()
-            result = L.drive(track, gains)
-            known = set(self.ctl.muscles.names) if self.ctl.muscles is not None else set()
-            result.activations = {m: a for m, a in result.activations.items() if m in known}
-            new = (track, result)
-            self._cache[id(data)] = (data, track, result)
+            known = self.ctl.muscles.names if self.ctl.muscles is not None else ()
+            new = (track, L.drive_for(proj, track, known))
+            self._gains = proj.gains
         video = None if proj is None else proj.video
         if self.frames is not None and (video is None or self.frames.path != Path(video)):
             self.frames.close()
@@ -222,9 +209,8 @@ class LipReview(QObject):
                 self.frames = FrameSource(video)
             except NurbsfaceError as exc:
                 self.ctl.error.emit(str(exc))
-        if new != (self.track, self.result):
+        if new[0] is not self.track or new[1] is not self.result:
             self.track, self.result = new
-            self._neutral3d = None
             self.changed.emit()
 
     @property
@@ -234,12 +220,11 @@ class LipReview(QObject):
 
     def lip_fn(self):
         """Per-frame muscle activations of the lip track as a timeline source (or None)."""
-        if self.result is None or not self.enabled:
+        if self.result is None:
             return None
-        from nurbsface.core.timeline import sampled_fn
+        from nurbsface.core.lipsync import lip_timeline_fn
 
-        times = np.arange(len(self.result.found)) / float(self.track.fps)
-        return sampled_fn(times, self.result.activations)
+        return lip_timeline_fn(self.track, self.result)
 
     def set_enabled(self, on: bool) -> bool:
         from nurbsface.core.commands import SetLipSource
@@ -270,35 +255,28 @@ class LipReview(QObject):
 
     def fidelity(self, i: int, vertices: np.ndarray) -> dict[str, float] | None:
         """|q_3d - q_video| of frame ``i`` for the head as it is now (``vertices``), or None when
-        the frame has no lips (MATH.md 7: w relative, heights and gap in mouth widths)."""
+        the frame has no lips (w relative, heights and gap in mouth widths)."""
         from nurbsface.core import lipsync as L
 
         if self.result is None or not self.result.found[i]:
             return None
-        mesh = self.ctl.mesh
-        cam = L.view_camera(mesh, PANEL_VIEW)
-        if self._neutral3d is None:
-            n = L.measure_3d(mesh, mesh.vertices, cam, PANEL_SIZE)
-            self._neutral3d = {k: float(n[k]) for k in ("w", "h1", "h2", "gap")} | {"x_off": 0.0, "delta": 0.0}
-        m = L.measure_3d(mesh, vertices, cam, PANEL_SIZE)
-        m.update(x_off=0.0, delta=0.0)
-        q3 = L.normalise(m, self._neutral3d)
+        if self._measurer is None:
+            mesh = self.ctl.mesh
+            self._measurer = L.LipMeasurer(mesh, L.view_camera(mesh, PANEL_VIEW), PANEL_SIZE)
+        q3 = self._measurer.q(vertices)
         return {k: abs(float(q3[k]) - float(self.result.q_video[k][i])) for k in L.FIDELITY_PARAMS}
 
     # ------------------------------------------------------------------ bake
     def bake(self) -> bool:
         """The lip track's activations as muscle keyframes (one undo step; lip source disabled)."""
         from nurbsface.core.commands import BakeLipTrack
-        from nurbsface.core.timeline import bake_tracks
+        from nurbsface.core.lipsync import bake_lip_tracks
 
         if self.result is None:
             self.ctl.error.emit("no lip track to bake: import a video first")
             return False
         off = self.ctl.timeline.lip_source.offset if self.ctl.timeline.lip_source else 0.0
-        times = np.arange(len(self.result.found)) / float(self.track.fps) - off
-        keep = times >= 0
-        values = {m: np.asarray(a)[keep] for m, a in self.result.activations.items() if np.any(a > 1e-4)}
-        tracks = bake_tracks(times[keep], values, "muscle", tolerance=0.01)
+        tracks = bake_lip_tracks(self.track, self.result, off, tolerance=0.01)
         ok = self.ctl.push(BakeLipTrack(self.ctl.timeline, tracks))
         if ok:
             n = sum(len(t) for t in tracks)

@@ -5,8 +5,11 @@ Threads: a pool worker reads frames on the source's clock (a file is paced to it
 are never queued: when the analysis or the GUI falls behind, frames are dropped, as a camera
 would) and runs :class:`~nurbsface.core.lips.track.LipAnalyzer` on each (OpenCV/numpy only). The
 newest result is handed to the GUI thread through a one-slot mailbox; the GUI maps it to muscle
-activations (lipsync: normalise by a running neutral reference, features, S), deforms, renders
-synchronously and stamps the latency = render done - frame captured (one ``perf_counter`` clock).
+activations with the core streaming driver (:class:`nurbsface.core.lipsync.LipStream`: the
+project's gains, a running neutral reference), poses the head through the core engine (the
+activations take the lip source's place), renders synchronously and stamps the latency =
+render done - frame captured (one ``perf_counter`` clock). Frames come through
+:mod:`nurbsface.core.video` (:func:`open_frames`, :func:`open_camera`).
 """
 
 from __future__ import annotations
@@ -20,11 +23,9 @@ from PySide6.QtCore import QObject, Signal
 
 from nurbsface.core.errors import Cancelled, NurbsfaceError
 
-from .workers import Worker, pool, start
+from ..workers import Worker, pool, start
 
 log = logging.getLogger(__name__)
-
-NEUTRAL_FRAMES = 12  # found frames used for the running neutral reference
 
 
 class _Mailbox(QObject):
@@ -58,8 +59,7 @@ class LiveSession(QObject):
         self.source = ""
         self.last_frame = None       # BGR with the contour drawn
         self.last_record = None
-        self._neutral_rows: list[dict] = []
-        self._p0 = None
+        self._stream = None          # core LipStream of the current run
         self.wall_s = 0.0
         self.video_s = 0.0
 
@@ -70,35 +70,25 @@ class LiveSession(QObject):
     # ------------------------------------------------------------------ control
     def start(self, source) -> bool:
         """``source``: a video path (played at its real speed) or an int camera index."""
-        import cv2
+        from nurbsface.core.lipsync import LipStream, gains_for
+        from nurbsface.core.video import open_camera, open_frames
 
         if self.running:
             return False
-        if isinstance(source, int):
-            cap = cv2.VideoCapture(source)
-            if not cap.isOpened():
-                self.ctl.error.emit(f"camera {source}: cannot open it")
-                return False
-            fps = 0.0
-        else:
-            from nurbsface.core.video import open_video
-
-            try:
-                with open_video(source) as r:
-                    fps = float(r.fps)
-            except (NurbsfaceError, OSError) as exc:
-                self.ctl.error.emit(str(exc))
-                return False
-            cap = cv2.VideoCapture(str(source))
+        try:
+            cap = open_camera(source) if isinstance(source, int) else open_frames(source)
+        except (NurbsfaceError, OSError) as exc:
+            self.ctl.error.emit(str(exc))
+            return False
+        fps = cap.fps  # 0 for a camera: not paced
         if self.ctl.muscles is None:
             self.ctl.error.emit("live mode needs muscles")
-            cap.release()
+            cap.close()
             return False
         self.source = str(source)
         self.latencies.clear()
         self.frames_read = self.frames_rendered = self.frames_dropped = 0
-        self._neutral_rows = []
-        self._p0 = None
+        self._stream = LipStream(gains_for(self.ctl.project), self.ctl.muscles.names)
         self.video_s = 0.0
         w = Worker(lambda progress: self._run(cap, fps, progress), name="live")
         w.signals.failed.connect(lambda m: self._finish(m, error=True))
@@ -148,9 +138,9 @@ class LiveSession(QObject):
                                 return None
                         self.frames_dropped += skip
                         i += skip
-                ok, frame = cap.read()
+                frame = cap.read()
                 captured = time.perf_counter()
-                if not ok:
+                if frame is None:
                     self.video_s = i / fps if fps > 0 else captured - t0
                     return None
                 self.frames_read += 1
@@ -164,7 +154,7 @@ class LiveSession(QObject):
         except Cancelled:
             raise
         finally:
-            cap.release()
+            cap.close()
 
     # ------------------------------------------------------------------ GUI thread
     def _on_ready(self) -> None:
@@ -192,28 +182,8 @@ class LiveSession(QObject):
             self.stop()
 
     def activations(self, rec) -> dict[str, float]:
-        """Muscle activations of one LipFrame (zero until the neutral reference is known)."""
-        from nurbsface.core import lipsync as L
-
-        if not rec.found:
-            return {}
-        row = {k: getattr(rec, k) for k in L.PARAMS}
-        if any(v is None for v in row.values()):
-            return {}
-        if self._p0 is None:
-            self._neutral_rows.append(row)
-            arrays = {k: np.array([r[k] for r in self._neutral_rows], float) for k in L.PARAMS}
-            found = np.ones(len(self._neutral_rows), bool)
-            p0 = L.neutral_reference(arrays, found, None, 0.3)
-            if len(self._neutral_rows) >= NEUTRAL_FRAMES:
-                self._p0 = p0
-        else:
-            p0 = self._p0
-        gains = self.ctl.project.gains if self.ctl.project.gains.rows else L.default_gains()
-        q = L.normalise({k: np.array([float(v)]) for k, v in row.items()}, p0)
-        acts = L.activations_from_features(gains, L.features(q))
-        known = set(self.ctl.muscles.names)
-        return {m: float(a[0]) for m, a in acts.items() if m in known}
+        """Muscle activations of one LipFrame (the core streaming driver)."""
+        return self._stream.push(rec)
 
     def stats(self) -> dict:
         lat = np.asarray(self.latencies) * 1e3
