@@ -35,7 +35,7 @@ def run(args) -> int:
     from nurbsface.core import lipsync as L
     from nurbsface.core.commands import BakeLipTrack
     from nurbsface.core.mesh import load_mesh
-    from nurbsface.core.placement import place_muscles
+    from nurbsface.core.placement import muscles_for
     from nurbsface.core.project import Project
     from nurbsface.core.scene import Scene
     from nurbsface.core.timeline import LipSource, Timeline
@@ -46,9 +46,9 @@ def run(args) -> int:
         if args.landmarks is None:
             raise NurbsfaceError("--mesh needs --landmarks (the muscles are placed from them)")
         mesh = load_mesh(args.mesh, args.landmarks)
-        muscles = place_muscles(mesh)
+        muscles = muscles_for(mesh)
         # gains measured on this head's own lip response (the shipped ones suit the built-in head)
-        gains = L.derive_default_gains(mesh, muscles.deform, muscles.names)
+        gains = L.gains_for(None, mesh, muscles)
         project = Project(mesh=args.mesh.resolve(), landmarks=args.landmarks.resolve(),
                           muscles=muscles.to_dict(), gains=gains)
     else:

@@ -693,14 +693,14 @@ def _main(argv=None) -> int:
     from ..resources import resource_path
     from .atomic import atomic_write_json
     from .head import load_default_head
-    from .placement import place_muscles
+    from .placement import muscles_for
 
     ap = argparse.ArgumentParser(prog="python -m nurbsface.core.lipsync",
                                  description="derive the default lip-sync gains of the built-in head")
     ap.add_argument("--out", default=str(resource_path(DEFAULT_GAINS_FILE)))
     args = ap.parse_args(argv)
     mesh = load_default_head()
-    ms = place_muscles(mesh)
+    ms = muscles_for(mesh)
     g = derive_default_gains(mesh, ms.deform, ms.names)
     atomic_write_json(args.out, {"format": GAINS_FORMAT, "version": GAINS_VERSION,
                                  "doc": "derive_default_gains on the built-in head",

@@ -42,7 +42,7 @@ from .atomic import atomic_path
 from .camera import VIEWS as RENDER_VIEWS  # plain numpy module, no rendering import
 from .errors import FileFormatError, NurbsfaceError
 from .jsonio import Reader, read_json
-from .lipsync import Gains
+from .lipsync import Gains, default_gains
 from .muscles import MuscleSet
 from .timeline import Timeline
 
@@ -160,7 +160,9 @@ class Project:
         self._set("muscles", muscles, emit=False)
         self._set("timeline", timeline if timeline is not None else Timeline(), emit=False)
         self._set("video", video, emit=False)
-        self._set("gains", gains if gains is not None else _default_gains(), emit=False)
+        # the shipped gains of the built-in head; a project on another head gets gains measured
+        # on that head when it is made (``nurbsface new --mesh``: lipsync.gains_for)
+        self._set("gains", gains if gains is not None else default_gains(), emit=False)
         self._set("render", render or RenderSettings(), emit=False)
 
     # --- fields -----------------------------------------------------------------------------
@@ -362,14 +364,6 @@ class Project:
 
         return cls(mesh=mesh, landmarks=landmarks, muscles=muscles, timeline=timeline, video=video,
                    gains=gains, render=render, path=path)
-
-
-def _default_gains() -> Gains:
-    """The shipped gains of the built-in head (``lipsync.default_gains()``). A project on another
-    head gets gains measured on that head (``lipsync.derive_default_gains``) when it is made."""
-    from .lipsync import default_gains
-
-    return default_gains()
 
 
 def _embedded_landmarks(r: Reader, data, field: str) -> dict[str, int]:

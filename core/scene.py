@@ -141,7 +141,7 @@ class Scene:
         timeline has no duration."""
         tl = self.project.timeline
         fps = float(fps or tl.fps)
-        duration = float(getattr(tl, "duration", 0.0) or 0.0)
+        duration = float(tl.duration)
         if duration <= 0 and self.lip_track is not None:
             duration = len(self.lip_track.frames) / float(self.lip_track.fps)
         n = max(1, int(round(duration * fps)))

@@ -203,7 +203,7 @@ class EditorController(QObject):
         """Use ``mesh`` as the head of a new document (muscles placed from its landmarks)."""
         from nurbsface.core.project import Project
 
-        proj = Project(mesh=mesh.source) if getattr(mesh, "source", None) else Project()
+        proj = Project(mesh=mesh.source) if mesh.source else Project()
         self._install(proj, mesh)
 
     def import_mesh(self, path) -> bool:

@@ -76,10 +76,10 @@ class MuscleAdapter:
         return self.muscle_set[name]
 
     def kind(self, name) -> str:
-        return getattr(self.control(name), "TYPE", "control")
+        return self.control(name).TYPE
 
     def params(self, name) -> dict[str, tuple]:
-        return dict(getattr(self.control(name), "PARAMS", {}))
+        return dict(self.control(name).PARAMS)
 
     def control_points(self, name) -> np.ndarray | None:
         c = self.control(name)
