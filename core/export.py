@@ -36,17 +36,16 @@ deformation exactly at the sampled frames.
 
 from __future__ import annotations
 
-import contextlib
 import csv
 import heapq
 import io
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .atomic import OutputPlan, atomic_path, is_temp_path
+from .atomic import atomic_folder, atomic_path, is_temp_path
 from .errors import NurbsfaceError, OutputExistsError
 from .mesh import FaceMesh
 from .progress import ProgressFn, report
@@ -64,28 +63,6 @@ LIP_COLUMNS = ("w", "h1", "h2", "x_off", "delta", "gap")
 #: displacements below this (model units, per component) count as "not moving"
 MOVE_EPS = 1e-5
 _GENERATOR = "nurbsface export"
-
-
-# --------------------------------------------------------------------------- atomic folders
-@contextlib.contextmanager
-def atomic_folder(path, *, force: bool = False, pattern: str = "*") -> Iterator[Path]:
-    """Yield a fresh temp folder beside ``path``; on success its files move into ``path``.
-
-    Only the files written into the temp folder are added to ``path`` (same-named ones are
-    replaced); nothing else in ``path`` is ever deleted. ``force=False`` refuses
-    (:class:`OutputExistsError`-like one-line error) when ``path`` already holds files named like
-    ``pattern``. On an exception the temp folder is deleted and ``path`` is left as it was.
-    When ``path`` is itself the temporary of an :class:`~nurbsface.core.atomic.OutputPlan`, it
-    is used directly (the plan moves the files at the end of the run).
-    """
-    path = Path(path)
-    if is_temp_path(path):
-        path.mkdir(exist_ok=True)
-        yield path
-        return
-    with OutputPlan(force=force) as plan:
-        plan.folder(path, pattern)
-        yield plan.temp(path)
 
 
 def _check_target(path, force: bool) -> Path:
