@@ -375,7 +375,10 @@ def _run_jobs(src: Path, tmp: dict[str, Path], options: BatchOptions, timings: d
 
 
 def _base_row(path, rel: str, options: dict) -> dict:
-    return {"format": ROW_FORMAT, "version": ROW_VERSION, "input": str(path), "rel": rel,
+    from nurbsface import __version__
+
+    return {"format": ROW_FORMAT, "version": ROW_VERSION, "nurbsface": __version__,
+            "input": str(path), "rel": rel,
             "size": None, "mtime_ns": None, "options": options, "outputs": {},
             "status": "failed", "error": None, "figures": {}, "timings": {}}
 
