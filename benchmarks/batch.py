@@ -1,6 +1,7 @@
 """Throughput of ``nurbsface batch`` on Dask: 1 worker against 2, and Dask's cost per video.
 
-Run: OMP_NUM_THREADS=1 python benchmarks/batch.py [--n 40] [--frames 48] [--jobs lips] [--keep DIR]
+Run: OMP_NUM_THREADS=1 python benchmarks/batch.py [--n 40] [--frames 48] [--jobs lips] [--repeat R]
+     [--keep DIR]
 
 The corpus (``--n`` videos, default 40) is made in a temp folder from the shared clips
 (single_face, its tilt18 / closeup / dimwarm variants, the two speakers, face_noface): video
@@ -110,6 +111,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=48, help="frames per video")
     ap.add_argument("--jobs", default="lips", help="jobs per video (as nurbsface batch --jobs)")
     ap.add_argument("--keep", type=Path, help="make the corpus and outputs here and keep them")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="run each of the three that many times and keep the best (a busy machine)")
     args = ap.parse_args(argv)
 
     import cv2
@@ -128,11 +131,20 @@ def main(argv=None) -> int:
         opts = options.to_dict()
 
         B._warm_worker()  # imports outside the timing, as the workers' plugin does
-        t = time.perf_counter()
-        direct = [B.process_video(str(it.path), str(work / "direct"), it.rel, opts) for it in items]
-        t_direct = time.perf_counter() - t
-        s1, t1, rows1 = run_cluster(items, work / "w1", 1, options)
-        s2, t2, rows2 = run_cluster(items, work / "w2", 2, options)
+        best: dict = {}
+        for rep in range(max(1, args.repeat)):
+            t = time.perf_counter()
+            direct = [B.process_video(str(it.path), str(work / f"direct{rep}"), it.rel, opts)
+                      for it in items]
+            runs = {"direct": (0.0, time.perf_counter() - t, direct),
+                    "w1": run_cluster(items, work / f"w1-{rep}", 1, options),
+                    "w2": run_cluster(items, work / f"w2-{rep}", 2, options)}
+            for k, v in runs.items():
+                if k not in best or v[1] < best[k][1]:
+                    best[k] = v
+        _, t_direct, direct = best["direct"]
+        s1, t1, rows1 = best["w1"]
+        s2, t2, rows2 = best["w2"]
 
         n = len(items)
         ok = sum(r["status"] == "done" for r in direct)

@@ -733,12 +733,22 @@ def run_batch(items: Sequence[VideoItem], out_dir, client, *,
     return result
 
 
+#: Dask's nanny starts workers with ``MALLOC_TRIM_THRESHOLD_=65536`` to hand freed memory back
+#: to the OS; setting it turns off glibc's adaptive mmap threshold, so every frame-sized NumPy
+#: temporary is a fresh mmap (page faults, zeroing). Measured on a loaded 2-core machine (best
+#: of 5 videos, 5 process pairs): the lip analysis was 1.0-2.4x slower with the variable set. A
+#: video task's memory is bounded (frames are streamed), so the batch's local cluster leaves it
+#: unset (a ``None`` value unsets it).
+_MALLOC_TRIM_KEY = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
+
+
 def local_cluster(n_workers: int | None = None, *, memory_limit="auto", allowed_failures: int = 1,
                   dashboard: bool = True, silence_logs: int | None = None):
     """A Dask ``LocalCluster`` for batches: one single-threaded worker process per core (or
     ``n_workers``), each under a nanny that restarts it when it passes ``memory_limit``
     (per worker: ``"2GiB"``, bytes, a fraction of RAM, or ``"auto"``: the RAM split evenly);
-    ``allowed_failures`` retries of a video whose worker died before it is reported failed."""
+    ``allowed_failures`` retries of a video whose worker died before it is reported failed.
+    The workers run without Dask's ``MALLOC_TRIM_THRESHOLD_`` (see :data:`_MALLOC_TRIM_KEY`)."""
     import logging
 
     import dask
@@ -746,7 +756,8 @@ def local_cluster(n_workers: int | None = None, *, memory_limit="auto", allowed_
 
     if n_workers is None:
         n_workers = available_cores()
-    with dask.config.set({"distributed.scheduler.allowed-failures": int(allowed_failures)}):
+    with dask.config.set({"distributed.scheduler.allowed-failures": int(allowed_failures),
+                          _MALLOC_TRIM_KEY: None}):
         return LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
                             memory_limit=memory_limit,
                             dashboard_address=":0" if dashboard else None,
