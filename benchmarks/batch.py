@@ -16,7 +16,9 @@ Then, in the same run:
   * batch with a LocalCluster of 1 worker, then of 2 (one thread each; the cluster's start is
     timed apart and not counted);
 and prints videos/s of each, the speedup of 2 workers over 1 (the goal on a 2-core machine is
->= 1.7x) and the cost of Dask per video ((1-worker time - direct time) / n).
+>= 1.7x), the cost of Dask per video ((1-worker time - direct time) / n) and the part of it
+that is Dask's own (1-worker wall time - the time spent inside its tasks); on a busy machine
+the first also holds the noise of the tasks' own run times.
 """
 
 from __future__ import annotations
@@ -165,6 +167,8 @@ def main(argv=None) -> int:
                   for name, rows in (("direct", direct), ("1 worker", rows1))}
         print(f"time inside the task, summed: direct {inside['direct']:.2f} s, "
               f"1 worker {inside['1 worker']:.2f} s (the rest of the 1-worker time is Dask's)")
+        print(f"Dask's own cost per video (1-worker wall time - time inside its tasks): "
+              f"{(t1 - inside['1 worker']) / n * 1000:.0f} ms")
         print(f"Dask cost per video: {(t1 - t_direct) / n * 1000:+.0f} ms "
               f"({(t1 - t_direct) / t_direct:+.1%} of the direct time; "
               f"direct {t_direct / n * 1000:.0f} ms a video)")
