@@ -448,8 +448,7 @@ def measure_result(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, came
         report(progress, i + 1, t, "measuring the 3D lips")
     flat = project(pts.reshape(-1, 3), camera, size).reshape(t, 6, 2)
     m3 = measure_2d(*(flat[:, i, :] for i in range(6)))
-    p0_3d = {k: float(neutral[k]) for k in ("w", "h1", "h2", "gap")}
-    p0_3d.update(x_off=0.0, delta=0.0)
+    p0_3d = neutral_3d(neutral)
     m3.update(x_off=np.zeros(t), delta=np.zeros(t))
     result.q_3d = normalise(m3, p0_3d)
     result.errors = fidelity_errors(result.q_video, result.q_3d, result.found)

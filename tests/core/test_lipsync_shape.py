@@ -118,13 +118,19 @@ def _pose_last(rig, frames):
     return mesh.vertices[idx], ms.deform(r.activation_at(len(frames) - 1))[idx], r
 
 
+def _corners_moved(i, up, **kw):
+    """The neutral mouth (:func:`_frame`) with its corners moved ``up`` pixels: every height
+    above the corner line drops by ``up``, every depth below it grows by ``up``."""
+    return _frame(i, h1=9.0 - up, h1_mid=8.0 - up, h2=11.0 + up, gap_center=-up, **kw)
+
+
 def _neutral_frames(k=10):
     return [_frame(i, gap=0.0, gap_center=0.0) for i in range(k)]
 
 
 def test_a_smile_in_the_video_raises_the_heads_corners(rig):
     # wider, corners above the lip line (closed smile), lips a little thinner
-    smile = _frame(10, w=36.0, h1=8.0, h2=10.0, h1_mid=7.0, gap=0.0, gap_center=-3.0)
+    smile = _corners_moved(10, 3.0, w=36.0)
     rest, pose, r = _pose_last(rig, _neutral_frames() + [smile])
     assert r.activations["zygomaticus_major_l"][-1] > 0.05
     up = 1  # the head's y axis points up
@@ -135,7 +141,7 @@ def test_a_smile_in_the_video_raises_the_heads_corners(rig):
 
 
 def test_a_frown_in_the_video_lowers_the_heads_corners(rig):
-    frown = _frame(10, w=30.0, gap=0.0, gap_center=3.0)
+    frown = _corners_moved(10, -3.0)
     rest, pose, r = _pose_last(rig, _neutral_frames() + [frown])
     assert r.activations["depressor_anguli_oris_l"][-1] > 0.02
     assert r.activations.get("zygomaticus_major_l", np.zeros(11))[-1] == 0.0
@@ -204,3 +210,34 @@ def test_easing_reaches_the_baked_keys(rig):
     steps = np.abs(np.diff(zm[n0 - 1:]))
     assert steps.max() < 0.5 * zm[n0 - 1]                            # eased, not snapped
     assert zm[n0 + n1 - 1] == pytest.approx(0.0, abs=0.01)           # neutral by the gap's end
+
+
+def test_calibration_fits_the_corner_rows(rig):
+    """calibrate() fits the lift / rounding entries too: started from gains without them, on a
+    track of smiles and frowns it gives them weight and the head's corner lift follows the video's."""
+    mesh, ms = rig
+    frames = []
+    for i in range(40):
+        phase = i % 8
+        if phase in (2, 3):      # closed smile: corners 3 px up (the lips, seen from them, lower)
+            frames.append(_corners_moved(i, 3.0))
+        elif phase in (5, 6):    # frown: corners 3 px down
+            frames.append(_corners_moved(i, -3.0))
+        else:
+            frames.append(_frame(i))
+    track = LipTrack("synthetic.mp4", 25.0, (200, 200), frames)
+    full = L.default_gains()
+    bare = L.Gains({m: {f: g for f, g in r.items() if f not in L.SHAPE_FEATURES}
+                    for m, r in full.rows.items()})
+    bare.rows = {m: r for m, r in bare.rows.items() if r}
+    cam = L.default_camera(mesh)
+
+    def lift_error(g):
+        r = L.measure_result(L.drive(track, g), mesh, ms.deform, cam, (640, 640))
+        return float(np.median(np.abs(r.q_3d["lift"] - r.q_video["lift"])))
+
+    cal = L.calibrate(L.drive(track, bare), mesh, ms.deform, ms.names, cam, (640, 640), base=bare)
+    assert any(f in L.SHAPE_FEATURES for r in cal.rows.values() for f in r)
+    e0, e1 = lift_error(bare), lift_error(cal)
+    print(f"\ncalibrated corner-lift error {e1:.4f} vs {e0:.4f} without the corner rows")
+    assert e1 < 0.7 * e0
