@@ -47,8 +47,8 @@ def register(sub) -> None:
                    help="lipsync/project: fit the gains S to each video")
     p.add_argument("--head-size", type=int, help="lipsync: side of the 3D panel in pixels")
     p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on this existing Dask scheduler (tcp://host:8786) instead of a "
-                        "local cluster")
+                   help="run on this existing Dask scheduler (tcp://host:8786, or the JSON file "
+                        "of 'dask scheduler --scheduler-file') instead of a local cluster")
     p.add_argument("--workers", type=int,
                    help="local cluster: worker processes (default: one per core)")
     p.add_argument("--memory-limit", default="auto",
@@ -56,6 +56,9 @@ def register(sub) -> None:
                         "restarted and its video reported failed")
     p.add_argument("--retries", type=int, default=1,
                    help="local cluster: times a video whose worker died is tried again")
+    p.add_argument("--in-flight", type=int, metavar="N",
+                   help="videos submitted at a time (default: the cluster's worker threads; "
+                        "give more for an adaptive cluster that scales on pending work)")
     p.add_argument("--force", action="store_true", help="redo videos already done")
     p.add_argument("--fail-fast", action="store_true", help="stop at the first failed video")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
@@ -80,18 +83,25 @@ def _connect(args, out_dir: Path):
 
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
     if args.scheduler:
+        sched = Path(args.scheduler).expanduser()
         try:
-            client = Client(args.scheduler, timeout="20s")
+            if sched.suffix == ".json" and sched.is_file():  # dask scheduler --scheduler-file
+                client = Client(scheduler_file=str(sched), timeout="20s")
+            else:
+                client = Client(args.scheduler, timeout="20s")
         except (OSError, TimeoutError, ValueError) as exc:
             raise NurbsfaceError(f"--scheduler {args.scheduler}: cannot connect ({exc})") from None
+        client.register_plugin(B.single_thread_plugin())
         return client, None
     if args.workers is not None and not 1 <= args.workers <= 1024:
         raise NurbsfaceError(f"--workers must be in [1, 1024], got {args.workers}")
     if not 0 <= args.retries <= 100:
         raise NurbsfaceError(f"--retries must be in [0, 100], got {args.retries}")
     try:
+        # workers' own log lines (tracebacks of connections closing at Ctrl+C) stay quiet:
+        # every video's problem is its row's one-line error
         cluster = B.local_cluster(args.workers, memory_limit=args.memory_limit,
-                                  allowed_failures=args.retries)
+                                  allowed_failures=args.retries, silence_logs=logging.CRITICAL)
     except ValueError as exc:
         raise NurbsfaceError(f"--memory-limit {args.memory_limit!r}: {exc}") from None
     client = Client(cluster)
@@ -133,6 +143,8 @@ def run(args) -> int:
     from nurbsface.app.progressbar import TerminalProgress
     from nurbsface.core import batch as B
 
+    if args.in_flight is not None and args.in_flight < 1:
+        raise NurbsfaceError(f"--in-flight must be >= 1, got {args.in_flight}")
     options = B.BatchOptions(jobs=tuple(j.strip() for j in args.jobs.split(",") if j.strip()),
                              csv=args.csv, calibrate=args.calibrate, head_size=args.head_size)
     out_dir = args.out_dir.expanduser().resolve()
@@ -163,7 +175,8 @@ def run(args) -> int:
 
         with TerminalProgress("batch", enabled=not args.quiet) as bar:
             res = B.run_batch(items, out_dir, client, options=options, force=args.force,
-                              fail_fast=args.fail_fast, progress=bar, on_row=on_row)
+                              fail_fast=args.fail_fast, progress=bar, on_row=on_row,
+                              in_flight=args.in_flight)
     except KeyboardInterrupt as exc:
         what = "terminated" if isinstance(exc, _Terminated) else "interrupted"
         print(f"\nnurbsface: batch {what}: finished videos are in {out_dir / B.MANIFEST_NAME}; "

@@ -241,3 +241,24 @@ def test_calibration_fits_the_corner_rows(rig):
     e0, e1 = lift_error(bare), lift_error(cal)
     print(f"\ncalibrated corner-lift error {e1:.4f} vs {e0:.4f} without the corner rows")
     assert e1 < 0.7 * e0
+
+
+def test_the_streaming_driver_eases_like_the_offline_one():
+    """LipStream (live mode) holds and eases frames without lips with the same numbers as
+    drive()/ease_missing on the activations it measured."""
+    track, (n0, n1, n2) = _gap_track(25.0)
+    gains = L.default_gains()
+    raw = L.LipStream(gains, warmup=3)
+    raw._ease = lambda acts, t: acts if acts is not None else {}   # the measured activations only
+    measured = [raw.push(f) for f in track.frames]
+    stream = L.LipStream(gains, warmup=3)
+    shown = [stream.push(f) for f in track.frames]
+    names = sorted({m for a in measured for m in a})
+    A = {m: np.array([a.get(m, 0.0) for a in measured]) for m in names}
+    found = np.array([f.found for f in track.frames])
+    want = L.ease_missing(A, found, np.array([f.time for f in track.frames]))
+    for m in names:
+        got = np.array([a.get(m, 0.0) for a in shown])
+        assert np.allclose(got, want[m], atol=1e-12), m
+    zm = np.array([a.get("zygomaticus_major_l", 0.0) for a in shown])
+    assert zm[n0 - 1] > 0.1 and zm[n0 + 1] == pytest.approx(zm[n0 - 1])  # held, not zeroed
