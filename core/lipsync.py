@@ -72,6 +72,8 @@ FEATURES = ("w+", "w-", "h1+", "h1-", "h2+", "h2-", "x_off+", "x_off-", "delta+"
             "gap+", "lift+", "lift-", "round+")
 #: the features of the shape measures (fitted after the others, :func:`derive_default_gains`)
 SHAPE_FEATURES = ("lift+", "lift-", "round+")
+#: the muscles of the mouth corners (issue 11): refitted with the corner features
+CORNER_GROUPS = ("zygomaticus_major", "risorius", "depressor_anguli_oris", "orbicularis_oris")
 #: what the fidelity measurement compares
 FIDELITY_PARAMS = ("w", "h1", "h2", "gap")
 #: what calibration and the default gains fit: the fidelity parameters, the corner lift and the
@@ -737,10 +739,12 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
 
     x = _fit_nonlinear(resp, q1, feats, _slots_from_gains(Gains(lin), resp.groups, names),
                        loss="linear", free=lambda s: not late(s))
-    # stage 2: the corner-lift and rounding rows on all the targets, stage 1's rows fixed;
-    # stage 3: every entry together from there (the coupled optimum near the staged one)
+    # stage 2: the corner-lift and rounding entries on all the targets, stage 1's fixed;
+    # stage 3: the corner muscles' rows (CORNER_GROUPS) together with them, from there; the
+    # lip-height and jaw rows keep their stage-1 fit (the figures they serve stay as they were)
     x = _fit_nonlinear(resp, q, feats, x, loss="linear", free=late)
-    x = _fit_nonlinear(resp, q, feats, x, loss="linear")
+    x = _fit_nonlinear(resp, q, feats, x, loss="linear",
+                       free=lambda s: late(s) or s[0] in CORNER_GROUPS)
     return Gains(_rows_from_slots(x, names))
 
 
