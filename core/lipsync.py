@@ -827,7 +827,8 @@ def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, 
     """Gains (>= 0, on the sparse pattern) minimising the 3D-vs-target lip differences through
     the true response (scipy ``least_squares``, robust loss so a few tracking glitches do not
     steer the fit). q_target (T, 6) in the order of FIT_PARAMS (NaN: that target not used).
-    ``free``: a predicate on a slot ``(group, feature)``; the others stay at ``start``."""
+    ``free``: a predicate on a slot ``(group, feature)``; the others, and those whose feature is
+    zero in every frame, stay at ``start``."""
     from scipy.optimize import least_squares
 
     slots = _pattern_slots(resp.groups)
@@ -846,7 +847,9 @@ def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, 
                                for i, k in enumerate(FIT_PARAMS)])
 
     x_all = np.array([start.get(s, 0.0) for s in slots])
-    fit = np.array([free is None or bool(free(s)) for s in slots])
+    # an entry whose feature never occurs in these frames is not determined by them: it keeps
+    # its start value (otherwise the solver moves it on rounding noise)
+    fit = np.array([free is None or bool(free(s)) for s in slots]) & np.any(F != 0, axis=0)
     x0 = x_all[fit]
 
     def residual_free(xf):

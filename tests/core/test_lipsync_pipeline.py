@@ -13,10 +13,10 @@ from tests.conftest import shared_file
 @pytest.fixture(scope="module")
 def rig():
     from nurbsface.core.head import load_default_head
-    from nurbsface.core.placement import place_muscles
+    from nurbsface.core.placement import muscles_for
 
     mesh = load_default_head()
-    return mesh, place_muscles(mesh)
+    return mesh, muscles_for(mesh)  # the set the app, the CLI and the gains file use
 
 
 @pytest.fixture(scope="module")

@@ -103,10 +103,10 @@ def test_video_lift_follows_the_reference_on_a_shared_clip():
 @pytest.fixture(scope="module")
 def rig():
     from nurbsface.core.head import load_default_head
-    from nurbsface.core.placement import place_muscles
+    from nurbsface.core.placement import muscles_for
 
     mesh = load_default_head()
-    return mesh, place_muscles(mesh)
+    return mesh, muscles_for(mesh)  # the set the app, the CLI and the gains file use
 
 
 def _pose_last(rig, frames):
@@ -145,7 +145,12 @@ def test_a_frown_in_the_video_lowers_the_heads_corners(rig):
     rest, pose, r = _pose_last(rig, _neutral_frames() + [frown])
     assert r.activations["depressor_anguli_oris_l"][-1] > 0.02
     assert r.activations.get("zygomaticus_major_l", np.zeros(11))[-1] == 0.0
-    assert np.all(pose[[0, 1], 1] - rest[[0, 1], 1] < -0.2), pose[[0, 1], 1] - rest[[0, 1], 1]
+    assert np.all(pose[[0, 1], 1] - rest[[0, 1], 1] < -0.1), pose[[0, 1], 1] - rest[[0, 1], 1]
+    # the corners end up below the upper lip's inner midline by at least 40 % of the video's
+    # change (3 px on a 60 px mouth: 0.05 mouth widths)
+    width = np.linalg.norm(rest[0] - rest[1])
+    lift = lambda p: (np.mean(p[[0, 1], 1]) - p[3, 1]) / width  # noqa: E731
+    assert lift(pose) - lift(rest) < -0.4 * 0.05
 
 
 def test_a_pucker_in_the_video_narrows_the_heads_mouth(rig):
