@@ -72,6 +72,8 @@ FEATURES = ("w+", "w-", "h1+", "h1-", "h2+", "h2-", "x_off+", "x_off-", "delta+"
             "gap+", "lift+", "lift-", "round+")
 #: the features of the shape measures (fitted after the others, :func:`derive_default_gains`)
 SHAPE_FEATURES = ("lift+", "lift-", "round+")
+#: the muscles of the mouth corners (issue 11): refitted with the corner features
+CORNER_GROUPS = ("zygomaticus_major", "risorius", "depressor_anguli_oris", "orbicularis_oris")
 #: what the fidelity measurement compares
 FIDELITY_PARAMS = ("w", "h1", "h2", "gap")
 #: what calibration and the default gains fit: the fidelity parameters, the corner lift and the
@@ -532,8 +534,9 @@ class LipStream:
 
     The neutral reference is the median of the most relaxed ``gains.relaxed_fraction`` of the
     frames seen so far (:func:`neutral_reference`), frozen once ``warmup`` frames with lips were
-    seen (a live source has no "whole track" to rank). Activations are zero for frames without
-    lips.
+    seen (a live source has no "whole track" to rank). Frames without lips hold and then ease
+    to neutral, and the lips coming back ease in, exactly as :func:`ease_missing` does offline
+    (the same EASE_* seconds, from each frame's ``time``).
     """
 
     WARMUP = 12  # found frames before the running neutral reference is frozen
@@ -545,12 +548,14 @@ class LipStream:
         self.fraction = float(gains.relaxed_fraction if fraction is None else fraction)
         self.rows: list[dict[str, float]] = []
         self.p0: dict[str, float] | None = None
+        self._ease = StreamEase()
 
     def push(self, frame) -> dict[str, float]:
         """Activations for one LipFrame (or frame dict)."""
         arrays, found = track_arrays([frame])
+        t = float(frame["time"] if isinstance(frame, Mapping) else frame.time)
         if not found[0] or any(not np.isfinite(arrays[k][0]) for k in PARAMS):
-            return {}
+            return self._ease(None, t)
         p0 = self.p0
         if p0 is None:
             self.rows.append({k: float(arrays[k][0]) for k in PARAMS + SHAPE_PARAMS})
@@ -559,7 +564,39 @@ class LipStream:
             if len(self.rows) >= self.warmup:
                 self.p0 = p0
         acts = activations_from_features(self.gains, features(normalise(arrays, p0)))
-        return {m: float(a[0]) for m, a in acts.items() if self.known is None or m in self.known}
+        return self._ease({m: float(a[0]) for m, a in acts.items()
+                           if self.known is None or m in self.known}, t)
+
+
+class StreamEase:
+    """:func:`ease_missing` one frame at a time: ``ease(acts, t)`` with ``acts`` the measured
+    activations of a frame with lips, or None for a frame without; returns the activations to
+    show. Same constants and formulas, so a stream and a whole track ease identically."""
+
+    def __init__(self, hold: float = EASE_HOLD_S, ease_out: float = EASE_OUT_S,
+                 ease_in: float = EASE_IN_S):
+        self.hold, self.ease_out, self.ease_in = hold, ease_out, ease_in
+        self.last: dict[str, float] | None = None   # measured activations of the last lips
+        self.t_found = 0.0
+        self.t_missing: float | None = None
+        self.filled: dict[str, float] = {}          # what the last frame without lips showed
+
+    def __call__(self, acts: dict[str, float] | None, t: float) -> dict[str, float]:
+        if acts is None:
+            if self.last is None:
+                self.filled = {}
+            else:
+                k = 1.0 - float(_smoothstep(np.array((t - self.t_found - self.hold)
+                                                     / max(self.ease_out, 1e-9))))
+                self.filled = {m: k * v for m, v in self.last.items()}
+            self.t_missing = t
+            return dict(self.filled)
+        w = 1.0 if self.t_missing is None else float(
+            _smoothstep(np.array((t - self.t_missing) / max(self.ease_in, 1e-9))))
+        out = {m: w * acts.get(m, 0.0) + (1.0 - w) * self.filled.get(m, 0.0)
+               for m in set(acts) | set(self.filled)}
+        self.last, self.t_found = dict(acts), t
+        return out
 
 
 def default_camera(mesh: FaceMesh) -> Camera:
@@ -702,10 +739,12 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
 
     x = _fit_nonlinear(resp, q1, feats, _slots_from_gains(Gains(lin), resp.groups, names),
                        loss="linear", free=lambda s: not late(s))
-    # stage 2: the corner-lift and rounding rows on all the targets, stage 1's rows fixed;
-    # stage 3: every entry together from there (the coupled optimum near the staged one)
+    # stage 2: the corner-lift and rounding entries on all the targets, stage 1's fixed;
+    # stage 3: the corner muscles' rows (CORNER_GROUPS) together with them, from there; the
+    # lip-height and jaw rows keep their stage-1 fit (the figures they serve stay as they were)
     x = _fit_nonlinear(resp, q, feats, x, loss="linear", free=late)
-    x = _fit_nonlinear(resp, q, feats, x, loss="linear")
+    x = _fit_nonlinear(resp, q, feats, x, loss="linear",
+                       free=lambda s: late(s) or s[0] in CORNER_GROUPS)
     return Gains(_rows_from_slots(x, names))
 
 
@@ -788,7 +827,8 @@ def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, 
     """Gains (>= 0, on the sparse pattern) minimising the 3D-vs-target lip differences through
     the true response (scipy ``least_squares``, robust loss so a few tracking glitches do not
     steer the fit). q_target (T, 6) in the order of FIT_PARAMS (NaN: that target not used).
-    ``free``: a predicate on a slot ``(group, feature)``; the others stay at ``start``."""
+    ``free``: a predicate on a slot ``(group, feature)``; the others, and those whose feature is
+    zero in every frame, stay at ``start``."""
     from scipy.optimize import least_squares
 
     slots = _pattern_slots(resp.groups)
@@ -807,7 +847,9 @@ def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, 
                                for i, k in enumerate(FIT_PARAMS)])
 
     x_all = np.array([start.get(s, 0.0) for s in slots])
-    fit = np.array([free is None or bool(free(s)) for s in slots])
+    # an entry whose feature never occurs in these frames is not determined by them: it keeps
+    # its start value (otherwise the solver moves it on rounding noise)
+    fit = np.array([free is None or bool(free(s)) for s in slots]) & np.any(F != 0, axis=0)
     x0 = x_all[fit]
 
     def residual_free(xf):
