@@ -760,7 +760,8 @@ def local_cluster(n_workers: int | None = None, *, memory_limit="auto", allowed_
                           _MALLOC_TRIM_KEY: None}):
         return LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
                             memory_limit=memory_limit,
-                            dashboard_address=":0" if dashboard else None,
+                            dashboard_address=":0",  # any free port, never a clash
+                            scheduler_kwargs=None if dashboard else {"dashboard": False},
                             silence_logs=logging.ERROR if silence_logs is None else silence_logs)
 
 
