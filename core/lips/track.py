@@ -116,6 +116,9 @@ DENSER_INSIDE = 1.2
 #: Teeth (opening, not lips): L* at least TEETH_DL above the skin prototype's and chroma at most
 #: TEETH_CHROMA after the skin-referenced white balance.
 TEETH_DL, TEETH_CHROMA = 15.0, 8.0
+#: Teeth join the lip region when they touch it and this share of their pixels lies inside the
+#: lip region's bounding box.
+TEETH_INSIDE = 0.8
 #: Colour gates: the mouth's surround must look like skin (CIELAB hue in SKIN_HUE degrees,
 #: chroma >= SKIN_CHROMA_MIN: every human skin tone is a warm hue between red and yellow), the
 #: lip prototype redder than the skin's by LIP_REDDER a* units, and the surround within
@@ -956,6 +959,14 @@ class LipAnalyzer:
             touch = np.zeros(n_t, bool)
             touch[np.unique(lab_t[near & cl.teeth])] = True
             touch[0] = False
+            # ... and that lie within the lips' bounding box (TEETH_INSIDE of their pixels): a
+            # bright neutral highlight on the chin or cheek that touches the lips is not teeth
+            ys, xs = np.nonzero(mask)
+            box = np.zeros_like(mask)
+            box[ys.min():ys.max() + 1, xs.min():xs.max() + 1] = True
+            tot = np.bincount(lab_t.ravel(), minlength=n_t)
+            inside = np.bincount(lab_t[box], minlength=n_t)
+            touch &= inside >= TEETH_INSIDE * np.maximum(tot, 1)
             mask = mask | touch[lab_t]
         L, L_skin = seg.x[..., 0] / L_WEIGHT, float(seg.v[cl.skin, 0] / L_WEIGHT)
         lip_cols = _lip_columns(mask)
