@@ -795,7 +795,7 @@ class LipAnalyzer:
                 self._why = "no face"
         if res is None:
             self._lost += 1
-            return LipFrame(frame=idx, time=t, reason=self._why or "lost")
+            return LipFrame(frame=idx, time=t, reason=self._why or "lost (re-detection paced)")
         self._lost = 0
         rec, pose = res
         self._pose = pose

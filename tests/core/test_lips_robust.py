@@ -4,6 +4,7 @@ makes the analyser raise."""
 from __future__ import annotations
 
 import json
+import math
 
 import cv2
 import numpy as np
@@ -165,3 +166,36 @@ def test_fit_with_an_opening_that_touches_the_patch_edge():
     p = np.where(mask, 0.9, 0.05)
     p[8:, 10:30] = 0.1        # the opening runs to the bottom row
     fit_lip_map(p, mask)      # must not raise (None or a fit)
+
+
+@pytest.mark.shared_data
+def test_yunet_loads_and_finds_the_mouth():
+    """The shipped YuNet weights load in the installed OpenCV; the mouth-corner prior is near
+    the reference mouth (issue 10 item 1) and no face is found in an empty scene."""
+    from nurbsface.core.lips.detect import YuNetDetector, default_detector
+
+    det = default_detector()
+    assert isinstance(det, YuNetDetector)
+    for rel in ("video/single_face.mp4", "video/speakers/GRID_swiz3n.mp4",
+                "video/speakers/VideoReTalking_face5.mp4"):
+        img, r = _frames(rel)[0], _ref(rel)[0]
+        box = det.detect(img)
+        assert box is not None and box.landmarks is not None
+        (cx, cy), hw, ang = box.mouth()
+        w = r["half_width"]
+        assert abs(hw - w) <= 0.3 * w
+        assert math.hypot(cx - r["center"][0], cy - r["center"][1]) <= 0.6 * w
+        assert abs(math.degrees(ang) - r["angle_deg"]) <= 10
+        near = det.detect_near(img, box.center, box.size, box.angle)
+        assert near is not None and abs(near.size - box.size) <= 0.2 * box.size
+    assert det.detect(_frames("video/no_face.mp4")[0]) is None
+
+
+def test_haar_is_the_fallback_when_yunet_cannot_load(monkeypatch):
+    from nurbsface.core.lips import detect
+
+    def broken(*a, **k):
+        raise RuntimeError("no dnn module")
+
+    monkeypatch.setattr(detect, "YuNetDetector", broken)
+    assert isinstance(detect.default_detector(), detect.FaceDetector)
