@@ -665,6 +665,7 @@ class LipAnalyzer:
         self._face_angle: float | None = None
         self._anchor_w: float | None = None   # detector's mouth half-width (patch scale)
         self._mouth_off = np.zeros(2)   # mouth centre - face centre, face axes, face sizes
+        self._prior_off = np.zeros(2)   # tracked mouth - detector's mouth at acquisition (same)
         self._verified = -math.inf
         self._euro = None
 
@@ -677,13 +678,17 @@ class LipAnalyzer:
         with self._timed("verify"):
             return self.detector.detect_near(frame, fc, size, a)
 
-    @staticmethod
-    def _consistent(pose: _Pose, box) -> bool:
-        """Is the tracked mouth ``pose`` the mouth of the face ``box``? (VERIFY_TOL, VERIFY_W)"""
+    def _consistent(self, pose: _Pose, box) -> bool:
+        """Is the tracked mouth ``pose`` the mouth of the face ``box``? (VERIFY_TOL, VERIFY_W)
+
+        The tracked centre is compared with the detector's mouth moved by the offset between
+        the two seen at acquisition (``_prior_off``): the detector's mouth points have a bias
+        of their own for each face (a moustache lifts them), which is not drift."""
         (mc, mw, _) = box.mouth()
         c, s = math.cos(box.angle), math.sin(box.angle)
         d = (pose.center - np.asarray(mc)) / box.size
         dx, dy = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+        dx, dy = dx - self._prior_off[0], dy - self._prior_off[1]
         if box.landmarks is not None and not (
                 VERIFY_CORNER_W[0] <= pose.w / max(mw, 1e-6) <= VERIFY_CORNER_W[1]):
             return False
@@ -789,6 +794,8 @@ class LipAnalyzer:
                 if res is not None:   # refine on a patch centred on the found mouth
                     res2 = self._analyse(frame_bgr, res[1], initial=False)
                     res = res2 if res2 is not None else res
+                    d = (res[1].center - np.asarray(mc)) / box.size
+                    self._prior_off = np.array([ca * d[0] + sa * d[1], -sa * d[0] + ca * d[1]])
                 if res is None:
                     self.reset()
             elif ran:
@@ -839,7 +846,8 @@ class LipAnalyzer:
         with self._timed("region"):
             meas = self._opening(region, fitted)
         with self._timed("finish"):
-            if not self._shape_gates(fitted.fit, patch, pose, initial, region, cl):
+            if not self._shape_gates(fitted.fit, patch, pose, initial, region, cl,
+                                     meas.w):
                 return None
             return self._to_image(patch, pose, fitted.fit, meas, region, seg, cl, initial)
 
@@ -1011,12 +1019,14 @@ class LipAnalyzer:
                        h1_mid=max(meas.h1_mid + dy, 0.0), gap_center=meas.gap_center + dy)
 
     def _shape_gates(self, fit, patch: _Patch, pose: _Pose, initial: bool, region: _Region,
-                     cl: _Clusters) -> bool:
+                     cl: _Clusters, w_meas: float | None = None) -> bool:
         """Stage *presence gates* (shape): plausible width and height in patch units
         (PLAUSIBLE_W, PLAUSIBLE_H), the corner line within MAX_TURN of the face's roll
         (MATH.md §8.3), a width plausible for the face (FACE_W), a model that fits at all, and
-        lips that differ from skin in colour (SEP_MIN)."""
-        w_p = fit.w
+        lips that differ from skin in colour (SEP_MIN). The width tested is the mouth's
+        (``w_meas``, widened to its ends) when given: the red region alone can stop well
+        short of the corners (thin or dark lips)."""
+        w_p = fit.w if w_meas is None else max(fit.w, w_meas)
         lo, hi = PLAUSIBLE_W_INIT if initial else PLAUSIBLE_W
         if not (lo * PATCH_W <= w_p <= hi * PATCH_W):
             return bool(self._fail("implausible width"))

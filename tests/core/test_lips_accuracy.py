@@ -21,8 +21,8 @@ cv2.setNumThreads(1)
 BARS = {"w_rel": 0.06, "h1_mid": 0.06, "h2": 0.08, "gap": 0.08}
 
 _GRID = pytest.mark.xfail(strict=True, reason=(
-    "GRID_swiz3n (moustache over the upper lip): measured w 7.3 %, h1 7.4 %, h2 9.8 %, "
-    "gap 17.5 %, corr 0.883 at found 100 %: the dark upper lip under the moustache is not "
+    "GRID_swiz3n (moustache over the upper lip): measured w 7.4 %, h1 7.4 %, h2 10.3 %, "
+    "gap 17.6 %, corr 0.827 at found 100 %: the dark upper lip under the moustache is not "
     "separated from the skin by colour, so the corner line sits low and the opening is short"))
 
 def _case(rel, noface_from=None, marks=()):
