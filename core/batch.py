@@ -24,8 +24,8 @@ only the video and the figures repeat exactly); ``project`` is ``nurbsface new -
 per video and shared by the jobs (``render_lipsync`` would compute the very same track).
 
 **Atomic per video.** Every output of a video is written to a temporary file beside its target
-(:func:`nurbsface.core.atomic.atomic_path`) and renamed onto it only after all of that video's
-jobs succeeded; a failure removes them all. Temporaries left by a worker that was killed are
+(one :class:`nurbsface.core.atomic.OutputPlan` per video) and renamed onto it only after all of
+that video's jobs succeeded; a failure removes them all. Temporaries left by a worker that was killed are
 removed the next time that video is processed.
 
 **Manifest.** ``DIR/batch-manifest.jsonl`` gets one JSON line per finished video (appended by
@@ -59,7 +59,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .atomic import atomic_path, atomic_write_json, atomic_write_text
+from .atomic import OutputPlan, atomic_write_json, atomic_write_text
 from .errors import NurbsfaceError, one_line
 from .progress import ProgressFn, report
 
@@ -103,8 +103,8 @@ class BatchOptions:
         object.__setattr__(self, "jobs", tuple(j for j in JOBS if j in jobs))
         if self.csv and "lips" not in self.jobs:
             raise NurbsfaceError("--csv needs the lips job (--jobs lips,...)")
-        if self.head_size is not None and not 16 <= int(self.head_size) <= 4096:
-            raise NurbsfaceError(f"--head-size must be in [16, 4096] pixels, got {self.head_size}")
+        if self.head_size is not None and not 64 <= int(self.head_size) <= 4096:
+            raise NurbsfaceError(f"--head-size must be in [64, 4096] pixels, got {self.head_size}")
 
     def to_dict(self) -> dict:
         return {"jobs": list(self.jobs), "csv": bool(self.csv), "calibrate": bool(self.calibrate),
@@ -180,7 +180,8 @@ def _inside(p: Path, folder: Path | None) -> bool:
 def find_videos(inputs: Iterable, *, out_dir=None) -> list[VideoItem]:
     """The videos named by ``inputs``: video files, folders (searched recursively for files with
     a video suffix, :data:`nurbsface.core.video.VIDEO_SUFFIXES`; hidden files and anything inside
-    ``out_dir`` skipped) or text files (``.txt``/``.lst``/``.list``) listing paths, one a line,
+    ``out_dir`` skipped when it lies below the folder, and ``*.lipsync.mp4`` files inside
+    ``out_dir`` always) or text files (``.txt``/``.lst``/``.list``) listing paths, one a line,
     relative to the list's folder, ``#`` comments.
 
     The outputs mirror the input layout: a video found in folder ``F`` writes under
@@ -205,12 +206,17 @@ def find_videos(inputs: Iterable, *, out_dir=None) -> list[VideoItem]:
         p = Path(raw).expanduser()
         if p.is_dir():
             root = p.resolve()
+            # DIR below the searched folder: not searched (its lipsync MP4s are outputs)
+            skip_dir = out_res if out_res is not None and not _inside(root, out_res) else None
             for dirpath, dirnames, filenames in os.walk(root):
                 d = Path(dirpath)
                 dirnames[:] = sorted(n for n in dirnames if not n.startswith(".")
-                                     and not _inside((d / n).resolve(), out_res))
+                                     and not _inside((d / n).resolve(), skip_dir))
+                in_out = _inside(d.resolve(), out_res)
                 for n in sorted(filenames):
                     if n.startswith(".") or Path(n).suffix.lower() not in VIDEO_SUFFIXES:
+                        continue
+                    if in_out and n.endswith(".lipsync.mp4"):  # an output of an earlier batch
                         continue
                     add_file(d / n, root)
         elif p.is_file() and _is_list_file(p):
@@ -254,7 +260,9 @@ def _finite(x):
 
 def _clean_stale_temps(targets: Iterable[Path]) -> None:
     """Remove temporaries of ``targets`` left by an earlier, killed attempt (the names
-    :func:`atomic_path` gives: ``.<name>.<random>.tmp<suffix>``, nested ones with two dots)."""
+    core/atomic.py gives: ``.<name>.<tag>.tmp<suffix>``, nested ones with two dots), whatever
+    process made them: the manifest lock says no other batch writes here, and a worker killed
+    on another host has a pid that means nothing on this one."""
     by_folder: dict[Path, list[str]] = {}
     for t in targets:
         by_folder.setdefault(t.parent, []).append(t.name)
@@ -313,7 +321,11 @@ def _run_jobs(src: Path, tmp: dict[str, Path], options: BatchOptions, timings: d
                      "median_confidence": _median(f.confidence for f in found),
                      "fps": float(track.fps), "notes": list(track.notes)}
     if not found:
-        raise NurbsfaceError(f"{src}: no lips found in any frame")
+        from .video import is_grayscale_video
+
+        hint = (" (the video is grayscale: lips are found by their colour, use a colour video)"
+                if is_grayscale_video(src) else "")
+        raise NurbsfaceError(f"{src}: no lips found in any frame{hint}")  # as `nurbsface new`
     if "lips" in tmp:
         track.save(tmp["lips"])
         if "lips_csv" in tmp:
@@ -388,14 +400,14 @@ def process_video(path: str, out_dir: str, rel: str, options: dict) -> dict:
         st = src.stat()
         row["size"], row["mtime_ns"] = int(st.st_size), int(st.st_mtime_ns)
         targets = output_paths(out_dir, rel, opts)
-        if any(p.resolve() == src.resolve() for p in targets.values()):
-            raise NurbsfaceError(f"{src}: an output would overwrite the input video")
         _clean_stale_temps(targets.values())
-        figures: dict = {}
-        with contextlib.ExitStack() as stack:
-            tmp = {k: stack.enter_context(atomic_path(p)) for k, p in targets.items()}
+        for p in targets.values():
+            p.parent.mkdir(parents=True, exist_ok=True)
+        # one transaction per video: every output checked (not an input, space) and written to
+        # a temporary beside it; all renamed into place only when every job succeeded
+        with OutputPlan(force=True, inputs=[src]) as plan:
+            tmp = {k: plan.temp(plan.file(p)) for k, p in targets.items()}
             figures = _run_jobs(src, tmp, opts, timings)
-        # leaving the stack renamed every temporary onto its target
         row["figures"] = figures
         row["outputs"] = {k: Path(p).relative_to(Path(out_dir)).as_posix()
                           for k, p in targets.items()}
@@ -619,10 +631,19 @@ def _worker_lost_row(item: VideoItem, options: dict, exc: BaseException) -> dict
     return row
 
 
+def _capacity(client, in_flight: int | None) -> int:
+    if in_flight:
+        return int(in_flight)
+    try:
+        return max(1, sum(client.nthreads().values()))
+    except Exception:  # the scheduler is briefly unreachable: keep one video going
+        return 1
+
+
 def run_batch(items: Sequence[VideoItem], out_dir, client, *,
               options: BatchOptions | None = None, force: bool = False, fail_fast: bool = False,
               progress: ProgressFn | None = None, on_row: Callable[[dict], None] | None = None,
-              task: Callable | None = None) -> BatchResult:
+              task: Callable | None = None, in_flight: int | None = None) -> BatchResult:
     """Process ``items`` on the Dask ``client``: one task per video not already done.
 
     ``out_dir`` must be reachable by the workers at the same path (a shared filesystem).
@@ -630,6 +651,14 @@ def run_batch(items: Sequence[VideoItem], out_dir, client, *,
     the first failed video. ``progress(done, total, label)`` after each finished video;
     ``on_row(row)`` too, after its row is in the manifest. ``task`` replaces
     :func:`process_video` (same signature and return, importable on the workers).
+
+    ``in_flight``: videos submitted at a time; default the cluster's worker threads (asked
+    again after every video, so workers that join or leave count). No more than that: Dask
+    counts a task as having killed a worker when it was merely queued on a worker that died
+    (``KilledWorker`` after ``allowed-failures`` deaths), so with one video per worker thread
+    only the video that made its worker run out of memory is blamed. An adaptive cluster that
+    scales on pending work wants a larger number.
+
     KeyboardInterrupt (Ctrl+C, or SIGTERM turned into it by the caller) cancels the tasks in
     flight and propagates; what finished is in the manifest.
     """
@@ -646,21 +675,40 @@ def run_batch(items: Sequence[VideoItem], out_dir, client, *,
         todo, result.skipped = plan(items, man.latest(), out_dir, options, force)
         total = len(todo)
         report(progress, 0, total, "")
-        futures = {}
-        for it in todo:
+        queue = iter(todo)
+        running: dict = {}
+        seq = [0]
+        ac = as_completed()
+
+        def submit_one() -> bool:
+            it = next(queue, None)
+            if it is None:
+                return False
             fut = client.submit(task, str(it.path), str(out_dir), it.rel, opts, pure=False,
-                                key=f"nurbsface-batch-{len(futures)}-{os.urandom(4).hex()}")
-            futures[fut] = it
+                                key=f"nurbsface-batch-{seq[0]}-{os.urandom(4).hex()}")
+            seq[0] += 1
+            running[fut] = it
+            ac.add(fut)
+            return True
+
+        def refill() -> None:
+            want = _capacity(client, in_flight) - len(running)
+            for _ in range(max(want, 0 if running else 1)):
+                if not submit_one():
+                    break
+
         n_failed = 0
         try:
-            for fut in as_completed(list(futures)):
-                it = futures[fut]
+            refill()
+            for fut in ac:
+                it = running.pop(fut)
                 if fut.status == "finished":
                     row = fut.result()
                 elif fut.status == "cancelled":
                     continue
                 else:
                     row = _worker_lost_row(it, opts, fut.exception())
+                fut.release()
                 man.append(row)
                 result.rows.append(row)
                 if row.get("status") != "done":
@@ -674,10 +722,10 @@ def run_batch(items: Sequence[VideoItem], out_dir, client, *,
                 if fail_fast and row.get("status") != "done":
                     result.stopped = True
                     break
+                refill()
         finally:
-            left = [f for f in futures if not f.done()]
-            if left:
-                client.cancel(left)
+            if running:
+                client.cancel(list(running))
     result.seconds = time.perf_counter() - t0
     return result
 
@@ -702,20 +750,29 @@ def local_cluster(n_workers: int | None = None, *, memory_limit="auto", allowed_
                             silence_logs=logging.ERROR if silence_logs is None else silence_logs)
 
 
+def _warm_worker() -> None:
+    """Import what a video task needs (numpy, OpenCV, PyAV, the lip tracker), so a worker pays
+    its imports when it starts, not inside the first video's timing; OpenCV to one thread."""
+    import cv2
+
+    cv2.setNumThreads(1)
+    from . import video  # noqa: F401
+    from .lips import track  # noqa: F401
+
+
 def single_thread_plugin():
     """A Dask worker plugin (``client.register_plugin(single_thread_plugin())``) that keeps
-    OpenCV to one thread in each worker process: with one single-threaded worker per core,
-    OpenCV's own pool would only oversubscribe the cores. Dask applies it again to a worker its
-    nanny restarts. (BLAS threads are already one: the nanny sets ``OMP_NUM_THREADS=1``.)"""
+    OpenCV to one thread in each worker process (one task per worker thread already uses the
+    cores; OpenCV's own pool would only oversubscribe them) and imports the lip tracker ahead.
+    Dask applies it to every worker, those that join later and those its nanny restarts.
+    (BLAS threads are already one: the nanny sets ``OMP_NUM_THREADS=1``.)"""
     from distributed import WorkerPlugin
 
     class SingleThreadWorker(WorkerPlugin):
         name = "nurbsface-single-thread"
 
         def setup(self, worker):
-            import cv2
-
-            cv2.setNumThreads(1)
+            _warm_worker()
 
     return SingleThreadWorker()
 
