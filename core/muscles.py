@@ -837,7 +837,8 @@ class JawControl(Control):
         half = max(0.5 * abs(keys[2, 0] - keys[0, 0]), _EPS)
         h_in = np.polyval(coef, np.clip(q[:, 0], keys[0, 0], keys[2, 0])) - q[:, 1]
         w_in = smoothstep(0.5 + h_in / max(0.45 * fc.lip_gap, 1e-3 * S))
-        lat = 1.0 - smoothstep((np.abs(q[:, 0] - keys[1, 0]) / half - 1.0) / 0.3)
+        # (fading out before the corners: the corners keep the lips' own weight, 1/2)
+        lat = 1.0 - smoothstep((np.abs(q[:, 0] - keys[1, 0]) / half - 0.75) / 0.25)
         if normals is not None:
             ny = np.asarray(normals, float) @ fc.axes[1]
             lat = lat * smoothstep((0.2 - ny) / 0.4)
