@@ -119,8 +119,28 @@ def head_colors(mesh: FaceMesh) -> np.ndarray:
     for g, idx in mesh.groups.items():
         kind = group_material(g)
         if kind != "skin" and len(idx):
-            rgb[np.unique(mesh.faces[np.asarray(idx, np.int64)])] = MATERIALS[kind]["rgb"]
+            vi = np.unique(mesh.faces[np.asarray(idx, np.int64)])
+            rgb[vi] = MATERIALS[kind]["rgb"]
+            if kind == "eyes":
+                rgb[vi] = _eye_colors(mesh.vertices[vi])
     return rgb
+
+
+IRIS_RGB, PUPIL_RGB = (92, 66, 44), (14, 12, 12)
+
+
+def _eye_colors(P: np.ndarray) -> np.ndarray:
+    """Sclera, iris and pupil on an uncoloured eyeball (k, 3), looking along +z (the face's
+    forward axis by convention): on the front half, iris within 0.22 of the eye's width from its
+    axis, pupil within 0.09."""
+    c = 0.5 * (P.min(axis=0) + P.max(axis=0))
+    w = max(float(np.ptp(P[:, 0])), 1e-9)
+    rad = np.hypot(P[:, 0] - c[0], P[:, 1] - c[1]) / w
+    front = P[:, 2] > c[2]
+    out = np.tile(np.array(MATERIALS["eyes"]["rgb"], np.uint8), (len(P), 1))
+    out[front & (rad < 0.22)] = IRIS_RGB
+    out[front & (rad < 0.09)] = PUPIL_RGB
+    return out
 
 
 @dataclass
