@@ -495,3 +495,16 @@ def test_unsplit_teeth_group_is_split_per_tooth_by_the_slit(head):
     up, lo = parts["teeth:upper"], parts["teeth:lower"]
     assert np.abs(V[up] - head.vertices[up]).max() < 1e-9
     assert np.linalg.norm(V[lo] - head.vertices[lo], axis=1).min() > 1.0
+
+
+def test_shipped_params_file_holds_the_current_table():
+    """default_head.params.json records the table the shipped head was built from: the
+    generator's current table (rebuild with python -m nurbsface.headgen after changing it)."""
+    import json
+
+    from nurbsface.headgen import PARAMS
+    from nurbsface.resources import resource_path
+
+    shipped = json.loads(resource_path("default_head.params.json").read_text())
+    assert shipped["generator"] == "nurbsface.headgen"
+    assert shipped["params"] == json.loads(json.dumps(PARAMS))
