@@ -177,7 +177,7 @@ def _arch_row(P, upper: bool):
         gh = T["gum_height"]
         gc = base + up * (neck - 0.2 * gh)
 
-        def make_gum(f, w=w, d=d, gc=gc, tt=tt, nn=nn):
+        def make_gum(f, w=w, d=d, gc=gc, tt=tt, nn=nn, gh=gh):
             g = 0.5 + 0.5 * f
             loc = G * np.array([0.5 * w + T["gum_overlap"] * g, 0.5 * gh * f,
                                 (0.5 * d + T["gum_thick"]) * g])

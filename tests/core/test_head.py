@@ -7,8 +7,12 @@ import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
-from nurbsface.core.head import (HEAD_GROUPS, default_head_constants, default_head_mirror,
-                                 load_default_head)
+from nurbsface.core.head import (
+    HEAD_GROUPS,
+    default_head_constants,
+    default_head_mirror,
+    load_default_head,
+)
 from nurbsface.core.mesh import LANDMARK_NAMES
 
 
@@ -321,8 +325,8 @@ def test_generator_reproduces_the_shipped_head_coarsely(head):
 
 
 def test_cli_writes_the_three_files(tmp_path, capsys):
-    from nurbsface.headgen import main
     from nurbsface.core.mesh import load_landmarks
+    from nurbsface.headgen import main
 
     assert main(["--out", str(tmp_path), "--grid", "3"]) == 0
     with np.load(tmp_path / "default_head.npz", allow_pickle=False) as z:
