@@ -45,7 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .atomic import atomic_folder, atomic_path
+from .atomic import atomic_folder, atomic_path, is_temp_path
 from .errors import NurbsfaceError, OutputExistsError
 from .mesh import FaceMesh
 from .progress import ProgressFn, report
@@ -67,7 +67,7 @@ _GENERATOR = "nurbsface export"
 
 def _check_target(path, force: bool) -> Path:
     path = Path(path)
-    if path.exists() and not force:
+    if path.exists() and not force and not is_temp_path(path):
         raise OutputExistsError(path)
     return path
 
@@ -879,7 +879,7 @@ def export_obj_sequence(scene, folder, *, fps: float | None = None, colors: bool
         col = np.asarray(mesh.vertex_colors, float) / 255.0
     files = []
     faces_text = _obj_faces_text(mesh, parts)
-    with atomic_folder(folder, force=force) as tmp:
+    with atomic_folder(folder, force=force, pattern="frame_*.obj") as tmp:
         for i, t in enumerate(times):
             v = scene.muscles.deform(_acts_dict(names, acts[i]))
             name = f"frame_{i:05d}.obj"
@@ -909,7 +909,7 @@ def export_png_sequence(scene, folder, *, fps: float | None = None, size=None, v
     names = list(scene.muscles.names)
     acts = _activation_matrix(scene, times)
     files = []
-    with atomic_folder(folder, force=force) as tmp, \
+    with atomic_folder(folder, force=force, pattern="frame_*.png") as tmp, \
             OffscreenRenderer(scene.mesh, size, view, background=rs.background,
                               antialias=antialias) as r:
         for i in range(len(times)):

@@ -120,13 +120,15 @@ class EditorController(QObject):
         self._install(Project(), load_default_head())
         self.status.emit("new project on the built-in head — F1 shows the mouse and keys")
 
-    def open_project(self, path, *, recover: bool = False) -> bool:
-        """Load a project (or its autosave with ``recover``); False + error signal on failure."""
+    def open_project(self, path, *, recover: bool = False, project=None) -> bool:
+        """Load a project (or its autosave with ``recover``); False + error signal on failure.
+        ``project``: an already loaded Project to install instead (the window's relink flow)."""
         from nurbsface.core import project as core_project
         from nurbsface.core.scene import load_project_head
 
         try:
-            proj = (core_project.load_recovery(path) if recover else core_project.Project.load(path))
+            proj = project if project is not None else (
+                core_project.load_recovery(path) if recover else core_project.Project.load(path))
             mesh = load_project_head(proj)
         except (NurbsfaceError, OSError, ValueError) as exc:
             self.error.emit(str(exc))
