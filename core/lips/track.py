@@ -34,7 +34,7 @@ import numpy as np
 
 from ..atomic import atomic_write_json, atomic_write_text
 from ..errors import FileFormatError
-from ..jsonio import check_header, read_json
+from ..jsonio import Reader, check_header, read_json
 from ..progress import ProgressFn, report
 from .detect import FaceDetector, YuNetDetector, default_detector
 from .fcm import SpatialFCM, lip_features_balanced, median_axis0, percentile_f32
@@ -88,6 +88,8 @@ VERIFY_TOL = 0.1
 VERIFY_W = (0.11, 0.3)
 
 _NUM_FIELDS = ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg", "gap", "confidence")
+#: every optional number of a stored frame (null or finite)
+_FRAME_NUMBERS = _NUM_FIELDS + ("h1_mid", "gap_center", "inner_w", "lift", "thickness")
 
 
 @dataclass
@@ -147,25 +149,12 @@ class LipFrame:
 
     @classmethod
     def from_dict(cls, d: dict, path=None, where: str = "frames") -> LipFrame:
-        if not isinstance(d, dict):
-            raise FileFormatError(path, "must be an object", where)
-        try:
-            frame = int(d["frame"])
-            t = float(d["time"])
-            found = d["found"]
-        except (KeyError, TypeError, ValueError) as exc:
-            raise FileFormatError(path, f"missing or invalid {exc}", where) from None
-        if not isinstance(found, bool):
-            raise FileFormatError(path, "must be true or false", f"{where}.found")
-        kw = {}
-        for k in _NUM_FIELDS + ("h1_mid", "gap_center", "inner_w", "lift", "thickness"):
-            v = d.get(k)
-            if v is None:
-                kw[k] = None
-                continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                raise FileFormatError(path, "must be a finite number or null", f"{where}.{k}")
-            kw[k] = float(v)
+        r = Reader(path)
+        r.obj(d, where, required=("frame", "time", "found"), opaque=True)
+        frame = r.integer(d["frame"], f"{where}.frame")
+        t = r.number(d["time"], f"{where}.time")
+        found = r.boolean(d["found"], f"{where}.found")
+        kw = {k: r.optional(d.get(k), f"{where}.{k}", r.number) for k in _FRAME_NUMBERS}
         if found:
             for k in ("w", "h1", "h2", "gap"):
                 if kw[k] is None:
@@ -220,6 +209,9 @@ class LipTrack:
     def found_fraction(self) -> float:
         return sum(f.found for f in self.frames) / max(len(self.frames), 1)
 
+    #: the fields of a stored track (besides ``format`` and ``version``)
+    FIELDS = ("video", "fps", "frame_size", "frames")
+
     def to_dict(self) -> dict:
         return {"format": TRACK_FORMAT, "version": TRACK_VERSION, "video": self.video,
                 "fps": float(self.fps), "frame_size": [int(self.frame_size[0]), int(self.frame_size[1])],
@@ -228,22 +220,16 @@ class LipTrack:
     @classmethod
     def from_dict(cls, d, path=None) -> LipTrack:
         check_header(d, path, TRACK_FORMAT, TRACK_VERSION, "lip track")
-        video = d.get("video")
-        if not isinstance(video, str):
-            raise FileFormatError(path, "must be a string", "video")
-        fps = d.get("fps")
-        if isinstance(fps, bool) or not isinstance(fps, (int, float)) or not (
-                math.isfinite(fps) and fps > 0):
-            raise FileFormatError(path, "must be a positive number", "fps")
-        fs = d.get("frame_size")
-        if (not isinstance(fs, list) or len(fs) != 2
-                or not all(isinstance(x, int) and not isinstance(x, bool) and x > 0 for x in fs)):
-            raise FileFormatError(path, "must be [width, height] in pixels", "frame_size")
-        frames = d.get("frames")
-        if not isinstance(frames, list):
-            raise FileFormatError(path, "must be a list", "frames")
-        out = [LipFrame.from_dict(f, path, f"frames[{i}]") for i, f in enumerate(frames)]
-        return cls(video=video, fps=float(fps), frame_size=(fs[0], fs[1]), frames=out)
+        r = Reader(path)
+        r.obj(d, "", required=cls.FIELDS, opaque=True)
+        video = r.string(d["video"], "video", allow_empty=True)
+        fps = r.number(d["fps"], "fps", lo=0.0, lo_open=True)
+        fs = r.array(d["frame_size"], "frame_size")
+        if len(fs) != 2:
+            r.fail("frame_size", "must be [width, height] in pixels")
+        size = tuple(r.integer(x, f"frame_size[{i}]", lo=1) for i, x in enumerate(fs))
+        out = [LipFrame.from_dict(f, path, f"frames[{i}]") for i, f in enumerate(r.array(d["frames"], "frames"))]
+        return cls(video=video, fps=fps, frame_size=size, frames=out)
 
     def save(self, path) -> None:
         """Write the track as JSON, atomically."""
