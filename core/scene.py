@@ -5,7 +5,7 @@ the editor, so "the head at time t" means the same thing everywhere.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -74,6 +74,9 @@ class Scene:
     facs: object             # nurbsface.core.facs.FacsTable
     lip_track: object | None = None
     lip_result: L.LipSyncResult | None = None
+    # FACS bound to the set's names (rebound when the names change)
+    _au_map: object = field(default=None, init=False, repr=False, compare=False)
+    _au_map_names: tuple = field(default=(), init=False, repr=False, compare=False)
 
     @classmethod
     def from_project(cls, project) -> Scene:
@@ -95,7 +98,10 @@ class Scene:
     # -- evaluation
     def au_to_muscles(self, au_values: dict) -> dict:
         """FACS: {au: (n,)} -> {muscle: (n,)} for the muscles of this set."""
-        return self.facs.au_map(self.muscles.names)(au_values)
+        names = tuple(self.muscles.names)
+        if self._au_map is None or self._au_map_names != names:
+            self._au_map, self._au_map_names = self.facs.au_map(names), names
+        return self._au_map(au_values)
 
     def lip_fn(self):
         """The lip track's per-frame activations as a timeline source (None without a track)."""

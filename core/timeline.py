@@ -9,6 +9,9 @@ model's units). Evaluating the timeline at times ``t`` gives ``{"au": {au: value
   + ``lip_fn(t)[m]`` (the lip-sync mapping, passed in, only when the lip source is enabled)
   + the muscle's own keyframe track, clipped to ``muscle_range`` (default [0, 1], what
   ``MuscleSet.deform`` accepts; ``None`` to get the raw sum).
+* The editor's slider pose (``overrides``) replaces an AU's value or a muscle's own track;
+  live mode's activations (``live``) replace the lip source. :func:`nurbsface.core.scene.head_activations`
+  is the one place that calls this to pose the head (CLI, exporters, editor, live mode).
 
 Interpolation of a keyframe track (the interpolation of a key governs the segment from that key
 to the next one; before the first key and after the last the value is held):
