@@ -6,9 +6,11 @@ import logging
 from pathlib import Path
 
 import numpy as np
-from PySide6.QtCore import QSettings, Qt, QTimer
+from PySide6.QtCore import QEvent, QObject, QSettings, Qt, QTimer
 from PySide6.QtGui import QAction, QKeySequence
 from PySide6.QtWidgets import (
+    QAbstractSlider,
+    QAbstractSpinBox,
     QDockWidget,
     QFileDialog,
     QLabel,
@@ -42,7 +44,6 @@ class MainWindow(QMainWindow):
     def __init__(self, controller: EditorController | None = None, parent=None):
         super().__init__(parent)
         self.setWindowTitle("nurbsface")
-        self.resize(1400, 900)
         self.ask_on_close = True
         self.ctl = controller or EditorController(self)
         self.ctl.setParent(self)
@@ -53,6 +54,8 @@ class MainWindow(QMainWindow):
         self.messages = MessageBar(central)
         lay.addWidget(self.messages)
         self.viewport = Viewport(central)
+        # the docks give way before the 3D view does (a 1280x720 screen keeps a usable view)
+        self.viewport.setMinimumSize(360, 260)
         lay.addWidget(self.viewport, 1)
         self.setCentralWidget(central)
         self._closed = False
@@ -66,7 +69,7 @@ class MainWindow(QMainWindow):
         self.dock_aus.raise_()
         self.timeline_panel = TimelinePanel()
         self.dock_timeline = self._dock("Timeline", self.timeline_panel, Qt.BottomDockWidgetArea)
-        self.resizeDocks([self.dock_timeline], [250], Qt.Vertical)
+        self.resizeDocks([self.dock_timeline], [200], Qt.Vertical)
         self.resizeDocks([self.dock_muscles, self.dock_aus], [330, 330], Qt.Horizontal)
         self.show_influence = True
         self._overlay_timer = QTimer(self)
@@ -83,6 +86,29 @@ class MainWindow(QMainWindow):
         self.perf_label = QLabel("")
         self.statusBar().addPermanentWidget(self.perf_label)
         self._connect()
+        self.fit_to_screen()
+        from PySide6.QtWidgets import QApplication
+
+        self._keyguard = _WidgetKeysFirst(self)
+        QApplication.instance().installEventFilter(self._keyguard)
+
+    def fit_to_screen(self, available=None) -> None:
+        """Never open larger than the screen (a 1366x768 laptop): the default size, shrunk to
+        the available area (``available``: a QRect, for tests), and docks sized to match."""
+        from PySide6.QtGui import QGuiApplication
+
+        if available is None:
+            scr = self.screen() or QGuiApplication.primaryScreen()
+            if scr is None:
+                return
+            available = scr.availableGeometry()
+        frame_w, frame_h = 16, 40  # window decorations, roughly
+        w = min(1400, available.width() - frame_w)
+        h = min(900, available.height() - frame_h)
+        self.resize(max(w, self.minimumSizeHint().width()), max(h, self.minimumSizeHint().height()))
+        side = 330 if w >= 1366 else 300
+        self.resizeDocks([self.dock_muscles, self.dock_aus], [side, side], Qt.Horizontal)
+        self.resizeDocks([self.dock_timeline], [200 if h >= 800 else 160], Qt.Vertical)
 
     def _dock(self, title: str, widget, area) -> QDockWidget:
         d = QDockWidget(title, self)
@@ -127,7 +153,7 @@ class MainWindow(QMainWindow):
         self.act_undo = self.ctl.undo_stack.createUndoAction(self, "&Undo")
         self.act_undo.setShortcut(QKeySequence.Undo)
         self.act_redo = self.ctl.undo_stack.createRedoAction(self, "&Redo")
-        self.act_redo.setShortcut(QKeySequence.Redo)
+        self.act_redo.setShortcuts([QKeySequence("Ctrl+Shift+Z"), QKeySequence("Ctrl+Y")])
         self.act_reset = self._act("&Reset View", self.viewport.reset_view, "R",
                                    tip="Front view, framed on the face")
         self.act_front = self._act("&Front", lambda: self.viewport.set_preset("front"), "1")
@@ -135,9 +161,9 @@ class MainWindow(QMainWindow):
         self.act_side = self._act("&Side", lambda: self.viewport.set_preset("side"), "3")
         self.act_mouth = self._act("&Mouth", lambda: self.viewport.set_preset("mouth"), "4")
         self.act_play = self._act("&Play / Pause", self.ctl.toggle_play, "Space")
-        self.act_next = self._act("&Next Frame", lambda: self.ctl.step(1), "Right")
-        self.act_prev = self._act("P&revious Frame", lambda: self.ctl.step(-1), "Left")
-        self.act_home = self._act("To the &Start", lambda: (self.ctl.pause(), self.ctl.set_time(0.0)), "Home")
+        self.act_next = self._act("&Next Frame", lambda: self._step(1), "Right")
+        self.act_prev = self._act("P&revious Frame", lambda: self._step(-1), "Left")
+        self.act_home = self._act("To the &Start", lambda: self._step(-10**9), "Home")
         self.act_key = self._act("&Key Pose", self.ctl.key_pose, "K",
                                  tip="Keyframe the sliders you set, at the playhead")
         self.act_show_muscles = self._act("Show &Muscles", self._update_overlay, "M", checkable=True,
@@ -185,8 +211,17 @@ class MainWindow(QMainWindow):
         tb = self.toolbar = self.addToolBar("Main")
         tb.setObjectName("MainToolbar")
         tb.setMovable(False)
-        for a in (self.act_undo, self.act_redo):
+        # Undo/Redo as fixed-size icons (their text, "Undo Set AU12", changes with every command
+        # and would shift the buttons after them): the text is the tooltip
+        from PySide6.QtWidgets import QStyle, QToolButton
+
+        style = self.style()
+        for a, icon in ((self.act_undo, QStyle.SP_ArrowBack), (self.act_redo, QStyle.SP_ArrowForward)):
+            a.setIcon(style.standardIcon(icon))
             tb.addAction(a)
+            btn = tb.widgetForAction(a)
+            if isinstance(btn, QToolButton):
+                btn.setToolButtonStyle(Qt.ToolButtonIconOnly)
         tb.addSeparator()
         for a in (self.act_reset, self.act_front, self.act_threeq, self.act_side, self.act_mouth):
             tb.addAction(a)
@@ -204,6 +239,8 @@ class MainWindow(QMainWindow):
         c.error.connect(self.show_error)
         c.status.connect(lambda s: self.statusBar().showMessage(s, 8000))
         c.documentChanged.connect(self._update_title)
+        c.undo_stack.indexChanged.connect(self._on_undo_index)
+        c.status.connect(self._clear_old_error)
         self.viewport.rendered.connect(self._on_rendered)
         c.musclesChanged.connect(self._on_muscles_changed)
         c.selectionChanged.connect(self._on_selection_changed)
@@ -218,8 +255,8 @@ class MainWindow(QMainWindow):
         mp = self.muscle_panel
         mp.selected.connect(g(c.select_muscle))
         mp.addRequested.connect(g(self._start_add))
-        mp.finishAddRequested.connect(g(c.finish_add))
-        mp.cancelAddRequested.connect(g(c.cancel_add))
+        mp.finishAddRequested.connect(g(self._finish_add))
+        mp.cancelAddRequested.connect(g(self._cancel_add))
         mp.renameRequested.connect(g(c.rename_muscle))
         mp.duplicateRequested.connect(g(c.duplicate_muscle))
         mp.mirrorRequested.connect(g(c.mirror_muscle))
@@ -321,7 +358,7 @@ class MainWindow(QMainWindow):
         """Render the head of the live frame now (the latency is measured after this)."""
         import time as _time
 
-        panel = self.dock_lips.isVisible()
+        panel = self.lip_panel_shown()
         now = _time.perf_counter()
         if not panel or now - getattr(self, "_live_main_t", 0.0) >= self.LIVE_MAIN_VIEW_S:
             self.viewport.render_now()
@@ -361,9 +398,14 @@ class MainWindow(QMainWindow):
             off = self.ctl.timeline.lip_source.offset if self.ctl.timeline.lip_source else 0.0
             self._scrub(i / float(lip.track.fps) - off)
 
+    def lip_panel_shown(self) -> bool:
+        """The review panel is on screen: a dock tabbed behind another is "visible" to Qt but
+        parked outside the window, and its 3D view must not render."""
+        return self.dock_lips.isVisible() and not self.lip_panel.visibleRegion().isEmpty()
+
     def _on_lip_visibility(self, visible: bool) -> None:
-        if visible:
-            self._update_lip_frame()
+        if visible:  # once Qt has moved the tab's widgets into place
+            QTimer.singleShot(0, self, self._guard(self._update_lip_frame))
 
     def _on_lip_changed(self) -> None:
         lip = self.ctl.lip
@@ -382,7 +424,7 @@ class MainWindow(QMainWindow):
         """Video frame + contour, 3D head and fidelity at the playhead (when the panel shows)."""
         lip = self.ctl.lip
         lp = self.lip_panel
-        if self._closed or not self.dock_lips.isVisible() or self.ctl.vertices is None:
+        if self._closed or not self.lip_panel_shown() or self.ctl.vertices is None:
             return
         if self.live.running:
             return  # live frames are shown by _render_live
@@ -402,11 +444,18 @@ class MainWindow(QMainWindow):
 
     # ------------------------------------------------------------------ timeline
     def _step(self, n: int) -> None:
-        if n <= -10**8:
-            self.ctl.pause()
-            self.ctl.set_time(0.0)
-        else:
-            self.ctl.step(n)
+        """Step ``n`` frames (``-10**9``: to the start). When the playhead cannot move (Left at
+        frame 0, Right at the end) nothing happens: the slider pose stays."""
+        c = self.ctl
+        tl = c.timeline
+        if tl is None:
+            return
+        c.pause()
+        target = 0.0 if n <= -10**8 else c.time + n / tl.fps
+        target = max(0.0, min(target, tl.duration))
+        if abs(round(target * tl.fps) - round(c.time * tl.fps)) < 1:
+            return
+        c.set_time(target)
 
     def _scrub(self, t: float) -> None:
         self.ctl.pause()
@@ -457,6 +506,9 @@ class MainWindow(QMainWindow):
         tl = self.ctl.timeline
         if tl is None:
             return
+        # Bake (and its undo) switch the lip source on/off through the timeline: the checkbox follows
+        lip = self.ctl.lip
+        self.lip_panel.set_has_track(lip.track is not None, lip.enabled)
         view = self.timeline_panel.view
         refit = abs(view.duration - tl.duration) > 1e-9
         view.set_model(self.timeline_rows(), tl.duration, tl.fps)
@@ -474,11 +526,27 @@ class MainWindow(QMainWindow):
         self.act_pick.setChecked(True)
         self._toggle_pick()
 
+    def _end_pick(self) -> None:
+        """Pick on Skin goes off when the picking task ends: a left drag orbits again."""
+        if self.ctl.pending_kind is None and self.ctl.landmark_target is None:
+            self.act_pick.setChecked(False)
+            self._toggle_pick()
+
+    def _finish_add(self, name: str = "") -> None:
+        self.ctl.finish_add(name)
+        self._end_pick()
+
+    def _cancel_add(self) -> None:
+        self.ctl.cancel_add()
+        self._end_pick()
+
     def _pick_landmarks(self, name: str) -> None:
         self.ctl.set_landmark_target(name or None)
         if name:
             self.act_pick.setChecked(True)
             self._toggle_pick()
+        else:
+            self._end_pick()
 
     def _set_show_influence(self, on: bool) -> None:
         self.show_influence = bool(on)
@@ -509,6 +577,9 @@ class MainWindow(QMainWindow):
             from nurbsface.core.mesh import LANDMARK_NAMES
 
             mp.set_landmarks(list(LANDMARK_NAMES), set(c.mesh.landmarks), c.landmark_target)
+            # the built-in head has its landmarks: the box only matters for an imported head
+            builtin = c.project is not None and not isinstance(c.project.mesh, Path)
+            mp.lm_box.setVisible(not builtin or c.landmark_target is not None)
         sel = c.selected
         if c.muscles is not None and sel is not None and sel in c.muscles.names:
             if mp._current != sel or mp.current_name() != sel:
@@ -519,8 +590,11 @@ class MainWindow(QMainWindow):
             pts = c.muscles.control_points(sel)
             n = 0 if pts is None else len(pts)
             fat = getattr(ctrl, "fat", None)
-            psig = (sel, n, tuple(params))
+            # the form is rebuilt only when its shape changes (another kind or point count):
+            # clicking through muscles of one kind just refills the values
+            psig = (n, tuple(params), fat is not None)
             if psig == getattr(self, "_param_sig", None):
+                mp.current_params_for(sel)
                 mp.update_values(values, fat)
             else:
                 self._param_sig = psig
@@ -563,8 +637,12 @@ class MainWindow(QMainWindow):
 
     def _fill_sliders(self) -> None:
         c = self.ctl
-        muscles = [] if c.muscles is None else [(n, n.replace("_", " ")) for n in c.muscles.names]
+        # muscle names as the list shows them (one spelling everywhere)
+        muscles = [] if c.muscles is None else [(n, n) for n in c.muscles.names]
         self.au_panel.set_targets(c.facs.au_rows(), muscles)
+        self.au_panel.set_hint("" if muscles else
+                               "This head has no muscles yet, so the AU sliders and expressions do "
+                               "nothing: place the muscle template (Muscles ▸ Landmarks) or add muscles.")
         self.au_panel.set_expressions(c.facs.expressions())
         self.timeline_panel.set_aus(c.facs.au_rows())
         self._refresh_sliders()
@@ -587,7 +665,7 @@ class MainWindow(QMainWindow):
 
     def _on_deformed(self) -> None:
         if self.ctl.vertices is not None:
-            if self.live.running and self.dock_lips.isVisible():
+            if self.live.running and self.lip_panel_shown():
                 self.viewport.set_vertices(self.ctl.vertices, render=False)
             else:
                 self.viewport.set_vertices(self.ctl.vertices)
@@ -595,6 +673,14 @@ class MainWindow(QMainWindow):
 
     def _on_rendered(self, dt: float) -> None:
         self.perf_label.setText(f"deform {self.ctl.last_deform_s * 1e3:.1f} ms · render {dt * 1e3:.1f} ms")
+
+    def _on_undo_index(self, _i: int) -> None:
+        if self._closed:
+            return
+        try:
+            self._update_title()
+        except RuntimeError:  # the stack is being destroyed with the window
+            pass
 
     def _update_title(self) -> None:
         name = self.ctl.path.name if self.ctl.path else "untitled"
@@ -624,7 +710,18 @@ class MainWindow(QMainWindow):
         box.open()
         self._controls_box = box
 
+    def _clear_old_error(self, _text: str = "") -> None:
+        """A later success clears an error shown more than a moment ago."""
+        import time as _time
+
+        if self.messages.kind == "error" and self.messages.isVisible() \
+                and _time.monotonic() - getattr(self, "_error_t", 0.0) > 1.0:
+            self.messages.hide()
+
     def show_error(self, text: str) -> None:
+        import time as _time
+
+        self._error_t = _time.monotonic()
         log.warning("error shown: %s", text)
         self.messages.show_message(text, "error")
         self.statusBar().showMessage(text, 10000)
@@ -901,18 +998,37 @@ class MainWindow(QMainWindow):
     def _settings(self) -> QSettings:
         return QSettings(QSettings.defaultFormat(), QSettings.UserScope, "nurbsface", "editor")
 
+    MAX_RECENT = 8
+
+    def recent_files(self) -> list[str]:
+        """The Open Recent list, newest first. QSettings returns a one-item list as a plain
+        string (INI and native formats): normalise, never iterate over a string's characters."""
+        v = self._settings().value("recent")
+        if v is None:
+            return []
+        if isinstance(v, str):
+            v = [v]
+        out = []
+        for p in v if isinstance(v, (list, tuple)) else []:
+            if isinstance(p, str) and p and p not in out:
+                out.append(p)
+        return out[: self.MAX_RECENT]
+
     def _add_recent(self, path) -> None:
-        s = self._settings()
-        items = [p for p in (s.value("recent") or []) if p != str(path)]
-        s.setValue("recent", [str(Path(path).resolve())] + items[:7])
+        p = str(Path(path).resolve())
+        items = [q for q in self.recent_files() if q != p]
+        self._settings().setValue("recent", [p] + items[: self.MAX_RECENT - 1])
 
     def _fill_recent(self) -> None:
         self.menu_recent.clear()
-        items = self._settings().value("recent") or []
-        if isinstance(items, str):
-            items = [items]
-        for p in items:
-            a = self.menu_recent.addAction(p)
+        items = self.recent_files()
+        for i, p in enumerate(items):
+            label = f"{Path(p).name}  ({Path(p).parent})"
+            label = f"&{i + 1} {label}" if i < 9 else label
+            a = self.menu_recent.addAction(label)
+            a.setToolTip(p)
+            a.setStatusTip(p)
+            a.setData(p)
             a.triggered.connect(self._guard(lambda p=p: self.file_open(p)))
         if not items:
             self.menu_recent.addAction("(none)").setEnabled(False)
@@ -950,12 +1066,36 @@ class MainWindow(QMainWindow):
         if self._closed:
             return
         self._closed = True
+        from PySide6.QtWidgets import QApplication
+
+        app = QApplication.instance()
+        if app is not None:
+            app.removeEventFilter(self._keyguard)
         self._overlay_timer.stop()
         self.live.stop()
         self.live.wait()
         self.ctl.shutdown()
         self.lip_panel.shutdown()
         self.viewport.shutdown()
+
+
+class _WidgetKeysFirst(QObject):
+    """The focused slider or spin box gets its own keys (arrows, Home/End, Page Up/Down) before
+    the window's one-key shortcuts (Left/Right step frames, Home goes to the start)."""
+
+    KEYS = {Qt.Key_Left, Qt.Key_Right, Qt.Key_Up, Qt.Key_Down, Qt.Key_Home, Qt.Key_End,
+            Qt.Key_PageUp, Qt.Key_PageDown}
+
+    def eventFilter(self, obj, ev):  # noqa: N802 - Qt API
+        try:
+            if ev.type() == QEvent.ShortcutOverride and ev.key() in self.KEYS \
+                    and not ev.modifiers() & (Qt.ControlModifier | Qt.AltModifier) \
+                    and isinstance(obj, (QAbstractSlider, QAbstractSpinBox)) and obj.hasFocus():
+                ev.accept()
+                return True
+        except Exception:  # noqa: BLE001 - never raise into Qt
+            pass
+        return False
 
 
 def keyboard_focus_policy(widget) -> None:

@@ -2,8 +2,7 @@
 
 A crash or an exception mid-write leaves the previous file (if any) untouched and no temp file
 behind. Use :func:`atomic_write_text`/``bytes`` for small files and :func:`atomic_path` for files
-written by a library (a video encoder, an image writer) that wants a path, and
-:func:`atomic_folder` for a folder of files (an image or OBJ sequence) that appears whole.
+written by a library (a video encoder, an image writer) that wants a path.
 
 :class:`OutputPlan` is the transaction of a whole command run: every output (files and folders)
 is declared and checked up front (exists without ``force``, is one of the run's inputs, folder
@@ -416,6 +415,7 @@ def _rename_in(exc: BaseException, outs) -> None:
                 exc.filename2 = fix(str(exc.filename2))
 
 
+# --------------------------------------------------------------------------- atomic folders
 @contextlib.contextmanager
 def atomic_folder(path, *, force: bool = False, pattern: str = "*") -> Iterator[Path]:
     """Yield a fresh temp folder beside ``path``; on success its files move into ``path``.

@@ -25,9 +25,10 @@ signed parts of the normalised parameters (``"w+"`` is ``max(q_w, 0)``, ``"w-"``
 ``max(-q_w, 0)``, ...) to a muscle activation, clipped to [0, 1]. The pattern follows the paper's
 table with the anatomy deciding where the extracted text is doubtful:
 
-- width up (w+) -> zygomaticus major and risorius, both sides (their lateral pulls add; the
-  depressor anguli oris's downward pull would cancel the zygomatic's upward one, so the paper's
-  "ZM + DAO" is read as "the corners move out"); width down (w-) -> orbicularis oris (pucker);
+- width up (w+) -> zygomaticus major and risorius, both sides (their lateral pulls add), and the
+  depressor anguli oris (the paper's "ZM + DAO": its downward pull cancels the zygomatic's
+  upward one, so the corners move out without rising unless the video's corner lift says so;
+  the fit decides how much); width down (w-) -> orbicularis oris (pucker);
 - upper-lip height up (h1+) -> levator labii superioris (it lifts the upper lip; the paper's
   "h1 -> mentalis" is the swap MATH.md suspects: mentalis has no insertion in the upper lip);
 - lower-lip height up (h2+) -> depressor labii inferioris (draws the lower lip down), lower-lip
@@ -317,7 +318,8 @@ class LipMeasurer:
         self.idx = lip_landmarks(mesh)
         self.camera, self.size = camera, tuple(size)
         self.neutral_points = np.asarray(mesh.vertices, float)[self.idx]
-        self.p0 = neutral_3d(self._measure(self.neutral_points))
+        neutral = self._measure(self.neutral_points)
+        self.p0 = neutral_3d(neutral)
 
     def _measure(self, pts: np.ndarray) -> dict:
         return measure_points(pts, self.camera, self.size)
@@ -483,6 +485,13 @@ def measure_result(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, came
     return result
 
 
+def neutral_3d(measured: Mapping) -> dict[str, float]:
+    """The neutral reference of a head's own lip measurement (:func:`measure_3d` of the rest
+    mesh): its pixels for :func:`normalise`, no Cupid's-bow offset or shape exponent."""
+    return ({k: float(measured[k]) for k in ("w", "h1", "h2", "gap") + SHAPE_PARAMS}
+            | {"x_off": 0.0, "delta": 0.0})
+
+
 def lip_timeline_fn(track, result: LipSyncResult):
     """The per-frame activations of a lip-sync result as a timeline source (``lip_fn`` of
     :meth:`Timeline.evaluate_many`): frame k at k / fps, linear between frames."""
@@ -544,20 +553,13 @@ class LipStream:
             return {}
         p0 = self.p0
         if p0 is None:
-            self.rows.append({k: float(v[0]) for k, v in arrays.items()})
-            seen = {k: np.array([r[k] for r in self.rows]) for k in arrays}
+            self.rows.append({k: float(arrays[k][0]) for k in PARAMS + SHAPE_PARAMS})
+            seen = {k: np.array([r[k] for r in self.rows]) for k in PARAMS + SHAPE_PARAMS}
             p0 = neutral_reference(seen, np.ones(len(self.rows), bool), None, self.fraction)
             if len(self.rows) >= self.warmup:
                 self.p0 = p0
         acts = activations_from_features(self.gains, features(normalise(arrays, p0)))
         return {m: float(a[0]) for m, a in acts.items() if self.known is None or m in self.known}
-
-
-def neutral_3d(measured: Mapping) -> dict[str, float]:
-    """The neutral reference of a head's own lip measurement (:func:`measure_3d` of the rest
-    mesh): its pixels for :func:`normalise`, no Cupid's-bow offset or shape exponent."""
-    return ({k: float(measured[k]) for k in ("w", "h1", "h2", "gap") + SHAPE_PARAMS}
-            | {"x_off": 0.0, "delta": 0.0})
 
 
 def default_camera(mesh: FaceMesh) -> Camera:
@@ -571,7 +573,7 @@ def default_camera(mesh: FaceMesh) -> Camera:
 PATTERN: dict[str, tuple[str, ...]] = {
     "zygomaticus_major": ("w+", "lift+"),
     "risorius": ("w+",),
-    "depressor_anguli_oris": ("lift-",),
+    "depressor_anguli_oris": ("lift-", "w+"),
     "orbicularis_oris": ("w-", "x_off-", "round+"),
     "levator_labii_superioris": ("h1+",),
     "depressor_labii_inferioris": ("h2+", "gap+"),
@@ -657,8 +659,8 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     uniformly from the range speech and smiles cover (width -20 %..+45 %: a broad smile widens
     the mouth by some 40 %; upper lip -5..+15 %, lower lip -5..+30 %, opening 0..40 % of the
     mouth width; corner lift -0.08..+0.10 mouth widths: a frown to a broad smile; rounding
-    -0.12..+0.10: a broad smile's thinned lips to a pucker): S is then the best sparse linear
-    inverse of
+    -0.12..+0.10: a broad smile's thinned lips to a pucker; the lip heights, measured from the
+    corner line, move with the corners): S is then the best sparse linear inverse of
     this head's lip response, coupling included (a smile's corners rising also lowers h1), with no
     clip's statistics in it: first linearised (bounded least squares per sample, then NNLS), then
     refined through the true non-linear response (:class:`LipResponse`). Deterministic.
@@ -669,6 +671,11 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     lo = np.array([-0.20, -0.05, -0.05, 0.0, -0.08, -0.12])
     hi = np.array([0.45, 0.15, 0.30, 0.40, 0.10, 0.10])
     q = rng.uniform(lo, hi, size=(samples, len(FIT_PARAMS)))
+    # h1 and h2 are heights above / below the corner line: corners rising by ``lift`` lower the
+    # upper lip's height above them and deepen the lower lip's by as much (geometry, not a
+    # statistic), so the drawn lip heights are taken relative to lips that stay put
+    q[:, 1] -= q[:, 4]
+    q[:, 2] += q[:, 4]
     qd = {k: q[:, i] for i, k in enumerate(FIT_PARAMS)}
     qd.update(x_off=np.zeros(samples), delta=np.zeros(samples))
     feats = features(qd)
@@ -690,10 +697,15 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     resp = LipResponse(mesh, deform, names, camera, size)
     q1 = q.copy()
     q1[:, k:] = np.nan
+    def late(slot):
+        return slot[1] in SHAPE_FEATURES
+
     x = _fit_nonlinear(resp, q1, feats, _slots_from_gains(Gains(lin), resp.groups, names),
-                       loss="linear", free=lambda s: s[1] not in SHAPE_FEATURES)
-    # stage 2: the corner-lift and rounding rows on all the targets, stage 1's rows fixed
-    x = _fit_nonlinear(resp, q, feats, x, loss="linear", free=lambda s: s[1] in SHAPE_FEATURES)
+                       loss="linear", free=lambda s: not late(s))
+    # stage 2: the corner-lift and rounding rows on all the targets, stage 1's rows fixed;
+    # stage 3: every entry together from there (the coupled optimum near the staged one)
+    x = _fit_nonlinear(resp, q, feats, x, loss="linear", free=late)
+    x = _fit_nonlinear(resp, q, feats, x, loss="linear")
     return Gains(_rows_from_slots(x, names))
 
 

@@ -23,8 +23,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .fcm import median_axis0
-
 __all__ = ["LipParams", "upper_curve", "lower_curve", "model_contour", "render_lip_mask",
            "fit_lip_map", "refine_region", "region_indicator", "DELTA_GRID",
            "XOFF_GRID"]
@@ -271,9 +269,10 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
         jr, a0, a1 = jc[first], st[first], en[first] - 1   # first and last non-lip rows
         cc = cols[jr]
         # sub-pixel: crossing above a0 and below a1
-        pa, pb = p[a0 - 1, cc], p[a0, cc]
+        # (rows clamped: a run touching the patch edge must not wrap or run off it)
+        pa, pb = p[np.maximum(a0 - 1, 0), cc], p[a0, cc]
         ya = a0 - 1 + np.minimum(np.maximum((pa - 0.5) / np.maximum(pa - pb, 1e-6), 0), 1)
-        pc, pd = p[a1, cc], p[a1 + 1, cc]
+        pc, pd = p[a1, cc], p[np.minimum(a1 + 1, H - 1), cc]
         yb2 = a1 + np.minimum(np.maximum((0.5 - pc) / np.maximum(pd - pc, 1e-6), 0), 1)
         g = np.maximum(yb2 - ya, 0.0)
         cen = central[jr]
@@ -282,8 +281,8 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
         gcs_l.append(s * dx[jr[cen]] - c * (ymid - cy))
     gaps = np.concatenate(gaps_l) if gaps_l else np.zeros(0)
     gcs = np.concatenate(gcs_l) if gcs_l else np.zeros(0)
-    gap = float(median_axis0(gaps[:, None])[0]) if gaps.size else 0.0      # = np.median
-    gap_center = float(median_axis0(gcs[:, None])[0]) if gcs.size else 0.0
+    gap = float(np.median(gaps)) if gaps.size else 0.0
+    gap_center = float(np.median(gcs)) if gcs.size else 0.0
     if inner_cols.size:
         xi_in = xi_u[inner_cols]
         inner_w = float(min(max(np.abs(xi_in).max(), 0.3 * w), w))
