@@ -13,7 +13,7 @@ from nurbsface.core.lips.track import LipFrame, LipTrack
 from tests.conftest import shared_file
 
 
-def _track(n=40, fps=25.0) -> LipTrack:
+def _track(n=60, fps=25.0) -> LipTrack:
     rng = np.random.default_rng(3)
     frames = []
     for i in range(n):
@@ -35,11 +35,10 @@ def test_lip_stream_is_drive_with_a_running_neutral():
     p0 = L.neutral_reference(sub, np.ones(len(seen), bool), None, g.relaxed_fraction)
     assert s.p0 == pytest.approx(p0)
     want = L.activations_from_features(g, L.features(L.normalise(arrays, p0)))
-    for i in range(seen[-1] + 1, len(found)):
-        if not found[i]:
-            assert got[i] == {}
-            continue
-        assert got[i] == pytest.approx({m: float(a[i]) for m, a in want.items()}, abs=1e-12)
+    want = L.ease_missing(want, found, L.frame_times(tr, len(found)))  # drive's easing
+    # beyond the easing windows (< 0.3 s) of the frames before the neutral was frozen
+    for i in range(seen[-1] + 10, len(found)):
+        assert got[i] == pytest.approx({m: float(a[i]) for m, a in want.items()}, abs=1e-9), i
     assert max(v for a in got for v in a.values()) > 0.2  # it drives the mouth
 
 
