@@ -323,59 +323,74 @@ def _probe_rate(reader: VideoReader) -> None:
 
 
 class FrameReader:
-    """Frames of an opened video by index (seeking when not sequential) or one after another
-    (live mode), BGR ``uint8`` ``(h, w, 3)``. Made by :func:`open_frames` (a validated file) or
-    :func:`open_camera`; ``fps`` is 0 for a camera (no clock of its own)."""
+    """Frames of a video by index or one after another (live mode), BGR ``uint8`` ``(h, w, 3)``,
+    with the same frame numbering as iterating :class:`VideoReader` (frame ``i`` at ``i / fps``
+    s). Made by :func:`open_frames` (a validated file) or :func:`open_camera` (``fps`` 0: a
+    camera has no clock of its own).
 
-    def __init__(self, cap, path, fps: float, frame_count: int, first: np.ndarray | None = None):
-        self.path = None if path is None else Path(path)
-        self.fps = float(fps)
-        self.frame_count = int(frame_count)
-        self._cap = cap
-        self._first = first      # frame 0, already decoded by open_video
-        self._next = 0           # index of the frame the next read() returns
+    A file is decoded in order by the reader's iterator; :meth:`seek` backwards (or far ahead)
+    restarts it, except for a constant-rate file, where OpenCV seeks directly.
+    """
+
+    def __init__(self, reader: VideoReader | None = None, cap=None):
+        self.reader = reader
+        self.path = None if reader is None else reader.path
+        self.fps = 0.0 if reader is None else float(reader.fps)
+        self.frame_count = 0 if reader is None else int(reader.frame_count)
+        self._cap = cap            # a camera, or OpenCV's capture of a constant-rate file
+        self._it = None            # the reader's frame iterator (decoding in order)
+        self._next = 0             # index of the frame the next read() returns
 
     def read(self) -> np.ndarray | None:
         """The next frame, or None at the end."""
-        if self._first is not None:
-            frame, self._first = self._first, None
-        else:
+        if self._cap is not None:
             ok, frame = self._cap.read()
-            if not ok or frame is None:
-                return None
-        self._next += 1
-        return _as_bgr(frame)
+            frame = _as_bgr(frame) if ok and frame is not None else None
+        else:
+            if self._it is None:
+                self._it = iter(self.reader)
+            frame = next(self._it, None)
+        if frame is not None:
+            self._next += 1
+        return frame
 
     def grab(self) -> bool:
-        """Skip the next frame without decoding it (False at the end)."""
-        if self._first is not None:
-            self._first = None
-        elif not self._cap.grab():
-            return False
-        self._next += 1
-        return True
+        """Skip the next frame (False at the end)."""
+        if self._cap is not None:
+            ok = bool(self._cap.grab())
+            self._next += ok
+            return ok
+        return self.read() is not None
 
     def seek(self, index: int) -> None:
         """Make frame ``index`` the next one :meth:`read` returns."""
-        index = int(index)
-        if index != self._next:
-            cv2 = _cv2()
-            self._first = None
-            self._cap.set(cv2.CAP_PROP_POS_FRAMES, index)
+        index = max(0, int(index))
+        if index == self._next:
+            return
+        if self._cap is not None and self.reader is not None:
+            self._cap.set(_cv2().CAP_PROP_POS_FRAMES, index)
             self._next = index
+            return
+        if self._cap is not None:
+            raise NurbsfaceError("a camera cannot seek")
+        if index < self._next or index - self._next > 250:
+            self._it, self._next = None, 0
+        while self._next < index and self.grab():
+            pass
 
     def get(self, index: int) -> np.ndarray | None:
         """Frame ``index`` (None outside the video)."""
         if index < 0 or (self.frame_count and index >= self.frame_count):
             return None
         self.seek(index)
-        frame = self.read()
-        if frame is None:
-            self._next = -1  # position unknown: the next get seeks
-        return frame
+        return self.read() if self._next == index else None
 
     def close(self) -> None:
-        self._cap.release()
+        if self._cap is not None:
+            self._cap.release()
+        if self.reader is not None:
+            self.reader.close()
+        self._it = None
 
     def __enter__(self):
         return self
@@ -388,9 +403,11 @@ class FrameReader:
 def open_frames(path) -> FrameReader:
     """A :class:`FrameReader` over a file validated by :func:`open_video`."""
     r = open_video(path)
-    cap, first = r._cap, r._first
-    r._cap = r._first = None
-    return FrameReader(cap, r.path, r.fps, r.frame_count, first)
+    if r.variable_rate:
+        return FrameReader(r)
+    cap, r._cap, r._first = r._cap, None, None  # constant rate: OpenCV's capture seeks
+    cap.set(_cv2().CAP_PROP_POS_FRAMES, 0)
+    return FrameReader(r, cap)
 
 
 def open_camera(index: int) -> FrameReader:
@@ -400,7 +417,7 @@ def open_camera(index: int) -> FrameReader:
     if not cap.isOpened():
         cap.release()
         raise NurbsfaceError(f"camera {index}: cannot open it")
-    return FrameReader(cap, None, 0.0, 0)
+    return FrameReader(None, cap)
 
 
 def _looks_like_text(head: bytes) -> bool:
