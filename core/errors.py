@@ -13,10 +13,19 @@ _CONTROL = {i: f"\\x{i:02x}" for i in list(range(32)) + [127]}
 _CONTROL.update({10: "\\n", 13: "\\r", 9: "\\t"})
 
 
-def one_line(text: str) -> str:
+#: longest piece (a path, a field name, a problem) one_line keeps; the middle of longer ones goes
+MAX_PIECE = 300
+
+
+def one_line(text: str, limit: int = MAX_PIECE) -> str:
     """``text`` with control characters (newlines included) escaped, so a message built from a
-    file's own field names or values stays one line."""
-    return str(text).translate(_CONTROL)
+    file's own field names or values stays one line, and at most about ``limit`` characters
+    (a 200 MB path must not become a 200 MB message)."""
+    text = str(text)
+    if len(text) > limit:
+        half = max(limit // 2 - 3, 8)
+        text = f"{text[:half]}...{text[-half:]}"
+    return text.translate(_CONTROL)
 
 
 class FileFormatError(NurbsfaceError, ValueError):

@@ -29,6 +29,8 @@ def read_json(path, what: str = "data file"):
         raise FileFormatError(path, f"is a folder, not a {what}") from None
     except OSError as exc:
         raise FileFormatError(path, f"cannot read: {exc.strerror or exc}") from None
+    if raw.startswith(b"\xef\xbb\xbf"):  # a byte-order mark some editors write: UTF-8 all the same
+        raw = raw[3:]
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

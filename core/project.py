@@ -302,6 +302,7 @@ class Project:
         resolved against the file's folder; with ``check_files`` each referenced file must exist.
         Raises :class:`FileFormatError` naming the file and the field."""
         path = _abspath(path)
+        check_regular_file(path, MAX_PROJECT_BYTES, "project file")
         data = _read_json(path)
         return cls.from_dict(data, path, check_files=check_files)
 
@@ -324,7 +325,10 @@ class Project:
                 r.fail(field, "path contains a NUL character")
             p = _abspath(folder / stored)
             if check_files and not p.is_file():
-                r.fail(field, f"referenced file {stored!r} not found ({p})")
+                if p.exists():  # a folder, device or pipe: never read as data
+                    r.fail(field, f"referenced file {stored!r:.80} not found: it is a folder, "
+                                  "device or pipe, not a regular file")
+                r.fail(field, f"referenced file {stored!r:.80} not found ({p})")
             return p
 
         mesh_s = r.string(obj["mesh"], "mesh")
@@ -375,8 +379,10 @@ class Project:
         render = RenderSettings(size_t, r.choice(robj["view"], "render.view", RENDER_VIEWS), bg_t,
                                 r.number(robj["fps"], "render.fps", lo=0.0, lo_open=True, hi=1000.0))
 
-        return cls(mesh=mesh, landmarks=landmarks, muscles=muscles, timeline=timeline, video=video,
-                   gains=gains, render=render, path=path)
+        project = cls(mesh=mesh, landmarks=landmarks, muscles=muscles, timeline=timeline,
+                      video=video, gains=gains, render=render, path=path)
+        check_references(project, path, check_files=check_files)
+        return project
 
 
 def _default_gains() -> Gains:
@@ -469,3 +475,119 @@ def load_recovery(project_path, *, check_files: bool = True) -> Project:
     p = Project.load(autosave_path(project_path), check_files=check_files)
     p.path = _abspath(project_path)
     return p
+
+
+# --- cross-reference validation (issue 13) ---------------------------------------------------
+# A project that loads must never crash later code: the parts it names must fit together.
+
+#: the largest project file read (bytes)
+MAX_PROJECT_BYTES = 256 * 1024 * 1024
+#: the largest lip-track file read (bytes)
+MAX_TRACK_BYTES = 256 * 1024 * 1024
+#: most frames a timeline may have (duration x fps): 2.8 h at 25 fps
+MAX_FRAMES = 250_000
+#: most keyframes and events a timeline may hold
+MAX_KEYS = 1_000_000
+
+
+def check_regular_file(path, limit: int, what: str) -> None:
+    """Refuse a device, FIFO or socket (reading one blocks or never ends) and a file larger
+    than ``limit`` bytes, before reading it. Missing files are left to the reader's message."""
+    import stat
+
+    p = Path(path)
+    try:
+        st = p.stat()
+    except OSError:
+        return
+    if stat.S_ISDIR(st.st_mode):
+        raise FileFormatError(p, f"is a folder, not a {what}")
+    if not stat.S_ISREG(st.st_mode):
+        raise FileFormatError(p, f"is not a regular file (a device or pipe), not a {what}")
+    if st.st_size > limit:
+        raise FileFormatError(p, f"is {st.st_size / 1e6:.0f} MB, more than a {what} may be "
+                              f"({limit / 1e6:.0f} MB)")
+
+
+def check_references(project: Project, path, *, check_files: bool = True) -> None:
+    """The parts of a loaded project agree: the timeline's length and key count are bounded,
+    every AU a key or event names is in the FACS table, the lip track (embedded or a file)
+    is valid and has lips where the gains' ``neutral_frame`` points. FileFormatError naming
+    the project file (or the track file) and the field."""
+    tl = project.timeline
+    n_frames = float(tl.duration) * float(tl.fps)
+    if n_frames > MAX_FRAMES:
+        raise FileFormatError(path, f"{tl.duration:g} s at {tl.fps:g} fps is {n_frames:.0f} "
+                              f"frames, more than {MAX_FRAMES} (shorten it or lower the rate)",
+                              "timeline")
+    n_keys = sum(len(tr) for tr in tl.tracks) + len(tl.events)
+    if n_keys > MAX_KEYS:
+        raise FileFormatError(path, f"{n_keys} keys and events, more than {MAX_KEYS}", "timeline")
+    aus = None
+    for i, tr in enumerate(tl.tracks):
+        if tr.target_kind == "au":
+            aus = aus if aus is not None else _known_aus()
+            if aus is not None and str(tr.target) not in aus:
+                raise FileFormatError(path, f"unknown action unit {str(tr.target)[:40]!r} "
+                                      f"(known: {', '.join(sorted(aus, key=_au_key))})",
+                                      f"timeline.tracks[{i}].target")
+    for j, ev in enumerate(tl.events):
+        aus = aus if aus is not None else _known_aus()
+        if aus is not None and str(ev.au) not in aus:
+            raise FileFormatError(path, f"unknown action unit {str(ev.au)[:40]!r} "
+                                  f"(known: {', '.join(sorted(aus, key=_au_key))})",
+                                  f"timeline.events[{j}].au")
+    track, field = _lip_track_of(tl.lip_source, path, check_files)
+    if track is None or not getattr(tl.lip_source, "enabled", True):
+        return
+    from .lipsync import track_arrays
+
+    try:
+        _, found = track_arrays(track)
+    except (ValueError, TypeError, KeyError, ArithmeticError) as exc:
+        raise FileFormatError(path, f"the lip track cannot be used: {exc}", field) from None
+    nf = project.gains.neutral_frame
+    if any(f.found for f in track.frames) and not found.any():
+        raise FileFormatError(path, "the lip track's frames with lips all have zero size "
+                              "(mouth width 0): no usable lips", field)
+    if nf is not None:
+        if not 0 <= nf < len(found):
+            raise FileFormatError(path, f"frame {nf} is out of range (the lip track has "
+                                  f"{len(found)} frames)", "gains.neutral_frame")
+        if not found[nf]:
+            raise FileFormatError(path, f"frame {nf} of the lip track has no lips (pick a frame "
+                                  "where the mouth was found)", "gains.neutral_frame")
+
+
+def _au_key(a: str):
+    return (0, int(a)) if a.isdigit() else (1, a)
+
+
+def _known_aus() -> set[str] | None:
+    try:
+        from .facs import load_facs
+
+        return {str(a) for a in load_facs().aus}
+    except Exception:  # noqa: BLE001 - no table, nothing to check against
+        return None
+
+
+def _lip_track_of(lip, path, check_files: bool):
+    """The lip track of the lip source (or None) and the field that names it."""
+    from .lips.track import LipTrack
+
+    if lip is None:
+        return None, None
+    if lip.data is not None:
+        field = "timeline.lip_source.track.embedded"
+        try:
+            return LipTrack.from_dict(lip.data, path), field
+        except FileFormatError as exc:
+            sub = f"{field}.{exc.field}" if exc.field else field
+            raise FileFormatError(path, exc.problem, sub) from None
+        except (ValueError, TypeError, KeyError, AttributeError) as exc:
+            raise FileFormatError(path, f"invalid lip track: {exc}", field) from None
+    if lip.path is not None and check_files:
+        check_regular_file(lip.path, MAX_TRACK_BYTES, "lip track file")
+        return LipTrack.load(lip.path), "timeline.lip_source.track.path"
+    return None, None

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -73,17 +74,19 @@ def test_three_js_reads_names_targets_and_animation(builtin_scene, lip_scene, th
     out = tmp_path / "expr.glb"
     E.export_glb(builtin_scene, out, expressions=True)
     d = three_read(out)
-    heads = [m for m in d["meshes"] if m["name"] == "head"]
-    assert len(heads) == 1 and heads[0]["morphTargets"] == list(EXPRESSION_NAMES)
+    # the head mesh has one primitive per moving face group (skin, and the jaw's teeth, gums,
+    # tongue): three.js names the primitives' meshes head_1, head_2, ... (just "head" when one)
+    heads = [m for m in d["meshes"] if re.fullmatch(r"head(_\d+)?", m["name"])]
+    assert heads and all(h["morphTargets"] == list(EXPRESSION_NAMES) for h in heads)
     assert heads[0]["vertices"] == len(_skin_vid(builtin_scene.mesh))
     assert {m["name"] for m in d["meshes"]} >= {"eye_l", "eye_r"}
     anim = d["animations"][0]
     assert anim["duration"] == pytest.approx(len(EXPRESSION_NAMES) * E.EXPRESSION_PERIOD, abs=1e-4)
-    assert anim["tracks"] == ["head.morphTargetInfluences"]
+    assert anim["tracks"] == [f"{h['name']}.morphTargetInfluences" for h in heads]
     out = tmp_path / "lip.glb"
     res = E.export_glb(lip_scene, out)
     d = three_read(out)
-    head = next(m for m in d["meshes"] if m["name"] == "head")
+    head = next(m for m in d["meshes"] if re.fullmatch(r"head(_1)?", m["name"]))
     assert head["morphTargets"] == res["targets"] and "AU12 Lip corner puller" in head["morphTargets"]
     assert d["animations"][0]["duration"] == pytest.approx((N_FRAMES - 1) / FPS, abs=1e-4)
 

@@ -63,8 +63,17 @@ def make_folder(folder: Path) -> Path:
     (folder / "assets" / "head.landmarks.json").write_text(json.dumps(
         {"format": "nurbsface-landmarks", "version": 1, "landmarks": {"nose_tip": 0}}))
     (folder / "clip.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42")
-    (folder / "clip.liptrack.json").write_text(json.dumps({"format": "nurbsface-liptrack", "version": 1}))
+    # a valid track with lips at the gains' neutral frame (3): load checks both
+    (folder / "clip.liptrack.json").write_text(json.dumps(_track()))
     return folder / "scene.nfproj.json"
+
+
+def _track() -> dict:
+    frames = [{"frame": i, "time": i / 25, "found": True, "w": 30.0, "h1": 8.0, "h2": 9.0,
+               "x_off": 0.0, "delta": 0.0, "skew": 0.0, "angle_deg": 0.0, "center": [32.0, 30.0],
+               "gap": 1.0, "confidence": 0.9} for i in range(5)]
+    return {"format": "nurbsface-liptrack", "version": 1, "video": "clip.mp4", "fps": 25.0,
+            "frame_size": [64, 48], "frames": frames}
 
 
 def make_project(folder: Path, embedded: bool = False) -> Project:
@@ -73,7 +82,7 @@ def make_project(folder: Path, embedded: bool = False) -> Project:
         Track("au", "26", [Keyframe(0.2, 0.3, "constant")]),
         Track("muscle", "jaw", [Keyframe(0, 0.1), Keyframe(1 / 3, 0.4), Keyframe(2.0, 0.0)]),
     ], events=[AUEvent("6", 0.1, 0.4, 1.0, 1.6, 0.55)],
-        lip_source=(LipSource(data={"format": "nurbsface-liptrack", "version": 1, "frames": [[0.1, 0.2]]})
+        lip_source=(LipSource(data=_track())
                     if embedded else LipSource(path=folder / "clip.liptrack.json", offset=0.04)))
     gains = Gains({"zygomaticus_major_l": {"w+": 1.25}, "orbicularis_oris": {"w-": 0.8, "x_off-": 0.3}},
                   neutral_frame=3, relaxed_fraction=0.25)
