@@ -18,9 +18,6 @@ import sys
 import threading
 from pathlib import Path
 
-from nurbsface import __version__
-from nurbsface.core.errors import NurbsfaceError
-
 #: longest error line printed (a 200 MB path must not become a 200 MB line)
 MAX_MESSAGE = 400
 
@@ -122,15 +119,32 @@ class _DeferInterruptsFinder:
         pass
 
 
-def install_signal_handlers() -> None:
+_startup_deferred = False
+
+
+def install_signal_handlers(*, defer: bool = False) -> None:
     """Ctrl+C and SIGTERM raise KeyboardInterrupt (SIGTERM: :class:`Terminated`), deferred
-    during native imports. Call first thing, before anything imports VTK."""
+    during native imports. Call first thing, before anything imports VTK. ``defer``: hold them
+    until :func:`main` runs (installed while the module itself is still being imported)."""
+    global _defer_depth, _startup_deferred
     if threading.current_thread() is not threading.main_thread():
         return
+    if defer and not _startup_deferred:
+        _startup_deferred = True
+        _defer_depth += 1
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
     if not any(isinstance(f, _DeferInterruptsFinder) for f in sys.meta_path):
         sys.meta_path.insert(0, _DeferInterruptsFinder())
+
+
+if __name__ == "__main__" or os.path.basename(sys.argv[0] or "") == "nurbsface":
+    # run as the command: catch Ctrl+C / SIGTERM from here on, before the heavy imports below
+    # (held until main() runs, where they end the run cleanly)
+    install_signal_handlers(defer=True)
+
+from nurbsface import __version__  # noqa: E402 - after the signal handlers, on purpose
+from nurbsface.core.errors import NurbsfaceError  # noqa: E402
 
 
 # --------------------------------------------------------------------------- messages
@@ -305,8 +319,13 @@ def _quiet_numpy() -> None:
 def main(argv: list[str] | None = None) -> int:
     as_script = argv is None
     argv = sys.argv[1:] if argv is None else list(argv)
+    global _defer_depth, _startup_deferred
     install_signal_handlers()
     try:
+        if _startup_deferred:
+            _startup_deferred = False
+            _defer_depth -= 1
+            _raise_pending()
         rc = _main(argv)
     except KeyboardInterrupt:
         print("nurbsface: interrupted", file=sys.stderr)

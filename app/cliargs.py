@@ -10,7 +10,7 @@ from pathlib import Path
 from nurbsface.core.render import VIEWS, parse_size
 
 __all__ = ["VIEWS", "size_arg", "fps_arg", "int_range", "float_range", "image_path",
-           "out_path", "project_inputs", "MAX_FPS"]
+           "out_path", "project_inputs", "check_frame_count", "MAX_FPS"]
 
 #: highest frame rate a command accepts
 MAX_FPS = 1000.0
@@ -89,3 +89,17 @@ def project_inputs(project) -> list[Path]:
     if lip is not None and isinstance(getattr(lip, "path", None), Path):
         out.append(lip.path)
     return out
+
+
+def check_frame_count(project, fps: float | None, what: str = "--fps") -> None:
+    """Refuse a run whose frame count (timeline duration x frame rate) exceeds the project
+    limit (core.project.MAX_FRAMES), before any memory is spent on it."""
+    from nurbsface.core.errors import NurbsfaceError
+    from nurbsface.core.project import MAX_FRAMES
+
+    tl = project.timeline
+    rate = float(fps or tl.fps)
+    n = float(tl.duration) * rate
+    if n > MAX_FRAMES:
+        raise NurbsfaceError(f"{what} {rate:g}: {tl.duration:g} s at {rate:g} fps is {n:.0f} frames, "
+                             f"more than {MAX_FRAMES}")

@@ -5,7 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from nurbsface.app.cliargs import VIEWS, fps_arg, out_path, project_inputs, size_arg
+from nurbsface.app.cliargs import (
+    VIEWS,
+    check_frame_count,
+    fps_arg,
+    out_path,
+    project_inputs,
+    size_arg,
+)
 
 
 def register(sub) -> None:
@@ -38,6 +45,7 @@ def run(args) -> int:
         project = Project.load(args.project)
         for p in project_inputs(project):
             plan.add_input(p)
+        check_frame_count(project, args.fps)
         scene = Scene.from_project(project)
         with TerminalProgress("animate", enabled=not args.quiet) as bar:
             n = render_animation(scene, plan.temp(args.out), fps=args.fps, size=size,

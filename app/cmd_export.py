@@ -9,7 +9,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from nurbsface.app.cliargs import VIEWS, fps_arg, int_range, out_path, project_inputs, size_arg
+from nurbsface.app.cliargs import (
+    VIEWS,
+    check_frame_count,
+    fps_arg,
+    int_range,
+    out_path,
+    project_inputs,
+    size_arg,
+)
 from nurbsface.core.errors import NurbsfaceError
 
 
@@ -93,6 +101,7 @@ def run(args) -> int:
         project = _load_project(args.project)
         for p in project_inputs(project):
             plan.add_input(p)
+        check_frame_count(project, args.fps)
         scene = Scene.from_project(project)
         common = {"fps": args.fps, "force": True}
         lines = []

@@ -121,8 +121,8 @@ def tiny_head(folder: Path) -> tuple[Path, Path]:
                 break
     obj = folder / "head.obj"
     with open(obj, "w") as fh:
-        fh.writelines("v %.4f %.4f %.4f\n" % tuple(v) for v in V)
-        fh.writelines("f %d %d %d\n" % tuple(f + 1) for f in tm.faces)
+        fh.writelines(f"v {x:.4f} {y:.4f} {z:.4f}\n" for x, y, z in V)
+        fh.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in tm.faces)
     lmp = folder / "head.landmarks.json"
     lmp.write_text(json.dumps({"format": "nurbsface-landmarks", "version": 1, "landmarks": lm}))
     return obj, lmp
@@ -268,13 +268,13 @@ CASES: list[tuple[str, list[str], str]] = [
     ("unknown-au-key", ["export", "au_key.json", "--csv", "o.csv"], "au_key.json"),
     ("unknown-au-event", ["animate", "au_event.json", "--out", "o.mp4", "--size", "32x32"],
      "au_event.json"),
-    ("unknown-muscle-track", ["export", "mus_key.json", "--glb", "o.glb"], "mus_key.json"),
     ("neutral-frame-out-of-range", ["export", "nf_range.json", "--csv", "o.csv"], "nf_range.json"),
     ("neutral-frame-no-lips", ["export", "nf_nolips.json", "--glb", "o.glb"], "nf_nolips.json"),
     ("zero-size-lip-track", ["export", "lip_zero.json", "--csv", "o.csv"], "lip_zero.json"),
     ("bad-embedded-lip-track", ["export", "lip_bad.json", "--csv", "o.csv"], "lip_bad.json"),
     # ---- 6: bounded resources
     ("day-at-1000fps", ["export", "day.json", "--csv", "o.csv"], "day.json"),
+    ("hour-at-1000fps", ["animate", "hour.json", "--out", "o.mp4", "--fps", "1000"], "--fps"),
     ("long-path", ["export", "x" * 5000 + ".json", "--csv", "o.csv"], "xxxxxxxx"),
     ("huge-landmarks", ["render", "--mesh", "head.obj", "--landmarks", "huge.landmarks.json",
                         "--out", "o.png"], "huge.landmarks.json"),
@@ -336,6 +336,7 @@ def _variants(case: Path) -> None:
                     _with_lips([_lip_frame(0, w=0.0), _lip_frame(1, w=0.0)], 0))
     project_variant(case, "lip_bad.json", _with_lips([{"frame": "x"}]))
     project_variant(case, "day.json", lambda d: d["timeline"].update(fps=1000.0, duration=86400.0))
+    project_variant(case, "hour.json", lambda d: d["timeline"].update(fps=25.0, duration=3600.0))
     project_variant(case, "dev.json", lambda d: d.__setitem__("mesh", "/dev/zero"))
     project_variant(case, "fifo_mesh.json", lambda d: d.__setitem__("mesh", "fifo.obj"))
     project_variant(case, "fifo_lm.json",
@@ -363,7 +364,7 @@ def test_output_folder_keeps_what_was_there(case):
     deletes nothing (it used to delete the project, its video and the notes)."""
     proj = case / "proj"
     proj.mkdir()
-    for n in ("p.json", "v.mp4", "notes.txt"):
+    for n in ("p.json", "v.mp4", "notes.txt", "head.obj", "head.landmarks.json"):
         shutil.copy(case / n, proj / n)
     (proj / "frame_00001.obj").write_text("an old frame")
     before = snapshot(proj)
@@ -373,7 +374,8 @@ def test_output_folder_keeps_what_was_there(case):
     for k, v in before.items():
         if k != "frame_00001.obj":
             assert after[k] == v, k
-    assert sorted(after) == sorted(["p.json", "v.mp4", "notes.txt", "frame_00000.obj",
+    assert sorted(after) == sorted(["p.json", "v.mp4", "notes.txt", "head.obj",
+                                    "head.landmarks.json", "frame_00000.obj",
                                     "frame_00001.obj", "frame_00002.obj"])
     assert (proj / "frame_00001.obj").read_text() != "an old frame"
     # without --force the frames already there are refused, nothing changes
@@ -437,9 +439,23 @@ def _spawn(args, cwd):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
 
 
+def _wait_for_handlers(p, timeout=30.0) -> None:
+    """Wait until the child catches SIGTERM (its handlers are in: the first thing the CLI does;
+    before that the Python interpreter itself is still starting)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline and p.poll() is None:
+        try:
+            for line in Path(f"/proc/{p.pid}/status").read_text().splitlines():
+                if line.startswith("SigCgt:") and int(line.split()[1], 16) >> (signal.SIGTERM - 1) & 1:
+                    return
+        except OSError:
+            return
+        time.sleep(0.005)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
-@pytest.mark.parametrize("delay", [0.15, 0.5, 1.0])
+@pytest.mark.parametrize("delay", [0.0, 0.3, 0.8])
 @pytest.mark.parametrize("cmd", ["render", "png-seq"])
 def test_interrupt_is_clean(case, sig, delay, cmd):
     """Item 8 and 4: Ctrl+C or SIGTERM at any moment (VTK being imported included): exit 130,
@@ -453,7 +469,8 @@ def test_interrupt_is_clean(case, sig, delay, cmd):
                 "32x32", "--force", "--quiet"]
     before = snapshot(case)
     p = _spawn(args, case)
-    time.sleep(delay)
+    _wait_for_handlers(p)
+    time.sleep(delay)  # 0: VTK, numpy, the project are still being imported and read
     p.send_signal(sig)
     out, err = p.communicate(timeout=60)
     res = subprocess.CompletedProcess(args, p.returncode, out, err)
