@@ -77,7 +77,7 @@ def write_video(path: Path, n=12, size=(64, 48), fps=10, gray=False, pts_ms=None
     s.options = {"g": "4"}
     for i in range(n):
         img = np.zeros((size[1], size[0], 3), np.uint8)
-        img[..., 0] = (i * 17) % 256
+        img[..., 0] = (i * 8) % 256  # the frame's index, readable back (tests/core/test_video_edges)
         img[..., 1] = 90
         img[size[1] // 3:, :, 2] = 200
         if gray:

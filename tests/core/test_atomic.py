@@ -51,3 +51,121 @@ def test_file_errors_stay_one_line():
     e = FileFormatError("p.json", "unknown field\nreally", "gains.\n\x07x")
     assert "\n" not in str(e) and "\x07" not in str(e)
     assert str(e) == "p.json: gains.\\n\\x07x: unknown field\\nreally"
+
+
+# --------------------------------------------------------------------------- output plans
+def _names(folder):
+    return sorted(p.name for p in folder.iterdir())
+
+
+def test_plan_commits_all_or_nothing(tmp_path):
+    """Issue 13 item 4: a failure after one output was written leaves every old output."""
+    from nurbsface.core.atomic import OutputPlan
+
+    a, b = tmp_path / "t.json", tmp_path / "t.csv"
+    a.write_text("old track")
+    b.write_text("old csv")
+    with pytest.raises(RuntimeError), OutputPlan(force=True) as plan:
+        plan.file(a)
+        plan.file(b)
+        plan.temp(a).write_text("new track")
+        raise RuntimeError("the overlay failed")
+    assert a.read_text() == "old track" and b.read_text() == "old csv"
+    assert _names(tmp_path) == ["t.csv", "t.json"]
+    with OutputPlan(force=True) as plan:
+        plan.file(a)
+        plan.file(b)
+        plan.temp(a).write_text("new track")
+        plan.temp(b).write_text("new csv")
+        assert a.read_text() == "old track"  # nothing moves before the end
+    assert a.read_text() == "new track" and b.read_text() == "new csv"
+    assert _names(tmp_path) == ["t.csv", "t.json"]
+
+
+def test_plan_refuses_before_any_work(tmp_path):
+    from nurbsface.core.atomic import OutputPlan
+    from nurbsface.core.errors import NurbsfaceError
+
+    (tmp_path / "in.mp4").write_bytes(b"video")
+    (tmp_path / "f").write_text("a file")
+    (tmp_path / "d").mkdir()
+    cases = [
+        (dict(inputs=[tmp_path / "in.mp4"], force=True), tmp_path / "in.mp4", "is an input"),
+        (dict(inputs=[tmp_path / "d" / ".." / "in.mp4"], force=True), tmp_path / "in.mp4",
+         "is an input"),
+        (dict(), tmp_path / "f", "already exists"),
+        (dict(force=True), tmp_path / "d", "is a folder"),
+        (dict(), tmp_path / "nodir" / "x.png", "does not exist"),
+        (dict(), tmp_path / "f" / "x.png", "is not a folder"),
+    ]
+    for kw, out, problem in cases:
+        with pytest.raises(NurbsfaceError, match=problem), OutputPlan(**kw) as plan:
+            plan.file(out)
+    with pytest.raises(NurbsfaceError, match="two outputs"), OutputPlan() as plan:
+        plan.file(tmp_path / "o.csv")
+        plan.file(tmp_path / "." / "o.csv")
+    assert _names(tmp_path) == ["d", "f", "in.mp4"]  # no temporary left by any refusal
+    assert (tmp_path / "f").read_text() == "a file"
+
+
+def test_plan_folder_only_adds_and_refuses_clashes(tmp_path):
+    """Issue 13 item 1: an output folder receives the files written, nothing is deleted."""
+    from nurbsface.core.atomic import OutputPlan
+    from nurbsface.core.errors import NurbsfaceError, OutputExistsError
+
+    d = tmp_path / "proj"
+    d.mkdir()
+    (d / "project.json").write_text("{}")
+    (d / "frame_00000.obj").write_text("old")
+    with pytest.raises(OutputExistsError, match="frame_00000.obj"), OutputPlan() as plan:
+        plan.folder(d, "frame_*.obj")
+    with pytest.raises(NurbsfaceError, match="would be overwritten"), \
+            OutputPlan(force=True, inputs=[d / "frame_00000.obj"]) as plan:
+        plan.folder(d, "frame_*.obj")
+    with OutputPlan(force=True, inputs=[d / "project.json"]) as plan:
+        plan.folder(d, "frame_*.obj")
+        for i in range(2):
+            (plan.temp(d) / f"frame_{i:05d}.obj").write_text(f"new {i}")
+    assert _names(d) == ["frame_00000.obj", "frame_00001.obj", "project.json"]
+    assert (d / "frame_00000.obj").read_text() == "new 0" and (d / "project.json").read_text() == "{}"
+    assert _names(tmp_path) == ["proj"]
+
+
+def test_messages_name_the_real_output(tmp_path):
+    from nurbsface.core.atomic import OutputPlan, is_temp_path, scrub_temp_names
+    from nurbsface.core.errors import NurbsfaceError
+
+    out = tmp_path / "x.glb"
+    with pytest.raises(OSError) as ei, OutputPlan() as plan:
+        plan.file(out)
+        tmp = plan.temp(out)
+        assert is_temp_path(tmp) and tmp.parent == tmp_path and tmp.suffix == ".glb"
+        raise OSError(28, "No space left on device", str(tmp))
+    assert ei.value.filename == str(out)
+    with pytest.raises(NurbsfaceError) as ei, OutputPlan() as plan:
+        plan.file(out)
+        raise NurbsfaceError(f"{plan.temp(out)}: could not encode the image")
+    assert str(ei.value) == f"{out}: could not encode the image"
+    assert scrub_temp_names("/a/.x.glb.nf123-ab_c9.tmp.glb: Read-only file system") == \
+        "/a/x.glb: Read-only file system"
+
+
+def test_stale_temporaries_of_dead_processes_are_removed(tmp_path):
+    import subprocess
+    import sys
+
+    from nurbsface.core.atomic import OutputPlan
+
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()
+    stale = tmp_path / f".x.csv.nf{dead}-abc123.tmp.csv"
+    stale.write_text("half")
+    mine = tmp_path / f".x.csv.nf{os.getpid()}-zzz.tmp.csv"  # a live process: left alone
+    mine.write_text("busy")
+    other = tmp_path / ".notes.txt.nf1x.tmp"  # not our pattern: never touched
+    other.write_text("user")
+    with OutputPlan() as plan:
+        plan.file(tmp_path / "x.csv")
+        plan.temp(tmp_path / "x.csv").write_text("new")
+    assert not stale.exists() and mine.exists() and other.exists()
+    assert (tmp_path / "x.csv").read_text() == "new"
