@@ -2,7 +2,10 @@
 
 For every case: exit code 1 (130 for Ctrl+C / SIGTERM), exactly one line on stderr naming the
 right file, no traceback, every file that was in the folder before byte-identical afterwards, no
-temporary left behind. The inputs (a 642-vertex head with landmarks, its project, tiny videos)
+temporary left behind. Run it under xvfb-run like the other tests/app modules (the folder's
+conftest needs an X server); the CLI subprocesses themselves get no DISPLAY. The whole module
+takes about 1-3 minutes on a loaded 2-core machine (each case starts a Python process), so the
+longer tests are marked slow; all of them run by default. The inputs (a 642-vertex head with landmarks, its project, tiny videos)
 are made once per module in a temporary folder; each case runs in its own copy.
 """
 
@@ -359,6 +362,7 @@ def test_bad_input(case, name, args, expect):
 
 
 # --------------------------------------------------------------------------- successes
+@pytest.mark.slow
 def test_output_folder_keeps_what_was_there(case):
     """Item 1: --obj-seq into the project's own folder with --force adds the frames and
     deletes nothing (it used to delete the project, its video and the notes)."""
@@ -393,6 +397,7 @@ def test_bom_project_is_accepted(case):
     assert (case / "o.csv").read_text().startswith("frame,time")
 
 
+@pytest.mark.slow
 def test_degenerate_mesh_gives_no_warning_flood(case):
     """Item 11: zero-area triangles everywhere: at most one line, no numpy RuntimeWarning."""
     _files(case)
@@ -403,6 +408,7 @@ def test_degenerate_mesh_gives_no_warning_flood(case):
     assert res.returncode in (0, 1)
 
 
+@pytest.mark.slow
 def test_damaged_video_is_decoded_past_the_damage(case):
     """Item 9: a damaged stretch in the middle: the frames after it are read, the loss is told."""
     res = run_cli(["lips", "bad.mp4", "--out", "t.json", "--quiet"], case)

@@ -169,3 +169,30 @@ def test_stale_temporaries_of_dead_processes_are_removed(tmp_path):
         plan.temp(tmp_path / "x.csv").write_text("new")
     assert not stale.exists() and mine.exists() and other.exists()
     assert (tmp_path / "x.csv").read_text() == "new"
+
+
+def test_plan_checks_space_and_writability_up_front(tmp_path, monkeypatch):
+    """A full disk or a read-only folder is found when the output is declared, before the work,
+    and the message names the output (not a temporary)."""
+    import collections
+    import errno
+
+    from nurbsface.core import atomic
+    from nurbsface.core.atomic import OutputPlan
+    from nurbsface.core.errors import NurbsfaceError
+
+    out = tmp_path / "x.glb"
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(atomic.shutil, "disk_usage", lambda p: usage(10**9, 10**9 - 1000, 1000))
+    with pytest.raises(NurbsfaceError, match=r"x\.glb: not enough free space"), OutputPlan() as plan:
+        plan.file(out)
+    monkeypatch.undo()
+
+    def read_only(*a, **k):
+        raise OSError(errno.EROFS, "Read-only file system")
+
+    monkeypatch.setattr(atomic.tempfile, "mkstemp", read_only)
+    with pytest.raises(NurbsfaceError) as ei, OutputPlan() as plan:
+        plan.file(out)
+    assert str(ei.value) == f"{out}: cannot write in {tmp_path}: Read-only file system"
+    assert list(tmp_path.iterdir()) == []
