@@ -18,9 +18,24 @@ def _reject_constant(name: str):
     raise ValueError(f"{name} is not allowed (numbers must be finite)")
 
 
+#: the largest JSON data file read (bytes): bigger ones are refused before reading
+MAX_JSON_BYTES = 256 * 1024 * 1024
+
+
 def read_json(path, what: str = "data file"):
     """Parse the JSON file at ``path``; FileFormatError naming the file on any problem."""
+    import stat
+
     path = Path(path)
+    try:  # a device or FIFO would block or never end; a huge file would exhaust memory
+        st = path.stat()
+        if not stat.S_ISDIR(st.st_mode) and not stat.S_ISREG(st.st_mode):
+            raise FileFormatError(path, f"is not a regular file (a device or pipe), not a {what}")
+        if st.st_size > MAX_JSON_BYTES:
+            raise FileFormatError(path, f"is {st.st_size / 1e6:.0f} MB, larger than a {what} "
+                                  f"may be ({MAX_JSON_BYTES / 1e6:.0f} MB)")
+    except OSError:
+        pass  # reported below
     try:
         raw = path.read_bytes()
     except FileNotFoundError:

@@ -267,8 +267,13 @@ def open_video(path) -> VideoReader:
         raise FileFormatError(p, "no such file")
     if p.is_dir():
         raise FileFormatError(p, "is a folder, not a video file")
+    import stat
+
     try:
-        size = p.stat().st_size
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):  # a FIFO or device would block the read below
+            raise FileFormatError(p, "is not a regular file (a device or pipe), not a video")
+        size = st.st_size
         with open(p, "rb") as fh:
             head = fh.read(64)
     except OSError as exc:

@@ -219,6 +219,8 @@ def _files(case: Path) -> None:
     (case / "corners.landmarks.json").write_text(json.dumps(same))
     os.mkfifo(case / "fifo.obj")
     os.mkfifo(case / "fifo.landmarks.json")
+    os.mkfifo(case / "fifo.mp4")
+    os.mkfifo(case / "fifo.json")
     # a 'head' whose triangles all have zero area (degenerate: no numpy warnings on stderr)
     flat = case / "flat.obj"
     flat.write_text(obj.split("f ", 1)[0] + "".join(f"f {i} {i} {i + 1}\n" for i in range(1, 600)))
@@ -317,6 +319,9 @@ CASES: list[tuple[str, list[str], str]] = [
     ("project-landmarks-fifo", ["export", "fifo_lm.json", "--csv", "o.csv"], "fifo_lm.json"),
     ("project-lip-track-folder", ["export", "lip_dir.json", "--csv", "o.csv"], "lip_dir.json"),
     ("render-mesh-fifo", ["render", "--mesh", "fifo.obj", "--out", "o.png"], "fifo.obj"),
+    ("lips-video-fifo", ["lips", "fifo.mp4", "--out", "t.json"], "fifo.mp4"),
+    ("lipsync-track-fifo", ["lipsync", "v.mp4", "--out", "o.mp4", "--track", "fifo.json"],
+     "fifo.json"),
 ]
 
 EXTRA = {"grayscale-video": "grayscale"}
