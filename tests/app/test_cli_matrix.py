@@ -413,6 +413,13 @@ def test_degenerate_mesh_gives_no_warning_flood(case):
     assert res.returncode in (0, 1)
 
 
+def test_grayscale_video_gets_the_colour_hint(case):
+    """Item 9: 'no lips found' says that lips need colour when the video has none."""
+    res = run_cli(["lips", "gray.mp4", "--out", "t.json", "--quiet"], case)
+    assert res.returncode == 2, res.stderr
+    assert "no lips found" in res.stderr and "grayscale" in res.stderr, res.stderr
+
+
 @pytest.mark.slow
 def test_damaged_video_is_decoded_past_the_damage(case):
     """Item 9: a damaged stretch in the middle: the frames after it are read, the loss is told."""
