@@ -33,7 +33,7 @@ from psygnal import Signal
 
 from .atomic import atomic_write_json
 from .errors import FileFormatError
-from .jsonio import check_header, read_json
+from .jsonio import Reader, check_header, read_json
 from .nurbs import NurbsCurve, rational_points, uniform_params
 
 __all__ = [
@@ -213,9 +213,9 @@ class FaceInfo:
             if k not in d:
                 raise FileFormatError(source, "missing", f"face.{k}")
             if k in shapes:
-                kw[k] = _array(d[k], shapes[k], source, f"face.{k}")
+                kw[k] = Reader(source).numbers(d[k], f"face.{k}", shapes[k])
             else:
-                kw[k] = _number(d[k], source, f"face.{k}", lo=0.0, strict=(k == "scale"))
+                kw[k] = Reader(source).number(d[k], f"face.{k}", lo=0.0, lo_open=(k == "scale"))
         return cls(**kw)
 
     def mirror_x(self, pts) -> np.ndarray:
@@ -261,46 +261,6 @@ class FaceInfo:
             band_mid = min(band_mid, 0.98 * sep)
         band = band_mid + (band_side - band_mid) * smoothstep((t - side_start) / (side_end - side_start))
         return smoothstep(0.5 + h / np.maximum(band, _EPS))
-
-
-# =========================================================================== validation helpers
-def _number(v, source, field, lo=None, hi=None, strict=False) -> float:
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise FileFormatError(source, f"must be a finite number, got {v!r}", field)
-    if lo is not None and (v < lo or (strict and v <= lo)):
-        raise FileFormatError(source, f"must be {'>' if strict else '>='} {lo}, got {v!r}", field)
-    if hi is not None and v > hi:
-        raise FileFormatError(source, f"must be <= {hi}, got {v!r}", field)
-    return float(v)
-
-
-def _int(v, source, field, lo=None, hi=None) -> int:
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise FileFormatError(source, f"must be an integer, got {v!r}", field)
-    if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise FileFormatError(source, f"must be in [{lo}, {hi}], got {v!r}", field)
-    return int(v)
-
-
-def _array(v, shape, source, field) -> np.ndarray:
-    try:
-        a = np.array(v, dtype=float)
-    except (TypeError, ValueError):
-        raise FileFormatError(source, "must be an array of numbers", field) from None
-    if any(s is not None and s != t for s, t in zip(shape, a.shape)) or a.ndim != len(shape):
-        raise FileFormatError(source, f"must have shape {tuple('n' if s is None else s for s in shape)}, "
-                              f"got {a.shape}", field)
-    if not np.all(np.isfinite(a)):
-        raise FileFormatError(source, "contains NaN or infinite values", field)
-    return a
-
-
-def _str(v, source, field, choices=None) -> str:
-    if not isinstance(v, str) or not v:
-        raise FileFormatError(source, f"must be a non-empty string, got {v!r}", field)
-    if choices is not None and v not in choices:
-        raise FileFormatError(source, f"must be one of {', '.join(choices)}, got {v!r}", field)
-    return v
 
 
 class _Binding:
@@ -420,7 +380,7 @@ class Control:
 def _common_fields(d, source, cls) -> dict:
     if not isinstance(d, dict):
         raise FileFormatError(source, "each muscle must be an object", "muscles")
-    name = _str(d.get("name"), source, "muscles[].name")
+    name = Reader(source).string(d.get("name"), "muscles[].name")
     f = f"muscles.{name}"
     kw: dict[str, Any] = {"name": name}
     for p, spec in cls.PARAMS.items():
@@ -432,11 +392,11 @@ def _common_fields(d, source, cls) -> dict:
             raise FileFormatError(source, "missing", f"{f}.{p}")
         v = d[p]
         if kind == "float":
-            kw[p] = _number(v, source, f"{f}.{p}", spec[1], spec[2])
+            kw[p] = Reader(source).number(v, f"{f}.{p}", spec[1], spec[2])
         elif kind == "int":
-            kw[p] = _int(v, source, f"{f}.{p}", spec[1], spec[2])
+            kw[p] = Reader(source).integer(v, f"{f}.{p}", spec[1], spec[2])
         elif kind == "str":
-            kw[p] = _str(v, source, f"{f}.{p}", spec[1])
+            kw[p] = Reader(source).string(v, f"{f}.{p}") if spec[1] is None else Reader(source).choice(v, f"{f}.{p}", spec[1])
         elif kind == "bool":
             if not isinstance(v, bool):
                 raise FileFormatError(source, f"must be true or false, got {v!r}", f"{f}.{p}")
@@ -541,7 +501,7 @@ class LinearMuscle(Control):
     def from_dict(cls, d, source="muscles") -> LinearMuscle:
         kw = _common_fields(d, source, cls)
         f = f"muscles.{kw['name']}"
-        pts = _array(d.get("control_points"), (None, 3), source, f"{f}.control_points")
+        pts = Reader(source).numbers(d.get("control_points"), f"{f}.control_points", (None, 3))
         n = len(pts)
         if not 3 <= n <= 5:
             raise FileFormatError(source, f"a linear muscle has 3 to 5 control points, got {n}",
@@ -561,11 +521,11 @@ class LinearMuscle(Control):
         for i, e in enumerate(fat):
             if not isinstance(e, dict):
                 raise FileFormatError(source, "must be an object {index, coupling}", f"{f}.fat[{i}]")
-            fl.append({"index": _int(e.get("index"), source, f"{f}.fat[{i}].index", 0, n - 1),
-                       "coupling": _number(e.get("coupling"), source, f"{f}.fat[{i}].coupling", 0.0, 100.0)})
+            fl.append({"index": Reader(source).integer(e.get("index"), f"{f}.fat[{i}].index", 0, n - 1),
+                       "coupling": Reader(source).number(e.get("coupling"), f"{f}.fat[{i}].coupling", 0.0, 100.0)})
         w0 = None
         if "weights0" in d:
-            w0 = _array(d["weights0"], (n,), source, f"{f}.weights0")
+            w0 = Reader(source).numbers(d["weights0"], f"{f}.weights0", (n,))
             if np.any(w0 <= 0):
                 raise FileFormatError(source, "weights must be > 0", f"{f}.weights0")
         return cls(control_points=pts, fat=fl, weights0=w0, **kw)
@@ -675,7 +635,7 @@ class SphincterMuscle(Control):
     def from_dict(cls, d, source="muscles") -> SphincterMuscle:
         kw = _common_fields(d, source, cls)
         f = f"muscles.{kw['name']}"
-        pts = _array(d.get("control_points"), (None, 3), source, f"{f}.control_points")
+        pts = Reader(source).numbers(d.get("control_points"), f"{f}.control_points", (None, 3))
         n = len(pts)
         if n < kw["degree"] + 1 or n < 4:
             raise FileFormatError(source, f"a closed curve of degree {kw['degree']} needs at least "
@@ -684,15 +644,15 @@ class SphincterMuscle(Control):
         gains = d.get("gains")
         if not isinstance(cur, list) or not cur:
             raise FileFormatError(source, "must be a non-empty list of control point indices", f"{f}.current")
-        cur = [_int(c, source, f"{f}.current", 0, n - 1) for c in cur]
+        cur = [Reader(source).integer(c, f"{f}.current", 0, n - 1) for c in cur]
         if not isinstance(gains, list) or len(gains) != len(cur):
             raise FileFormatError(source, "must list one gain per current control point", f"{f}.gains")
-        gains = [_number(g, source, f"{f}.gains", 0.0, 1e3) for g in gains]
+        gains = [Reader(source).number(g, f"{f}.gains", 0.0, 1e3) for g in gains]
         if not kw["ra"] > 0 or not kw["rb"] > 0:
             raise FileFormatError(source, "ra and rb must be > 0", f"{f}.ra")
         w0 = None
         if "weights0" in d:
-            w0 = _array(d["weights0"], (n,), source, f"{f}.weights0")
+            w0 = Reader(source).numbers(d["weights0"], f"{f}.weights0", (n,))
             if np.any(w0 <= 0):
                 raise FileFormatError(source, "weights must be > 0", f"{f}.weights0")
         return cls(control_points=pts, current=cur, gains=gains, weights0=w0, **kw)
@@ -731,8 +691,8 @@ def split_teeth_groups(mesh, face: FaceInfo) -> dict[str, np.ndarray]:
     gum and neither "upper" nor "lower") divided into ``<name>:upper`` and ``<name>:lower``.
 
     Each connected piece (a tooth) goes whole to the side of the slit its centroid is on: below
-    the plane through the jaw axis and the mouth centre (:meth:`FaceInfo.lower_weight` > 1/2)
-    is the lower jaw. Returns {name: vertex indices} of all groups (the split ones added).
+    the slit line (the parabola through the mouth corners and the inner lip mid-point, in the
+    face frame) is the lower jaw. Returns {name: vertex indices} of all groups (the split ones added).
     """
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
@@ -754,8 +714,12 @@ def split_teeth_groups(mesh, face: FaceInfo) -> dict[str, np.ndarray]:
         _, lab = connected_components(adj, directed=False)
         cent = np.stack([np.bincount(lab, weights=mesh.vertices[vid, c]) for c in range(3)], 1)
         cent /= np.bincount(lab)[:, None]
-        low = face.lower_weight(cent, band_mid=max(face.lip_gap, 1e-3 * face.scale),
-                                band_side=0.45 * face.scale) > 0.5
+        keys = face.to_local(np.stack([face.mouth_corner_r, face.mouth_center,
+                                       face.mouth_corner_l]))
+        q = face.to_local(cent)
+        slit = np.polyval(np.polyfit(keys[:, 0], keys[:, 1], 2),
+                          np.clip(q[:, 0], keys[0, 0], keys[2, 0]))
+        low = q[:, 1] < slit
         out[g + ":lower"] = vid[low[lab]]
         out[g + ":upper"] = vid[~low[lab]]
     return out
@@ -810,7 +774,9 @@ class JawControl(Control):
             raise FileFormatError(source, "must be a list of group names", f"muscles.{kw['name']}.rigid_groups")
         return cls(rigid_groups=rg, **kw)
 
-    def weight_field(self, ctx, pts) -> np.ndarray:
+    def weight_field(self, ctx, pts, normals=None) -> np.ndarray:
+        """(k,) jaw weight of ``(k, 3)`` points; ``normals`` (k, 3): their surface normals (the
+        override above the slit then applies to downward-facing surfaces only)."""
         fc = ctx.face
         S = fc.scale
         w = fc.lower_weight(pts, band_mid=max(self.band_mid * fc.lip_gap, 1e-3 * S),
@@ -822,14 +788,20 @@ class JawControl(Control):
         w *= 1.0 - smoothstep((chin_y - q[:, 1]) / max(self.neck * S, _EPS))
         # Behind the lips the plane through the jaw axis rises above the slit, so the upper lip's
         # inner surface and the roof of the mouth would follow the jaw (a curtain across an
-        # open mouth). Between the mouth corners nothing above the slit line (the parabola
-        # through the corners and the inner lip mid-point) follows the jaw.
+        # open mouth). Between the mouth corners no downward-facing surface above the slit line
+        # (the parabola through the corners and the inner lip mid-point) follows the jaw; an
+        # upward-facing one above it (a lower lip's lining curling up behind the teeth, as on
+        # MakeHuman heads) belongs to the jaw and keeps its weight.
         keys = fc.to_local(np.stack([fc.mouth_corner_r, fc.mouth_center, fc.mouth_corner_l]))
         coef = np.polyfit(keys[:, 0], keys[:, 1], 2)
         half = max(0.5 * abs(keys[2, 0] - keys[0, 0]), _EPS)
         h_in = np.polyval(coef, np.clip(q[:, 0], keys[0, 0], keys[2, 0])) - q[:, 1]
         w_in = smoothstep(0.5 + h_in / max(0.45 * fc.lip_gap, 1e-3 * S))
-        lat = 1.0 - smoothstep((np.abs(q[:, 0] - keys[1, 0]) / half - 1.0) / 0.3)
+        # (fading out before the corners: the corners keep the lips' own weight, 1/2)
+        lat = 1.0 - smoothstep((np.abs(q[:, 0] - keys[1, 0]) / half - 0.75) / 0.25)
+        if normals is not None:
+            ny = np.asarray(normals, float) @ fc.axes[1]
+            lat = lat * smoothstep((0.2 - ny) / 0.4)
         return w * (1.0 - lat * (1.0 - w_in))
 
     def jaw_groups(self, groups) -> list[str]:
@@ -848,7 +820,8 @@ class JawControl(Control):
     def _bind(self, ctx):
         C = ctx.vertices[ctx.skin]
         w = np.zeros(len(ctx.vertices))
-        w[ctx.skin] = self.weight_field(ctx, C)
+        nrm = None if ctx.normals is None else ctx.normals[ctx.skin]
+        w[ctx.skin] = self.weight_field(ctx, C, nrm)
         for g in self.jaw_groups(ctx.groups):
             w[ctx.groups[g]] = 1.0
         idx = np.nonzero(w > 1e-9)[0]
@@ -1028,8 +1001,10 @@ class MuscleSet:
         Skin = vertices of the mesh groups named in ``skin_groups`` (all vertices when the mesh
         has none of them). Returns self.
         """
+        normals = None
         if mesh is not None:
             vertices = mesh.vertices
+            normals = mesh.vertex_normals()
             grp = split_teeth_groups(mesh, self.face)
             names = [g for g in self.skin_groups if g in mesh.groups]
             if skin is None:
@@ -1038,7 +1013,7 @@ class MuscleSet:
         v = np.array(vertices, dtype=float, order="C")  # a private copy: views may write theirs
         v.setflags(write=False)
         skin = np.arange(len(v)) if skin is None else np.asarray(skin, dtype=np.int64)
-        self._ctx = _Context(v, skin, groups or {}, self.face)
+        self._ctx = _Context(v, skin, groups or {}, self.face, normals)
         self._bound.clear()
         self._dirty = set(self.controls)
         self._out = None
