@@ -332,13 +332,17 @@ class FrameReader:
     (live mode), BGR ``uint8`` ``(h, w, 3)``. Made by :func:`open_frames` (a validated file) or
     :func:`open_camera`; ``fps`` is 0 for a camera (no clock of its own)."""
 
-    def __init__(self, cap, path, fps: float, frame_count: int, first: np.ndarray | None = None):
+    def __init__(self, cap, path, fps: float, frame_count: int, first: np.ndarray | None = None,
+                 source_index: np.ndarray | None = None):
         self.path = None if path is None else Path(path)
         self.fps = float(fps)
         self.frame_count = int(frame_count)
         self._cap = cap
         self._first = first      # frame 0, already decoded by open_video
         self._next = 0           # index of the frame the next read() returns
+        # variable frame rate: frame i of :meth:`get` (at i / fps s, as VideoReader yields it)
+        # is the file's frame source_index[i]
+        self._source_index = source_index
 
     def read(self) -> np.ndarray | None:
         """The next frame, or None at the end."""
@@ -370,11 +374,22 @@ class FrameReader:
             self._next = index
 
     def get(self, index: int) -> np.ndarray | None:
-        """Frame ``index`` (None outside the video)."""
+        """Frame ``index`` (None outside the video); for a variable-frame-rate file the frame
+        shown at ``index / fps`` s, the same one iterating :class:`VideoReader` gives."""
         if index < 0 or (self.frame_count and index >= self.frame_count):
             return None
+        if self._source_index is not None:
+            if index >= len(self._source_index):
+                return None
+            index = int(self._source_index[index])
         self.seek(index)
         frame = self.read()
+        if frame is None and self._source_index is not None and index > 0:
+            # OpenCV seeks a variable-rate file by its average rate and can land a frame past
+            # the last one: show the one before
+            self._next = -1
+            self.seek(index - 1)
+            frame = self.read()
         if frame is None:
             self._next = -1  # position unknown: the next get seeks
         return frame
@@ -395,7 +410,30 @@ def open_frames(path) -> FrameReader:
     r = open_video(path)
     cap, first = r._cap, r._first
     r._cap = r._first = None
-    return FrameReader(cap, r.path, r.fps, r.frame_count, first)
+    source_index = _slot_sources(r.path, r.fps) if r.variable_rate else None
+    count = len(source_index) if source_index is not None else r.frame_count
+    return FrameReader(cap, r.path, r.fps, count, first, source_index)
+
+
+def _slot_sources(path: Path, fps: float) -> np.ndarray | None:
+    """For each output frame ``k`` (at ``k / fps`` s) of a variable-frame-rate file, the index
+    (decode order) of the file's frame shown then: the last one whose timestamp is at most half
+    a frame later. From the packets' timestamps, nothing decoded. None when unknown."""
+    try:
+        import av
+
+        with av.open(str(path)) as c:
+            s = c.streams.video[0]
+            pts = [float(p.pts * p.time_base) for p in c.demux(s)
+                   if p.pts is not None and p.time_base is not None]
+    except Exception:  # noqa: BLE001 - then frames are taken one to one
+        return None
+    if not pts:
+        return None
+    t = np.sort(np.asarray(pts)) - min(pts)
+    n = int(np.floor(t[-1] * fps + 0.5)) + 1
+    slots = np.arange(n) / fps
+    return np.clip(np.searchsorted(t, slots + 0.5 / fps, side="right") - 1, 0, len(t) - 1)
 
 
 def open_camera(index: int) -> FrameReader:

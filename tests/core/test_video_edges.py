@@ -68,3 +68,22 @@ def test_grayscale_is_recognised(tmp_path):
     write_video(tmp_path / "c.mp4")
     assert is_grayscale_video(tmp_path / "g.mp4")
     assert not is_grayscale_video(tmp_path / "c.mp4")
+
+
+def test_frame_reader_of_a_vfr_file_shows_the_same_frames(tmp_path):
+    """The lip review shows frame i of the track beside frame i of the video: for a variable
+    rate file both are the frame at i / fps s (within one frame: OpenCV seeks such a file by
+    its average rate)."""
+    from nurbsface.core.video import open_frames
+
+    pts, t = [], 0
+    for i in range(30):
+        pts.append(t)
+        t += 60 if i % 2 == 0 else 20
+    write_video(tmp_path / "vfr.mp4", n=30, pts_ms=pts)
+    seq = [_level(f) for f in open_video(tmp_path / "vfr.mp4")]
+    with open_frames(tmp_path / "vfr.mp4") as fr:
+        assert fr.frame_count == len(seq)
+        got = [_level(fr.get(k)) for k in (0, 1, 3, 17, len(seq) - 1, 5)]
+    want = [seq[k] for k in (0, 1, 3, 17, len(seq) - 1, 5)]
+    assert all(abs(g - w) <= 1 for g, w in zip(got, want)), (got, want)
