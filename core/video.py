@@ -268,8 +268,13 @@ def open_video(path) -> VideoReader:
         raise FileFormatError(p, "no such file")
     if p.is_dir():
         raise FileFormatError(p, "is a folder, not a video file")
+    import stat
+
     try:
-        size = p.stat().st_size
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):  # a FIFO or device would block the read below
+            raise FileFormatError(p, "is not a regular file (a device or pipe), not a video")
+        size = st.st_size
         with open(p, "rb") as fh:
             head = fh.read(64)
     except OSError as exc:
@@ -379,7 +384,8 @@ class FrameReader:
             pass
 
     def get(self, index: int) -> np.ndarray | None:
-        """Frame ``index`` (None outside the video)."""
+        """Frame ``index`` (None outside the video); for a variable-frame-rate file the frame
+        shown at ``index / fps`` s, the same one iterating :class:`VideoReader` gives."""
         if index < 0 or (self.frame_count and index >= self.frame_count):
             return None
         self.seek(index)

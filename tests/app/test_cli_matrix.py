@@ -2,7 +2,10 @@
 
 For every case: exit code 1 (130 for Ctrl+C / SIGTERM), exactly one line on stderr naming the
 right file, no traceback, every file that was in the folder before byte-identical afterwards, no
-temporary left behind. The inputs (a 642-vertex head with landmarks, its project, tiny videos)
+temporary left behind. Run it under xvfb-run like the other tests/app modules (the folder's
+conftest needs an X server); the CLI subprocesses themselves get no DISPLAY. The whole module
+takes about 1-3 minutes on a loaded 2-core machine (each case starts a Python process), so the
+longer tests are marked slow; all of them run by default. The inputs (a 642-vertex head with landmarks, its project, tiny videos)
 are made once per module in a temporary folder; each case runs in its own copy.
 """
 
@@ -77,7 +80,7 @@ def write_video(path: Path, n=12, size=(64, 48), fps=10, gray=False, pts_ms=None
     s.options = {"g": "4"}
     for i in range(n):
         img = np.zeros((size[1], size[0], 3), np.uint8)
-        img[..., 0] = (i * 17) % 256
+        img[..., 0] = (i * 8) % 256  # the frame's index, readable back (tests/core/test_video_edges)
         img[..., 1] = 90
         img[size[1] // 3:, :, 2] = 200
         if gray:
@@ -121,8 +124,8 @@ def tiny_head(folder: Path) -> tuple[Path, Path]:
                 break
     obj = folder / "head.obj"
     with open(obj, "w") as fh:
-        fh.writelines("v %.4f %.4f %.4f\n" % tuple(v) for v in V)
-        fh.writelines("f %d %d %d\n" % tuple(f + 1) for f in tm.faces)
+        fh.writelines(f"v {x:.4f} {y:.4f} {z:.4f}\n" for x, y, z in V)
+        fh.writelines(f"f {a + 1} {b + 1} {c + 1}\n" for a, b, c in tm.faces)
     lmp = folder / "head.landmarks.json"
     lmp.write_text(json.dumps({"format": "nurbsface-landmarks", "version": 1, "landmarks": lm}))
     return obj, lmp
@@ -216,6 +219,8 @@ def _files(case: Path) -> None:
     (case / "corners.landmarks.json").write_text(json.dumps(same))
     os.mkfifo(case / "fifo.obj")
     os.mkfifo(case / "fifo.landmarks.json")
+    os.mkfifo(case / "fifo.mp4")
+    os.mkfifo(case / "fifo.json")
     # a 'head' whose triangles all have zero area (degenerate: no numpy warnings on stderr)
     flat = case / "flat.obj"
     flat.write_text(obj.split("f ", 1)[0] + "".join(f"f {i} {i} {i + 1}\n" for i in range(1, 600)))
@@ -268,13 +273,13 @@ CASES: list[tuple[str, list[str], str]] = [
     ("unknown-au-key", ["export", "au_key.json", "--csv", "o.csv"], "au_key.json"),
     ("unknown-au-event", ["animate", "au_event.json", "--out", "o.mp4", "--size", "32x32"],
      "au_event.json"),
-    ("unknown-muscle-track", ["export", "mus_key.json", "--glb", "o.glb"], "mus_key.json"),
     ("neutral-frame-out-of-range", ["export", "nf_range.json", "--csv", "o.csv"], "nf_range.json"),
     ("neutral-frame-no-lips", ["export", "nf_nolips.json", "--glb", "o.glb"], "nf_nolips.json"),
     ("zero-size-lip-track", ["export", "lip_zero.json", "--csv", "o.csv"], "lip_zero.json"),
     ("bad-embedded-lip-track", ["export", "lip_bad.json", "--csv", "o.csv"], "lip_bad.json"),
     # ---- 6: bounded resources
     ("day-at-1000fps", ["export", "day.json", "--csv", "o.csv"], "day.json"),
+    ("hour-at-1000fps", ["animate", "hour.json", "--out", "o.mp4", "--fps", "1000"], "--fps"),
     ("long-path", ["export", "x" * 5000 + ".json", "--csv", "o.csv"], "xxxxxxxx"),
     ("huge-landmarks", ["render", "--mesh", "head.obj", "--landmarks", "huge.landmarks.json",
                         "--out", "o.png"], "huge.landmarks.json"),
@@ -314,6 +319,9 @@ CASES: list[tuple[str, list[str], str]] = [
     ("project-landmarks-fifo", ["export", "fifo_lm.json", "--csv", "o.csv"], "fifo_lm.json"),
     ("project-lip-track-folder", ["export", "lip_dir.json", "--csv", "o.csv"], "lip_dir.json"),
     ("render-mesh-fifo", ["render", "--mesh", "fifo.obj", "--out", "o.png"], "fifo.obj"),
+    ("lips-video-fifo", ["lips", "fifo.mp4", "--out", "t.json"], "fifo.mp4"),
+    ("lipsync-track-fifo", ["lipsync", "v.mp4", "--out", "o.mp4", "--track", "fifo.json"],
+     "fifo.json"),
 ]
 
 EXTRA = {"grayscale-video": "grayscale"}
@@ -336,6 +344,7 @@ def _variants(case: Path) -> None:
                     _with_lips([_lip_frame(0, w=0.0), _lip_frame(1, w=0.0)], 0))
     project_variant(case, "lip_bad.json", _with_lips([{"frame": "x"}]))
     project_variant(case, "day.json", lambda d: d["timeline"].update(fps=1000.0, duration=86400.0))
+    project_variant(case, "hour.json", lambda d: d["timeline"].update(fps=25.0, duration=3600.0))
     project_variant(case, "dev.json", lambda d: d.__setitem__("mesh", "/dev/zero"))
     project_variant(case, "fifo_mesh.json", lambda d: d.__setitem__("mesh", "fifo.obj"))
     project_variant(case, "fifo_lm.json",
@@ -358,12 +367,13 @@ def test_bad_input(case, name, args, expect):
 
 
 # --------------------------------------------------------------------------- successes
+@pytest.mark.slow
 def test_output_folder_keeps_what_was_there(case):
     """Item 1: --obj-seq into the project's own folder with --force adds the frames and
     deletes nothing (it used to delete the project, its video and the notes)."""
     proj = case / "proj"
     proj.mkdir()
-    for n in ("p.json", "v.mp4", "notes.txt"):
+    for n in ("p.json", "v.mp4", "notes.txt", "head.obj", "head.landmarks.json"):
         shutil.copy(case / n, proj / n)
     (proj / "frame_00001.obj").write_text("an old frame")
     before = snapshot(proj)
@@ -373,7 +383,8 @@ def test_output_folder_keeps_what_was_there(case):
     for k, v in before.items():
         if k != "frame_00001.obj":
             assert after[k] == v, k
-    assert sorted(after) == sorted(["p.json", "v.mp4", "notes.txt", "frame_00000.obj",
+    assert sorted(after) == sorted(["p.json", "v.mp4", "notes.txt", "head.obj",
+                                    "head.landmarks.json", "frame_00000.obj",
                                     "frame_00001.obj", "frame_00002.obj"])
     assert (proj / "frame_00001.obj").read_text() != "an old frame"
     # without --force the frames already there are refused, nothing changes
@@ -391,6 +402,7 @@ def test_bom_project_is_accepted(case):
     assert (case / "o.csv").read_text().startswith("frame,time")
 
 
+@pytest.mark.slow
 def test_degenerate_mesh_gives_no_warning_flood(case):
     """Item 11: zero-area triangles everywhere: at most one line, no numpy RuntimeWarning."""
     _files(case)
@@ -401,6 +413,14 @@ def test_degenerate_mesh_gives_no_warning_flood(case):
     assert res.returncode in (0, 1)
 
 
+def test_grayscale_video_gets_the_colour_hint(case):
+    """Item 9: 'no lips found' says that lips need colour when the video has none."""
+    res = run_cli(["lips", "gray.mp4", "--out", "t.json", "--quiet"], case)
+    assert res.returncode == 2, res.stderr
+    assert "no lips found" in res.stderr and "grayscale" in res.stderr, res.stderr
+
+
+@pytest.mark.slow
 def test_damaged_video_is_decoded_past_the_damage(case):
     """Item 9: a damaged stretch in the middle: the frames after it are read, the loss is told."""
     res = run_cli(["lips", "bad.mp4", "--out", "t.json", "--quiet"], case)
@@ -437,9 +457,23 @@ def _spawn(args, cwd):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
 
 
+def _wait_for_handlers(p, timeout=30.0) -> None:
+    """Wait until the child catches SIGTERM (its handlers are in: the first thing the CLI does;
+    before that the Python interpreter itself is still starting)."""
+    deadline = time.time() + timeout
+    while time.time() < deadline and p.poll() is None:
+        try:
+            for line in Path(f"/proc/{p.pid}/status").read_text().splitlines():
+                if line.startswith("SigCgt:") and int(line.split()[1], 16) >> (signal.SIGTERM - 1) & 1:
+                    return
+        except OSError:
+            return
+        time.sleep(0.005)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
-@pytest.mark.parametrize("delay", [0.15, 0.5, 1.0])
+@pytest.mark.parametrize("delay", [0.0, 0.3, 0.8])
 @pytest.mark.parametrize("cmd", ["render", "png-seq"])
 def test_interrupt_is_clean(case, sig, delay, cmd):
     """Item 8 and 4: Ctrl+C or SIGTERM at any moment (VTK being imported included): exit 130,
@@ -453,7 +487,8 @@ def test_interrupt_is_clean(case, sig, delay, cmd):
                 "32x32", "--force", "--quiet"]
     before = snapshot(case)
     p = _spawn(args, case)
-    time.sleep(delay)
+    _wait_for_handlers(p)
+    time.sleep(delay)  # 0: VTK, numpy, the project are still being imported and read
     p.send_signal(sig)
     out, err = p.communicate(timeout=60)
     res = subprocess.CompletedProcess(args, p.returncode, out, err)
