@@ -410,10 +410,32 @@ def open_frames(path) -> FrameReader:
     """A :class:`FrameReader` over a file validated by :func:`open_video`."""
     r = open_video(path)
     if r.variable_rate:
-        return FrameReader(r)
+        fr = FrameReader(r)
+        n = _resampled_count(r.path, r.fps)
+        if n:
+            fr.frame_count = n
+        return fr
     cap, r._cap, r._first = r._cap, None, None  # constant rate: OpenCV's capture seeks
     cap.set(_cv2().CAP_PROP_POS_FRAMES, 0)
     return FrameReader(r, cap)
+
+
+def _resampled_count(path: Path, fps: float) -> int:
+    """How many frames iterating a variable-rate file yields at ``fps`` (one per slot up to the
+    last frame's timestamp, as :meth:`VideoReader._iter_av` places them), from the packets'
+    timestamps alone (nothing decoded); 0 when unknown."""
+    try:
+        import av
+
+        with av.open(str(path)) as c:
+            s = c.streams.video[0]
+            pts = [float(p.pts * p.time_base) for p in c.demux(s)
+                   if p.pts is not None and p.time_base is not None]
+    except Exception:  # noqa: BLE001 - the container's estimate stays
+        return 0
+    if not pts:
+        return 0
+    return int(math.floor((max(pts) - min(pts)) * fps + 0.5)) + 1
 
 
 def open_camera(index: int) -> FrameReader:
