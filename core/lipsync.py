@@ -177,13 +177,27 @@ def normalise(arrays: Mapping[str, np.ndarray], p0: Mapping[str, float]) -> dict
 
 
 def features(q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Signed parts of the normalised parameters (the columns of S); NaN or absent -> 0."""
+    """Signed parts of the normalised parameters (the columns of S); NaN or absent -> 0.
+
+    The lip heights are measured from the corner line, so corners that rise by ``lift`` lower
+    ``h1`` and deepen ``h2`` by as much with the lips themselves unmoved (geometry). The
+    lip-height features are the heights of the lips themselves: ``h1 + lift`` and
+    ``h2 - lift`` (``lift`` NaN or absent: 0, the heights as measured), so a frown's or a
+    smile's corner motion drives the corner muscles (lift-/lift+) and not, a second time, the
+    lip muscles (levator, mentalis, depressor labii), whose rows would otherwise fight the
+    corner rows (an ill-posed fit: :func:`derive_default_gains`).
+    """
     f = {}
+    lift = np.nan_to_num(np.asarray(q["lift"], float)) if "lift" in q else 0.0
     for k in ("w", "h1", "h2", "x_off", "delta", "lift"):
         if k not in q:
             f[k + "+"] = f[k + "-"] = np.zeros_like(np.asarray(q["w"], float))
             continue
         v = np.nan_to_num(np.asarray(q[k], float))
+        if k == "h1":
+            v = v + lift
+        elif k == "h2":
+            v = v - lift
         f[k + "+"] = np.maximum(v, 0.0)
         f[k + "-"] = np.maximum(-v, 0.0)
     f["gap+"] = np.maximum(np.nan_to_num(np.asarray(q["gap"], float)), 0.0)
@@ -688,7 +702,7 @@ DEFAULT_GAINS_FILE = "lipsync_gains.json"
 
 
 def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera | None = None,
-                         size=(640, 640), samples: int = 400, seed: int = 0,
+                         size=(640, 640), samples: int = 1200, seed: int = 0,
                          refine: bool = True) -> Gains:
     """Default gains for a head, from the head alone (no video).
 
@@ -850,7 +864,9 @@ def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, 
     # an entry whose feature never occurs in these frames is not determined by them: it keeps
     # its start value (otherwise the solver moves it on rounding noise)
     fit = np.array([free is None or bool(free(s)) for s in slots]) & np.any(F != 0, axis=0)
-    x0 = x_all[fit]
+    # a start exactly on the bound 0 can stall the bounded solver at its first step (its
+    # finite differences and scaling see no room): free entries start just inside
+    x0 = np.maximum(x_all[fit], 1e-3)
 
     def residual_free(xf):
         x = x_all.copy()
