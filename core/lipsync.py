@@ -38,7 +38,9 @@ table with the anatomy deciding where the extracted text is doubtful:
 - the inner mouth opening (gap+) -> the jaw (AU 26/27), which the outer contour alone cannot give;
 - corner lift (issue 11; :mod:`nurbsface.core.lips.shape`: the corners' height above the upper
   lip's inner midline, in mouth widths) up (lift+) -> zygomaticus major (a smile), down (lift-)
-  -> depressor anguli oris (a frown); rounding (round+: the lips' thickness per mouth width
+  -> depressor anguli oris (a frown); the lip-height features are taken net of it (``h1 +
+  lift``, ``h2 - lift``: the heights are measured from the corner line, so moved corners alone
+  change them), so corners and lips answer to their own muscles (:func:`features`); rounding (round+: the lips' thickness per mouth width
   rising, the width falling while the lips stay thick) -> orbicularis oris (a pucker).
 
 **Fidelity.** The same parameters are measured on the 3D result (:func:`measure_3d`): the lip
@@ -715,6 +717,13 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     this head's lip response, coupling included (a smile's corners rising also lowers h1), with no
     clip's statistics in it: first linearised (bounded least squares per sample, then NNLS), then
     refined through the true non-linear response (:class:`LipResponse`). Deterministic.
+
+    Well posed because the features separate the causes (:func:`features`): the lip-height
+    features are net of the corner lift, so a frown's corners answer to the depressor anguli
+    oris alone and a smile's to the zygomaticus, not also to levator / mentalis rows that
+    would compete with them (with the raw heights a small change of the head moved the frown
+    gain by a factor 6). 1200 samples keep the sampling spread of the entries to a few percent
+    (tests/core/test_lipsync_shape.py checks another seed and perturbed heads).
     """
     camera = camera or default_camera(mesh)
     groups, J = response_matrix(mesh, deform, names, camera, size)

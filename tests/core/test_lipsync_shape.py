@@ -163,6 +163,53 @@ def test_a_pucker_in_the_video_narrows_the_heads_mouth(rig):
     assert width(pose) < 0.9 * width(rest)
 
 
+def test_lip_height_features_are_net_of_the_corner_lift():
+    """Corners moved with the lips unmoved (the frown of :func:`_corners_moved`) give corner
+    features only: no lip-height feature for levator / mentalis to answer a second time."""
+    frames = _neutral_frames() + [_corners_moved(10, -3.0), _corners_moved(11, 3.0)]
+    r = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), L.default_gains())
+    f = L.features(r.q_video)
+    assert f["lift-"][10] == pytest.approx(0.05, abs=1e-6) and f["lift+"][11] == pytest.approx(0.05, abs=1e-6)
+    for k in ("h1+", "h1-", "h2+", "h2-"):
+        assert abs(f[k][10]) < 1e-9 and abs(f[k][11]) < 1e-9, k
+    # and a real lip change still reads as one with the corners still
+    q = {k: np.array([0.0]) for k in ("w", "x_off", "delta", "gap", "lift", "round")}
+    q.update(h1=np.array([0.04]), h2=np.array([-0.03]))
+    f = L.features(q)
+    assert f["h1+"][0] == pytest.approx(0.04) and f["h2-"][0] == pytest.approx(0.03)
+
+
+def test_default_gains_are_stable_under_small_changes_of_the_head(rig):
+    """derive_default_gains is well posed: another random sample, every muscle's response
+    scaled by up to +-5 % (a slightly different head, e.g. a jaw or teeth change), or the lower
+    lip's depressor 20 % weaker moves no entry by more than 25 % (before the lip-height features
+    were taken net of the corner lift, the teeth head moved the frown gain by a factor 6, and
+    the weaker depressor labii took it from 0.14 to 0.001)."""
+    mesh, ms = rig
+    shipped = L.default_gains().rows
+    rng = np.random.default_rng(7)
+    scale = {m: 1.0 + rng.uniform(-0.05, 0.05) for m in ms.names}
+    weak = {m: 0.8 if m.startswith("depressor_labii_inferioris") else 1.0 for m in ms.names}
+    base = mesh.vertices
+
+    def scaled(s):
+        def deform(acts):
+            out = base.copy()
+            for m, a in acts.items():
+                if a:
+                    out = out + (ms.deform({m: a}) - base) * s[m]
+            return out
+        return deform
+
+    for label, g in (("seed", L.derive_default_gains(mesh, ms.deform, ms.names, seed=1)),
+                     ("head", L.derive_default_gains(mesh, scaled(scale), ms.names)),
+                     ("weak DLI", L.derive_default_gains(mesh, scaled(weak), ms.names))):
+        for m, row in shipped.items():
+            for f, v in row.items():
+                got = g.rows.get(m, {}).get(f, 0.0)
+                assert abs(got - v) <= 0.25 * abs(v) + 0.02, (label, m, f, got, v)
+
+
 # --------------------------------------------------------------------------- easing
 def _gap_track(fps, lost_s=1.0, before_s=1.0, after_s=1.0, smile=True):
     n0, n1, n2 = (int(round(s * fps)) for s in (before_s, lost_s, after_s))
