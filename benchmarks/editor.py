@@ -20,7 +20,8 @@ In one run, on the built-in head in the real main window (1366x768, the docks as
   the video's own rate.
 
 Each figure is the median wall time from the input event until the last render it causes, and the
-ratio to the bare render median. The goal under a software renderer: every interactive update
+median of its ratios to a bare render measured just before each repeat (so that the ratio does not
+depend on how loaded the machine is). The goal under a software renderer: every interactive update
 under 50 ms and playback at the video's rate.
 """
 
@@ -98,6 +99,30 @@ def main() -> int:
 
     profiling = [False]
 
+    def bare_once() -> float:
+        """One render of the head alone in the same viewport (the overlay hidden meanwhile)."""
+        hidden = [a for name, a in vp.plotter.actors.items() if name != "head" and a.GetVisibility()]
+        for a in hidden:
+            a.SetVisibility(False)
+        settle()
+        t0 = time.perf_counter()
+        vp.render_now()
+        dt = time.perf_counter() - t0
+        for a in hidden:
+            a.SetVisibility(True)
+        vp.render_now()
+        return dt
+
+    pair_ratios: dict[str, list] = {}
+
+    def timed_pair(name, action) -> float:
+        """Like timed(), with a bare render measured just before: the ratio of the pair does
+        not depend on how loaded the machine is at that moment."""
+        b = bare_once()
+        dt = timed(action)
+        pair_ratios.setdefault(name, []).append(dt / b)
+        return dt
+
     prof = None
     if args.profile:
         import cProfile
@@ -128,7 +153,9 @@ def main() -> int:
         m = med(xs)
         results[name] = m
         flag = "ok" if m <= goal_ms else f"goal {goal_ms:.0f} ms"
-        print(f"{name:28s} {m:7.1f} ms  {m / base:5.2f}x  p90 {np.percentile(xs, 90) * 1e3:6.1f} ms  {flag}")
+        pr = pair_ratios.get(name)
+        ratio = float(np.median(pr)) if pr else m / base
+        print(f"{name:28s} {m:7.1f} ms  {ratio:5.2f}x  p90 {np.percentile(xs, 90) * 1e3:6.1f} ms  {flag}")
 
     # slider drag: one drag (sliderDown) of several steps; each step is one update
     win.dock_aus.raise_()
@@ -139,7 +166,7 @@ def main() -> int:
     row.slider.setSliderDown(True)
     for i in range(n):
         v = 100 + 37 * (i % 20)
-        xs.append(timed(lambda v=v: row.slider.setValue(v)))
+        xs.append(timed_pair("slider drag (AU12)", lambda v=v: row.slider.setValue(v)))
     row.slider.setSliderDown(False)
     ctl.end_drag()
     report("slider drag (AU12)", xs)
@@ -150,7 +177,7 @@ def main() -> int:
     xs = []
     for i in range(n):
         b = win.au_panel.expression_buttons[names[i % len(names)]]
-        xs.append(timed(lambda b=b: QTest.mouseClick(b, Qt.LeftButton)))
+        xs.append(timed_pair("expression click", lambda b=b: QTest.mouseClick(b, Qt.LeftButton)))
     report("expression click", xs)
 
     # muscle list click (mouse click on the row's visual rect)
@@ -162,7 +189,8 @@ def main() -> int:
         lw.scrollToItem(it)
         settle()
         c = lw.visualItemRect(it).center()
-        xs.append(timed(lambda c=c: QTest.mouseClick(lw.viewport(), Qt.LeftButton, Qt.NoModifier, c)))
+        xs.append(timed_pair("muscle list click",
+                             lambda c=c: QTest.mouseClick(lw.viewport(), Qt.LeftButton, Qt.NoModifier, c)))
     report("muscle list click", xs)
     ctl.select_muscle(None)
     settle()
@@ -209,7 +237,8 @@ def main() -> int:
                 f = (3 + 11 * i) % max(nf - 1, 1)
                 x = round(plot._x(f))
                 y = plot.height() // 2
-                xs.append(timed(lambda x=x, y=y: QTest.mouseClick(plot, Qt.LeftButton, Qt.NoModifier, QPoint(x, y))))
+                xs.append(timed_pair("lip-review scrub", lambda x=x, y=y: QTest.mouseClick(
+                    plot, Qt.LeftButton, Qt.NoModifier, QPoint(x, y))))
             report("lip-review scrub", xs)
             vfps = float(ctl.lip.track.fps)
             ctl.set_duration(max(ctl.timeline.duration, nf / vfps))
