@@ -36,6 +36,7 @@ from PySide6.QtWidgets import (
     QFormLayout,
     QLabel,
     QMenu,
+    QScrollBar,
     QSizePolicy,
     QToolTip,
     QWidget,
@@ -93,11 +94,39 @@ class TimelineView(QWidget):
         self._drag: dict | None = None
         self._scrubbing = False
         self.auto_fit = True     # fit the time axis to the widget until the user zooms/scrolls
+        # rows that do not fit scroll with the wheel or this bar (never out of sight entirely)
+        self.vbar = QScrollBar(Qt.Vertical, self)
+        self.vbar.setToolTip("More tracks: scroll (wheel)")
+        self.vbar.valueChanged.connect(self._on_vbar)
+        self.vbar.hide()
 
     def resizeEvent(self, ev) -> None:  # noqa: N802
         super().resizeEvent(ev)
         if self.auto_fit:
             self.fit()
+        self._sync_bar()
+
+    def visible_rows(self) -> int:
+        return max(1, int((self.height() - RULER_H) // ROW_H))
+
+    def max_row_offset(self) -> int:
+        return max(0, len(self.rows) - self.visible_rows())
+
+    def _sync_bar(self) -> None:
+        self.row_offset = max(0, min(self.row_offset, self.max_row_offset()))
+        m = self.max_row_offset()
+        bw = self.vbar.sizeHint().width()
+        self.vbar.setGeometry(self.width() - bw, RULER_H, bw, max(0, self.height() - RULER_H))
+        self.vbar.blockSignals(True)
+        self.vbar.setRange(0, m)
+        self.vbar.setPageStep(self.visible_rows())
+        self.vbar.setValue(self.row_offset)
+        self.vbar.blockSignals(False)
+        self.vbar.setVisible(m > 0)
+
+    def _on_vbar(self, v: int) -> None:
+        self.row_offset = int(v)
+        self.update()
 
     # ------------------------------------------------------------------ model
     def set_model(self, rows: list[RowData], duration: float, fps: float) -> None:
@@ -109,7 +138,7 @@ class TimelineView(QWidget):
             self.selected = None
         if self.selected_event is not None and self.find_event(self.selected_event) is None:
             self.selected_event = None
-        self.row_offset = min(self.row_offset, max(0, len(rows) - 1))
+        self._sync_bar()
         self.update()
 
     def set_time(self, t: float) -> None:
@@ -492,7 +521,8 @@ class TimelineView(QWidget):
         elif ev.modifiers() & Qt.ShiftModifier or abs(ev.angleDelta().x()) > abs(dy):
             self.t0 = max(0.0, self.t0 - (dy or ev.angleDelta().x()) / 120 * 60 / self.px_per_s)
         else:
-            self.row_offset = max(0, min(len(self.rows) - 1, self.row_offset - (1 if dy > 0 else -1)))
+            self.row_offset = max(0, min(self.max_row_offset(), self.row_offset - (1 if dy > 0 else -1)))
+            self._sync_bar()
         self.update()
 
     def keyPressEvent(self, ev) -> None:  # noqa: N802

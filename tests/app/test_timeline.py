@@ -126,6 +126,7 @@ def test_events_expression_key_pose_and_playback(window, qtbot):
     assert ctl.time == 1.2 and shown and shown[-1] == 1.2
     assert all(b > a for a, b in zip(shown, shown[1:])), "the playhead went backwards"
     qtbot.waitUntil(lambda: window.viewport.render_count > renders, timeout=10000)
+    ctl.flush()  # the last tick's deformation is coalesced: the head shows the last frame
     assert np.allclose(window.viewport.vertices, ctl.vertices_at(1.2), atol=1e-4)
 
 
