@@ -52,7 +52,11 @@ class FrameSource:
         if i < 0 or (self.n and i >= self.n):
             return None
         if i != self._next:
-            self.cap.set(cv2.CAP_PROP_POS_FRAMES, i)
+            if self._next >= 0 and 0 < i - self._next <= 8:
+                for _ in range(i - self._next):  # playback skips a frame: decode on, no seek
+                    self.cap.grab()
+            else:
+                self.cap.set(cv2.CAP_PROP_POS_FRAMES, i)
         ok, img = self.cap.read()
         self._next = i + 1 if ok else -1
         if not ok:

@@ -299,6 +299,7 @@ class MainWindow(QMainWindow):
         lp.enableToggled.connect(g(c.lip.set_enabled))
         lp.plot.scrubbed.connect(g(self._scrub_frame))
         lp.liveRequested.connect(g(self._live_clicked))
+        lp.zoomToggled.connect(g(lambda _on: self._update_lip_frame()))
         self.live.started.connect(lambda: lp.set_live(True))
         self.live.stopped.connect(self._on_live_stopped)
         self.live.updated.connect(self._on_live_frame)
@@ -406,6 +407,33 @@ class MainWindow(QMainWindow):
         self.statusBar().showMessage(f"live mode: {why}", 8000)
         self.ctl.mark_dirty()
 
+    def _mouth_focus(self, i: int, found: bool):
+        """(QRectF around the lips of frame ``i`` or None, a readable caption)."""
+        from PySide6.QtCore import QRectF
+
+        lip = self.ctl.lip
+        rec = lip.track.frames[i]
+        d = rec.to_dict() if hasattr(rec, "to_dict") else rec
+        caption = f"frame {i}" + ("" if found else " · no lips found")
+        if found:
+            caption += (f" · w {d.get('w', 0):.1f} h1 {d.get('h1', 0):.1f} h2 {d.get('h2', 0):.1f} "
+                        f"gap {d.get('gap', 0):.1f} px · conf {d.get('confidence', 0):.2f}")
+        if not self.lip_panel.chk_zoom.isChecked() or not found:
+            return None, caption
+        try:
+            from nurbsface.core.lips.track import lip_contour
+
+            outer, _inner = lip_contour(d)
+        except Exception:  # noqa: BLE001 - no contour: show the whole frame
+            return None, caption
+        if not len(outer):
+            return None, caption
+        outer = np.asarray(outer, float)
+        lo, hi = outer.min(axis=0), outer.max(axis=0)
+        c = (lo + hi) / 2
+        half = max(hi[0] - lo[0], 1.0) * 1.1  # the mouth about half the width of the view
+        return QRectF(c[0] - half, c[1] - half * 0.6, 2 * half, 1.2 * half), caption
+
     def _scrub_frame(self, i: int) -> None:
         lip = self.ctl.lip
         if lip.track is not None:
@@ -444,14 +472,24 @@ class MainWindow(QMainWindow):
             return  # live frames are shown by _render_live
         lp.head_view.set_vertices(self.ctl.vertices)
         i = lip.frame_index(self.ctl.time)
+        if i is None and lip.track is not None and self.ctl.timeline is not None:
+            # the timeline's last frame may lie half a video frame past the video's last one
+            i = lip.frame_index(self.ctl.time - 0.5 / float(lip.track.fps))
         if i is None:
             lp.set_fidelity(None, None, False)
             if lip.track is not None:
+                n = len(lip.track.frames)
+                lp.video_view.placeholder = (f"no video frame here: the video has {n} frames "
+                                             f"({n / float(lip.track.fps):.2f} s with the lip offset)")
                 lp.video_view.set_image(None)
             return
+        lp.video_view.placeholder = lp.video_view.default_placeholder
         img = lip.frame_image(i)
-        lp.video_view.set_image(None if img is None else bgr_to_qimage(img))
         found = bool(lip.result.found[i]) if lip.result is not None else False
+        focus, caption = None, f"frame {i}"
+        if img is not None:
+            focus, caption = self._mouth_focus(i, found)
+        lp.video_view.set_image(None if img is None else bgr_to_qimage(img), focus, caption)
         lp.set_fidelity(i, lip.fidelity(i, self.ctl.vertices) if found else None, found)
         lp.plot.set_frame(i)
         self.lip_frame_shown = i

@@ -34,18 +34,44 @@ def bgr_to_qimage(img: np.ndarray) -> QImage:
 
 
 class ImageView(QWidget):
-    """Shows a QImage scaled to fit, aspect kept (never cv2.imshow)."""
+    """Shows a QImage scaled to fit, aspect kept (never cv2.imshow).
+
+    ``focus`` (a QRectF in image pixels, or None) shows only that part, enlarged: the lip review
+    zooms to the mouth. ``caption`` is drawn over the picture in the widget's own (readable) font.
+    """
 
     def __init__(self, placeholder: str = "", parent=None):
         super().__init__(parent)
         self.image: QImage | None = None
         self.placeholder = placeholder
+        self.default_placeholder = placeholder
+        self.focus: QRectF | None = None
+        self.caption = ""
         self.setMinimumSize(160, 120)
         self.setSizePolicy(QSizePolicy.Expanding, QSizePolicy.Expanding)
 
-    def set_image(self, img: QImage | None) -> None:
+    def set_image(self, img: QImage | None, focus: QRectF | None = None, caption: str = "") -> None:
         self.image = img
+        self.focus = focus
+        self.caption = caption
         self.update()
+
+    def source_rect(self) -> QRectF:
+        """The part of the image shown: ``focus`` grown to the widget's aspect, inside the image."""
+        iw, ih = self.image.width(), self.image.height()
+        if self.focus is None or self.focus.isEmpty():
+            return QRectF(0, 0, iw, ih)
+        f = QRectF(self.focus)
+        aspect = self.width() / max(self.height(), 1)
+        w, h = f.width(), f.height()
+        if w / max(h, 1e-6) < aspect:
+            w = h * aspect
+        else:
+            h = w / aspect
+        w, h = min(w, iw), min(h, ih)
+        x = min(max(f.center().x() - w / 2, 0.0), iw - w)
+        y = min(max(f.center().y() - h / 2, 0.0), ih - h)
+        return QRectF(x, y, w, h)
 
     def paintEvent(self, _ev) -> None:  # noqa: N802
         p = QPainter(self)
@@ -53,13 +79,19 @@ class ImageView(QWidget):
             p.fillRect(self.rect(), QColor(20, 21, 25))
             if self.image is None or self.image.isNull():
                 p.setPen(QColor(150, 150, 160))
-                p.drawText(self.rect(), Qt.AlignCenter | Qt.TextWordWrap, self.placeholder)
+                p.drawText(self.rect().adjusted(8, 8, -8, -8), Qt.AlignCenter | Qt.TextWordWrap, self.placeholder)
                 return
-            iw, ih = self.image.width(), self.image.height()
-            s = min(self.width() / iw, self.height() / ih)
-            w, h = iw * s, ih * s
+            src = self.source_rect()
+            s = min(self.width() / src.width(), self.height() / src.height())
+            w, h = src.width() * s, src.height() * s
             p.setRenderHint(QPainter.SmoothPixmapTransform)
-            p.drawImage(QRectF((self.width() - w) / 2, (self.height() - h) / 2, w, h), self.image)
+            p.drawImage(QRectF((self.width() - w) / 2, (self.height() - h) / 2, w, h), self.image, src)
+            if self.caption:
+                fm = p.fontMetrics()
+                box = QRectF(4, 4, min(self.width() - 8, fm.horizontalAdvance(self.caption) + 12), fm.height() + 6)
+                p.fillRect(box, QColor(0, 0, 0, 170))
+                p.setPen(QColor(235, 235, 235))
+                p.drawText(box, Qt.AlignCenter, self.caption)
         finally:
             p.end()
 
@@ -163,6 +195,7 @@ class LipReviewPanel(QWidget):
     cancelRequested = Signal()
     bakeRequested = Signal()
     enableToggled = Signal(bool)
+    zoomToggled = Signal(bool)
     liveRequested = Signal()
 
     def __init__(self, parent=None):
@@ -178,7 +211,10 @@ class LipReviewPanel(QWidget):
         self.chk_enabled = QCheckBox("Lip track drives the mouth")
         self.btn_live = QPushButton("Live…")
         self.btn_live.setToolTip("Drive the head live from a video played at its real speed (or a camera)")
-        for w in (self.btn_import, self.btn_bake, self.chk_enabled):
+        self.chk_zoom = QCheckBox("Zoom to the mouth")
+        self.chk_zoom.setToolTip("Show the video around the lips, enlarged, to judge them")
+        self.chk_zoom.setChecked(True)
+        for w in (self.btn_import, self.btn_bake, self.chk_enabled, self.chk_zoom):
             bar.addWidget(w)
         bar.addStretch(1)
         bar.addWidget(self.btn_live)
@@ -215,6 +251,7 @@ class LipReviewPanel(QWidget):
         self.btn_bake.clicked.connect(self.bakeRequested)
         self.chk_enabled.toggled.connect(self.enableToggled)
         self.btn_live.clicked.connect(self.liveRequested)
+        self.chk_zoom.toggled.connect(self.zoomToggled)
         self.set_has_track(False, False)
 
     def set_busy(self, busy: bool) -> None:
