@@ -256,6 +256,11 @@ class MainWindow(QMainWindow):
         ap = self.au_panel
         ap.valueEdited.connect(g(c.set_slider))
         ap.editFinished.connect(g(c.end_drag))
+        # a coarse head while a slider is dragged or the animation plays (latency, issue 15)
+        ap.dragStarted.connect(g(lambda: self.viewport.set_lod(True)))
+        ap.editFinished.connect(g(lambda: self.viewport.set_lod(self.ctl.playing)))
+        c.playStateChanged.connect(g(self.viewport.set_lod))
+        c.playStateChanged.connect(g(self.lip_panel.head_view.set_lod))
         ap.expressionClicked.connect(g(c.apply_expression))
         ap.resetClicked.connect(g(c.reset_pose))
         mp = self.muscle_panel

@@ -100,16 +100,17 @@ def main() -> int:
     profiling = [False]
 
     def bare_once() -> float:
-        """One render of the head alone in the same viewport (the overlay hidden meanwhile)."""
-        hidden = [a for name, a in vp.plotter.actors.items() if name != "head" and a.GetVisibility()]
-        for a in hidden:
-            a.SetVisibility(False)
+        """One render of the full head alone in the same viewport (everything else hidden
+        meanwhile, the coarse head too)."""
+        state = {name: a.GetVisibility() for name, a in vp.plotter.actors.items()}
+        for name, a in vp.plotter.actors.items():
+            a.SetVisibility(name == "head")
         settle()
         t0 = time.perf_counter()
         vp.render_now()
         dt = time.perf_counter() - t0
-        for a in hidden:
-            a.SetVisibility(True)
+        for name, a in vp.plotter.actors.items():
+            a.SetVisibility(state.get(name, True))
         vp.render_now()
         return dt
 
@@ -134,12 +135,7 @@ def main() -> int:
 
     n = args.repeat
     # the baseline: the same head in the same viewport with nothing else drawn
-    overlay = [a for name, a in vp.plotter.actors.items() if name != "head"]
-    for a in overlay:
-        a.SetVisibility(False)
-    bare = [timed(vp.render_now) for _ in range(n)]
-    for a in overlay:
-        a.SetVisibility(True)
+    bare = [bare_once() for _ in range(n)]
     with_overlay = med([timed(vp.render_now) for _ in range(n)])
     base = med(bare)
     n_tri = len(ctl.mesh.faces)

@@ -4,7 +4,8 @@ The panel holds no model: it shows values it is given (:meth:`AUPanel.set_values
 emit) and reports what the user does:
 
 - ``valueEdited(kind, target, value)`` while a slider moves (kind ``"au"`` or ``"muscle"``);
-- ``editFinished()`` when the slider is released (ends one undo step);
+- ``dragStarted()`` when a slider is pressed; ``editFinished()`` when it is released (ends one
+  undo step);
 - ``keyRequested(kind, target)`` from a row's key button (keyframe at the playhead);
 - ``expressionClicked(name)``; ``resetClicked()``; ``keyAllClicked()``.
 """
@@ -59,6 +60,7 @@ class SliderRow(QWidget):
         lay.addWidget(self.key)
         self.slider.valueChanged.connect(self._moved)
         self.slider.sliderReleased.connect(panel.editFinished)
+        self.slider.sliderPressed.connect(panel.dragStarted)
         self.key.clicked.connect(lambda: panel.keyRequested.emit(self.kind, self.target))
 
     def value(self) -> float:
@@ -85,6 +87,7 @@ class SliderRow(QWidget):
 class AUPanel(QWidget):
     valueEdited = Signal(str, str, float)
     editFinished = Signal()
+    dragStarted = Signal()
     keyRequested = Signal(str, str)
     expressionClicked = Signal(str)
     resetClicked = Signal()

@@ -145,6 +145,9 @@ class Viewport(QWidget):
         self._picker = None
         self.last_render_s = 0.0
         self.render_count = 0
+        self._lod = None          # (poly, actor, vertex idx (k,), FastNormals) of the coarse head
+        self._lod_on = False
+        self._full_pending: np.ndarray | None = None  # vertices the full head has not shown yet
 
     # ------------------------------------------------------------------ scene
     def set_mesh(self, mesh, vertices: np.ndarray | None = None, *, reset_camera: bool = True) -> None:
@@ -152,6 +155,9 @@ class Viewport(QWidget):
         if self._closed:
             return
         self.mesh = mesh
+        if self._lod is not None:
+            self.plotter.remove_actor(self._lod[1], render=False)
+        self._lod, self._lod_on, self._full_pending = None, False, None
         self.head = self._render_mod.add_head(self.plotter, mesh, vertices)
         self._base_rgb = np.asarray(self.head.poly.point_data["rgb"]).copy()
         self._normals = FastNormals(mesh.faces, mesh.n_vertices)
@@ -171,11 +177,84 @@ class Viewport(QWidget):
         is False: the caller renders)."""
         if self._closed or self.head is None:
             return
-        self.head.poly.points[:] = vertices
-        self._update_normals()
-        self.head.poly.Modified()
+        if self._lod_on:
+            # level of detail while dragging / playing: only the coarse head follows; the full
+            # one catches up when set_lod(False) ends the interaction
+            self._full_pending = np.array(vertices, dtype=float, copy=True)
+            poly, _actor, idx, normals = self._lod
+            poly.points[:] = self._full_pending[idx]
+            poly.point_data["Normals"] = normals(np.asarray(poly.points))
+            poly.Modified()
+        else:
+            self._full_pending = None
+            self.head.poly.points[:] = vertices
+            self._update_normals()
+            self.head.poly.Modified()
         if render:
             self.request_render()
+
+    #: vtkQuadricClustering divisions of the coarse head (about a sixth of the built-in head's
+    #: triangles; a software renderer draws it ~2.6x faster)
+    LOD_DIVISIONS = 90
+
+    def set_lod(self, on: bool) -> None:
+        """Show a coarse head (``on``) while a slider is dragged or the animation plays; back
+        to the full head (with the latest vertices) when it ends. Built on first use."""
+        on = bool(on)
+        if self._closed or self.head is None or on == self._lod_on:
+            return
+        if on and self._lod is None:
+            try:
+                self._build_lod()
+            except Exception:  # noqa: BLE001 - no LOD: the full head keeps rendering
+                log.exception("cannot build the coarse head")
+                return
+        self._lod_on = on
+        poly, actor, idx, _n = self._lod
+        if on:
+            poly.points[:] = self.vertices[idx]
+            poly.point_data["rgb"][:] = np.asarray(self.head.poly.point_data["rgb"])[idx]
+            poly.Modified()
+        elif self._full_pending is not None:
+            pending, self._full_pending = self._full_pending, None
+            self.set_vertices(pending, render=False)
+        actor.SetVisibility(on)
+        self.head.actor.SetVisibility(not on)
+        self.request_render()
+
+    @property
+    def lod_active(self) -> bool:
+        return self._lod_on
+
+    def _build_lod(self) -> None:
+        import pyvista as pv
+        import vtk
+        from scipy.spatial import cKDTree
+
+        rest = np.asarray(self.mesh.vertices, dtype=float)
+        qc = vtk.vtkQuadricClustering()
+        qc.SetInputData(self._render_mod.polydata(rest, self.mesh.faces))
+        n = self.LOD_DIVISIONS
+        qc.SetNumberOfDivisions(n, n, n)
+        qc.Update()
+        dec = pv.wrap(qc.GetOutput())
+        tri = np.asarray(dec.faces).reshape(-1, 4)[:, 1:]
+        idx = cKDTree(rest).query(np.asarray(dec.points))[1].astype(np.int64)
+        f = idx[tri]
+        keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+        used, inv = np.unique(f[keep].ravel(), return_inverse=True)
+        faces = inv.reshape(-1, 3)
+        poly = self._render_mod.polydata(self.vertices[used], faces)
+        poly.point_data["rgb"] = np.asarray(self.head.poly.point_data["rgb"])[used]
+        normals = FastNormals(faces, len(used))
+        poly.point_data["Normals"] = normals(np.asarray(poly.points))
+        poly.point_data.active_normals_name = "Normals"
+        actor = self.plotter.add_mesh(poly, scalars="rgb", rgb=True, smooth_shading=True, specular=0.15,
+                                      specular_power=12, ambient=0.12, diffuse=0.85, show_scalar_bar=False,
+                                      name="head_lod", pickable=False, reset_camera=False, render=False)
+        actor.SetVisibility(False)
+        mapper_poly = pv.wrap(actor.GetMapper().GetInput()) if actor.GetMapper().GetInput() is not None else poly
+        self._lod = (mapper_poly, actor, used, normals)
 
     def _update_normals(self) -> None:
         """Point normals for smooth shading, in place (FastNormals; core.render.update_normals
@@ -188,6 +267,9 @@ class Viewport(QWidget):
 
     @property
     def vertices(self) -> np.ndarray:
+        """The head's current vertices (n, 3) (while the coarse head shows: the latest ones)."""
+        if self._full_pending is not None:
+            return self._full_pending
         return np.asarray(self.head.poly.points)
 
     def set_highlight(self, weights: np.ndarray | None) -> None:
@@ -201,6 +283,9 @@ class Viewport(QWidget):
             w = np.clip(np.asarray(weights, dtype=float), 0.0, 1.0)[:, None] * 0.75
             rgb[:] = (self._base_rgb * (1 - w) + HIGHLIGHT_RGB * w).astype(np.uint8)
         self.head.poly.Modified()
+        if self._lod is not None:
+            self._lod[0].point_data["rgb"][:] = np.asarray(rgb)[self._lod[2]]
+            self._lod[0].Modified()
         self.request_render()
 
     def set_overlay(self, curves: list[tuple[str, np.ndarray]], control_points: list[tuple[str, np.ndarray]],
@@ -310,7 +395,14 @@ class Viewport(QWidget):
             return 0.0
         try:
             t0 = time.perf_counter()
-            self.plotter.reset_camera_clipping_range() if self.mesh is not None else None
+            if self.mesh is not None:
+                # the clipping range is a pass over every actor's bounds: only when the camera
+                # moved (VTK's trackball resets it itself while orbiting) or the scene changed
+                cam = self.plotter.renderer.GetActiveCamera()
+                key = (cam.GetMTime(), id(self.head))
+                if key != getattr(self, "_clip_key", None):
+                    self.plotter.reset_camera_clipping_range()
+                    self._clip_key = (cam.GetMTime(), id(self.head))
             self.plotter._render()
             dt = time.perf_counter() - t0
             self.last_render_s = dt

@@ -106,3 +106,21 @@ def test_overlay_actors_are_reused_and_follow_the_selection(viewport, head_mesh)
     viewport.set_overlay([("j", np.zeros((0, 3)))], [("j", np.zeros((0, 3)))], selected="j")
     viewport.render_now()
     assert not viewport.plotter.actors["cps"].GetVisibility()
+
+
+def test_level_of_detail_follows_and_hands_back_the_latest_vertices(viewport, head_mesh):
+    moved = head_mesh.vertices + np.array([0.0, 2.0, 0.0])
+    viewport.set_lod(True)
+    assert viewport.lod_active
+    poly, actor, idx, _n = viewport._lod
+    assert actor.GetVisibility() and not viewport.head.actor.GetVisibility()
+    assert 0 < len(idx) < head_mesh.n_vertices / 2
+    viewport.set_vertices(moved)
+    viewport.render_now()
+    assert np.allclose(np.asarray(poly.points), moved[idx])
+    assert np.allclose(viewport.vertices, moved)  # the latest, although the full head is stale
+    viewport.set_lod(False)
+    assert not actor.GetVisibility() and viewport.head.actor.GetVisibility()
+    assert np.allclose(np.asarray(viewport.head.poly.points), moved)
+    # the coarse head is the same surface: its points are vertices of the full one
+    assert np.allclose(np.asarray(poly.points), moved[idx])
