@@ -28,9 +28,9 @@ from PySide6.QtWidgets import (
 
 PARAM_LABELS = {
     "degree": "Degree", "reference": "Reference point (A)", "current": "Current point",
-    "K": "Contraction K", "zone_angle": "Zone angle Ω (°)", "rs": "Fall start Rs", "rf": "Fall finish Rf",
+    "K": "Contraction K", "zone_angle": "Zone angle Ω (°)", "rs": "Fall start Rs (model units)", "rf": "Fall finish Rf (model units)",
     "gain": "Weight gain", "samples": "Curve samples", "zone_axis": "Zone axis", "lip": "Lip side",
-    "ra": "Radius Ra", "rb": "Radius Rb", "max_angle": "Max angle (°)",
+    "ra": "Radius Ra (model units)", "rb": "Radius Rb (model units)", "max_angle": "Max angle (°)",
 }
 #: spin-box steps for float parameters
 STEPS = {"K": 0.05, "zone_angle": 1.0, "gain": 0.1}

@@ -193,9 +193,9 @@ class Viewport(QWidget):
         if render:
             self.request_render()
 
-    #: vtkQuadricClustering divisions of the coarse head (about a sixth of the built-in head's
-    #: triangles; a software renderer draws it ~2.6x faster)
-    LOD_DIVISIONS = 90
+    #: vtkQuadricClustering divisions of the coarse head, per face group (about a quarter of the
+    #: built-in head's triangles; a software renderer draws it ~2x faster)
+    LOD_DIVISIONS = 110
 
     def set_lod(self, on: bool) -> None:
         """Show a coarse head (``on``) while a slider is dragged or the animation plays; back
@@ -232,17 +232,46 @@ class Viewport(QWidget):
         from scipy.spatial import cKDTree
 
         rest = np.asarray(self.mesh.vertices, dtype=float)
-        qc = vtk.vtkQuadricClustering()
-        qc.SetInputData(self._render_mod.polydata(rest, self.mesh.faces))
+        faces_all = np.asarray(self.mesh.faces, dtype=np.int64)
+        # each face group (skin, eyes, teeth, ...) is simplified on its own, so that an eyelid
+        # and the eyeball under it never merge; small groups are kept whole
+        groups = [np.asarray(g, dtype=np.int64) for g in (self.mesh.groups or {}).values() if len(g)]
+        covered = np.zeros(len(faces_all), bool)
+        for g in groups:
+            covered[g] = True
+        if not groups or not covered.all():
+            groups.append(np.flatnonzero(~covered))
         n = self.LOD_DIVISIONS
-        qc.SetNumberOfDivisions(n, n, n)
-        qc.Update()
-        dec = pv.wrap(qc.GetOutput())
-        tri = np.asarray(dec.faces).reshape(-1, 4)[:, 1:]
-        idx = cKDTree(rest).query(np.asarray(dec.points))[1].astype(np.int64)
-        f = idx[tri]
+        tree = cKDTree(rest)
+        parts = []
+        for g in groups:
+            gf = faces_all[g]
+            if len(gf) < 4000:
+                parts.append(gf)
+                continue
+            qc = vtk.vtkQuadricClustering()
+            qc.SetInputData(self._render_mod.polydata(rest, gf))
+            qc.SetNumberOfDivisions(n, n, n)
+            qc.Update()
+            dec = pv.wrap(qc.GetOutput())
+            if dec.n_cells == 0:
+                parts.append(gf)
+                continue
+            tri = np.asarray(dec.faces).reshape(-1, 4)[:, 1:]
+            # snap to this group's own vertices
+            gv = np.unique(gf)
+            _, j = cKDTree(rest[gv]).query(np.asarray(dec.points))
+            parts.append(gv[j][tri])
+        f = np.concatenate(parts)
         keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-        used, inv = np.unique(f[keep].ravel(), return_inverse=True)
+        f = f[keep]
+        # wind every coarse triangle like the surface under it (clustering can flip some)
+        vn = FastNormals(faces_all, len(rest))(rest)
+        fn = np.cross(rest[f[:, 1]] - rest[f[:, 0]], rest[f[:, 2]] - rest[f[:, 0]])
+        flip = np.einsum("ij,ij->i", fn, vn[f].sum(axis=1)) < 0
+        f[flip] = f[flip][:, ::-1]
+        del tree
+        used, inv = np.unique(f.ravel(), return_inverse=True)
         faces = inv.reshape(-1, 3)
         poly = self._render_mod.polydata(self.vertices[used], faces)
         poly.point_data["rgb"] = np.asarray(self.head.poly.point_data["rgb"])[used]
