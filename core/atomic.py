@@ -413,3 +413,25 @@ def _rename_in(exc: BaseException, outs) -> None:
                 exc.filename = fix(str(exc.filename))
             if exc.filename2 is not None:
                 exc.filename2 = fix(str(exc.filename2))
+
+
+# --------------------------------------------------------------------------- atomic folders
+@contextlib.contextmanager
+def atomic_folder(path, *, force: bool = False, pattern: str = "*") -> Iterator[Path]:
+    """Yield a fresh temp folder beside ``path``; on success its files move into ``path``.
+
+    Only the files written into the temp folder are added to ``path`` (same-named ones are
+    replaced); nothing else in ``path`` is ever deleted. ``force=False`` refuses
+    (:class:`OutputExistsError`-like one-line error) when ``path`` already holds files named like
+    ``pattern``. On an exception the temp folder is deleted and ``path`` is left as it was.
+    When ``path`` is itself the temporary of an :class:`OutputPlan`, it
+    is used directly (the plan moves the files at the end of the run).
+    """
+    path = Path(path)
+    if is_temp_path(path):
+        path.mkdir(exist_ok=True)
+        yield path
+        return
+    with OutputPlan(force=force) as plan:
+        plan.folder(path, pattern)
+        yield plan.temp(path)

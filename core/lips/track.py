@@ -116,6 +116,9 @@ DENSER_INSIDE = 1.2
 #: Teeth (opening, not lips): L* at least TEETH_DL above the skin prototype's and chroma at most
 #: TEETH_CHROMA after the skin-referenced white balance.
 TEETH_DL, TEETH_CHROMA = 15.0, 8.0
+#: Teeth join the lip region when they touch it and this share of their pixels lies inside the
+#: lip region's bounding box.
+TEETH_INSIDE = 0.8
 #: Colour gates: the mouth's surround must look like skin (CIELAB hue in SKIN_HUE degrees,
 #: chroma >= SKIN_CHROMA_MIN: every human skin tone is a warm hue between red and yellow), the
 #: lip prototype redder than the skin's by LIP_REDDER a* units, and the surround within
@@ -662,6 +665,7 @@ class LipAnalyzer:
         self._face_angle: float | None = None
         self._anchor_w: float | None = None   # detector's mouth half-width (patch scale)
         self._mouth_off = np.zeros(2)   # mouth centre - face centre, face axes, face sizes
+        self._prior_off = np.zeros(2)   # tracked mouth - detector's mouth at acquisition (same)
         self._verified = -math.inf
         self._euro = None
 
@@ -674,13 +678,17 @@ class LipAnalyzer:
         with self._timed("verify"):
             return self.detector.detect_near(frame, fc, size, a)
 
-    @staticmethod
-    def _consistent(pose: _Pose, box) -> bool:
-        """Is the tracked mouth ``pose`` the mouth of the face ``box``? (VERIFY_TOL, VERIFY_W)"""
+    def _consistent(self, pose: _Pose, box) -> bool:
+        """Is the tracked mouth ``pose`` the mouth of the face ``box``? (VERIFY_TOL, VERIFY_W)
+
+        The tracked centre is compared with the detector's mouth moved by the offset between
+        the two seen at acquisition (``_prior_off``): the detector's mouth points have a bias
+        of their own for each face (a moustache lifts them), which is not drift."""
         (mc, mw, _) = box.mouth()
         c, s = math.cos(box.angle), math.sin(box.angle)
         d = (pose.center - np.asarray(mc)) / box.size
         dx, dy = c * d[0] + s * d[1], -s * d[0] + c * d[1]
+        dx, dy = dx - self._prior_off[0], dy - self._prior_off[1]
         if box.landmarks is not None and not (
                 VERIFY_CORNER_W[0] <= pose.w / max(mw, 1e-6) <= VERIFY_CORNER_W[1]):
             return False
@@ -786,13 +794,15 @@ class LipAnalyzer:
                 if res is not None:   # refine on a patch centred on the found mouth
                     res2 = self._analyse(frame_bgr, res[1], initial=False)
                     res = res2 if res2 is not None else res
+                    d = (res[1].center - np.asarray(mc)) / box.size
+                    self._prior_off = np.array([ca * d[0] + sa * d[1], -sa * d[0] + ca * d[1]])
                 if res is None:
                     self.reset()
             elif ran:
                 self._why = "no face"
         if res is None:
             self._lost += 1
-            return LipFrame(frame=idx, time=t, reason=self._why or "lost")
+            return LipFrame(frame=idx, time=t, reason=self._why or "lost (re-detection paced)")
         self._lost = 0
         rec, pose = res
         self._pose = pose
@@ -836,7 +846,8 @@ class LipAnalyzer:
         with self._timed("region"):
             meas = self._opening(region, fitted)
         with self._timed("finish"):
-            if not self._shape_gates(fitted.fit, patch, pose, initial, region, cl):
+            if not self._shape_gates(fitted.fit, patch, pose, initial, region, cl,
+                                     meas.w):
                 return None
             return self._to_image(patch, pose, fitted.fit, meas, region, seg, cl, initial)
 
@@ -956,6 +967,14 @@ class LipAnalyzer:
             touch = np.zeros(n_t, bool)
             touch[np.unique(lab_t[near & cl.teeth])] = True
             touch[0] = False
+            # ... and that lie within the lips' bounding box (TEETH_INSIDE of their pixels): a
+            # bright neutral highlight on the chin or cheek that touches the lips is not teeth
+            ys, xs = np.nonzero(mask)
+            box = np.zeros_like(mask)
+            box[ys.min():ys.max() + 1, xs.min():xs.max() + 1] = True
+            tot = np.bincount(lab_t.ravel(), minlength=n_t)
+            inside = np.bincount(lab_t[box], minlength=n_t)
+            touch &= inside >= TEETH_INSIDE * np.maximum(tot, 1)
             mask = mask | touch[lab_t]
         L, L_skin = seg.x[..., 0] / L_WEIGHT, float(seg.v[cl.skin, 0] / L_WEIGHT)
         lip_cols = _lip_columns(mask)
@@ -1000,12 +1019,14 @@ class LipAnalyzer:
                        h1_mid=max(meas.h1_mid + dy, 0.0), gap_center=meas.gap_center + dy)
 
     def _shape_gates(self, fit, patch: _Patch, pose: _Pose, initial: bool, region: _Region,
-                     cl: _Clusters) -> bool:
+                     cl: _Clusters, w_meas: float | None = None) -> bool:
         """Stage *presence gates* (shape): plausible width and height in patch units
         (PLAUSIBLE_W, PLAUSIBLE_H), the corner line within MAX_TURN of the face's roll
         (MATH.md §8.3), a width plausible for the face (FACE_W), a model that fits at all, and
-        lips that differ from skin in colour (SEP_MIN)."""
-        w_p = fit.w
+        lips that differ from skin in colour (SEP_MIN). The width tested is the mouth's
+        (``w_meas``, widened to its ends) when given: the red region alone can stop well
+        short of the corners (thin or dark lips)."""
+        w_p = fit.w if w_meas is None else max(fit.w, w_meas)
         lo, hi = PLAUSIBLE_W_INIT if initial else PLAUSIBLE_W
         if not (lo * PATCH_W <= w_p <= hi * PATCH_W):
             return bool(self._fail("implausible width"))
