@@ -214,11 +214,17 @@ class LipReviewPanel(QWidget):
         self.chk_zoom = QCheckBox("Zoom to the mouth")
         self.chk_zoom.setToolTip("Show the video around the lips, enlarged, to judge them")
         self.chk_zoom.setChecked(True)
-        for w in (self.btn_import, self.btn_bake, self.chk_enabled, self.chk_zoom):
+        for w in (self.btn_import, self.btn_bake):
             bar.addWidget(w)
         bar.addStretch(1)
         bar.addWidget(self.btn_live)
         lay.addLayout(bar)
+        # the checkboxes on their own row: one row of everything is wider than a laptop allows
+        opts = QHBoxLayout()
+        opts.addWidget(self.chk_enabled)
+        opts.addWidget(self.chk_zoom)
+        opts.addStretch(1)
+        lay.addLayout(opts)
         prog = QHBoxLayout()
         self.progress = QProgressBar()
         self.progress.setTextVisible(True)
