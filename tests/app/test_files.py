@@ -56,6 +56,8 @@ def test_autosave_is_offered_on_open(window, tmp_path):
     assert window.file_open(str(path))
     assert asked and ctl.timeline.find_track("au", "12") is not None
     assert "recovered" in window.messages.text
+    # recovered work is not on disk yet: it shows as unsaved and is asked about on close
+    assert ctl.modified and "*" in window.windowTitle()
 
 
 def test_close_asks_about_unsaved_changes(window, monkeypatch):
