@@ -1,6 +1,7 @@
 """Throughput of ``nurbsface batch`` on Dask: 1 worker against 2, and Dask's cost per video.
 
-Run: OMP_NUM_THREADS=1 python benchmarks/batch.py [--n 40] [--frames 48] [--jobs lips] [--keep DIR]
+Run: OMP_NUM_THREADS=1 python benchmarks/batch.py [--n 40] [--frames 48] [--jobs lips] [--repeat R]
+     [--keep DIR]
 
 The corpus (``--n`` videos, default 40) is made in a temp folder from the shared clips
 (single_face, its tilt18 / closeup / dimwarm variants, the two speakers, face_noface): video
@@ -15,7 +16,9 @@ Then, in the same run:
   * batch with a LocalCluster of 1 worker, then of 2 (one thread each; the cluster's start is
     timed apart and not counted);
 and prints videos/s of each, the speedup of 2 workers over 1 (the goal on a 2-core machine is
->= 1.7x) and the cost of Dask per video ((1-worker time - direct time) / n).
+>= 1.7x), the cost of Dask per video ((1-worker time - direct time) / n) and the part of it
+that is Dask's own (1-worker wall time - the time spent inside its tasks); on a busy machine
+the first also holds the noise of the tasks' own run times.
 """
 
 from __future__ import annotations
@@ -110,6 +113,8 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=48, help="frames per video")
     ap.add_argument("--jobs", default="lips", help="jobs per video (as nurbsface batch --jobs)")
     ap.add_argument("--keep", type=Path, help="make the corpus and outputs here and keep them")
+    ap.add_argument("--repeat", type=int, default=1,
+                    help="run each of the three that many times and keep the best (a busy machine)")
     args = ap.parse_args(argv)
 
     import cv2
@@ -128,11 +133,20 @@ def main(argv=None) -> int:
         opts = options.to_dict()
 
         B._warm_worker()  # imports outside the timing, as the workers' plugin does
-        t = time.perf_counter()
-        direct = [B.process_video(str(it.path), str(work / "direct"), it.rel, opts) for it in items]
-        t_direct = time.perf_counter() - t
-        s1, t1, rows1 = run_cluster(items, work / "w1", 1, options)
-        s2, t2, rows2 = run_cluster(items, work / "w2", 2, options)
+        best: dict = {}
+        for rep in range(max(1, args.repeat)):
+            t = time.perf_counter()
+            direct = [B.process_video(str(it.path), str(work / f"direct{rep}"), it.rel, opts)
+                      for it in items]
+            runs = {"direct": (0.0, time.perf_counter() - t, direct),
+                    "w1": run_cluster(items, work / f"w1-{rep}", 1, options),
+                    "w2": run_cluster(items, work / f"w2-{rep}", 2, options)}
+            for k, v in runs.items():
+                if k not in best or v[1] < best[k][1]:
+                    best[k] = v
+        _, t_direct, direct = best["direct"]
+        s1, t1, rows1 = best["w1"]
+        s2, t2, rows2 = best["w2"]
 
         n = len(items)
         ok = sum(r["status"] == "done" for r in direct)
@@ -149,6 +163,12 @@ def main(argv=None) -> int:
         print(f"{'dask, 2 workers':24s} {t2:8.2f} {n / t2:9.2f} {t_direct / t2:9.2f}x"
               f"   (cluster start {s2:.1f} s, not counted)")
         print(f"speedup 2 workers / 1 worker: {t1 / t2:.2f}x (goal >= 1.7x on 2 quiet cores)")
+        inside = {name: sum((r.get("timings") or {}).get("total", 0.0) for r in rows)
+                  for name, rows in (("direct", direct), ("1 worker", rows1))}
+        print(f"time inside the task, summed: direct {inside['direct']:.2f} s, "
+              f"1 worker {inside['1 worker']:.2f} s (the rest of the 1-worker time is Dask's)")
+        print(f"Dask's own cost per video (1-worker wall time - time inside its tasks): "
+              f"{(t1 - inside['1 worker']) / n * 1000:.0f} ms")
         print(f"Dask cost per video: {(t1 - t_direct) / n * 1000:+.0f} ms "
               f"({(t1 - t_direct) / t_direct:+.1%} of the direct time; "
               f"direct {t_direct / n * 1000:.0f} ms a video)")

@@ -7,8 +7,12 @@ import pytest
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components, dijkstra
 
-from nurbsface.core.head import (HEAD_GROUPS, default_head_constants, default_head_mirror,
-                                 load_default_head)
+from nurbsface.core.head import (
+    HEAD_GROUPS,
+    default_head_constants,
+    default_head_mirror,
+    load_default_head,
+)
 from nurbsface.core.mesh import LANDMARK_NAMES
 
 
@@ -321,8 +325,8 @@ def test_generator_reproduces_the_shipped_head_coarsely(head):
 
 
 def test_cli_writes_the_three_files(tmp_path, capsys):
-    from nurbsface.headgen import main
     from nurbsface.core.mesh import load_landmarks
+    from nurbsface.headgen import main
 
     assert main(["--out", str(tmp_path), "--grid", "3"]) == 0
     with np.load(tmp_path / "default_head.npz", allow_pickle=False) as z:
@@ -495,3 +499,16 @@ def test_unsplit_teeth_group_is_split_per_tooth_by_the_slit(head):
     up, lo = parts["teeth:upper"], parts["teeth:lower"]
     assert np.abs(V[up] - head.vertices[up]).max() < 1e-9
     assert np.linalg.norm(V[lo] - head.vertices[lo], axis=1).min() > 1.0
+
+
+def test_shipped_params_file_holds_the_current_table():
+    """default_head.params.json records the table the shipped head was built from: the
+    generator's current table (rebuild with python -m nurbsface.headgen after changing it)."""
+    import json
+
+    from nurbsface.headgen import PARAMS
+    from nurbsface.resources import resource_path
+
+    shipped = json.loads(resource_path("default_head.params.json").read_text())
+    assert shipped["generator"] == "nurbsface.headgen"
+    assert shipped["params"] == json.loads(json.dumps(PARAMS))
