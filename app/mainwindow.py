@@ -672,9 +672,13 @@ class MainWindow(QMainWindow):
             if pts is not None:
                 cps.append((n, pts))
         pending = c.rest[c.pending] if c.pending else None
+        labels = None
         if c.landmark_target is not None and c.mesh.landmarks:
-            pending = c.rest[list(c.mesh.landmarks.values())]
+            names = list(c.mesh.landmarks)
+            pending = c.rest[[c.mesh.landmarks[n] for n in names]]
+            labels = (pending, [n.replace("_", " ") for n in names])  # picked dots are named
         self.viewport.set_overlay(curves, cps, c.selected, pending)
+        self.viewport.set_labels(*labels) if labels else self.viewport.set_labels(None, None)
         w = c.muscles.influence(c.selected) if (self.show_influence and c.selected) else None
         self.viewport.set_highlight(w)
 

@@ -180,7 +180,7 @@ class AUPanel(QWidget):
         self._align_labels()
         self._apply_filter(self.filter.text())
 
-    LABEL_MAX_PX = 190
+    LABEL_MAX_PX = 150
 
     def _align_labels(self) -> None:
         """One label width per panel, so every slider track starts in the same column; long

@@ -342,6 +342,22 @@ class Viewport(QWidget):
                                    else [np.asarray(pending, float).reshape(-1, 3)])
         self.request_render()
 
+    def set_labels(self, points: np.ndarray | None, texts: list[str] | None) -> None:
+        """Name points in the view (the landmarks picked so far); None removes the labels."""
+        if self._closed:
+            return
+        self.plotter.remove_actor("labels", render=False)
+        self.labels = []
+        if points is None or not len(points):
+            self.request_render()
+            return
+        self.labels = list(texts)
+        self.plotter.add_point_labels(np.asarray(points, float), self.labels, name="labels", font_size=11,
+                                      point_size=1, show_points=False, shape_opacity=0.55,
+                                      text_color="white", always_visible=True, render=False,
+                                      reset_camera=False)
+        self.request_render()
+
     #: actor name -> (rgb, line width or point size)
     _OVERLAY_STYLE = {"curves": (CURVE_RGB, 3), "curve_sel": (CURVE_SELECTED_RGB, 5),
                       "cps": (POINT_RGB, 9), "cps_sel": (POINT_SELECTED_RGB, 15), "pending": (PENDING_RGB, 14)}

@@ -138,11 +138,15 @@ def test_landmark_picking_and_template_placement(window, qtbot):
     ctl.muscles.set_data({"format": "nurbsface-muscles", "muscles": []} | {
         k: v for k, v in ctl.muscles.data().items() if k != "muscles"})
     assert ctl.muscles.names == []
+    assert not window.au_panel.hint.isHidden() and "no muscles" in window.au_panel.hint.text()
     window.muscle_panel.btn_lm_pick.setChecked(True)
     assert ctl.landmark_target == "forehead"
-    for name in list(ctl.missing_landmarks()):
+    for k, name in enumerate(list(ctl.missing_landmarks())):
         assert ctl.landmark_target == name
         ctl.pick_vertex(lm[name])  # the picking path itself is covered above
+        if k == 1:  # the dots picked so far are named in the view
+            window.flush_overlay()
+            assert "forehead" in window.viewport.labels and len(window.viewport.labels) == 2
     assert ctl.missing_landmarks() == [] and ctl.landmark_target is None
     assert window.muscle_panel.btn_place.isEnabled()
     window.muscle_panel.btn_place.click()
