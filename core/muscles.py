@@ -1167,8 +1167,8 @@ class MuscleSet:
         if not isinstance(sg, list) or not all(isinstance(g, str) for g in sg):
             raise FileFormatError(source, "must be a list of group names", "skin_groups")
         ms = d.get("muscles")
-        if not isinstance(ms, list) or not ms:
-            raise FileFormatError(source, "must be a non-empty list", "muscles")
+        if not isinstance(ms, list):  # empty is valid: a project on an imported head has none yet
+            raise FileFormatError(source, "must be a list of muscles", "muscles")
         controls = []
         seen = set()
         for i, m in enumerate(ms):

@@ -182,3 +182,36 @@ def test_imported_mesh_landmarks_picked_in_the_viewport_then_template(window, qt
     ctl.flush()
     lm = ctl.mesh.landmarks
     assert ctl.vertices[lm["mouth_corner_l"], 1] > rest[lm["mouth_corner_l"], 1]
+
+
+def test_imported_mesh_without_muscles_saves_and_reopens(window, tmp_path):
+    """Work lost before: a project on an imported head with no muscles yet saved fine but could
+    not be reopened ("muscles.muscles: must be a non-empty list")."""
+    from tests.conftest import shared_file
+
+    ctl = window.ctl
+    assert window.file_import_mesh(str(shared_file("meshes/makehuman_head.obj")))
+    assert ctl.muscles.names == []
+    window.muscle_panel.btn_lm_pick.setChecked(True)
+    ctl.pick_vertex(10)  # some work: one landmark picked
+    window.muscle_panel.btn_lm_pick.setChecked(False)
+    picked = dict(ctl.mesh.landmarks)
+    assert picked
+    target = tmp_path / "imported.nfproj"
+    assert ctl.save_project(target)
+    assert ctl.open_project(target), window.messages.text
+    assert ctl.mesh.n_vertices == 4727 and ctl.muscles.names == []
+    assert dict(ctl.mesh.landmarks) == picked
+    # a muscle set whose 'muscles' is not a list is still refused
+    import json
+
+    import pytest
+
+    from nurbsface.core.errors import FileFormatError
+    from nurbsface.core.project import Project
+
+    data = json.loads(target.read_text())
+    data["muscles"]["muscles"] = {}
+    target.write_text(json.dumps(data))
+    with pytest.raises(FileFormatError, match="muscles.muscles"):
+        Project.load(target)
