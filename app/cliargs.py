@@ -9,8 +9,19 @@ from pathlib import Path
 
 from nurbsface.core.render import VIEWS, parse_size
 
-__all__ = ["VIEWS", "size_arg", "fps_arg", "int_range", "float_range", "image_path",
+__all__ = ["HelpFormatter", "VIEWS", "size_arg", "fps_arg", "int_range", "float_range", "image_path",
            "out_path", "project_inputs", "check_frame_count", "MAX_FPS"]
+
+class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
+    """Shows an option's default once: not when the help text already says it ("(default: video
+    height)"), and never as "(default: None)" (a None default means "not given")."""
+
+    def _get_help_string(self, action):
+        text = action.help or ""
+        if "(default" in text or action.default is None:
+            return text
+        return super()._get_help_string(action)
+
 
 #: highest frame rate a command accepts
 MAX_FPS = 1000.0

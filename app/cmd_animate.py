@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from nurbsface.app.cliargs import (
     VIEWS,
+    HelpFormatter,
     check_frame_count,
     fps_arg,
     out_path,
@@ -21,7 +21,7 @@ def register(sub) -> None:
         help="render a project's timeline to MP4",
         description="Render the timeline of PROJECT (AU keyframes and events, muscle tracks, the "
                     "lip track) to an MP4 with the project's render settings.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("project", type=Path, help="project file (.json)")
     p.add_argument("--out", required=True, type=out_path, help="MP4 to write")

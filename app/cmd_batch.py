@@ -15,12 +15,12 @@ failed, changed or never finished (``--force``: everything). Exit codes: 0 every
 
 from __future__ import annotations
 
-import argparse
 import signal
 import sys
 import time
 from pathlib import Path
 
+from nurbsface.app.cliargs import HelpFormatter
 from nurbsface.core.errors import NurbsfaceError
 
 
@@ -36,7 +36,7 @@ def register(sub) -> None:
             "(<name>.project.json) and 'export --glb' (<name>.glb) into DIR, mirroring the "
             "input folders. A manifest in DIR makes a re-run skip what is done; a summary "
             "table (batch-summary.csv/.json, worst videos first) is written at the end."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="video, folder or list file")
     p.add_argument("--out-dir", required=True, type=Path, metavar="DIR", help="output folder")

@@ -6,11 +6,11 @@ overwrite writes nothing. PROJECT may be ``builtin``: the built-in head with an 
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 from nurbsface.app.cliargs import (
     VIEWS,
+    HelpFormatter,
     check_frame_count,
     fps_arg,
     int_range,
@@ -31,7 +31,7 @@ def register(sub) -> None:
                     "animation; --baked makes the targets sampled frames of the exact muscle "
                     "deformation; --expressions exports the eight expressions and a cycle "
                     "through them instead.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("project", help="project file (.json) or 'builtin'")
     p.add_argument("--glb", type=out_path, help="glTF 2.0 binary to write")

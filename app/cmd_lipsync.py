@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from nurbsface.app.cliargs import int_range, out_path, project_inputs
+from nurbsface.app.cliargs import HelpFormatter, int_range, out_path, project_inputs
 
 
 def register(sub) -> None:
@@ -18,7 +17,7 @@ def register(sub) -> None:
             "with its extracted lip contour on the left, the 3D head on the right. The report "
             "holds the per-frame fidelity (the 3D lips measured through the render camera against "
             "the video) and its median."),
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("video", type=Path, help="input video (MP4, MOV, ...)")
     p.add_argument("--out", required=True, type=out_path, help="side-by-side MP4 to write")

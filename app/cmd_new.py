@@ -2,10 +2,9 @@
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from nurbsface.app.cliargs import float_range, fps_arg, out_path
+from nurbsface.app.cliargs import HelpFormatter, float_range, fps_arg, out_path
 from nurbsface.core.errors import NurbsfaceError
 
 #: longest timeline ``new`` makes without a video (s)
@@ -19,7 +18,7 @@ def register(sub) -> None:
         description="Create a project: the built-in head or --mesh with --landmarks (the muscle "
                     "template is placed on it), optionally a --video whose lips are analysed and "
                     "stored as the timeline's lip source (and --bake into muscle keyframes).",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("project", type=out_path, help="project file to write (.json)")
     p.add_argument("--mesh", type=Path, help="head mesh (default: the built-in head)")

@@ -9,10 +9,9 @@ optionally with the muscles drawn over the skin (``--show-muscles``). Any head w
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
-from nurbsface.app.cliargs import float_range, image_path, out_path, size_arg
+from nurbsface.app.cliargs import HelpFormatter, float_range, image_path, out_path, size_arg
 from nurbsface.core.errors import NurbsfaceError
 from nurbsface.core.render import VIEWS
 
@@ -23,7 +22,7 @@ def register(sub) -> None:
         help="render a head (neutral, an expression, AUs or muscles) to PNG without a display",
         description="Render the built-in head (or --mesh FILE) to a PNG file, off-screen, "
                     "neutral or with an expression / action units / muscle activations.",
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        formatter_class=HelpFormatter,
     )
     p.add_argument("--out", type=image_path, help="PNG file to write (not with --all-expressions)")
     p.add_argument("--mesh", type=Path, help="head mesh (OBJ, PLY, STL, glTF/GLB); default: built-in head")
