@@ -461,7 +461,8 @@ class MainWindow(QMainWindow):
             return
         if self.live.running:
             return  # live frames are shown by _render_live
-        lp.head_view.set_vertices(self.ctl.vertices)
+        # the main view has just computed the normals of these vertices: share them
+        lp.head_view.set_vertices(self.ctl.vertices, normals=self.viewport.normals_for(self.ctl.vertices))
         i = lip.frame_index(self.ctl.time)
         if i is None and lip.track is not None and self.ctl.timeline is not None:
             # the timeline's last frame may lie half a video frame past the video's last one

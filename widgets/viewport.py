@@ -172,9 +172,12 @@ class Viewport(QWidget):
             self.set_preset(self._view)
         self.request_render()
 
-    def set_vertices(self, vertices: np.ndarray, render: bool = True) -> None:
+    def set_vertices(self, vertices: np.ndarray, render: bool = True, *,
+                     normals: np.ndarray | None = None) -> None:
         """Move the head's points in place (n, 3) and schedule a render (unless ``render``
-        is False: the caller renders)."""
+        is False: the caller renders). ``normals`` (n, 3): the point normals of ``vertices``
+        already computed by another view of the same mesh (:meth:`normals_for`), so that two
+        views of one head compute them once."""
         if self._closed or self.head is None:
             return
         if self._lod_on:
@@ -188,7 +191,11 @@ class Viewport(QWidget):
         else:
             self._full_pending = None
             self.head.poly.points[:] = vertices
-            self._update_normals()
+            if normals is not None and np.shape(normals) == np.shape(vertices):
+                self.head.poly.point_data["Normals"] = normals
+                self.head.poly.point_data.active_normals_name = "Normals"
+            else:
+                self._update_normals()
             self.head.poly.Modified()
         if render:
             self.request_render()
@@ -293,6 +300,16 @@ class Viewport(QWidget):
             self.head.poly.point_data.active_normals_name = "Normals"
         except Exception:  # noqa: BLE001
             self._render_mod.update_normals(self.head.poly)
+
+    def normals_for(self, vertices: np.ndarray) -> np.ndarray | None:
+        """This view's point normals when its full head shows exactly ``vertices`` (else None)."""
+        if self._closed or self.head is None or self._lod_on:
+            return None
+        pts = np.asarray(self.head.poly.points)
+        if pts.shape != np.shape(vertices) or not np.array_equal(pts, vertices):
+            return None
+        n = self.head.poly.point_data.get("Normals")
+        return None if n is None else np.asarray(n)
 
     @property
     def vertices(self) -> np.ndarray:

@@ -124,3 +124,20 @@ def test_level_of_detail_follows_and_hands_back_the_latest_vertices(viewport, he
     assert np.allclose(np.asarray(viewport.head.poly.points), moved)
     # the coarse head is the same surface: its points are vertices of the full one
     assert np.allclose(np.asarray(poly.points), moved[idx])
+
+
+def test_normals_shared_between_views_of_one_head(viewport, head_mesh):
+    """A second view of the same head takes the first one's normals only for the very same
+    vertices (one normals computation per update instead of one per view)."""
+    rest = np.array(head_mesh.vertices, dtype=float)  # a copy: the view may share the mesh's array
+    moved = rest + np.array([0.0, 0.002, 0.0]) * (rest[:, 1:2] > rest[:, 1].mean())
+    viewport.set_vertices(moved, render=False)
+    shared = viewport.normals_for(moved)
+    assert shared is not None
+    np.testing.assert_allclose(shared, viewport._normals(moved), atol=1e-12)
+    assert viewport.normals_for(rest) is None  # other vertices: compute them
+    viewport.set_vertices(rest, render=False, normals=shared)  # taken as given
+    np.testing.assert_array_equal(np.asarray(viewport.head.poly.point_data["Normals"]), shared)
+    viewport.set_vertices(rest, render=False, normals=np.zeros((3, 3)))  # wrong shape: computed
+    np.testing.assert_allclose(np.asarray(viewport.head.poly.point_data["Normals"]),
+                               viewport._normals(rest), atol=1e-12)
