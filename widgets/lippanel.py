@@ -249,6 +249,13 @@ class LipReviewPanel(QWidget):
         lay.addWidget(self.live_label)
         self.fidelity = QLabel("")
         self.fidelity.setTextFormat(Qt.RichText)
+        # the per-frame text must never resize the panel: a width set by its text grew the dock
+        # on every scrub, so both 3D views were resized and rendered a second time
+        for label in (self.live_label, self.fidelity):
+            label.setWordWrap(True)
+            label.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Fixed)
+        for label in (self.live_label, self.fidelity):
+            label.setFixedHeight(2 * label.fontMetrics().lineSpacing() + 4)
         lay.addWidget(self.fidelity)
         self.plot = ParamPlot()
         lay.addWidget(self.plot, 1)
