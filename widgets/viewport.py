@@ -40,19 +40,26 @@ class FastNormals:
     incidence matrix (n x m). ~5x faster than vtkPolyDataNormals on the built-in head, and the
     same result as core.mesh.vertex_normals (area weighting) for a consistent mesh."""
 
+    #: recompute everything (no accumulated rounding) every this many incremental updates
+    FULL_EVERY = 200
+
     def __init__(self, faces: np.ndarray, n_vertices: int):
         from scipy.sparse import csr_matrix
 
         f = np.asarray(faces, dtype=np.int64)
         m = len(f)
+        self.n = int(n_vertices)
         self.f0, self.f1, self.f2 = (np.ascontiguousarray(f[:, k]) for k in range(3))
         self.A = csr_matrix((np.ones(3 * m), (f.ravel(), np.repeat(np.arange(m), 3))),
                             shape=(n_vertices, m))
+        # incremental state: the last vertices, their face normals and unnormalised sums
+        self._last: np.ndarray | None = None
+        self._fn: np.ndarray | None = None
+        self._sum: np.ndarray | None = None
+        self._unit: np.ndarray | None = None
+        self._since_full = 0
 
-    def __call__(self, v: np.ndarray) -> np.ndarray:
-        """(n, 3) vertices -> (n, 3) unit normals (structure-of-arrays cross products)."""
-        x, y, z = np.ascontiguousarray(np.asarray(v, dtype=float).T)
-        f0, f1, f2 = self.f0, self.f1, self.f2
+    def _face_normals(self, x, y, z, f0, f1, f2) -> np.ndarray:
         ax, ay, az = x[f0], y[f0], z[f0]
         e1x, e1y, e1z = x[f1] - ax, y[f1] - ay, z[f1] - az
         e2x, e2y, e2z = x[f2] - ax, y[f2] - ay, z[f2] - az
@@ -60,11 +67,53 @@ class FastNormals:
         fn[:, 0] = e1y * e2z - e1z * e2y
         fn[:, 1] = e1z * e2x - e1x * e2z
         fn[:, 2] = e1x * e2y - e1y * e2x
-        n = self.A @ fn
+        return fn
+
+    @staticmethod
+    def _normalise(n: np.ndarray) -> np.ndarray:
         ln = np.sqrt(np.einsum("ij,ij->i", n, n))
         ln[ln < 1e-20] = 1.0
-        n /= ln[:, None]
-        return n
+        return n / ln[:, None]
+
+    def full(self, v: np.ndarray) -> np.ndarray:
+        """(n, 3) vertices -> (n, 3) unit normals, all faces recomputed (resets the state)."""
+        v = np.asarray(v, dtype=float)
+        x, y, z = np.ascontiguousarray(v.T)
+        self._fn = self._face_normals(x, y, z, self.f0, self.f1, self.f2)
+        self._sum = self.A @ self._fn
+        self._unit = self._normalise(self._sum)
+        self._last = v.copy()
+        self._since_full = 0
+        return self._unit.copy()
+
+    def __call__(self, v: np.ndarray) -> np.ndarray:
+        """(n, 3) vertices -> (n, 3) unit normals (a new array). Only the faces around vertices
+        that moved since the last call are recomputed (an expression or a muscle moves part of
+        the head); a large change, a new shape or every FULL_EVERY calls recompute all."""
+        v = np.asarray(v, dtype=float)
+        if (self._last is None or v.shape != self._last.shape or self._since_full >= self.FULL_EVERY):
+            return self.full(v)
+        moved = np.flatnonzero((v != self._last).any(axis=1))
+        if len(moved) == 0:
+            return self._unit.copy()
+        if len(moved) > self.n // 2:
+            return self.full(v)
+        mark = np.zeros(self.n, dtype=bool)
+        mark[moved] = True
+        fidx = np.flatnonzero(mark[self.f0] | mark[self.f1] | mark[self.f2])
+        f0, f1, f2 = self.f0[fidx], self.f1[fidx], self.f2[fidx]
+        x, y, z = v[:, 0], v[:, 1], v[:, 2]
+        fn = self._face_normals(x, y, z, f0, f1, f2)
+        d = fn - self._fn[fidx]
+        self._fn[fidx] = fn
+        verts = np.concatenate((f0, f1, f2))
+        for c in range(3):
+            self._sum[:, c] += np.bincount(verts, weights=np.tile(d[:, c], 3), minlength=self.n)
+        touched = np.unique(verts)
+        self._unit[touched] = self._normalise(self._sum[touched])
+        self._last[moved] = v[moved]
+        self._since_full += 1
+        return self._unit.copy()
 
 
 class _MouseFilter(QObject):

@@ -141,3 +141,26 @@ def test_normals_shared_between_views_of_one_head(viewport, head_mesh):
     viewport.set_vertices(rest, render=False, normals=np.zeros((3, 3)))  # wrong shape: computed
     np.testing.assert_allclose(np.asarray(viewport.head.poly.point_data["Normals"]),
                                viewport._normals(rest), atol=1e-12)
+
+
+def test_incremental_normals_match_a_full_computation(head_mesh):
+    """FastNormals recomputes only the faces around moved vertices: after a sequence of partial
+    moves (one region, another, back, a large change) it equals core.mesh.vertex_normals."""
+    from nurbsface.core.mesh import vertex_normals
+    from nurbsface.widgets.viewport import FastNormals
+
+    rest = np.array(head_mesh.vertices, dtype=float)
+    fnorm = FastNormals(head_mesh.faces, len(rest))
+    rng = np.random.default_rng(3)
+    v = rest.copy()
+    np.testing.assert_allclose(fnorm(v), vertex_normals(v, head_mesh.faces), atol=1e-9)
+    for k in range(6):
+        region = rng.choice(len(rest), size=2000 if k != 4 else 50000, replace=False)
+        v = v.copy()
+        v[region] += rng.normal(scale=0.3, size=(len(region), 3))
+        got = fnorm(v)
+        np.testing.assert_allclose(got, vertex_normals(v, head_mesh.faces), atol=1e-8)
+    # the returned array is the caller's: changing it does not change later results
+    got[:] = 0.0
+    np.testing.assert_allclose(fnorm(v), vertex_normals(v, head_mesh.faces), atol=1e-8)
+    np.testing.assert_allclose(fnorm(rest), vertex_normals(rest, head_mesh.faces), atol=1e-8)
