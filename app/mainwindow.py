@@ -269,6 +269,7 @@ class MainWindow(QMainWindow):
         mp.paramEdited.connect(g(c.set_muscle_param))
         mp.paramEditFinished.connect(g(c.end_drag))
         mp.fatEdited.connect(g(c.set_fat))
+        mp.drivenEdited.connect(g(c.set_driven))
         mp.highlightToggled.connect(g(self._set_show_influence))
         mp.landmarkTargetChosen.connect(g(self._pick_landmarks))
         mp.placeTemplateRequested.connect(g(c.place_template))
@@ -634,15 +635,17 @@ class MainWindow(QMainWindow):
             pts = c.muscles.control_points(sel)
             n = 0 if pts is None else len(pts)
             fat = getattr(ctrl, "fat", None)
+            driven = ([{"index": i, "gain": gn} for i, gn in zip(ctrl.current, ctrl.gains)]
+                      if c.muscles.kind(sel) == "sphincter" else None)
             # the form is rebuilt only when its shape changes (another kind or point count):
             # clicking through muscles of one kind just refills the values
-            psig = (n, tuple(params), fat is not None)
+            psig = (n, tuple(params), fat is not None, driven is not None)
             if psig == getattr(self, "_param_sig", None):
                 mp.current_params_for(sel)
-                mp.update_values(values, fat)
+                mp.update_values(values, fat, driven)
             else:
                 self._param_sig = psig
-                mp.show_params(sel, params, values, n, fat=fat)
+                mp.show_params(sel, params, values, n, fat=fat, driven=driven)
         else:
             if mp._current or mp.current_name():
                 mp.select(None)

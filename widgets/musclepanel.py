@@ -52,6 +52,23 @@ def format_fat(fat) -> str:
     return ", ".join(f"{f['index']}:{f['coupling']:g}" for f in fat or [])
 
 
+def parse_driven(text: str) -> list[dict]:
+    """'0:1, 4:0.8' -> [{'index': 0, 'gain': 1.0}, ...] (a sphincter's driven control points;
+    a missing gain is 1; ValueError on bad text)."""
+    out = []
+    for part in text.replace(";", ",").split(","):
+        part = part.strip()
+        if not part:
+            continue
+        i, _, g = part.partition(":")
+        out.append({"index": int(i), "gain": float(g) if g.strip() else 1.0})
+    return out
+
+
+def format_driven(driven) -> str:
+    return ", ".join(f"{d['index']}:{d['gain']:g}" for d in driven or [])
+
+
 class MusclePanel(QWidget):
     selected = Signal(str)                  # "" for none
     addRequested = Signal(str)              # "linear" | "sphincter"
@@ -64,6 +81,7 @@ class MusclePanel(QWidget):
     paramEdited = Signal(str, str, object)  # muscle, param, value
     paramEditFinished = Signal()
     fatEdited = Signal(str, object)         # muscle, list of {"index", "coupling"}
+    drivenEdited = Signal(str, object)      # sphincter, list of {"index", "gain"}
     highlightToggled = Signal(bool)
     landmarkTargetChosen = Signal(str)      # "" = stop picking landmarks
     placeTemplateRequested = Signal()
@@ -290,8 +308,9 @@ class MusclePanel(QWidget):
 
     # ------------------------------------------------------------------ parameters
     def show_params(self, name: str | None, params: dict[str, tuple], values: dict,
-                    n_points: int = 0, fat=None) -> None:
-        """Build the editor for muscle ``name``: ``params`` is the core PARAMS spec."""
+                    n_points: int = 0, fat=None, driven=None) -> None:
+        """Build the editor for muscle ``name``: ``params`` is the core PARAMS spec; ``fat``
+        (linear) / ``driven`` (sphincter: [{"index", "gain"}]) add their point lists."""
         self._filling = True
         try:
             while self.form.rowCount():
@@ -341,6 +360,14 @@ class MusclePanel(QWidget):
                 w.editingFinished.connect(lambda w=w: self._fat_edited(w.text()))
                 self.editors["fat"] = w
                 self.form.addRow("Fatty tissue", w)
+            if driven is not None:
+                w = QLineEdit(format_driven(driven))
+                w.setPlaceholderText("driven control points, e.g. 0:1, 4:1")
+                w.setToolTip("The sphincter's driven control points (index:gain): their weights grow "
+                             "with the activation and pull the ring; Ctrl+drag a point to move it")
+                w.editingFinished.connect(lambda w=w: self._driven_edited(w.text()))
+                self.editors["driven"] = w
+                self.form.addRow("Driven points", w)
             self.form.addRow(QLabel(f"<i>{n_points} control points — Ctrl+drag one on the skin to move it</i>"))
         finally:
             self._filling = False
@@ -349,7 +376,7 @@ class MusclePanel(QWidget):
         """The form (same shape) now edits muscle ``name``."""
         self.param_box.setTitle(f"Parameters — {name}" if name else "Parameters")
 
-    def update_values(self, values: dict, fat=None) -> None:
+    def update_values(self, values: dict, fat=None, driven=None) -> None:
         """Show new values in the existing editors (no signals, focus kept)."""
         self._filling = True
         try:
@@ -357,6 +384,10 @@ class MusclePanel(QWidget):
                 if p == "fat":
                     if not w.hasFocus():
                         w.setText(format_fat(fat))
+                    continue
+                if p == "driven":
+                    if not w.hasFocus():
+                        w.setText(format_driven(driven))
                     continue
                 v = values.get(p)
                 if v is None:
@@ -387,3 +418,12 @@ class MusclePanel(QWidget):
         except ValueError:
             return
         self.fatEdited.emit(self._current, fat)
+
+    def _driven_edited(self, text: str) -> None:
+        if self._filling or not self._current:
+            return
+        try:
+            driven = parse_driven(text)
+        except ValueError:
+            return
+        self.drivenEdited.emit(self._current, driven)

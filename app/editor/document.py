@@ -478,6 +478,16 @@ class EditorController(QObject):
                 m["fat"] = [dict(f) for f in fat]
         return self._structure_edit(data, f"Fatty tissue of {name}", select=name)
 
+    def set_driven(self, name: str, driven: list) -> bool:
+        """A sphincter's driven control points ``[{"index", "gain"}]`` (one undo step; refused
+        with a message when the muscle set would be invalid, e.g. an index out of range)."""
+        data = self.muscles.data()
+        for m in data["muscles"]:
+            if m["name"] == name:
+                m["current"] = [int(d["index"]) for d in driven]
+                m["gains"] = [float(d["gain"]) for d in driven]
+        return self._structure_edit(data, f"Driven points of {name}", select=name)
+
     def move_control_point(self, name: str, index: int, vid: int) -> bool:
         """Put control point ``index`` of ``name`` on vertex ``vid`` (drags merge)."""
         from nurbsface.core.commands import MoveControlPoint

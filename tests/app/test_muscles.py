@@ -215,3 +215,71 @@ def test_imported_mesh_without_muscles_saves_and_reopens(window, tmp_path):
     target.write_text(json.dumps(data))
     with pytest.raises(FileFormatError, match="muscles.muscles"):
         Project.load(target)
+
+
+def test_dragging_a_sphincter_driven_point(window, qtbot):
+    """The orbicularis oris's driven NURBS control points are picked and dragged like a linear
+    muscle's (Ctrl+drag in the view), as one undo step, and the mouth follows the moved point."""
+    ctl = window.ctl
+    name = next(n for n in ctl.muscles.names if ctl.muscles.kind(n) == "sphincter")
+    ctl.select_muscle(name)
+    ring = ctl.muscles.control(name)
+    k = int(ring.current[0])  # a driven point
+    vp = window.viewport
+    window.flush_overlay()
+    vp.render_now()
+    before = ctl.muscles.control_points(name)[k].copy()
+    disp0 = ctl.muscles.muscle_set.displacements({name: 1.0}).copy()
+    start = vp.world_to_display(before)[0]
+    end = start + np.array([14.0, 10.0])
+    n_cmds = ctl.undo_stack.count()
+    QTest.mousePress(vp.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(start[0]), round(start[1])))
+    assert vp._dragging == (name, k)
+    for f in (0.5, 1.0):
+        p = start + f * (end - start)
+        QTest.mouseMove(vp.plotter, QPoint(round(p[0]), round(p[1])))
+    QTest.mouseRelease(vp.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(end[0]), round(end[1])))
+    cp = ctl.muscles.control_points(name)[k]
+    assert not np.allclose(cp, before)
+    vid = int(np.argmin(np.linalg.norm(ctl.rest - cp, axis=1)))
+    assert np.allclose(cp, ctl.rest[vid])  # on a skin vertex
+    assert list(ring.current) == list(ctl.muscles.control(name).current)  # still driven
+    disp1 = ctl.muscles.muscle_set.displacements({name: 1.0})
+    assert np.abs(disp1 - disp0).max() > 1e-6  # the mouth's motion follows the moved point
+    assert ctl.undo_stack.count() == n_cmds + 1
+    ctl.undo_stack.undo()
+    assert np.allclose(ctl.muscles.control_points(name)[k], before)
+    np.testing.assert_allclose(ctl.muscles.muscle_set.displacements({name: 1.0}), disp0, atol=1e-9)
+
+
+def test_sphincter_driven_points_edited_in_the_form(window, qtbot):
+    """Which of the ring's control points are driven (and their gains) is edited in the
+    parameter form, as one undo step; a bad index is refused and changes nothing."""
+    ctl = window.ctl
+    name = next(n for n in ctl.muscles.names if ctl.muscles.kind(n) == "sphincter")
+    ctl.select_muscle(name)
+    qtbot.wait(50)
+    box = window.muscle_panel.editors["driven"]
+    ring = ctl.muscles.control(name)
+    before = (list(ring.current), list(ring.gains))
+    assert box.text() == ", ".join(f"{i}:{g:g}" for i, g in zip(*before))
+    disp0 = ctl.muscles.muscle_set.displacements({name: 1.0}).copy()
+    n = len(ring.control_points)
+    new = sorted({(before[0][0] + 1) % n, (before[0][0] + 3) % n})
+    box.setText(", ".join(f"{i}:0.7" for i in new))
+    box.editingFinished.emit()
+    ring = ctl.muscles.control(name)
+    assert list(ring.current) == new and ring.gains == [0.7] * len(new)
+    assert np.abs(ctl.muscles.muscle_set.displacements({name: 1.0}) - disp0).max() > 1e-6
+    ctl.undo_stack.undo()
+    ring = ctl.muscles.control(name)
+    assert (list(ring.current), list(ring.gains)) == before
+    # an index past the ring: refused with a message, nothing changes
+    idx = ctl.undo_stack.index()
+    box = window.muscle_panel.editors["driven"]
+    box.setText(f"{n + 5}:1")
+    box.editingFinished.emit()
+    assert ctl.undo_stack.index() == idx and not ctl.undo_stack.canUndo()
+    ring = ctl.muscles.control(name)
+    assert (list(ring.current), list(ring.gains)) == before
+    assert window.messages.text
