@@ -614,6 +614,23 @@ class MainWindow(QMainWindow):
             self._param_sig = None
         self._on_selection_changed()
 
+    def _show_landmark_reference(self, target: str | None) -> None:
+        """The built-in head with ``target``'s dot beside the landmark being picked (rendered
+        once per landmark and cached by core.landmark_ref)."""
+        mp = self.muscle_panel
+        if target is None:
+            mp.set_landmark_reference(None)
+            return
+        if getattr(mp, "lm_ref_name", None) == target:
+            return
+        try:
+            from nurbsface.core.landmark_ref import landmark_reference
+
+            mp.set_landmark_reference(landmark_reference(target), target)
+        except Exception as exc:  # noqa: BLE001 - a missing picture never stops the picking
+            log.warning("no reference picture for %s: %s", target, exc)
+            mp.set_landmark_reference(None)
+
     def _on_selection_changed(self) -> None:
         c = self.ctl
         mp = self.muscle_panel
@@ -625,6 +642,7 @@ class MainWindow(QMainWindow):
             # the built-in head has its landmarks: the box only matters for an imported head
             builtin = c.project is not None and not isinstance(c.project.mesh, Path)
             mp.lm_box.setVisible(not builtin or c.landmark_target is not None)
+            self._show_landmark_reference(c.landmark_target)
         sel = c.selected
         if c.muscles is not None and sel is not None and sel in c.muscles.names:
             if mp._current != sel or mp.current_name() != sel:

@@ -148,11 +148,13 @@ class AUPanel(QWidget):
     def set_targets(self, aus: list[tuple[str, str, str]], muscles: list[tuple[str, str]],
                     muscle_range: tuple[float, float] = (0.0, 1.0)) -> None:
         """``aus``: (id, label, description); ``muscles``: (name, label). Rebuilds the rows."""
+        # hide, never setParent(None): an unparented row is a top-level window, and rows that
+        # outlived their deleteLater showed as stray windows over the editor after Import Mesh
         for r in self.rows.values():
-            r.setParent(None)
+            r.hide()
             r.deleteLater()
         for h in self._headers:
-            h.setParent(None)
+            h.hide()
             h.deleteLater()
         self.rows, self._headers = {}, []
         while self.inner_lay.count():

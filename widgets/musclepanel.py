@@ -137,7 +137,14 @@ class MusclePanel(QWidget):
         self.btn_cancel.clicked.connect(self.cancelAddRequested)
 
         self.lm_box = QGroupBox("Landmarks (for an imported mesh)")
-        ll = QHBoxLayout(self.lm_box)
+        lv = QVBoxLayout(self.lm_box)
+        ll = QHBoxLayout()
+        lv.addLayout(ll)
+        # where the landmark being picked lies on the built-in head (core.landmark_ref)
+        self.lm_ref = QLabel()
+        self.lm_ref.setAlignment(Qt.AlignCenter)
+        self.lm_ref.hide()
+        lv.addWidget(self.lm_ref)
         self.lm_combo = QComboBox()
         self.lm_combo.setToolTip("Landmark to set with the next pick on the skin")
         self.btn_lm_pick = QPushButton("Pick")
@@ -291,6 +298,22 @@ class MusclePanel(QWidget):
                                   f"{n_points} picked.")
         else:
             self.add_hint.setText("Pick its points on the skin in order: the bony attachment first.")
+
+    def set_landmark_reference(self, path, name: str | None = None) -> None:
+        """Show the reference picture ``path`` (a PNG) of landmark ``name``; None hides it."""
+        if path is None:
+            self.lm_ref.clear()
+            self.lm_ref.hide()
+            self.lm_ref_name = None
+            return
+        from PySide6.QtGui import QPixmap
+
+        pm = QPixmap(str(path))
+        self.lm_ref.setPixmap(pm)
+        self.lm_ref.setToolTip(f"{name}: the red dot on the built-in head — click the same place "
+                               "on this head")
+        self.lm_ref.show()
+        self.lm_ref_name = name
 
     def set_landmarks(self, names: list[str], have: set, target: str | None) -> None:
         """The landmark list (✓ = set) and the one the next pick sets."""

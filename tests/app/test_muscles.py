@@ -283,3 +283,34 @@ def test_sphincter_driven_points_edited_in_the_form(window, qtbot):
     ring = ctl.muscles.control(name)
     assert (list(ring.current), list(ring.gains)) == before
     assert window.messages.text
+
+
+def test_landmark_reference_picture_beside_the_landmark_being_picked(window, qtbot, tmp_path, monkeypatch):
+    """Picking landmarks on an imported head shows the built-in head with that landmark's dot
+    (rendered by core.landmark_ref, cached), and follows the next landmark."""
+    from PIL import Image
+
+    from tests.conftest import shared_file
+
+    monkeypatch.setenv("NURBSFACE_CACHE", str(tmp_path))
+    ctl = window.ctl
+    mp = window.muscle_panel
+    assert window.file_import_mesh(str(shared_file("meshes/makehuman_head.obj")))
+    from PySide6.QtWidgets import QApplication
+
+    qtbot.wait(50)
+    # the old slider rows never show up as stray windows over the editor
+    assert [w for w in QApplication.topLevelWidgets() if w.isVisible()] == [window]
+    assert mp.lm_ref.isHidden()
+    mp.btn_lm_pick.setChecked(True)
+    first = ctl.landmark_target
+    assert not mp.lm_ref.isHidden() and mp.lm_ref_name == first
+    pngs = list(tmp_path.rglob(f"{first}_*.png"))
+    assert len(pngs) == 1
+    img = np.asarray(Image.open(pngs[0]).convert("RGB")).astype(int)
+    red = (img[..., 0] > 180) & (img[..., 1] < 90) & (img[..., 2] < 90)
+    assert red.sum() > 5  # the dot is in the picture
+    ctl.pick_vertex(10)
+    assert ctl.landmark_target != first and mp.lm_ref_name == ctl.landmark_target
+    mp.btn_lm_pick.setChecked(False)
+    assert mp.lm_ref.isHidden()
