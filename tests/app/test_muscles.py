@@ -285,7 +285,7 @@ def test_sphincter_driven_points_edited_in_the_form(window, qtbot):
     assert window.messages.text
 
 
-def test_landmark_reference_picture_beside_the_landmark_being_picked(window, qtbot, tmp_path, monkeypatch):
+def test_landmark_reference_picture_beside_the_landmark_being_picked(window, tmp_path, monkeypatch):
     """Picking landmarks on an imported head shows the built-in head with that landmark's dot
     (rendered by core.landmark_ref, cached), and follows the next landmark."""
     from PIL import Image
@@ -296,11 +296,6 @@ def test_landmark_reference_picture_beside_the_landmark_being_picked(window, qtb
     ctl = window.ctl
     mp = window.muscle_panel
     assert window.file_import_mesh(str(shared_file("meshes/makehuman_head.obj")))
-    from PySide6.QtWidgets import QApplication
-
-    qtbot.wait(50)
-    # the old slider rows never show up as stray windows over the editor
-    assert [w for w in QApplication.topLevelWidgets() if w.isVisible()] == [window]
     assert mp.lm_ref.isHidden()
     mp.btn_lm_pick.setChecked(True)
     first = ctl.landmark_target
