@@ -425,6 +425,11 @@ class LinearMuscle(Control):
         A->P_n): uncertainty register item 4.
     lip : "both", "upper" or "lower": restrict the influence to one side of the mouth slit with a
         smooth weight (:meth:`FaceInfo.lower_weight`), so a lip raiser does not lift the lower lip.
+    lining : 0..1, with ``lip = "upper"``: how much the upper lip's inner surface (the mucosa
+        behind the vermilion: the roof of the slit and the lip's back wall in front of the teeth)
+        follows the rise of the lip's front edge (:meth:`_lining`). A lip raiser pulls on the
+        whole lip, but the falloff from A reaches the lip's back less than its front, which would
+        leave the lining behind as a shelf over the teeth. 0 (default): the plain falloff.
     """
 
     TYPE = "linear"
@@ -440,11 +445,12 @@ class LinearMuscle(Control):
         "samples": ("int", 3, 200, 16),
         "zone_axis": ("str", ("centroid", "insertion"), None, "centroid"),
         "lip": ("str", ("both", "upper", "lower"), None, "both"),
+        "lining": ("float", 0.0, 1.0, 0.0),
     }
 
     def __init__(self, name, control_points, degree=2, reference=0, current=0, K=1.0,
                  zone_angle=45.0, rs=1.0, rf=2.0, gain=2.0, samples=16, zone_axis="centroid",
-                 lip="both", fat=(), weights0=None):
+                 lip="both", fat=(), weights0=None, lining=0.0):
         super().__init__(name)
         self.control_points = np.array(control_points, dtype=float)
         self.degree = int(degree)
@@ -458,6 +464,7 @@ class LinearMuscle(Control):
         self.samples = int(samples)
         self.zone_axis = zone_axis
         self.lip = lip
+        self.lining = float(lining)
         self.fat = [dict(index=int(f["index"]), coupling=float(f["coupling"])) for f in fat]
         n = len(self.control_points)
         self.weights0 = np.ones(n) if weights0 is None else np.array(weights0, dtype=float)
@@ -552,10 +559,89 @@ class LinearMuscle(Control):
             w = ctx.face.lower_weight(C[sel], band_mid=max(ctx.face.lip_gap, 1e-3 * ctx.face.scale),
                                       band_side=0.3 * ctx.face.scale)
             f[sel] *= w if self.lip == "lower" else 1.0 - w
-        keep = f > 0
+        F = f[:, None] * CA
+        G = None
+        if self.lining > 0 and self.lip == "upper" and np.any(f > 0):
+            t, p1, p2, s = self._lining(ctx, C, f)
+            if t is not None:
+                # the lining keeps (1 - t) of its own motion and takes t of the front edge's rise
+                # (its component along the face's up axis only: the lip's back wall stays in
+                # front of the teeth), linearly interpolated between the two nearest edge columns
+                G = self.lining * t[:, None] * ((1 - s)[:, None] * F[p1] + s[:, None] * F[p2])
+                F = F * (1.0 - self.lining * t)[:, None]
+        keep = np.any(F != 0, axis=1) if G is None else np.any((F != 0) | (G != 0), axis=1)
         idx = ctx.skin[keep]
-        F = f[keep, None] * CA[keep]
-        return _Binding(idx, F=np.ascontiguousarray(F), basis=basis, A=A, B=B, P=P, f=f[keep])
+        data = {}
+        if G is not None:
+            data["G"] = np.ascontiguousarray(G[keep])
+            data["up"] = ctx.face.axes[1].copy()
+        return _Binding(idx, F=np.ascontiguousarray(F[keep]), basis=basis, A=A, B=B, P=P,
+                        f=f[keep], **data)
+
+    @staticmethod
+    def _lining(ctx, C, f, bins: int = 49):
+        """Which skin points ``C`` (k, 3) are upper-lip lining, and which front edge they follow.
+
+        Returns ``(t, p1, p2, s)``: t (k,) 0..1 lining weight (1 on the slit's roof and the lip's
+        back wall, fading out toward the corners, up the back wall (toward the vestibule) and far
+        behind the lips (the palate)); p1, p2 (k,) indices into C of the lip's front-edge points
+        in the two x columns around each point, s (k,) the interpolation weight between them.
+        The front edge of a column is its most forward point just above the slit line (the
+        parabola through the corners and the mouth centre). (None, ...) if no edge is found.
+        """
+        fc = ctx.face
+        S = fc.scale
+        q = fc.to_local(C)
+        keys = fc.to_local(np.stack([fc.mouth_corner_r, fc.mouth_center, fc.mouth_corner_l]))
+        coef = np.polyfit(keys[:, 0], keys[:, 1], 2)
+        half = max(0.5 * abs(keys[2, 0] - keys[0, 0]), _EPS)
+        xr = (q[:, 0] - keys[1, 0]) / half
+        h = q[:, 1] - np.polyval(coef, np.clip(q[:, 0], keys[0, 0], keys[2, 0]))
+        # above the slit line (not fc.lower_weight: behind the lips its plane through the jaw
+        # axis rises above the slit's roof); in the slit the surface's facing decides
+        gap = max(fc.lip_gap, 1e-3 * S)
+        upper = smoothstep(0.5 + h / (0.45 * gap))
+        ny = nz = None
+        if ctx.normals is not None:
+            N = np.asarray(ctx.normals, float)[ctx.skin]
+            ny, nz = N @ fc.axes[1], N @ fc.axes[2]
+            upper = np.where(np.abs(h) < 0.5 * gap, smoothstep((-0.1 - ny) / 0.3) * (h > -0.5 * gap),
+                             upper)
+        # front-edge candidates: upper side, within 0.025 S above the slit, between the corners,
+        # not far behind the mouth centre, moved by the muscle
+        cand = (upper > 0.5) & (h >= 0) & (h < 0.025 * S) & (np.abs(xr) < 1.0) & (
+            q[:, 2] > keys[1, 2] - 0.4 * S) & (f > 0)
+        if not np.any(cand):
+            return None, None, None, None
+        edges = np.linspace(-1.0, 1.0, bins + 1)  # (an odd count: the midline is a column centre)
+        col = np.clip(np.digitize(xr, edges) - 1, 0, bins - 1)
+        ci = np.nonzero(cand)[0]
+        order = np.lexsort((q[ci, 2], col[ci]))  # by column, then z: the last of a column wins
+        ci, cc = ci[order], col[ci[order]]
+        last = np.r_[cc[1:] != cc[:-1], True]
+        front = np.full(bins, -1, np.int64)
+        front[cc[last]] = ci[last]
+        have = np.nonzero(front >= 0)[0]
+        if len(have) == 0:
+            return None, None, None, None
+        # empty columns take the nearest filled one
+        fill = have[np.abs(np.arange(bins)[:, None] - have[None, :]).argmin(axis=1)]
+        front = front[fill]
+        centres = 0.5 * (edges[1:] + edges[:-1])
+        u = np.clip((xr - centres[0]) / (centres[1] - centres[0]), 0, bins - 1)
+        c1 = np.minimum(np.floor(u).astype(np.int64), bins - 2)
+        s = u - c1
+        p1, p2 = front[c1], front[c1 + 1]
+        zf = (1 - s) * q[p1, 2] + s * q[p2, 2]
+        depth = zf - q[:, 2]
+        t = upper * smoothstep((depth - 0.02 * S) / (0.04 * S))           # behind the front
+        t *= 1.0 - smoothstep((depth - 0.28 * S) / (0.1 * S))              # not the palate
+        t *= 1.0 - smoothstep((h - 0.08 * S) / (0.26 * S))                 # up the back wall
+        t *= (h > -0.03 * S) * 1.0
+        t *= 1.0 - smoothstep((np.abs(xr) - 0.65) / 0.35)                  # not at the corners
+        if nz is not None:  # the lining faces down or back, never forward
+            t *= smoothstep((0.5 - nz) / 0.3)
+        return t, p1, p2, s
 
     def motion(self, a: float, b: _Binding | None = None):
         """(A, B, B') of the muscle at activation a (MATH.md 4.2)."""
@@ -572,8 +658,17 @@ class LinearMuscle(Control):
 
     def _apply(self, b, a, out):
         A, B, B2 = self.motion(a, b)
-        M = spiral_matrix(A, B, B2)
-        b.add(out, b.data["F"] @ M.T)
+        self._add(b, spiral_matrix(A, B, B2), out)
+
+    @staticmethod
+    def _add(b, M, out):
+        """Add the displacements for the motion matrix M (3, 3) into ``out``."""
+        d = b.data["F"] @ M.T
+        G = b.data.get("G")
+        if G is not None:
+            up = b.data["up"]
+            d += ((G @ M.T) @ up)[:, None] * up[None, :]
+        b.add(out, d)
 
 
 class SphincterMuscle(Control):
@@ -1123,8 +1218,7 @@ class MuscleSet:
                 M = spiral_matrices(bt["A"], bt["B"], e1.mean(axis=1))
                 for i, n in enumerate(bt["names"]):
                     if act[i] > 0.0:
-                        b = self._bound[n]
-                        b.add(out, b.data["F"] @ M[i].T)
+                        LinearMuscle._add(self._bound[n], M[i], out)
         for k, a in acts.items():
             if a > 0.0 and k not in linear:
                 c = self.controls[k]

@@ -214,7 +214,8 @@ def place_muscles(mesh: FaceMesh, template: dict | None = None, *, jaw_pivot=Non
                 zone_angle=float(m.get("zone_angle", 45.0)), rs=float(m.get("rs_frac", 0.75)) * L,
                 rf=float(m.get("rf_frac", 1.25)) * L, gain=float(m.get("gain", 2.0)),
                 samples=int(m.get("samples", 16)), zone_axis=m.get("zone_axis", "centroid"),
-                lip=m.get("lip", "both"), fat=m.get("fat", [])))
+                lip=m.get("lip", "both"), fat=m.get("fat", []),
+                lining=float(m.get("lining", 0.0))))
         elif t == "sphincter":
             controls.append(SphincterMuscle(
                 name, P, current=m["current"], gains=m["gains"], degree=int(m.get("degree", 3)),
