@@ -640,7 +640,7 @@ class LinearMuscle(Control):
         t *= (h > -0.03 * S) * 1.0
         t *= 1.0 - smoothstep((np.abs(xr) - 0.65) / 0.35)                  # not at the corners
         if nz is not None:  # the lining faces down or back, never forward
-            t *= smoothstep((0.5 - nz) / 0.3)
+            t *= smoothstep((np.maximum(-ny, -nz) - 0.2) / 0.4) * smoothstep((0.6 - nz) / 0.3)
         return t, p1, p2, s
 
     def motion(self, a: float, b: _Binding | None = None):

@@ -512,3 +512,62 @@ def test_shipped_params_file_holds_the_current_table():
     shipped = json.loads(resource_path("default_head.params.json").read_text())
     assert shipped["generator"] == "nurbsface.headgen"
     assert shipped["params"] == json.loads(json.dumps(PARAMS))
+
+
+def _first_hits(V, F, kind, xs, ys, z0=60.0):
+    """For rays toward -z from (x, y, z0): the kind of the first triangle hit (-1: none) and its z."""
+    a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
+    out_k = np.full((len(xs), len(ys)), -1)
+    out_z = np.full((len(xs), len(ys)), -np.inf)
+    d = np.array([0.0, 0.0, -1.0])
+    e1, e2 = b - a, c - a
+    p = np.cross(d, e2)
+    det = np.einsum("ij,ij->i", e1, p)
+    ok = np.abs(det) > 1e-12
+    inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+    for i, x in enumerate(xs):
+        for j, y in enumerate(ys):
+            s = np.array([x, y, z0]) - a
+            u = np.einsum("ij,ij->i", s, p) * inv
+            q = np.cross(s, e1)
+            v = (q @ d) * inv
+            t = np.einsum("ij,ij->i", e2, q) * inv
+            hit = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+            if hit.any():
+                k = np.nonzero(hit)[0][np.argmin(t[hit])]
+                out_k[i, j], out_z[i, j] = kind[k], z0 - t[k]
+    return out_k, out_z
+
+
+def test_bite_lip_shows_the_upper_teeth_resting_on_the_lower_lip(head, posed, consts):
+    """Front view of the midline: in bite lip the upper incisors are seen between the lips (they
+    are hidden in neutral but for the slit), and right below the lowest visible tooth point is the lower lip, not
+    the dark mouth behind it (the teeth rest on it); the lip's lining rose with the lip, so no
+    shelf of upper lip hides the teeth."""
+    ym = consts["mouth_line_y"]
+    groups = ("skin", "teeth_upper", "gums_upper", "teeth_lower")
+    fid = [head.groups[g] for g in groups]
+    F = head.faces[np.concatenate(fid)]
+    kind = np.concatenate([np.full(len(f), i) for i, f in enumerate(fid)])
+    cz = head.vertices[F].mean(axis=1)
+    near = (np.abs(cz[:, 0]) < 12) & (np.abs(cz[:, 1] - ym) < 14)
+    F, kind = F[near], kind[near]
+    xs = np.array([-4.0, 0.0, 4.0])
+    ys = np.arange(ym - 8, ym + 8, 0.25)[::-1]                    # top to bottom
+    edge = head.vertices[head.group_vertices("teeth_upper"), 1].min()
+    seen = {}
+    for pose in ("neutral", "bite lip"):
+        k, z = _first_hits(posed[pose], F, kind, xs, ys)
+        seen[pose] = (k, z)
+    # neutral: at most a glimpse through the slit (the lips are about 1 mm apart)
+    assert np.all((seen["neutral"][0] == 1).sum(axis=1) * 0.25 <= 1.5), "upper teeth seen in neutral"
+    k, z = seen["bite lip"]
+    lip_front = head.vertices[head.landmarks["lower_lip_top"], 2] - 8.0
+    for i in range(len(xs)):
+        rows = np.nonzero(k[i] == 1)[0]
+        assert len(rows) * 0.25 >= 3.0, f"x={xs[i]}: only {len(rows) * 0.25} mm of upper teeth seen"
+        low = rows.max()
+        assert ys[low] >= edge - 0.25                              # the lip covers the very edge
+        below = low + 1
+        assert k[i, below] == 0 and z[i, below] > lip_front, (
+            f"x={xs[i]}: below the teeth is {k[i, below]} at z={z[i, below]:.1f}, not the lower lip")
