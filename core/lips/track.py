@@ -64,8 +64,12 @@ TRACK_FORMAT = "nurbsface-liptrack"
 TRACK_VERSION = 1
 
 #: Patch geometry, in units of the mouth half-width w: x in [-PATCH_X, PATCH_X],
-#: y (down) in [-PATCH_UP, PATCH_DOWN]; PATCH_W patch pixels per w.
-PATCH_W = 20
+#: y (down) in [-PATCH_UP, PATCH_DOWN]; PATCH_W patch pixels per w. The patch is a fixed size
+#: in mouth widths (a big face is no more work than a small one); 16 px per half-width (down
+#: from 20: 0.64x the pixels of every per-pixel stage) kept every clip that met the accuracy
+#: bars within them (benchmarks/lips_accuracy.py; the sub-pixel boundary crossings carry the
+#: precision).
+PATCH_W = 16
 PATCH_X, PATCH_UP, PATCH_DOWN = 1.7, 0.8, 1.3
 #: Wider patch used right after a detection (the box only roughly predicts the mouth).
 INIT_X, INIT_UP, INIT_DOWN = 1.7, 0.8, 1.3
@@ -110,6 +114,10 @@ AREA_AVERAGE_BELOW = 0.5
 #: chromatic channels), and the FCM iterations of a warm start from the last frame.
 L_WEIGHT = 0.25
 FCM_WARM_ITER = 8
+#: Stage *opening*: Gauss-Newton iterations of the opening's region fit (footprint scales
+#: 1, 0.6, 0.4 px: wide capture first, then precision; a fourth at 0.4 px moved the opening by
+#: less than the run-to-run noise of the benchmark).
+OPENING_ITER = 3
 #: Stage *choose clusters*: a lip cluster's mean membership inside the central mouth ellipse
 #: must exceed DENSER_INSIDE x its mean membership around it.
 DENSER_INSIDE = 1.2
@@ -1010,7 +1018,7 @@ class LipAnalyzer:
     def _opening(self, region: _Region, fitted: _Fitted):
         """Stage *opening*: region fit of the inner opening (MATH.md §8.3) inside the outer
         model, then the corner-line height correction of :meth:`_fit`."""
-        meas = refine_region(region.p, fitted.meas, free=(5, 6, 7))
+        meas = refine_region(region.p, fitted.meas, free=(5, 6, 7), n_iter=OPENING_ITER)
         if fitted.dy is None:
             return meas
         dy = fitted.dy
