@@ -174,7 +174,9 @@ class YuNetDetector:
     """
 
     #: :meth:`detect_near`: face width in the searched patch (pixels) and the patch side (face sizes).
-    NEAR_FACE_PX, NEAR_SIDE = 72, 2.2
+    #: 56 px (was 72): 1.55 instead of 2.1 ms a verification on one core, the mouth corners
+    #: still within the accuracy bars of every clip that met them.
+    NEAR_FACE_PX, NEAR_SIDE = 56, 2.2
 
     def __init__(self, work_width: int = 320, score: float = 0.6, weights=None):
         import cv2

@@ -21,8 +21,8 @@ cv2.setNumThreads(1)
 BARS = {"w_rel": 0.06, "h1_mid": 0.06, "h2": 0.08, "gap": 0.08}
 
 _GRID = pytest.mark.xfail(strict=True, reason=(
-    "GRID_swiz3n (moustache over the upper lip): measured w 10.5 %, h1 7.9 %, h2 11.0 %, "
-    "gap 17.9 %, corr 0.80 at found 100 % (16 patch px per half-width): the dark upper lip under the moustache is not "
+    "GRID_swiz3n (moustache over the upper lip): measured w 6.7 %, h1 7.8 %, h2 10.6 %, "
+    "gap 18.2 %, corr 0.84 at found 100 %: the dark upper lip under the moustache is not "
     "separated from the skin by colour, so the corner line sits low and the opening is short"))
 
 def _case(rel, noface_from=None, marks=()):
