@@ -660,6 +660,7 @@ class LipAnalyzer:
         self.n_contour = contour_points
         self.frame_index = 0
         self._lost = 0   # consecutive frames without lips (paces re-detection)
+        self._shift_first: float | None = None   # ACQUIRE_SHIFTS entry that last succeeded
         self.timings: dict[str, float] = {}
         self.debug: dict | None = None   # a dict: the last patch and clusters are put in it
         self.reset()
@@ -793,11 +794,16 @@ class LipAnalyzer:
                 self._proto = None
                 self._skin_ab = None
                 res = None
-                for k in ACQUIRE_SHIFTS:   # the prior, then lower (see ACQUIRE_SHIFTS)
+                # the prior, then lower (see ACQUIRE_SHIFTS); the shift that found this face's
+                # mouth last time first (the detector's bias is the face's own, e.g. a moustache)
+                shifts = ACQUIRE_SHIFTS if self._shift_first is None else (self._shift_first,) + \
+                    tuple(k for k in ACQUIRE_SHIFTS if k != self._shift_first)
+                for k in shifts:
                     c0 = np.array(mc, dtype=np.float64) + k * mw * np.array(
                         [-math.sin(ma), math.cos(ma)])
                     res = self._analyse(frame_bgr, _Pose(c0, mw, ma), initial=True)
                     if res is not None:
+                        self._shift_first = k
                         break
                 if res is not None:   # refine on a patch centred on the found mouth
                     res2 = self._analyse(frame_bgr, res[1], initial=False)
@@ -808,6 +814,7 @@ class LipAnalyzer:
                     self.reset()
             elif ran:
                 self._why = "no face"
+                self._shift_first = None   # the next face may be another person
         if res is None:
             self._lost += 1
             return LipFrame(frame=idx, time=t, reason=self._why or "lost (re-detection paced)")
