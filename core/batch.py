@@ -375,7 +375,10 @@ def _run_jobs(src: Path, tmp: dict[str, Path], options: BatchOptions, timings: d
 
 
 def _base_row(path, rel: str, options: dict) -> dict:
-    return {"format": ROW_FORMAT, "version": ROW_VERSION, "input": str(path), "rel": rel,
+    from nurbsface import __version__
+
+    return {"format": ROW_FORMAT, "version": ROW_VERSION, "nurbsface": __version__,
+            "input": str(path), "rel": rel,
             "size": None, "mtime_ns": None, "options": options, "outputs": {},
             "status": "failed", "error": None, "figures": {}, "timings": {}}
 
@@ -730,12 +733,22 @@ def run_batch(items: Sequence[VideoItem], out_dir, client, *,
     return result
 
 
+#: Dask's nanny starts workers with ``MALLOC_TRIM_THRESHOLD_=65536`` to hand freed memory back
+#: to the OS; setting it turns off glibc's adaptive mmap threshold, so every frame-sized NumPy
+#: temporary is a fresh mmap (page faults, zeroing). Measured on a loaded 2-core machine (best
+#: of 5 videos, 5 process pairs): the lip analysis was 1.0-2.4x slower with the variable set. A
+#: video task's memory is bounded (frames are streamed), so the batch's local cluster leaves it
+#: unset (a ``None`` value unsets it).
+_MALLOC_TRIM_KEY = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
+
+
 def local_cluster(n_workers: int | None = None, *, memory_limit="auto", allowed_failures: int = 1,
                   dashboard: bool = True, silence_logs: int | None = None):
     """A Dask ``LocalCluster`` for batches: one single-threaded worker process per core (or
     ``n_workers``), each under a nanny that restarts it when it passes ``memory_limit``
     (per worker: ``"2GiB"``, bytes, a fraction of RAM, or ``"auto"``: the RAM split evenly);
-    ``allowed_failures`` retries of a video whose worker died before it is reported failed."""
+    ``allowed_failures`` retries of a video whose worker died before it is reported failed.
+    The workers run without Dask's ``MALLOC_TRIM_THRESHOLD_`` (see :data:`_MALLOC_TRIM_KEY`)."""
     import logging
 
     import dask
@@ -743,10 +756,12 @@ def local_cluster(n_workers: int | None = None, *, memory_limit="auto", allowed_
 
     if n_workers is None:
         n_workers = available_cores()
-    with dask.config.set({"distributed.scheduler.allowed-failures": int(allowed_failures)}):
+    with dask.config.set({"distributed.scheduler.allowed-failures": int(allowed_failures),
+                          _MALLOC_TRIM_KEY: None}):
         return LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
                             memory_limit=memory_limit,
-                            dashboard_address=":0" if dashboard else None,
+                            dashboard_address=":0",  # any free port, never a clash
+                            scheduler_kwargs=None if dashboard else {"dashboard": False},
                             silence_logs=logging.ERROR if silence_logs is None else silence_logs)
 
 
@@ -760,12 +775,16 @@ def _warm_worker() -> None:
     from .lips import track  # noqa: F401
 
 
-def single_thread_plugin():
+def single_thread_plugin(*, ignore_sigint: bool = False):
     """A Dask worker plugin (``client.register_plugin(single_thread_plugin())``) that keeps
     OpenCV to one thread in each worker process (one task per worker thread already uses the
     cores; OpenCV's own pool would only oversubscribe them) and imports the lip tracker ahead.
     Dask applies it to every worker, those that join later and those its nanny restarts.
-    (BLAS threads are already one: the nanny sets ``OMP_NUM_THREADS=1``.)"""
+    (BLAS threads are already one: the nanny sets ``OMP_NUM_THREADS=1``.)
+
+    ``ignore_sigint``: the workers ignore Ctrl+C (for a local cluster, whose worker processes
+    share the terminal: the client alone handles it and closes them, instead of every worker
+    printing its own KeyboardInterrupt)."""
     from distributed import WorkerPlugin
 
     class SingleThreadWorker(WorkerPlugin):
@@ -773,6 +792,11 @@ def single_thread_plugin():
 
         def setup(self, worker):
             _warm_worker()
+            if ignore_sigint:
+                import signal
+
+                with contextlib.suppress(ValueError):  # not the main thread: leave it
+                    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     return SingleThreadWorker()
 

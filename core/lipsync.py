@@ -38,7 +38,9 @@ table with the anatomy deciding where the extracted text is doubtful:
 - the inner mouth opening (gap+) -> the jaw (AU 26/27), which the outer contour alone cannot give;
 - corner lift (issue 11; :mod:`nurbsface.core.lips.shape`: the corners' height above the upper
   lip's inner midline, in mouth widths) up (lift+) -> zygomaticus major (a smile), down (lift-)
-  -> depressor anguli oris (a frown); rounding (round+: the lips' thickness per mouth width
+  -> depressor anguli oris (a frown); the lip-height features are taken net of it (``h1 +
+  lift``, ``h2 - lift``: the heights are measured from the corner line, so moved corners alone
+  change them), so corners and lips answer to their own muscles (:func:`features`); rounding (round+: the lips' thickness per mouth width
   rising, the width falling while the lips stay thick) -> orbicularis oris (a pucker).
 
 **Fidelity.** The same parameters are measured on the 3D result (:func:`measure_3d`): the lip
@@ -177,13 +179,27 @@ def normalise(arrays: Mapping[str, np.ndarray], p0: Mapping[str, float]) -> dict
 
 
 def features(q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Signed parts of the normalised parameters (the columns of S); NaN or absent -> 0."""
+    """Signed parts of the normalised parameters (the columns of S); NaN or absent -> 0.
+
+    The lip heights are measured from the corner line, so corners that rise by ``lift`` lower
+    ``h1`` and deepen ``h2`` by as much with the lips themselves unmoved (geometry). The
+    lip-height features are the heights of the lips themselves: ``h1 + lift`` and
+    ``h2 - lift`` (``lift`` NaN or absent: 0, the heights as measured), so a frown's or a
+    smile's corner motion drives the corner muscles (lift-/lift+) and not, a second time, the
+    lip muscles (levator, mentalis, depressor labii), whose rows would otherwise fight the
+    corner rows (an ill-posed fit: :func:`derive_default_gains`).
+    """
     f = {}
+    lift = np.nan_to_num(np.asarray(q["lift"], float)) if "lift" in q else 0.0
     for k in ("w", "h1", "h2", "x_off", "delta", "lift"):
         if k not in q:
             f[k + "+"] = f[k + "-"] = np.zeros_like(np.asarray(q["w"], float))
             continue
         v = np.nan_to_num(np.asarray(q[k], float))
+        if k == "h1":
+            v = v + lift
+        elif k == "h2":
+            v = v - lift
         f[k + "+"] = np.maximum(v, 0.0)
         f[k + "-"] = np.maximum(-v, 0.0)
     f["gap+"] = np.maximum(np.nan_to_num(np.asarray(q["gap"], float)), 0.0)
@@ -688,7 +704,7 @@ DEFAULT_GAINS_FILE = "lipsync_gains.json"
 
 
 def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera | None = None,
-                         size=(640, 640), samples: int = 400, seed: int = 0,
+                         size=(640, 640), samples: int = 1200, seed: int = 0,
                          refine: bool = True) -> Gains:
     """Default gains for a head, from the head alone (no video).
 
@@ -701,6 +717,13 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
     this head's lip response, coupling included (a smile's corners rising also lowers h1), with no
     clip's statistics in it: first linearised (bounded least squares per sample, then NNLS), then
     refined through the true non-linear response (:class:`LipResponse`). Deterministic.
+
+    Well posed because the features separate the causes (:func:`features`): the lip-height
+    features are net of the corner lift, so a frown's corners answer to the depressor anguli
+    oris alone and a smile's to the zygomaticus, not also to levator / mentalis rows that
+    would compete with them (with the raw heights a small change of the head moved the frown
+    gain by a factor 6). 1200 samples keep the sampling spread of the entries to a few percent
+    (tests/core/test_lipsync_shape.py checks another seed and perturbed heads).
     """
     camera = camera or default_camera(mesh)
     groups, J = response_matrix(mesh, deform, names, camera, size)
@@ -850,7 +873,9 @@ def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, 
     # an entry whose feature never occurs in these frames is not determined by them: it keeps
     # its start value (otherwise the solver moves it on rounding noise)
     fit = np.array([free is None or bool(free(s)) for s in slots]) & np.any(F != 0, axis=0)
-    x0 = x_all[fit]
+    # a start exactly on the bound 0 can stall the bounded solver at its first step (its
+    # finite differences and scaling see no room): free entries start just inside
+    x0 = np.maximum(x_all[fit], 1e-3)
 
     def residual_free(xf):
         x = x_all.copy()
