@@ -268,8 +268,13 @@ def open_video(path) -> VideoReader:
         raise FileFormatError(p, "no such file")
     if p.is_dir():
         raise FileFormatError(p, "is a folder, not a video file")
+    import stat
+
     try:
-        size = p.stat().st_size
+        st = p.stat()
+        if not stat.S_ISREG(st.st_mode):  # a FIFO or device would block the read below
+            raise FileFormatError(p, "is not a regular file (a device or pipe), not a video")
+        size = st.st_size
         with open(p, "rb") as fh:
             head = fh.read(64)
     except OSError as exc:
@@ -379,7 +384,8 @@ class FrameReader:
             pass
 
     def get(self, index: int) -> np.ndarray | None:
-        """Frame ``index`` (None outside the video)."""
+        """Frame ``index`` (None outside the video); for a variable-frame-rate file the frame
+        shown at ``index / fps`` s, the same one iterating :class:`VideoReader` gives."""
         if index < 0 or (self.frame_count and index >= self.frame_count):
             return None
         self.seek(index)
@@ -404,10 +410,32 @@ def open_frames(path) -> FrameReader:
     """A :class:`FrameReader` over a file validated by :func:`open_video`."""
     r = open_video(path)
     if r.variable_rate:
-        return FrameReader(r)
+        fr = FrameReader(r)
+        n = _resampled_count(r.path, r.fps)
+        if n:
+            fr.frame_count = n
+        return fr
     cap, r._cap, r._first = r._cap, None, None  # constant rate: OpenCV's capture seeks
     cap.set(_cv2().CAP_PROP_POS_FRAMES, 0)
     return FrameReader(r, cap)
+
+
+def _resampled_count(path: Path, fps: float) -> int:
+    """How many frames iterating a variable-rate file yields at ``fps`` (one per slot up to the
+    last frame's timestamp, as :meth:`VideoReader._iter_av` places them), from the packets'
+    timestamps alone (nothing decoded); 0 when unknown."""
+    try:
+        import av
+
+        with av.open(str(path)) as c:
+            s = c.streams.video[0]
+            pts = [float(p.pts * p.time_base) for p in c.demux(s)
+                   if p.pts is not None and p.time_base is not None]
+    except Exception:  # noqa: BLE001 - the container's estimate stays
+        return 0
+    if not pts:
+        return 0
+    return int(math.floor((max(pts) - min(pts)) * fps + 0.5)) + 1
 
 
 def open_camera(index: int) -> FrameReader:
