@@ -64,8 +64,12 @@ TRACK_FORMAT = "nurbsface-liptrack"
 TRACK_VERSION = 1
 
 #: Patch geometry, in units of the mouth half-width w: x in [-PATCH_X, PATCH_X],
-#: y (down) in [-PATCH_UP, PATCH_DOWN]; PATCH_W patch pixels per w.
-PATCH_W = 20
+#: y (down) in [-PATCH_UP, PATCH_DOWN]; PATCH_W patch pixels per w. The patch is a fixed size
+#: in mouth widths (a big face is no more work than a small one); 16 px per half-width (down
+#: from 20: 0.64x the pixels of every per-pixel stage) kept every clip that met the accuracy
+#: bars within them (benchmarks/lips_accuracy.py; the sub-pixel boundary crossings carry the
+#: precision).
+PATCH_W = 16
 PATCH_X, PATCH_UP, PATCH_DOWN = 1.7, 0.8, 1.3
 #: Wider patch used right after a detection (the box only roughly predicts the mouth).
 INIT_X, INIT_UP, INIT_DOWN = 1.7, 0.8, 1.3
@@ -110,6 +114,10 @@ AREA_AVERAGE_BELOW = 0.5
 #: chromatic channels), and the FCM iterations of a warm start from the last frame.
 L_WEIGHT = 0.25
 FCM_WARM_ITER = 8
+#: Stage *opening*: Gauss-Newton iterations of the opening's region fit (footprint scales
+#: 1, 0.6, 0.4 px: wide capture first, then precision; a fourth at 0.4 px moved the opening by
+#: less than the run-to-run noise of the benchmark).
+OPENING_ITER = 3
 #: Stage *choose clusters*: a lip cluster's mean membership inside the central mouth ellipse
 #: must exceed DENSER_INSIDE x its mean membership around it.
 DENSER_INSIDE = 1.2
@@ -638,6 +646,7 @@ class LipAnalyzer:
         self.n_contour = contour_points
         self.frame_index = 0
         self._lost = 0   # consecutive frames without lips (paces re-detection)
+        self._shift_first: float | None = None   # ACQUIRE_SHIFTS entry that last succeeded
         self.timings: dict[str, float] = {}
         self.debug: dict | None = None   # a dict: the last patch and clusters are put in it
         self.reset()
@@ -771,11 +780,16 @@ class LipAnalyzer:
                 self._proto = None
                 self._skin_ab = None
                 res = None
-                for k in ACQUIRE_SHIFTS:   # the prior, then lower (see ACQUIRE_SHIFTS)
+                # the prior, then lower (see ACQUIRE_SHIFTS); the shift that found this face's
+                # mouth last time first (the detector's bias is the face's own, e.g. a moustache)
+                shifts = ACQUIRE_SHIFTS if self._shift_first is None else (self._shift_first,) + \
+                    tuple(k for k in ACQUIRE_SHIFTS if k != self._shift_first)
+                for k in shifts:
                     c0 = np.array(mc, dtype=np.float64) + k * mw * np.array(
                         [-math.sin(ma), math.cos(ma)])
                     res = self._analyse(frame_bgr, _Pose(c0, mw, ma), initial=True)
                     if res is not None:
+                        self._shift_first = k
                         break
                 if res is not None:   # refine on a patch centred on the found mouth
                     res2 = self._analyse(frame_bgr, res[1], initial=False)
@@ -786,6 +800,7 @@ class LipAnalyzer:
                     self.reset()
             elif ran:
                 self._why = "no face"
+                self._shift_first = None   # the next face may be another person
         if res is None:
             self._lost += 1
             return LipFrame(frame=idx, time=t, reason=self._why or "lost (re-detection paced)")
@@ -996,7 +1011,7 @@ class LipAnalyzer:
     def _opening(self, region: _Region, fitted: _Fitted):
         """Stage *opening*: region fit of the inner opening (MATH.md §8.3) inside the outer
         model, then the corner-line height correction of :meth:`_fit`."""
-        meas = refine_region(region.p, fitted.meas, free=(5, 6, 7))
+        meas = refine_region(region.p, fitted.meas, free=(5, 6, 7), n_iter=OPENING_ITER)
         if fitted.dy is None:
             return meas
         dy = fitted.dy
