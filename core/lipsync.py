@@ -1,7 +1,7 @@
 """Lip parameters drive the mouth muscles (Tang et al. eq. 13, ``weight = S * p``), and the
 fidelity of the 3D result measured against the video.
 
-Method: shared/docs/MATH.md section 7, decided here as follows.
+Method: docs/method.md section 7, decided here as follows.
 
 **Normalisation by a neutral reference.** Per frame the video gives ``p = (w, h1, h2, x_off,
 delta, gap)`` in pixels. A neutral reference ``p0`` (a chosen frame, or the median of the most
@@ -16,7 +16,7 @@ camera distance::
     q_x_off = (x_off - x_off0) / (2 w0)
     q_delta = delta - delta0
 
-MATH.md's eq. (13) divides each parameter by its own neutral value; that is unstable for the gap
+method.md's eq. (13) divides each parameter by its own neutral value; that is unstable for the gap
 (zero at rest) and for thin lips, so heights are measured in units of the neutral mouth width
 instead (the same unit the accuracy targets use).
 
@@ -30,7 +30,7 @@ table with the anatomy deciding where the extracted text is doubtful:
   upward one, so the corners move out without rising unless the video's corner lift says so;
   the fit decides how much); width down (w-) -> orbicularis oris (pucker);
 - upper-lip height up (h1+) -> levator labii superioris (it lifts the upper lip; the paper's
-  "h1 -> mentalis" is the swap MATH.md suspects: mentalis has no insertion in the upper lip);
+  "h1 -> mentalis" is the swap method.md suspects: mentalis has no insertion in the upper lip);
 - lower-lip height up (h2+) -> depressor labii inferioris (draws the lower lip down), lower-lip
   height down (h2-) -> mentalis (raises and protrudes the lower lip);
 - x_off (Cupid's-bow offset) down -> orbicularis oris (rounding);

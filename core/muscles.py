@@ -1,6 +1,6 @@
 """NURBS muscles (Tang, Liew & Yan 2004), the jaw and lip-contact controls, and the muscle set.
 
-Method: shared/docs/MATH.md sections 2 (Waters 1987 falloff), 4 (linear muscle), 5 (sphincter),
+Method: docs/method.md sections 2 (Waters 1987 falloff), 4 (linear muscle), 5 (sphincter),
 6 (fatty tissue). Every equation of Tang's paper there is a reconstruction [I]; each uncertain
 choice is a documented *parameter* of the muscle here, with the most defensible default.
 
@@ -13,8 +13,8 @@ and refreshed lazily after an edit:
 
 * linear muscle / jaw:  ``disp[idx] = F @ M.T`` with ``F = K R D (C - A)`` precomputed ``(m, 3)``
   and ``M = s Rot(n, theta) - I`` a 3x3 matrix computed per frame from the curve (spiral
-  similarity, MATH.md 4.3), resp. ``F = w (C - pivot)``, ``M = Rot(axis, phi) - I`` for the jaw;
-* sphincter: ``disp[idx] = f * (e' - e)[j*]`` (motion of the associated curve sample, MATH.md 5);
+  similarity, method.md 4.3), resp. ``F = w (C - pivot)``, ``M = Rot(axis, phi) - I`` for the jaw;
+* sphincter: ``disp[idx] = f * (e' - e)[j*]`` (motion of the associated curve sample, method.md 5);
 * lip seal: ``disp[idx] = a * G`` (precomputed closing field).
 
 Models announce changes with psygnal: ``Control.changed(field)`` and
@@ -47,7 +47,7 @@ __all__ = [
 FORMAT = "nurbsface-muscles"
 VERSION = 1
 _EPS = 1e-12
-W_MIN = 1e-3  # weights stay > 0 (MATH.md 1.2)
+W_MIN = 1e-3  # weights stay > 0 (method.md 1.2)
 
 
 # =========================================================================== free functions
@@ -58,7 +58,7 @@ def smoothstep(t):
 
 
 def radial_factor(d, rs: float, rf: float):
-    """Radial displacement factor D of Tang eq. (11) = Waters' R (MATH.md 2.1, 4.4).
+    """Radial displacement factor D of Tang eq. (11) = Waters' R (method.md 2.1, 4.4).
 
     ``D = cos((1 - d/Rs) pi/2)`` for ``0 <= d < Rs`` (0 at the attachment, 1 at Rs),
     ``cos((d - Rs)/(Rf - Rs) pi/2)`` for ``Rs <= d <= Rf`` (1 at Rs, 0 at Rf), 0 beyond Rf.
@@ -72,7 +72,7 @@ def radial_factor(d, rs: float, rf: float):
 
 
 def angular_factor(mu, omega: float):
-    """Angular displacement factor R of Tang eq. (10) = Waters' A with mu/Omega (MATH.md 2.1, 12.9).
+    """Angular displacement factor R of Tang eq. (10) = Waters' A with mu/Omega (method.md 2.1, 12.9).
 
     ``R = cos(mu/Omega pi/2)`` for ``mu <= Omega`` else 0. mu, omega in radians.
     """
@@ -81,7 +81,7 @@ def angular_factor(mu, omega: float):
 
 
 def sphincter_factor(a, ra: float, b, rb: float):
-    """D = D1 D2 of Tang eq. (12) (MATH.md 5): ``D1 = cos(min(a/Ra, 1) pi/2)`` (distance to the
+    """D = D1 D2 of Tang eq. (12) (method.md 5): ``D1 = cos(min(a/Ra, 1) pi/2)`` (distance to the
     associated curve point), ``D2 = cos(min(b/Rb, 1) pi/2)`` (distance to a driven control point).
     """
     d1 = np.cos(np.clip(np.asarray(a, float) / ra, 0.0, 1.0) * (np.pi / 2))
@@ -98,7 +98,7 @@ def rodrigues(axis, theta: float) -> np.ndarray:
 
 
 def spiral_similarity(a, b, b2, eps: float = 1e-9) -> tuple[float, np.ndarray, float]:
-    """The spiral similarity about A taking B to B' (MATH.md 4.3, Tang eqs. 7-8).
+    """The spiral similarity about A taking B to B' (method.md 4.3, Tang eqs. 7-8).
 
     Returns ``(s, n, theta)``: scale ``|B'-A|/|B-A|``, unit rotation axis
     ``(B-A) x (B'-A)`` (any unit vector when B, B' and A are collinear) and angle
@@ -120,7 +120,7 @@ def spiral_similarity(a, b, b2, eps: float = 1e-9) -> tuple[float, np.ndarray, f
 
 
 def spiral_matrix(a, b, b2) -> np.ndarray:
-    """3x3 matrix ``M = s Rot(n, theta) - I`` so that ``CC' = M (C - A)`` (MATH.md 4.3)."""
+    """3x3 matrix ``M = s Rot(n, theta) - I`` so that ``CC' = M (C - A)`` (method.md 4.3)."""
     s, n, theta = spiral_similarity(a, b, b2)
     return s * rodrigues(n, theta) - np.eye(3)
 
@@ -146,7 +146,7 @@ def spiral_matrices(a, b, b2, eps: float = 1e-9) -> np.ndarray:
 
 
 def waters_code_displacement(p, head, tail, fs: float, fe: float, zone_deg: float, val: float):
-    """Displacement of point(s) ``p`` by Waters' released ``activate_muscle`` (MATH.md 2.2).
+    """Displacement of point(s) ``p`` by Waters' released ``activate_muscle`` (method.md 2.2).
 
     Reference only (a test oracle; the muscles here use the paper form). ``tail`` is the bony
     attachment vh, ``head`` the insertion vt. Returns ``(k, 3)``.
@@ -407,7 +407,7 @@ def _common_fields(d, source, cls) -> dict:
 
 
 class LinearMuscle(Control):
-    """Tang's NURBS linear muscle (MATH.md 4) with optional fatty-tissue points (MATH.md 6).
+    """Tang's NURBS linear muscle (method.md 4) with optional fatty-tissue points (method.md 6).
 
     control_points : (n, 3), 3..5 points from the bony attachment to the insertion, on or just
         under the skin; weights start at ``weights0`` (default 1).
@@ -419,9 +419,9 @@ class LinearMuscle(Control):
     rs, rf : fall start / fall finish radii (eq. 11), model units, measured from A.
     gain : weight change of the current point at activation 1 (``w_k = w0_k + gain * a``).
     fat : list of ``{"index": i, "coupling": kappa}``: fatty-tissue control points whose weights
-        follow the muscle, ``w_i = w0_i + kappa * gain * a`` (MATH.md 6).
+        follow the muscle, ``w_i = w0_i + kappa * gain * a`` (method.md 6).
     samples : M, number of sampled curve points ("knots" e_j) for B and B' (eq. 4-6).
-    zone_axis : "centroid" (mu measured to A->B, MATH.md 4.4, default) or "insertion" (to
+    zone_axis : "centroid" (mu measured to A->B, method.md 4.4, default) or "insertion" (to
         A->P_n): uncertainty register item 4.
     lip : "both", "upper" or "lower": restrict the influence to one side of the mouth slit with a
         smooth weight (:meth:`FaceInfo.lower_weight`), so a lip raiser does not lift the lower lip.
@@ -478,7 +478,7 @@ class LinearMuscle(Control):
         return NurbsCurve(self.control_points, self.weights0, self.degree)
 
     def weights(self, a: float) -> np.ndarray:
-        """Control-point weights at activation a (the activation -> weight mapping, MATH.md 4.5/6)."""
+        """Control-point weights at activation a (the activation -> weight mapping, method.md 4.5/6)."""
         w = self.weights0.copy()
         dw = self.gain * a
         w[self.current] += dw
@@ -644,7 +644,7 @@ class LinearMuscle(Control):
         return t, p1, p2, s
 
     def motion(self, a: float, b: _Binding | None = None):
-        """(A, B, B') of the muscle at activation a (MATH.md 4.2)."""
+        """(A, B, B') of the muscle at activation a (method.md 4.2)."""
         P = self.control_points
         if b is None:
             u = uniform_params(self.samples)
@@ -672,7 +672,7 @@ class LinearMuscle(Control):
 
 
 class SphincterMuscle(Control):
-    """Tang's NURBS sphincter muscle (orbicularis oris), MATH.md 5, eq. (12).
+    """Tang's NURBS sphincter muscle (orbicularis oris), method.md 5, eq. (12).
 
     A closed NURBS curve (degree ``degree``, periodic) around the mouth. Driven ("current")
     control points ``current`` get weight ``w0 + gain_i * a`` (``gains`` per driven point).
@@ -1135,7 +1135,7 @@ class MuscleSet:
 
     def _build_batches(self) -> None:
         """Stack the linear muscles (grouped by sample count) so that their per-frame curve
-        math (B', spiral similarity) is one vectorised computation (MATH.md 4.5 steps 1-2)."""
+        math (B', spiral similarity) is one vectorised computation (method.md 4.5 steps 1-2)."""
         groups: dict[int, list[str]] = {}
         for name, c in self.controls.items():
             if isinstance(c, LinearMuscle):
@@ -1185,7 +1185,7 @@ class MuscleSet:
         return out
 
     def displacements(self, activations: dict[str, float], out: np.ndarray | None = None) -> np.ndarray:
-        """Sum of all control displacements ``(n, 3)`` from the neutral mesh (MATH.md 4.4)."""
+        """Sum of all control displacements ``(n, 3)`` from the neutral mesh (method.md 4.4)."""
         acts = self.check_activations(activations)
         self.refresh()
         n = len(self._ctx.vertices)

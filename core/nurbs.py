@@ -1,6 +1,6 @@
 """NURBS curves: vectorised B-spline basis, rational evaluation, derivatives.
 
-Math: shared/docs/MATH.md section 1 (Piegl & Tiller, *The NURBS Book*).
+Math: docs/method.md section 1 (Piegl & Tiller, *The NURBS Book*).
 
 The design follows the architecture card: the maths is in free, vectorised functions
 (:func:`basis_matrix`, :func:`basis_derivatives`, :func:`rational_points`) and
@@ -36,7 +36,7 @@ MAX_DEGREE = 5
 
 # --------------------------------------------------------------------------- knot vectors
 def clamped_knots(n_ctrl: int, degree: int) -> np.ndarray:
-    """Clamped, uniform knot vector on [0, 1] (MATH.md 1.1).
+    """Clamped, uniform knot vector on [0, 1] (method.md 1.1).
 
     Returns ``(n_ctrl + degree + 1,)`` float64: ``degree + 1`` zeros, uniform interior knots
     ``j / (n_ctrl - degree)``, ``degree + 1`` ones.
@@ -49,7 +49,7 @@ def clamped_knots(n_ctrl: int, degree: int) -> np.ndarray:
 def periodic_knots(n_ctrl: int, degree: int) -> np.ndarray:
     """Uniform periodic knot vector for a closed curve of ``n_ctrl`` distinct control points.
 
-    The control polygon is wrapped by ``degree`` points (MATH.md 1.5), giving
+    The control polygon is wrapped by ``degree`` points (method.md 1.5), giving
     ``n_ctrl + degree`` basis functions on ``n_ctrl + 2 degree + 1`` integer knots; the valid
     domain is ``[degree, degree + n_ctrl]``.
     """
@@ -93,9 +93,9 @@ def _safe_div(num: np.ndarray, den: np.ndarray) -> np.ndarray:
 def basis_derivatives(knots, degree: int, x, order: int = 0) -> list[np.ndarray]:
     """All B-spline basis functions and their derivatives at raw knot parameters ``x``.
 
-    Cox-de Boor recursion (MATH.md 1.1) run on whole arrays at once, with the derivative
+    Cox-de Boor recursion (method.md 1.1) run on whole arrays at once, with the derivative
     recursion ``N'_{i,p} = p/(u_{i+p}-u_i) N_{i,p-1} - p/(u_{i+p+1}-u_{i+1}) N_{i+1,p-1}``
-    (MATH.md 1.3) applied ``order`` times.
+    (method.md 1.3) applied ``order`` times.
 
     Parameters
     ----------
@@ -147,7 +147,7 @@ def basis_matrix(knots, degree: int, x) -> np.ndarray:
 
 # --------------------------------------------------------------------------- rational evaluation
 def rational_points(basis: np.ndarray, weights: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """NURBS points from a precomputed basis: ``C = (N w) P / (N w)`` (MATH.md 1.2).
+    """NURBS points from a precomputed basis: ``C = (N w) P / (N w)`` (method.md 1.2).
 
     basis : (n_u, n) ; weights : (n,) > 0 ; points : (n, d). Returns (n_u, d).
     This is the per-frame path: one matrix product and a division.
@@ -183,7 +183,7 @@ class NurbsCurve:
     control_points : (n, d) float, model units (mm for face muscles); d is usually 3
     weights : (n,) float > 0, default all ones
     degree : 1..5, and less than n
-    closed : a closed curve on a uniform periodic knot vector (MATH.md 1.5); the first
+    closed : a closed curve on a uniform periodic knot vector (method.md 1.5); the first
         ``degree`` control points are wrapped internally, the caller gives each point once
     knots : optional knot vector for open curves, any non-decreasing sequence of length
         ``n + degree + 1``; default clamped uniform on [0, 1]
@@ -348,7 +348,7 @@ class NurbsCurve:
         return rational_derivatives(self.basis_ders(u, order), self._weights, self._points)[order]
 
     def weight_derivative(self, u, k: int) -> np.ndarray:
-        """dC(u)/dw_k = N_k(u) / W(u) * (P_k - C(u)) (MATH.md 1.4), ``(n_u, d)``."""
+        """dC(u)/dw_k = N_k(u) / W(u) * (P_k - C(u)) (method.md 1.4), ``(n_u, d)``."""
         if not 0 <= k < self.n_ctrl:
             raise IndexError(f"control point index {k} out of range 0..{self.n_ctrl - 1}")
         b = self.basis(u)

@@ -2,7 +2,7 @@
 
 pyvista is imported lazily (inside functions), like core/render.py. Curves are drawn with the
 weights of the given activation (a contracting linear muscle's curve slides towards its
-attachment, MATH.md 1.4). Points under the skin (muscle paths lie on or just under it) are
+attachment, method.md 1.4). Points under the skin (muscle paths lie on or just under it) are
 lifted just above the (deformed) skin along its normal so that they stay visible.
 """
 

@@ -1,6 +1,6 @@
-"""Colour features and Liew's spatial fuzzy c-means (FCMS) lip segmentation (MATH.md §9).
+"""Colour features and Liew's spatial fuzzy c-means (FCMS) lip segmentation (method.md §9).
 
-* :func:`srgb_to_lab_luv`: sRGB (D65) -> CIE L*a*b* and L*u*v* (CIE 1976 formulas of MATH.md §9).
+* :func:`srgb_to_lab_luv`: sRGB (D65) -> CIE L*a*b* and L*u*v* (CIE 1976 formulas of method.md §9).
 * :func:`lip_features`: per-pixel features ``(L*, a*, b*, u*, v*)`` with L* down-weighted.
 * :class:`SpatialFCM`: FCMS with the 3x3 adaptive spatial dissimilarity of Liew, Leung & Lau
   (IEE Proc. VISP 147(2), 2000). The dissimilarity
@@ -9,7 +9,7 @@
 
   expands exactly to ``D_i = |x̃ − v_i|² + r`` with the per-pixel constants
   ``x̃ = (1/n) Σ_l (λ_l x + (1 − λ_l) x_l)`` and ``r = (1/n) Σ_l (λ_l|x|² + (1 − λ_l)|x_l|²) − |x̃|²``,
-  and the prototype update of MATH.md §9 is the u^m-weighted mean of x̃. So the neighbourhood
+  and the prototype update of method.md §9 is the u^m-weighted mean of x̃. So the neighbourhood
   work is done once per image and each iteration costs as much as plain FCM on ``x̃``.
 """
 
@@ -59,7 +59,7 @@ def _lin_to_lab_luv(lin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def srgb_to_lab_luv(rgb) -> tuple[np.ndarray, np.ndarray]:
-    """CIE L*a*b* and L*u*v* of sRGB colours under D65 (MATH.md §9).
+    """CIE L*a*b* and L*u*v* of sRGB colours under D65 (method.md §9).
 
     ``rgb``: ``(..., 3)`` floats in [0, 1] (R, G, B order) or ``uint8`` in [0, 255].
     Returns ``(lab, luv)``, each ``(..., 3)`` float64; L* in [0, 100].
@@ -74,7 +74,7 @@ def lip_features(bgr: np.ndarray, l_weight: float = 0.5) -> np.ndarray:
     """Per-pixel colour features ``(h, w, 5)`` float32: ``(l_weight·L*, a*, b*, u*, v*)``.
 
     ``bgr``: ``(h, w, 3)`` uint8 (OpenCV order). L* is down-weighted for robustness to
-    illumination (MATH.md §9); the four chroma features carry the lip/skin contrast.
+    illumination (method.md §9); the four chroma features carry the lip/skin contrast.
     """
     rgb = bgr[..., ::-1]
     lab, luv = srgb_to_lab_luv(rgb)
@@ -156,7 +156,7 @@ _VALID_CACHE: dict[tuple[int, int], np.ndarray] = {}
 
 
 def _valid(h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.float32]:
-    """``(valid (8, h, w), count (h, w), total)`` float32: 1 where neighbour l exists (MATH.md
+    """``(valid (8, h, w), count (h, w), total)`` float32: 1 where neighbour l exists (method.md
     §9: at borders average over the neighbours that exist), the number that do per pixel and in
     all. Cached per shape."""
     key = (h, w)
@@ -177,7 +177,7 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
     Returns ``(xt, r, lam_mean)``: ``xt`` ``(h*w, F)`` the adaptive neighbourhood feature x̃,
     ``r`` ``(h*w,)`` the additive dissimilarity term, ``lam_mean`` the mean λ (for diagnostics).
     λ_l = 1/(1 + exp(−(Δ_l − μ)/σ)) with μ the mean per-pixel average neighbour distance and
-    σ = (Δ_95 − μ)/ln 4 (λ = 0.8 at the 95th percentile), as in MATH.md §9 / scfcm.
+    σ = (Δ_95 − μ)/ln 4 (λ = 0.8 at the 95th percentile), as in method.md §9 / scfcm.
     ``sigma_scale = inf`` gives λ = 0.5 everywhere (neighbour-smoothed FCM).
     """
     h, w, F = x.shape
@@ -240,7 +240,7 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
 
 
 class SpatialFCM:
-    """Spatial fuzzy c-means (MATH.md §9) on an image of features.
+    """Spatial fuzzy c-means (method.md §9) on an image of features.
 
     ``fit(x, v0=None)`` with ``x`` ``(h, w, F)``; ``v0`` ``(c, F)`` initial prototypes (a warm
     start from the previous frame), else a deterministic spread along the first principal axis.
@@ -266,7 +266,7 @@ class SpatialFCM:
 
     def memberships(self, xt: np.ndarray, r: np.ndarray, v: np.ndarray, x2=None,
                     xtT=None) -> np.ndarray:
-        """``u`` ``(c, N)`` from the dissimilarities D_i = |x̃ − v_i|² + r (MATH.md §9).
+        """``u`` ``(c, N)`` from the dissimilarities D_i = |x̃ − v_i|² + r (method.md §9).
         ``x2`` = |x̃|² + r and ``xtT`` = x̃ᵀ may be given (computed once per image by
         :meth:`fit_terms`)."""
         # |x̃ − v|² = |x̃|² − 2 x̃·v + |v|² (one matrix product instead of a (c, N, F) array)

@@ -1,6 +1,6 @@
-"""Liew's two-curve geometric lip model and its fast fitting to a lip-probability map (MATH.md §8).
+"""Liew's two-curve geometric lip model and its fast fitting to a lip-probability map (method.md §8).
 
-Model (MATH.md §8.2), in a local frame with the origin at the mouth centre (midpoint of the
+Model (method.md §8.2), in a local frame with the origin at the mouth centre (midpoint of the
 corners), ξ along the corner line, y up::
 
     upper: y_u(ξ) =  h1 · [1 − ((|ξ| − x_off)/(w − x_off))²]_+^(1/δ)   (peak h1 at |ξ| = x_off)
@@ -12,7 +12,7 @@ the lip region is read per column of the (rotation-normalised) probability map a
 crossing with sub-pixel interpolation; the corners give the centre, angle and w; the shear of
 the upper against the lower boundary gives s; for each (δ, x_off) of a small fixed grid the
 heights h1, h2 are the closed-form weighted least-squares solutions, and the grid point with the
-least residual wins. This maximises the region likelihood of MATH.md §8.3 up to the boundary
+least residual wins. This maximises the region likelihood of method.md §8.3 up to the boundary
 discretisation and costs well under a millisecond. The inner opening (gap) is the run of
 non-lip pixels between the lips along the corner-line normal at the centre.
 """
@@ -56,7 +56,7 @@ class LipParams:
 
 
 def upper_curve(xi, w, h1, x_off, delta) -> np.ndarray:
-    """Upper-lip height y_u(ξ) (MATH.md §8.2); ``xi`` any shape; returns the same shape."""
+    """Upper-lip height y_u(ξ) (method.md §8.2); ``xi`` any shape; returns the same shape."""
     xi = np.asarray(xi, dtype=np.float64)
     den = max(w - x_off, 1e-9)
     t = 1.0 - ((np.abs(xi) - x_off) / den) ** 2
@@ -125,7 +125,7 @@ def render_lip_mask(shape, center, angle, w, h1, h2, x_off, delta, skew=0.0, gap
     return inside.reshape(H, ss, W, ss).mean(axis=(1, 3))
 
 
-#: Shape-exponent grid (MATH.md §8.3: 1 ≤ δ ≤ 3) and Cupid's-bow offset grid (fraction of w,
+#: Shape-exponent grid (method.md §8.3: 1 ≤ δ ≤ 3) and Cupid's-bow offset grid (fraction of w,
 #: 0 ≤ x_off < w/2).
 DELTA_GRID = np.array([1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0])
 XOFF_GRID = np.array([0.0, 0.06, 0.12, 0.18, 0.24, 0.30, 0.36, 0.42])
@@ -297,7 +297,7 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
 
 
 # ---------------------------------------------------------------------------------------------
-# Region fit (MATH.md §8.3)
+# Region fit (method.md §8.3)
 
 #: Parameters refined by :func:`refine_region`, in this order.
 REGION_PARAMS = ("cx", "cy", "w", "h1", "h2", "gap", "gap_center", "inner_w")
@@ -316,7 +316,7 @@ def region_indicator(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: float, 
 
     χ = [F(y_u − y) − F(y_l − y)] · (1 − [F(y_hu − y) − F(y_hl − y)]): the area fraction of a
     pixel with a logistic vertical footprint of scale ``tau`` px lying between the two outer
-    curves (MATH.md §8.2) and outside the inner opening (same δ, half-width inner_w, height gap
+    curves (method.md §8.2) and outside the inner opening (same δ, half-width inner_w, height gap
     centred gap_center above the corner line). Smooth in q, so the region cost is too.
     """
     cx, cy, w, h1, h2, g, gc, iw = q
@@ -494,7 +494,7 @@ def _clamp_q(q: np.ndarray) -> np.ndarray:
 def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.6, 0.4, 0.4),
                   eps: float = 0.02, support: np.ndarray | None = None,
                   free=None) -> LipParams:
-    """Refine a fit by minimising the region cost of MATH.md §8.3 on the probability map ``p``
+    """Refine a fit by minimising the region cost of method.md §8.3 on the probability map ``p``
     ``(H, W)``: E(Θ) = −Σ_in log p − Σ_out log(1 − p).
 
     For a binary inside-indicator χ, E equals (up to a constant) Σ |ℓ|·(χ − b)² with

@@ -1,4 +1,4 @@
-"""Lip tracking in colour video: Liew's lip model per frame, the LipTrack file (MATH.md §8-§9).
+"""Lip tracking in colour video: Liew's lip model per frame, the LipTrack file (method.md §8-§9).
 
 Pipeline per frame (:class:`LipAnalyzer`; each stage a method passing a small dataclass, its
 thresholds named constants below, its time in ``LipAnalyzer.timings`` by :meth:`LipAnalyzer._timed`):
@@ -142,7 +142,7 @@ REGION_BOX = (1.0, -0.7, 1.0)
 REGION_MIN_AREA, REGION_MIN_SHARE = 6, 0.08
 #: Shape gates, in half-widths of the patch: fitted w (right after a detection, and while
 #: tracking), lip height h1 + h2 as a fraction of w; the corner line within MAX_TURN degrees of
-#: the face's roll (MATH.md §8.3); w as a fraction of the face box width.
+#: the face's roll (method.md §8.3); w as a fraction of the face box width.
 PLAUSIBLE_W_INIT, PLAUSIBLE_W = (0.45, 2.2), (0.7, 1.45)
 PLAUSIBLE_H = (0.12, 2.0)
 MAX_TURN = 30.0
@@ -339,7 +339,7 @@ class LipTrack:
 def lip_contour(frame_record) -> tuple[np.ndarray, np.ndarray]:
     """Fitted ``(outer (k, 2), inner (j, 2))`` contours in image pixels of a frame record
     (a :class:`LipFrame` or its dict). Uses the stored contours if present, else rebuilds them
-    from the parameters (MATH.md §8.2). Empty ``(0, 2)`` arrays when the frame has no lips."""
+    from the parameters (method.md §8.2). Empty ``(0, 2)`` arrays when the frame has no lips."""
     d = frame_record.to_dict() if isinstance(frame_record, LipFrame) else frame_record
     empty = np.zeros((0, 2))
     if not d.get("found"):
@@ -1009,7 +1009,7 @@ class LipAnalyzer:
         return _Fitted(fit=fit, meas=meas, dy=dy, cy_line=cyn + dy / ca)
 
     def _opening(self, region: _Region, fitted: _Fitted):
-        """Stage *opening*: region fit of the inner opening (MATH.md §8.3) inside the outer
+        """Stage *opening*: region fit of the inner opening (method.md §8.3) inside the outer
         model, then the corner-line height correction of :meth:`_fit`."""
         meas = refine_region(region.p, fitted.meas, free=(5, 6, 7), n_iter=OPENING_ITER)
         if fitted.dy is None:
@@ -1023,7 +1023,7 @@ class LipAnalyzer:
                      cl: _Clusters, w_meas: float | None = None) -> bool:
         """Stage *presence gates* (shape): plausible width and height in patch units
         (PLAUSIBLE_W, PLAUSIBLE_H), the corner line within MAX_TURN of the face's roll
-        (MATH.md §8.3), a width plausible for the face (FACE_W), a model that fits at all, and
+        (method.md §8.3), a width plausible for the face (FACE_W), a model that fits at all, and
         lips that differ from skin in colour (SEP_MIN). The width tested is the mouth's
         (``w_meas``, widened to its ends) when given: the red region alone can stop well
         short of the corners (thin or dark lips)."""

@@ -1,5 +1,5 @@
 """Lip analysis units: CIE Luv, FCMS, Liew's lip model, fitting a rendered lip, bad inputs,
-the track file (MATH.md §8-§9, issue 4)."""
+the track file (method.md §8-§9, issue 4)."""
 
 from __future__ import annotations
 
@@ -159,7 +159,7 @@ def test_redetection_is_paced_while_lost():
 
 
 def test_region_fit_recovers_the_opening_from_a_poor_start():
-    """MATH.md §8.3 region cost, soft indicator: the inner opening (gap, its centre, its
+    """method.md §8.3 region cost, soft indicator: the inner opening (gap, its centre, its
     half-width) is recovered from a start 50 % off, outer model held fixed."""
     from dataclasses import replace
 

@@ -1,4 +1,4 @@
-"""Muscle math (MATH.md 2, 4, 5, 6, 11), the MuscleSet model, its JSON format and events."""
+"""Muscle math (method.md 2, 4, 5, 6, 11), the MuscleSet model, its JSON format and events."""
 
 from __future__ import annotations
 
@@ -86,7 +86,7 @@ def test_collinear_contraction_is_scaling_towards_A():
 
 
 def test_waters_code_test_vector():
-    # MATH.md 2.2: zone 45 deg, fs 0.1, fe 4.8, val 1, P on the axis at |vb| = 2 -> dP = -0.33349 vb
+    # method.md 2.2: zone 45 deg, fs 0.1, fe 4.8, val 1, P on the axis at |vb| = 2 -> dP = -0.33349 vb
     tail = np.zeros(3)
     head = np.array([4.0, 0.0, 0.0])
     p = np.array([[2.0, 0.0, 0.0]])

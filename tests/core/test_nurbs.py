@@ -1,4 +1,4 @@
-"""NURBS engine against an independent oracle (geomdl) and the properties of MATH.md 1 and 11."""
+"""NURBS engine against an independent oracle (geomdl) and the properties of method.md 1 and 11."""
 
 import numpy as np
 import pytest
@@ -135,7 +135,7 @@ def test_second_derivative_matches_finite_difference():
 
 
 def test_migfem_weight_example():
-    """MATH.md 11: knots [0 0 0 1 1 1], weights (1, 1, 2) give W(u) = 1 + u^2."""
+    """method.md 11: knots [0 0 0 1 1 1], weights (1, 1, 2) give W(u) = 1 + u^2."""
     c = NurbsCurve([[0, 0, 0], [1, 0, 0], [1, 1, 0]], [1, 1, 2], degree=2)
     u = np.linspace(0, 1, 9)
     b = c.basis(u)
