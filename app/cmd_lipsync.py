@@ -60,6 +60,11 @@ def run(args) -> int:
                 src = scene.project.video
                 if src is None or Path(src).resolve() == args.video.resolve():
                     track = scene.lip_track
+        if track is not None:
+            from nurbsface.core.project import check_track_matches_video
+
+            where = args.track if args.track is not None else args.project
+            check_track_matches_video(track, args.video, where)
         with TerminalProgress("lipsync", enabled=not args.quiet) as bar:
             run_ = render_lipsync(args.video, plan.temp(args.out), track=track, mesh=mesh,
                                   muscle_set=muscles, gains=gains, calibrate=args.calibrate,

@@ -49,7 +49,7 @@ from .timeline import Timeline
 __all__ = [
     "PROJECT_FORMAT", "PROJECT_VERSION", "BUILTIN_MESH", "RENDER_VIEWS",
     "RenderSettings", "Project", "autosave_path", "write_autosave", "find_recovery",
-    "load_recovery", "dumps",
+    "load_recovery", "dumps", "FRAME_COUNT_SLACK", "track_video_mismatch", "check_track_matches_video",
 ]
 
 PROJECT_FORMAT = "nurbsface-project"
@@ -510,6 +510,10 @@ def check_references(project: Project, path, *, check_files: bool = True) -> Non
                                   f"(known: {', '.join(sorted(aus, key=_au_key))})",
                                   f"timeline.events[{j}].au")
     track, field = _lip_track_of(tl.lip_source, path, check_files)
+    if track is not None and check_files and project.video is not None \
+            and Path(project.video).is_file():
+        src = getattr(tl.lip_source, "path", None)
+        check_track_matches_video(track, project.video, src if src is not None else path)
     if track is None or not getattr(tl.lip_source, "enabled", True):
         return
     from .lipsync import track_arrays
@@ -529,6 +533,52 @@ def check_references(project: Project, path, *, check_files: bool = True) -> Non
         if not found[nf]:
             raise FileFormatError(path, f"frame {nf} of the lip track has no lips (pick a frame "
                                   "where the mouth was found)", "gains.neutral_frame")
+
+
+#: frames a lip track's length may differ from the reader's frame count, which is an
+#: estimate made before decoding: OpenCV's CAP_PROP_FRAME_COUNT (the header's duration x rate)
+#: for a constant-rate file; for a variable-rate one, the stream's duration x the rate and the
+#: packets' timestamps (these two differ by up to 3 frames on ../shared's no_face.mp4, e.g.
+#: trailing packets the decoder never outputs). A track holds the frames really decoded.
+FRAME_COUNT_SLACK = 2
+
+
+def track_video_mismatch(track, video) -> str | None:
+    """Why the lip ``track`` was not made from ``video`` (one phrase), or None when they agree.
+
+    The rule, against what :func:`nurbsface.core.video.open_video` reports (nothing is
+    decoded beyond the first frame): the frame size ``(width, height)`` must be equal; the rate
+    equal to 0.1 %; the track's frame count within :data:`FRAME_COUNT_SLACK` frames of the
+    reader's ``frame_count`` or, for a variable-rate file, of its count from the packet
+    timestamps; an unknown count (0) is not compared."""
+    from .video import _resampled_count, open_video
+
+    with open_video(video) as r:
+        size, fps = tuple(int(x) for x in r.size), float(r.fps)
+        counts = [int(r.frame_count)]
+        if getattr(r, "variable_rate", False):
+            counts.append(int(_resampled_count(r.path, fps)))
+    counts = [c for c in counts if c > 0]
+    t_size = tuple(int(x) for x in track.frame_size)
+    n = len(track.frames)
+    if t_size != size:
+        return f"frame size {t_size[0]}x{t_size[1]}, the video's is {size[0]}x{size[1]}"
+    if abs(float(track.fps) - fps) > 1e-3 * fps:
+        return f"{float(track.fps):g} fps, the video has {fps:g} fps"
+    if counts and min(abs(n - c) for c in counts) > FRAME_COUNT_SLACK:
+        return (f"{n} frames, the video has {' or '.join(str(c) for c in sorted(set(counts)))} "
+                f"(±{FRAME_COUNT_SLACK} allowed)")
+    return None
+
+
+def check_track_matches_video(track, video, track_file=None) -> None:
+    """Refuse a lip track made from another video: FileFormatError naming the track's file
+    (``track_file``; an embedded track: the project file) and the video, with the one thing
+    that differs (:func:`track_video_mismatch`). Used by project loading and ``lipsync --track``."""
+    why = track_video_mismatch(track, video)
+    if why is not None:
+        raise FileFormatError(track_file, f"the lip track does not match the video "
+                                          f"{Path(video).name}: it has {why}")
 
 
 def _au_key(a: str):
