@@ -79,8 +79,10 @@ def _build(args):
             hint = (" (the video is grayscale: lips are found by their colour, use a colour video)"
                     if is_grayscale_video(args.video) else "")
             raise NurbsfaceError(f"{args.video}: no lips found in any frame{hint}")
-        tl = Timeline(fps=float(track.fps), duration=len(track.frames) / float(track.fps),
-                      lip_source=LipSource(data=track.to_dict()))
+        from nurbsface.core.project import video_timing
+
+        fps, duration = video_timing(track)
+        tl = Timeline(fps=fps, duration=duration, lip_source=LipSource(data=track.to_dict()))
         project.video = args.video.resolve()
     project.timeline = tl
     if args.video is not None and (args.calibrate or args.bake):

@@ -238,6 +238,7 @@ class MainWindow(QMainWindow):
         c.deformed.connect(self._on_deformed)
         c.error.connect(self.show_error)
         c.status.connect(lambda s: self.statusBar().showMessage(s, 8000))
+        c.info.connect(self.show_info)
         c.documentChanged.connect(self._update_title)
         c.undo_stack.indexChanged.connect(self._on_undo_index)
         c.status.connect(self._clear_old_error)

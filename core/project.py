@@ -49,7 +49,7 @@ from .timeline import Timeline
 __all__ = [
     "PROJECT_FORMAT", "PROJECT_VERSION", "BUILTIN_MESH", "RENDER_VIEWS",
     "RenderSettings", "Project", "autosave_path", "write_autosave", "find_recovery",
-    "load_recovery", "dumps", "FRAME_COUNT_SLACK", "track_video_mismatch", "check_track_matches_video",
+    "load_recovery", "dumps", "FRAME_COUNT_SLACK", "track_video_mismatch", "video_timing", "timeline_is_the_videos", "check_track_matches_video",
 ]
 
 PROJECT_FORMAT = "nurbsface-project"
@@ -569,6 +569,34 @@ def track_video_mismatch(track, video) -> str | None:
         return (f"{n} frames, the video has {' or '.join(str(c) for c in sorted(set(counts)))} "
                 f"(±{FRAME_COUNT_SLACK} allowed)")
     return None
+
+
+def video_timing(track) -> tuple[float, float]:
+    """``(fps, duration)`` of the timeline that is the lip ``track``'s video: frame ``k`` of the
+    timeline at ``k / fps`` s is the video's frame ``k`` (``duration = frames / fps``). Used by
+    ``nurbsface new --video`` and by the editor's video import."""
+    fps = float(track.fps)
+    return fps, len(track.frames) / fps
+
+
+def timeline_is_the_videos(project, tol_frames: float = 0.5) -> bool:
+    """True when ``project`` has a video and a lip track whose :func:`video_timing` the
+    timeline has (same fps to 0.1 %, duration within ``tol_frames`` frames): its frames are
+    the video's, so a render of it can carry the video's audio."""
+    tl = project.timeline
+    video = getattr(project, "video", None)
+    src = tl.lip_source
+    if video is None or src is None or not Path(video).is_file():
+        return False
+    try:
+        track = src.track
+    except (NurbsfaceError, OSError):
+        return False
+    if track is None or abs(float(getattr(src, "offset", 0.0) or 0.0)) > 1e-9:
+        return False
+    fps, dur = video_timing(track)
+    return (abs(float(tl.fps) - fps) <= 1e-3 * fps
+            and abs(float(tl.duration) - dur) * fps <= tol_frames)
 
 
 def check_track_matches_video(track, video, track_file=None) -> None:

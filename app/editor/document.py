@@ -53,6 +53,7 @@ class EditorController(QObject):
     lipChanged = Signal()            # lip track / video changed
     error = Signal(str)              # a one-line message for the user
     status = Signal(str)
+    info = Signal(str)               # a one-line notice for the message bar (not an error)
 
     AUTOSAVE_MS = 60_000
 

@@ -153,6 +153,7 @@ class LipReview(QObject):
         try:
             track, result, gains = res
             from nurbsface.core.commands import MacroCommand, SetLipSource, SetValue
+            from nurbsface.core.project import video_timing
             from nurbsface.core.timeline import LipSource
 
             proj, tl = self.ctl.project, self.ctl.timeline
@@ -162,13 +163,22 @@ class LipReview(QObject):
                     SetValue(proj, "video", None, Path(path).resolve(), text="Set video")]
             if not proj.gains.rows:
                 cmds.append(SetValue(proj, "gains", None, gains, text="Set gains"))
-            dur = len(track.frames) / float(track.fps)
-            if tl.duration < dur or (not tl.tracks and not tl.events):
-                cmds.append(SetValue(tl, "duration", lambda t, v: t.set_duration(v), dur, text="Set duration"))
+            # the timeline becomes the video's (frame k = video frame k), in the same undo step
+            fps, dur = video_timing(track)
+            before = (tl.fps, tl.duration)
+            cmds.append(SetValue(tl, "fps", lambda t, v: t.set_fps(v), fps, text="Set frame rate"))
+            cmds.append(SetValue(tl, "duration", lambda t, v: t.set_duration(v), dur, text="Set duration"))
             self.ctl.push(MacroCommand(cmds, text=f"Import video {Path(path).name}"))
             self.sync()
             found = sum(f.found for f in track.frames)
-            self.ctl.status.emit(f"{Path(path).name}: lips found in {found} of {len(track.frames)} frames")
+            timing = ""
+            if abs(before[0] - fps) > 1e-9 or abs(before[1] - dur) > 1e-9:
+                timing = (f"; timeline set to the video's {fps:g} fps, {dur:.2f} s "
+                          f"(was {before[0]:g} fps, {before[1]:.2f} s; undo to restore)")
+            msg = f"{Path(path).name}: lips found in {found} of {len(track.frames)} frames{timing}"
+            self.ctl.status.emit(msg)
+            if timing:
+                self.ctl.info.emit(msg)
         except Exception as exc:  # noqa: BLE001 - a slot never raises
             log.exception("import failed")
             self.ctl.error.emit(f"cannot use the analysis: {exc}")

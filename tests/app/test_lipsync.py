@@ -21,7 +21,7 @@ def test_video_import_fills_the_comparison_panel(window, qtbot):
     video = shared_file("video/single_face.mp4")
     ctl = window.ctl
     progress = _wait_import(window, qtbot, video)
-    assert window.messages.text == ""
+    assert window.messages.kind != "error"  # an info: the timeline took the video's 30 fps
     assert ctl.undo_stack.count() == 1  # the import is one undo step
     assert progress and progress[-1][0] == progress[-1][1]
     assert not window.lip_panel.progress_row.isVisible()
