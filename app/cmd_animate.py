@@ -50,5 +50,9 @@ def run(args) -> int:
         with TerminalProgress("animate", enabled=not args.quiet) as bar:
             n = render_animation(scene, plan.temp(args.out), fps=args.fps, size=size,
                                  view=args.view, progress=bar, force=True)
-    print(f"wrote {args.out}: {n} frames")
+    from nurbsface.core.scene import animation_audio
+
+    audio = animation_audio(project)
+    sound = f", with the audio of {Path(audio).name}" if audio is not None else ""
+    print(f"wrote {args.out}: {n} frames{sound}")
     return 0

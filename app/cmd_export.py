@@ -154,5 +154,6 @@ def _summary(kind: str, path: Path, res: dict) -> str:
         return line
     if kind == "csv":
         return f"wrote {path}: {res['rows']} rows, {len(res['columns'])} columns"
-    return f"wrote {path}: {res['frames']} frames"
+    sound = f", with the audio of {Path(res['audio']).name}" if res.get("audio") else ""
+    return f"wrote {path}: {res['frames']} frames{sound}"
 

@@ -769,19 +769,47 @@ def export_glb(scene, path, *, per_muscle: bool = False, baked: bool = False,
 
 
 # --------------------------------------------------------------------------- CSV
+def _csv_lip_track(scene):
+    """The project's lip track for the CSV: the scene's, or the lip source's own when it is
+    switched off (after a bake the keys drive the head, but the video's parameters are still
+    the project's); None without a lip source."""
+    if scene.lip_track is not None:
+        return scene.lip_track
+    lip = scene.project.timeline.lip_source
+    if lip is None:
+        return None
+    try:
+        return lip.track
+    except (NurbsfaceError, OSError):
+        return None
+
+
+def lip_csv_columns(track) -> tuple[str, ...]:
+    """The lip parameters the CSV writes for ``track``: :data:`LIP_COLUMNS` and the shape
+    measures (``lift``, ``thickness``: :data:`nurbsface.core.lipsync.SHAPE_PARAMS`) when the
+    track has them."""
+    from .lipsync import SHAPE_PARAMS, track_arrays
+
+    arrays, _ = track_arrays(track)
+    extra = tuple(k for k in SHAPE_PARAMS if k not in LIP_COLUMNS and k in arrays
+                  and np.isfinite(arrays[k]).any())
+    return LIP_COLUMNS + extra
+
+
 def _lip_columns(scene, times) -> dict[str, np.ndarray] | None:
     """Lip-track parameters at the project's frame ``times`` (NaN where no lips / no frame)."""
-    if scene.lip_track is None:
+    track = _csv_lip_track(scene)
+    if track is None:
         return None
     from .lipsync import track_arrays
 
-    arrays, found = track_arrays(scene.lip_track)
+    arrays, found = track_arrays(track)
     lip = scene.project.timeline.lip_source
     off = float(getattr(lip, "offset", 0.0) or 0.0)
-    idx = np.round((np.asarray(times) + off) * float(scene.lip_track.fps)).astype(int)
+    idx = np.round((np.asarray(times) + off) * float(track.fps)).astype(int)
     ok = (idx >= 0) & (idx < len(found))
     out = {}
-    for k in LIP_COLUMNS:
+    for k in lip_csv_columns(track):
         col = np.full(len(times), np.nan)
         a = arrays.get(k)
         if a is not None:
@@ -796,7 +824,9 @@ def export_csv(scene, path, *, fps: float | None = None, progress: ProgressFn | 
                force: bool = False) -> dict:
     """One row per frame: ``frame, time`` (s), ``AU<n>`` intensity per AU of the FACS table,
     one column per muscle activation, and ``lip_w, lip_h1, lip_h2, lip_x_off, lip_delta,
-    lip_gap`` (video pixels; empty where the track has no lips) when the project has a lip track.
+    lip_gap`` (video pixels; empty where the track has no lips), plus ``lip_lift`` (mouth widths)
+    and ``lip_thickness`` (pixels) when the track has them, whenever the project has a lip track
+    (also one switched off by a bake: :func:`lip_csv_columns`).
     Returns ``{"path", "rows", "columns"}``."""
     path = _check_target(path, force)
     times = _times(scene, fps)
@@ -806,8 +836,8 @@ def export_csv(scene, path, *, fps: float | None = None, progress: ProgressFn | 
     acts = _activation_matrix(scene, times)
     lips = _lip_columns(scene, times)
     header = ["frame", "time"] + [f"AU{a}" for a in aus] + names
-    if lips is not None:
-        header += [f"lip_{k}" for k in LIP_COLUMNS]
+    lip_keys = tuple(lips) if lips is not None else ()
+    header += [f"lip_{k}" for k in lip_keys]
     buf = io.StringIO()
     wr = csv.writer(buf, lineterminator="\n")
     wr.writerow(header)
@@ -820,8 +850,7 @@ def export_csv(scene, path, *, fps: float | None = None, progress: ProgressFn | 
         row = [str(i), f"{t:.6f}"]
         row += [num(float(np.asarray(au_vals.get(a, zeros))[i])) for a in aus]
         row += [num(float(v)) for v in acts[i]]
-        if lips is not None:
-            row += [num(float(lips[k][i])) for k in LIP_COLUMNS]
+        row += [num(float(lips[k][i])) for k in lip_keys]
         wr.writerow(row)
         report(progress, i + 1, len(times), "csv rows")
     with atomic_path(path, force=force) as tmp:
@@ -924,10 +953,13 @@ def export_png_sequence(scene, folder, *, fps: float | None = None, size=None, v
 
 def export_mp4(scene, path, *, fps: float | None = None, size=None, view=None,
                progress: ProgressFn | None = None, force: bool = False) -> dict:
-    """The render of the timeline (:func:`nurbsface.core.scene.render_animation`), atomic."""
-    from .scene import render_animation
+    """The render of the timeline (:func:`nurbsface.core.scene.render_animation`), atomic, with
+    the video's audio when the timeline is the video's (``"audio"``: its file, or None)."""
+    from .scene import animation_audio, render_animation
 
     path = _check_target(path, force)
-    n = render_animation(scene, path, fps=fps, size=size, view=view, progress=progress, force=force)
-    return {"path": str(path), "frames": int(n)}
+    audio = animation_audio(scene.project)
+    n = render_animation(scene, path, fps=fps, size=size, view=view, progress=progress, force=force,
+                         audio_from=audio)
+    return {"path": str(path), "frames": int(n), "audio": None if audio is None else str(audio)}
 

@@ -154,12 +154,29 @@ class Scene:
         return np.arange(n) / fps
 
 
+def animation_audio(project):
+    """The file whose audio a render of ``project``'s timeline carries: the project's video when
+    the timeline is the video's (:func:`nurbsface.core.project.timeline_is_the_videos`: its fps
+    and duration are the lip track's, no lip offset), else None. As ``lipsync`` does, the sound
+    then plays in step with the frames."""
+    from .project import timeline_is_the_videos
+
+    return project.video if timeline_is_the_videos(project) else None
+
+
 def render_animation(scene: Scene, out_path, *, fps: float | None = None, size=None, view=None,
-                     progress=None, force: bool = True, antialias: bool = False) -> int:
-    """Render the project's timeline to an MP4 (one frame per 1/fps s). Returns the frame count."""
+                     progress=None, force: bool = True, antialias: bool = False,
+                     audio_from="auto") -> int:
+    """Render the project's timeline to an MP4 (one frame per 1/fps s). Returns the frame count.
+
+    ``audio_from``: a file whose first audio stream is copied in, None for none, or "auto"
+    (default): :func:`animation_audio` (the video's sound when the timeline is the video's)."""
     from .progress import report
     from .render import OffscreenRenderer
     from .video import VideoWriter
+
+    if isinstance(audio_from, str) and audio_from == "auto":
+        audio_from = animation_audio(scene.project)
 
     rs = scene.project.render
     fps = float(fps or scene.project.timeline.fps)
@@ -169,7 +186,7 @@ def render_animation(scene: Scene, out_path, *, fps: float | None = None, size=N
     acts = scene.activations_many(times)
     with OffscreenRenderer(scene.mesh, size, view, background=rs.background,
                            antialias=antialias) as r, \
-            VideoWriter(out_path, fps, size, force=force) as w:
+            VideoWriter(out_path, fps, size, audio_from=audio_from, force=force) as w:
         for i, a in enumerate(acts):
             img = r.render(scene.muscles.deform(a))
             w.write(np.ascontiguousarray(img[:, :, ::-1]))

@@ -4,7 +4,6 @@ export --mp4 carry the video's audio; the CSV has the lip columns whenever there
 from __future__ import annotations
 
 import csv
-import json
 from fractions import Fraction
 
 import numpy as np
@@ -54,7 +53,11 @@ def fake_track(fps=30.0, n=20, size=(64, 48)):
 
 
 def test_track_video_mismatch_names_what_differs(tmp_path):
-    from nurbsface.core.project import FRAME_COUNT_SLACK, check_track_matches_video, track_video_mismatch
+    from nurbsface.core.project import (
+        FRAME_COUNT_SLACK,
+        check_track_matches_video,
+        track_video_mismatch,
+    )
 
     v = make_video(tmp_path / "v.mp4")
     assert track_video_mismatch(fake_track(), v) is None
@@ -74,9 +77,8 @@ def test_shared_clip_tracks_match_their_videos():
     """A real track made from a shared clip is accepted (constant and variable rate)."""
     from nurbsface.core.lips.track import LipTrack
     from nurbsface.core.project import track_video_mismatch
-    from tests.conftest import shared_file
-
     from nurbsface.core.video import open_video
+    from tests.conftest import shared_file
 
     for name in ("video/single_face.mp4", "video/no_face.mp4"):
         v = shared_file(name)
@@ -115,3 +117,105 @@ def test_project_with_a_track_of_another_video_does_not_load(tmp_path):
         else:
             with pytest.raises(FileFormatError, match=r"p\.json.*v\.mp4.*40 frames, the video has 20"):
                 Project.load(tmp_path / "p.json")
+
+
+def speaking_video(path, tone_s=2.4):
+    """The shared 30 fps face clip (72 frames) with its sound replaced by a 440 Hz AAC tone of
+    ``tone_s`` s (the video packets copied as they are)."""
+    import av
+
+    from tests.conftest import shared_file
+
+    src = shared_file("video/single_face.mp4")
+    with av.open(str(src)) as inp, av.open(str(path), "w") as out:
+        vin = inp.streams.video[0]
+        vout = out.add_stream_from_template(vin)
+        a_s = out.add_stream("aac", rate=44100)
+        for pkt in inp.demux(vin):
+            if pkt.dts is None:
+                continue
+            pkt.stream = vout
+            out.mux(pkt)
+        sr, t0, chunk, total = 44100, 0, 1024, int(tone_s * 44100)
+        while t0 < total:
+            k = min(chunk, total - t0)
+            x = (0.3 * np.sin(2 * np.pi * 440 * (t0 + np.arange(k)) / sr)).astype(np.float32)[None]
+            fr = av.AudioFrame.from_ndarray(x, format="fltp", layout="mono")
+            fr.sample_rate, fr.pts = sr, t0
+            for p in a_s.encode(fr):
+                out.mux(p)
+            t0 += k
+        for p in a_s.encode():
+            out.mux(p)
+    return path
+
+
+def audio_seconds(path) -> float:
+    """Seconds of decoded audio in ``path`` (0 without an audio stream)."""
+    import av
+
+    with av.open(str(path)) as c:
+        if not c.streams.audio:
+            return 0.0
+        a = c.streams.audio[0]
+        return sum(f.samples for f in c.decode(a)) / float(a.codec_context.sample_rate)
+
+
+@pytest.fixture(scope="module")
+def video_project(tmp_path_factory):
+    """``nurbsface new P --video V`` (V: 72 frames at 30 fps with a 2.4 s tone) and the same with
+    ``--bake``."""
+    from nurbsface.app.cli import main
+
+    d = tmp_path_factory.mktemp("instep")
+    v = speaking_video(d / "speech.mp4")
+    p, pb = d / "p.json", d / "baked.json"
+    assert main(["new", str(p), "--video", str(v), "--quiet"]) == 0
+    assert main(["new", str(pb), "--video", str(v), "--bake", "--quiet"]) == 0
+    return d, v, p, pb
+
+
+def test_animate_and_export_mp4_carry_the_videos_audio(video_project, capsys):
+    from nurbsface.app.cli import main
+    from nurbsface.core.project import Project, timeline_is_the_videos
+    from nurbsface.core.video import open_video
+
+    d, v, p, _ = video_project
+    assert timeline_is_the_videos(Project.load(p))
+    a = d / "a.mp4"
+    assert main(["animate", str(p), "--out", str(a), "--size", "64x64", "--quiet"]) == 0
+    assert "audio of speech.mp4" in capsys.readouterr().out
+    with open_video(a) as r:
+        assert sum(1 for _ in r) == 72
+    assert abs(audio_seconds(a) - 2.4) < 0.1
+    e = d / "e.mp4"
+    # another output rate over the same seconds keeps the sound in step
+    assert main(["export", str(p), "--mp4", str(e), "--size", "64x64", "--fps", "10", "--quiet"]) == 0
+    assert "audio of speech.mp4" in capsys.readouterr().out
+    assert abs(audio_seconds(e) - 2.4) < 0.1
+    # a timeline that is not the video's (another length) gets no sound
+    proj = Project.load(p)
+    proj.timeline.set_duration(1.0)
+    assert not timeline_is_the_videos(proj)
+    proj.save(d / "short.json")
+    s = d / "s.mp4"
+    assert main(["animate", str(d / "short.json"), "--out", str(s), "--size", "64x64", "--fps", "10",
+                 "--quiet"]) == 0
+    assert audio_seconds(s) == 0.0
+
+
+def test_csv_has_the_lip_columns_also_after_bake(video_project):
+    from nurbsface.app.cli import main
+    from nurbsface.core.lipsync import SHAPE_PARAMS
+
+    d, _, p, pb = video_project
+    want = [f"lip_{k}" for k in ("w", "h1", "h2", "x_off", "delta", "gap", *SHAPE_PARAMS)]
+    for proj in (p, pb):
+        out = d / f"{proj.stem}.csv"
+        assert main(["export", str(proj), "--csv", str(out), "--quiet"]) == 0
+        with open(out, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        assert len(rows) == 72
+        assert all(c in rows[0] for c in want), (proj.name, list(rows[0])[-8:])
+        w = [float(r["lip_w"]) for r in rows if r["lip_w"]]
+        assert len(w) > 36 and max(w) > min(w) > 0  # the video's measured widths, frame by frame
