@@ -513,7 +513,8 @@ def check_references(project: Project, path, *, check_files: bool = True) -> Non
     if track is not None and check_files and project.video is not None \
             and Path(project.video).is_file():
         src = getattr(tl.lip_source, "path", None)
-        check_track_matches_video(track, project.video, src if src is not None else path)
+        check_track_matches_video(track, project.video, src if src is not None else path,
+                                  skip_unreadable=True)
     if track is None or not getattr(tl.lip_source, "enabled", True):
         return
     from .lipsync import track_arrays
@@ -599,11 +600,18 @@ def timeline_is_the_videos(project, tol_frames: float = 0.5) -> bool:
             and abs(float(tl.duration) - dur) * fps <= tol_frames)
 
 
-def check_track_matches_video(track, video, track_file=None) -> None:
+def check_track_matches_video(track, video, track_file=None, *, skip_unreadable: bool = False) -> None:
     """Refuse a lip track made from another video: FileFormatError naming the track's file
     (``track_file``; an embedded track: the project file) and the video, with the one thing
-    that differs (:func:`track_video_mismatch`). Used by project loading and ``lipsync --track``."""
-    why = track_video_mismatch(track, video)
+    that differs (:func:`track_video_mismatch`). Used by project loading (``skip_unreadable``:
+    a video that cannot be opened is not compared here; it fails with its own message where
+    it is used) and ``lipsync --track``."""
+    try:
+        why = track_video_mismatch(track, video)
+    except FileFormatError as exc:
+        if skip_unreadable and exc.path is not None and Path(exc.path) == Path(video):
+            return
+        raise
     if why is not None:
         raise FileFormatError(track_file, f"the lip track does not match the video "
                                           f"{Path(video).name}: it has {why}")

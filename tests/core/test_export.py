@@ -339,7 +339,9 @@ def test_csv_columns_rows_and_lip_parameters(lip_scene, tmp_path):
     cols = list(rows[0])
     assert cols[:2] == ["frame", "time"]
     assert {f"AU{a}" for a in sc.facs.aus} <= set(cols) and set(sc.muscles.names) <= set(cols)
-    assert cols[-6:] == ["lip_w", "lip_h1", "lip_h2", "lip_x_off", "lip_delta", "lip_gap"]
+    lips = [c for c in cols if c.startswith("lip_") and c[4:] in E.lip_csv_columns(_lip_track())]
+    assert lips[:6] == ["lip_w", "lip_h1", "lip_h2", "lip_x_off", "lip_delta", "lip_gap"]
+    assert cols[-len(lips):] == lips  # the shape measures it has (lift, thickness) after them
     times = sc.frame_times()
     au12 = sc.au_values_many(times)["12"]
     np.testing.assert_allclose([float(r["AU12"]) for r in rows], au12, atol=1e-5)
