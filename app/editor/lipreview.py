@@ -43,6 +43,11 @@ class FrameSource:
         if i in self._cache:
             self._cache.move_to_end(i)
             return self._cache[i]
+        nxt = getattr(self.reader, "_next", None)
+        if isinstance(nxt, int) and 0 < i - nxt <= 8:
+            for _ in range(i - nxt):  # playback skipped a frame or two: decode on, no seek
+                if not self.reader.grab():
+                    break
         img = self.reader.get(i)
         if img is None:
             return None
