@@ -39,6 +39,7 @@ def test_import_sets_fps_and_duration_undoably_and_stays_frame_locked(window, qt
     # arrow keys: one video frame per key, the timeline's label = the panel's video frame
     window.dock_lips.show()
     window.dock_lips.raise_()
+    assert window.lip_panel_shown()
     window.activateWindow()
     w = window.viewport.plotter
     w.setFocus(Qt.OtherFocusReason)
@@ -51,11 +52,10 @@ def test_import_sets_fps_and_duration_undoably_and_stays_frame_locked(window, qt
         ctl.flush()
         window._update_lip_frame()
         i = ctl.lip.frame_index(ctl.time)
-        assert _timeline_frame(window) == i
+        assert _timeline_frame(window) == i == window.lip_frame_shown
         shown.append(i)
     assert shown == list(range(1, 50))
-    if window.lip_panel_shown():
-        assert window.lip_frame_shown == 49
+    assert window.lip_panel_shown() and window.lip_frame_shown == 49  # the panel's own frame
     QTest.keyClick(w, Qt.Key_Left)
     ctl.flush()
     assert ctl.lip.frame_index(ctl.time) == 48 == _timeline_frame(window)
