@@ -383,7 +383,7 @@ def _bake(scene, times, max_targets: int, tolerance: float, progress=None) -> tu
         samples = list(range(T))
     else:
         chosen = {0, T - 1}
-        heap = []
+        heap: list[tuple[float, int, int, int]] = []
         e, j = seg_err(0, T - 1)
         heapq.heappush(heap, (-e, 0, T - 1, j))
 
@@ -404,7 +404,9 @@ def _bake(scene, times, max_targets: int, tolerance: float, progress=None) -> tu
             samples = samples[:max(2, max_targets)]
     # targets: distinct non-neutral activation rows among the samples, in time order
     target_of_u: dict[int, int] = {}
-    t_names, t_keys, t_disp = [], [], []
+    t_names: list[str] = []
+    t_keys: list = []
+    t_disp: list = []
     for s_ in samples:
         u = int(inverse[s_])
         if u in target_of_u or is_neutral[s_]:
@@ -735,6 +737,7 @@ def export_glb(scene, path, *, per_muscle: bool = False, baked: bool = False,
     summary: dict = {"path": str(path)}
     extras = {"generator": _GENERATOR, "units": "model units (mm) scaled by the root node",
               "fps": fps}
+    anim: tuple[np.ndarray, np.ndarray] | None
     if expressions:
         rig = expression_rig(scene)
         anim = _expression_animation(rig.n_targets)
@@ -850,7 +853,7 @@ def export_csv(scene, path, *, fps: float | None = None, progress: ProgressFn | 
         row = [str(i), f"{t:.6f}"]
         row += [num(float(np.asarray(au_vals.get(a, zeros))[i])) for a in aus]
         row += [num(float(v)) for v in acts[i]]
-        row += [num(float(lips[k][i])) for k in lip_keys]
+        row += [num(float(lips[k][i])) for k in lip_keys] if lips is not None else []
         wr.writerow(row)
         report(progress, i + 1, len(times), "csv rows")
     with atomic_path(path, force=force) as tmp:

@@ -255,6 +255,7 @@ class Project:
 
         v = self._values
         lm = v["landmarks"]
+        landmarks: dict[str, object] | None
         if lm is None:
             landmarks = None
         elif isinstance(lm, dict):
@@ -330,7 +331,7 @@ class Project:
         mesh_s = r.string(obj["mesh"], "mesh")
         mesh = BUILTIN_MESH if mesh_s == BUILTIN_MESH else resolve(mesh_s, "mesh")
 
-        landmarks = None
+        landmarks: Path | dict[str, int] | None = None
         if obj["landmarks"] is not None:
             lobj = r.obj(obj["landmarks"], "landmarks", optional=("path", "embedded"))
             if len(lobj) != 1:
@@ -358,11 +359,14 @@ class Project:
         size = r.array(robj["size"], "render.size")
         if len(size) != 2:
             r.fail("render.size", f"must be [width, height], got {len(size)} numbers")
-        size_t = tuple(r.integer(s, f"render.size[{i}]", lo=16, hi=8192) for i, s in enumerate(size))
+        size_t = (r.integer(size[0], "render.size[0]", lo=16, hi=8192),
+                  r.integer(size[1], "render.size[1]", lo=16, hi=8192))
         bg = r.array(robj["background"], "render.background")
         if len(bg) != 3:
             r.fail("render.background", f"must be [r, g, b], got {len(bg)} numbers")
-        bg_t = tuple(r.integer(c, f"render.background[{i}]", lo=0, hi=255) for i, c in enumerate(bg))
+        bg_t = (r.integer(bg[0], "render.background[0]", lo=0, hi=255),
+                r.integer(bg[1], "render.background[1]", lo=0, hi=255),
+                r.integer(bg[2], "render.background[2]", lo=0, hi=255))
         render = RenderSettings(size_t, r.choice(robj["view"], "render.view", RENDER_VIEWS), bg_t,
                                 r.number(robj["fps"], "render.fps", lo=0.0, lo_open=True, hi=1000.0))
 

@@ -5,13 +5,21 @@ the editor, so "the head at time t" means the same thing everywhere.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from . import lipsync as L
 from .errors import FileFormatError, NurbsfaceError
 from .mesh import FaceMesh, load_landmarks, load_mesh
+
+if TYPE_CHECKING:
+    from .facs import FacsTable
+    from .lips.track import LipTrack
+    from .muscles import MuscleSet
+    from .project import Project
 
 
 def load_project_head(project) -> FaceMesh:
@@ -68,14 +76,15 @@ class Scene:
     document (``Scene(project, mesh, muscles, facs)`` and :meth:`set_lip`).
     """
 
-    project: object
+    project: Project
     mesh: FaceMesh
-    muscles: object          # nurbsface.core.muscles.MuscleSet, bound to ``mesh``
-    facs: object             # nurbsface.core.facs.FacsTable
-    lip_track: object | None = None
+    muscles: MuscleSet       # bound to ``mesh``
+    facs: FacsTable
+    lip_track: LipTrack | None = None
     lip_result: L.LipSyncResult | None = None
     # FACS bound to the set's names (rebound when the names change)
-    _au_map: object = field(default=None, init=False, repr=False, compare=False)
+    _au_map: Callable[[dict], dict] | None = field(default=None, init=False, repr=False,
+                                                   compare=False)
     _au_map_names: tuple = field(default=(), init=False, repr=False, compare=False)
 
     @classmethod
@@ -99,9 +108,11 @@ class Scene:
     def au_to_muscles(self, au_values: dict) -> dict:
         """FACS: {au: (n,)} -> {muscle: (n,)} for the muscles of this set."""
         names = tuple(self.muscles.names)
-        if self._au_map is None or self._au_map_names != names:
-            self._au_map, self._au_map_names = self.facs.au_map(names), names
-        return self._au_map(au_values)
+        au_map = self._au_map
+        if au_map is None or self._au_map_names != names:
+            au_map = self.facs.au_map(names)
+            self._au_map, self._au_map_names = au_map, names
+        return au_map(au_values)
 
     def lip_fn(self):
         """The lip track's per-frame activations as a timeline source (None without a track)."""
