@@ -214,7 +214,7 @@ class Track:
         self.target_kind = target_kind
         self.target = target
         self._keys: list[Keyframe] = []
-        self._cache: tuple | None = None
+        self._cache: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         for k in sorted(keys, key=lambda k: k.time):
             if self._keys and k.time - self._keys[-1].time <= TIME_EPS:
                 raise TimelineError(f"track {target}: two keys at time {k.time:g} s")
@@ -298,7 +298,7 @@ class Track:
         self.key_changed.emit(old, new)
         return new
 
-    def _arrays(self):
+    def _arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         if self._cache is None:
             t = np.array([k.time for k in self._keys], dtype=float)
             v = np.array([k.value for k in self._keys], dtype=float)
@@ -767,11 +767,12 @@ class Timeline:
             f = f"{field}.events[{i}]"
             eobj = r.obj(ed, f, required=("au", "start", "apex_start", "apex_end", "end", "intensity"))
             au = r.string(eobj["au"], f"{f}.au")
-            vals = [r.number(eobj[k], f"{f}.{k}", lo=-MAX_TIME, hi=MAX_TIME)
-                    for k in ("start", "apex_start", "apex_end", "end")]
+            start, apex_start, apex_end, end = (
+                r.number(eobj[k], f"{f}.{k}", lo=-MAX_TIME, hi=MAX_TIME)
+                for k in ("start", "apex_start", "apex_end", "end"))
             inten = r.number(eobj["intensity"], f"{f}.intensity", lo=0.0, hi=1.0)
             try:
-                events.append(AUEvent(au, *vals, inten))
+                events.append(AUEvent(au, start, apex_start, apex_end, end, inten))
             except TimelineError as exc:
                 raise FileFormatError(source, str(exc), f) from None
         lip = None
