@@ -27,7 +27,15 @@ from .errors import FileFormatError
 from .geometry import ray_hits
 from .jsonio import check_header, read_json
 from .mesh import FaceMesh
-from .muscles import FaceInfo, JawControl, LinearMuscle, LipSeal, MuscleSet, SphincterMuscle
+from .muscles import (
+    Control,
+    FaceInfo,
+    JawControl,
+    LinearMuscle,
+    LipSeal,
+    MuscleSet,
+    SphincterMuscle,
+)
 
 __all__ = ["TEMPLATE_FORMAT", "face_frame", "load_template", "place_muscles", "project_points",
            "ray_hits", "default_template_path"]
@@ -177,7 +185,7 @@ def place_muscles(mesh: FaceMesh, template: dict | None = None, *, jaw_pivot=Non
         specs.append(m)
         if m["name"].endswith("_l"):
             specs.append(_mirror_spec(m))
-    controls = []
+    controls: list[Control] = []
     placed: dict[str, np.ndarray] = {}
     for m in specs:
         name = m["name"]
