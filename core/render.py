@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -32,6 +33,9 @@ __all__ = ["MATERIALS", "VIEWS", "Camera", "OffscreenRenderer", "add_head", "fac
            "update_normals", "view_camera"]
 from .errors import NurbsfaceError
 from .mesh import FaceMesh
+
+if TYPE_CHECKING:  # pyvista is imported lazily at run time (_pv)
+    import pyvista
 
 SKIN_RGB = (224, 172, 150)
 BACKGROUND = (38, 41, 48)
@@ -151,7 +155,7 @@ class HeadActors:
     (then ``poly.Modified()``). ``actor`` draws the skin; ``parts`` {material: actor} the other
     materials (teeth, gums, tongue, eyes), fed from ``poly`` through a cell extraction."""
 
-    poly: object
+    poly: pyvista.PolyData
     actor: object
     parts: dict | None = None
 
@@ -357,7 +361,10 @@ class OffscreenRenderer:
         if self._closed:
             raise RuntimeError("renderer is closed")
         if vertices is not None:
-            self.head.poly.points[:] = vertices if self._used is None else vertices[self._used]
+            # in place (the material parts are extracted from poly); pyvista's stub types
+            # pyvista_ndarray.__setitem__ without slices
+            self.head.poly.points[:] = (  # type: ignore[index]
+                vertices if self._used is None else vertices[self._used])
             update_normals(self.head.poly)
             self.head.poly.Modified()
         self.plotter.render()
