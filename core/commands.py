@@ -409,9 +409,11 @@ class MoveKeyframe(_TrackCommand):
             t = self._old.time if self.new_time is None else self.new_time
             v = self._old.value if self.new_value is None else self.new_value
             self._new = Keyframe(t, v, self._old.interp)
+        assert self._new is not None  # set together with _old
         tr.move_key(self._old.time, self._new.time, self._new.value)
 
     def undo(self) -> None:
+        assert self._old is not None and self._new is not None  # undo follows do
         self._track().move_key(self._new.time, self._old.time, self._old.value)
 
     def merge_with(self, other: Command) -> bool:
@@ -419,6 +421,7 @@ class MoveKeyframe(_TrackCommand):
             return False
         if abs(other._old.time - self._new.time) > _TIME_EPS or other._old.value != self._new.value:
             return False
+        assert other._new is not None  # set together with other._old
         self._new = other._new
         self.new_time, self.new_value = self._new.time, self._new.value
         self.obsolete = self._new == self._old
@@ -438,6 +441,7 @@ class DeleteKeyframe(_TrackCommand):
         self._old = self._track().remove_key(self.time)
 
     def undo(self) -> None:
+        assert self._old is not None  # undo follows do
         self._track().add_key(self._old)
 
 
@@ -491,6 +495,7 @@ class RemoveTrack(Command):
         self._track = self.timeline.remove_track(self.kind, self.target)
 
     def undo(self) -> None:
+        assert self._track is not None  # undo follows do
         self.timeline.add_track(self._track, index=self._pos)
 
 
@@ -687,11 +692,12 @@ class MoveControlPoint(Command):
         self._set(self.xyz)
 
     def undo(self) -> None:
+        assert self._old is not None  # undo follows do
         self._set(self._old)
 
     def merge_with(self, other: Command) -> bool:
         if type(other) is not type(self) or other.muscle_set is not self.muscle_set:
             return False
         self.xyz = other.xyz
-        self.obsolete = bool(np.array_equal(self.xyz, self._old))
+        self.obsolete = self._old is not None and bool(np.array_equal(self.xyz, self._old))
         return True
