@@ -230,7 +230,7 @@ class Gains:
     FIELDS = ("rows", "neutral_frame", "relaxed_fraction")
 
     @classmethod
-    def from_dict(cls, d: Mapping, source="gains", field: str = "gains", complete: bool = False) -> Gains:
+    def from_dict(cls, d: object, source="gains", field: str = "gains", complete: bool = False) -> Gains:
         """Validate and build (FileFormatError naming ``source`` and ``field.rows.<muscle>``).
         ``complete``: every field of :attr:`FIELDS` must be there (a saved project's record);
         else only ``rows`` (the others default)."""
@@ -334,7 +334,8 @@ class LipMeasurer:
 
     def __init__(self, mesh: FaceMesh, camera: Camera, size: tuple[int, int]):
         self.idx = lip_landmarks(mesh)
-        self.camera, self.size = camera, tuple(size)
+        self.camera = camera
+        self.size: tuple[int, int] = (size[0], size[1])
         self.neutral_points = np.asarray(mesh.vertices, float)[self.idx]
         neutral = self._measure(self.neutral_points)
         self.p0 = neutral_3d(neutral)
@@ -400,14 +401,16 @@ class LipSyncResult:
                "neutral_video": self.p0,
                "units": {"w": "relative to the neutral half-width",
                          "h1": "mouth widths", "h2": "mouth widths", "gap": "mouth widths"}}
-        if self.errors is not None:
-            rep["median_error"] = summarise(self.errors)
+        errors, q_3d = self.errors, self.q_3d
+        if errors is not None:
+            assert q_3d is not None  # filled together with errors (measure_result)
+            rep["median_error"] = summarise(errors)
             rep["per_frame"] = [
                 {"frame": i, "found": bool(self.found[i]),
-                 **({k: round(float(self.errors[k][i]), 6) for k in FIDELITY_PARAMS}
+                 **({k: round(float(errors[k][i]), 6) for k in FIDELITY_PARAMS}
                     if self.found[i] else {}),
                  **({"video": {k: round(float(self.q_video[k][i]), 6) for k in FIDELITY_PARAMS},
-                     "head": {k: round(float(self.q_3d[k][i]), 6) for k in FIDELITY_PARAMS}}
+                     "head": {k: round(float(q_3d[k][i]), 6) for k in FIDELITY_PARAMS}}
                     if self.found[i] else {})}
                 for i in range(len(self.found))]
         return rep
