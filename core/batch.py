@@ -283,6 +283,7 @@ def _make_project(src: Path, track, calibrate: bool):
     from the lip track of ``src``."""
     from . import lipsync as L
     from .commands import BakeLipTrack
+    from .muscles import MuscleSet
     from .project import Project
     from .scene import Scene
     from .timeline import LipSource, Timeline
@@ -293,8 +294,10 @@ def _make_project(src: Path, track, calibrate: bool):
     project.video = src.resolve()
     scene = Scene.from_project(project)
     if calibrate:
-        project.gains = L.calibrate(scene.lip_result, scene.mesh, scene.muscles.deform,
-                                    scene.muscles.names, base=project.gains)
+        result, muscles = scene.lip_result, scene.muscles
+        assert result is not None and isinstance(muscles, MuscleSet)  # the project has a lip source
+        project.gains = L.calibrate(result, scene.mesh, muscles.deform, muscles.names,
+                                    base=project.gains)
         scene = Scene.from_project(project)
     BakeLipTrack(project.timeline, scene.lip_bake_tracks()).do()
     return project
@@ -585,10 +588,11 @@ def plan(items: Sequence[VideoItem], latest: dict[str, dict], out_dir, options: 
     """Split ``items`` into (to do, rows of the ones already done and unchanged)."""
     out_dir = Path(out_dir)
     opts = options.to_dict()
-    todo, done = [], []
+    todo: list[VideoItem] = []
+    done: list[dict] = []
     for it in items:
         row = latest.get(it.rel)
-        if not force and _is_current(row, it, out_dir, opts):
+        if not force and row is not None and _is_current(row, it, out_dir, opts):
             done.append(row)
         else:
             todo.append(it)
