@@ -62,7 +62,7 @@ def clean_stale_temps(target) -> list[Path]:
     mid-write). Temporaries of running processes are left alone. Returns what was removed."""
     target = Path(target)
     folder = target.parent if str(target.parent) else Path(".")
-    removed = []
+    removed: list[Path] = []
     try:
         entries = list(folder.glob(f".{glob_escape(target.name)}.nf*-*.tmp*"))
     except OSError:
@@ -326,6 +326,7 @@ class OutputPlan:
         p = Path(path)
         for o in self._outs:
             if o.path == p or _same_file(o.path, p):
+                assert o.tmp is not None  # _add makes the temporary of every output
                 return o.tmp
         raise KeyError(f"{path} is not an output of this plan")
 
@@ -340,6 +341,7 @@ class OutputPlan:
             return
         try:
             for o in self._outs:
+                assert o.tmp is not None  # _add makes the temporary of every output
                 if o.kind == "file":
                     if not o.tmp.exists():
                         raise NurbsfaceError(f"{o.path}: was not written")
@@ -352,6 +354,7 @@ class OutputPlan:
                     os.chmod(o.tmp, mode)
             for o in self._outs:
                 parent = o.path.parent if str(o.path.parent) else Path(".")
+                assert o.tmp is not None
                 if o.kind == "file":
                     os.replace(o.tmp, o.path)
                 else:
