@@ -22,11 +22,16 @@ import os
 from collections.abc import Iterator
 from fractions import Fraction
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from .atomic import atomic_path
 from .errors import FileFormatError, NurbsfaceError, NurbsfaceWarning
+
+if TYPE_CHECKING:  # PyAV is imported lazily at run time
+    from av.audio.stream import AudioStream
+    from av.container import InputContainer
 
 __all__ = ["VideoReader", "VideoWriter", "FrameReader", "open_video", "open_frames", "open_camera",
            "is_grayscale_video", "VIDEO_SUFFIXES"]
@@ -72,7 +77,7 @@ class VideoReader:
         self.frames_read = 0
         self.truncated = False
         self._cap = cap
-        self._first = first
+        self._first: np.ndarray | None = first  # the frame read when opening, until iterated
 
     def __repr__(self) -> str:
         return (f"VideoReader({str(self.path)!r}, fps={self.fps:.3f}, "
@@ -343,7 +348,7 @@ class FrameReader:
         self.fps = 0.0 if reader is None else float(reader.fps)
         self.frame_count = 0 if reader is None else int(reader.frame_count)
         self._cap = cap            # a camera, or OpenCV's capture of a constant-rate file
-        self._it = None            # the reader's frame iterator (decoding in order)
+        self._it: Iterator[np.ndarray] | None = None  # the reader's frame iterator (in order)
         self._next = 0             # index of the frame the next read() returns
 
     def read(self) -> np.ndarray | None:
@@ -353,6 +358,7 @@ class FrameReader:
             frame = _as_bgr(frame) if ok and frame is not None else None
         else:
             if self._it is None:
+                assert self.reader is not None  # a FrameReader has a capture or a reader
                 self._it = iter(self.reader)
             frame = next(self._it, None)
         if frame is not None:
@@ -496,8 +502,8 @@ class VideoWriter:
             self._vs.width, self._vs.height = self.enc_size
             self._vs.pix_fmt = "yuv420p"
             self._vs.options = {"crf": str(int(crf)), "preset": "veryfast"}
-            self._audio_in = None
-            self._as = None
+            self._audio_in: tuple[InputContainer, AudioStream] | None = None
+            self._as: AudioStream | None = None
             if audio_from is not None:
                 self._open_audio(audio_from)
         except BaseException as exc:
@@ -515,7 +521,7 @@ class VideoWriter:
             inp = av.open(str(src))
         except (av.error.FFmpegError, OSError) as exc:
             raise FileFormatError(src, f"cannot be opened for its audio ({exc})") from None
-        streams = [s for s in inp.streams if s.type == "audio"]
+        streams = list(inp.streams.audio)
         if not streams:
             inp.close()
             return
@@ -554,6 +560,8 @@ class VideoWriter:
         import av
 
         inp, a = self._audio_in
+        out = self._as
+        assert out is not None  # made with _audio_in
         limit = self.frames_written / self.fps  # seconds of video written
         if self._audio_copy:
             for pkt in inp.demux(a):
@@ -562,16 +570,16 @@ class VideoWriter:
                 if pkt.pts is not None and pkt.time_base is not None and \
                         float(pkt.pts * pkt.time_base) > limit:
                     break
-                pkt.stream = self._as
+                pkt.stream = out
                 self._out.mux(pkt)
         else:
             for frame in inp.decode(a):
                 if frame.time is not None and frame.time > limit:
                     break
                 frame.pts = None
-                for pkt in self._as.encode(frame):
+                for pkt in out.encode(frame):
                     self._out.mux(pkt)
-            for pkt in self._as.encode(None):
+            for pkt in out.encode(None):
                 self._out.mux(pkt)
         del av
 
@@ -599,8 +607,9 @@ class VideoWriter:
         self._atomic.__exit__(None, None, None)
 
     def _close_audio_in(self) -> None:
-        if getattr(self, "_audio_in", None) is not None:
-            self._audio_in[0].close()
+        audio_in = getattr(self, "_audio_in", None)
+        if audio_in is not None:
+            audio_in[0].close()
             self._audio_in = None
 
     def _abort(self, exc: BaseException) -> None:
