@@ -70,7 +70,8 @@ class FaceDetector:
                  min_neighbors: int = 4):
         import cv2
 
-        path = cv2.data.haarcascades + "haarcascade_frontalface_default.xml"
+        # opencv-python ships cv2.data, its type stubs do not declare it
+        path = cv2.data.haarcascades + "haarcascade_frontalface_default.xml"  # type: ignore[attr-defined]
         self._cascade = cv2.CascadeClassifier(path)
         if self._cascade.empty():
             raise RuntimeError(f"cannot load the OpenCV face cascade {path}")
@@ -186,7 +187,7 @@ class YuNetDetector:
                                               0.3, 50)
         self.work_width = int(work_width)
         self.angles = [0.0]
-        self._size = None
+        self._size: tuple[int, int] | None = None
 
     def _run(self, img: np.ndarray) -> np.ndarray | None:
         """Raw YuNet rows ``(n, 15)`` on ``img`` (already at the working size) or None."""
