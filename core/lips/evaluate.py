@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -39,13 +40,14 @@ def compare_track(track, ref_frames: list[dict], noface_from: int | None = None)
     ``corr`` Pearson correlation of h1_mid+h2+gap vs h_upper+h_lower+inner_gap.
     """
     by = {f.frame: f for f in track.frames}
-    face, noface = [], []
+    face: list[tuple[dict, Any]] = []
+    noface: list[tuple[dict, Any]] = []
     for r in ref_frames:
         i = int(r["frame"])
         is_face = bool(r.get("face")) and (noface_from is None or i < noface_from)
         (face if is_face else noface).append((r, by.get(i)))
     found = [(r, f) for r, f in face if f is not None and f.found]
-    out = {"n_face": len(face), "n_noface": len(noface),
+    out: dict[str, Any] = {"n_face": len(face), "n_noface": len(noface),
            "found_rate": len(found) / len(face) if face else float("nan"),
            "rejected_rate": (sum(1 for _, f in noface if f is None or not f.found) / len(noface)
                              if noface else float("nan"))}
