@@ -15,6 +15,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 __all__ = ["srgb_to_lab_luv", "lip_features", "lip_features_balanced", "SpatialFCM",
@@ -100,10 +102,11 @@ def lip_features_balanced(bgr: np.ndarray, ref_mask: np.ndarray, l_weight: float
     (the contrast the segmentation needs). Returns ``(x (h, w, 5) float32, ref_lab (3,))`` with
     ``ref_lab`` the CIE L*a*b* of the reference colour before balancing (for presence checks).
     """
+    lin: np.ndarray[Any, np.dtype[np.float32]]  # the LUT is float32
     if bgr.dtype == np.uint8 and bgr.ndim == 3 and bgr.shape[2] == 3 and bgr.flags.c_contiguous:
         import cv2
 
-        lin = cv2.LUT(bgr, _LIN_LUT)[..., ::-1]           # (h, w, 3) float32, R G B
+        lin = np.asarray(cv2.LUT(bgr, _LIN_LUT), dtype=np.float32)[..., ::-1]           # (h, w, 3) float32, R G B
     else:
         lin = _LIN_LUT[bgr[..., ::-1]]
     ref = np.median(lin[ref_mask] if ref_mask.any() else lin.reshape(-1, 3), axis=0).astype(np.float64)
@@ -152,7 +155,7 @@ def _shift(a: np.ndarray, dy: int, dx: int) -> np.ndarray:
 _PAIRS = [((dy, dx), _SHIFTS.index((dy, dx)), _SHIFTS.index((-dy, -dx)))
           for dy, dx in [(0, 1), (1, -1), (1, 0), (1, 1)]]
 
-_VALID_CACHE: dict[tuple[int, int], np.ndarray] = {}
+_VALID_CACHE: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.float32]] = {}
 
 
 def _valid(h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.float32]:
