@@ -514,6 +514,10 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
     x0, x1 = int(max(cx0 - init.w - mx_, 0)), int(min(cx0 + init.w + mx_ + 1, W))
     y0 = int(max(cy0 - 1.5 * init.h1 - mx_ * 0.6 - abs(init.angle) * init.w, 0))
     y1 = int(min(cy0 + 1.5 * init.h2 + mx_ * 0.6 + abs(init.angle) * init.w + 1, H))
+    grid: tuple[np.ndarray, np.ndarray] | None
+    X: np.ndarray | None
+    Y: np.ndarray | None
+    pb: np.ndarray
     if support is None:   # the box itself, in raster order
         rr = np.arange(H, dtype=np.float64)[y0:y1]
         cc = np.arange(W, dtype=np.float64)[x0:x1]
@@ -541,8 +545,10 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
     if fidx is not None and set(fidx.tolist()) == {5, 6, 7}:
         return _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus, grid)
     if X is None:
+        assert grid is not None  # X, Y are made from the grid when there is no support
         Y = np.repeat(grid[0], len(grid[1]))
         X = np.tile(grid[1], len(grid[0]))
+    assert Y is not None  # made together with X
     n = len(q) if fidx is None else len(fidx)
     for it in range(n_iter):
         tau = taus[min(it, len(taus) - 1)]
