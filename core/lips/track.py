@@ -54,7 +54,7 @@ from ..jsonio import Reader, check_header, read_json
 from ..progress import ProgressFn, report
 from .detect import FaceDetector, YuNetDetector, default_detector
 from .fcm import SpatialFCM, lip_features_balanced
-from .model import fit_lip_map, inner_contour, model_contour, refine_region
+from .model import LipParams, fit_lip_map, inner_contour, model_contour, refine_region
 from .shape import annotate_frame
 
 __all__ = ["LipFrame", "LipTrack", "LipAnalyzer", "analyze_video", "lip_contour",
@@ -193,7 +193,7 @@ class LipFrame:
     reason: str | None = None
 
     def to_dict(self) -> dict:
-        d = {"frame": int(self.frame), "time": round(float(self.time), 6), "found": bool(self.found)}
+        d: dict[str, object] = {"frame": int(self.frame), "time": round(float(self.time), 6), "found": bool(self.found)}
         for k in ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg"):
             v = getattr(self, k)
             d[k] = None if v is None else round(float(v), 4)
@@ -234,7 +234,7 @@ class LipFrame:
             c = (float(c[0]), float(c[1]))
         elif found:
             raise FileFormatError(path, "is required when found is true", f"{where}.center")
-        contours = {}
+        contours: dict[str, list | None] = {}
         for k in ("outer", "inner"):
             v = d.get(k)
             if v is None:
@@ -253,7 +253,8 @@ class LipFrame:
             raise FileFormatError(path, "must be a string", f"{where}.reason")
         # unknown keys (fields added by later versions) are ignored
         return cls(frame=frame, time=t, found=found, center=c,
-                   confidence=0.0 if conf is None else conf, reason=reason, **kw, **contours)
+                   confidence=0.0 if conf is None else conf, reason=reason, **kw,
+                   outer=contours["outer"], inner=contours["inner"])
 
 
 @dataclass
@@ -290,7 +291,7 @@ class LipTrack:
         fs = r.array(d["frame_size"], "frame_size")
         if len(fs) != 2:
             r.fail("frame_size", "must be [width, height] in pixels")
-        size = tuple(r.integer(x, f"frame_size[{i}]", lo=1) for i, x in enumerate(fs))
+        size = (r.integer(fs[0], "frame_size[0]", lo=1), r.integer(fs[1], "frame_size[1]", lo=1))
         out = [LipFrame.from_dict(f, path, f"frames[{i}]") for i, f in enumerate(r.array(d["frames"], "frames"))]
         return cls(video=video, fps=fps, frame_size=size, frames=out)
 
@@ -443,8 +444,8 @@ class _Region:
 class _Fitted:
     """Stage *fit* output: the stable fit, the measurement widened to the mouth's ends, the
     corner line's height correction ``dy`` (patch px, down) and its centre row ``cy_line``."""
-    fit: object
-    meas: object
+    fit: LipParams
+    meas: LipParams
     dy: float | None = None
     cy_line: float | None = None
 
@@ -662,11 +663,12 @@ class LipAnalyzer:
         self._mouth_off = np.zeros(2)   # mouth centre - face centre, face axes, face sizes
         self._prior_off = np.zeros(2)   # tracked mouth - detector's mouth at acquisition (same)
         self._verified = -math.inf
-        self._euro = None
+        self._euro: _OneEuro | None = None
 
     def _verify(self, frame, pose: _Pose):
         """The face near where the tracked mouth ``pose`` implies it (FaceBox or None)."""
         a, size = self._face_angle or 0.0, self._face_w
+        assert size is not None  # called once a face has been seen (_face_w set)
         c, s = math.cos(a), math.sin(a)
         ox, oy = self._mouth_off * size
         fc = pose.center - np.array([c * ox - s * oy, s * ox + c * oy])
@@ -709,7 +711,7 @@ class LipAnalyzer:
         self.frame_index += 1
         if t is None:
             t = float(idx)
-        self._why = None
+        self._why: str | None = None
         try:
             return self._process(frame_bgr, idx, float(t))
         except Exception as exc:   # issue 10 item 4: never a traceback on a frame
@@ -948,7 +950,7 @@ class LipAnalyzer:
 
         PH, PW = cl.p.shape
         mask = cl.p > 0.5
-        _, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.view(np.uint8), 8)
+        _, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
         cx0, cy0 = PW / 2.0, patch.up * PATCH_W
         area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
         dxc = np.abs(cent[1:, 0] - cx0) / PATCH_W
@@ -1015,6 +1017,7 @@ class LipAnalyzer:
         if fitted.dy is None:
             return meas
         dy = fitted.dy
+        assert fitted.cy_line is not None  # set together with dy (_fit)
         return replace(meas, center=(meas.center[0], fitted.cy_line),
                        h1=max(fitted.fit.h1 + dy, 0.0), h2=max(fitted.fit.h2 - dy, 0.0),
                        h1_mid=max(meas.h1_mid + dy, 0.0), gap_center=meas.gap_center + dy)
@@ -1087,6 +1090,7 @@ class LipAnalyzer:
         return rec, _Pose(np.array([c_img[0], c_img[1]]), w_next, ang)
 
     def _attach_contours(self, rec: LipFrame) -> None:
+        assert rec.angle_deg is not None  # a found frame (its parameters are set)
         a = math.radians(rec.angle_deg)
         n = self.n_contour // 2
         rec.outer = model_contour(rec.center, a, rec.w, rec.h1, rec.h2, rec.x_off, rec.delta,
@@ -1137,6 +1141,11 @@ class _OneEuro:
 # Whole video
 
 
+def _center(f: LipFrame) -> tuple[float, float]:
+    assert f.center is not None  # a found frame has a centre
+    return f.center
+
+
 def _smooth_track(frames: list[LipFrame]) -> None:
     """Centred (zero-lag) smoothing inside runs of found frames: a 3-frame median, then the
     [1, 2, 1]/4 kernel. Contours are rebuilt from the smoothed parameters."""
@@ -1155,9 +1164,9 @@ def _smooth_track(frames: list[LipFrame]) -> None:
         if len(run) >= 3:
             for k in keys + ("cx", "cy"):
                 if k == "cx":
-                    a = np.array([f.center[0] for f in run])
+                    a = np.array([_center(f)[0] for f in run])
                 elif k == "cy":
-                    a = np.array([f.center[1] for f in run])
+                    a = np.array([_center(f)[1] for f in run])
                 else:
                     a = np.array([getattr(f, k) for f in run], dtype=np.float64)
                 ap = np.concatenate([a[:1], a, a[-1:]])
@@ -1166,9 +1175,9 @@ def _smooth_track(frames: list[LipFrame]) -> None:
                 sm = 0.25 * mp[:-2] + 0.5 * mp[1:-1] + 0.25 * mp[2:]
                 for f, val in zip(run, sm):
                     if k == "cx":
-                        f.center = (float(val), f.center[1])
+                        f.center = (float(val), _center(f)[1])
                     elif k == "cy":
-                        f.center = (f.center[0], float(val))
+                        f.center = (_center(f)[0], float(val))
                     else:
                         setattr(f, k, float(val))
         i = j
