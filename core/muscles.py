@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 from psygnal import Signal
@@ -107,12 +107,12 @@ def spiral_similarity(a, b, b2, eps: float = 1e-9) -> tuple[float, np.ndarray, f
     """
     u = np.asarray(b, float) - np.asarray(a, float)
     v = np.asarray(b2, float) - np.asarray(a, float)
-    lu, lv = np.linalg.norm(u), np.linalg.norm(v)
+    lu, lv = float(np.linalg.norm(u)), float(np.linalg.norm(v))
     if lu < eps:
         return 1.0, np.array([1.0, 0.0, 0.0]), 0.0
     s = lv / lu
     cr = np.cross(u, v)
-    lc = np.linalg.norm(cr)
+    lc = float(np.linalg.norm(cr))
     if lc < eps * lu * max(lv, eps):
         return s, np.array([1.0, 0.0, 0.0]), 0.0
     theta = math.atan2(lc, float(u @ v))
@@ -208,7 +208,7 @@ class FaceInfo:
             raise FileFormatError(source, "must be an object", "face")
         shapes = {"origin": (3,), "axes": (3, 3), "upper_lip_bottom": (3,), "lower_lip_top": (3,),
                   "mouth_corner_l": (3,), "mouth_corner_r": (3,), "jaw_pivot": (3,)}
-        kw = {}
+        kw: dict[str, Any] = {}
         for k in cls.FIELDS:
             if k not in d:
                 raise FileFormatError(source, "missing", f"face.{k}")
@@ -263,6 +263,13 @@ class FaceInfo:
         return smoothstep(0.5 + h / np.maximum(band, _EPS))
 
 
+class _Fat(TypedDict):
+    """A fat point of a linear muscle: control-point index and its weight coupling kappa."""
+
+    index: int
+    coupling: float
+
+
 class _Binding:
     """What a control precomputed for one mesh: influenced vertex indices and constants."""
 
@@ -310,6 +317,12 @@ class Control:
     changed = Signal(str)
     #: parameter name -> (kind, lo, hi); kind in {"float", "int", "str", "bool", "list"}
     PARAMS: dict[str, tuple] = {}
+    #: (n, 3) control points (empty for controls without a curve); set by every subclass
+    control_points: np.ndarray
+    #: set by MuscleSet._accumulate before a constraint's _apply: the face frame, and the neutral
+    #: vertices when ``out`` holds positions (None when it holds displacements)
+    _face: FaceInfo
+    _base: np.ndarray | None
 
     def __init__(self, name: str):
         self.name = str(name)
@@ -465,7 +478,8 @@ class LinearMuscle(Control):
         self.zone_axis = zone_axis
         self.lip = lip
         self.lining = float(lining)
-        self.fat = [dict(index=int(f["index"]), coupling=float(f["coupling"])) for f in fat]
+        self.fat: list[_Fat] = [{"index": int(f["index"]), "coupling": float(f["coupling"])}
+                                for f in fat]
         n = len(self.control_points)
         self.weights0 = np.ones(n) if weights0 is None else np.array(weights0, dtype=float)
 
@@ -639,7 +653,7 @@ class LinearMuscle(Control):
         t *= 1.0 - smoothstep((h - 0.08 * S) / (0.26 * S))                 # up the back wall
         t *= (h > -0.03 * S) * 1.0
         t *= 1.0 - smoothstep((np.abs(xr) - 0.65) / 0.35)                  # not at the corners
-        if nz is not None:  # the lining faces down or back, never forward
+        if ny is not None and nz is not None:  # the lining faces down or back, never forward
             t *= smoothstep((np.maximum(-ny, -nz) - 0.2) / 0.4) * smoothstep((0.6 - nz) / 0.3)
         return t, p1, p2, s
 
@@ -762,7 +776,7 @@ class SphincterMuscle(Control):
         C = ctx.vertices[ctx.skin]
         a, j = cKDTree(e0).query(C, distance_upper_bound=self.ra)
         ok = np.isfinite(a)
-        d2 = np.zeros(len(C))
+        d2: np.ndarray = np.zeros(len(C))
         for k in self.current:
             b = np.linalg.norm(C[ok] - P[k], axis=1)
             d2[ok] += np.cos(np.clip(b / self.rb, 0, 1) * (np.pi / 2))
@@ -807,7 +821,7 @@ def split_teeth_groups(mesh, face: FaceInfo) -> dict[str, np.ndarray]:
         k = len(vid)
         adj = coo_matrix((np.ones(len(e)), (loc[e[:, 0]], loc[e[:, 1]])), shape=(k, k))
         _, lab = connected_components(adj, directed=False)
-        cent = np.stack([np.bincount(lab, weights=mesh.vertices[vid, c]) for c in range(3)], 1)
+        cent: np.ndarray = np.stack([np.bincount(lab, weights=mesh.vertices[vid, c]) for c in range(3)], 1)
         cent /= np.bincount(lab)[:, None]
         keys = face.to_local(np.stack([face.mouth_corner_r, face.mouth_center,
                                        face.mouth_corner_l]))
@@ -1116,42 +1130,42 @@ class MuscleSet:
 
     @property
     def vertices(self) -> np.ndarray:
-        self._need_ctx()
-        return self._ctx.vertices
+        return self._need_ctx().vertices
 
-    def _need_ctx(self):
+    def _need_ctx(self) -> _Context:
         if self._ctx is None:
             raise RuntimeError("the muscle set is not bound to a mesh: call bind(mesh) first")
+        return self._ctx
 
     def refresh(self) -> None:
         """Recompute the precomputed data of edited controls (done lazily by deform)."""
-        self._need_ctx()
+        ctx = self._need_ctx()
         if not self._dirty:
             return
         for name in list(self._dirty):
-            self._bound[name] = self.controls[name]._bind(self._ctx)
+            self._bound[name] = self.controls[name]._bind(ctx)
         self._dirty.clear()
         self._build_batches()
 
     def _build_batches(self) -> None:
         """Stack the linear muscles (grouped by sample count) so that their per-frame curve
         math (B', spiral similarity) is one vectorised computation (method.md 4.5 steps 1-2)."""
+        lin = {n: c for n, c in self.controls.items() if isinstance(c, LinearMuscle)}
         groups: dict[int, list[str]] = {}
-        for name, c in self.controls.items():
-            if isinstance(c, LinearMuscle):
-                groups.setdefault(c.samples, []).append(name)
+        for name, c in lin.items():
+            groups.setdefault(c.samples, []).append(name)
         self._batches = []
         for names in groups.values():
-            k = max(len(self.controls[n].control_points) for n in names)
+            k = max(len(lin[n].control_points) for n in names)
             m = len(names)
-            basis = np.zeros((m, self.controls[names[0]].samples, k))
+            basis = np.zeros((m, lin[names[0]].samples, k))
             P = np.zeros((m, k, 3))
             w0 = np.zeros((m, k))
             g = np.zeros((m, k))
             A = np.zeros((m, 3))
             B = np.zeros((m, 3))
             for i, n in enumerate(names):
-                c, b = self.controls[n], self._bound[n]
+                c, b = lin[n], self._bound[n]
                 nc = len(c.control_points)
                 basis[i, :, :nc] = b.data["basis"]
                 P[i, :nc] = c.control_points
@@ -1188,7 +1202,7 @@ class MuscleSet:
         """Sum of all control displacements ``(n, 3)`` from the neutral mesh (method.md 4.4)."""
         acts = self.check_activations(activations)
         self.refresh()
-        n = len(self._ctx.vertices)
+        n = len(self._need_ctx().vertices)
         if out is None:
             out = np.zeros((n, 3))
         else:
@@ -1238,14 +1252,14 @@ class MuscleSet:
         activations : {muscle name: value in [0, 1]} (missing names are 0). Raises ValueError
         on an unknown name or a value outside [0, 1]. ``out`` (n, 3) is reused when given.
         """
-        self._need_ctx()
+        v = self._need_ctx().vertices
         if out is None:
-            out = np.empty_like(self._ctx.vertices)
+            out = np.empty_like(v)
         acts = self.check_activations(activations)
         self.refresh()
-        self._check_out(out, len(self._ctx.vertices))
-        np.copyto(out, self._ctx.vertices)
-        return self._accumulate(acts, out, self._ctx.vertices)
+        self._check_out(out, len(v))
+        np.copyto(out, v)
+        return self._accumulate(acts, out, v)
 
     # ---- data
     def to_dict(self) -> dict:
