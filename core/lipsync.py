@@ -1,7 +1,7 @@
 """Lip parameters drive the mouth muscles (Tang et al. eq. 13, ``weight = S * p``), and the
 fidelity of the 3D result measured against the video.
 
-Method: shared/docs/MATH.md section 7, decided here as follows.
+Method: docs/method.md section 7, decided here as follows.
 
 **Normalisation by a neutral reference.** Per frame the video gives ``p = (w, h1, h2, x_off,
 delta, gap)`` in pixels. A neutral reference ``p0`` (a chosen frame, or the median of the most
@@ -16,7 +16,7 @@ camera distance::
     q_x_off = (x_off - x_off0) / (2 w0)
     q_delta = delta - delta0
 
-MATH.md's eq. (13) divides each parameter by its own neutral value; that is unstable for the gap
+method.md's eq. (13) divides each parameter by its own neutral value; that is unstable for the gap
 (zero at rest) and for thin lips, so heights are measured in units of the neutral mouth width
 instead (the same unit the accuracy targets use).
 
@@ -30,7 +30,7 @@ table with the anatomy deciding where the extracted text is doubtful:
   upward one, so the corners move out without rising unless the video's corner lift says so;
   the fit decides how much); width down (w-) -> orbicularis oris (pucker);
 - upper-lip height up (h1+) -> levator labii superioris (it lifts the upper lip; the paper's
-  "h1 -> mentalis" is the swap MATH.md suspects: mentalis has no insertion in the upper lip);
+  "h1 -> mentalis" is the swap method.md suspects: mentalis has no insertion in the upper lip);
 - lower-lip height up (h2+) -> depressor labii inferioris (draws the lower lip down), lower-lip
   height down (h2-) -> mentalis (raises and protrudes the lower lip);
 - x_off (Cupid's-bow offset) down -> orbicularis oris (rounding);
@@ -230,7 +230,7 @@ class Gains:
     FIELDS = ("rows", "neutral_frame", "relaxed_fraction")
 
     @classmethod
-    def from_dict(cls, d: Mapping, source="gains", field: str = "gains", complete: bool = False) -> Gains:
+    def from_dict(cls, d: object, source="gains", field: str = "gains", complete: bool = False) -> Gains:
         """Validate and build (FileFormatError naming ``source`` and ``field.rows.<muscle>``).
         ``complete``: every field of :attr:`FIELDS` must be there (a saved project's record);
         else only ``rows`` (the others default)."""
@@ -334,7 +334,8 @@ class LipMeasurer:
 
     def __init__(self, mesh: FaceMesh, camera: Camera, size: tuple[int, int]):
         self.idx = lip_landmarks(mesh)
-        self.camera, self.size = camera, tuple(size)
+        self.camera = camera
+        self.size: tuple[int, int] = (size[0], size[1])
         self.neutral_points = np.asarray(mesh.vertices, float)[self.idx]
         neutral = self._measure(self.neutral_points)
         self.p0 = neutral_3d(neutral)
@@ -400,14 +401,16 @@ class LipSyncResult:
                "neutral_video": self.p0,
                "units": {"w": "relative to the neutral half-width",
                          "h1": "mouth widths", "h2": "mouth widths", "gap": "mouth widths"}}
-        if self.errors is not None:
-            rep["median_error"] = summarise(self.errors)
+        errors, q_3d = self.errors, self.q_3d
+        if errors is not None:
+            assert q_3d is not None  # filled together with errors (measure_result)
+            rep["median_error"] = summarise(errors)
             rep["per_frame"] = [
                 {"frame": i, "found": bool(self.found[i]),
-                 **({k: round(float(self.errors[k][i]), 6) for k in FIDELITY_PARAMS}
+                 **({k: round(float(errors[k][i]), 6) for k in FIDELITY_PARAMS}
                     if self.found[i] else {}),
                  **({"video": {k: round(float(self.q_video[k][i]), 6) for k in FIDELITY_PARAMS},
-                     "head": {k: round(float(self.q_3d[k][i]), 6) for k in FIDELITY_PARAMS}}
+                     "head": {k: round(float(q_3d[k][i]), 6) for k in FIDELITY_PARAMS}}
                     if self.found[i] else {})}
                 for i in range(len(self.found))]
         return rep

@@ -1,6 +1,6 @@
 """NURBS muscles (Tang, Liew & Yan 2004), the jaw and lip-contact controls, and the muscle set.
 
-Method: shared/docs/MATH.md sections 2 (Waters 1987 falloff), 4 (linear muscle), 5 (sphincter),
+Method: docs/method.md sections 2 (Waters 1987 falloff), 4 (linear muscle), 5 (sphincter),
 6 (fatty tissue). Every equation of Tang's paper there is a reconstruction [I]; each uncertain
 choice is a documented *parameter* of the muscle here, with the most defensible default.
 
@@ -13,8 +13,8 @@ and refreshed lazily after an edit:
 
 * linear muscle / jaw:  ``disp[idx] = F @ M.T`` with ``F = K R D (C - A)`` precomputed ``(m, 3)``
   and ``M = s Rot(n, theta) - I`` a 3x3 matrix computed per frame from the curve (spiral
-  similarity, MATH.md 4.3), resp. ``F = w (C - pivot)``, ``M = Rot(axis, phi) - I`` for the jaw;
-* sphincter: ``disp[idx] = f * (e' - e)[j*]`` (motion of the associated curve sample, MATH.md 5);
+  similarity, method.md 4.3), resp. ``F = w (C - pivot)``, ``M = Rot(axis, phi) - I`` for the jaw;
+* sphincter: ``disp[idx] = f * (e' - e)[j*]`` (motion of the associated curve sample, method.md 5);
 * lip seal: ``disp[idx] = a * G`` (precomputed closing field).
 
 Models announce changes with psygnal: ``Control.changed(field)`` and
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 from psygnal import Signal
@@ -47,7 +47,7 @@ __all__ = [
 FORMAT = "nurbsface-muscles"
 VERSION = 1
 _EPS = 1e-12
-W_MIN = 1e-3  # weights stay > 0 (MATH.md 1.2)
+W_MIN = 1e-3  # weights stay > 0 (method.md 1.2)
 
 
 # =========================================================================== free functions
@@ -58,7 +58,7 @@ def smoothstep(t):
 
 
 def radial_factor(d, rs: float, rf: float):
-    """Radial displacement factor D of Tang eq. (11) = Waters' R (MATH.md 2.1, 4.4).
+    """Radial displacement factor D of Tang eq. (11) = Waters' R (method.md 2.1, 4.4).
 
     ``D = cos((1 - d/Rs) pi/2)`` for ``0 <= d < Rs`` (0 at the attachment, 1 at Rs),
     ``cos((d - Rs)/(Rf - Rs) pi/2)`` for ``Rs <= d <= Rf`` (1 at Rs, 0 at Rf), 0 beyond Rf.
@@ -72,7 +72,7 @@ def radial_factor(d, rs: float, rf: float):
 
 
 def angular_factor(mu, omega: float):
-    """Angular displacement factor R of Tang eq. (10) = Waters' A with mu/Omega (MATH.md 2.1, 12.9).
+    """Angular displacement factor R of Tang eq. (10) = Waters' A with mu/Omega (method.md 2.1, 12.9).
 
     ``R = cos(mu/Omega pi/2)`` for ``mu <= Omega`` else 0. mu, omega in radians.
     """
@@ -81,7 +81,7 @@ def angular_factor(mu, omega: float):
 
 
 def sphincter_factor(a, ra: float, b, rb: float):
-    """D = D1 D2 of Tang eq. (12) (MATH.md 5): ``D1 = cos(min(a/Ra, 1) pi/2)`` (distance to the
+    """D = D1 D2 of Tang eq. (12) (method.md 5): ``D1 = cos(min(a/Ra, 1) pi/2)`` (distance to the
     associated curve point), ``D2 = cos(min(b/Rb, 1) pi/2)`` (distance to a driven control point).
     """
     d1 = np.cos(np.clip(np.asarray(a, float) / ra, 0.0, 1.0) * (np.pi / 2))
@@ -98,7 +98,7 @@ def rodrigues(axis, theta: float) -> np.ndarray:
 
 
 def spiral_similarity(a, b, b2, eps: float = 1e-9) -> tuple[float, np.ndarray, float]:
-    """The spiral similarity about A taking B to B' (MATH.md 4.3, Tang eqs. 7-8).
+    """The spiral similarity about A taking B to B' (method.md 4.3, Tang eqs. 7-8).
 
     Returns ``(s, n, theta)``: scale ``|B'-A|/|B-A|``, unit rotation axis
     ``(B-A) x (B'-A)`` (any unit vector when B, B' and A are collinear) and angle
@@ -107,12 +107,12 @@ def spiral_similarity(a, b, b2, eps: float = 1e-9) -> tuple[float, np.ndarray, f
     """
     u = np.asarray(b, float) - np.asarray(a, float)
     v = np.asarray(b2, float) - np.asarray(a, float)
-    lu, lv = np.linalg.norm(u), np.linalg.norm(v)
+    lu, lv = float(np.linalg.norm(u)), float(np.linalg.norm(v))
     if lu < eps:
         return 1.0, np.array([1.0, 0.0, 0.0]), 0.0
     s = lv / lu
     cr = np.cross(u, v)
-    lc = np.linalg.norm(cr)
+    lc = float(np.linalg.norm(cr))
     if lc < eps * lu * max(lv, eps):
         return s, np.array([1.0, 0.0, 0.0]), 0.0
     theta = math.atan2(lc, float(u @ v))
@@ -120,7 +120,7 @@ def spiral_similarity(a, b, b2, eps: float = 1e-9) -> tuple[float, np.ndarray, f
 
 
 def spiral_matrix(a, b, b2) -> np.ndarray:
-    """3x3 matrix ``M = s Rot(n, theta) - I`` so that ``CC' = M (C - A)`` (MATH.md 4.3)."""
+    """3x3 matrix ``M = s Rot(n, theta) - I`` so that ``CC' = M (C - A)`` (method.md 4.3)."""
     s, n, theta = spiral_similarity(a, b, b2)
     return s * rodrigues(n, theta) - np.eye(3)
 
@@ -146,7 +146,7 @@ def spiral_matrices(a, b, b2, eps: float = 1e-9) -> np.ndarray:
 
 
 def waters_code_displacement(p, head, tail, fs: float, fe: float, zone_deg: float, val: float):
-    """Displacement of point(s) ``p`` by Waters' released ``activate_muscle`` (MATH.md 2.2).
+    """Displacement of point(s) ``p`` by Waters' released ``activate_muscle`` (method.md 2.2).
 
     Reference only (a test oracle; the muscles here use the paper form). ``tail`` is the bony
     attachment vh, ``head`` the insertion vt. Returns ``(k, 3)``.
@@ -208,7 +208,7 @@ class FaceInfo:
             raise FileFormatError(source, "must be an object", "face")
         shapes = {"origin": (3,), "axes": (3, 3), "upper_lip_bottom": (3,), "lower_lip_top": (3,),
                   "mouth_corner_l": (3,), "mouth_corner_r": (3,), "jaw_pivot": (3,)}
-        kw = {}
+        kw: dict[str, Any] = {}
         for k in cls.FIELDS:
             if k not in d:
                 raise FileFormatError(source, "missing", f"face.{k}")
@@ -263,6 +263,13 @@ class FaceInfo:
         return smoothstep(0.5 + h / np.maximum(band, _EPS))
 
 
+class _Fat(TypedDict):
+    """A fat point of a linear muscle: control-point index and its weight coupling kappa."""
+
+    index: int
+    coupling: float
+
+
 class _Binding:
     """What a control precomputed for one mesh: influenced vertex indices and constants."""
 
@@ -310,6 +317,12 @@ class Control:
     changed = Signal(str)
     #: parameter name -> (kind, lo, hi); kind in {"float", "int", "str", "bool", "list"}
     PARAMS: dict[str, tuple] = {}
+    #: (n, 3) control points (empty for controls without a curve); set by every subclass
+    control_points: np.ndarray
+    #: set by MuscleSet._accumulate before a constraint's _apply: the face frame, and the neutral
+    #: vertices when ``out`` holds positions (None when it holds displacements)
+    _face: FaceInfo
+    _base: np.ndarray | None
 
     def __init__(self, name: str):
         self.name = str(name)
@@ -407,7 +420,7 @@ def _common_fields(d, source, cls) -> dict:
 
 
 class LinearMuscle(Control):
-    """Tang's NURBS linear muscle (MATH.md 4) with optional fatty-tissue points (MATH.md 6).
+    """Tang's NURBS linear muscle (method.md 4) with optional fatty-tissue points (method.md 6).
 
     control_points : (n, 3), 3..5 points from the bony attachment to the insertion, on or just
         under the skin; weights start at ``weights0`` (default 1).
@@ -419,12 +432,17 @@ class LinearMuscle(Control):
     rs, rf : fall start / fall finish radii (eq. 11), model units, measured from A.
     gain : weight change of the current point at activation 1 (``w_k = w0_k + gain * a``).
     fat : list of ``{"index": i, "coupling": kappa}``: fatty-tissue control points whose weights
-        follow the muscle, ``w_i = w0_i + kappa * gain * a`` (MATH.md 6).
+        follow the muscle, ``w_i = w0_i + kappa * gain * a`` (method.md 6).
     samples : M, number of sampled curve points ("knots" e_j) for B and B' (eq. 4-6).
-    zone_axis : "centroid" (mu measured to A->B, MATH.md 4.4, default) or "insertion" (to
+    zone_axis : "centroid" (mu measured to A->B, method.md 4.4, default) or "insertion" (to
         A->P_n): uncertainty register item 4.
     lip : "both", "upper" or "lower": restrict the influence to one side of the mouth slit with a
         smooth weight (:meth:`FaceInfo.lower_weight`), so a lip raiser does not lift the lower lip.
+    lining : 0..1, with ``lip = "upper"``: how much the upper lip's inner surface (the mucosa
+        behind the vermilion: the roof of the slit and the lip's back wall in front of the teeth)
+        follows the rise of the lip's front edge (:meth:`_lining`). A lip raiser pulls on the
+        whole lip, but the falloff from A reaches the lip's back less than its front, which would
+        leave the lining behind as a shelf over the teeth. 0 (default): the plain falloff.
     """
 
     TYPE = "linear"
@@ -440,11 +458,12 @@ class LinearMuscle(Control):
         "samples": ("int", 3, 200, 16),
         "zone_axis": ("str", ("centroid", "insertion"), None, "centroid"),
         "lip": ("str", ("both", "upper", "lower"), None, "both"),
+        "lining": ("float", 0.0, 1.0, 0.0),
     }
 
     def __init__(self, name, control_points, degree=2, reference=0, current=0, K=1.0,
                  zone_angle=45.0, rs=1.0, rf=2.0, gain=2.0, samples=16, zone_axis="centroid",
-                 lip="both", fat=(), weights0=None):
+                 lip="both", fat=(), weights0=None, lining=0.0):
         super().__init__(name)
         self.control_points = np.array(control_points, dtype=float)
         self.degree = int(degree)
@@ -458,7 +477,9 @@ class LinearMuscle(Control):
         self.samples = int(samples)
         self.zone_axis = zone_axis
         self.lip = lip
-        self.fat = [dict(index=int(f["index"]), coupling=float(f["coupling"])) for f in fat]
+        self.lining = float(lining)
+        self.fat: list[_Fat] = [{"index": int(f["index"]), "coupling": float(f["coupling"])}
+                                for f in fat]
         n = len(self.control_points)
         self.weights0 = np.ones(n) if weights0 is None else np.array(weights0, dtype=float)
 
@@ -471,7 +492,7 @@ class LinearMuscle(Control):
         return NurbsCurve(self.control_points, self.weights0, self.degree)
 
     def weights(self, a: float) -> np.ndarray:
-        """Control-point weights at activation a (the activation -> weight mapping, MATH.md 4.5/6)."""
+        """Control-point weights at activation a (the activation -> weight mapping, method.md 4.5/6)."""
         w = self.weights0.copy()
         dw = self.gain * a
         w[self.current] += dw
@@ -552,13 +573,92 @@ class LinearMuscle(Control):
             w = ctx.face.lower_weight(C[sel], band_mid=max(ctx.face.lip_gap, 1e-3 * ctx.face.scale),
                                       band_side=0.3 * ctx.face.scale)
             f[sel] *= w if self.lip == "lower" else 1.0 - w
-        keep = f > 0
+        F = f[:, None] * CA
+        G = None
+        if self.lining > 0 and self.lip == "upper" and np.any(f > 0):
+            t, p1, p2, s = self._lining(ctx, C, f)
+            if t is not None:
+                # the lining keeps (1 - t) of its own motion and takes t of the front edge's rise
+                # (its component along the face's up axis only: the lip's back wall stays in
+                # front of the teeth), linearly interpolated between the two nearest edge columns
+                G = self.lining * t[:, None] * ((1 - s)[:, None] * F[p1] + s[:, None] * F[p2])
+                F = F * (1.0 - self.lining * t)[:, None]
+        keep = np.any(F != 0, axis=1) if G is None else np.any((F != 0) | (G != 0), axis=1)
         idx = ctx.skin[keep]
-        F = f[keep, None] * CA[keep]
-        return _Binding(idx, F=np.ascontiguousarray(F), basis=basis, A=A, B=B, P=P, f=f[keep])
+        data = {}
+        if G is not None:
+            data["G"] = np.ascontiguousarray(G[keep])
+            data["up"] = ctx.face.axes[1].copy()
+        return _Binding(idx, F=np.ascontiguousarray(F[keep]), basis=basis, A=A, B=B, P=P,
+                        f=f[keep], **data)
+
+    @staticmethod
+    def _lining(ctx, C, f, bins: int = 49):
+        """Which skin points ``C`` (k, 3) are upper-lip lining, and which front edge they follow.
+
+        Returns ``(t, p1, p2, s)``: t (k,) 0..1 lining weight (1 on the slit's roof and the lip's
+        back wall, fading out toward the corners, up the back wall (toward the vestibule) and far
+        behind the lips (the palate)); p1, p2 (k,) indices into C of the lip's front-edge points
+        in the two x columns around each point, s (k,) the interpolation weight between them.
+        The front edge of a column is its most forward point just above the slit line (the
+        parabola through the corners and the mouth centre). (None, ...) if no edge is found.
+        """
+        fc = ctx.face
+        S = fc.scale
+        q = fc.to_local(C)
+        keys = fc.to_local(np.stack([fc.mouth_corner_r, fc.mouth_center, fc.mouth_corner_l]))
+        coef = np.polyfit(keys[:, 0], keys[:, 1], 2)
+        half = max(0.5 * abs(keys[2, 0] - keys[0, 0]), _EPS)
+        xr = (q[:, 0] - keys[1, 0]) / half
+        h = q[:, 1] - np.polyval(coef, np.clip(q[:, 0], keys[0, 0], keys[2, 0]))
+        # above the slit line (not fc.lower_weight: behind the lips its plane through the jaw
+        # axis rises above the slit's roof); in the slit the surface's facing decides
+        gap = max(fc.lip_gap, 1e-3 * S)
+        upper = smoothstep(0.5 + h / (0.45 * gap))
+        ny = nz = None
+        if ctx.normals is not None:
+            N = np.asarray(ctx.normals, float)[ctx.skin]
+            ny, nz = N @ fc.axes[1], N @ fc.axes[2]
+            upper = np.where(np.abs(h) < 0.5 * gap, smoothstep((-0.1 - ny) / 0.3) * (h > -0.5 * gap),
+                             upper)
+        # front-edge candidates: upper side, within 0.025 S above the slit, between the corners,
+        # not far behind the mouth centre, moved by the muscle
+        cand = (upper > 0.5) & (h >= 0) & (h < 0.025 * S) & (np.abs(xr) < 1.0) & (
+            q[:, 2] > keys[1, 2] - 0.4 * S) & (f > 0)
+        if not np.any(cand):
+            return None, None, None, None
+        edges = np.linspace(-1.0, 1.0, bins + 1)  # (an odd count: the midline is a column centre)
+        col = np.clip(np.digitize(xr, edges) - 1, 0, bins - 1)
+        ci = np.nonzero(cand)[0]
+        order = np.lexsort((q[ci, 2], col[ci]))  # by column, then z: the last of a column wins
+        ci, cc = ci[order], col[ci[order]]
+        last = np.r_[cc[1:] != cc[:-1], True]
+        front = np.full(bins, -1, np.int64)
+        front[cc[last]] = ci[last]
+        have = np.nonzero(front >= 0)[0]
+        if len(have) == 0:
+            return None, None, None, None
+        # empty columns take the nearest filled one
+        fill = have[np.abs(np.arange(bins)[:, None] - have[None, :]).argmin(axis=1)]
+        front = front[fill]
+        centres = 0.5 * (edges[1:] + edges[:-1])
+        u = np.clip((xr - centres[0]) / (centres[1] - centres[0]), 0, bins - 1)
+        c1 = np.minimum(np.floor(u).astype(np.int64), bins - 2)
+        s = u - c1
+        p1, p2 = front[c1], front[c1 + 1]
+        zf = (1 - s) * q[p1, 2] + s * q[p2, 2]
+        depth = zf - q[:, 2]
+        t = upper * smoothstep((depth - 0.02 * S) / (0.04 * S))           # behind the front
+        t *= 1.0 - smoothstep((depth - 0.28 * S) / (0.1 * S))              # not the palate
+        t *= 1.0 - smoothstep((h - 0.08 * S) / (0.26 * S))                 # up the back wall
+        t *= (h > -0.03 * S) * 1.0
+        t *= 1.0 - smoothstep((np.abs(xr) - 0.65) / 0.35)                  # not at the corners
+        if ny is not None and nz is not None:  # the lining faces down or back, never forward
+            t *= smoothstep((np.maximum(-ny, -nz) - 0.2) / 0.4) * smoothstep((0.6 - nz) / 0.3)
+        return t, p1, p2, s
 
     def motion(self, a: float, b: _Binding | None = None):
-        """(A, B, B') of the muscle at activation a (MATH.md 4.2)."""
+        """(A, B, B') of the muscle at activation a (method.md 4.2)."""
         P = self.control_points
         if b is None:
             u = uniform_params(self.samples)
@@ -572,12 +672,21 @@ class LinearMuscle(Control):
 
     def _apply(self, b, a, out):
         A, B, B2 = self.motion(a, b)
-        M = spiral_matrix(A, B, B2)
-        b.add(out, b.data["F"] @ M.T)
+        self._add(b, spiral_matrix(A, B, B2), out)
+
+    @staticmethod
+    def _add(b, M, out):
+        """Add the displacements for the motion matrix M (3, 3) into ``out``."""
+        d = b.data["F"] @ M.T
+        G = b.data.get("G")
+        if G is not None:
+            up = b.data["up"]
+            d += ((G @ M.T) @ up)[:, None] * up[None, :]
+        b.add(out, d)
 
 
 class SphincterMuscle(Control):
-    """Tang's NURBS sphincter muscle (orbicularis oris), MATH.md 5, eq. (12).
+    """Tang's NURBS sphincter muscle (orbicularis oris), method.md 5, eq. (12).
 
     A closed NURBS curve (degree ``degree``, periodic) around the mouth. Driven ("current")
     control points ``current`` get weight ``w0 + gain_i * a`` (``gains`` per driven point).
@@ -667,7 +776,7 @@ class SphincterMuscle(Control):
         C = ctx.vertices[ctx.skin]
         a, j = cKDTree(e0).query(C, distance_upper_bound=self.ra)
         ok = np.isfinite(a)
-        d2 = np.zeros(len(C))
+        d2: np.ndarray = np.zeros(len(C))
         for k in self.current:
             b = np.linalg.norm(C[ok] - P[k], axis=1)
             d2[ok] += np.cos(np.clip(b / self.rb, 0, 1) * (np.pi / 2))
@@ -712,7 +821,7 @@ def split_teeth_groups(mesh, face: FaceInfo) -> dict[str, np.ndarray]:
         k = len(vid)
         adj = coo_matrix((np.ones(len(e)), (loc[e[:, 0]], loc[e[:, 1]])), shape=(k, k))
         _, lab = connected_components(adj, directed=False)
-        cent = np.stack([np.bincount(lab, weights=mesh.vertices[vid, c]) for c in range(3)], 1)
+        cent: np.ndarray = np.stack([np.bincount(lab, weights=mesh.vertices[vid, c]) for c in range(3)], 1)
         cent /= np.bincount(lab)[:, None]
         keys = face.to_local(np.stack([face.mouth_corner_r, face.mouth_center,
                                        face.mouth_corner_l]))
@@ -1021,42 +1130,42 @@ class MuscleSet:
 
     @property
     def vertices(self) -> np.ndarray:
-        self._need_ctx()
-        return self._ctx.vertices
+        return self._need_ctx().vertices
 
-    def _need_ctx(self):
+    def _need_ctx(self) -> _Context:
         if self._ctx is None:
             raise RuntimeError("the muscle set is not bound to a mesh: call bind(mesh) first")
+        return self._ctx
 
     def refresh(self) -> None:
         """Recompute the precomputed data of edited controls (done lazily by deform)."""
-        self._need_ctx()
+        ctx = self._need_ctx()
         if not self._dirty:
             return
         for name in list(self._dirty):
-            self._bound[name] = self.controls[name]._bind(self._ctx)
+            self._bound[name] = self.controls[name]._bind(ctx)
         self._dirty.clear()
         self._build_batches()
 
     def _build_batches(self) -> None:
         """Stack the linear muscles (grouped by sample count) so that their per-frame curve
-        math (B', spiral similarity) is one vectorised computation (MATH.md 4.5 steps 1-2)."""
+        math (B', spiral similarity) is one vectorised computation (method.md 4.5 steps 1-2)."""
+        lin = {n: c for n, c in self.controls.items() if isinstance(c, LinearMuscle)}
         groups: dict[int, list[str]] = {}
-        for name, c in self.controls.items():
-            if isinstance(c, LinearMuscle):
-                groups.setdefault(c.samples, []).append(name)
+        for name, c in lin.items():
+            groups.setdefault(c.samples, []).append(name)
         self._batches = []
         for names in groups.values():
-            k = max(len(self.controls[n].control_points) for n in names)
+            k = max(len(lin[n].control_points) for n in names)
             m = len(names)
-            basis = np.zeros((m, self.controls[names[0]].samples, k))
+            basis = np.zeros((m, lin[names[0]].samples, k))
             P = np.zeros((m, k, 3))
             w0 = np.zeros((m, k))
             g = np.zeros((m, k))
             A = np.zeros((m, 3))
             B = np.zeros((m, 3))
             for i, n in enumerate(names):
-                c, b = self.controls[n], self._bound[n]
+                c, b = lin[n], self._bound[n]
                 nc = len(c.control_points)
                 basis[i, :, :nc] = b.data["basis"]
                 P[i, :nc] = c.control_points
@@ -1090,10 +1199,10 @@ class MuscleSet:
         return out
 
     def displacements(self, activations: dict[str, float], out: np.ndarray | None = None) -> np.ndarray:
-        """Sum of all control displacements ``(n, 3)`` from the neutral mesh (MATH.md 4.4)."""
+        """Sum of all control displacements ``(n, 3)`` from the neutral mesh (method.md 4.4)."""
         acts = self.check_activations(activations)
         self.refresh()
-        n = len(self._ctx.vertices)
+        n = len(self._need_ctx().vertices)
         if out is None:
             out = np.zeros((n, 3))
         else:
@@ -1123,8 +1232,7 @@ class MuscleSet:
                 M = spiral_matrices(bt["A"], bt["B"], e1.mean(axis=1))
                 for i, n in enumerate(bt["names"]):
                     if act[i] > 0.0:
-                        b = self._bound[n]
-                        b.add(out, b.data["F"] @ M[i].T)
+                        LinearMuscle._add(self._bound[n], M[i], out)
         for k, a in acts.items():
             if a > 0.0 and k not in linear:
                 c = self.controls[k]
@@ -1144,14 +1252,14 @@ class MuscleSet:
         activations : {muscle name: value in [0, 1]} (missing names are 0). Raises ValueError
         on an unknown name or a value outside [0, 1]. ``out`` (n, 3) is reused when given.
         """
-        self._need_ctx()
+        v = self._need_ctx().vertices
         if out is None:
-            out = np.empty_like(self._ctx.vertices)
+            out = np.empty_like(v)
         acts = self.check_activations(activations)
         self.refresh()
-        self._check_out(out, len(self._ctx.vertices))
-        np.copyto(out, self._ctx.vertices)
-        return self._accumulate(acts, out, self._ctx.vertices)
+        self._check_out(out, len(v))
+        np.copyto(out, v)
+        return self._accumulate(acts, out, v)
 
     # ---- data
     def to_dict(self) -> dict:

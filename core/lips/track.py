@@ -1,4 +1,4 @@
-"""Lip tracking in colour video: Liew's lip model per frame, the LipTrack file (MATH.md §8-§9).
+"""Lip tracking in colour video: Liew's lip model per frame, the LipTrack file (method.md §8-§9).
 
 Pipeline per frame (:class:`LipAnalyzer`; each stage a method passing a small dataclass, its
 thresholds named constants below, its time in ``LipAnalyzer.timings`` by :meth:`LipAnalyzer._timed`):
@@ -54,7 +54,7 @@ from ..jsonio import Reader, check_header, read_json
 from ..progress import ProgressFn, report
 from .detect import FaceDetector, YuNetDetector, default_detector
 from .fcm import SpatialFCM, lip_features_balanced
-from .model import fit_lip_map, inner_contour, model_contour, refine_region
+from .model import LipParams, fit_lip_map, inner_contour, model_contour, refine_region
 from .shape import annotate_frame
 
 __all__ = ["LipFrame", "LipTrack", "LipAnalyzer", "analyze_video", "lip_contour",
@@ -64,8 +64,12 @@ TRACK_FORMAT = "nurbsface-liptrack"
 TRACK_VERSION = 1
 
 #: Patch geometry, in units of the mouth half-width w: x in [-PATCH_X, PATCH_X],
-#: y (down) in [-PATCH_UP, PATCH_DOWN]; PATCH_W patch pixels per w.
-PATCH_W = 20
+#: y (down) in [-PATCH_UP, PATCH_DOWN]; PATCH_W patch pixels per w. The patch is a fixed size
+#: in mouth widths (a big face is no more work than a small one); 16 px per half-width (down
+#: from 20: 0.64x the pixels of every per-pixel stage) kept every clip that met the accuracy
+#: bars within them (benchmarks/lips_accuracy.py; the sub-pixel boundary crossings carry the
+#: precision).
+PATCH_W = 16
 PATCH_X, PATCH_UP, PATCH_DOWN = 1.7, 0.8, 1.3
 #: Wider patch used right after a detection (the box only roughly predicts the mouth).
 INIT_X, INIT_UP, INIT_DOWN = 1.7, 0.8, 1.3
@@ -110,6 +114,10 @@ AREA_AVERAGE_BELOW = 0.5
 #: chromatic channels), and the FCM iterations of a warm start from the last frame.
 L_WEIGHT = 0.25
 FCM_WARM_ITER = 8
+#: Stage *opening*: Gauss-Newton iterations of the opening's region fit (footprint scales
+#: 1, 0.6, 0.4 px: wide capture first, then precision; a fourth at 0.4 px moved the opening by
+#: less than the run-to-run noise of the benchmark).
+OPENING_ITER = 3
 #: Stage *choose clusters*: a lip cluster's mean membership inside the central mouth ellipse
 #: must exceed DENSER_INSIDE x its mean membership around it.
 DENSER_INSIDE = 1.2
@@ -134,7 +142,7 @@ REGION_BOX = (1.0, -0.7, 1.0)
 REGION_MIN_AREA, REGION_MIN_SHARE = 6, 0.08
 #: Shape gates, in half-widths of the patch: fitted w (right after a detection, and while
 #: tracking), lip height h1 + h2 as a fraction of w; the corner line within MAX_TURN degrees of
-#: the face's roll (MATH.md §8.3); w as a fraction of the face box width.
+#: the face's roll (method.md §8.3); w as a fraction of the face box width.
 PLAUSIBLE_W_INIT, PLAUSIBLE_W = (0.45, 2.2), (0.7, 1.45)
 PLAUSIBLE_H = (0.12, 2.0)
 MAX_TURN = 30.0
@@ -185,7 +193,7 @@ class LipFrame:
     reason: str | None = None
 
     def to_dict(self) -> dict:
-        d = {"frame": int(self.frame), "time": round(float(self.time), 6), "found": bool(self.found)}
+        d: dict[str, object] = {"frame": int(self.frame), "time": round(float(self.time), 6), "found": bool(self.found)}
         for k in ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg"):
             v = getattr(self, k)
             d[k] = None if v is None else round(float(v), 4)
@@ -226,7 +234,7 @@ class LipFrame:
             c = (float(c[0]), float(c[1]))
         elif found:
             raise FileFormatError(path, "is required when found is true", f"{where}.center")
-        contours = {}
+        contours: dict[str, list | None] = {}
         for k in ("outer", "inner"):
             v = d.get(k)
             if v is None:
@@ -245,7 +253,8 @@ class LipFrame:
             raise FileFormatError(path, "must be a string", f"{where}.reason")
         # unknown keys (fields added by later versions) are ignored
         return cls(frame=frame, time=t, found=found, center=c,
-                   confidence=0.0 if conf is None else conf, reason=reason, **kw, **contours)
+                   confidence=0.0 if conf is None else conf, reason=reason, **kw,
+                   outer=contours["outer"], inner=contours["inner"])
 
 
 @dataclass
@@ -282,7 +291,7 @@ class LipTrack:
         fs = r.array(d["frame_size"], "frame_size")
         if len(fs) != 2:
             r.fail("frame_size", "must be [width, height] in pixels")
-        size = tuple(r.integer(x, f"frame_size[{i}]", lo=1) for i, x in enumerate(fs))
+        size = (r.integer(fs[0], "frame_size[0]", lo=1), r.integer(fs[1], "frame_size[1]", lo=1))
         out = [LipFrame.from_dict(f, path, f"frames[{i}]") for i, f in enumerate(r.array(d["frames"], "frames"))]
         return cls(video=video, fps=fps, frame_size=size, frames=out)
 
@@ -331,7 +340,7 @@ class LipTrack:
 def lip_contour(frame_record) -> tuple[np.ndarray, np.ndarray]:
     """Fitted ``(outer (k, 2), inner (j, 2))`` contours in image pixels of a frame record
     (a :class:`LipFrame` or its dict). Uses the stored contours if present, else rebuilds them
-    from the parameters (MATH.md §8.2). Empty ``(0, 2)`` arrays when the frame has no lips."""
+    from the parameters (method.md §8.2). Empty ``(0, 2)`` arrays when the frame has no lips."""
     d = frame_record.to_dict() if isinstance(frame_record, LipFrame) else frame_record
     empty = np.zeros((0, 2))
     if not d.get("found"):
@@ -435,8 +444,8 @@ class _Region:
 class _Fitted:
     """Stage *fit* output: the stable fit, the measurement widened to the mouth's ends, the
     corner line's height correction ``dy`` (patch px, down) and its centre row ``cy_line``."""
-    fit: object
-    meas: object
+    fit: LipParams
+    meas: LipParams
     dy: float | None = None
     cy_line: float | None = None
 
@@ -638,6 +647,7 @@ class LipAnalyzer:
         self.n_contour = contour_points
         self.frame_index = 0
         self._lost = 0   # consecutive frames without lips (paces re-detection)
+        self._shift_first: float | None = None   # ACQUIRE_SHIFTS entry that last succeeded
         self.timings: dict[str, float] = {}
         self.debug: dict | None = None   # a dict: the last patch and clusters are put in it
         self.reset()
@@ -653,11 +663,12 @@ class LipAnalyzer:
         self._mouth_off = np.zeros(2)   # mouth centre - face centre, face axes, face sizes
         self._prior_off = np.zeros(2)   # tracked mouth - detector's mouth at acquisition (same)
         self._verified = -math.inf
-        self._euro = None
+        self._euro: _OneEuro | None = None
 
     def _verify(self, frame, pose: _Pose):
         """The face near where the tracked mouth ``pose`` implies it (FaceBox or None)."""
         a, size = self._face_angle or 0.0, self._face_w
+        assert size is not None  # called once a face has been seen (_face_w set)
         c, s = math.cos(a), math.sin(a)
         ox, oy = self._mouth_off * size
         fc = pose.center - np.array([c * ox - s * oy, s * ox + c * oy])
@@ -700,7 +711,7 @@ class LipAnalyzer:
         self.frame_index += 1
         if t is None:
             t = float(idx)
-        self._why = None
+        self._why: str | None = None
         try:
             return self._process(frame_bgr, idx, float(t))
         except Exception as exc:   # issue 10 item 4: never a traceback on a frame
@@ -771,11 +782,16 @@ class LipAnalyzer:
                 self._proto = None
                 self._skin_ab = None
                 res = None
-                for k in ACQUIRE_SHIFTS:   # the prior, then lower (see ACQUIRE_SHIFTS)
+                # the prior, then lower (see ACQUIRE_SHIFTS); the shift that found this face's
+                # mouth last time first (the detector's bias is the face's own, e.g. a moustache)
+                shifts = ACQUIRE_SHIFTS if self._shift_first is None else (self._shift_first,) + \
+                    tuple(k for k in ACQUIRE_SHIFTS if k != self._shift_first)
+                for k in shifts:
                     c0 = np.array(mc, dtype=np.float64) + k * mw * np.array(
                         [-math.sin(ma), math.cos(ma)])
                     res = self._analyse(frame_bgr, _Pose(c0, mw, ma), initial=True)
                     if res is not None:
+                        self._shift_first = k
                         break
                 if res is not None:   # refine on a patch centred on the found mouth
                     res2 = self._analyse(frame_bgr, res[1], initial=False)
@@ -786,6 +802,7 @@ class LipAnalyzer:
                     self.reset()
             elif ran:
                 self._why = "no face"
+                self._shift_first = None   # the next face may be another person
         if res is None:
             self._lost += 1
             return LipFrame(frame=idx, time=t, reason=self._why or "lost (re-detection paced)")
@@ -933,7 +950,7 @@ class LipAnalyzer:
 
         PH, PW = cl.p.shape
         mask = cl.p > 0.5
-        _, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.view(np.uint8), 8)
+        _, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
         cx0, cy0 = PW / 2.0, patch.up * PATCH_W
         area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
         dxc = np.abs(cent[1:, 0] - cx0) / PATCH_W
@@ -994,12 +1011,13 @@ class LipAnalyzer:
         return _Fitted(fit=fit, meas=meas, dy=dy, cy_line=cyn + dy / ca)
 
     def _opening(self, region: _Region, fitted: _Fitted):
-        """Stage *opening*: region fit of the inner opening (MATH.md §8.3) inside the outer
+        """Stage *opening*: region fit of the inner opening (method.md §8.3) inside the outer
         model, then the corner-line height correction of :meth:`_fit`."""
-        meas = refine_region(region.p, fitted.meas, free=(5, 6, 7))
+        meas = refine_region(region.p, fitted.meas, free=(5, 6, 7), n_iter=OPENING_ITER)
         if fitted.dy is None:
             return meas
         dy = fitted.dy
+        assert fitted.cy_line is not None  # set together with dy (_fit)
         return replace(meas, center=(meas.center[0], fitted.cy_line),
                        h1=max(fitted.fit.h1 + dy, 0.0), h2=max(fitted.fit.h2 - dy, 0.0),
                        h1_mid=max(meas.h1_mid + dy, 0.0), gap_center=meas.gap_center + dy)
@@ -1008,7 +1026,7 @@ class LipAnalyzer:
                      cl: _Clusters, w_meas: float | None = None) -> bool:
         """Stage *presence gates* (shape): plausible width and height in patch units
         (PLAUSIBLE_W, PLAUSIBLE_H), the corner line within MAX_TURN of the face's roll
-        (MATH.md §8.3), a width plausible for the face (FACE_W), a model that fits at all, and
+        (method.md §8.3), a width plausible for the face (FACE_W), a model that fits at all, and
         lips that differ from skin in colour (SEP_MIN). The width tested is the mouth's
         (``w_meas``, widened to its ends) when given: the red region alone can stop well
         short of the corners (thin or dark lips)."""
@@ -1072,6 +1090,7 @@ class LipAnalyzer:
         return rec, _Pose(np.array([c_img[0], c_img[1]]), w_next, ang)
 
     def _attach_contours(self, rec: LipFrame) -> None:
+        assert rec.angle_deg is not None  # a found frame (its parameters are set)
         a = math.radians(rec.angle_deg)
         n = self.n_contour // 2
         rec.outer = model_contour(rec.center, a, rec.w, rec.h1, rec.h2, rec.x_off, rec.delta,
@@ -1122,6 +1141,11 @@ class _OneEuro:
 # Whole video
 
 
+def _center(f: LipFrame) -> tuple[float, float]:
+    assert f.center is not None  # a found frame has a centre
+    return f.center
+
+
 def _smooth_track(frames: list[LipFrame]) -> None:
     """Centred (zero-lag) smoothing inside runs of found frames: a 3-frame median, then the
     [1, 2, 1]/4 kernel. Contours are rebuilt from the smoothed parameters."""
@@ -1140,9 +1164,9 @@ def _smooth_track(frames: list[LipFrame]) -> None:
         if len(run) >= 3:
             for k in keys + ("cx", "cy"):
                 if k == "cx":
-                    a = np.array([f.center[0] for f in run])
+                    a = np.array([_center(f)[0] for f in run])
                 elif k == "cy":
-                    a = np.array([f.center[1] for f in run])
+                    a = np.array([_center(f)[1] for f in run])
                 else:
                     a = np.array([getattr(f, k) for f in run], dtype=np.float64)
                 ap = np.concatenate([a[:1], a, a[-1:]])
@@ -1151,9 +1175,9 @@ def _smooth_track(frames: list[LipFrame]) -> None:
                 sm = 0.25 * mp[:-2] + 0.5 * mp[1:-1] + 0.25 * mp[2:]
                 for f, val in zip(run, sm):
                     if k == "cx":
-                        f.center = (float(val), f.center[1])
+                        f.center = (float(val), _center(f)[1])
                     elif k == "cy":
-                        f.center = (f.center[0], float(val))
+                        f.center = (_center(f)[0], float(val))
                     else:
                         setattr(f, k, float(val))
         i = j
