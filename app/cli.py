@@ -110,8 +110,11 @@ class _DeferInterruptsFinder:
                 break
         else:
             return None
-        if spec.loader is not None and hasattr(spec.loader, "exec_module") \
-                and not isinstance(spec.loader, _DeferredLoader):
+        if (
+            spec.loader is not None
+            and hasattr(spec.loader, "exec_module")
+            and not isinstance(spec.loader, _DeferredLoader)
+        ):
             spec.loader = _DeferredLoader(spec.loader)
         return spec
 
@@ -161,7 +164,7 @@ def error_line(exc_or_text) -> str:
     else:
         text = str(exc_or_text)
     if len(text) > 4 * MAX_MESSAGE:
-        text = text[: 2 * MAX_MESSAGE] + text[-2 * MAX_MESSAGE:]
+        text = text[: 2 * MAX_MESSAGE] + text[-2 * MAX_MESSAGE :]
     text = one_line(scrub_temp_names(text))
     if len(text) > MAX_MESSAGE:
         half = MAX_MESSAGE // 2 - 2
@@ -178,8 +181,9 @@ class OneLineParser(argparse.ArgumentParser):
     """argparse with a one-line usage error (exit 1) instead of the usage block."""
 
     def error(self, message):
-        print(f"{self.prog}: error: {error_line(message)} (see {self.prog} --help)",
-              file=sys.stderr)
+        print(
+            f"{self.prog}: error: {error_line(message)} (see {self.prog} --help)", file=sys.stderr
+        )
         raise SystemExit(1)
 
 
@@ -261,9 +265,11 @@ def _editor(argv: list[str]) -> int:
         # Not an error of the user's: the install worked and the headless commands are ready.
         return 0
     if problem is not None:
-        return _error(f"{problem}: the editor cannot open a window; run it on a desktop, "
-                      "on a virtual screen (xvfb-run -a nurbsface), or use the headless "
-                      "commands (nurbsface --help)")
+        return _error(
+            f"{problem}: the editor cannot open a window; run it on a desktop, "
+            "on a virtual screen (xvfb-run -a nurbsface), or use the headless "
+            "commands (nurbsface --help)"
+        )
     try:
         from nurbsface.app.main import run_editor
     except ImportError as exc:  # Qt or VTK cannot load (e.g. a system GL library is missing)
@@ -284,8 +290,11 @@ def _is_project_arg(arg: str) -> bool:
 
 def _unknown_command(arg: str, known: list[str]) -> int:
     near = difflib.get_close_matches(arg, known, n=1, cutoff=0.5)
-    hint = f"; did you mean {near[0]!r}?" if near else \
-        f" (commands: {', '.join(known)}; a project file must exist or end in .json)"
+    hint = (
+        f"; did you mean {near[0]!r}?"
+        if near
+        else f" (commands: {', '.join(known)}; a project file must exist or end in .json)"
+    )
     return _error(f"unknown command {arg!r}{hint}")
 
 

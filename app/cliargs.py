@@ -9,8 +9,20 @@ from pathlib import Path
 
 from nurbsface.core.render import VIEWS, parse_size
 
-__all__ = ["HelpFormatter", "VIEWS", "size_arg", "fps_arg", "int_range", "float_range", "image_path",
-           "out_path", "project_inputs", "check_frame_count", "MAX_FPS"]
+__all__ = [
+    "HelpFormatter",
+    "VIEWS",
+    "size_arg",
+    "fps_arg",
+    "int_range",
+    "float_range",
+    "image_path",
+    "out_path",
+    "project_inputs",
+    "check_frame_count",
+    "MAX_FPS",
+]
+
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
     """Shows an option's default once: not when the help text already says it ("(default: video
@@ -112,5 +124,7 @@ def check_frame_count(project, fps: float | None, what: str = "--fps") -> None:
     rate = float(fps or tl.fps)
     n = float(tl.duration) * rate
     if n > MAX_FRAMES:
-        raise NurbsfaceError(f"{what} {rate:g}: {tl.duration:g} s at {rate:g} fps is {n:.0f} frames, "
-                             f"more than {MAX_FRAMES}")
+        raise NurbsfaceError(
+            f"{what} {rate:g}: {tl.duration:g} s at {rate:g} fps is {n:.0f} frames, "
+            f"more than {MAX_FRAMES}"
+        )

@@ -20,7 +20,7 @@ def register(sub) -> None:
         "animate",
         help="render a project's timeline to MP4",
         description="Render the timeline of PROJECT (AU keyframes and events, muscle tracks, the "
-                    "lip track) to an MP4 with the project's render settings.",
+        "lip track) to an MP4 with the project's render settings.",
         formatter_class=HelpFormatter,
     )
     p.add_argument("project", type=Path, help="project file (.json)")
@@ -48,8 +48,15 @@ def run(args) -> int:
         check_frame_count(project, args.fps)
         scene = Scene.from_project(project)
         with TerminalProgress("animate", enabled=not args.quiet) as bar:
-            n = render_animation(scene, plan.temp(args.out), fps=args.fps, size=size,
-                                 view=args.view, progress=bar, force=True)
+            n = render_animation(
+                scene,
+                plan.temp(args.out),
+                fps=args.fps,
+                size=size,
+                view=args.view,
+                progress=bar,
+                force=True,
+            )
     from nurbsface.core.scene import animation_audio
 
     audio = animation_audio(project)

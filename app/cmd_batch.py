@@ -35,30 +35,48 @@ def register(sub) -> None:
             "(<name>.lipsync.mp4 and its report <name>.lipsync.json), 'new --bake' "
             "(<name>.project.json) and 'export --glb' (<name>.glb) into DIR, mirroring the "
             "input folders. A manifest in DIR makes a re-run skip what is done; a summary "
-            "table (batch-summary.csv/.json, worst videos first) is written at the end."),
+            "table (batch-summary.csv/.json, worst videos first) is written at the end."
+        ),
         formatter_class=HelpFormatter,
     )
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="video, folder or list file")
     p.add_argument("--out-dir", required=True, type=Path, metavar="DIR", help="output folder")
-    p.add_argument("--jobs", default="lips",
-                   help="comma-separated jobs per video: lips, lipsync, project, glb")
+    p.add_argument(
+        "--jobs", default="lips", help="comma-separated jobs per video: lips, lipsync, project, glb"
+    )
     p.add_argument("--csv", action="store_true", help="lips: also write the track as CSV")
-    p.add_argument("--calibrate", action="store_true",
-                   help="lipsync/project: fit the gains S to each video")
+    p.add_argument(
+        "--calibrate", action="store_true", help="lipsync/project: fit the gains S to each video"
+    )
     p.add_argument("--head-size", type=int, help="lipsync: side of the 3D panel in pixels")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on this existing Dask scheduler (tcp://host:8786, or the JSON file "
-                        "of 'dask scheduler --scheduler-file') instead of a local cluster")
-    p.add_argument("--workers", type=int,
-                   help="local cluster: worker processes, one per core if not given")
-    p.add_argument("--memory-limit", default="auto",
-                   help="local cluster: memory per worker (e.g. 2GiB); a worker above it is "
-                        "restarted and its video reported failed")
-    p.add_argument("--retries", type=int, default=1,
-                   help="local cluster: times a video whose worker died is tried again")
-    p.add_argument("--in-flight", type=int, metavar="N",
-                   help="videos submitted at a time, the cluster's worker threads if not given "
-                        "(give more for an adaptive cluster that scales on pending work)")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run on this existing Dask scheduler (tcp://host:8786, or the JSON file "
+        "of 'dask scheduler --scheduler-file') instead of a local cluster",
+    )
+    p.add_argument(
+        "--workers", type=int, help="local cluster: worker processes, one per core if not given"
+    )
+    p.add_argument(
+        "--memory-limit",
+        default="auto",
+        help="local cluster: memory per worker (e.g. 2GiB); a worker above it is "
+        "restarted and its video reported failed",
+    )
+    p.add_argument(
+        "--retries",
+        type=int,
+        default=1,
+        help="local cluster: times a video whose worker died is tried again",
+    )
+    p.add_argument(
+        "--in-flight",
+        type=int,
+        metavar="N",
+        help="videos submitted at a time, the cluster's worker threads if not given "
+        "(give more for an adaptive cluster that scales on pending work)",
+    )
     p.add_argument("--force", action="store_true", help="redo videos already done")
     p.add_argument("--fail-fast", action="store_true", help="stop at the first failed video")
     p.add_argument("--quiet", action="store_true", help="no progress bar and no table")
@@ -100,8 +118,12 @@ def _connect(args, out_dir: Path):
     try:
         # workers' own log lines (tracebacks of connections closing at Ctrl+C) stay quiet:
         # every video's problem is its row's one-line error
-        cluster = B.local_cluster(args.workers, memory_limit=args.memory_limit,
-                                  allowed_failures=args.retries, silence_logs=logging.CRITICAL)
+        cluster = B.local_cluster(
+            args.workers,
+            memory_limit=args.memory_limit,
+            allowed_failures=args.retries,
+            silence_logs=logging.CRITICAL,
+        )
     except ValueError as exc:
         raise NurbsfaceError(f"--memory-limit {args.memory_limit!r}: {exc}") from None
     client = Client(cluster)
@@ -116,8 +138,10 @@ def _check_workers(client, out_dir: Path) -> None:
     seen = client.run(os.path.isdir, str(out_dir))
     blind = [w for w, ok in seen.items() if not ok]
     if blind:
-        raise NurbsfaceError(f"{out_dir}: not visible to the Dask worker(s) {', '.join(blind[:3])}: "
-                             "the output folder must be on a filesystem shared with the workers")
+        raise NurbsfaceError(
+            f"{out_dir}: not visible to the Dask worker(s) {', '.join(blind[:3])}: "
+            "the output folder must be on a filesystem shared with the workers"
+        )
 
 
 def _table(records: list[dict], limit: int) -> str:
@@ -127,13 +151,17 @@ def _table(records: list[dict], limit: int) -> str:
     def num(x, f="{:.2f}"):
         return "" if x is None else f.format(x)
 
-    lines = [f"{'video':40s} {'status':7s} {'frames':>6s} {'found':>6s} {'conf':>5s} "
-             f"{'fid w':>6s} {'fid gap':>7s} {'wall s':>6s}  error"]
+    lines = [
+        f"{'video':40s} {'status':7s} {'frames':>6s} {'found':>6s} {'conf':>5s} "
+        f"{'fid w':>6s} {'fid gap':>7s} {'wall s':>6s}  error"
+    ]
     for s in records[:limit]:
-        lines.append(f"{str(s['rel'])[-40:]:40s} {s['status']:7s} {num(s['frames'], '{:d}'):>6s} "
-                     f"{pct(s['found_pct']):>6s} {num(s['median_confidence']):>5s} "
-                     f"{num(s['fidelity_w'], '{:.1%}'):>6s} {num(s['fidelity_gap'], '{:.1%}'):>7s} "
-                     f"{num(s['wall_s'], '{:.1f}'):>6s}  {s['error'][:100]}")
+        lines.append(
+            f"{str(s['rel'])[-40:]:40s} {s['status']:7s} {num(s['frames'], '{:d}'):>6s} "
+            f"{pct(s['found_pct']):>6s} {num(s['median_confidence']):>5s} "
+            f"{num(s['fidelity_w'], '{:.1%}'):>6s} {num(s['fidelity_gap'], '{:.1%}'):>7s} "
+            f"{num(s['wall_s'], '{:.1f}'):>6s}  {s['error'][:100]}"
+        )
     if len(records) > limit:
         lines.append(f"... {len(records) - limit} more in the summary files")
     return "\n".join(lines)
@@ -145,8 +173,12 @@ def run(args) -> int:
 
     if args.in_flight is not None and args.in_flight < 1:
         raise NurbsfaceError(f"--in-flight must be >= 1, got {args.in_flight}")
-    options = B.BatchOptions(jobs=tuple(j.strip() for j in args.jobs.split(",") if j.strip()),
-                             csv=args.csv, calibrate=args.calibrate, head_size=args.head_size)
+    options = B.BatchOptions(
+        jobs=tuple(j.strip() for j in args.jobs.split(",") if j.strip()),
+        csv=args.csv,
+        calibrate=args.calibrate,
+        head_size=args.head_size,
+    )
     out_dir = args.out_dir.expanduser().resolve()
     if out_dir.exists() and not out_dir.is_dir():
         raise NurbsfaceError(f"{args.out_dir}: exists and is not a folder")
@@ -161,11 +193,16 @@ def run(args) -> int:
         n_workers = len(client.scheduler_info().get("workers", {}))
         where = args.scheduler or "local cluster"
         if not args.quiet:
-            link = client.dashboard_link if client.scheduler_info().get("services", {}).get(
-                "dashboard") else None
-            print(f"nurbsface batch: {len(items)} videos, jobs {','.join(options.jobs)}, "
-                  f"{where} with {n_workers} workers"
-                  + (f", dashboard {link}" if link else ""), file=sys.stderr)
+            link = (
+                client.dashboard_link
+                if client.scheduler_info().get("services", {}).get("dashboard")
+                else None
+            )
+            print(
+                f"nurbsface batch: {len(items)} videos, jobs {','.join(options.jobs)}, "
+                f"{where} with {n_workers} workers" + (f", dashboard {link}" if link else ""),
+                file=sys.stderr,
+            )
 
         nl = "\n" if sys.stderr.isatty() and not args.quiet else ""
 
@@ -174,13 +211,24 @@ def run(args) -> int:
                 print(f"{nl}nurbsface: failed: {row.get('error')}", file=sys.stderr)
 
         with TerminalProgress("batch", enabled=not args.quiet) as bar:
-            res = B.run_batch(items, out_dir, client, options=options, force=args.force,
-                              fail_fast=args.fail_fast, progress=bar, on_row=on_row,
-                              in_flight=args.in_flight)
+            res = B.run_batch(
+                items,
+                out_dir,
+                client,
+                options=options,
+                force=args.force,
+                fail_fast=args.fail_fast,
+                progress=bar,
+                on_row=on_row,
+                in_flight=args.in_flight,
+            )
     except KeyboardInterrupt as exc:
         what = "terminated" if isinstance(exc, _Terminated) else "interrupted"
-        print(f"\nnurbsface: batch {what}: finished videos are in {out_dir / B.MANIFEST_NAME}; "
-              "run the same command again to do the rest", file=sys.stderr)
+        print(
+            f"\nnurbsface: batch {what}: finished videos are in {out_dir / B.MANIFEST_NAME}; "
+            "run the same command again to do the rest",
+            file=sys.stderr,
+        )
         return 143 if isinstance(exc, _Terminated) else 130
     finally:
         # no second SIGTERM while closing; Ctrl+C again still stops the process
@@ -198,12 +246,18 @@ def run(args) -> int:
     n_done = sum(r["status"] == "done" for r in res.rows)
     n_failed = len(res.failed)
     if res.bad_manifest_lines:
-        print(f"nurbsface: warning: {out_dir / B.MANIFEST_NAME}: {res.bad_manifest_lines} "
-              "unreadable line(s) ignored", file=sys.stderr)
+        print(
+            f"nurbsface: warning: {out_dir / B.MANIFEST_NAME}: {res.bad_manifest_lines} "
+            "unreadable line(s) ignored",
+            file=sys.stderr,
+        )
     if not args.quiet and records:
         print(_table(records, 15))
     rate = len(res.rows) / res.seconds if res.seconds > 0 and res.rows else 0.0
-    print(f"{len(items)} videos: {n_done} done now, {len(res.skipped)} already done, "
-          f"{n_failed} failed" + (", stopped at the first failure" if res.stopped else "")
-          + f"; {res.seconds:.1f} s ({rate:.2f} videos/s) -> {p_csv}")
+    print(
+        f"{len(items)} videos: {n_done} done now, {len(res.skipped)} already done, "
+        f"{n_failed} failed"
+        + (", stopped at the first failure" if res.stopped else "")
+        + f"; {res.seconds:.1f} s ({rate:.2f} videos/s) -> {p_csv}"
+    )
     return 2 if n_failed or res.stopped else 0

@@ -17,14 +17,17 @@ from nurbsface.app.cliargs import out_path
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "lips", help="measure lip shape (Liew's lip model) in every frame of a video",
+        "lips",
+        help="measure lip shape (Liew's lip model) in every frame of a video",
         description="Track the mouth in VIDEO and fit Liew's two-curve lip model per frame "
-                    "(w, h1, h2, x_off, delta, skew, angle, centre, inner gap, confidence).")
+        "(w, h1, h2, x_off, delta, skew, angle, centre, inner gap, confidence).",
+    )
     p.add_argument("video", help="input video (mp4, mov, ...)")
     p.add_argument("--out", required=True, type=out_path, help="track file to write (JSON)")
     p.add_argument("--csv", type=out_path, help="also write the track as CSV")
-    p.add_argument("--overlay", type=out_path,
-                   help="also write a video with the fitted contour drawn (MP4)")
+    p.add_argument(
+        "--overlay", type=out_path, help="also write a video with the fitted contour drawn (MP4)"
+    )
     p.add_argument("--no-smooth", action="store_true", help="no temporal smoothing")
     p.add_argument("--force", action="store_true", help="overwrite existing output files")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -53,9 +56,10 @@ def run(args) -> int:
             track.to_csv(plan.temp(args.csv))
         if args.overlay:
             reader = open_video(src)
-            with TerminalProgress("overlay", enabled=not args.quiet) as prog, \
-                    VideoWriter(plan.temp(args.overlay), reader.fps, reader.size,
-                                audio_from=src) as vw:
+            with (
+                TerminalProgress("overlay", enabled=not args.quiet) as prog,
+                VideoWriter(plan.temp(args.overlay), reader.fps, reader.size, audio_from=src) as vw,
+            ):
                 n = len(track.frames)
                 for i, img in enumerate(reader):
                     if i >= n:

@@ -16,8 +16,8 @@ def register(sub) -> None:
         "new",
         help="create a project file (head, muscles, optional video and its lip track)",
         description="Create a project: the built-in head or --mesh with --landmarks (the muscle "
-                    "template is placed on it), optionally a --video whose lips are analysed and "
-                    "stored as the timeline's lip source (and --bake into muscle keyframes).",
+        "template is placed on it), optionally a --video whose lips are analysed and "
+        "stored as the timeline's lip source (and --bake into muscle keyframes).",
         formatter_class=HelpFormatter,
     )
     p.add_argument("project", type=out_path, help="project file to write (.json)")
@@ -27,7 +27,12 @@ def register(sub) -> None:
     p.add_argument("--calibrate", action="store_true", help="fit the gains S to the video")
     p.add_argument("--bake", action="store_true", help="bake the lip track into muscle keyframes")
     p.add_argument("--fps", type=fps_arg, default=25.0, help="timeline frame rate (video: its own)")
-    p.add_argument("--duration", type=float_range(0.0, MAX_DURATION, lo_open=True), default=5.0, help="timeline length in s (video: its own)")
+    p.add_argument(
+        "--duration",
+        type=float_range(0.0, MAX_DURATION, lo_open=True),
+        default=5.0,
+        help="timeline length in s (video: its own)",
+    )
     p.add_argument("--force", action="store_true", help="overwrite an existing project file")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -62,8 +67,12 @@ def _build(args):
         muscles = muscles_for(mesh)
         # gains measured on this head's own lip response (the shipped ones suit the built-in head)
         gains = L.gains_for(None, mesh, muscles)
-        project = Project(mesh=args.mesh.resolve(), landmarks=args.landmarks.resolve(),
-                          muscles=muscles.to_dict(), gains=gains)
+        project = Project(
+            mesh=args.mesh.resolve(),
+            landmarks=args.landmarks.resolve(),
+            muscles=muscles.to_dict(),
+            gains=gains,
+        )
     else:
         project = Project()
     tl = Timeline(fps=args.fps, duration=args.duration)
@@ -75,8 +84,11 @@ def _build(args):
         if not any(f.found for f in track.frames):
             from nurbsface.core.video import is_grayscale_video
 
-            hint = (" (the video is grayscale: lips are found by their colour, use a colour video)"
-                    if is_grayscale_video(args.video) else "")
+            hint = (
+                " (the video is grayscale: lips are found by their colour, use a colour video)"
+                if is_grayscale_video(args.video)
+                else ""
+            )
             raise NurbsfaceError(f"{args.video}: no lips found in any frame{hint}")
         from nurbsface.core.project import video_timing
 
@@ -87,8 +99,13 @@ def _build(args):
     if args.video is not None and (args.calibrate or args.bake):
         scene = Scene.from_project(project)
         if args.calibrate:
-            project.gains = L.calibrate(scene.lip_result, scene.mesh, scene.muscles.deform,
-                                        scene.muscles.names, base=project.gains)
+            project.gains = L.calibrate(
+                scene.lip_result,
+                scene.mesh,
+                scene.muscles.deform,
+                scene.muscles.names,
+                base=project.gains,
+            )
             scene = Scene.from_project(project)
         if args.bake:
             BakeLipTrack(project.timeline, scene.lip_bake_tracks()).do()

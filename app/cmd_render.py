@@ -21,26 +21,51 @@ def register(sub) -> None:
         "render",
         help="render a head (neutral, an expression, AUs or muscles) to PNG without a display",
         description="Render the built-in head (or --mesh FILE) to a PNG file, off-screen, "
-                    "neutral or with an expression / action units / muscle activations.",
+        "neutral or with an expression / action units / muscle activations.",
         formatter_class=HelpFormatter,
     )
     p.add_argument("--out", type=image_path, help="PNG file to write (not with --all-expressions)")
-    p.add_argument("--mesh", type=Path, help="head mesh (OBJ, PLY, STL, glTF/GLB); default: built-in head")
+    p.add_argument(
+        "--mesh", type=Path, help="head mesh (OBJ, PLY, STL, glTF/GLB); default: built-in head"
+    )
     p.add_argument("--landmarks", type=Path, help="landmarks JSON for --mesh (needed for muscles)")
     p.add_argument("--size", type=size_arg, default="1024x1024", help="image size WIDTHxHEIGHT")
     p.add_argument("--view", default="front", choices=VIEWS, help="camera preset")
-    p.add_argument("--expression", help="expression name, e.g. happiness, sadness, surprise, fear, "
-                   "anger, disgust, 'bite lip', 'close mouth'")
-    p.add_argument("--intensity", type=float_range(0.0, 1.0), default=1.0, help="expression intensity in [0, 1]")
-    p.add_argument("--au", action="append", default=[], metavar="AU[=I]",
-                   help="FACS action unit with intensity in [0, 1] (default 1), repeatable: --au 12=0.8")
-    p.add_argument("--muscle", action="append", default=[], metavar="NAME=A",
-                   help="muscle activation in [0, 1], repeatable: --muscle zygomaticus_major_l=0.6")
-    p.add_argument("--all-expressions", action="store_true",
-                   help="render neutral and every expression into --out-dir, plus contact_sheet.png")
+    p.add_argument(
+        "--expression",
+        help="expression name, e.g. happiness, sadness, surprise, fear, "
+        "anger, disgust, 'bite lip', 'close mouth'",
+    )
+    p.add_argument(
+        "--intensity",
+        type=float_range(0.0, 1.0),
+        default=1.0,
+        help="expression intensity in [0, 1]",
+    )
+    p.add_argument(
+        "--au",
+        action="append",
+        default=[],
+        metavar="AU[=I]",
+        help="FACS action unit with intensity in [0, 1] (default 1), repeatable: --au 12=0.8",
+    )
+    p.add_argument(
+        "--muscle",
+        action="append",
+        default=[],
+        metavar="NAME=A",
+        help="muscle activation in [0, 1], repeatable: --muscle zygomaticus_major_l=0.6",
+    )
+    p.add_argument(
+        "--all-expressions",
+        action="store_true",
+        help="render neutral and every expression into --out-dir, plus contact_sheet.png",
+    )
     p.add_argument("--out-dir", type=out_path, help="folder for --all-expressions")
     p.add_argument("--force", action="store_true", help="overwrite existing images")
-    p.add_argument("--show-muscles", action="store_true", help="draw muscle curves and control points")
+    p.add_argument(
+        "--show-muscles", action="store_true", help="draw muscle curves and control points"
+    )
     p.set_defaults(func=run)
 
 
@@ -117,8 +142,10 @@ def _run(args, plan) -> int:
         if args.out_dir is None:
             raise NurbsfaceError("--all-expressions needs --out-dir DIR")
         if posed or args.out is not None:
-            raise NurbsfaceError("--all-expressions renders every expression: drop --out, "
-                                 "--expression, --au and --muscle")
+            raise NurbsfaceError(
+                "--all-expressions renders every expression: drop --out, "
+                "--expression, --au and --muscle"
+            )
     elif args.out is None:
         raise NurbsfaceError("--out FILE.png is required (or --all-expressions --out-dir DIR)")
     else:
@@ -166,7 +193,9 @@ def _run(args, plan) -> int:
             lines.append(f"wrote {real} ({size[0]}x{size[1]}, view {args.view})")
     if args.all_expressions:
         sheet = plan.temp(args.out_dir) / "contact_sheet.png"
-        save_png(sheet, contact_sheet([i for _, i in images], [lab for lab, _ in images], columns=3))
+        save_png(
+            sheet, contact_sheet([i for _, i in images], [lab for lab, _ in images], columns=3)
+        )
         lines.append(f"wrote {args.out_dir / 'contact_sheet.png'}")
     plan.commit()
     for line in lines:

@@ -114,8 +114,11 @@ class MainWindow(QMainWindow):
         d = QDockWidget(title, self)
         d.setObjectName(title.replace(" ", "").replace("&", ""))
         d.setWidget(widget)
-        d.setFeatures(QDockWidget.DockWidgetMovable | QDockWidget.DockWidgetFloatable
-                      | QDockWidget.DockWidgetClosable)
+        d.setFeatures(
+            QDockWidget.DockWidgetMovable
+            | QDockWidget.DockWidgetFloatable
+            | QDockWidget.DockWidgetClosable
+        )
         self.addDockWidget(area, d)
         return d
 
@@ -141,36 +144,62 @@ class MainWindow(QMainWindow):
         self.act_save = self._act("&Save", self.file_save, QKeySequence.Save)
         self.act_save_as = self._act("Save &As…", self.file_save_as, QKeySequence.SaveAs)
         self.act_import_mesh = self._act("Import &Mesh…", self.file_import_mesh)
-        self.act_import_video = self._act("Import &Video…", self.file_import_video, "Ctrl+I",
-                                          tip="Analyse the lips of a video in the background")
-        self.act_export_png = self._act("Export &PNG…", self.export_png, "Ctrl+E",
-                                        tip="The head as it is now, rendered to a PNG")
-        self.act_export_mp4 = self._act("Export MP&4…", self.export_mp4,
-                                        tip="Render the timeline to an MP4 video")
-        self.act_export_glb = self._act("Export &glTF…", self.export_glb,
-                                        tip="glTF 2.0 binary: the head, one morph target per AU, the animation")
+        self.act_import_video = self._act(
+            "Import &Video…",
+            self.file_import_video,
+            "Ctrl+I",
+            tip="Analyse the lips of a video in the background",
+        )
+        self.act_export_png = self._act(
+            "Export &PNG…",
+            self.export_png,
+            "Ctrl+E",
+            tip="The head as it is now, rendered to a PNG",
+        )
+        self.act_export_mp4 = self._act(
+            "Export MP&4…", self.export_mp4, tip="Render the timeline to an MP4 video"
+        )
+        self.act_export_glb = self._act(
+            "Export &glTF…",
+            self.export_glb,
+            tip="glTF 2.0 binary: the head, one morph target per AU, the animation",
+        )
         self.act_quit = self._act("&Quit", self.close, QKeySequence.Quit)
         self.act_undo = self.ctl.undo_stack.createUndoAction(self, "&Undo")
         self.act_undo.setShortcut(QKeySequence.Undo)
         self.act_redo = self.ctl.undo_stack.createRedoAction(self, "&Redo")
         self.act_redo.setShortcuts([QKeySequence("Ctrl+Shift+Z"), QKeySequence("Ctrl+Y")])
-        self.act_reset = self._act("&Reset View", self.viewport.reset_view, "R",
-                                   tip="Front view, framed on the face")
+        self.act_reset = self._act(
+            "&Reset View", self.viewport.reset_view, "R", tip="Front view, framed on the face"
+        )
         self.act_front = self._act("&Front", lambda: self.viewport.set_preset("front"), "1")
-        self.act_threeq = self._act("&Three-quarter", lambda: self.viewport.set_preset("three-quarter"), "2")
+        self.act_threeq = self._act(
+            "&Three-quarter", lambda: self.viewport.set_preset("three-quarter"), "2"
+        )
         self.act_side = self._act("&Side", lambda: self.viewport.set_preset("side"), "3")
         self.act_mouth = self._act("&Mouth", lambda: self.viewport.set_preset("mouth"), "4")
         self.act_play = self._act("&Play / Pause", self.ctl.toggle_play, "Space")
         self.act_next = self._act("&Next Frame", lambda: self._step(1), "Right")
         self.act_prev = self._act("P&revious Frame", lambda: self._step(-1), "Left")
-        self.act_home = self._act("To the &Start", lambda: self._step(-10**9), "Home")
-        self.act_key = self._act("&Key Pose", self.ctl.key_pose, "K",
-                                 tip="Keyframe the sliders you set, at the playhead")
-        self.act_show_muscles = self._act("Show &Muscles", self._update_overlay, "M", checkable=True,
-                                          tip="Draw the muscle curves and control points over the skin")
+        self.act_home = self._act("To the &Start", lambda: self._step(-(10**9)), "Home")
+        self.act_key = self._act(
+            "&Key Pose", self.ctl.key_pose, "K", tip="Keyframe the sliders you set, at the playhead"
+        )
+        self.act_show_muscles = self._act(
+            "Show &Muscles",
+            self._update_overlay,
+            "M",
+            checkable=True,
+            tip="Draw the muscle curves and control points over the skin",
+        )
         self.act_show_muscles.setChecked(True)
-        self.act_pick = self._act("&Pick on Skin", self._toggle_pick, "P", checkable=True,
-                                  tip="Clicks on the skin pick vertices (or hold Ctrl); drag control points")
+        self.act_pick = self._act(
+            "&Pick on Skin",
+            self._toggle_pick,
+            "P",
+            checkable=True,
+            tip="Clicks on the skin pick vertices (or hold Ctrl); drag control points",
+        )
 
     def _build_menus(self) -> None:
         mb = self.menuBar()
@@ -216,7 +245,10 @@ class MainWindow(QMainWindow):
         from PySide6.QtWidgets import QStyle, QToolButton
 
         style = self.style()
-        for a, icon in ((self.act_undo, QStyle.SP_ArrowBack), (self.act_redo, QStyle.SP_ArrowForward)):
+        for a, icon in (
+            (self.act_undo, QStyle.SP_ArrowBack),
+            (self.act_redo, QStyle.SP_ArrowForward),
+        ):
             a.setIcon(style.standardIcon(icon))
             tb.addAction(a)
             btn = tb.widgetForAction(a)
@@ -387,7 +419,8 @@ class MainWindow(QMainWindow):
         state = "lips found" if rec is not None and rec.found else "no lips"
         self.lip_panel.live_label.setText(
             f"<b>LIVE</b> frame {self.live.last_index} ({state}) · latency frame→head "
-            f"<b>{lat[-1] * 1e3:.0f} ms</b> (median {med:.0f} ms) · dropped {self.live.frames_dropped}")
+            f"<b>{lat[-1] * 1e3:.0f} ms</b> (median {med:.0f} ms) · dropped {self.live.frames_dropped}"
+        )
 
     def _on_live_stopped(self, why: str) -> None:
         self.lip_panel.set_live(False)
@@ -396,7 +429,8 @@ class MainWindow(QMainWindow):
             self.lip_panel.live_label.setText(
                 f"live ended ({why}): {st['frames_rendered']} frames rendered of {st['frames_read']} read, "
                 f"latency median <b>{st['latency_ms_median']} ms</b>, p95 {st['latency_ms_p95']} ms, "
-                f"{st['rendered_fps']} fps")
+                f"{st['rendered_fps']} fps"
+            )
         self.statusBar().showMessage(f"live mode: {why}", 8000)
         self.ctl.mark_dirty()
 
@@ -409,8 +443,10 @@ class MainWindow(QMainWindow):
         d = rec.to_dict() if hasattr(rec, "to_dict") else rec
         caption = f"frame {i}" + ("" if found else " · no lips found")
         if found:
-            caption += (f" · w {d.get('w', 0):.1f} h1 {d.get('h1', 0):.1f} h2 {d.get('h2', 0):.1f} "
-                        f"gap {d.get('gap', 0):.1f} px · conf {d.get('confidence', 0):.2f}")
+            caption += (
+                f" · w {d.get('w', 0):.1f} h1 {d.get('h1', 0):.1f} h2 {d.get('h2', 0):.1f} "
+                f"gap {d.get('gap', 0):.1f} px · conf {d.get('confidence', 0):.2f}"
+            )
         if not self.lip_panel.chk_zoom.isChecked() or not found:
             return None, caption
         try:
@@ -464,7 +500,9 @@ class MainWindow(QMainWindow):
         if self.live.running:
             return  # live frames are shown by _render_live
         # the main view has just computed the normals of these vertices: share them
-        lp.head_view.set_vertices(self.ctl.vertices, normals=self.viewport.normals_for(self.ctl.vertices))
+        lp.head_view.set_vertices(
+            self.ctl.vertices, normals=self.viewport.normals_for(self.ctl.vertices)
+        )
         i = lip.frame_index(self.ctl.time)
         if i is None and lip.track is not None and self.ctl.timeline is not None:
             # the timeline's last frame may lie half a video frame past the video's last one
@@ -473,8 +511,10 @@ class MainWindow(QMainWindow):
             lp.set_fidelity(None, None, False)
             if lip.track is not None:
                 n = len(lip.track.frames)
-                lp.video_view.placeholder = (f"no video frame here: the video has {n} frames "
-                                             f"({n / float(lip.track.fps):.2f} s with the lip offset)")
+                lp.video_view.placeholder = (
+                    f"no video frame here: the video has {n} frames "
+                    f"({n / float(lip.track.fps):.2f} s with the lip offset)"
+                )
                 lp.video_view.set_image(None)
             return
         lp.video_view.placeholder = lp.video_view.default_placeholder
@@ -497,7 +537,7 @@ class MainWindow(QMainWindow):
         if tl is None:
             return
         c.pause()
-        target = 0.0 if n <= -10**8 else c.time + n / tl.fps
+        target = 0.0 if n <= -(10**8) else c.time + n / tl.fps
         target = max(0.0, min(target, tl.duration))
         if abs(round(target * tl.fps) - round(c.time * tl.fps)) < 1:
             return
@@ -523,13 +563,27 @@ class MainWindow(QMainWindow):
         rows = []
         ts = np.linspace(0.0, tl.duration, 240)
         for tr in tl.tracks:
-            label = labels.get(tr.target, tr.target) if tr.target_kind == "au" else tr.target.replace("_", " ")
+            label = (
+                labels.get(tr.target, tr.target)
+                if tr.target_kind == "au"
+                else tr.target.replace("_", " ")
+            )
             curve = list(zip(ts.tolist(), tr.evaluate_many(ts).tolist())) if len(tr) else None
-            rows.append(RowData(tr.target_kind, tr.target, label,
-                                [(k.time, k.value, k.interp) for k in tr.keys], [], curve))
+            rows.append(
+                RowData(
+                    tr.target_kind,
+                    tr.target,
+                    label,
+                    [(k.time, k.value, k.interp) for k in tr.keys],
+                    [],
+                    curve,
+                )
+            )
         by_au: dict[str, list] = {}
         for k, e in enumerate(tl.events):
-            by_au.setdefault(e.au, []).append((e.start, e.apex_start, e.apex_end, e.end, e.intensity, k))
+            by_au.setdefault(e.au, []).append(
+                (e.start, e.apex_start, e.apex_end, e.end, e.intensity, k)
+            )
         for au, evs in by_au.items():
             rows.append(RowData("event", au, f"{labels.get(au, 'AU' + au)} (events)", [], evs))
         lip = c.lip
@@ -540,7 +594,9 @@ class MainWindow(QMainWindow):
             if q is not None:
                 qn = np.asarray(q, float)
                 found = lip.result.found
-                top = max(float(np.nanmax(np.where(found, qn, np.nan))) if found.any() else 1.0, 1e-6)
+                top = max(
+                    float(np.nanmax(np.where(found, qn, np.nan))) if found.any() else 1.0, 1e-6
+                )
                 curve = [(i / fps - off, float(qn[i]) / top) for i in range(len(qn)) if found[i]]
             else:
                 curve = None
@@ -654,8 +710,11 @@ class MainWindow(QMainWindow):
             pts = c.muscles.control_points(sel)
             n = 0 if pts is None else len(pts)
             fat = getattr(ctrl, "fat", None)
-            driven = ([{"index": i, "gain": gn} for i, gn in zip(ctrl.current, ctrl.gains)]
-                      if c.muscles.kind(sel) == "sphincter" else None)
+            driven = (
+                [{"index": i, "gain": gn} for i, gn in zip(ctrl.current, ctrl.gains)]
+                if c.muscles.kind(sel) == "sphincter"
+                else None
+            )
             # the form is rebuilt only when its shape changes (another kind or point count):
             # clicking through muscles of one kind just refills the values
             psig = (n, tuple(params), fat is not None, driven is not None)
@@ -687,7 +746,11 @@ class MainWindow(QMainWindow):
         if c.muscles is None or c.mesh is None:
             return
         curves, cps = [], []
-        for n in (c.muscles.names if self.act_show_muscles.isChecked() else ([c.selected] if c.selected else [])):
+        for n in (
+            c.muscles.names
+            if self.act_show_muscles.isChecked()
+            else ([c.selected] if c.selected else [])
+        ):
             cur = c.muscles.curve_points(n)
             if cur is not None:
                 curves.append((n, cur))
@@ -710,9 +773,12 @@ class MainWindow(QMainWindow):
         # muscle names as the list shows them (one spelling everywhere)
         muscles = [] if c.muscles is None else [(n, n) for n in c.muscles.names]
         self.au_panel.set_targets(c.facs.au_rows(), muscles)
-        self.au_panel.set_hint("" if muscles else
-                               "This head has no muscles yet, so the AU sliders and expressions do "
-                               "nothing: place the muscle template (Muscles ▸ Landmarks) or add muscles.")
+        self.au_panel.set_hint(
+            ""
+            if muscles
+            else "This head has no muscles yet, so the AU sliders and expressions do "
+            "nothing: place the muscle template (Muscles ▸ Landmarks) or add muscles."
+        )
         self.au_panel.set_expressions(c.facs.expressions())
         self.timeline_panel.set_aus(c.facs.au_rows())
         self._refresh_sliders()
@@ -742,7 +808,9 @@ class MainWindow(QMainWindow):
             self._update_lip_frame()
 
     def _on_rendered(self, dt: float) -> None:
-        self.perf_label.setText(f"deform {self.ctl.last_deform_s * 1e3:.1f} ms · render {dt * 1e3:.1f} ms")
+        self.perf_label.setText(
+            f"deform {self.ctl.last_deform_s * 1e3:.1f} ms · render {dt * 1e3:.1f} ms"
+        )
 
     def _on_undo_index(self, _i: int) -> None:
         if self._closed:
@@ -771,10 +839,13 @@ class MainWindow(QMainWindow):
         "<b>Lip-sync</b>: File ▸ Import Video analyses the lips in the background; the Lip-sync "
         "review tab shows the video frame with its contour next to the 3D head; Bake makes keyframes; "
         "Live… drives the head from a video at real speed or a camera.<br>"
-        "Ctrl+Z / Ctrl+Shift+Z undo and redo every edit.")
+        "Ctrl+Z / Ctrl+Shift+Z undo and redo every edit."
+    )
 
     def show_controls(self) -> None:
-        box = QMessageBox(QMessageBox.Information, "Mouse and keys", self.CONTROLS, QMessageBox.Ok, self)
+        box = QMessageBox(
+            QMessageBox.Information, "Mouse and keys", self.CONTROLS, QMessageBox.Ok, self
+        )
         box.setTextFormat(Qt.RichText)
         box.setModal(False)
         box.open()
@@ -784,8 +855,11 @@ class MainWindow(QMainWindow):
         """A later success clears an error shown more than a moment ago."""
         import time as _time
 
-        if self.messages.kind == "error" and self.messages.isVisible() \
-                and _time.monotonic() - getattr(self, "_error_t", 0.0) > 1.0:
+        if (
+            self.messages.kind == "error"
+            and self.messages.isVisible()
+            and _time.monotonic() - getattr(self, "_error_t", 0.0) > 1.0
+        ):
             self.messages.hide()
 
     def show_error(self, text: str) -> None:
@@ -823,8 +897,13 @@ class MainWindow(QMainWindow):
     def ask_unsaved(self, action: str) -> str:
         """'save' | 'discard' | 'cancel': the unsaved-changes prompt, naming the file."""
         name = self.ctl.path.name if self.ctl.path else "the untitled project"
-        box = QMessageBox(QMessageBox.Warning, "Unsaved changes",
-                          f"Save the changes to {name} before {action}?", QMessageBox.NoButton, self)
+        box = QMessageBox(
+            QMessageBox.Warning,
+            "Unsaved changes",
+            f"Save the changes to {name} before {action}?",
+            QMessageBox.NoButton,
+            self,
+        )
         box.setInformativeText("Your changes are lost if you don't save them.")
         b_save = box.addButton("&Save", QMessageBox.AcceptRole)
         b_discard = box.addButton("&Don't Save", QMessageBox.DestructiveRole)
@@ -878,14 +957,18 @@ class MainWindow(QMainWindow):
                 self._update_title()
             notes = []
             if recover:
-                notes.append(f"recovered the unsaved changes of {Path(path).name} from its autosave")
+                notes.append(
+                    f"recovered the unsaved changes of {Path(path).name} from its autosave"
+                )
             if missing:
                 relinked = [m.label.lower() for m in missing if m.label.lower() not in dropped]
                 if relinked:
                     notes.append(f"relinked the {', '.join(relinked)}")
                 if dropped:
-                    notes.append(f"opened without the {', '.join(dropped)} (not found); "
-                                 "save to keep the new links")
+                    notes.append(
+                        f"opened without the {', '.join(dropped)} (not found); "
+                        "save to keep the new links"
+                    )
                 else:
                     notes.append("save to keep the new links")
             if notes:
@@ -901,8 +984,11 @@ class MainWindow(QMainWindow):
         from nurbsface.widgets.relinkdialog import MissingFile, find_moved
 
         try:
-            proj = (core_project.load_recovery(path, check_files=False) if recover
-                    else core_project.Project.load(path, check_files=False))
+            proj = (
+                core_project.load_recovery(path, check_files=False)
+                if recover
+                else core_project.Project.load(path, check_files=False)
+            )
         except Exception:  # noqa: BLE001 - reported by ctl.open_project
             return None, []
         folders = [Path(path).parent]
@@ -914,12 +1000,22 @@ class MainWindow(QMainWindow):
 
         mesh = proj.mesh
         check("mesh", "Mesh", mesh if isinstance(mesh, Path) else None, True, MESH_FILTER)
-        check("landmarks", "Landmarks", proj.landmarks if isinstance(proj.landmarks, Path) else None, False,
-              "Landmarks (*.json);;All files (*)")
+        check(
+            "landmarks",
+            "Landmarks",
+            proj.landmarks if isinstance(proj.landmarks, Path) else None,
+            False,
+            "Landmarks (*.json);;All files (*)",
+        )
         check("video", "Video", proj.video, False, VIDEO_FILTER)
         lip = proj.timeline.lip_source
-        check("lip_track", "Lip track", lip.path if lip is not None else None, False,
-              "Lip tracks (*.json);;All files (*)")
+        check(
+            "lip_track",
+            "Lip track",
+            lip.path if lip is not None else None,
+            False,
+            "Lip tracks (*.json);;All files (*)",
+        )
         return proj, missing
 
     def ask_relink(self, name: str, missing) -> dict | None:
@@ -956,14 +1052,18 @@ class MainWindow(QMainWindow):
             elif m.key == "lip_track":
                 lip = proj.timeline.lip_source
                 proj.timeline.set_lip_source(
-                    None if new is None else dataclasses.replace(lip, path=Path(new).resolve()))
+                    None if new is None else dataclasses.replace(lip, path=Path(new).resolve())
+                )
         return dropped
 
     def ask_recover(self, path, auto) -> bool:
         """Offer the autosave newer than the project (tests replace this)."""
-        r = QMessageBox.question(self, "Recover unsaved changes?",
-                                 f"{Path(path).name} has an autosave newer than the file.\n"
-                                 "Open the autosaved version?", QMessageBox.Yes | QMessageBox.No)
+        r = QMessageBox.question(
+            self,
+            "Recover unsaved changes?",
+            f"{Path(path).name} has an autosave newer than the file.\nOpen the autosaved version?",
+            QMessageBox.Yes | QMessageBox.No,
+        )
         return r == QMessageBox.Yes
 
     def file_save(self) -> bool:
@@ -1044,16 +1144,21 @@ class MainWindow(QMainWindow):
 
         from .workers import Worker, start
 
-        path = path or self._ask_path("Export glTF", "glTF binary (*.glb)", save=True, suffix=".glb")
+        path = path or self._ask_path(
+            "Export glTF", "glTF binary (*.glb)", save=True, suffix=".glb"
+        )
         if not path:
             return None
         scene = self.ctl.make_scene()
-        w = Worker(lambda progress: E.export_glb(scene, path, progress=progress, force=True),
-                   name="glTF export")
+        w = Worker(
+            lambda progress: E.export_glb(scene, path, progress=progress, force=True),
+            name="glTF export",
+        )
         w.signals.finished.connect(lambda res: self.statusBar().showMessage(f"wrote {path}", 8000))
         w.signals.failed.connect(self.show_error)
         w.signals.progress.connect(
-            lambda d, t, label: self.statusBar().showMessage(f"glTF export: {label} {d}/{t}"))
+            lambda d, t, label: self.statusBar().showMessage(f"glTF export: {label} {d}/{t}")
+        )
         self._glb_worker = w
         start(w)
         return w
@@ -1153,14 +1258,26 @@ class _WidgetKeysFirst(QObject):
     """The focused slider or spin box gets its own keys (arrows, Home/End, Page Up/Down) before
     the window's one-key shortcuts (Left/Right step frames, Home goes to the start)."""
 
-    KEYS = {Qt.Key_Left, Qt.Key_Right, Qt.Key_Up, Qt.Key_Down, Qt.Key_Home, Qt.Key_End,
-            Qt.Key_PageUp, Qt.Key_PageDown}
+    KEYS = {
+        Qt.Key_Left,
+        Qt.Key_Right,
+        Qt.Key_Up,
+        Qt.Key_Down,
+        Qt.Key_Home,
+        Qt.Key_End,
+        Qt.Key_PageUp,
+        Qt.Key_PageDown,
+    }
 
     def eventFilter(self, obj, ev):  # noqa: N802 - Qt API
         try:
-            if ev.type() == QEvent.ShortcutOverride and ev.key() in self.KEYS \
-                    and not ev.modifiers() & (Qt.ControlModifier | Qt.AltModifier) \
-                    and isinstance(obj, (QAbstractSlider, QAbstractSpinBox)) and obj.hasFocus():
+            if (
+                ev.type() == QEvent.ShortcutOverride
+                and ev.key() in self.KEYS
+                and not ev.modifiers() & (Qt.ControlModifier | Qt.AltModifier)
+                and isinstance(obj, (QAbstractSlider, QAbstractSpinBox))
+                and obj.hasFocus()
+            ):
                 ev.accept()
                 return True
         except Exception:  # noqa: BLE001 - never raise into Qt

@@ -37,8 +37,10 @@ class TerminalProgress:
             fill = int(round(frac * width))
             el = now - self._t0
             eta = el / frac - el if frac > 0 else 0.0
-            text = (f"\r{self.title} [{'#' * fill}{'.' * (width - fill)}] {done}/{total} "
-                    f"{frac * 100:5.1f}%  {el:5.1f}s elapsed, {eta:5.1f}s left {label}")
+            text = (
+                f"\r{self.title} [{'#' * fill}{'.' * (width - fill)}] {done}/{total} "
+                f"{frac * 100:5.1f}%  {el:5.1f}s elapsed, {eta:5.1f}s left {label}"
+            )
             self.stream.write(text[:160].ljust(100))
             self.stream.flush()
             self._drawn = True

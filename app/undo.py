@@ -85,8 +85,10 @@ class EditorUndoStack(QUndoStack):
         if clean < 0:
             return True
         lo, hi = sorted((clean, self.index()))
-        return any(not getattr(getattr(self.command(k), "cmd", None), "pose_only", False)
-                   for k in range(lo, hi))
+        return any(
+            not getattr(getattr(self.command(k), "cmd", None), "pose_only", False)
+            for k in range(lo, hi)
+        )
 
     def break_merge(self) -> None:
         """The next command will not merge with the current top (end of a drag)."""

@@ -21,11 +21,11 @@ log = logging.getLogger(__name__)
 
 
 class WorkerSignals(QObject):
-    progress = Signal(int, int, str)   # done, total, label
-    finished = Signal(object)          # the result
-    failed = Signal(str)               # one-line message
+    progress = Signal(int, int, str)  # done, total, label
+    finished = Signal(object)  # the result
+    failed = Signal(str)  # one-line message
     cancelled = Signal()
-    done = Signal()                    # after any of the three above
+    done = Signal()  # after any of the three above
 
 
 class Worker(QRunnable):

@@ -36,9 +36,15 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 ROOT = Path(__file__).resolve().parents[1]
 SHARED = (ROOT / ".." / "shared" / "data" / "video").resolve()
-CLIPS = ["single_face.mp4", "variants/single_face_tilt18.mp4", "variants/single_face_closeup.mp4",
-         "variants/single_face_dimwarm.mp4", "speakers/GRID_swiz3n.mp4",
-         "speakers/VideoReTalking_face5.mp4", "face_noface.mov"]
+CLIPS = [
+    "single_face.mp4",
+    "variants/single_face_tilt18.mp4",
+    "variants/single_face_closeup.mp4",
+    "variants/single_face_dimwarm.mp4",
+    "speakers/GRID_swiz3n.mp4",
+    "speakers/VideoReTalking_face5.mp4",
+    "face_noface.mov",
+]
 
 
 def _decode(path: Path):
@@ -78,8 +84,7 @@ def make_corpus(folder: Path, n: int, frames: int) -> list[Path]:
                     img = img[:, ::-1]
                 if (W, H) != (w, h):
                     img = cv2.resize(img, (W, H), interpolation=cv2.INTER_AREA)
-                vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(img),
-                                                format="bgr24")
+                vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(img), format="bgr24")
                 vf.pts, vf.time_base = k, 1 / rate
                 for p in st.encode(vf):
                     oc.mux(p)
@@ -113,8 +118,12 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", type=int, default=48, help="frames per video")
     ap.add_argument("--jobs", default="lips", help="jobs per video (as nurbsface batch --jobs)")
     ap.add_argument("--keep", type=Path, help="make the corpus and outputs here and keep them")
-    ap.add_argument("--repeat", type=int, default=1,
-                    help="run each of the three that many times and keep the best (a busy machine)")
+    ap.add_argument(
+        "--repeat",
+        type=int,
+        default=1,
+        help="run each of the three that many times and keep the best (a busy machine)",
+    )
     args = ap.parse_args(argv)
 
     import cv2
@@ -127,8 +136,10 @@ def main(argv=None) -> int:
     try:
         t = time.perf_counter()
         make_corpus(work / "corpus", args.n, args.frames)
-        print(f"corpus: {args.n} videos of {args.frames} frames in {work / 'corpus'} "
-              f"({time.perf_counter() - t:.1f} s to make)")
+        print(
+            f"corpus: {args.n} videos of {args.frames} frames in {work / 'corpus'} "
+            f"({time.perf_counter() - t:.1f} s to make)"
+        )
         items = B.find_videos([work / "corpus"])
         opts = options.to_dict()
 
@@ -136,11 +147,15 @@ def main(argv=None) -> int:
         best: dict = {}
         for rep in range(max(1, args.repeat)):
             t = time.perf_counter()
-            direct = [B.process_video(str(it.path), str(work / f"direct{rep}"), it.rel, opts)
-                      for it in items]
-            runs = {"direct": (0.0, time.perf_counter() - t, direct),
-                    "w1": run_cluster(items, work / f"w1-{rep}", 1, options),
-                    "w2": run_cluster(items, work / f"w2-{rep}", 2, options)}
+            direct = [
+                B.process_video(str(it.path), str(work / f"direct{rep}"), it.rel, opts)
+                for it in items
+            ]
+            runs = {
+                "direct": (0.0, time.perf_counter() - t, direct),
+                "w1": run_cluster(items, work / f"w1-{rep}", 1, options),
+                "w2": run_cluster(items, work / f"w2-{rep}", 2, options),
+            }
             for k, v in runs.items():
                 if k not in best or v[1] < best[k][1]:
                     best[k] = v
@@ -152,26 +167,41 @@ def main(argv=None) -> int:
         ok = sum(r["status"] == "done" for r in direct)
         frames = sum((r.get("figures") or {}).get("frames", 0) for r in direct)
         for rows in (rows1, rows2):
-            assert sorted((r["rel"], r["status"]) for r in rows) == \
-                sorted((r["rel"], r["status"]) for r in direct), "runs disagree"
-        print(f"{ok} of {n} videos done, {n - ok} failed (no lips / unreadable), {frames} frames "
-              f"analysed; jobs {','.join(options.jobs)}; {os.cpu_count()} cores")
+            assert sorted((r["rel"], r["status"]) for r in rows) == sorted(
+                (r["rel"], r["status"]) for r in direct
+            ), "runs disagree"
+        print(
+            f"{ok} of {n} videos done, {n - ok} failed (no lips / unreadable), {frames} frames "
+            f"analysed; jobs {','.join(options.jobs)}; {os.cpu_count()} cores"
+        )
         print(f"{'run':24s} {'seconds':>8s} {'videos/s':>9s} {'vs direct':>10s}")
         print(f"{'direct (no Dask)':24s} {t_direct:8.2f} {n / t_direct:9.2f} {1.0:9.2f}x")
-        print(f"{'dask, 1 worker':24s} {t1:8.2f} {n / t1:9.2f} {t_direct / t1:9.2f}x"
-              f"   (cluster start {s1:.1f} s, not counted)")
-        print(f"{'dask, 2 workers':24s} {t2:8.2f} {n / t2:9.2f} {t_direct / t2:9.2f}x"
-              f"   (cluster start {s2:.1f} s, not counted)")
+        print(
+            f"{'dask, 1 worker':24s} {t1:8.2f} {n / t1:9.2f} {t_direct / t1:9.2f}x"
+            f"   (cluster start {s1:.1f} s, not counted)"
+        )
+        print(
+            f"{'dask, 2 workers':24s} {t2:8.2f} {n / t2:9.2f} {t_direct / t2:9.2f}x"
+            f"   (cluster start {s2:.1f} s, not counted)"
+        )
         print(f"speedup 2 workers / 1 worker: {t1 / t2:.2f}x (goal >= 1.7x on 2 quiet cores)")
-        inside = {name: sum((r.get("timings") or {}).get("total", 0.0) for r in rows)
-                  for name, rows in (("direct", direct), ("1 worker", rows1))}
-        print(f"time inside the task, summed: direct {inside['direct']:.2f} s, "
-              f"1 worker {inside['1 worker']:.2f} s (the rest of the 1-worker time is Dask's)")
-        print(f"Dask's own cost per video (1-worker wall time - time inside its tasks): "
-              f"{(t1 - inside['1 worker']) / n * 1000:.0f} ms")
-        print(f"Dask cost per video: {(t1 - t_direct) / n * 1000:+.0f} ms "
-              f"({(t1 - t_direct) / t_direct:+.1%} of the direct time; "
-              f"direct {t_direct / n * 1000:.0f} ms a video)")
+        inside = {
+            name: sum((r.get("timings") or {}).get("total", 0.0) for r in rows)
+            for name, rows in (("direct", direct), ("1 worker", rows1))
+        }
+        print(
+            f"time inside the task, summed: direct {inside['direct']:.2f} s, "
+            f"1 worker {inside['1 worker']:.2f} s (the rest of the 1-worker time is Dask's)"
+        )
+        print(
+            f"Dask's own cost per video (1-worker wall time - time inside its tasks): "
+            f"{(t1 - inside['1 worker']) / n * 1000:.0f} ms"
+        )
+        print(
+            f"Dask cost per video: {(t1 - t_direct) / n * 1000:+.0f} ms "
+            f"({(t1 - t_direct) / t_direct:+.1%} of the direct time; "
+            f"direct {t_direct / n * 1000:.0f} ms a video)"
+        )
         try:
             load = os.getloadavg()
             print(f"load average during the run: {load[0]:.1f} (1 min), {load[1]:.1f} (5 min)")

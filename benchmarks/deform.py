@@ -35,8 +35,14 @@ def subdivide(vertices: np.ndarray, faces: np.ndarray, groups: dict) -> tuple:
     v2 = np.concatenate([vertices, (vertices[uniq[:, 0]] + vertices[uniq[:, 1]]) / 2])
     a, b, c = faces.T
     ab, bc, ca = mid.T
-    f2 = np.concatenate([np.stack([a, ab, ca], 1), np.stack([ab, b, bc], 1),
-                         np.stack([ca, bc, c], 1), np.stack([ab, bc, ca], 1)])
+    f2 = np.concatenate(
+        [
+            np.stack([a, ab, ca], 1),
+            np.stack([ab, b, bc], 1),
+            np.stack([ca, bc, c], 1),
+            np.stack([ab, bc, ca], 1),
+        ]
+    )
     m = len(faces)
     g2 = {k: np.concatenate([g + i * m for i in range(4)]) for k, g in groups.items()}
     return v2, f2, g2
@@ -75,8 +81,12 @@ def bench(label: str, vertices, skin, ms, repeat: int) -> None:
     touched = sum(len(ms._bound[k].idx) for k in ms.names)
     print(f"{label}: {n:,} vertices, {touched:,} influenced vertex entries over {len(ms)} controls")
     print(f"  blendshapes (22 dense targets)        {t_bs * 1e3:8.2f} ms")
-    print(f"  muscles (22 muscles)                  {t_m22 * 1e3:8.2f} ms   ratio {t_m22 / t_bs:5.2f}")
-    print(f"  muscles (22 + jaw + lip seal)         {t_all * 1e3:8.2f} ms   ratio {t_all / t_bs:5.2f}")
+    print(
+        f"  muscles (22 muscles)                  {t_m22 * 1e3:8.2f} ms   ratio {t_m22 / t_bs:5.2f}"
+    )
+    print(
+        f"  muscles (22 + jaw + lip seal)         {t_all * 1e3:8.2f} ms   ratio {t_all / t_bs:5.2f}"
+    )
 
 
 def main(argv=None) -> int:

@@ -41,9 +41,13 @@ ROOT = Path(__file__).resolve().parents[1]
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=15)
-    ap.add_argument("--video", default=str(ROOT.parent / "shared" / "data" / "video" / "single_face.mp4"))
+    ap.add_argument(
+        "--video", default=str(ROOT.parent / "shared" / "data" / "video" / "single_face.mp4")
+    )
     ap.add_argument("--no-video", action="store_true", help="skip the lip-review figures")
-    ap.add_argument("--profile", default="", help="cProfile one interaction: slider|expression|muscle|scrub")
+    ap.add_argument(
+        "--profile", default="", help="cProfile one interaction: slider|expression|muscle|scrub"
+    )
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     if not os.environ.get("DISPLAY"):
@@ -79,8 +83,12 @@ def main() -> int:
         """Process events until nothing is pending (the coalescing timers have all fired)."""
         for _ in range(50):
             app.processEvents()
-            if not (ctl._deform_timer.isActive() or vp._timer.isActive() or hv._timer.isActive()
-                    or win._overlay_timer.isActive()):
+            if not (
+                ctl._deform_timer.isActive()
+                or vp._timer.isActive()
+                or hv._timer.isActive()
+                or win._overlay_timer.isActive()
+            ):
                 break
         app.processEvents()
 
@@ -139,8 +147,10 @@ def main() -> int:
     with_overlay = med([timed(vp.render_now) for _ in range(n)])
     base = med(bare)
     n_tri = len(ctl.mesh.faces)
-    print(f"built-in head: {ctl.mesh.n_vertices} vertices, {n_tri} triangles; viewport "
-          f"{vp.width()}x{vp.height()} px; {n} repeats; medians")
+    print(
+        f"built-in head: {ctl.mesh.n_vertices} vertices, {n_tri} triangles; viewport "
+        f"{vp.width()}x{vp.height()} px; {n} repeats; medians"
+    )
     print(f"{'bare render':28s} {base:7.1f} ms   1.00x  (baseline: the head alone)")
     print(f"{'render with muscle overlay':28s} {with_overlay:7.1f} ms  {with_overlay / base:5.2f}x")
     results = {}
@@ -151,7 +161,9 @@ def main() -> int:
         flag = "ok" if m <= goal_ms else f"goal {goal_ms:.0f} ms"
         pr = pair_ratios.get(name)
         ratio = float(np.median(pr)) if pr else m / base
-        print(f"{name:28s} {m:7.1f} ms  {ratio:5.2f}x  p90 {np.percentile(xs, 90) * 1e3:6.1f} ms  {flag}")
+        print(
+            f"{name:28s} {m:7.1f} ms  {ratio:5.2f}x  p90 {np.percentile(xs, 90) * 1e3:6.1f} ms  {flag}"
+        )
 
     # slider drag: one drag (sliderDown) of several steps; each step is one update
     win.dock_aus.raise_()
@@ -185,8 +197,12 @@ def main() -> int:
         lw.scrollToItem(it)
         settle()
         c = lw.visualItemRect(it).center()
-        xs.append(timed_pair("muscle list click",
-                             lambda c=c: QTest.mouseClick(lw.viewport(), Qt.LeftButton, Qt.NoModifier, c)))
+        xs.append(
+            timed_pair(
+                "muscle list click",
+                lambda c=c: QTest.mouseClick(lw.viewport(), Qt.LeftButton, Qt.NoModifier, c),
+            )
+        )
     report("muscle list click", xs)
     ctl.select_muscle(None)
     settle()
@@ -209,8 +225,10 @@ def main() -> int:
     fps = ctl.timeline.fps
     f_shown, f_rend = playback()
     results["playback"] = f_shown
-    print(f"{'playback (main view)':28s} {f_shown:7.1f} fps  (timeline {fps:g} fps; bare render alone "
-          f"would allow {1e3 / base:.1f} fps)")
+    print(
+        f"{'playback (main view)':28s} {f_shown:7.1f} fps  (timeline {fps:g} fps; bare render alone "
+        f"would allow {1e3 / base:.1f} fps)"
+    )
 
     if not args.no_video and Path(args.video).is_file():
         print(f"analysing {Path(args.video).name} for the lip review (not timed)…", flush=True)
@@ -233,15 +251,23 @@ def main() -> int:
                 f = (3 + 11 * i) % max(nf - 1, 1)
                 x = round(plot._x(f))
                 y = plot.height() // 2
-                xs.append(timed_pair("lip-review scrub", lambda x=x, y=y: QTest.mouseClick(
-                    plot, Qt.LeftButton, Qt.NoModifier, QPoint(x, y))))
+                xs.append(
+                    timed_pair(
+                        "lip-review scrub",
+                        lambda x=x, y=y: QTest.mouseClick(
+                            plot, Qt.LeftButton, Qt.NoModifier, QPoint(x, y)
+                        ),
+                    )
+                )
             report("lip-review scrub", xs)
             vfps = float(ctl.lip.track.fps)
             ctl.set_duration(max(ctl.timeline.duration, nf / vfps))
             f_shown, _ = playback(min(3.0, nf / vfps - 0.2))
             results["playback_review"] = f_shown
-            print(f"{'playback (review panel)':28s} {f_shown:7.1f} fps  (video {vfps:g} fps, "
-                  f"timeline {ctl.timeline.fps:g} fps)")
+            print(
+                f"{'playback (review panel)':28s} {f_shown:7.1f} fps  (video {vfps:g} fps, "
+                f"timeline {ctl.timeline.fps:g} fps)"
+            )
     win.close()
     if prof is not None:
         import pstats

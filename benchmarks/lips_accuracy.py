@@ -42,7 +42,7 @@ def main(argv=None) -> int:
     if not DATA.exists():
         print(f"shared data missing: {DATA}", file=sys.stderr)
         return 2
-    pooled = []   # (confidence, error) of every found frame with a reference face
+    pooled = []  # (confidence, error) of every found frame with a reference face
     for vid, ref, nf in VIDEOS:
         t0 = time.perf_counter()
         track = analyze_video(DATA / vid)
@@ -52,15 +52,19 @@ def main(argv=None) -> int:
         pooled += confidence_errors(track, refs, nf)
         print(format_row(Path(vid).name, m) + f"  ({len(track.frames)} frames, {dt:.1f} s)")
         if "bias" in m:
-            print("    median signed error (% of mouth width): " + ", ".join(
-                f"{k} {100 * v:+.1f}" for k, v in m["bias"].items()))
+            print(
+                "    median signed error (% of mouth width): "
+                + ", ".join(f"{k} {100 * v:+.1f}" for k, v in m["bias"].items())
+            )
         if args.overlay_dir:
             out = Path(args.overlay_dir)
             out.mkdir(parents=True, exist_ok=True)
             for i, img in enumerate(open_video(DATA / vid)):
                 if i % args.every == 0 or (nf and nf - 2 <= i <= nf + 2):
-                    cv2.imwrite(str(out / f"{Path(vid).stem}_{i:03d}.png"),
-                                draw_lip_overlay(img, track.frames[i]))
+                    cv2.imwrite(
+                        str(out / f"{Path(vid).stem}_{i:03d}.png"),
+                        draw_lip_overlay(img, track.frames[i]),
+                    )
     print_confidence_table(pooled)
     return 0
 
@@ -80,8 +84,12 @@ def confidence_errors(track, refs, noface_from):
         if not r.get("face") or f is None or not f.found or (noface_from and i >= noface_from):
             continue
         mw = 2 * r["half_width"]
-        e = (abs(f.w - r["half_width"]) / r["half_width"] + abs(f.h1_mid - r["h_upper"]) / mw
-             + abs(f.h2 - r["h_lower"]) / mw + abs(f.gap - r["inner_gap"]) / mw) / 4
+        e = (
+            abs(f.w - r["half_width"]) / r["half_width"]
+            + abs(f.h1_mid - r["h_upper"]) / mw
+            + abs(f.h2 - r["h_lower"]) / mw
+            + abs(f.gap - r["inner_gap"]) / mw
+        ) / 4
         out.append((f.confidence, e))
     return out
 
@@ -92,13 +100,17 @@ def print_confidence_table(pairs):
     if not pairs:
         return
     a = np.array(pairs)
-    print("error against the reference by confidence (all clips pooled; error = mean of the w, "
-          "h1, h2, gap errors):")
+    print(
+        "error against the reference by confidence (all clips pooled; error = mean of the w, "
+        "h1, h2, gap errors):"
+    )
     for lo, hi in zip(CONF_BINS[:-1], CONF_BINS[1:]):
         sel = a[(a[:, 0] >= lo) & (a[:, 0] < hi), 1]
         if len(sel):
-            print(f"    confidence {lo:.1f}-{min(hi, 1.0):.1f}: {len(sel):4d} frames, median error "
-                  f"{100 * np.median(sel):5.1f} %, 90th percentile {100 * np.percentile(sel, 90):5.1f} %")
+            print(
+                f"    confidence {lo:.1f}-{min(hi, 1.0):.1f}: {len(sel):4d} frames, median error "
+                f"{100 * np.median(sel):5.1f} %, 90th percentile {100 * np.percentile(sel, 90):5.1f} %"
+            )
     print(f"    Spearman correlation of confidence and error: {_spearman(a[:, 0], a[:, 1]):+.2f}")
 
 

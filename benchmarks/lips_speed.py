@@ -25,9 +25,16 @@ CLOCK = time.process_time
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = (ROOT / ".." / "shared" / "data" / "video").resolve()
-CLIPS = ["single_face.mp4", "face_noface.mov", "no_face.mp4", "variants/single_face_tilt18.mp4",
-         "variants/single_face_closeup.mp4", "variants/single_face_dimwarm.mp4",
-         "speakers/GRID_swiz3n.mp4", "speakers/VideoReTalking_face5.mp4"]
+CLIPS = [
+    "single_face.mp4",
+    "face_noface.mov",
+    "no_face.mp4",
+    "variants/single_face_tilt18.mp4",
+    "variants/single_face_closeup.mp4",
+    "variants/single_face_dimwarm.mp4",
+    "speakers/GRID_swiz3n.mp4",
+    "speakers/VideoReTalking_face5.mp4",
+]
 
 
 def bench(path: Path, reps: int = 3):
@@ -56,10 +63,18 @@ def bench(path: Path, reps: int = 3):
             best = (dt, dict(an.timings), found)
     dt, timings, found = best
     size = frames[0].shape[1], frames[0].shape[0]
-    return dict(name=path.name, n=n, size=size, found=found, dec_fps=n / t_dec, fps=n / dt,
-                ratio=dt / t_dec, stages=", ".join(
-                    f"{k} {1000 * v / n:.2f}" for k, v in
-                    sorted(timings.items(), key=lambda kv: -kv[1])))
+    return dict(
+        name=path.name,
+        n=n,
+        size=size,
+        found=found,
+        dec_fps=n / t_dec,
+        fps=n / dt,
+        ratio=dt / t_dec,
+        stages=", ".join(
+            f"{k} {1000 * v / n:.2f}" for k, v in sorted(timings.items(), key=lambda kv: -kv[1])
+        ),
+    )
 
 
 def main(argv=None) -> int:
@@ -72,10 +87,12 @@ def main(argv=None) -> int:
     for p in paths:
         r = bench(p)
         rows.append(r)
-        print(f"{r['name']:28s} {r['n']:4d} frames {r['size'][0]}x{r['size'][1]} found "
-              f"{r['found']:4d} | decode {r['dec_fps']:7.1f} fps | analysis {r['fps']:7.1f} fps"
-              f" | analysis/decode time {r['ratio']:.2f}\n    per stage (ms/frame): "
-              f"{r['stages']}")
+        print(
+            f"{r['name']:28s} {r['n']:4d} frames {r['size'][0]}x{r['size'][1]} found "
+            f"{r['found']:4d} | decode {r['dec_fps']:7.1f} fps | analysis {r['fps']:7.1f} fps"
+            f" | analysis/decode time {r['ratio']:.2f}\n    per stage (ms/frame): "
+            f"{r['stages']}"
+        )
     slow = min(rows, key=lambda r: r["fps"])
     print(f"slowest: {slow['name']} {slow['fps']:.1f} fps of analysis")
     return 0

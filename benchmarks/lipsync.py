@@ -22,7 +22,11 @@ def main() -> None:
     from nurbsface.core.lips.track import analyze_video
     from nurbsface.core.lipsync_video import default_rig, render_lipsync
 
-    video = Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / ".." / "shared" / "data" / "video" / "single_face.mp4"
+    video = (
+        Path(sys.argv[1])
+        if len(sys.argv) > 1
+        else ROOT / ".." / "shared" / "data" / "video" / "single_face.mp4"
+    )
     mesh, muscles = default_rig()
     t0 = time.perf_counter()
     track = analyze_video(video)
@@ -36,12 +40,16 @@ def main() -> None:
     s = run.seconds
     print(f"{video.name}: {n} frames, {run.fps:g} fps, head panel {int(track.frame_size[1])} px")
     print(f"  lip analysis (baseline)    {t_lips:7.2f} s  {n / t_lips:7.1f} frames/s")
-    print(f"  side-by-side render        {t_render:7.2f} s  {n / t_render:7.1f} frames/s   "
-          f"ratio render/analysis time = {t_render / t_lips:5.2f}")
+    print(
+        f"  side-by-side render        {t_render:7.2f} s  {n / t_render:7.1f} frames/s   "
+        f"ratio render/analysis time = {t_render / t_lips:5.2f}"
+    )
     loop = s["render_loop"]
     other = loop - s["deform"] - s["render_3d"]
-    print(f"  per frame: deform {s['deform'] / n * 1e3:.1f} ms, 3D render {s['render_3d'] / n * 1e3:.1f} ms, "
-          f"decode + overlay + encode {other / n * 1e3:.1f} ms")
+    print(
+        f"  per frame: deform {s['deform'] / n * 1e3:.1f} ms, 3D render {s['render_3d'] / n * 1e3:.1f} ms, "
+        f"decode + overlay + encode {other / n * 1e3:.1f} ms"
+    )
 
 
 if __name__ == "__main__":

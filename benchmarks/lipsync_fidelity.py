@@ -106,10 +106,13 @@ def fidelity(track, ref_frames, mesh, muscle_set, gains=None) -> dict:
     use = result.found[:n] & np.isfinite(rw)
     hw, hl, hg = (np.where(use, x, np.nan) for x in (hw, hl, hg))
     dl = (hl - np.nanmedian(hl)) - (rl - np.nanmedian(rl[use]))
-    return {"frames": int(use.sum()),
-            "width_corr": _corr(hw, rw), "lift_corr": _corr(hl, rl),
-            "lift_err": float(np.nanmedian(np.abs(dl[use]))) if use.any() else float("nan"),
-            "open_corr": _corr(hg, rg)}
+    return {
+        "frames": int(use.sum()),
+        "width_corr": _corr(hw, rw),
+        "lift_corr": _corr(hl, rl),
+        "lift_err": float(np.nanmedian(np.abs(dl[use]))) if use.any() else float("nan"),
+        "open_corr": _corr(hg, rg),
+    }
 
 
 def video_lift(track, ref_frames) -> dict:
@@ -117,20 +120,27 @@ def video_lift(track, ref_frames) -> dict:
     after median removal): what the head can at best follow."""
     _, rl, _ = reference_series(ref_frames)
     n = min(len(track.frames), len(rl))
-    vl = np.array([f.lift if f.found and f.lift is not None else np.nan for f in track.frames[:n]],
-                  float)
+    vl = np.array(
+        [f.lift if f.found and f.lift is not None else np.nan for f in track.frames[:n]], float
+    )
     use = np.isfinite(vl) & np.isfinite(rl[:n])
     d = (vl - np.nanmedian(vl[use])) - (rl[:n] - np.nanmedian(rl[:n][use])) if use.any() else vl
-    return {"lift_corr": _corr(np.where(use, vl, np.nan), rl[:n]),
-            "lift_err": float(np.median(np.abs(d[use]))) if use.any() else float("nan")}
+    return {
+        "lift_corr": _corr(np.where(use, vl, np.nan), rl[:n]),
+        "lift_err": float(np.median(np.abs(d[use]))) if use.any() else float("nan"),
+    }
 
 
 def without_shape_rows(gains):
     """The gains without the corner-lift / rounding features (the pre-issue-11 mapping)."""
     from nurbsface.core import lipsync as L
 
-    rows = {m: {f: g for f, g in r.items() if f not in L.SHAPE_FEATURES} for m, r in gains.rows.items()}
-    return L.Gains({m: r for m, r in rows.items() if r}, gains.neutral_frame, gains.relaxed_fraction)
+    rows = {
+        m: {f: g for f, g in r.items() if f not in L.SHAPE_FEATURES} for m, r in gains.rows.items()
+    }
+    return L.Gains(
+        {m: r for m, r in rows.items() if r}, gains.neutral_frame, gains.relaxed_fraction
+    )
 
 
 def _load_or_analyse(vid: Path, cache: Path | None):
@@ -168,8 +178,10 @@ def main(argv=None) -> int:
     mesh, muscle_set = default_rig()
     gains = L.default_gains()
     base = without_shape_rows(gains)
-    print(f"{'clip':28s} {'':8s} {'frames':>6s} {'width r':>8s} {'lift r':>7s} {'lift err':>9s} "
-          f"{'open r':>7s}   (goals: >=0.85, >=0.85, <=0.015, >=0.9)")
+    print(
+        f"{'clip':28s} {'':8s} {'frames':>6s} {'width r':>8s} {'lift r':>7s} {'lift err':>9s} "
+        f"{'open r':>7s}   (goals: >=0.85, >=0.85, <=0.015, >=0.9)"
+    )
     for clip in clips:
         vid = DATA / clip
         ref = load_reference(vid.with_name(vid.stem + ".mediapipe.json"))
@@ -180,11 +192,15 @@ def main(argv=None) -> int:
         v = video_lift(track, ref)
         name = Path(clip).stem
         for label, x in (("baseline", f0), ("default", f)):
-            print(f"{name:28s} {label:8s} {x['frames']:6d} {x['width_corr']:8.3f} {x['lift_corr']:7.3f} "
-                  f"{x['lift_err']:9.4f} {x['open_corr']:7.3f}")
-        print(f"{name:28s} {'video':8s} {'':6s} {'':8s} {v['lift_corr']:7.3f} {v['lift_err']:9.4f}"
-              f"   lift err after/baseline {f['lift_err'] / f0['lift_err']:.2f}"
-              f"  ({time.perf_counter() - t0:.1f} s)")
+            print(
+                f"{name:28s} {label:8s} {x['frames']:6d} {x['width_corr']:8.3f} {x['lift_corr']:7.3f} "
+                f"{x['lift_err']:9.4f} {x['open_corr']:7.3f}"
+            )
+        print(
+            f"{name:28s} {'video':8s} {'':6s} {'':8s} {v['lift_corr']:7.3f} {v['lift_err']:9.4f}"
+            f"   lift err after/baseline {f['lift_err'] / f0['lift_err']:.2f}"
+            f"  ({time.perf_counter() - t0:.1f} s)"
+        )
     return 0
 
 

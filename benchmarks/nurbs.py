@@ -61,8 +61,12 @@ def main() -> None:
     t_warm = best_of(warm, repeats=21)
     print(f"NURBS evaluation, degree {p}, {n} control points, {m:,} parameters (median of repeats)")
     print(f"  geomdl (baseline)          {t_geomdl * 1e3:9.2f} ms")
-    print(f"  nurbsface, basis computed  {t_cold * 1e3:9.2f} ms   ratio geomdl/nurbsface = {t_geomdl / t_cold:7.1f}x")
-    print(f"  nurbsface, basis cached    {t_warm * 1e3:9.2f} ms   ratio geomdl/nurbsface = {t_geomdl / t_warm:7.1f}x")
+    print(
+        f"  nurbsface, basis computed  {t_cold * 1e3:9.2f} ms   ratio geomdl/nurbsface = {t_geomdl / t_cold:7.1f}x"
+    )
+    print(
+        f"  nurbsface, basis cached    {t_warm * 1e3:9.2f} ms   ratio geomdl/nurbsface = {t_geomdl / t_warm:7.1f}x"
+    )
     print(f"  max |difference| = {err:.1e}")
 
 

@@ -236,14 +236,18 @@ class OutputPlan:
     def _check_input(self, o: _Out, inp: Path) -> None:
         if o.kind == "file":
             if _same_file(o.path, inp):
-                raise NurbsfaceError(f"{o.path}: is an input of this command; it would be "
-                                     "overwritten (write the output somewhere else)")
+                raise NurbsfaceError(
+                    f"{o.path}: is an input of this command; it would be "
+                    "overwritten (write the output somewhere else)"
+                )
         else:
             if _same_file(o.path, inp):
                 raise NurbsfaceError(f"{o.path}: is an input of this command, not an output folder")
             if _same_file(o.path, inp.parent) and o.matches(inp.name):
-                raise NurbsfaceError(f"{o.path}: the input {inp.name} would be overwritten by "
-                                     "this command's output files (use another folder)")
+                raise NurbsfaceError(
+                    f"{o.path}: the input {inp.name} would be overwritten by "
+                    "this command's output files (use another folder)"
+                )
 
     def file(self, path, *, estimate: int = 0) -> Path:
         """Declare an output file; returns its (real) path. ``estimate``: bytes it may take."""
@@ -274,7 +278,11 @@ class OutputPlan:
         if o.kind == "file":
             if path.is_dir():
                 raise NurbsfaceError(f"{path}: is a folder (give a file name)")
-            if (path.exists() or path.is_symlink()) and not path.is_file() and not path.is_symlink():
+            if (
+                (path.exists() or path.is_symlink())
+                and not path.is_file()
+                and not path.is_symlink()
+            ):
                 raise NurbsfaceError(f"{path}: is not a regular file")
             if path.exists() and not self.force:
                 raise OutputExistsError(path)
@@ -288,10 +296,15 @@ class OutputPlan:
                 try:
                     clash = sorted(n for n in os.listdir(path) if o.matches(n))
                 except OSError as exc:
-                    raise NurbsfaceError(f"{path}: cannot list the folder: {exc.strerror}") from None
+                    raise NurbsfaceError(
+                        f"{path}: cannot list the folder: {exc.strerror}"
+                    ) from None
                 if clash:
-                    raise OutputExistsError(path, f"already holds {clash[0]}"
-                                            + (f" and {len(clash) - 1} more" if len(clash) > 1 else ""))
+                    raise OutputExistsError(
+                        path,
+                        f"already holds {clash[0]}"
+                        + (f" and {len(clash) - 1} more" if len(clash) > 1 else ""),
+                    )
             parent = path.parent if str(path.parent) else Path(".")
         if not parent.is_dir():
             what = "is not a folder" if parent.exists() else "does not exist"
@@ -302,22 +315,26 @@ class OutputPlan:
             free = None
         need = max(MIN_FREE_BYTES, o.estimate)
         if free is not None and free < need:
-            raise NurbsfaceError(f"{path}: not enough free space in {parent} "
-                                 f"({free / 1e6:.1f} MB free, needs {need / 1e6:.1f} MB)")
+            raise NurbsfaceError(
+                f"{path}: not enough free space in {parent} "
+                f"({free / 1e6:.1f} MB free, needs {need / 1e6:.1f} MB)"
+            )
 
     def _make_temp(self, o: _Out) -> None:
         clean_stale_temps(o.path)
         parent = o.path.parent if str(o.path.parent) else Path(".")
         try:
             if o.kind == "file":
-                fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(o.path.name),
-                                           suffix=f".tmp{o.path.suffix}", dir=parent)
+                fd, tmp = tempfile.mkstemp(
+                    prefix=_temp_prefix(o.path.name), suffix=f".tmp{o.path.suffix}", dir=parent
+                )
                 os.close(fd)
             else:
                 tmp = tempfile.mkdtemp(prefix=_temp_prefix(o.path.name), suffix=".tmp", dir=parent)
         except OSError as exc:
-            raise NurbsfaceError(f"{o.path}: cannot write in {parent}: "
-                                 f"{exc.strerror or exc}") from None
+            raise NurbsfaceError(
+                f"{o.path}: cannot write in {parent}: {exc.strerror or exc}"
+            ) from None
         o.tmp = Path(tmp)
 
     # ---- using

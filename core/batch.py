@@ -76,9 +76,21 @@ SUMMARY_VERSION = 1
 LIST_SUFFIXES = (".txt", ".lst", ".list")
 
 __all__ = [
-    "JOBS", "BatchOptions", "VideoItem", "BatchResult", "find_videos", "output_paths",
-    "process_video", "run_batch", "read_manifest", "Manifest", "plan", "summary_rows",
-    "write_summary", "local_cluster", "MANIFEST_NAME",
+    "JOBS",
+    "BatchOptions",
+    "VideoItem",
+    "BatchResult",
+    "find_videos",
+    "output_paths",
+    "process_video",
+    "run_batch",
+    "read_manifest",
+    "Manifest",
+    "plan",
+    "summary_rows",
+    "write_summary",
+    "local_cluster",
+    "MANIFEST_NAME",
 ]
 
 
@@ -98,8 +110,10 @@ class BatchOptions:
         jobs = tuple(dict.fromkeys(self.jobs))
         bad = [j for j in jobs if j not in JOBS]
         if bad or not jobs:
-            raise NurbsfaceError(f"--jobs: unknown job {', '.join(map(repr, bad)) or '(none)'}; "
-                                 f"choose from {', '.join(JOBS)}")
+            raise NurbsfaceError(
+                f"--jobs: unknown job {', '.join(map(repr, bad)) or '(none)'}; "
+                f"choose from {', '.join(JOBS)}"
+            )
         object.__setattr__(self, "jobs", tuple(j for j in JOBS if j in jobs))
         if self.csv and "lips" not in self.jobs:
             raise NurbsfaceError("--csv needs the lips job (--jobs lips,...)")
@@ -107,13 +121,21 @@ class BatchOptions:
             raise NurbsfaceError(f"--head-size must be in [64, 4096] pixels, got {self.head_size}")
 
     def to_dict(self) -> dict:
-        return {"jobs": list(self.jobs), "csv": bool(self.csv), "calibrate": bool(self.calibrate),
-                "head_size": None if self.head_size is None else int(self.head_size)}
+        return {
+            "jobs": list(self.jobs),
+            "csv": bool(self.csv),
+            "calibrate": bool(self.calibrate),
+            "head_size": None if self.head_size is None else int(self.head_size),
+        }
 
     @classmethod
     def from_dict(cls, d: dict) -> BatchOptions:
-        return cls(jobs=tuple(d.get("jobs", ("lips",))), csv=bool(d.get("csv", False)),
-                   calibrate=bool(d.get("calibrate", False)), head_size=d.get("head_size"))
+        return cls(
+            jobs=tuple(d.get("jobs", ("lips",))),
+            csv=bool(d.get("csv", False)),
+            calibrate=bool(d.get("calibrate", False)),
+            head_size=d.get("head_size"),
+        )
 
 
 @dataclass(frozen=True)
@@ -210,8 +232,11 @@ def find_videos(inputs: Iterable, *, out_dir=None) -> list[VideoItem]:
             skip_dir = out_res if out_res is not None and not _inside(root, out_res) else None
             for dirpath, dirnames, filenames in os.walk(root):
                 d = Path(dirpath)
-                dirnames[:] = sorted(n for n in dirnames if not n.startswith(".")
-                                     and not _inside((d / n).resolve(), skip_dir))
+                dirnames[:] = sorted(
+                    n
+                    for n in dirnames
+                    if not n.startswith(".") and not _inside((d / n).resolve(), skip_dir)
+                )
                 in_out = _inside(d.resolve(), out_res)
                 for n in sorted(filenames):
                     if n.startswith(".") or Path(n).suffix.lower() not in VIDEO_SUFFIXES:
@@ -235,8 +260,10 @@ def find_videos(inputs: Iterable, *, out_dir=None) -> list[VideoItem]:
             continue
         r = rel.with_suffix("").as_posix()
         if r in by_rel:
-            raise NurbsfaceError(f"{by_rel[r]} and {ap} would write the same outputs ({r}.*): "
-                                 "rename one or run them in separate batches")
+            raise NurbsfaceError(
+                f"{by_rel[r]} and {ap} would write the same outputs ({r}.*): "
+                "rename one or run them in separate batches"
+            )
         by_rel[r] = ap
         it = VideoItem(ap, r)
         seen[ap] = it
@@ -289,15 +316,19 @@ def _make_project(src: Path, track, calibrate: bool):
     from .timeline import LipSource, Timeline
 
     project = Project()
-    project.timeline = Timeline(fps=float(track.fps), duration=len(track.frames) / float(track.fps),
-                                lip_source=LipSource(data=track.to_dict()))
+    project.timeline = Timeline(
+        fps=float(track.fps),
+        duration=len(track.frames) / float(track.fps),
+        lip_source=LipSource(data=track.to_dict()),
+    )
     project.video = src.resolve()
     scene = Scene.from_project(project)
     if calibrate:
         result, muscles = scene.lip_result, scene.muscles
         assert result is not None and isinstance(muscles, MuscleSet)  # the project has a lip source
-        project.gains = L.calibrate(result, scene.mesh, muscles.deform, muscles.names,
-                                    base=project.gains)
+        project.gains = L.calibrate(
+            result, scene.mesh, muscles.deform, muscles.names, base=project.gains
+        )
         scene = Scene.from_project(project)
     BakeLipTrack(project.timeline, scene.lip_bake_tracks()).do()
     return project
@@ -320,14 +351,21 @@ def _run_jobs(src: Path, tmp: dict[str, Path], options: BatchOptions, timings: d
     timings["lips"] = time.perf_counter() - t
     n = len(track.frames)
     found = [f for f in track.frames if f.found]
-    figures: dict = {"frames": n, "found_fraction": len(found) / max(n, 1),
-                     "median_confidence": _median(f.confidence for f in found),
-                     "fps": float(track.fps), "notes": list(track.notes)}
+    figures: dict = {
+        "frames": n,
+        "found_fraction": len(found) / max(n, 1),
+        "median_confidence": _median(f.confidence for f in found),
+        "fps": float(track.fps),
+        "notes": list(track.notes),
+    }
     if not found:
         from .video import is_grayscale_video
 
-        hint = (" (the video is grayscale: lips are found by their colour, use a colour video)"
-                if is_grayscale_video(src) else "")
+        hint = (
+            " (the video is grayscale: lips are found by their colour, use a colour video)"
+            if is_grayscale_video(src)
+            else ""
+        )
         raise NurbsfaceError(f"{src}: no lips found in any frame{hint}")  # as `nurbsface new`
     if "lips" in tmp:
         track.save(tmp["lips"])
@@ -337,8 +375,14 @@ def _run_jobs(src: Path, tmp: dict[str, Path], options: BatchOptions, timings: d
         from .lipsync_video import render_lipsync, write_report
 
         t = time.perf_counter()
-        run_ = render_lipsync(src, tmp["lipsync"], track=track, calibrate=options.calibrate,
-                              force=True, head_size=options.head_size)
+        run_ = render_lipsync(
+            src,
+            tmp["lipsync"],
+            track=track,
+            calibrate=options.calibrate,
+            force=True,
+            head_size=options.head_size,
+        )
         write_report(tmp["lipsync_report"], run_)
         timings["lipsync"] = time.perf_counter() - t
         med = run_.report().get("median_error") or {}
@@ -351,8 +395,9 @@ def _run_jobs(src: Path, tmp: dict[str, Path], options: BatchOptions, timings: d
             proj_file = tmp["project"]
             scratch = None
         else:  # the glb alone: the project goes through a scratch file as `export` reads one
-            fd, scratch = tempfile.mkstemp(prefix=f".{tmp['glb'].name}.", suffix=".tmp.json",
-                                           dir=tmp["glb"].parent)
+            fd, scratch = tempfile.mkstemp(
+                prefix=f".{tmp['glb'].name}.", suffix=".tmp.json", dir=tmp["glb"].parent
+            )
             os.close(fd)
             project.save(scratch)
             proj_file = Path(scratch)
@@ -380,10 +425,21 @@ def _run_jobs(src: Path, tmp: dict[str, Path], options: BatchOptions, timings: d
 def _base_row(path, rel: str, options: dict) -> dict:
     from nurbsface import __version__
 
-    return {"format": ROW_FORMAT, "version": ROW_VERSION, "nurbsface": __version__,
-            "input": str(path), "rel": rel,
-            "size": None, "mtime_ns": None, "options": options, "outputs": {},
-            "status": "failed", "error": None, "figures": {}, "timings": {}}
+    return {
+        "format": ROW_FORMAT,
+        "version": ROW_VERSION,
+        "nurbsface": __version__,
+        "input": str(path),
+        "rel": rel,
+        "size": None,
+        "mtime_ns": None,
+        "options": options,
+        "outputs": {},
+        "status": "failed",
+        "error": None,
+        "figures": {},
+        "timings": {},
+    }
 
 
 def process_video(path: str, out_dir: str, rel: str, options: dict) -> dict:
@@ -415,8 +471,9 @@ def process_video(path: str, out_dir: str, rel: str, options: dict) -> dict:
             tmp = {k: plan.temp(plan.file(p)) for k, p in targets.items()}
             figures = _run_jobs(src, tmp, opts, timings)
         row["figures"] = figures
-        row["outputs"] = {k: Path(p).relative_to(Path(out_dir)).as_posix()
-                          for k, p in targets.items()}
+        row["outputs"] = {
+            k: Path(p).relative_to(Path(out_dir)).as_posix() for k, p in targets.items()
+        }
         row["status"] = "done"
     except NurbsfaceError as exc:
         row["error"] = one_line(str(exc))
@@ -459,7 +516,11 @@ def read_manifest(path) -> tuple[list[dict], int]:
             if not (torn and i == len(lines) - 1):
                 bad += 1
             continue
-        if isinstance(row, dict) and row.get("format") == ROW_FORMAT and isinstance(row.get("rel"), str):
+        if (
+            isinstance(row, dict)
+            and row.get("format") == ROW_FORMAT
+            and isinstance(row.get("rel"), str)
+        ):
             rows.append(row)
         else:
             bad += 1
@@ -513,8 +574,10 @@ class Manifest:
         except OSError:
             os.close(self._lock_fd)
             self._lock_fd = None
-            raise NurbsfaceError(f"{self.out_dir}: another nurbsface batch is writing to this "
-                                 "folder (its manifest is locked)") from None
+            raise NurbsfaceError(
+                f"{self.out_dir}: another nurbsface batch is writing to this "
+                "folder (its manifest is locked)"
+            ) from None
 
     def _unlock(self) -> None:
         if self._lock_fd is not None:
@@ -541,8 +604,10 @@ class Manifest:
     def append(self, row: dict) -> None:
         if self._fd is None:
             raise RuntimeError("manifest is not open")
-        line = (json.dumps(_finite(row), allow_nan=False, ensure_ascii=False,
-                           separators=(",", ":")) + "\n").encode("utf-8")
+        line = (
+            json.dumps(_finite(row), allow_nan=False, ensure_ascii=False, separators=(",", ":"))
+            + "\n"
+        ).encode("utf-8")
         n = os.write(self._fd, line)
         if n != len(line):
             raise OSError(f"{self.path}: short write ({n} of {len(line)} bytes; disk full?)")
@@ -583,8 +648,13 @@ def _is_current(row: dict | None, item: VideoItem, out_dir: Path, options: dict)
     return all(isinstance(p, str) and (out_dir / p).is_file() for p in outs.values())
 
 
-def plan(items: Sequence[VideoItem], latest: dict[str, dict], out_dir, options: BatchOptions,
-         force: bool = False) -> tuple[list[VideoItem], list[dict]]:
+def plan(
+    items: Sequence[VideoItem],
+    latest: dict[str, dict],
+    out_dir,
+    options: BatchOptions,
+    force: bool = False,
+) -> tuple[list[VideoItem], list[dict]]:
     """Split ``items`` into (to do, rows of the ones already done and unchanged)."""
     out_dir = Path(out_dir)
     opts = options.to_dict()
@@ -624,8 +694,10 @@ def _worker_lost_row(item: VideoItem, options: dict, exc: BaseException) -> dict
     row = _base_row(item.path, item.rel, options)
     name = type(exc).__name__
     if name == "KilledWorker":
-        msg = (f"{item.path}: the worker processing it died (out of memory or killed) and Dask "
-               "gave up on it")
+        msg = (
+            f"{item.path}: the worker processing it died (out of memory or killed) and Dask "
+            "gave up on it"
+        )
     else:
         msg = f"{item.path}: task failed: {name}: {exc}"
     row["error"] = one_line(msg)
@@ -647,10 +719,19 @@ def _capacity(client, in_flight: int | None) -> int:
         return 1
 
 
-def run_batch(items: Sequence[VideoItem], out_dir, client, *,
-              options: BatchOptions | None = None, force: bool = False, fail_fast: bool = False,
-              progress: ProgressFn | None = None, on_row: Callable[[dict], None] | None = None,
-              task: Callable | None = None, in_flight: int | None = None) -> BatchResult:
+def run_batch(
+    items: Sequence[VideoItem],
+    out_dir,
+    client,
+    *,
+    options: BatchOptions | None = None,
+    force: bool = False,
+    fail_fast: bool = False,
+    progress: ProgressFn | None = None,
+    on_row: Callable[[dict], None] | None = None,
+    task: Callable | None = None,
+    in_flight: int | None = None,
+) -> BatchResult:
     """Process ``items`` on the Dask ``client``: one task per video not already done.
 
     ``out_dir`` must be reachable by the workers at the same path (a shared filesystem).
@@ -691,8 +772,15 @@ def run_batch(items: Sequence[VideoItem], out_dir, client, *,
             it = next(queue, None)
             if it is None:
                 return False
-            fut = client.submit(task, str(it.path), str(out_dir), it.rel, opts, pure=False,
-                                key=f"nurbsface-batch-{seq[0]}-{os.urandom(4).hex()}")
+            fut = client.submit(
+                task,
+                str(it.path),
+                str(out_dir),
+                it.rel,
+                opts,
+                pure=False,
+                key=f"nurbsface-batch-{seq[0]}-{os.urandom(4).hex()}",
+            )
             seq[0] += 1
             running[fut] = it
             ac.add(fut)
@@ -724,8 +812,12 @@ def run_batch(items: Sequence[VideoItem], out_dir, client, *,
                     on_row(row)
                 el = time.perf_counter() - t0
                 done = len(result.rows)
-                report(progress, done, total,
-                       f"{done / el:.2f} videos/s" + (f", {n_failed} failed" if n_failed else ""))
+                report(
+                    progress,
+                    done,
+                    total,
+                    f"{done / el:.2f} videos/s" + (f", {n_failed} failed" if n_failed else ""),
+                )
                 if fail_fast and row.get("status") != "done":
                     result.stopped = True
                     break
@@ -746,8 +838,14 @@ def run_batch(items: Sequence[VideoItem], out_dir, client, *,
 _MALLOC_TRIM_KEY = "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"
 
 
-def local_cluster(n_workers: int | None = None, *, memory_limit="auto", allowed_failures: int = 1,
-                  dashboard: bool = True, silence_logs: int | None = None):
+def local_cluster(
+    n_workers: int | None = None,
+    *,
+    memory_limit="auto",
+    allowed_failures: int = 1,
+    dashboard: bool = True,
+    silence_logs: int | None = None,
+):
     """A Dask ``LocalCluster`` for batches: one single-threaded worker process per core (or
     ``n_workers``), each under a nanny that restarts it when it passes ``memory_limit``
     (per worker: ``"2GiB"``, bytes, a fraction of RAM, or ``"auto"``: the RAM split evenly);
@@ -760,13 +858,18 @@ def local_cluster(n_workers: int | None = None, *, memory_limit="auto", allowed_
 
     if n_workers is None:
         n_workers = available_cores()
-    with dask.config.set({"distributed.scheduler.allowed-failures": int(allowed_failures),
-                          _MALLOC_TRIM_KEY: None}):
-        return LocalCluster(n_workers=int(n_workers), threads_per_worker=1, processes=True,
-                            memory_limit=memory_limit,
-                            dashboard_address=":0",  # any free port, never a clash
-                            scheduler_kwargs=None if dashboard else {"dashboard": False},
-                            silence_logs=logging.ERROR if silence_logs is None else silence_logs)
+    with dask.config.set(
+        {"distributed.scheduler.allowed-failures": int(allowed_failures), _MALLOC_TRIM_KEY: None}
+    ):
+        return LocalCluster(
+            n_workers=int(n_workers),
+            threads_per_worker=1,
+            processes=True,
+            memory_limit=memory_limit,
+            dashboard_address=":0",  # any free port, never a clash
+            scheduler_kwargs=None if dashboard else {"dashboard": False},
+            silence_logs=logging.ERROR if silence_logs is None else silence_logs,
+        )
 
 
 def _warm_worker() -> None:
@@ -813,9 +916,21 @@ def available_cores() -> int:
 
 
 # --------------------------------------------------------------------------- summary
-SUMMARY_COLUMNS = ("rel", "status", "error", "frames", "found_pct", "median_confidence",
-                   "fidelity_w", "fidelity_h1", "fidelity_h2", "fidelity_gap", "wall_s",
-                   "this_run", "input")
+SUMMARY_COLUMNS = (
+    "rel",
+    "status",
+    "error",
+    "frames",
+    "found_pct",
+    "median_confidence",
+    "fidelity_w",
+    "fidelity_h1",
+    "fidelity_h2",
+    "fidelity_gap",
+    "wall_s",
+    "this_run",
+    "input",
+)
 
 
 def summary_rows(result_rows: Iterable[dict], skipped: Iterable[dict] = ()) -> list[dict]:
@@ -827,30 +942,45 @@ def summary_rows(result_rows: Iterable[dict], skipped: Iterable[dict] = ()) -> l
             f = r.get("figures") or {}
             fid = f.get("fidelity_median") or {}
             ff = f.get("found_fraction")
-            out.append({
-                "rel": r.get("rel"), "status": r.get("status"), "error": r.get("error") or "",
-                "frames": f.get("frames"),
-                "found_pct": None if ff is None else round(100.0 * ff, 2),
-                "median_confidence": f.get("median_confidence"),
-                "fidelity_w": fid.get("w"), "fidelity_h1": fid.get("h1"),
-                "fidelity_h2": fid.get("h2"), "fidelity_gap": fid.get("gap"),
-                "wall_s": (r.get("timings") or {}).get("total"),
-                "this_run": this_run, "input": r.get("input"),
-            })
+            out.append(
+                {
+                    "rel": r.get("rel"),
+                    "status": r.get("status"),
+                    "error": r.get("error") or "",
+                    "frames": f.get("frames"),
+                    "found_pct": None if ff is None else round(100.0 * ff, 2),
+                    "median_confidence": f.get("median_confidence"),
+                    "fidelity_w": fid.get("w"),
+                    "fidelity_h1": fid.get("h1"),
+                    "fidelity_h2": fid.get("h2"),
+                    "fidelity_gap": fid.get("gap"),
+                    "wall_s": (r.get("timings") or {}).get("total"),
+                    "this_run": this_run,
+                    "input": r.get("input"),
+                }
+            )
 
     def worst(s):
-        fids = [s[k] for k in ("fidelity_w", "fidelity_h1", "fidelity_h2", "fidelity_gap")
-                if s[k] is not None]
-        return (s["status"] == "done", s["found_pct"] if s["found_pct"] is not None else -1.0,
-                -max(fids) if fids else 0.0,
-                s["median_confidence"] if s["median_confidence"] is not None else -1.0,
-                s["rel"] or "")
+        fids = [
+            s[k]
+            for k in ("fidelity_w", "fidelity_h1", "fidelity_h2", "fidelity_gap")
+            if s[k] is not None
+        ]
+        return (
+            s["status"] == "done",
+            s["found_pct"] if s["found_pct"] is not None else -1.0,
+            -max(fids) if fids else 0.0,
+            s["median_confidence"] if s["median_confidence"] is not None else -1.0,
+            s["rel"] or "",
+        )
 
     out.sort(key=worst)
     return _finite(out)
 
 
-def write_summary(out_dir, records: list[dict], *, seconds: float | None = None) -> tuple[Path, Path]:
+def write_summary(
+    out_dir, records: list[dict], *, seconds: float | None = None
+) -> tuple[Path, Path]:
     """Write ``batch-summary.csv`` and ``batch-summary.json`` (atomically) into ``out_dir``."""
     out_dir = Path(out_dir)
     buf = io.StringIO()
@@ -861,8 +991,15 @@ def write_summary(out_dir, records: list[dict], *, seconds: float | None = None)
     p_csv, p_json = out_dir / SUMMARY_CSV, out_dir / SUMMARY_JSON
     atomic_write_text(p_csv, buf.getvalue())
     n_failed = sum(s["status"] != "done" for s in records)
-    atomic_write_json(p_json, {"format": SUMMARY_FORMAT, "version": SUMMARY_VERSION,
-                               "videos": len(records), "failed": n_failed,
-                               "seconds": None if seconds is None else round(seconds, 3),
-                               "rows": records})
+    atomic_write_json(
+        p_json,
+        {
+            "format": SUMMARY_FORMAT,
+            "version": SUMMARY_VERSION,
+            "videos": len(records),
+            "failed": n_failed,
+            "seconds": None if seconds is None else round(seconds, 3),
+            "rows": records,
+        },
+    )
     return p_csv, p_json

@@ -26,10 +26,24 @@ from .errors import NurbsfaceError
 from .timeline import INTERPOLATIONS, AUEvent, Keyframe, LipSource, Timeline, Track
 
 __all__ = [
-    "Command", "MacroCommand", "CallbackCommand", "SetValue", "UndoStack",
-    "AddKeyframe", "MoveKeyframe", "DeleteKeyframe", "SetInterpolation", "AddTrack", "RemoveTrack",
-    "AddEvent", "EditEvent", "RemoveEvent", "BakeLipTrack", "SetLipSource",
-    "SetMuscleParam", "MoveControlPoint",
+    "Command",
+    "MacroCommand",
+    "CallbackCommand",
+    "SetValue",
+    "UndoStack",
+    "AddKeyframe",
+    "MoveKeyframe",
+    "DeleteKeyframe",
+    "SetInterpolation",
+    "AddTrack",
+    "RemoveTrack",
+    "AddEvent",
+    "EditEvent",
+    "RemoveEvent",
+    "BakeLipTrack",
+    "SetLipSource",
+    "SetMuscleParam",
+    "MoveControlPoint",
 ]
 
 
@@ -117,9 +131,14 @@ class CallbackCommand(Command):
     value" callbacks: undo returns to the state before the first, redo to the state after the last).
     """
 
-    def __init__(self, do_fn: Callable[[], Any], undo_fn: Callable[[], Any], text: str = "",
-                 merge_key: Hashable | None = None,
-                 merge_fn: Callable[[CallbackCommand, CallbackCommand], bool] | None = None):
+    def __init__(
+        self,
+        do_fn: Callable[[], Any],
+        undo_fn: Callable[[], Any],
+        text: str = "",
+        merge_key: Hashable | None = None,
+        merge_fn: Callable[[CallbackCommand, CallbackCommand], bool] | None = None,
+    ):
         self.do_fn, self.undo_fn = do_fn, undo_fn
         self.text = text
         self.merge_key = merge_key
@@ -160,8 +179,15 @@ class SetValue(Command):
     the drag, redo to the last value; a drag that ends where it began is obsolete.
     """
 
-    def __init__(self, target, getter: Callable[[Any], Any] | str, setter: Callable[[Any, Any], Any] | None,
-                 new, text: str = "", merge_key: Hashable | None = None):
+    def __init__(
+        self,
+        target,
+        getter: Callable[[Any], Any] | str,
+        setter: Callable[[Any, Any], Any] | None,
+        new,
+        text: str = "",
+        merge_key: Hashable | None = None,
+    ):
         self.target = target
         self.getter, self.setter = _accessors(getter, setter)
         self.new = _snapshot(new)
@@ -270,9 +296,15 @@ class UndoStack:
             self._groups[-1].children.append(cmd)
             return cmd
         top = self._commands[self._index - 1] if self._index > 0 else None
-        if (top is not None and self._merge_open and self._index == len(self._commands)
-                and self._clean != self._index and cmd.merge_key is not None
-                and top.merge_key == cmd.merge_key and top.merge_with(cmd)):
+        if (
+            top is not None
+            and self._merge_open
+            and self._index == len(self._commands)
+            and self._clean != self._index
+            and cmd.merge_key is not None
+            and top.merge_key == cmd.merge_key
+            and top.merge_with(cmd)
+        ):
             if top.obsolete:
                 del self._commands[self._index - 1]
                 self._index -= 1
@@ -284,7 +316,7 @@ class UndoStack:
         return cmd
 
     def _record(self, cmd: Command) -> None:
-        del self._commands[self._index:]
+        del self._commands[self._index :]
         if self._clean is not None and self._clean > self._index:
             self._clean = None  # the saved state was on the discarded redo branch
         self._commands.append(cmd)
@@ -391,8 +423,15 @@ class MoveKeyframe(_TrackCommand):
     step: a drag.
     """
 
-    def __init__(self, timeline: Timeline, kind: str, target: str, time: float,
-                 new_time: float | None = None, new_value: float | None = None):
+    def __init__(
+        self,
+        timeline: Timeline,
+        kind: str,
+        target: str,
+        time: float,
+        new_time: float | None = None,
+        new_value: float | None = None,
+    ):
         super().__init__(timeline, kind, target)
         self.time = float(time)
         self.new_time = None if new_time is None else float(new_time)
@@ -448,11 +487,19 @@ class DeleteKeyframe(_TrackCommand):
 class SetInterpolation(_TrackCommand):
     """Set the interpolation of the keys at ``times`` (all keys when ``times`` is None)."""
 
-    def __init__(self, timeline: Timeline, kind: str, target: str, interp: str,
-                 times: Sequence[float] | None = None):
+    def __init__(
+        self,
+        timeline: Timeline,
+        kind: str,
+        target: str,
+        interp: str,
+        times: Sequence[float] | None = None,
+    ):
         super().__init__(timeline, kind, target)
         if interp not in INTERPOLATIONS:
-            raise NurbsfaceError(f"unknown interpolation {interp!r} (use one of {', '.join(INTERPOLATIONS)})")
+            raise NurbsfaceError(
+                f"unknown interpolation {interp!r} (use one of {', '.join(INTERPOLATIONS)})"
+            )
         self.interp = interp
         self.times = None if times is None else [float(t) for t in times]
         self.text = f"Set interpolation to {interp} ({target})"
@@ -578,8 +625,13 @@ class BakeLipTrack(Command):
     top of the live lip-sync. Undo restores the previous tracks (same positions) and lip source.
     """
 
-    def __init__(self, timeline: Timeline, tracks: Sequence[Track], disable_lip_source: bool = True,
-                 text: str = "Bake lip track"):
+    def __init__(
+        self,
+        timeline: Timeline,
+        tracks: Sequence[Track],
+        disable_lip_source: bool = True,
+        text: str = "Bake lip track",
+    ):
         self.timeline = timeline
         self.tracks = list(tracks)
         keys = [(t.target_kind, t.target) for t in self.tracks]
@@ -680,7 +732,9 @@ class MoveControlPoint(Command):
 
     def _get(self) -> np.ndarray:
         with _user_errors():
-            return np.asarray(self.muscle_set.get_control_point(self.name, self.index), dtype=float).copy()
+            return np.asarray(
+                self.muscle_set.get_control_point(self.name, self.index), dtype=float
+            ).copy()
 
     def _set(self, xyz: np.ndarray) -> None:
         with _user_errors():

@@ -51,9 +51,19 @@ from .mesh import FaceMesh
 from .progress import ProgressFn, report
 
 __all__ = [
-    "Rig", "atomic_folder", "au_rig", "expression_rig", "export_csv", "export_glb", "export_mp4",
-    "export_obj_sequence", "export_png_sequence", "rig_error", "timeline_is_empty",
-    "EXPRESSION_PERIOD", "LIP_COLUMNS",
+    "Rig",
+    "atomic_folder",
+    "au_rig",
+    "expression_rig",
+    "export_csv",
+    "export_glb",
+    "export_mp4",
+    "export_obj_sequence",
+    "export_png_sequence",
+    "rig_error",
+    "timeline_is_empty",
+    "EXPRESSION_PERIOD",
+    "LIP_COLUMNS",
 ]
 
 #: seconds per expression in the ``expressions`` cycle (ramp in, hold, ramp out)
@@ -76,8 +86,7 @@ def _check_target(path, force: bool) -> Path:
 def timeline_is_empty(scene) -> bool:
     """True when nothing animates: no keyed track, no AU event, no lip track with lips."""
     tl = scene.project.timeline
-    return (not any(len(tr) for tr in tl.tracks) and not tl.events
-            and scene.lip_result is None)
+    return not any(len(tr) for tr in tl.tracks) and not tl.events and scene.lip_result is None
 
 
 def _times(scene, fps) -> np.ndarray:
@@ -156,7 +165,9 @@ def _direct_muscles(scene, times) -> tuple[np.ndarray, dict[str, np.ndarray], np
 def _check_levels(levels) -> tuple[float, ...]:
     lv = sorted({float(x) for x in levels} | {1.0})
     if lv[0] <= 0.0 or lv[-1] > 1.0:
-        raise NurbsfaceError(f"in-between levels must be in (0, 1), got {', '.join(f'{x:g}' for x in levels)}")
+        raise NurbsfaceError(
+            f"in-between levels must be in (0, 1), got {', '.join(f'{x:g}' for x in levels)}"
+        )
     return tuple(lv)
 
 
@@ -164,8 +175,14 @@ def _level_name(base: str, level: float) -> str:
     return base if level == 1.0 else f"{base} @{level:g}"
 
 
-def au_rig(scene, times=None, *, per_muscle: bool = False, levels=(1.0,),
-           progress: ProgressFn | None = None) -> Rig:
+def au_rig(
+    scene,
+    times=None,
+    *,
+    per_muscle: bool = False,
+    levels=(1.0,),
+    progress: ProgressFn | None = None,
+) -> Rig:
     """The per-AU rig of ``scene``: one target per AU of the FACS table that the muscle set can
     express, plus per-muscle targets (all with ``per_muscle``, else those that the timeline
     drives directly at ``times``).
@@ -183,7 +200,9 @@ def au_rig(scene, times=None, *, per_muscle: bool = False, levels=(1.0,),
     muscles = list(scene.muscles.names) if per_muscle else []
     if not per_muscle and times is not None and len(times):
         _, _, direct = _direct_muscles(scene, times)
-        muscles = [m for j, m in enumerate(scene.muscles.names) if np.abs(direct[:, j]).max() > 1e-9]
+        muscles = [
+            m for j, m in enumerate(scene.muscles.names) if np.abs(direct[:, j]).max() > 1e-9
+        ]
     aus = sorted(facs.aus, key=_au_sort)
     total = (len(aus) + len(muscles)) * len(lv)
     done = 0
@@ -199,7 +218,9 @@ def au_rig(scene, times=None, *, per_muscle: bool = False, levels=(1.0,),
             kinds.append("au")
             keys.append(k)
             lvls.append(level)
-            disp.append(scene.muscles.deform(facs.activations({k: level}, known=known)) - mesh.vertices)
+            disp.append(
+                scene.muscles.deform(facs.activations({k: level}, known=known)) - mesh.vertices
+            )
             done += 1
             report(progress, done, total, "AU targets")
     for m in muscles:
@@ -222,8 +243,13 @@ def _hat_weights(x: np.ndarray, levels: Sequence[float]) -> np.ndarray:
     x = np.asarray(x, float)
     grid = np.concatenate([[0.0], levels])
     eye = np.eye(len(levels))
-    w = np.stack([np.interp(np.clip(x, 0.0, 1.0), grid, np.concatenate([[0.0], eye[j]]))
-                  for j in range(len(levels))], axis=1)
+    w = np.stack(
+        [
+            np.interp(np.clip(x, 0.0, 1.0), grid, np.concatenate([[0.0], eye[j]]))
+            for j in range(len(levels))
+        ],
+        axis=1,
+    )
     lo, hi = x < 0.0, x > 1.0
     if lo.any():
         w[lo, 0] = x[lo] / levels[0]
@@ -274,7 +300,9 @@ def expression_rig(scene) -> Rig:
     return Rig(names, ["expression"] * len(names), list(names), d, notes)
 
 
-def _expression_animation(k: int, period: float = EXPRESSION_PERIOD) -> tuple[np.ndarray, np.ndarray]:
+def _expression_animation(
+    k: int, period: float = EXPRESSION_PERIOD
+) -> tuple[np.ndarray, np.ndarray]:
     """Key times (s) and (n_keys, k) weights cycling through k targets: each ramps 0 -> 1 in
     period/3, holds for period/3, ramps back to 0 in period/3 (LINEAR keys)."""
     third = period / 3.0
@@ -296,8 +324,16 @@ def _moving_vertices(disp: np.ndarray) -> np.ndarray:
     return np.nonzero((np.abs(disp) > MOVE_EPS).any(axis=(0, 2)))[0]
 
 
-def rig_error(scene, times=None, *, per_muscle: bool = False, levels=(1.0,), rig: Rig | None = None,
-              progress: ProgressFn | None = None, chunk: int = 32) -> dict:
+def rig_error(
+    scene,
+    times=None,
+    *,
+    per_muscle: bool = False,
+    levels=(1.0,),
+    rig: Rig | None = None,
+    progress: ProgressFn | None = None,
+    chunk: int = 32,
+) -> dict:
     """Error of the per-AU rig against the exact muscle deformation at ``times``.
 
     times : (T,) seconds (default: every frame of the timeline at its fps).
@@ -316,8 +352,7 @@ def rig_error(scene, times=None, *, per_muscle: bool = False, levels=(1.0,), rig
     for i in range(len(times)):
         exact[i] = scene.muscles.deform(_acts_dict(names, acts[i]))
         report(progress, i + 1, len(times), "exact frames")
-    moving = np.union1d(_moving_vertices(rig.disp),
-                        _moving_vertices(exact - base[None]))
+    moving = np.union1d(_moving_vertices(rig.disp), _moving_vertices(exact - base[None]))
     n_all = base.shape[0]
     per_max = np.zeros(len(times))
     per_sq = np.zeros(len(times))
@@ -327,22 +362,34 @@ def rig_error(scene, times=None, *, per_muscle: bool = False, levels=(1.0,), rig
         approx = (w[sl] @ D).reshape(-1, len(moving), 3) + base[moving][None]
         d = np.linalg.norm(approx - exact[sl][:, moving], axis=2)
         per_max[sl] = d.max(axis=1) if len(moving) else 0.0
-        per_sq[sl] = (d ** 2).sum(axis=1)
+        per_sq[sl] = (d**2).sum(axis=1)
     worst = int(np.argmax(per_max)) if len(times) else 0
     return {
-        "frames": int(len(times)), "targets": rig.n_targets, "units": "mm (model units)",
+        "frames": int(len(times)),
+        "targets": rig.n_targets,
+        "units": "mm (model units)",
         "max_mm": float(per_max.max()) if len(times) else 0.0,
         "rms_mm": float(np.sqrt(per_sq.sum() / (n_all * max(len(times), 1)))),
         "rms_moving_mm": float(np.sqrt(per_sq.sum() / (max(len(moving), 1) * max(len(times), 1)))),
         "moving_vertices": int(len(moving)),
-        "worst_frame": worst, "worst_time": float(times[worst]) if len(times) else 0.0,
-        "per_frame": [{"frame": i, "time": float(times[i]), "max_mm": float(per_max[i]),
-                       "rms_mm": float(np.sqrt(per_sq[i] / n_all))} for i in range(len(times))],
+        "worst_frame": worst,
+        "worst_time": float(times[worst]) if len(times) else 0.0,
+        "per_frame": [
+            {
+                "frame": i,
+                "time": float(times[i]),
+                "max_mm": float(per_max[i]),
+                "rms_mm": float(np.sqrt(per_sq[i] / n_all)),
+            }
+            for i in range(len(times))
+        ],
     }
 
 
 # --------------------------------------------------------------------------- baking
-def _bake(scene, times, max_targets: int, tolerance: float, progress=None) -> tuple[Rig, np.ndarray, dict]:
+def _bake(
+    scene, times, max_targets: int, tolerance: float, progress=None
+) -> tuple[Rig, np.ndarray, dict]:
     """Sample frames of the exact deformation as targets; weights (T, K) blending the samples.
 
     Greedy selection (like Ramer-Douglas-Peucker on the vertex trajectory): start from the first
@@ -365,7 +412,7 @@ def _bake(scene, times, max_targets: int, tolerance: float, progress=None) -> tu
             disp_u[u] = scene.muscles.deform(_acts_dict(names, uniq[u])) - base
         report(progress, u + 1, len(uniq), "exact frames")
     moving = _moving_vertices(disp_u)
-    traj = disp_u[inverse][:, moving]                       # (T, m, 3)
+    traj = disp_u[inverse][:, moving]  # (T, m, 3)
     is_neutral = np.isin(inverse, neutral_u)
 
     def seg_err(a: int, b: int):
@@ -401,7 +448,7 @@ def _bake(scene, times, max_targets: int, tolerance: float, progress=None) -> tu
                 heapq.heappush(heap, (-e2, lo, hi, j2))
         samples = sorted(chosen)
         if n_targets() > max_targets:  # the two end frames alone can exceed a cap of 1
-            samples = samples[:max(2, max_targets)]
+            samples = samples[: max(2, max_targets)]
     # targets: distinct non-neutral activation rows among the samples, in time order
     target_of_u: dict[int, int] = {}
     t_names: list[str] = []
@@ -441,11 +488,14 @@ def _bake(scene, times, max_targets: int, tolerance: float, progress=None) -> tu
         approx = (w[k] @ D).reshape(-1, 3) if K else np.zeros((len(moving), 3))
         d = np.linalg.norm(approx - traj[k], axis=1)
         err[k] = d.max() if len(moving) else 0.0
-        sq[k] = (d ** 2).sum()
-    stats = {"max_mm": float(err.max()) if T else 0.0,
-             "rms_mm": float(np.sqrt(sq.sum() / (base.shape[0] * max(T, 1)))),
-             "samples": [int(s) for s in samples], "distinct_frames": int(n_distinct),
-             "per_frame_max_mm": [float(x) for x in err]}
+        sq[k] = (d**2).sum()
+    stats = {
+        "max_mm": float(err.max()) if T else 0.0,
+        "rms_mm": float(np.sqrt(sq.sum() / (base.shape[0] * max(T, 1)))),
+        "samples": [int(s) for s in samples],
+        "distinct_frames": int(n_distinct),
+        "per_frame_max_mm": [float(x) for x in err],
+    }
     rig = Rig(t_names, ["sample"] * K, t_keys, disp)
     return rig, w, stats
 
@@ -514,23 +564,33 @@ class _Glb:
 
         self.g = g
         self.blob = bytearray()
-        self.gltf = g.GLTF2(asset=g.Asset(version="2.0", generator=_GENERATOR),
-                            scene=0, scenes=[g.Scene(name=name, nodes=[])])
+        self.gltf = g.GLTF2(
+            asset=g.Asset(version="2.0", generator=_GENERATOR),
+            scene=0,
+            scenes=[g.Scene(name=name, nodes=[])],
+        )
 
     def view(self, data: bytes, target: int | None = None) -> int:
         pad = (-len(self.blob)) % 4
         self.blob.extend(b"\0" * pad)
         off = len(self.blob)
         self.blob.extend(data)
-        self.gltf.bufferViews.append(self.g.BufferView(buffer=0, byteOffset=off, byteLength=len(data),
-                                                       target=target))
+        self.gltf.bufferViews.append(
+            self.g.BufferView(buffer=0, byteOffset=off, byteLength=len(data), target=target)
+        )
         return len(self.gltf.bufferViews) - 1
 
-    def accessor(self, arr: np.ndarray, kind: str, ctype: int, *, target=None, minmax=False,
-                 normalized=False) -> int:
+    def accessor(
+        self, arr: np.ndarray, kind: str, ctype: int, *, target=None, minmax=False, normalized=False
+    ) -> int:
         arr = np.ascontiguousarray(arr)
-        acc = self.g.Accessor(bufferView=self.view(arr.tobytes(), target), componentType=ctype,
-                              count=int(arr.shape[0]), type=kind, normalized=normalized or None)
+        acc = self.g.Accessor(
+            bufferView=self.view(arr.tobytes(), target),
+            componentType=ctype,
+            count=int(arr.shape[0]),
+            type=kind,
+            normalized=normalized or None,
+        )
         if minmax:
             a2 = arr.reshape(arr.shape[0], -1)
             acc.min = [float(x) for x in a2.min(axis=0)]
@@ -546,12 +606,16 @@ class _Glb:
             values = np.zeros((1, 3), np.float32)
         idx = np.ascontiguousarray(idx, np.uint32)
         values = np.ascontiguousarray(values, np.float32)
-        sp = g.Sparse(count=int(len(idx)),
-                      indices=g.AccessorSparseIndices(bufferView=self.view(idx.tobytes()),
-                                                      componentType=_UINT),
-                      values=g.AccessorSparseValues(bufferView=self.view(values.tobytes())))
-        acc = g.Accessor(componentType=_FLOAT, count=int(count), type="VEC3", sparse=sp,
-                         byteOffset=None)
+        sp = g.Sparse(
+            count=int(len(idx)),
+            indices=g.AccessorSparseIndices(
+                bufferView=self.view(idx.tobytes()), componentType=_UINT
+            ),
+            values=g.AccessorSparseValues(bufferView=self.view(values.tobytes())),
+        )
+        acc = g.Accessor(
+            componentType=_FLOAT, count=int(count), type="VEC3", sparse=sp, byteOffset=None
+        )
         if minmax:
             lo = values.min(axis=0)
             hi = values.max(axis=0)
@@ -615,9 +679,17 @@ class _NormalDeltas:
         return out
 
 
-def _write_glb(scene, rig: Rig, anim: tuple[np.ndarray, np.ndarray] | None, *, unit_scale: float,
-               interpolation: str = "LINEAR", extras: dict | None = None,
-               progress: ProgressFn | None = None, normals: bool = True) -> tuple[bytes, dict]:
+def _write_glb(
+    scene,
+    rig: Rig,
+    anim: tuple[np.ndarray, np.ndarray] | None,
+    *,
+    unit_scale: float,
+    interpolation: str = "LINEAR",
+    extras: dict | None = None,
+    progress: ProgressFn | None = None,
+    normals: bool = True,
+) -> tuple[bytes, dict]:
     mesh = scene.mesh
     b = _Glb(mesh.name or "head")
     g = b.g
@@ -627,7 +699,11 @@ def _write_glb(scene, rig: Rig, anim: tuple[np.ndarray, np.ndarray] | None, *, u
     if mesh.vertex_colors is not None and len(mesh.vertex_colors) == mesh.n_vertices:
         colors = _srgb_to_linear(mesh.vertex_colors).astype(np.float32)
     nd = _NormalDeltas(mesh) if normals and rig.n_targets else None
-    moving = (np.abs(rig.disp) > MOVE_EPS).any(axis=2) if rig.n_targets else np.zeros((0, mesh.n_vertices), bool)
+    moving = (
+        (np.abs(rig.disp) > MOVE_EPS).any(axis=2)
+        if rig.n_targets
+        else np.zeros((0, mesh.n_vertices), bool)
+    )
     ndeltas = []
     if nd is not None:
         for k in range(rig.n_targets):
@@ -636,22 +712,34 @@ def _write_glb(scene, rig: Rig, anim: tuple[np.ndarray, np.ndarray] | None, *, u
     morphed = [p for p in parts if rig.n_targets and moving[:, p.vid].any()]
     static = [p for p in parts if p not in morphed]
 
-    b.gltf.materials = [g.Material(name="skin", doubleSided=False,
-                                   pbrMetallicRoughness=g.PbrMetallicRoughness(
-                                       baseColorFactor=[1.0, 1.0, 1.0, 1.0], metallicFactor=0.0,
-                                       roughnessFactor=0.6))]
+    b.gltf.materials = [
+        g.Material(
+            name="skin",
+            doubleSided=False,
+            pbrMetallicRoughness=g.PbrMetallicRoughness(
+                baseColorFactor=[1.0, 1.0, 1.0, 1.0], metallicFactor=0.0, roughnessFactor=0.6
+            ),
+        )
+    ]
 
     def primitive(p: _Part, with_targets: bool):
         pos = mesh.vertices[p.vid].astype(np.float32)
         attrs = g.Attributes(
             POSITION=b.accessor(pos, "VEC3", _FLOAT, target=_ARRAY, minmax=True),
-            NORMAL=b.accessor(neutral_normals[p.vid].astype(np.float32), "VEC3", _FLOAT, target=_ARRAY))
+            NORMAL=b.accessor(
+                neutral_normals[p.vid].astype(np.float32), "VEC3", _FLOAT, target=_ARRAY
+            ),
+        )
         if colors is not None:
             attrs.COLOR_0 = b.accessor(colors[p.vid], "VEC3", _FLOAT, target=_ARRAY)
         big = len(p.vid) > 65535
         ind = p.faces.reshape(-1).astype(np.uint32 if big else np.uint16)
-        prim = g.Primitive(attributes=attrs, material=0, mode=4,
-                           indices=b.accessor(ind, "SCALAR", _UINT if big else _USHORT, target=_ELEMENT))
+        prim = g.Primitive(
+            attributes=attrs,
+            material=0,
+            mode=4,
+            indices=b.accessor(ind, "SCALAR", _UINT if big else _USHORT, target=_ELEMENT),
+        )
         if with_targets:
             prim.targets = []
             for k in range(rig.n_targets):
@@ -661,20 +749,29 @@ def _write_glb(scene, rig: Rig, anim: tuple[np.ndarray, np.ndarray] | None, *, u
                 if dn is not None:
                     sel |= (np.abs(dn) > 1e-6).any(axis=1)
                 idx = np.nonzero(sel)[0]
-                t = g.Attributes(POSITION=b.sparse_vec3(len(p.vid), idx, d[idx].astype(np.float32),
-                                                        minmax=True))
+                t = g.Attributes(
+                    POSITION=b.sparse_vec3(len(p.vid), idx, d[idx].astype(np.float32), minmax=True)
+                )
                 if dn is not None:
-                    t.NORMAL = b.sparse_vec3(len(p.vid), idx, dn[idx].astype(np.float32), minmax=False)
+                    t.NORMAL = b.sparse_vec3(
+                        len(p.vid), idx, dn[idx].astype(np.float32), minmax=False
+                    )
                 prim.targets.append(t)
         return prim
 
-    root = b.node(name="nurbsface", scale=[unit_scale] * 3 if unit_scale != 1.0 else None, children=[])
+    root = b.node(
+        name="nurbsface", scale=[unit_scale] * 3 if unit_scale != 1.0 else None, children=[]
+    )
     b.gltf.scenes[0].nodes = [root]
     head_node = None
     if morphed or not static:
         prims = [primitive(p, True) for p in morphed]
-        gm = g.Mesh(name="head", primitives=prims, weights=[0.0] * rig.n_targets,
-                    extras={"targetNames": list(rig.names)})
+        gm = g.Mesh(
+            name="head",
+            primitives=prims,
+            weights=[0.0] * rig.n_targets,
+            extras={"targetNames": list(rig.names)},
+        )
         b.gltf.meshes.append(gm)
         head_node = b.node(name="head", mesh=len(b.gltf.meshes) - 1)
         b.gltf.nodes[root].children.append(head_node)
@@ -691,25 +788,47 @@ def _write_glb(scene, rig: Rig, anim: tuple[np.ndarray, np.ndarray] | None, *, u
             raise NurbsfaceError("animation key times must increase")
         inp = b.accessor(t, "SCALAR", _FLOAT, minmax=True)
         out = b.accessor(np.asarray(w, np.float32).reshape(-1), "SCALAR", _FLOAT)
-        b.gltf.animations.append(g.Animation(
-            name="timeline",
-            samplers=[g.AnimationSampler(input=inp, output=out, interpolation=interpolation)],
-            channels=[g.AnimationChannel(sampler=0, target=g.AnimationChannelTarget(
-                node=head_node, path="weights"))]))
+        b.gltf.animations.append(
+            g.Animation(
+                name="timeline",
+                samplers=[g.AnimationSampler(input=inp, output=out, interpolation=interpolation)],
+                channels=[
+                    g.AnimationChannel(
+                        sampler=0, target=g.AnimationChannelTarget(node=head_node, path="weights")
+                    )
+                ],
+            )
+        )
         n_keys = len(t)
         duration = float(t[-1])
     b.gltf.extras = dict(extras or {})
-    info = {"vertices": int(sum(len(p.vid) for p in parts)),
-            "morphed_primitives": [p.name for p in morphed], "static_meshes": [p.name for p in static],
-            "targets": list(rig.names), "keys": n_keys, "duration": duration}
+    info = {
+        "vertices": int(sum(len(p.vid) for p in parts)),
+        "morphed_primitives": [p.name for p in morphed],
+        "static_meshes": [p.name for p in static],
+        "targets": list(rig.names),
+        "keys": n_keys,
+        "duration": duration,
+    }
     return b.to_bytes(), info
 
 
-def export_glb(scene, path, *, per_muscle: bool = False, baked: bool = False,
-               expressions: bool = False, fps: float | None = None,
-               progress: ProgressFn | None = None, force: bool = False,
-               max_targets: int = 64, tolerance: float = 0.01, unit_scale: float = 0.001,
-               levels=(1.0,), measure_error: bool = True) -> dict:
+def export_glb(
+    scene,
+    path,
+    *,
+    per_muscle: bool = False,
+    baked: bool = False,
+    expressions: bool = False,
+    fps: float | None = None,
+    progress: ProgressFn | None = None,
+    force: bool = False,
+    max_targets: int = 64,
+    tolerance: float = 0.01,
+    unit_scale: float = 0.001,
+    levels=(1.0,),
+    measure_error: bool = True,
+) -> dict:
     """Write ``scene`` as a binary glTF 2.0 file (layout in the module docstring).
 
     per_muscle : add one target per muscle (``deform({m: 1}) - neutral``)
@@ -728,15 +847,20 @@ def export_glb(scene, path, *, per_muscle: bool = False, baked: bool = False,
     """
     path = _check_target(path, force)
     if expressions and baked:
-        raise NurbsfaceError("--expressions and --baked do not combine (expression targets are exact)")
+        raise NurbsfaceError(
+            "--expressions and --baked do not combine (expression targets are exact)"
+        )
     if max_targets < 1:
         raise NurbsfaceError(f"max_targets must be >= 1, got {max_targets}")
     fps = float(fps or scene.project.timeline.fps)
     empty = timeline_is_empty(scene)
     times = _times(scene, fps)
     summary: dict = {"path": str(path)}
-    extras = {"generator": _GENERATOR, "units": "model units (mm) scaled by the root node",
-              "fps": fps}
+    extras = {
+        "generator": _GENERATOR,
+        "units": "model units (mm) scaled by the root node",
+        "fps": fps,
+    }
     anim: tuple[np.ndarray, np.ndarray] | None
     if expressions:
         rig = expression_rig(scene)
@@ -744,25 +868,32 @@ def export_glb(scene, path, *, per_muscle: bool = False, baked: bool = False,
         summary["mode"] = "expressions"
     elif baked:
         if empty:
-            raise NurbsfaceError("nothing to bake: the project's timeline is empty "
-                                 "(export the AU rig or --expressions instead)")
+            raise NurbsfaceError(
+                "nothing to bake: the project's timeline is empty "
+                "(export the AU rig or --expressions instead)"
+            )
         rig, w, stats = _bake(scene, times, max_targets, tolerance, progress)
         if rig.n_targets == 0:
-            raise NurbsfaceError("nothing to bake: no frame of the timeline moves the face "
-                                 "(are the project's lip-sync gains empty?)")
+            raise NurbsfaceError(
+                "nothing to bake: no frame of the timeline moves the face "
+                "(are the project's lip-sync gains empty?)"
+            )
         anim = (times, w)
         summary["mode"] = "baked"
         summary["baked_error"] = {k: v for k, v in stats.items() if k != "per_frame_max_mm"}
         summary["baked_error"]["per_frame_max_mm"] = stats["per_frame_max_mm"]
     else:
-        rig = au_rig(scene, None if empty else times, per_muscle=per_muscle, levels=levels,
-                     progress=progress)
+        rig = au_rig(
+            scene, None if empty else times, per_muscle=per_muscle, levels=levels, progress=progress
+        )
         anim = None if empty else (times, _rig_weights(scene, rig, times))
         summary["mode"] = "au-rig"
         if measure_error and not empty:
             summary["rig_error"] = rig_error(scene, times, rig=rig, progress=progress)
     extras["mode"] = summary["mode"]
-    data, info = _write_glb(scene, rig, anim, unit_scale=unit_scale, extras=extras, progress=progress)
+    data, info = _write_glb(
+        scene, rig, anim, unit_scale=unit_scale, extras=extras, progress=progress
+    )
     with atomic_path(path, force=force) as tmp:
         tmp.write_bytes(data)
     summary.update(info)
@@ -794,8 +925,11 @@ def lip_csv_columns(track) -> tuple[str, ...]:
     from .lipsync import SHAPE_PARAMS, track_arrays
 
     arrays, _ = track_arrays(track)
-    extra = tuple(k for k in SHAPE_PARAMS if k not in LIP_COLUMNS and k in arrays
-                  and np.isfinite(arrays[k]).any())
+    extra = tuple(
+        k
+        for k in SHAPE_PARAMS
+        if k not in LIP_COLUMNS and k in arrays and np.isfinite(arrays[k]).any()
+    )
     return LIP_COLUMNS + extra
 
 
@@ -823,8 +957,14 @@ def _lip_columns(scene, times) -> dict[str, np.ndarray] | None:
     return out
 
 
-def export_csv(scene, path, *, fps: float | None = None, progress: ProgressFn | None = None,
-               force: bool = False) -> dict:
+def export_csv(
+    scene,
+    path,
+    *,
+    fps: float | None = None,
+    progress: ProgressFn | None = None,
+    force: bool = False,
+) -> dict:
     """One row per frame: ``frame, time`` (s), ``AU<n>`` intensity per AU of the FACS table,
     one column per muscle activation, and ``lip_w, lip_h1, lip_h2, lip_x_off, lip_delta,
     lip_gap`` (video pixels; empty where the track has no lips), plus ``lip_lift`` (mouth widths)
@@ -895,8 +1035,15 @@ def _obj_parts(mesh: FaceMesh) -> list[tuple[str, np.ndarray]]:
     return groups
 
 
-def export_obj_sequence(scene, folder, *, fps: float | None = None, colors: bool = True,
-                        progress: ProgressFn | None = None, force: bool = False) -> dict:
+def export_obj_sequence(
+    scene,
+    folder,
+    *,
+    fps: float | None = None,
+    colors: bool = True,
+    progress: ProgressFn | None = None,
+    force: bool = False,
+) -> dict:
     """One OBJ per frame, ``frame_00000.obj`` ..., model units, the mesh's face groups as ``g``
     groups (faces listed group by group; vertex order = the mesh's), vertex colours as
     ``v x y z r g b`` (0-1, the convention Blender/MeshLab read) when the mesh has them."""
@@ -924,9 +1071,17 @@ def export_obj_sequence(scene, folder, *, fps: float | None = None, colors: bool
     return {"path": str(folder), "frames": len(files), "files": files}
 
 
-def export_png_sequence(scene, folder, *, fps: float | None = None, size=None, view=None,
-                        antialias: bool = True, progress: ProgressFn | None = None,
-                        force: bool = False) -> dict:
+def export_png_sequence(
+    scene,
+    folder,
+    *,
+    fps: float | None = None,
+    size=None,
+    view=None,
+    antialias: bool = True,
+    progress: ProgressFn | None = None,
+    force: bool = False,
+) -> dict:
     """One PNG per frame, ``frame_00000.png`` ..., rendered with the project's render settings
     (``size``/``view`` override them)."""
     import cv2
@@ -941,9 +1096,12 @@ def export_png_sequence(scene, folder, *, fps: float | None = None, size=None, v
     names = list(scene.muscles.names)
     acts = _activation_matrix(scene, times)
     files = []
-    with atomic_folder(folder, force=force, pattern="frame_*.png") as tmp, \
-            OffscreenRenderer(scene.mesh, size, view, background=rs.background,
-                              antialias=antialias) as r:
+    with (
+        atomic_folder(folder, force=force, pattern="frame_*.png") as tmp,
+        OffscreenRenderer(
+            scene.mesh, size, view, background=rs.background, antialias=antialias
+        ) as r,
+    ):
         for i in range(len(times)):
             img = r.render(scene.muscles.deform(_acts_dict(names, acts[i])))
             name = f"frame_{i:05d}.png"
@@ -954,15 +1112,23 @@ def export_png_sequence(scene, folder, *, fps: float | None = None, size=None, v
     return {"path": str(folder), "frames": len(files), "files": files, "size": list(size)}
 
 
-def export_mp4(scene, path, *, fps: float | None = None, size=None, view=None,
-               progress: ProgressFn | None = None, force: bool = False) -> dict:
+def export_mp4(
+    scene,
+    path,
+    *,
+    fps: float | None = None,
+    size=None,
+    view=None,
+    progress: ProgressFn | None = None,
+    force: bool = False,
+) -> dict:
     """The render of the timeline (:func:`nurbsface.core.scene.render_animation`), atomic, with
     the video's audio when the timeline is the video's (``"audio"``: its file, or None)."""
     from .scene import animation_audio, render_animation
 
     path = _check_target(path, force)
     audio = animation_audio(scene.project)
-    n = render_animation(scene, path, fps=fps, size=size, view=view, progress=progress, force=force,
-                         audio_from=audio)
+    n = render_animation(
+        scene, path, fps=fps, size=size, view=view, progress=progress, force=force, audio_from=audio
+    )
     return {"path": str(path), "frames": int(n), "audio": None if audio is None else str(audio)}
-

@@ -19,14 +19,30 @@ import numpy as np
 
 from .jsonio import Reader, check_header, read_json
 
-__all__ = ["FORMAT", "VERSION", "ActionUnit", "Expression", "FacsTable", "load_facs",
-           "EXPRESSION_NAMES", "combine"]
+__all__ = [
+    "FORMAT",
+    "VERSION",
+    "ActionUnit",
+    "Expression",
+    "FacsTable",
+    "load_facs",
+    "EXPRESSION_NAMES",
+    "combine",
+]
 
 FORMAT = "nurbsface-facs"
 VERSION = 1
 #: the eight expressions of the built-in table, in display order
-EXPRESSION_NAMES = ("happiness", "sadness", "surprise", "fear", "anger", "disgust", "bite lip",
-                    "close mouth")
+EXPRESSION_NAMES = (
+    "happiness",
+    "sadness",
+    "surprise",
+    "fear",
+    "anger",
+    "disgust",
+    "bite lip",
+    "close mouth",
+)
 
 
 @dataclass
@@ -80,9 +96,13 @@ class FacsTable:
         for k, a in aus_d.items():
             f = f"aus.{k}"
             a = r.obj(a, f, required=("muscles",), optional=cls.AU_FIELDS)
-            ms = {str(m): _act(r, v, f"{f}.muscles.{m}")
-                  for m, v in r.obj(a["muscles"], f"{f}.muscles", opaque=True).items()}
-            aus[str(k)] = ActionUnit(str(k), r.string(a.get("name", ""), f"{f}.name", allow_empty=True), ms)
+            ms = {
+                str(m): _act(r, v, f"{f}.muscles.{m}")
+                for m, v in r.obj(a["muscles"], f"{f}.muscles", opaque=True).items()
+            }
+            aus[str(k)] = ActionUnit(
+                str(k), r.string(a.get("name", ""), f"{f}.name", allow_empty=True), ms
+            )
         exprs = {}
         for name, e in r.obj(d.get("expressions", {}), "expressions", opaque=True).items():
             f = f"expressions.{name}"
@@ -92,17 +112,25 @@ class FacsTable:
                 if str(k) not in aus:
                     r.fail(f"{f}.aus", f"unknown AU {k!r}")
                 au[str(k)] = _act(r, v, f"{f}.aus.{k}")
-            ms = {str(m): _act(r, v, f"{f}.muscles.{m}")
-                  for m, v in r.obj(e.get("muscles", {}), f"{f}.muscles", opaque=True).items()}
-            exprs[str(name)] = Expression(str(name), au, ms, r.string(e.get("doc", ""), f"{f}.doc",
-                                                                       allow_empty=True))
+            ms = {
+                str(m): _act(r, v, f"{f}.muscles.{m}")
+                for m, v in r.obj(e.get("muscles", {}), f"{f}.muscles", opaque=True).items()
+            }
+            exprs[str(name)] = Expression(
+                str(name), au, ms, r.string(e.get("doc", ""), f"{f}.doc", allow_empty=True)
+            )
         return cls(aus, exprs)
 
     def to_dict(self) -> dict:
-        return {"format": FORMAT, "version": VERSION,
-                "aus": {k: {"name": a.name, "muscles": dict(a.muscles)} for k, a in self.aus.items()},
-                "expressions": {k: {"aus": dict(e.aus), "muscles": dict(e.muscles), "doc": e.doc}
-                                for k, e in self.expressions.items()}}
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "aus": {k: {"name": a.name, "muscles": dict(a.muscles)} for k, a in self.aus.items()},
+            "expressions": {
+                k: {"aus": dict(e.aus), "muscles": dict(e.muscles), "doc": e.doc}
+                for k, e in self.expressions.items()
+            },
+        }
 
     # -- mapping
     @staticmethod
@@ -116,7 +144,9 @@ class FacsTable:
             raise ValueError(f"the muscle set has no muscle {name!r}")
         return out
 
-    def activations(self, aus: dict | None = None, muscles: dict | None = None, known=None) -> dict[str, float]:
+    def activations(
+        self, aus: dict | None = None, muscles: dict | None = None, known=None
+    ) -> dict[str, float]:
         """Muscle activations of AUs ``{AU: intensity}`` plus direct ``{muscle: activation}``.
 
         known : the muscle names of the target set (needed to expand ``_*``); a name the set does
@@ -189,8 +219,11 @@ class FacsTable:
         if not 0.0 <= intensity <= 1.0:
             raise ValueError(f"intensity must be in [0, 1], got {intensity}")
         e = self.expressions[name]
-        return self.activations({k: v * intensity for k, v in e.aus.items()},
-                                {k: v * intensity for k, v in e.muscles.items()}, known)
+        return self.activations(
+            {k: v * intensity for k, v in e.aus.items()},
+            {k: v * intensity for k, v in e.muscles.items()},
+            known,
+        )
 
 
 def load_facs(path=None) -> FacsTable:

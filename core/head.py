@@ -25,11 +25,25 @@ from .errors import FileFormatError
 from .jsonio import check_header, read_json
 from .mesh import FaceMesh, load_landmarks
 
-__all__ = ["load_default_head", "default_head_constants", "default_head_mirror", "DEFAULT_HEAD_NAME", "HEAD_GROUPS"]
+__all__ = [
+    "load_default_head",
+    "default_head_constants",
+    "default_head_mirror",
+    "DEFAULT_HEAD_NAME",
+    "HEAD_GROUPS",
+]
 
 DEFAULT_HEAD_NAME = "default_head"
-HEAD_GROUPS = ("skin", "eye_l", "eye_r", "teeth_upper", "gums_upper", "teeth_lower", "gums_lower",
-               "tongue")
+HEAD_GROUPS = (
+    "skin",
+    "eye_l",
+    "eye_r",
+    "teeth_upper",
+    "gums_upper",
+    "teeth_lower",
+    "gums_lower",
+    "tongue",
+)
 _NPZ = "default_head.npz"
 _LANDMARKS = "default_head.landmarks.json"
 _PARAMS = "default_head.params.json"
@@ -42,8 +56,9 @@ def _load_arrays() -> tuple:
         with np.load(path, allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
     except FileNotFoundError:
-        raise FileFormatError(path, "the built-in head is missing (regenerate it with "
-                                    "python -m nurbsface.headgen)") from None
+        raise FileFormatError(
+            path, "the built-in head is missing (regenerate it with python -m nurbsface.headgen)"
+        ) from None
     except (OSError, ValueError, zipfile.BadZipFile) as exc:
         raise FileFormatError(path, f"cannot read the built-in head ({exc})") from None
     for key, dt in (("vertices", np.floating), ("faces", np.integer), ("colors", np.integer)):
@@ -81,9 +96,15 @@ def load_default_head() -> FaceMesh:
     independent copies: callers may modify them freely.
     """
     V, F, C, groups, landmarks, _ = _load_arrays()
-    return FaceMesh(V, F, groups={k: v.copy() for k, v in groups.items()},
-                    vertex_colors=C.copy(), landmarks=dict(landmarks), source=None,
-                    name=DEFAULT_HEAD_NAME)
+    return FaceMesh(
+        V,
+        F,
+        groups={k: v.copy() for k, v in groups.items()},
+        vertex_colors=C.copy(),
+        landmarks=dict(landmarks),
+        source=None,
+        name=DEFAULT_HEAD_NAME,
+    )
 
 
 def default_head_mirror() -> np.ndarray:

@@ -45,8 +45,11 @@ def read_json(path, what: str = "data file"):
         if not stat.S_ISDIR(st.st_mode) and not stat.S_ISREG(st.st_mode):
             raise FileFormatError(path, f"is not a regular file (a device or pipe), not a {what}")
         if st.st_size > MAX_JSON_BYTES:
-            raise FileFormatError(path, f"is {st.st_size / 1e6:.0f} MB, larger than a {what} "
-                                  f"may be ({MAX_JSON_BYTES / 1e6:.0f} MB)")
+            raise FileFormatError(
+                path,
+                f"is {st.st_size / 1e6:.0f} MB, larger than a {what} "
+                f"may be ({MAX_JSON_BYTES / 1e6:.0f} MB)",
+            )
     except OSError:
         pass  # reported below
     try:
@@ -66,7 +69,9 @@ def read_json(path, what: str = "data file"):
     try:
         return json.loads(text, parse_constant=_reject_constant)
     except json.JSONDecodeError as exc:
-        raise FileFormatError(path, f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+        raise FileFormatError(
+            path, f"not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}"
+        ) from None
     except (ValueError, RecursionError) as exc:
         raise FileFormatError(path, f"not valid JSON: {exc}") from None
 
@@ -79,8 +84,11 @@ def check_header(data, source, fmt: str, version: int, what: str = "data file") 
     if data.get("format") != fmt:
         raise FileFormatError(source, f"expected {fmt!r}, got {data.get('format')!r}", "format")
     if data.get("version") != version:
-        raise FileFormatError(source, f"unsupported version {data.get('version')!r} "
-                              f"(this build reads {version})", "version")
+        raise FileFormatError(
+            source,
+            f"unsupported version {data.get('version')!r} (this build reads {version})",
+            "version",
+        )
     return data
 
 
@@ -93,8 +101,14 @@ class Reader:
     def fail(self, field: str, problem: str):
         raise FileFormatError(self.source, problem, field)
 
-    def obj(self, x, field: str, required: Sequence[str] = (), optional: Sequence[str] = (),
-            opaque: bool = False) -> dict:
+    def obj(
+        self,
+        x,
+        field: str,
+        required: Sequence[str] = (),
+        optional: Sequence[str] = (),
+        opaque: bool = False,
+    ) -> dict:
         if not isinstance(x, dict):
             self.fail(field, f"must be an object, got {_kind(x)}")
         for k in required:
@@ -124,8 +138,9 @@ class Reader:
             self.fail(field, f"must be true or false, got {_kind(x)}")
         return x
 
-    def number(self, x, field: str, lo: float | None = None, hi: float | None = None,
-               lo_open: bool = False) -> float:
+    def number(
+        self, x, field: str, lo: float | None = None, hi: float | None = None, lo_open: bool = False
+    ) -> float:
         if isinstance(x, bool) or not isinstance(x, (int, float)):
             self.fail(field, f"must be a number, got {_kind(x)}")
         try:

@@ -17,8 +17,14 @@ __all__ = ["landmark_reference", "cache_dir", "DOT_RGB"]
 
 DOT_RGB = np.array((230, 30, 40), dtype=np.uint8)
 #: landmarks around the lips are shown in the closer mouth view (they lie a few mm apart)
-_MOUTH = {"mouth_corner_l", "mouth_corner_r", "upper_lip_top", "upper_lip_bottom",
-          "lower_lip_top", "lower_lip_bottom"}
+_MOUTH = {
+    "mouth_corner_l",
+    "mouth_corner_r",
+    "upper_lip_top",
+    "upper_lip_bottom",
+    "lower_lip_top",
+    "lower_lip_bottom",
+}
 
 
 def cache_dir() -> Path:
@@ -38,7 +44,9 @@ def _head_key(mesh) -> str:
     return h.hexdigest()[:16]
 
 
-def landmark_reference(name: str, size: tuple[int, int] = (160, 160), *, cache: Path | None = None) -> Path:
+def landmark_reference(
+    name: str, size: tuple[int, int] = (160, 160), *, cache: Path | None = None
+) -> Path:
     """PNG path of the built-in head with landmark ``name`` marked (a red dot of skin vertices
     around it), rendered once and cached. Raises NurbsfaceError for an unknown landmark."""
     if name not in LANDMARK_NAMES:
@@ -49,8 +57,12 @@ def landmark_reference(name: str, size: tuple[int, int] = (160, 160), *, cache: 
     mesh = load_default_head()
     view = "mouth" if name in _MOUTH else "front"
     w, h = int(size[0]), int(size[1])
-    out = (Path(cache) if cache is not None else cache_dir()) / "landmarks" / _head_key(mesh) / \
-        f"{name}_{view}_{w}x{h}.png"
+    out = (
+        (Path(cache) if cache is not None else cache_dir())
+        / "landmarks"
+        / _head_key(mesh)
+        / f"{name}_{view}_{w}x{h}.png"
+    )
     if out.is_file():
         return out
     v = np.asarray(mesh.vertices, dtype=float)

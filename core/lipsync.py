@@ -70,8 +70,22 @@ PARAMS = ("w", "h1", "h2", "x_off", "delta", "gap")
 #: mouth-shape measures of :mod:`nurbsface.core.lips.shape` (optional: old tracks and callers
 #: without them get zero features): corner lift (mouth widths), lip thickness (pixels)
 SHAPE_PARAMS = ("lift", "thickness")
-FEATURES = ("w+", "w-", "h1+", "h1-", "h2+", "h2-", "x_off+", "x_off-", "delta+", "delta-",
-            "gap+", "lift+", "lift-", "round+")
+FEATURES = (
+    "w+",
+    "w-",
+    "h1+",
+    "h1-",
+    "h2+",
+    "h2-",
+    "x_off+",
+    "x_off-",
+    "delta+",
+    "delta-",
+    "gap+",
+    "lift+",
+    "lift-",
+    "round+",
+)
 #: the features of the shape measures (fitted after the others, :func:`derive_default_gains`)
 SHAPE_FEATURES = ("lift+", "lift-", "round+")
 #: the muscles of the mouth corners (issue 11): refitted with the corner features
@@ -81,8 +95,14 @@ FIDELITY_PARAMS = ("w", "h1", "h2", "gap")
 #: what calibration and the default gains fit: the fidelity parameters, the corner lift and the
 #: rounding (normalised, :func:`normalise`)
 FIT_PARAMS = FIDELITY_PARAMS + ("lift", "round")
-LIP_LANDMARKS = ("mouth_corner_l", "mouth_corner_r", "upper_lip_top", "upper_lip_bottom",
-                 "lower_lip_top", "lower_lip_bottom")
+LIP_LANDMARKS = (
+    "mouth_corner_l",
+    "mouth_corner_r",
+    "upper_lip_top",
+    "upper_lip_bottom",
+    "lower_lip_top",
+    "lower_lip_bottom",
+)
 
 
 # --------------------------------------------------------------------------- track access
@@ -123,8 +143,12 @@ def track_arrays(track) -> tuple[dict[str, np.ndarray], np.ndarray]:
     return out, found
 
 
-def neutral_reference(arrays: dict[str, np.ndarray], found: np.ndarray, frame: int | None = None,
-                      fraction: float = 0.2) -> dict[str, float]:
+def neutral_reference(
+    arrays: dict[str, np.ndarray],
+    found: np.ndarray,
+    frame: int | None = None,
+    fraction: float = 0.2,
+) -> dict[str, float]:
     """The neutral lip parameters ``p0``.
 
     ``frame`` given: that frame's values (it must be a found frame). Otherwise the median over
@@ -141,12 +165,18 @@ def neutral_reference(arrays: dict[str, np.ndarray], found: np.ndarray, frame: i
         sel = np.array([frame])
     else:
         a = arrays
-        score = (np.nan_to_num(a["h1"][idx]) + np.nan_to_num(a["h2"][idx])
-                 + 2 * np.nan_to_num(a["gap"][idx])) / a["w"][idx]
+        score = (
+            np.nan_to_num(a["h1"][idx])
+            + np.nan_to_num(a["h2"][idx])
+            + 2 * np.nan_to_num(a["gap"][idx])
+        ) / a["w"][idx]
         k = max(1, int(round(fraction * len(idx))))
         sel = idx[np.argsort(score, kind="stable")[:k]]
-    return {p: float(np.nanmedian(arrays[p][sel])) if np.any(np.isfinite(arrays[p][sel])) else 0.0
-            for p in PARAMS + SHAPE_PARAMS if p in arrays}
+    return {
+        p: float(np.nanmedian(arrays[p][sel])) if np.any(np.isfinite(arrays[p][sel])) else 0.0
+        for p in PARAMS + SHAPE_PARAMS
+        if p in arrays
+    }
 
 
 def normalise(arrays: Mapping[str, np.ndarray], p0: Mapping[str, float]) -> dict[str, np.ndarray]:
@@ -167,12 +197,16 @@ def normalise(arrays: Mapping[str, np.ndarray], p0: Mapping[str, float]) -> dict
         q[k] = (np.asarray(arrays[k], float) - float(p0[k])) / (2 * w0)
     q["delta"] = np.asarray(arrays["delta"], float) - float(p0["delta"])
     nan = np.full(np.shape(w), np.nan)
-    q["lift"] = (np.asarray(arrays["lift"], float) - float(p0["lift"])
-                 if "lift" in arrays and "lift" in p0 else nan)
+    q["lift"] = (
+        np.asarray(arrays["lift"], float) - float(p0["lift"])
+        if "lift" in arrays and "lift" in p0
+        else nan
+    )
     if "thickness" in arrays and "thickness" in p0:
         with np.errstate(invalid="ignore", divide="ignore"):
-            q["round"] = (np.asarray(arrays["thickness"], float) / (2 * w)
-                          - float(p0["thickness"]) / (2 * w0))
+            q["round"] = np.asarray(arrays["thickness"], float) / (2 * w) - float(
+                p0["thickness"]
+            ) / (2 * w0)
     else:
         q["round"] = nan.copy()
     return q
@@ -204,8 +238,11 @@ def features(q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         f[k + "-"] = np.maximum(-v, 0.0)
     f["gap+"] = np.maximum(np.nan_to_num(np.asarray(q["gap"], float)), 0.0)
     r = q.get("round")
-    f["round+"] = (np.maximum(np.nan_to_num(np.asarray(r, float)), 0.0) if r is not None
-                   else np.zeros_like(f["gap+"]))
+    f["round+"] = (
+        np.maximum(np.nan_to_num(np.asarray(r, float)), 0.0)
+        if r is not None
+        else np.zeros_like(f["gap+"])
+    )
     return f
 
 
@@ -223,14 +260,21 @@ class Gains:
     relaxed_fraction: float = 0.2
 
     def to_dict(self) -> dict:
-        return {"rows": {m: {f: float(g) for f, g in sorted(r.items())} for m, r in sorted(self.rows.items())},
-                "neutral_frame": self.neutral_frame, "relaxed_fraction": float(self.relaxed_fraction)}
+        return {
+            "rows": {
+                m: {f: float(g) for f, g in sorted(r.items())} for m, r in sorted(self.rows.items())
+            },
+            "neutral_frame": self.neutral_frame,
+            "relaxed_fraction": float(self.relaxed_fraction),
+        }
 
     #: the fields of a stored gains record (``project["gains"]``, the default-gains file's "gains")
     FIELDS = ("rows", "neutral_frame", "relaxed_fraction")
 
     @classmethod
-    def from_dict(cls, d: object, source="gains", field: str = "gains", complete: bool = False) -> Gains:
+    def from_dict(
+        cls, d: object, source="gains", field: str = "gains", complete: bool = False
+    ) -> Gains:
         """Validate and build (FileFormatError naming ``source`` and ``field.rows.<muscle>``).
         ``complete``: every field of :attr:`FIELDS` must be there (a saved project's record);
         else only ``rows`` (the others default)."""
@@ -242,11 +286,19 @@ class Gains:
             out[m] = {}
             for f, g in row.items():
                 if f not in FEATURES:
-                    r.fail(f"{field}.rows.{m}", f"unknown lip feature {f!r} (one of {', '.join(FEATURES)})")
+                    r.fail(
+                        f"{field}.rows.{m}",
+                        f"unknown lip feature {f!r} (one of {', '.join(FEATURES)})",
+                    )
                 out[m][f] = r.number(g, f"{field}.rows.{m}.{f}")
         nf = r.optional(obj.get("neutral_frame"), f"{field}.neutral_frame", r.integer, lo=0)
-        rf = r.number(obj.get("relaxed_fraction", 0.2), f"{field}.relaxed_fraction", lo=0.0,
-                      lo_open=True, hi=1.0)
+        rf = r.number(
+            obj.get("relaxed_fraction", 0.2),
+            f"{field}.relaxed_fraction",
+            lo=0.0,
+            lo_open=True,
+            hi=1.0,
+        )
         return cls(out, nf, rf)
 
     def matrix(self, muscles: list[str]) -> np.ndarray:
@@ -258,7 +310,9 @@ class Gains:
         return s
 
 
-def activations_from_features(gains: Gains, feats: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+def activations_from_features(
+    gains: Gains, feats: Mapping[str, np.ndarray]
+) -> dict[str, np.ndarray]:
     """``a_m(t) = clip(sum_f S_mf feat_f(t), 0, 1)`` for every muscle row of S: (T,) arrays."""
     out = {}
     for m, row in gains.rows.items():
@@ -301,10 +355,16 @@ def measure_2d(corner_l, corner_r, upper_top, upper_bottom, lower_top, lower_bot
     gap = height(upper_bottom) - height(lower_top)
     h_ub = height(upper_bottom)
     thick = (height(upper_top) - h_ub) + (height(lower_top) - height(lower_bottom))
-    return {"w": half, "h1": height(upper_top), "h2": -height(lower_bottom),
-            "gap": np.maximum(gap, 0.0), "lift": -h_ub / (2 * half),
-            "thickness": np.maximum(thick, 0.0), "center": centre,
-            "angle_deg": np.degrees(np.arctan2(ax[..., 1], ax[..., 0]))}
+    return {
+        "w": half,
+        "h1": height(upper_top),
+        "h2": -height(lower_bottom),
+        "gap": np.maximum(gap, 0.0),
+        "lift": -h_ub / (2 * half),
+        "thickness": np.maximum(thick, 0.0),
+        "center": centre,
+        "angle_deg": np.degrees(np.arctan2(ax[..., 1], ax[..., 0])),
+    }
 
 
 def measure_points(pts: np.ndarray, camera: Camera, size: tuple[int, int]) -> dict:
@@ -355,13 +415,15 @@ class LipMeasurer:
         return self.q_points(np.asarray(vertices, float)[..., self.idx, :])
 
     @staticmethod
-    def errors(q_video: Mapping[str, np.ndarray], q_3d: Mapping[str, np.ndarray],
-               found: np.ndarray) -> dict[str, np.ndarray]:
+    def errors(
+        q_video: Mapping[str, np.ndarray], q_3d: Mapping[str, np.ndarray], found: np.ndarray
+    ) -> dict[str, np.ndarray]:
         return fidelity_errors(q_video, q_3d, found)
 
 
-def fidelity_errors(q_video: Mapping[str, np.ndarray], q_3d: Mapping[str, np.ndarray],
-                    found: np.ndarray) -> dict[str, np.ndarray]:
+def fidelity_errors(
+    q_video: Mapping[str, np.ndarray], q_3d: Mapping[str, np.ndarray], found: np.ndarray
+) -> dict[str, np.ndarray]:
     """Per-frame absolute differences of the normalised parameters (NaN where no lips)."""
     out = {}
     for k in FIDELITY_PARAMS:
@@ -372,8 +434,10 @@ def fidelity_errors(q_video: Mapping[str, np.ndarray], q_3d: Mapping[str, np.nda
 
 def summarise(errors: Mapping[str, np.ndarray]) -> dict[str, float]:
     """Median of each per-frame error over the frames with lips."""
-    return {k: float(np.nanmedian(v)) if np.any(np.isfinite(v)) else float("nan")
-            for k, v in errors.items()}
+    return {
+        k: float(np.nanmedian(v)) if np.any(np.isfinite(v)) else float("nan")
+        for k, v in errors.items()
+    }
 
 
 # --------------------------------------------------------------------------- the driver
@@ -384,10 +448,10 @@ DeformFn = Callable[[dict[str, float]], np.ndarray]
 class LipSyncResult:
     """Everything one lip-sync run computed, per frame (T frames)."""
 
-    found: np.ndarray                      # (T,) bool
-    p0: dict[str, float]                   # neutral video parameters (pixels)
-    q_video: dict[str, np.ndarray]         # normalised video parameters
-    activations: dict[str, np.ndarray]     # muscle -> (T,) activation in [0, 1]
+    found: np.ndarray  # (T,) bool
+    p0: dict[str, float]  # neutral video parameters (pixels)
+    q_video: dict[str, np.ndarray]  # normalised video parameters
+    activations: dict[str, np.ndarray]  # muscle -> (T,) activation in [0, 1]
     q_3d: dict[str, np.ndarray] | None = None
     errors: dict[str, np.ndarray] | None = None
 
@@ -396,23 +460,45 @@ class LipSyncResult:
 
     def report(self) -> dict:
         """JSON-ready fidelity report: medians and per-frame errors."""
-        rep = {"format": "nurbsface-lipsync-report", "version": 1,
-               "frames": int(len(self.found)), "frames_with_lips": int(self.found.sum()),
-               "neutral_video": self.p0,
-               "units": {"w": "relative to the neutral half-width",
-                         "h1": "mouth widths", "h2": "mouth widths", "gap": "mouth widths"}}
+        rep = {
+            "format": "nurbsface-lipsync-report",
+            "version": 1,
+            "frames": int(len(self.found)),
+            "frames_with_lips": int(self.found.sum()),
+            "neutral_video": self.p0,
+            "units": {
+                "w": "relative to the neutral half-width",
+                "h1": "mouth widths",
+                "h2": "mouth widths",
+                "gap": "mouth widths",
+            },
+        }
         errors, q_3d = self.errors, self.q_3d
         if errors is not None:
             assert q_3d is not None  # filled together with errors (measure_result)
             rep["median_error"] = summarise(errors)
             rep["per_frame"] = [
-                {"frame": i, "found": bool(self.found[i]),
-                 **({k: round(float(errors[k][i]), 6) for k in FIDELITY_PARAMS}
-                    if self.found[i] else {}),
-                 **({"video": {k: round(float(self.q_video[k][i]), 6) for k in FIDELITY_PARAMS},
-                     "head": {k: round(float(q_3d[k][i]), 6) for k in FIDELITY_PARAMS}}
-                    if self.found[i] else {})}
-                for i in range(len(self.found))]
+                {
+                    "frame": i,
+                    "found": bool(self.found[i]),
+                    **(
+                        {k: round(float(errors[k][i]), 6) for k in FIDELITY_PARAMS}
+                        if self.found[i]
+                        else {}
+                    ),
+                    **(
+                        {
+                            "video": {
+                                k: round(float(self.q_video[k][i]), 6) for k in FIDELITY_PARAMS
+                            },
+                            "head": {k: round(float(q_3d[k][i]), 6) for k in FIDELITY_PARAMS},
+                        }
+                        if self.found[i]
+                        else {}
+                    ),
+                }
+                for i in range(len(self.found))
+            ]
         return rep
 
 
@@ -450,9 +536,14 @@ def frame_times(track, n: int) -> np.ndarray:
     return np.arange(n) / float(fps or 25.0)
 
 
-def ease_missing(acts: Mapping[str, np.ndarray], found: np.ndarray, times: np.ndarray,
-                 hold: float = EASE_HOLD_S, ease_out: float = EASE_OUT_S,
-                 ease_in: float = EASE_IN_S) -> dict[str, np.ndarray]:
+def ease_missing(
+    acts: Mapping[str, np.ndarray],
+    found: np.ndarray,
+    times: np.ndarray,
+    hold: float = EASE_HOLD_S,
+    ease_out: float = EASE_OUT_S,
+    ease_in: float = EASE_IN_S,
+) -> dict[str, np.ndarray]:
     """Activations (T,) per muscle with the frames without lips filled (module constants
     EASE_*): held, then eased to zero; the first frames with lips after a gap (or after the
     clip's start without lips) ease in from the filled value. Vectorised over frames."""
@@ -471,13 +562,19 @@ def ease_missing(acts: Mapping[str, np.ndarray], found: np.ndarray, times: np.nd
     out = {}
     for m, a in acts.items():
         a = np.where(found, np.asarray(a, float), 0.0)
-        filled = np.where(found, a, k_out * a[lf])          # missing frames: hold, ease out
+        filled = np.where(found, a, k_out * a[lf])  # missing frames: hold, ease out
         out[m] = np.where(found, w_in * a + (1.0 - w_in) * filled[lm], filled)
     return out
 
 
-def drive(track, gains: Gains, *, hold: float = EASE_HOLD_S, ease_out: float = EASE_OUT_S,
-          ease_in: float = EASE_IN_S) -> LipSyncResult:
+def drive(
+    track,
+    gains: Gains,
+    *,
+    hold: float = EASE_HOLD_S,
+    ease_out: float = EASE_OUT_S,
+    ease_in: float = EASE_IN_S,
+) -> LipSyncResult:
     """Muscle activations for every frame of a lip track. Frames without lips hold the last
     activations and ease to neutral (:func:`ease_missing`; ``ease_out=0`` and ``hold=0`` snap to
     neutral as before)."""
@@ -489,8 +586,14 @@ def drive(track, gains: Gains, *, hold: float = EASE_HOLD_S, ease_out: float = E
     return LipSyncResult(found, p0, q, acts)
 
 
-def measure_result(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, camera: Camera,
-                   size: tuple[int, int], progress=None) -> LipSyncResult:
+def measure_result(
+    result: LipSyncResult,
+    mesh: FaceMesh,
+    deform: DeformFn,
+    camera: Camera,
+    size: tuple[int, int],
+    progress=None,
+) -> LipSyncResult:
     """Deform the head at every frame, measure its lips, fill ``q_3d`` and ``errors``."""
     from .progress import report
 
@@ -509,8 +612,10 @@ def measure_result(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, came
 def neutral_3d(measured: Mapping) -> dict[str, float]:
     """The neutral reference of a head's own lip measurement (:func:`measure_3d` of the rest
     mesh): its pixels for :func:`normalise`, no Cupid's-bow offset or shape exponent."""
-    return ({k: float(measured[k]) for k in ("w", "h1", "h2", "gap") + SHAPE_PARAMS}
-            | {"x_off": 0.0, "delta": 0.0})
+    return {k: float(measured[k]) for k in ("w", "h1", "h2", "gap") + SHAPE_PARAMS} | {
+        "x_off": 0.0,
+        "delta": 0.0,
+    }
 
 
 def lip_timeline_fn(track, result: LipSyncResult):
@@ -522,8 +627,13 @@ def lip_timeline_fn(track, result: LipSyncResult):
     return sampled_fn(times, result.activations)
 
 
-def bake_lip_tracks(track, result: LipSyncResult, offset: float = 0.0, tolerance: float = 0.01,
-                    interp: str = "linear"):
+def bake_lip_tracks(
+    track,
+    result: LipSyncResult,
+    offset: float = 0.0,
+    tolerance: float = 0.01,
+    interp: str = "linear",
+):
     """The lip-driven activations as editable muscle keyframe tracks (for
     ``commands.BakeLipTrack``): one track per driven muscle, within ``tolerance`` of every frame,
     on timeline time (track time minus the lip source's ``offset``)."""
@@ -560,7 +670,9 @@ class LipStream:
 
     WARMUP = 12  # found frames before the running neutral reference is frozen
 
-    def __init__(self, gains: Gains, known=None, warmup: int = WARMUP, fraction: float | None = None):
+    def __init__(
+        self, gains: Gains, known=None, warmup: int = WARMUP, fraction: float | None = None
+    ):
         self.gains = gains
         self.known = None if known is None else set(known)
         self.warmup = int(warmup)
@@ -583,8 +695,9 @@ class LipStream:
             if len(self.rows) >= self.warmup:
                 self.p0 = p0
         acts = activations_from_features(self.gains, features(normalise(arrays, p0)))
-        return self._ease({m: float(a[0]) for m, a in acts.items()
-                           if self.known is None or m in self.known}, t)
+        return self._ease(
+            {m: float(a[0]) for m, a in acts.items() if self.known is None or m in self.known}, t
+        )
 
 
 class StreamEase:
@@ -592,28 +705,35 @@ class StreamEase:
     activations of a frame with lips, or None for a frame without; returns the activations to
     show. Same constants and formulas, so a stream and a whole track ease identically."""
 
-    def __init__(self, hold: float = EASE_HOLD_S, ease_out: float = EASE_OUT_S,
-                 ease_in: float = EASE_IN_S):
+    def __init__(
+        self, hold: float = EASE_HOLD_S, ease_out: float = EASE_OUT_S, ease_in: float = EASE_IN_S
+    ):
         self.hold, self.ease_out, self.ease_in = hold, ease_out, ease_in
-        self.last: dict[str, float] | None = None   # measured activations of the last lips
+        self.last: dict[str, float] | None = None  # measured activations of the last lips
         self.t_found = 0.0
         self.t_missing: float | None = None
-        self.filled: dict[str, float] = {}          # what the last frame without lips showed
+        self.filled: dict[str, float] = {}  # what the last frame without lips showed
 
     def __call__(self, acts: dict[str, float] | None, t: float) -> dict[str, float]:
         if acts is None:
             if self.last is None:
                 self.filled = {}
             else:
-                k = 1.0 - float(_smoothstep(np.array((t - self.t_found - self.hold)
-                                                     / max(self.ease_out, 1e-9))))
+                k = 1.0 - float(
+                    _smoothstep(np.array((t - self.t_found - self.hold) / max(self.ease_out, 1e-9)))
+                )
                 self.filled = {m: k * v for m, v in self.last.items()}
             self.t_missing = t
             return dict(self.filled)
-        w = 1.0 if self.t_missing is None else float(
-            _smoothstep(np.array((t - self.t_missing) / max(self.ease_in, 1e-9))))
-        out = {m: w * acts.get(m, 0.0) + (1.0 - w) * self.filled.get(m, 0.0)
-               for m in set(acts) | set(self.filled)}
+        w = (
+            1.0
+            if self.t_missing is None
+            else float(_smoothstep(np.array((t - self.t_missing) / max(self.ease_in, 1e-9))))
+        )
+        out = {
+            m: w * acts.get(m, 0.0) + (1.0 - w) * self.filled.get(m, 0.0)
+            for m in set(acts) | set(self.filled)
+        }
         self.last, self.t_found = dict(acts), t
         return out
 
@@ -658,8 +778,9 @@ def group_members(group: str, names) -> list[str]:
     return [n for n in (f"{group}_l", f"{group}_r") if n in names]
 
 
-def response_matrix(mesh: FaceMesh, deform: DeformFn, names, camera: Camera, size,
-                    level: float = 0.5) -> tuple[list[str], np.ndarray]:
+def response_matrix(
+    mesh: FaceMesh, deform: DeformFn, names, camera: Camera, size, level: float = 0.5
+) -> tuple[list[str], np.ndarray]:
     """How each muscle group moves the 3D lips: ``J[k, g] = d q_k / d a_g`` (secant from rest to
     ``level``), k over :data:`FIT_PARAMS`. Returns (groups present, J (6, G))."""
     meas = LipMeasurer(mesh, camera, size)
@@ -706,9 +827,16 @@ GAINS_VERSION = 1
 DEFAULT_GAINS_FILE = "lipsync_gains.json"
 
 
-def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera | None = None,
-                         size=(640, 640), samples: int = 1200, seed: int = 0,
-                         refine: bool = True) -> Gains:
+def derive_default_gains(
+    mesh: FaceMesh,
+    deform: DeformFn,
+    names,
+    camera: Camera | None = None,
+    size=(640, 640),
+    samples: int = 1200,
+    seed: int = 0,
+    refine: bool = True,
+) -> Gains:
     """Default gains for a head, from the head alone (no video).
 
     The calibration of :func:`calibrate` run on synthetic lip changes drawn independently and
@@ -752,30 +880,46 @@ def derive_default_gains(mesh: FaceMesh, deform: DeformFn, names, camera: Camera
         for gi, g in enumerate(groups):
             a = acts1.get(group_members(g, names)[0], np.zeros(samples))
             res -= np.outer(a, J[:, gi])
-        shape_rows = _fit_gains(res, feats, J, groups, names,
-                                skip=tuple(f for f in FEATURES if f not in SHAPE_FEATURES))
+        shape_rows = _fit_gains(
+            res, feats, J, groups, names, skip=tuple(f for f in FEATURES if f not in SHAPE_FEATURES)
+        )
         for m, r in shape_rows.items():
             lin.setdefault(m, {}).update(r)
         return Gains(lin)
     resp = LipResponse(mesh, deform, names, camera, size)
     q1 = q.copy()
     q1[:, k:] = np.nan
+
     def late(slot):
         return slot[1] in SHAPE_FEATURES
 
-    x = _fit_nonlinear(resp, q1, feats, _slots_from_gains(Gains(lin), resp.groups, names),
-                       loss="linear", free=lambda s: not late(s))
+    x = _fit_nonlinear(
+        resp,
+        q1,
+        feats,
+        _slots_from_gains(Gains(lin), resp.groups, names),
+        loss="linear",
+        free=lambda s: not late(s),
+    )
     # stage 2: the corner-lift and rounding entries on all the targets, stage 1's fixed;
     # stage 3: the corner muscles' rows (CORNER_GROUPS) together with them, from there; the
     # lip-height and jaw rows keep their stage-1 fit (the figures they serve stay as they were)
     x = _fit_nonlinear(resp, q, feats, x, loss="linear", free=late)
-    x = _fit_nonlinear(resp, q, feats, x, loss="linear",
-                       free=lambda s: late(s) or s[0] in CORNER_GROUPS)
+    x = _fit_nonlinear(
+        resp, q, feats, x, loss="linear", free=lambda s: late(s) or s[0] in CORNER_GROUPS
+    )
     return Gains(_rows_from_slots(x, names))
 
 
-def _fit_gains(q: np.ndarray, feats: Mapping[str, np.ndarray], J: np.ndarray, groups: list[str],
-               names, ridge: float = 1e-3, skip=()) -> dict[str, dict[str, float]]:
+def _fit_gains(
+    q: np.ndarray,
+    feats: Mapping[str, np.ndarray],
+    J: np.ndarray,
+    groups: list[str],
+    names,
+    ridge: float = 1e-3,
+    skip=(),
+) -> dict[str, dict[str, float]]:
     """Steps 2 and 3 of :func:`calibrate`: per-sample bounded least squares for the activations,
     then non-negative least squares of each group's activations on its pattern features
     (features in ``skip`` left out)."""
@@ -810,8 +954,9 @@ class LipResponse:
     Used to fit the gains against the true (non-linear) response.
     """
 
-    def __init__(self, mesh: FaceMesh, deform: DeformFn, names, camera: Camera, size,
-                 levels: int = 21):
+    def __init__(
+        self, mesh: FaceMesh, deform: DeformFn, names, camera: Camera, size, levels: int = 21
+    ):
         self.idx = lip_landmarks(mesh)
         self.camera, self.size = camera, tuple(size)
         self.groups = [g for g in PATTERN if group_members(g, names)]
@@ -847,9 +992,14 @@ def _pattern_slots(groups) -> list[tuple[str, str]]:
     return [(g, f) for g in groups for f in PATTERN[g]]
 
 
-def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, np.ndarray],
-                   start: dict[tuple[str, str], float], loss: str = "soft_l1",
-                   free=None) -> dict[tuple[str, str], float]:
+def _fit_nonlinear(
+    resp: LipResponse,
+    q_target: np.ndarray,
+    feats: Mapping[str, np.ndarray],
+    start: dict[tuple[str, str], float],
+    loss: str = "soft_l1",
+    free=None,
+) -> dict[tuple[str, str], float]:
     """Gains (>= 0, on the sparse pattern) minimising the 3D-vs-target lip differences through
     the true response (scipy ``least_squares``, robust loss so a few tracking glitches do not
     steer the fit). q_target (T, 6) in the order of FIT_PARAMS (NaN: that target not used).
@@ -869,8 +1019,12 @@ def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, 
     def residual(x):
         acts = (F * x[None, :]) @ G
         q = resp.q(acts)
-        return np.concatenate([np.where(use[:, i], np.nan_to_num(q[k]) - target[:, i], 0.0)
-                               for i, k in enumerate(FIT_PARAMS)])
+        return np.concatenate(
+            [
+                np.where(use[:, i], np.nan_to_num(q[k]) - target[:, i], 0.0)
+                for i, k in enumerate(FIT_PARAMS)
+            ]
+        )
 
     x_all = np.array([start.get(s, 0.0) for s in slots])
     # an entry whose feature never occurs in these frames is not determined by them: it keeps
@@ -885,8 +1039,15 @@ def _fit_nonlinear(resp: LipResponse, q_target: np.ndarray, feats: Mapping[str, 
         x[fit] = xf
         return residual(x)
 
-    sol = least_squares(residual_free, x0, bounds=(0.0, np.inf), loss=loss, f_scale=0.02,
-                        diff_step=1e-3, max_nfev=200)
+    sol = least_squares(
+        residual_free,
+        x0,
+        bounds=(0.0, np.inf),
+        loss=loss,
+        f_scale=0.02,
+        diff_step=1e-3,
+        max_nfev=200,
+    )
     x_all[fit] = sol.x
     return {s: float(v) for s, v in zip(slots, x_all)}
 
@@ -908,8 +1069,15 @@ def _slots_from_gains(gains: Gains, groups, names) -> dict[tuple[str, str], floa
     return out
 
 
-def calibrate(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, names,
-              camera: Camera | None = None, size=(640, 640), base: Gains | None = None) -> Gains:
+def calibrate(
+    result: LipSyncResult,
+    mesh: FaceMesh,
+    deform: DeformFn,
+    names,
+    camera: Camera | None = None,
+    size=(640, 640),
+    base: Gains | None = None,
+) -> Gains:
     """Fit S so the 3D lips follow this track (beyond the paper).
 
     The fidelity residual of every frame with lips (3D minus video normalised parameters,
@@ -923,8 +1091,15 @@ def calibrate(result: LipSyncResult, mesh: FaceMesh, deform: DeformFn, names,
         raise ValueError("the lip track has no frame with lips: nothing to calibrate on")
     resp = LipResponse(mesh, deform, names, camera, size)
     base = base or default_gains()
-    q = np.stack([np.asarray(result.q_video[k][found], float) if k in ("lift", "round")
-                  else np.nan_to_num(result.q_video[k][found]) for k in FIT_PARAMS], axis=1)
+    q = np.stack(
+        [
+            np.asarray(result.q_video[k][found], float)
+            if k in ("lift", "round")
+            else np.nan_to_num(result.q_video[k][found])
+            for k in FIT_PARAMS
+        ],
+        axis=1,
+    )
     feats = features({k: v[found] for k, v in result.q_video.items()})
     x = _fit_nonlinear(resp, q, feats, _slots_from_gains(base, resp.groups, names))
     return Gains(_rows_from_slots(x, names), base.neutral_frame, base.relaxed_fraction)
@@ -939,16 +1114,24 @@ def _main(argv=None) -> int:
     from .head import load_default_head
     from .placement import muscles_for
 
-    ap = argparse.ArgumentParser(prog="python -m nurbsface.core.lipsync",
-                                 description="derive the default lip-sync gains of the built-in head")
+    ap = argparse.ArgumentParser(
+        prog="python -m nurbsface.core.lipsync",
+        description="derive the default lip-sync gains of the built-in head",
+    )
     ap.add_argument("--out", default=str(resource_path(DEFAULT_GAINS_FILE)))
     args = ap.parse_args(argv)
     mesh = load_default_head()
     ms = muscles_for(mesh)
     g = derive_default_gains(mesh, ms.deform, ms.names)
-    atomic_write_json(args.out, {"format": GAINS_FORMAT, "version": GAINS_VERSION,
-                                 "doc": "derive_default_gains on the built-in head",
-                                 "gains": g.to_dict()})
+    atomic_write_json(
+        args.out,
+        {
+            "format": GAINS_FORMAT,
+            "version": GAINS_VERSION,
+            "doc": "derive_default_gains on the built-in head",
+            "gains": g.to_dict(),
+        },
+    )
     print(f"wrote {args.out}")
     return 0
 

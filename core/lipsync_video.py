@@ -46,10 +46,12 @@ def _label(img: np.ndarray, text: str, y: int, scale: float = 0.5) -> None:
     import cv2
 
     s = max(1, int(round(img.shape[0] / 360)))
-    cv2.putText(img, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, scale * s, (0, 0, 0), 3 * s,
-                cv2.LINE_AA)
-    cv2.putText(img, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, scale * s, (255, 255, 255), s,
-                cv2.LINE_AA)
+    cv2.putText(
+        img, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, scale * s, (0, 0, 0), 3 * s, cv2.LINE_AA
+    )
+    cv2.putText(
+        img, text, (8, y), cv2.FONT_HERSHEY_SIMPLEX, scale * s, (255, 255, 255), s, cv2.LINE_AA
+    )
 
 
 def default_rig(mesh: FaceMesh | None = None, muscle_set=None):
@@ -64,10 +66,20 @@ def default_rig(mesh: FaceMesh | None = None, muscle_set=None):
     return mesh, muscle_set
 
 
-def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = None,
-                   muscle_set=None, gains: L.Gains | None = None, calibrate: bool = False,
-                   progress: ProgressFn | None = None, force: bool = True,
-                   head_size: int | None = None, antialias: bool = False) -> LipSyncRun:
+def render_lipsync(
+    video_path,
+    out_path,
+    *,
+    track=None,
+    mesh: FaceMesh | None = None,
+    muscle_set=None,
+    gains: L.Gains | None = None,
+    calibrate: bool = False,
+    progress: ProgressFn | None = None,
+    force: bool = True,
+    head_size: int | None = None,
+    antialias: bool = False,
+) -> LipSyncRun:
     """Analyse ``video_path`` (or use ``track``), drive the head and write the side-by-side MP4.
 
     The output has the input's frame count and frame rate; audio passes through when the input
@@ -82,6 +94,7 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
     seconds: dict[str, float] = {}
     reader = open_video(video_path)
     if track is None:
+
         def sub(done, total, label=""):
             report(progress, done, 2 * max(total, 1), label or "analysing lips")
 
@@ -99,8 +112,9 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
     camera = L.view_camera(mesh, HEAD_VIEW)
     if calibrate:
         t1 = time.perf_counter()
-        gains = L.calibrate(result, mesh, muscle_set.deform, muscle_set.names, camera, size,
-                            base=gains)
+        gains = L.calibrate(
+            result, mesh, muscle_set.deform, muscle_set.names, camera, size, base=gains
+        )
         result = L.drive(track, gains)
         seconds["calibration"] = time.perf_counter() - t1
 
@@ -113,9 +127,12 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
     t_loop = time.perf_counter()
     t_deform = t_render = 0.0
     written = 0
-    with OffscreenRenderer(mesh, size, HEAD_VIEW, antialias=antialias, cull=True) as rend, \
-            VideoWriter(out_path, reader.fps, (out_w, out_h), audio_from=video_path,
-                        force=force) as writer:
+    with (
+        OffscreenRenderer(mesh, size, HEAD_VIEW, antialias=antialias, cull=True) as rend,
+        VideoWriter(
+            out_path, reader.fps, (out_w, out_h), audio_from=video_path, force=force
+        ) as writer,
+    ):
         for i, frame in enumerate(reader):
             rec = frames[i] if i < n else None
             ta = time.perf_counter()
@@ -131,14 +148,20 @@ def render_lipsync(video_path, out_path, *, track=None, mesh: FaceMesh | None = 
             left = draw_lip_overlay(frame, rec) if rec is not None else frame.copy()
             canvas = np.zeros((out_h, out_w, 3), np.uint8)
             canvas[: left.shape[0], : left.shape[1]] = left
-            canvas[:side, reader.size[0]:] = head
-            right = canvas[:, reader.size[0]:]
+            canvas[:side, reader.size[0] :] = head
+            right = canvas[:, reader.size[0] :]
             _label(right, f"3D head  frame {i}", 20 * max(1, out_h // 360))
             if rec is not None and rec.found:
                 q3 = meas.q_points(pts[i])
-                err = {k: abs(float(q3[k]) - float(result.q_video[k][i])) for k in L.FIDELITY_PARAMS}
-                _label(right, "fidelity  w {w:.0%}  h1 {h1:.0%}  h2 {h2:.0%}  gap {gap:.0%}".format(**err),
-                       out_h - 12, 0.45)
+                err = {
+                    k: abs(float(q3[k]) - float(result.q_video[k][i])) for k in L.FIDELITY_PARAMS
+                }
+                _label(
+                    right,
+                    "fidelity  w {w:.0%}  h1 {h1:.0%}  h2 {h2:.0%}  gap {gap:.0%}".format(**err),
+                    out_h - 12,
+                    0.45,
+                )
             else:
                 _label(right, "no lips: held, easing to neutral", out_h - 12, 0.45)
             writer.write(canvas)

@@ -32,11 +32,21 @@ MESH_SUFFIXES = (".obj", ".ply", ".stl", ".gltf", ".glb")
 #: Landmarks every face mesh needs (the built-in head has more).
 LANDMARK_NAMES = (
     "forehead",
-    "brow_inner_l", "brow_inner_r", "brow_outer_l", "brow_outer_r",
-    "eye_inner_l", "eye_inner_r", "eye_outer_l", "eye_outer_r",
+    "brow_inner_l",
+    "brow_inner_r",
+    "brow_outer_l",
+    "brow_outer_r",
+    "eye_inner_l",
+    "eye_inner_r",
+    "eye_outer_l",
+    "eye_outer_r",
     "nose_tip",
-    "mouth_corner_l", "mouth_corner_r",
-    "upper_lip_top", "upper_lip_bottom", "lower_lip_top", "lower_lip_bottom",
+    "mouth_corner_l",
+    "mouth_corner_r",
+    "upper_lip_top",
+    "upper_lip_bottom",
+    "lower_lip_top",
+    "lower_lip_bottom",
     "chin",
 )
 
@@ -66,9 +76,13 @@ def validate_mesh_arrays(vertices, faces, source="mesh") -> tuple[np.ndarray, np
     except (TypeError, ValueError) as exc:
         raise FileFormatError(source, f"not a triangle mesh ({exc})") from None
     if v.ndim != 2 or v.shape[1] != 3 or v.shape[0] < 3:
-        raise FileFormatError(source, f"needs an (n, 3) vertex array, got shape {v.shape}", "vertices")
+        raise FileFormatError(
+            source, f"needs an (n, 3) vertex array, got shape {v.shape}", "vertices"
+        )
     if f.ndim != 2 or f.shape[1] != 3 or f.shape[0] < 1:
-        raise FileFormatError(source, f"needs an (m, 3) triangle array, got shape {f.shape}", "faces")
+        raise FileFormatError(
+            source, f"needs an (m, 3) triangle array, got shape {f.shape}", "faces"
+        )
     if not np.issubdtype(f.dtype, np.integer):
         if not np.all(np.isfinite(f)) or np.any(f != np.round(f)):
             raise FileFormatError(source, "face indices are not integers", "faces")
@@ -76,13 +90,18 @@ def validate_mesh_arrays(vertices, faces, source="mesh") -> tuple[np.ndarray, np
     bad_v = ~np.all(np.isfinite(v), axis=1)
     if bad_v.any():
         i = int(np.nonzero(bad_v)[0][0])
-        raise FileFormatError(source, f"{int(bad_v.sum())} vertices are NaN or infinite (first: vertex {i})",
-                              "vertices")
+        raise FileFormatError(
+            source,
+            f"{int(bad_v.sum())} vertices are NaN or infinite (first: vertex {i})",
+            "vertices",
+        )
     if f.min() < 0 or f.max() >= v.shape[0]:
         j = int(np.nonzero((f < 0).any(axis=1) | (f >= v.shape[0]).any(axis=1))[0][0])
         raise FileFormatError(
-            source, f"face {j} refers to vertex {f[j].tolist()} but there are {v.shape[0]} vertices",
-            "faces")
+            source,
+            f"face {j} refers to vertex {f[j].tolist()} but there are {v.shape[0]} vertices",
+            "faces",
+        )
     return v.copy(), f.copy()
 
 
@@ -109,7 +128,8 @@ class FaceMesh:
 
     def __post_init__(self):
         self.vertices, self.faces = validate_mesh_arrays(
-            self.vertices, self.faces, self.source or self.name)
+            self.vertices, self.faces, self.source or self.name
+        )
         self.groups = {k: np.asarray(v, dtype=np.int64) for k, v in self.groups.items()}
         self._normals = None
 
@@ -141,9 +161,15 @@ class FaceMesh:
         return {k: self.vertices[i] for k, i in self.landmarks.items()}
 
     def copy(self, vertices: np.ndarray | None = None) -> FaceMesh:
-        return FaceMesh(self.vertices if vertices is None else vertices, self.faces,
-                        dict(self.groups), self.vertex_colors, dict(self.landmarks), self.source,
-                        self.name)
+        return FaceMesh(
+            self.vertices if vertices is None else vertices,
+            self.faces,
+            dict(self.groups),
+            self.vertex_colors,
+            dict(self.landmarks),
+            self.source,
+            self.name,
+        )
 
 
 # --------------------------------------------------------------------------- OBJ
@@ -170,8 +196,10 @@ def _check_size(path: Path, limit: int, what: str) -> None:
     if not stat.S_ISREG(st.st_mode):
         raise FileFormatError(path, f"is not a regular file (a device or pipe), not a {what}")
     if st.st_size > limit:
-        raise FileFormatError(path, f"is {st.st_size / 1e6:.0f} MB, larger than a {what} can be "
-                              f"({limit / 1e6:.0f} MB)")
+        raise FileFormatError(
+            path,
+            f"is {st.st_size / 1e6:.0f} MB, larger than a {what} can be ({limit / 1e6:.0f} MB)",
+        )
 
 
 def _load_obj(path: Path) -> FaceMesh:
@@ -207,10 +235,14 @@ def _load_obj(path: Path) -> FaceMesh:
                 try:
                     i = int(s)
                 except ValueError:
-                    raise FileFormatError(path, f"line {lineno}: bad face index {tok[:40]!r}") from None
+                    raise FileFormatError(
+                        path, f"line {lineno}: bad face index {tok[:40]!r}"
+                    ) from None
                 if i == 0 or abs(i) > _MAX_OBJ_INDEX:
-                    raise FileFormatError(path, f"line {lineno}: face index {s[:24]} out of range "
-                                          "(OBJ indices start at 1)")
+                    raise FileFormatError(
+                        path,
+                        f"line {lineno}: face index {s[:24]} out of range (OBJ indices start at 1)",
+                    )
                 idx.append(i - 1 if i > 0 else len(verts) + i)
             if len(idx) < 3:
                 raise FileFormatError(path, f"line {lineno}: a face needs at least 3 vertices")
@@ -284,12 +316,17 @@ def load_mesh(path, landmarks=None) -> FaceMesh:
         raise FileFormatError(path, "is a folder, not a mesh file")
     suffix = path.suffix.lower()
     if suffix not in MESH_SUFFIXES:
-        raise FileFormatError(path, f"unknown mesh format {suffix!r} (use one of {', '.join(MESH_SUFFIXES)})")
+        raise FileFormatError(
+            path, f"unknown mesh format {suffix!r} (use one of {', '.join(MESH_SUFFIXES)})"
+        )
     _check_size(path, MAX_MESH_BYTES, "mesh file")
     mesh = _load_obj(path) if suffix == ".obj" else _load_trimesh(path)
     if mesh.n_vertices > MAX_VERTICES or mesh.n_faces > 2 * MAX_VERTICES:
-        raise FileFormatError(path, f"{mesh.n_vertices} vertices, {mesh.n_faces} faces: more than "
-                              f"a head mesh can have here ({MAX_VERTICES} vertices)")
+        raise FileFormatError(
+            path,
+            f"{mesh.n_vertices} vertices, {mesh.n_faces} faces: more than "
+            f"a head mesh can have here ({MAX_VERTICES} vertices)",
+        )
     if landmarks is not None:
         mesh.landmarks = load_landmarks(landmarks, mesh.n_vertices)
         check_landmark_geometry(mesh.vertices, mesh.landmarks, landmarks)
@@ -311,8 +348,16 @@ def load_landmarks(path, n_vertices: int | None = None, required=LANDMARK_NAMES)
 def check_landmark_geometry(vertices: np.ndarray, landmarks: dict[str, int], source) -> None:
     """The landmarks make a face the muscle placement can use: two separate eyes side by side,
     the mouth below the eyes, two separate mouth corners. FileFormatError naming ``source``."""
-    need = ("eye_inner_l", "eye_outer_l", "eye_inner_r", "eye_outer_r", "mouth_corner_l",
-            "mouth_corner_r", "upper_lip_bottom", "lower_lip_top")
+    need = (
+        "eye_inner_l",
+        "eye_outer_l",
+        "eye_inner_r",
+        "eye_outer_r",
+        "mouth_corner_l",
+        "mouth_corner_r",
+        "upper_lip_bottom",
+        "lower_lip_top",
+    )
     if any(k not in landmarks for k in need):
         return  # the missing ones are reported where they are needed
     v = np.asarray(vertices, float)
@@ -328,16 +373,22 @@ def check_landmark_geometry(vertices: np.ndarray, landmarks: dict[str, int], sou
         raise FileFormatError(source, "the left and right eye are at the same place", "landmarks")
     x = x / xn
     if abs(float(up @ x)) > 0.95:
-        raise FileFormatError(source, "the eyes are one above the other, not side by side "
-                              "(the mesh must be y up, facing +z)", "landmarks")
+        raise FileFormatError(
+            source,
+            "the eyes are one above the other, not side by side (the mesh must be y up, facing +z)",
+            "landmarks",
+        )
     y = up - (up @ x) * x
     y /= np.linalg.norm(y)
     mc = (p["upper_lip_bottom"] + p["lower_lip_top"]) / 2
     if not float(((el + er) / 2 - mc) @ y) > eps:
-        raise FileFormatError(source, "the mouth is not below the eyes (the mesh must be y up)",
-                              "landmarks")
-    if landmarks["mouth_corner_l"] == landmarks["mouth_corner_r"] or \
-            float(np.linalg.norm(p["mouth_corner_l"] - p["mouth_corner_r"])) <= eps:
+        raise FileFormatError(
+            source, "the mouth is not below the eyes (the mesh must be y up)", "landmarks"
+        )
+    if (
+        landmarks["mouth_corner_l"] == landmarks["mouth_corner_r"]
+        or float(np.linalg.norm(p["mouth_corner_l"] - p["mouth_corner_r"])) <= eps
+    ):
         raise FileFormatError(source, "both mouth corners are on the same vertex", "landmarks")
 
 
@@ -349,10 +400,15 @@ def landmarks_from_dict(data, source, n_vertices=None, required=LANDMARK_NAMES) 
     out: dict[str, int] = {}
     for k, v in lm.items():
         if isinstance(v, bool) or not isinstance(v, int):
-            raise FileFormatError(source, f"vertex index must be an integer, got {v!r}", f"landmarks.{k}")
+            raise FileFormatError(
+                source, f"vertex index must be an integer, got {v!r}", f"landmarks.{k}"
+            )
         if v < 0 or (n_vertices is not None and v >= n_vertices):
-            raise FileFormatError(source, f"vertex index {v} out of range (mesh has {n_vertices} vertices)",
-                                  f"landmarks.{k}")
+            raise FileFormatError(
+                source,
+                f"vertex index {v} out of range (mesh has {n_vertices} vertices)",
+                f"landmarks.{k}",
+            )
         out[str(k)] = int(v)
     missing = [n for n in required if n not in out]
     if missing:
@@ -361,8 +417,11 @@ def landmarks_from_dict(data, source, n_vertices=None, required=LANDMARK_NAMES) 
 
 
 def landmarks_to_dict(landmarks: dict[str, int]) -> dict:
-    return {"format": LANDMARKS_FORMAT, "version": LANDMARKS_VERSION,
-            "landmarks": {k: int(v) for k, v in landmarks.items()}}
+    return {
+        "format": LANDMARKS_FORMAT,
+        "version": LANDMARKS_VERSION,
+        "landmarks": {k: int(v) for k, v in landmarks.items()},
+    }
 
 
 def save_landmarks(path, landmarks: dict[str, int]) -> None:

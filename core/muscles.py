@@ -37,11 +37,25 @@ from .jsonio import Reader, check_header, read_json
 from .nurbs import NurbsCurve, rational_points, uniform_params
 
 __all__ = [
-    "FORMAT", "VERSION",
-    "radial_factor", "angular_factor", "sphincter_factor", "rodrigues", "spiral_similarity",
-    "spiral_matrix", "spiral_matrices", "waters_code_displacement", "smoothstep",
-    "FaceInfo", "Control", "LinearMuscle", "SphincterMuscle", "JawControl", "LipSeal",
-    "MuscleSet", "CONTROL_TYPES",
+    "FORMAT",
+    "VERSION",
+    "radial_factor",
+    "angular_factor",
+    "sphincter_factor",
+    "rodrigues",
+    "spiral_similarity",
+    "spiral_matrix",
+    "spiral_matrices",
+    "waters_code_displacement",
+    "smoothstep",
+    "FaceInfo",
+    "Control",
+    "LinearMuscle",
+    "SphincterMuscle",
+    "JawControl",
+    "LipSeal",
+    "MuscleSet",
+    "CONTROL_TYPES",
 ]
 
 FORMAT = "nurbsface-muscles"
@@ -141,7 +155,11 @@ def spiral_matrices(a, b, b2, eps: float = 1e-9) -> np.ndarray:
     k = np.zeros((len(n), 3, 3))
     k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -n[:, 2], n[:, 1], -n[:, 0]
     k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = n[:, 2], -n[:, 1], n[:, 0]
-    rot = np.eye(3)[None] + np.sin(theta)[:, None, None] * k + (1.0 - np.cos(theta))[:, None, None] * (k @ k)
+    rot = (
+        np.eye(3)[None]
+        + np.sin(theta)[:, None, None] * k
+        + (1.0 - np.cos(theta))[:, None, None] * (k @ k)
+    )
     return s[:, None, None] * rot - np.eye(3)[None]
 
 
@@ -175,11 +193,28 @@ class FaceInfo:
     neutral distance).
     """
 
-    FIELDS = ("origin", "axes", "scale", "upper_lip_bottom", "lower_lip_top", "mouth_corner_l",
-              "mouth_corner_r", "jaw_pivot")
+    FIELDS = (
+        "origin",
+        "axes",
+        "scale",
+        "upper_lip_bottom",
+        "lower_lip_top",
+        "mouth_corner_l",
+        "mouth_corner_r",
+        "jaw_pivot",
+    )
 
-    def __init__(self, origin, axes, scale, upper_lip_bottom, lower_lip_top, mouth_corner_l,
-                 mouth_corner_r, jaw_pivot):
+    def __init__(
+        self,
+        origin,
+        axes,
+        scale,
+        upper_lip_bottom,
+        lower_lip_top,
+        mouth_corner_l,
+        mouth_corner_r,
+        jaw_pivot,
+    ):
         self.origin = np.asarray(origin, float).reshape(3)
         self.axes = np.asarray(axes, float).reshape(3, 3)
         self.scale = float(scale)
@@ -206,8 +241,15 @@ class FaceInfo:
     def from_dict(cls, d, source="face") -> FaceInfo:
         if not isinstance(d, dict):
             raise FileFormatError(source, "must be an object", "face")
-        shapes = {"origin": (3,), "axes": (3, 3), "upper_lip_bottom": (3,), "lower_lip_top": (3,),
-                  "mouth_corner_l": (3,), "mouth_corner_r": (3,), "jaw_pivot": (3,)}
+        shapes = {
+            "origin": (3,),
+            "axes": (3, 3),
+            "upper_lip_bottom": (3,),
+            "lower_lip_top": (3,),
+            "mouth_corner_l": (3,),
+            "mouth_corner_r": (3,),
+            "jaw_pivot": (3,),
+        }
         kw: dict[str, Any] = {}
         for k in cls.FIELDS:
             if k not in d:
@@ -224,8 +266,14 @@ class FaceInfo:
         q[..., 0] *= -1
         return q @ self.axes + self.origin
 
-    def lower_weight(self, vertices, band_mid: float, band_side: float,
-                     side_start: float = 0.85, side_end: float = 1.6) -> np.ndarray:
+    def lower_weight(
+        self,
+        vertices,
+        band_mid: float,
+        band_side: float,
+        side_start: float = 0.85,
+        side_end: float = 1.6,
+    ) -> np.ndarray:
         """Smooth 0..1 weight of "below the mouth" (1 = lower lip / jaw side) for ``(k, 3)`` points.
 
         The dividing surface is the plane through the jaw axis (x through ``jaw_pivot``) and the
@@ -251,7 +299,9 @@ class FaceInfo:
         coef = np.polyfit([cr[0], m[0], cl[0]], [hc[0], 0.0, hc[1]], 2)
         half = max(0.5 * abs(cl[0] - cr[0]), _EPS)
         t = np.abs(q[:, 0] - m[0]) / half
-        h = h - np.polyval(coef, np.clip(q[:, 0], cr[0], cl[0])) * (1.0 - smoothstep((t - 1.0) / 0.6))
+        h = h - np.polyval(coef, np.clip(q[:, 0], cr[0], cl[0])) * (
+            1.0 - smoothstep((t - 1.0) / 0.6)
+        )
         # the band between the lips never exceeds the lips' separation across the surface, so
         # the upper lip edge gets weight 0 and the lower lip edge 1
         lips = self.to_local(np.stack([self.upper_lip_bottom, self.lower_lip_top]))
@@ -259,7 +309,9 @@ class FaceInfo:
         sep = hl[1] - hl[0]
         if sep > 0:
             band_mid = min(band_mid, 0.98 * sep)
-        band = band_mid + (band_side - band_mid) * smoothstep((t - side_start) / (side_end - side_start))
+        band = band_mid + (band_side - band_mid) * smoothstep(
+            (t - side_start) / (side_end - side_start)
+        )
         return smoothstep(0.5 + h / np.maximum(band, _EPS))
 
 
@@ -330,8 +382,10 @@ class Control:
     # -- editing
     def get_param(self, param: str):
         if param not in self.PARAMS and param != "control_points":
-            raise KeyError(f"{self.TYPE} muscle {self.name!r} has no parameter {param!r}; "
-                           f"parameters: {', '.join(self.PARAMS)}")
+            raise KeyError(
+                f"{self.TYPE} muscle {self.name!r} has no parameter {param!r}; "
+                f"parameters: {', '.join(self.PARAMS)}"
+            )
         v = getattr(self, param)
         return v.copy() if isinstance(v, np.ndarray) else v
 
@@ -409,7 +463,11 @@ def _common_fields(d, source, cls) -> dict:
         elif kind == "int":
             kw[p] = Reader(source).integer(v, f"{f}.{p}", spec[1], spec[2])
         elif kind == "str":
-            kw[p] = Reader(source).string(v, f"{f}.{p}") if spec[1] is None else Reader(source).choice(v, f"{f}.{p}", spec[1])
+            kw[p] = (
+                Reader(source).string(v, f"{f}.{p}")
+                if spec[1] is None
+                else Reader(source).choice(v, f"{f}.{p}", spec[1])
+            )
         elif kind == "bool":
             if not isinstance(v, bool):
                 raise FileFormatError(source, f"must be true or false, got {v!r}", f"{f}.{p}")
@@ -461,9 +519,25 @@ class LinearMuscle(Control):
         "lining": ("float", 0.0, 1.0, 0.0),
     }
 
-    def __init__(self, name, control_points, degree=2, reference=0, current=0, K=1.0,
-                 zone_angle=45.0, rs=1.0, rf=2.0, gain=2.0, samples=16, zone_axis="centroid",
-                 lip="both", fat=(), weights0=None, lining=0.0):
+    def __init__(
+        self,
+        name,
+        control_points,
+        degree=2,
+        reference=0,
+        current=0,
+        K=1.0,
+        zone_angle=45.0,
+        rs=1.0,
+        rf=2.0,
+        gain=2.0,
+        samples=16,
+        zone_axis="centroid",
+        lip="both",
+        fat=(),
+        weights0=None,
+        lining=0.0,
+    ):
         super().__init__(name)
         self.control_points = np.array(control_points, dtype=float)
         self.degree = int(degree)
@@ -478,8 +552,9 @@ class LinearMuscle(Control):
         self.zone_axis = zone_axis
         self.lip = lip
         self.lining = float(lining)
-        self.fat: list[_Fat] = [{"index": int(f["index"]), "coupling": float(f["coupling"])}
-                                for f in fat]
+        self.fat: list[_Fat] = [
+            {"index": int(f["index"]), "coupling": float(f["coupling"])} for f in fat
+        ]
         n = len(self.control_points)
         self.weights0 = np.ones(n) if weights0 is None else np.array(weights0, dtype=float)
 
@@ -509,8 +584,11 @@ class LinearMuscle(Control):
         return g
 
     def to_dict(self) -> dict:
-        d: dict[str, Any] = {"name": self.name, "type": self.TYPE,
-                             "control_points": np.round(self.control_points, 6).tolist()}
+        d: dict[str, Any] = {
+            "name": self.name,
+            "type": self.TYPE,
+            "control_points": np.round(self.control_points, 6).tolist(),
+        }
         for p in self.PARAMS:
             d[p] = getattr(self, p)
         d["fat"] = [dict(f) for f in self.fat]
@@ -525,25 +603,39 @@ class LinearMuscle(Control):
         pts = Reader(source).numbers(d.get("control_points"), f"{f}.control_points", (None, 3))
         n = len(pts)
         if not 3 <= n <= 5:
-            raise FileFormatError(source, f"a linear muscle has 3 to 5 control points, got {n}",
-                                  f"{f}.control_points")
+            raise FileFormatError(
+                source, f"a linear muscle has 3 to 5 control points, got {n}", f"{f}.control_points"
+            )
         if kw["degree"] >= n:
-            raise FileFormatError(source, f"degree {kw['degree']} needs more than {n} control points",
-                                  f"{f}.degree")
+            raise FileFormatError(
+                source, f"degree {kw['degree']} needs more than {n} control points", f"{f}.degree"
+            )
         for k in ("reference", "current"):
             if kw[k] >= n:
                 raise FileFormatError(source, f"index {kw[k]} out of range 0..{n - 1}", f"{f}.{k}")
         if not kw["rs"] > 0 or not kw["rf"] > kw["rs"]:
-            raise FileFormatError(source, f"need 0 < rs < rf, got rs={kw['rs']}, rf={kw['rf']}", f"{f}.rf")
+            raise FileFormatError(
+                source, f"need 0 < rs < rf, got rs={kw['rs']}, rf={kw['rf']}", f"{f}.rf"
+            )
         fat = d.get("fat", [])
         if not isinstance(fat, list):
             raise FileFormatError(source, "must be a list", f"{f}.fat")
         fl = []
         for i, e in enumerate(fat):
             if not isinstance(e, dict):
-                raise FileFormatError(source, "must be an object {index, coupling}", f"{f}.fat[{i}]")
-            fl.append({"index": Reader(source).integer(e.get("index"), f"{f}.fat[{i}].index", 0, n - 1),
-                       "coupling": Reader(source).number(e.get("coupling"), f"{f}.fat[{i}].coupling", 0.0, 100.0)})
+                raise FileFormatError(
+                    source, "must be an object {index, coupling}", f"{f}.fat[{i}]"
+                )
+            fl.append(
+                {
+                    "index": Reader(source).integer(
+                        e.get("index"), f"{f}.fat[{i}].index", 0, n - 1
+                    ),
+                    "coupling": Reader(source).number(
+                        e.get("coupling"), f"{f}.fat[{i}].coupling", 0.0, 100.0
+                    ),
+                }
+            )
         w0 = None
         if "weights0" in d:
             w0 = Reader(source).numbers(d["weights0"], f"{f}.weights0", (n,))
@@ -566,12 +658,18 @@ class LinearMuscle(Control):
         cosmu = (CA[near] @ axis) / (np.maximum(d[near], _EPS) * max(np.linalg.norm(axis), _EPS))
         mu = np.arccos(np.clip(cosmu, -1.0, 1.0))
         f = np.zeros(len(C))
-        f[near] = self.K * angular_factor(mu, math.radians(self.zone_angle)) * radial_factor(
-            d[near], self.rs, self.rf)
+        f[near] = (
+            self.K
+            * angular_factor(mu, math.radians(self.zone_angle))
+            * radial_factor(d[near], self.rs, self.rf)
+        )
         if self.lip != "both" and np.any(f > 0):
             sel = f > 0
-            w = ctx.face.lower_weight(C[sel], band_mid=max(ctx.face.lip_gap, 1e-3 * ctx.face.scale),
-                                      band_side=0.3 * ctx.face.scale)
+            w = ctx.face.lower_weight(
+                C[sel],
+                band_mid=max(ctx.face.lip_gap, 1e-3 * ctx.face.scale),
+                band_side=0.3 * ctx.face.scale,
+            )
             f[sel] *= w if self.lip == "lower" else 1.0 - w
         F = f[:, None] * CA
         G = None
@@ -589,8 +687,9 @@ class LinearMuscle(Control):
         if G is not None:
             data["G"] = np.ascontiguousarray(G[keep])
             data["up"] = ctx.face.axes[1].copy()
-        return _Binding(idx, F=np.ascontiguousarray(F[keep]), basis=basis, A=A, B=B, P=P,
-                        f=f[keep], **data)
+        return _Binding(
+            idx, F=np.ascontiguousarray(F[keep]), basis=basis, A=A, B=B, P=P, f=f[keep], **data
+        )
 
     @staticmethod
     def _lining(ctx, C, f, bins: int = 49):
@@ -619,12 +718,19 @@ class LinearMuscle(Control):
         if ctx.normals is not None:
             N = np.asarray(ctx.normals, float)[ctx.skin]
             ny, nz = N @ fc.axes[1], N @ fc.axes[2]
-            upper = np.where(np.abs(h) < 0.5 * gap, smoothstep((-0.1 - ny) / 0.3) * (h > -0.5 * gap),
-                             upper)
+            upper = np.where(
+                np.abs(h) < 0.5 * gap, smoothstep((-0.1 - ny) / 0.3) * (h > -0.5 * gap), upper
+            )
         # front-edge candidates: upper side, within 0.025 S above the slit, between the corners,
         # not far behind the mouth centre, moved by the muscle
-        cand = (upper > 0.5) & (h >= 0) & (h < 0.025 * S) & (np.abs(xr) < 1.0) & (
-            q[:, 2] > keys[1, 2] - 0.4 * S) & (f > 0)
+        cand = (
+            (upper > 0.5)
+            & (h >= 0)
+            & (h < 0.025 * S)
+            & (np.abs(xr) < 1.0)
+            & (q[:, 2] > keys[1, 2] - 0.4 * S)
+            & (f > 0)
+        )
         if not np.any(cand):
             return None, None, None, None
         edges = np.linspace(-1.0, 1.0, bins + 1)  # (an odd count: the midline is a column centre)
@@ -648,11 +754,11 @@ class LinearMuscle(Control):
         p1, p2 = front[c1], front[c1 + 1]
         zf = (1 - s) * q[p1, 2] + s * q[p2, 2]
         depth = zf - q[:, 2]
-        t = upper * smoothstep((depth - 0.02 * S) / (0.04 * S))           # behind the front
-        t *= 1.0 - smoothstep((depth - 0.28 * S) / (0.1 * S))              # not the palate
-        t *= 1.0 - smoothstep((h - 0.08 * S) / (0.26 * S))                 # up the back wall
+        t = upper * smoothstep((depth - 0.02 * S) / (0.04 * S))  # behind the front
+        t *= 1.0 - smoothstep((depth - 0.28 * S) / (0.1 * S))  # not the palate
+        t *= 1.0 - smoothstep((h - 0.08 * S) / (0.26 * S))  # up the back wall
         t *= (h > -0.03 * S) * 1.0
-        t *= 1.0 - smoothstep((np.abs(xr) - 0.65) / 0.35)                  # not at the corners
+        t *= 1.0 - smoothstep((np.abs(xr) - 0.65) / 0.35)  # not at the corners
         if ny is not None and nz is not None:  # the lining faces down or back, never forward
             t *= smoothstep((np.maximum(-ny, -nz) - 0.2) / 0.4) * smoothstep((0.6 - nz) / 0.3)
         return t, p1, p2, s
@@ -707,8 +813,19 @@ class SphincterMuscle(Control):
         "samples": ("int", 8, 400, 64),
     }
 
-    def __init__(self, name, control_points, current, gains, degree=3, K=1.0, ra=1.0, rb=1.0,
-                 samples=64, weights0=None):
+    def __init__(
+        self,
+        name,
+        control_points,
+        current,
+        gains,
+        degree=3,
+        K=1.0,
+        ra=1.0,
+        rb=1.0,
+        samples=64,
+        weights0=None,
+    ):
         super().__init__(name)
         self.control_points = np.array(control_points, dtype=float)
         self.current = [int(i) for i in current]
@@ -731,9 +848,13 @@ class SphincterMuscle(Control):
         return np.maximum(w, W_MIN)
 
     def to_dict(self) -> dict:
-        d: dict[str, Any] = {"name": self.name, "type": self.TYPE,
-                             "control_points": np.round(self.control_points, 6).tolist(),
-                             "current": list(self.current), "gains": list(self.gains)}
+        d: dict[str, Any] = {
+            "name": self.name,
+            "type": self.TYPE,
+            "control_points": np.round(self.control_points, 6).tolist(),
+            "current": list(self.current),
+            "gains": list(self.gains),
+        }
         for p in self.PARAMS:
             d[p] = getattr(self, p)
         if not np.all(self.weights0 == 1.0):
@@ -747,15 +868,23 @@ class SphincterMuscle(Control):
         pts = Reader(source).numbers(d.get("control_points"), f"{f}.control_points", (None, 3))
         n = len(pts)
         if n < kw["degree"] + 1 or n < 4:
-            raise FileFormatError(source, f"a closed curve of degree {kw['degree']} needs at least "
-                                  f"{max(4, kw['degree'] + 1)} control points, got {n}", f"{f}.control_points")
+            raise FileFormatError(
+                source,
+                f"a closed curve of degree {kw['degree']} needs at least "
+                f"{max(4, kw['degree'] + 1)} control points, got {n}",
+                f"{f}.control_points",
+            )
         cur = d.get("current")
         gains = d.get("gains")
         if not isinstance(cur, list) or not cur:
-            raise FileFormatError(source, "must be a non-empty list of control point indices", f"{f}.current")
+            raise FileFormatError(
+                source, "must be a non-empty list of control point indices", f"{f}.current"
+            )
         cur = [Reader(source).integer(c, f"{f}.current", 0, n - 1) for c in cur]
         if not isinstance(gains, list) or len(gains) != len(cur):
-            raise FileFormatError(source, "must list one gain per current control point", f"{f}.gains")
+            raise FileFormatError(
+                source, "must list one gain per current control point", f"{f}.gains"
+            )
         gains = [Reader(source).number(g, f"{f}.gains", 0.0, 1e3) for g in gains]
         if not kw["ra"] > 0 or not kw["rb"] > 0:
             raise FileFormatError(source, "ra and rb must be > 0", f"{f}.ra")
@@ -821,13 +950,17 @@ def split_teeth_groups(mesh, face: FaceInfo) -> dict[str, np.ndarray]:
         k = len(vid)
         adj = coo_matrix((np.ones(len(e)), (loc[e[:, 0]], loc[e[:, 1]])), shape=(k, k))
         _, lab = connected_components(adj, directed=False)
-        cent: np.ndarray = np.stack([np.bincount(lab, weights=mesh.vertices[vid, c]) for c in range(3)], 1)
+        cent: np.ndarray = np.stack(
+            [np.bincount(lab, weights=mesh.vertices[vid, c]) for c in range(3)], 1
+        )
         cent /= np.bincount(lab)[:, None]
-        keys = face.to_local(np.stack([face.mouth_corner_r, face.mouth_center,
-                                       face.mouth_corner_l]))
+        keys = face.to_local(
+            np.stack([face.mouth_corner_r, face.mouth_center, face.mouth_corner_l])
+        )
         q = face.to_local(cent)
-        slit = np.polyval(np.polyfit(keys[:, 0], keys[:, 1], 2),
-                          np.clip(q[:, 0], keys[0, 0], keys[2, 0]))
+        slit = np.polyval(
+            np.polyfit(keys[:, 0], keys[:, 1], 2), np.clip(q[:, 0], keys[0, 0], keys[2, 0])
+        )
         low = q[:, 1] < slit
         out[g + ":lower"] = vid[low[lab]]
         out[g + ":upper"] = vid[~low[lab]]
@@ -858,8 +991,16 @@ class JawControl(Control):
         "neck": ("float", 0.0, 3.0, 0.6),
     }
 
-    def __init__(self, name="jaw", max_angle=20.0, band_mid=1.0, band_side=0.45, back=0.35,
-                 neck=0.6, rigid_groups=()):
+    def __init__(
+        self,
+        name="jaw",
+        max_angle=20.0,
+        band_mid=1.0,
+        band_side=0.45,
+        back=0.35,
+        neck=0.6,
+        rigid_groups=(),
+    ):
         super().__init__(name)
         self.max_angle = float(max_angle)
         self.band_mid = float(band_mid)
@@ -880,7 +1021,9 @@ class JawControl(Control):
         kw = _common_fields(d, source, cls)
         rg = d.get("rigid_groups", [])
         if not isinstance(rg, list) or not all(isinstance(g, str) for g in rg):
-            raise FileFormatError(source, "must be a list of group names", f"muscles.{kw['name']}.rigid_groups")
+            raise FileFormatError(
+                source, "must be a list of group names", f"muscles.{kw['name']}.rigid_groups"
+            )
         return cls(rigid_groups=rg, **kw)
 
     def weight_field(self, ctx, pts, normals=None) -> np.ndarray:
@@ -888,8 +1031,9 @@ class JawControl(Control):
         override above the slit then applies to downward-facing surfaces only)."""
         fc = ctx.face
         S = fc.scale
-        w = fc.lower_weight(pts, band_mid=max(self.band_mid * fc.lip_gap, 1e-3 * S),
-                            band_side=self.band_side * S)
+        w = fc.lower_weight(
+            pts, band_mid=max(self.band_mid * fc.lip_gap, 1e-3 * S), band_side=self.band_side * S
+        )
         q = fc.to_local(pts)
         piv = fc.to_local(fc.jaw_pivot[None])[0]
         chin_y = fc.to_local(fc.mouth_center[None])[0][1] - 0.75 * S
@@ -921,8 +1065,9 @@ class JawControl(Control):
         out = [g for g in self.rigid_groups if g in groups]
         for g in groups:
             n = g.lower()
-            if g not in out and ("tongue" in n or (any(k in n for k in _TEETH_WORDS)
-                                                   and "lower" in n)):
+            if g not in out and (
+                "tongue" in n or (any(k in n for k in _TEETH_WORDS) and "lower" in n)
+            ):
                 out.append(g)
         return out
 
@@ -992,7 +1137,9 @@ class LipSeal(Control):
         fc = ctx.face
         V = ctx.vertices
         C = V[ctx.skin]
-        keys = np.stack([fc.mouth_corner_r, fc.upper_lip_bottom, fc.lower_lip_top, fc.mouth_corner_l])
+        keys = np.stack(
+            [fc.mouth_corner_r, fc.upper_lip_bottom, fc.lower_lip_top, fc.mouth_corner_l]
+        )
         ref = ctx.skin[np.argmin(np.linalg.norm(C[None, :, :] - keys[:, None, :], axis=2), axis=1)]
         q = fc.to_local(C)
         h = self._slit(q, fc.to_local(keys))
@@ -1006,8 +1153,9 @@ class LipSeal(Control):
         alpha *= smoothstep((q[:, 2] - (m[2] - 0.25 * fc.scale)) / (0.1 * fc.scale))
         alpha[np.abs(h) >= band] = 0.0
         keep = alpha > 1e-9
-        return _Binding(ctx.skin[keep], alpha=alpha[keep], ref=ref, V0=V[ctx.skin[keep]],
-                        Vref=V[ref])
+        return _Binding(
+            ctx.skin[keep], alpha=alpha[keep], ref=ref, V0=V[ctx.skin[keep]], Vref=V[ref]
+        )
 
     def _apply(self, b, a, out):
         fc = self._face
@@ -1022,7 +1170,8 @@ class LipSeal(Control):
 
 
 CONTROL_TYPES: dict[str, type[Control]] = {
-    c.TYPE: c for c in (LinearMuscle, SphincterMuscle, JawControl, LipSeal)}
+    c.TYPE: c for c in (LinearMuscle, SphincterMuscle, JawControl, LipSeal)
+}
 
 
 # =========================================================================== the set
@@ -1058,6 +1207,7 @@ class MuscleSet:
         def on_change(field):
             self._dirty.add(name)
             self.changed.emit(name, field)
+
         return on_change
 
     # ---- access
@@ -1173,8 +1323,18 @@ class MuscleSet:
                 w0[i, nc:] = 1.0  # padding: zero basis, any positive weight
                 g[i, :nc] = c.gain_vector()
                 A[i], B[i] = b.data["A"], b.data["B"]
-            self._batches.append({"names": names, "pos": {n: i for i, n in enumerate(names)},
-                                  "basis": basis, "P": P, "w0": w0, "g": g, "A": A, "B": B})
+            self._batches.append(
+                {
+                    "names": names,
+                    "pos": {n: i for i, n in enumerate(names)},
+                    "basis": basis,
+                    "P": P,
+                    "w0": w0,
+                    "g": g,
+                    "A": A,
+                    "B": B,
+                }
+            )
 
     def influenced(self, name: str) -> np.ndarray:
         """Sorted vertex indices that muscle ``name`` can move (its region)."""
@@ -1198,7 +1358,9 @@ class MuscleSet:
             out[k] = a
         return out
 
-    def displacements(self, activations: dict[str, float], out: np.ndarray | None = None) -> np.ndarray:
+    def displacements(
+        self, activations: dict[str, float], out: np.ndarray | None = None
+    ) -> np.ndarray:
         """Sum of all control displacements ``(n, 3)`` from the neutral mesh (method.md 4.4)."""
         acts = self.check_activations(activations)
         self.refresh()
@@ -1220,7 +1382,9 @@ class MuscleSet:
         zero, or the neutral vertices when ``out`` already holds them (constraints then read the
         current positions from ``out`` directly)."""
         later = []
-        linear = {k for k, a in acts.items() if a > 0.0 and isinstance(self.controls[k], LinearMuscle)}
+        linear = {
+            k for k, a in acts.items() if a > 0.0 and isinstance(self.controls[k], LinearMuscle)
+        }
         if linear:
             for bt in self._batches:
                 act = np.array([acts.get(n, 0.0) for n in bt["names"]])
@@ -1263,9 +1427,14 @@ class MuscleSet:
 
     # ---- data
     def to_dict(self) -> dict:
-        return {"format": FORMAT, "version": VERSION, "name": self.name,
-                "face": self.face.to_dict(), "skin_groups": list(self.skin_groups),
-                "muscles": [c.to_dict() for c in self.controls.values()]}
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "name": self.name,
+            "face": self.face.to_dict(),
+            "skin_groups": list(self.skin_groups),
+            "muscles": [c.to_dict() for c in self.controls.values()],
+        }
 
     @classmethod
     def from_dict(cls, d, source="muscles") -> MuscleSet:
@@ -1284,11 +1453,16 @@ class MuscleSet:
                 raise FileFormatError(source, "must be an object", f"muscles[{i}]")
             t = m.get("type")
             if t not in CONTROL_TYPES:
-                raise FileFormatError(source, f"unknown type {t!r} (one of {', '.join(CONTROL_TYPES)})",
-                                      f"muscles[{i}].type")
+                raise FileFormatError(
+                    source,
+                    f"unknown type {t!r} (one of {', '.join(CONTROL_TYPES)})",
+                    f"muscles[{i}].type",
+                )
             c = CONTROL_TYPES[t].from_dict(m, source)
             if c.name in seen:
-                raise FileFormatError(source, f"duplicate muscle name {c.name!r}", f"muscles[{i}].name")
+                raise FileFormatError(
+                    source, f"duplicate muscle name {c.name!r}", f"muscles[{i}].name"
+                )
             seen.add(c.name)
             controls.append(c)
         return cls(controls, face, sg, name=str(d.get("name", "muscles")))

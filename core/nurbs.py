@@ -193,26 +193,35 @@ class NurbsCurve:
     changing weights (:meth:`with_weights`) re-uses them.
     """
 
-    def __init__(self, control_points, weights=None, degree: int = 3, closed: bool = False,
-                 knots=None):
+    def __init__(
+        self, control_points, weights=None, degree: int = 3, closed: bool = False, knots=None
+    ):
         pts = np.array(control_points, dtype=float)
         if pts.ndim != 2 or pts.shape[0] < 2:
-            raise ValueError(f"control_points must be an (n, d) array with n >= 2, got shape {pts.shape}")
+            raise ValueError(
+                f"control_points must be an (n, d) array with n >= 2, got shape {pts.shape}"
+            )
         if not np.all(np.isfinite(pts)):
             raise ValueError("control_points contain NaN or infinite values")
         n = pts.shape[0]
         if not isinstance(degree, (int, np.integer)) or not MIN_DEGREE <= degree <= MAX_DEGREE:
-            raise ValueError(f"degree must be an integer from {MIN_DEGREE} to {MAX_DEGREE}, got {degree!r}")
+            raise ValueError(
+                f"degree must be an integer from {MIN_DEGREE} to {MAX_DEGREE}, got {degree!r}"
+            )
         degree = int(degree)
         if degree >= n:
             raise ValueError(f"degree {degree} needs at least {degree + 1} control points, got {n}")
         w = np.ones(n) if weights is None else np.array(weights, dtype=float).reshape(-1)
         if w.shape != (n,):
-            raise ValueError(f"weights must have one value per control point ({n}), got {w.shape[0]}")
+            raise ValueError(
+                f"weights must have one value per control point ({n}), got {w.shape[0]}"
+            )
         if not np.all(np.isfinite(w)) or np.any(w <= 0):
             raise ValueError(f"weights must be finite and > 0, got {w.tolist()}")
         if closed and knots is not None:
-            raise ValueError("a closed curve uses a periodic uniform knot vector; knots cannot be given")
+            raise ValueError(
+                "a closed curve uses a periodic uniform knot vector; knots cannot be given"
+            )
         if closed:
             kv = periodic_knots(n, degree)
         elif knots is None:
@@ -221,7 +230,8 @@ class NurbsCurve:
             kv = np.array(knots, dtype=float).reshape(-1)
             if kv.shape[0] != n + degree + 1:
                 raise ValueError(
-                    f"knot vector must have n + degree + 1 = {n + degree + 1} entries, got {kv.shape[0]}")
+                    f"knot vector must have n + degree + 1 = {n + degree + 1} entries, got {kv.shape[0]}"
+                )
             if not np.all(np.isfinite(kv)) or np.any(np.diff(kv) < 0):
                 raise ValueError("knot vector must be finite and non-decreasing")
             lo, hi = kv[degree], kv[n]
@@ -274,15 +284,21 @@ class NurbsCurve:
     # -- copies
     def with_weights(self, weights) -> NurbsCurve:
         """A new curve with other weights that shares this curve's basis cache."""
-        c = NurbsCurve(self._points, weights, self._degree, self._closed,
-                       None if self._closed else self._knots)
+        c = NurbsCurve(
+            self._points, weights, self._degree, self._closed, None if self._closed else self._knots
+        )
         c._cache = self._cache
         return c
 
     def with_control_points(self, control_points) -> NurbsCurve:
         """A new curve with other control points (same count) sharing the basis cache."""
-        c = NurbsCurve(control_points, self._weights, self._degree, self._closed,
-                       None if self._closed else self._knots)
+        c = NurbsCurve(
+            control_points,
+            self._weights,
+            self._degree,
+            self._closed,
+            None if self._closed else self._knots,
+        )
         if c._points.shape[0] != self.n_ctrl:
             raise ValueError("with_control_points needs the same number of control points")
         c._cache = self._cache

@@ -37,8 +37,15 @@ from .muscles import (
     SphincterMuscle,
 )
 
-__all__ = ["TEMPLATE_FORMAT", "face_frame", "load_template", "place_muscles", "project_points",
-           "ray_hits", "default_template_path"]
+__all__ = [
+    "TEMPLATE_FORMAT",
+    "face_frame",
+    "load_template",
+    "place_muscles",
+    "project_points",
+    "ray_hits",
+    "default_template_path",
+]
 
 TEMPLATE_FORMAT = "nurbsface-muscle-template"
 TEMPLATE_VERSION = 1
@@ -75,8 +82,14 @@ def face_frame(points: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, f
 
 
 # --------------------------------------------------------------------------- projection
-def project_points(mesh: FaceMesh, skin_faces: np.ndarray, points: np.ndarray, rays: np.ndarray,
-                   depth: np.ndarray, max_dist: float = np.inf) -> np.ndarray:
+def project_points(
+    mesh: FaceMesh,
+    skin_faces: np.ndarray,
+    points: np.ndarray,
+    rays: np.ndarray,
+    depth: np.ndarray,
+    max_dist: float = np.inf,
+) -> np.ndarray:
     """Project points ``(k, 3)`` onto the skin along ``rays`` ``(k, 3)`` (nearest intersection),
     then move ``depth`` ``(k,)`` model units under the skin along the outward normal.
 
@@ -110,8 +123,13 @@ def project_points(mesh: FaceMesh, skin_faces: np.ndarray, points: np.ndarray, r
 def load_template(path=None) -> dict:
     """Read and check a muscle template (FileFormatError naming file and field)."""
     path = Path(path) if path is not None else default_template_path()
-    d = check_header(read_json(path, "muscle template"), path, TEMPLATE_FORMAT, TEMPLATE_VERSION,
-                     "muscle template")
+    d = check_header(
+        read_json(path, "muscle template"),
+        path,
+        TEMPLATE_FORMAT,
+        TEMPLATE_VERSION,
+        "muscle template",
+    )
     if not isinstance(d.get("muscles"), list):
         raise FileFormatError(path, "must be a list", "muscles")
     for i, m in enumerate(d["muscles"]):
@@ -119,8 +137,11 @@ def load_template(path=None) -> dict:
             raise FileFormatError(path, "needs name and type", f"muscles[{i}]")
         for j, p in enumerate(m.get("points", [])):
             if not isinstance(p, dict) or not isinstance(p.get("at"), dict):
-                raise FileFormatError(path, "a point needs 'at': {landmark: coefficient}",
-                                      f"muscles.{m['name']}.points[{j}]")
+                raise FileFormatError(
+                    path,
+                    "a point needs 'at': {landmark: coefficient}",
+                    f"muscles.{m['name']}.points[{j}]",
+                )
     d["_source"] = str(path)
     return d
 
@@ -145,8 +166,14 @@ def _mirror_spec(m: dict) -> dict:
     return r
 
 
-def place_muscles(mesh: FaceMesh, template: dict | None = None, *, jaw_pivot=None,
-                  skin_groups=("skin", "body"), symmetric: bool = True) -> MuscleSet:
+def place_muscles(
+    mesh: FaceMesh,
+    template: dict | None = None,
+    *,
+    jaw_pivot=None,
+    skin_groups=("skin", "body"),
+    symmetric: bool = True,
+) -> MuscleSet:
     """Build the muscle set of ``mesh`` (which needs its landmarks) from ``template``.
 
     jaw_pivot : optional (3,) point on the TMJ axis (e.g. from the built-in head's parameters);
@@ -159,12 +186,21 @@ def place_muscles(mesh: FaceMesh, template: dict | None = None, *, jaw_pivot=Non
         template = load_template()
     src = template.get("_source", "template")
     lm = mesh.landmark_points()
-    need = {"eye_inner_l", "eye_outer_l", "eye_inner_r", "eye_outer_r", "upper_lip_bottom",
-            "lower_lip_top", "mouth_corner_l", "mouth_corner_r"}
+    need = {
+        "eye_inner_l",
+        "eye_outer_l",
+        "eye_inner_r",
+        "eye_outer_r",
+        "upper_lip_bottom",
+        "lower_lip_top",
+        "mouth_corner_l",
+        "mouth_corner_r",
+    }
     missing = sorted(need - set(lm))
     if missing:
-        raise FileFormatError(mesh.source or mesh.name, f"missing landmarks: {', '.join(missing)}",
-                              "landmarks")
+        raise FileFormatError(
+            mesh.source or mesh.name, f"missing landmarks: {', '.join(missing)}", "landmarks"
+        )
     o, axes, S = face_frame(lm)
     # virtual landmarks used by the template
     lm = dict(lm)
@@ -173,13 +209,22 @@ def place_muscles(mesh: FaceMesh, template: dict | None = None, *, jaw_pivot=Non
     lm["mouth_center"] = (lm["upper_lip_bottom"] + lm["lower_lip_top"]) / 2
     lm["eye_midpoint"] = o
     names = [g for g in skin_groups if g in mesh.groups]
-    skin_faces = (np.concatenate([mesh.groups[g] for g in names]) if names
-                  else np.arange(mesh.n_faces))
+    skin_faces = (
+        np.concatenate([mesh.groups[g] for g in names]) if names else np.arange(mesh.n_faces)
+    )
     jaw_spec = template.get("jaw", {})
     if jaw_pivot is None:
         jaw_pivot = o + S * (np.asarray(jaw_spec.get("pivot", [0.0, -0.75, -0.95]), float) @ axes)
-    face = FaceInfo(o, axes, S, lm["upper_lip_bottom"], lm["lower_lip_top"], lm["mouth_corner_l"],
-                    lm["mouth_corner_r"], jaw_pivot)
+    face = FaceInfo(
+        o,
+        axes,
+        S,
+        lm["upper_lip_bottom"],
+        lm["lower_lip_top"],
+        lm["mouth_corner_l"],
+        lm["mouth_corner_r"],
+        jaw_pivot,
+    )
     specs = []
     for m in template["muscles"]:
         specs.append(m)
@@ -200,7 +245,9 @@ def place_muscles(mesh: FaceMesh, template: dict | None = None, *, jaw_pivot=Non
                 base = sum(float(c) * lm[k] for k, c in p["at"].items())
                 tot = sum(float(c) for c in p["at"].values())
                 if abs(tot - 1.0) > 1e-6:
-                    raise FileFormatError(src, f"coefficients must sum to 1, got {tot}", f"{f}.points[{j}].at")
+                    raise FileFormatError(
+                        src, f"coefficients must sum to 1, got {tot}", f"{f}.points[{j}].at"
+                    )
                 P[j] = base + S * (np.asarray(p.get("offset", [0, 0, 0]), float) @ axes)
                 rays[j] = np.asarray(p.get("ray", [0, 0, -1]), float) @ axes
                 depth[j] = S * float(p.get("depth", 0.0))
@@ -216,19 +263,39 @@ def place_muscles(mesh: FaceMesh, template: dict | None = None, *, jaw_pivot=Non
         if t == "linear":
             ref = int(m.get("reference", 0))
             L = float(np.linalg.norm(P[-1] - P[ref]))
-            controls.append(LinearMuscle(
-                name, P, degree=int(m.get("degree", 2)), reference=ref,
-                current=int(m.get("current", ref)), K=float(m.get("K", 1.0)),
-                zone_angle=float(m.get("zone_angle", 45.0)), rs=float(m.get("rs_frac", 0.75)) * L,
-                rf=float(m.get("rf_frac", 1.25)) * L, gain=float(m.get("gain", 2.0)),
-                samples=int(m.get("samples", 16)), zone_axis=m.get("zone_axis", "centroid"),
-                lip=m.get("lip", "both"), fat=m.get("fat", []),
-                lining=float(m.get("lining", 0.0))))
+            controls.append(
+                LinearMuscle(
+                    name,
+                    P,
+                    degree=int(m.get("degree", 2)),
+                    reference=ref,
+                    current=int(m.get("current", ref)),
+                    K=float(m.get("K", 1.0)),
+                    zone_angle=float(m.get("zone_angle", 45.0)),
+                    rs=float(m.get("rs_frac", 0.75)) * L,
+                    rf=float(m.get("rf_frac", 1.25)) * L,
+                    gain=float(m.get("gain", 2.0)),
+                    samples=int(m.get("samples", 16)),
+                    zone_axis=m.get("zone_axis", "centroid"),
+                    lip=m.get("lip", "both"),
+                    fat=m.get("fat", []),
+                    lining=float(m.get("lining", 0.0)),
+                )
+            )
         elif t == "sphincter":
-            controls.append(SphincterMuscle(
-                name, P, current=m["current"], gains=m["gains"], degree=int(m.get("degree", 3)),
-                K=float(m.get("K", 1.0)), ra=float(m["ra_frac"]) * S, rb=float(m["rb_frac"]) * S,
-                samples=int(m.get("samples", 64))))
+            controls.append(
+                SphincterMuscle(
+                    name,
+                    P,
+                    current=m["current"],
+                    gains=m["gains"],
+                    degree=int(m.get("degree", 3)),
+                    K=float(m.get("K", 1.0)),
+                    ra=float(m["ra_frac"]) * S,
+                    rb=float(m["rb_frac"]) * S,
+                    samples=int(m.get("samples", 64)),
+                )
+            )
         elif t == "jaw":
             kw = {k: m[k] for k in ("max_angle", "band_mid", "band_side", "back", "neck") if k in m}
             controls.append(JawControl(name, rigid_groups=m.get("rigid_groups", []), **kw))
@@ -274,7 +341,9 @@ def default_muscle_set(mesh: FaceMesh | None = None) -> MuscleSet:
 
     from .head import load_default_head
 
-    return MuscleSet.load(resource_path(DEFAULT_MUSCLES), load_default_head() if mesh is None else mesh)
+    return MuscleSet.load(
+        resource_path(DEFAULT_MUSCLES), load_default_head() if mesh is None else mesh
+    )
 
 
 def muscles_for(mesh: FaceMesh, project=None, *, empty_ok: bool = False) -> MuscleSet:
@@ -297,8 +366,11 @@ def muscles_for(mesh: FaceMesh, project=None, *, empty_ok: bool = False) -> Musc
         return default_muscle_set(mesh)
     try:
         if not mesh.landmarks:
-            raise FileFormatError(mesh.source or mesh.name, "muscles need the mesh's landmarks "
-                                  "(give --landmarks FILE.json)", "landmarks")
+            raise FileFormatError(
+                mesh.source or mesh.name,
+                "muscles need the mesh's landmarks (give --landmarks FILE.json)",
+                "landmarks",
+            )
         return place_muscles(mesh)
     except FileFormatError:
         if not empty_ok:

@@ -47,9 +47,22 @@ from .muscles import MuscleSet
 from .timeline import Timeline
 
 __all__ = [
-    "PROJECT_FORMAT", "PROJECT_VERSION", "BUILTIN_MESH", "RENDER_VIEWS",
-    "RenderSettings", "Project", "autosave_path", "write_autosave", "find_recovery",
-    "load_recovery", "dumps", "FRAME_COUNT_SLACK", "track_video_mismatch", "video_timing", "timeline_is_the_videos", "check_track_matches_video",
+    "PROJECT_FORMAT",
+    "PROJECT_VERSION",
+    "BUILTIN_MESH",
+    "RENDER_VIEWS",
+    "RenderSettings",
+    "Project",
+    "autosave_path",
+    "write_autosave",
+    "find_recovery",
+    "load_recovery",
+    "dumps",
+    "FRAME_COUNT_SLACK",
+    "track_video_mismatch",
+    "video_timing",
+    "timeline_is_the_videos",
+    "check_track_matches_video",
 ]
 
 PROJECT_FORMAT = "nurbsface-project"
@@ -58,8 +71,17 @@ BUILTIN_MESH = "builtin"
 LANDMARKS_FORMAT = "nurbsface-landmarks"
 LIPTRACK_FORMAT = "nurbsface-liptrack"
 
-_TOP_FIELDS = ("format", "version", "mesh", "landmarks", "muscles", "timeline", "video", "gains",
-               "render")
+_TOP_FIELDS = (
+    "format",
+    "version",
+    "mesh",
+    "landmarks",
+    "muscles",
+    "timeline",
+    "video",
+    "gains",
+    "render",
+)
 _FIELDS = ("mesh", "landmarks", "muscles", "timeline", "video", "gains", "render")
 
 
@@ -88,14 +110,21 @@ class RenderSettings:
 
     def __post_init__(self):
         size = tuple(self.size)
-        if len(size) != 2 or not all(isinstance(s, int) and not isinstance(s, bool) and 16 <= s <= 8192
-                                     for s in size):
+        if len(size) != 2 or not all(
+            isinstance(s, int) and not isinstance(s, bool) and 16 <= s <= 8192 for s in size
+        ):
             raise NurbsfaceError(f"render size must be two integers in 16..8192, got {self.size!r}")
         bg = tuple(self.background)
-        if len(bg) != 3 or not all(isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in bg):
-            raise NurbsfaceError(f"render background must be three integers 0..255, got {self.background!r}")
+        if len(bg) != 3 or not all(
+            isinstance(c, int) and not isinstance(c, bool) and 0 <= c <= 255 for c in bg
+        ):
+            raise NurbsfaceError(
+                f"render background must be three integers 0..255, got {self.background!r}"
+            )
         if self.view not in RENDER_VIEWS:
-            raise NurbsfaceError(f"render view must be one of {', '.join(RENDER_VIEWS)}, got {self.view!r}")
+            raise NurbsfaceError(
+                f"render view must be one of {', '.join(RENDER_VIEWS)}, got {self.view!r}"
+            )
         fps = float(self.fps)
         if not 0 < fps <= 1000:
             raise NurbsfaceError(f"render fps must be in (0, 1000], got {self.fps!r}")
@@ -107,8 +136,12 @@ class RenderSettings:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
-        return {"size": list(self.size), "view": self.view, "background": list(self.background),
-                "fps": self.fps}
+        return {
+            "size": list(self.size),
+            "view": self.view,
+            "background": list(self.background),
+            "fps": self.fps,
+        }
 
 
 def _field(name: str, doc: str) -> property:
@@ -148,10 +181,17 @@ class Project:
     gains = _field("gains", "lipsync.Gains: S of Tang eq. 13 and the neutral-reference choice.")
     render = _field("render", "RenderSettings.")
 
-    def __init__(self, mesh: str | Path = BUILTIN_MESH, landmarks=None, muscles=None,
-                 timeline: Timeline | None = None, video=None, gains: Gains | None = None,
-                 render: RenderSettings | None = None,
-                 path=None):
+    def __init__(
+        self,
+        mesh: str | Path = BUILTIN_MESH,
+        landmarks=None,
+        muscles=None,
+        timeline: Timeline | None = None,
+        video=None,
+        gains: Gains | None = None,
+        render: RenderSettings | None = None,
+        path=None,
+    ):
         self._values: dict[str, Any] = {}
         self._timeline: Timeline | None = None
         self.path = None if path is None else _abspath(path)
@@ -259,8 +299,9 @@ class Project:
         if lm is None:
             landmarks = None
         elif isinstance(lm, dict):
-            landmarks = {"embedded": {"format": LANDMARKS_FORMAT, "version": 1,
-                                      "landmarks": dict(lm)}}
+            landmarks = {
+                "embedded": {"format": LANDMARKS_FORMAT, "version": 1, "landmarks": dict(lm)}
+            }
         else:
             landmarks = {"path": rel(lm)}
         muscles = None if v["muscles"] is None else v["muscles"].to_dict()
@@ -323,8 +364,11 @@ class Project:
             p = _abspath(folder / stored)
             if check_files and not p.is_file():
                 if p.exists():  # a folder, device or pipe: never read as data
-                    r.fail(field, f"referenced file {stored!r:.80} not found: it is a folder, "
-                                  "device or pipe, not a regular file")
+                    r.fail(
+                        field,
+                        f"referenced file {stored!r:.80} not found: it is a folder, "
+                        "device or pipe, not a regular file",
+                    )
                 r.fail(field, f"referenced file {stored!r:.80} not found ({p})")
             return p
 
@@ -359,19 +403,35 @@ class Project:
         size = r.array(robj["size"], "render.size")
         if len(size) != 2:
             r.fail("render.size", f"must be [width, height], got {len(size)} numbers")
-        size_t = (r.integer(size[0], "render.size[0]", lo=16, hi=8192),
-                  r.integer(size[1], "render.size[1]", lo=16, hi=8192))
+        size_t = (
+            r.integer(size[0], "render.size[0]", lo=16, hi=8192),
+            r.integer(size[1], "render.size[1]", lo=16, hi=8192),
+        )
         bg = r.array(robj["background"], "render.background")
         if len(bg) != 3:
             r.fail("render.background", f"must be [r, g, b], got {len(bg)} numbers")
-        bg_t = (r.integer(bg[0], "render.background[0]", lo=0, hi=255),
-                r.integer(bg[1], "render.background[1]", lo=0, hi=255),
-                r.integer(bg[2], "render.background[2]", lo=0, hi=255))
-        render = RenderSettings(size_t, r.choice(robj["view"], "render.view", RENDER_VIEWS), bg_t,
-                                r.number(robj["fps"], "render.fps", lo=0.0, lo_open=True, hi=1000.0))
+        bg_t = (
+            r.integer(bg[0], "render.background[0]", lo=0, hi=255),
+            r.integer(bg[1], "render.background[1]", lo=0, hi=255),
+            r.integer(bg[2], "render.background[2]", lo=0, hi=255),
+        )
+        render = RenderSettings(
+            size_t,
+            r.choice(robj["view"], "render.view", RENDER_VIEWS),
+            bg_t,
+            r.number(robj["fps"], "render.fps", lo=0.0, lo_open=True, hi=1000.0),
+        )
 
-        project = cls(mesh=mesh, landmarks=landmarks, muscles=muscles, timeline=timeline,
-                      video=video, gains=gains, render=render, path=path)
+        project = cls(
+            mesh=mesh,
+            landmarks=landmarks,
+            muscles=muscles,
+            timeline=timeline,
+            video=video,
+            gains=gains,
+            render=render,
+            path=path,
+        )
         check_references(project, path, check_files=check_files)
         return project
 
@@ -383,7 +443,9 @@ def _embedded_landmarks(r: Reader, data, field: str) -> dict[str, int]:
     try:
         return landmarks_from_dict(data, r.source, required=())
     except FileFormatError as exc:
-        raise FileFormatError(r.source, exc.problem, f"{field}.{exc.field}" if exc.field else field) from None
+        raise FileFormatError(
+            r.source, exc.problem, f"{field}.{exc.field}" if exc.field else field
+        ) from None
 
 
 def _read_muscles(path: Path, muscles: dict) -> MuscleSet:
@@ -481,8 +543,9 @@ def check_regular_file(path, limit: int, what: str) -> None:
     if not stat.S_ISREG(st.st_mode):
         raise FileFormatError(p, f"is not a regular file (a device or pipe), not a {what}")
     if st.st_size > limit:
-        raise FileFormatError(p, f"is {st.st_size / 1e6:.0f} MB, more than a {what} may be "
-                              f"({limit / 1e6:.0f} MB)")
+        raise FileFormatError(
+            p, f"is {st.st_size / 1e6:.0f} MB, more than a {what} may be ({limit / 1e6:.0f} MB)"
+        )
 
 
 def check_references(project: Project, path, *, check_files: bool = True) -> None:
@@ -493,9 +556,12 @@ def check_references(project: Project, path, *, check_files: bool = True) -> Non
     tl = project.timeline
     n_frames = float(tl.duration) * float(tl.fps)
     if n_frames > MAX_FRAMES:
-        raise FileFormatError(path, f"{tl.duration:g} s at {tl.fps:g} fps is {n_frames:.0f} "
-                              f"frames, more than {MAX_FRAMES} (shorten it or lower the rate)",
-                              "timeline")
+        raise FileFormatError(
+            path,
+            f"{tl.duration:g} s at {tl.fps:g} fps is {n_frames:.0f} "
+            f"frames, more than {MAX_FRAMES} (shorten it or lower the rate)",
+            "timeline",
+        )
     n_keys = sum(len(tr) for tr in tl.tracks) + len(tl.events)
     if n_keys > MAX_KEYS:
         raise FileFormatError(path, f"{n_keys} keys and events, more than {MAX_KEYS}", "timeline")
@@ -504,21 +570,32 @@ def check_references(project: Project, path, *, check_files: bool = True) -> Non
         if tr.target_kind == "au":
             aus = aus if aus is not None else _known_aus()
             if aus is not None and str(tr.target) not in aus:
-                raise FileFormatError(path, f"unknown action unit {str(tr.target)[:40]!r} "
-                                      f"(known: {', '.join(sorted(aus, key=_au_key))})",
-                                      f"timeline.tracks[{i}].target")
+                raise FileFormatError(
+                    path,
+                    f"unknown action unit {str(tr.target)[:40]!r} "
+                    f"(known: {', '.join(sorted(aus, key=_au_key))})",
+                    f"timeline.tracks[{i}].target",
+                )
     for j, ev in enumerate(tl.events):
         aus = aus if aus is not None else _known_aus()
         if aus is not None and str(ev.au) not in aus:
-            raise FileFormatError(path, f"unknown action unit {str(ev.au)[:40]!r} "
-                                  f"(known: {', '.join(sorted(aus, key=_au_key))})",
-                                  f"timeline.events[{j}].au")
+            raise FileFormatError(
+                path,
+                f"unknown action unit {str(ev.au)[:40]!r} "
+                f"(known: {', '.join(sorted(aus, key=_au_key))})",
+                f"timeline.events[{j}].au",
+            )
     track, field = _lip_track_of(tl.lip_source, path, check_files)
-    if track is not None and check_files and project.video is not None \
-            and Path(project.video).is_file():
+    if (
+        track is not None
+        and check_files
+        and project.video is not None
+        and Path(project.video).is_file()
+    ):
         src = getattr(tl.lip_source, "path", None)
-        check_track_matches_video(track, project.video, src if src is not None else path,
-                                  skip_unreadable=True)
+        check_track_matches_video(
+            track, project.video, src if src is not None else path, skip_unreadable=True
+        )
     if track is None or not getattr(tl.lip_source, "enabled", True):
         return
     from .lipsync import track_arrays
@@ -529,15 +606,24 @@ def check_references(project: Project, path, *, check_files: bool = True) -> Non
         raise FileFormatError(path, f"the lip track cannot be used: {exc}", field) from None
     nf = project.gains.neutral_frame
     if any(f.found for f in track.frames) and not found.any():
-        raise FileFormatError(path, "the lip track's frames with lips all have zero size "
-                              "(mouth width 0): no usable lips", field)
+        raise FileFormatError(
+            path,
+            "the lip track's frames with lips all have zero size (mouth width 0): no usable lips",
+            field,
+        )
     if nf is not None:
         if not 0 <= nf < len(found):
-            raise FileFormatError(path, f"frame {nf} is out of range (the lip track has "
-                                  f"{len(found)} frames)", "gains.neutral_frame")
+            raise FileFormatError(
+                path,
+                f"frame {nf} is out of range (the lip track has {len(found)} frames)",
+                "gains.neutral_frame",
+            )
         if not found[nf]:
-            raise FileFormatError(path, f"frame {nf} of the lip track has no lips (pick a frame "
-                                  "where the mouth was found)", "gains.neutral_frame")
+            raise FileFormatError(
+                path,
+                f"frame {nf} of the lip track has no lips (pick a frame where the mouth was found)",
+                "gains.neutral_frame",
+            )
 
 
 #: frames a lip track's length may differ from the reader's frame count, which is an
@@ -571,8 +657,10 @@ def track_video_mismatch(track, video) -> str | None:
     if abs(float(track.fps) - fps) > 1e-3 * fps:
         return f"{float(track.fps):g} fps, the video has {fps:g} fps"
     if counts and min(abs(n - c) for c in counts) > FRAME_COUNT_SLACK:
-        return (f"{n} frames, the video has {' or '.join(str(c) for c in sorted(set(counts)))} "
-                f"(±{FRAME_COUNT_SLACK} allowed)")
+        return (
+            f"{n} frames, the video has {' or '.join(str(c) for c in sorted(set(counts)))} "
+            f"(±{FRAME_COUNT_SLACK} allowed)"
+        )
     return None
 
 
@@ -600,11 +688,14 @@ def timeline_is_the_videos(project, tol_frames: float = 0.5) -> bool:
     if track is None or abs(float(getattr(src, "offset", 0.0) or 0.0)) > 1e-9:
         return False
     fps, dur = video_timing(track)
-    return (abs(float(tl.fps) - fps) <= 1e-3 * fps
-            and abs(float(tl.duration) - dur) * fps <= tol_frames)
+    return (
+        abs(float(tl.fps) - fps) <= 1e-3 * fps and abs(float(tl.duration) - dur) * fps <= tol_frames
+    )
 
 
-def check_track_matches_video(track, video, track_file=None, *, skip_unreadable: bool = False) -> None:
+def check_track_matches_video(
+    track, video, track_file=None, *, skip_unreadable: bool = False
+) -> None:
     """Refuse a lip track made from another video: FileFormatError naming the track's file
     (``track_file``; an embedded track: the project file) and the video, with the one thing
     that differs (:func:`track_video_mismatch`). Used by project loading (``skip_unreadable``:
@@ -617,8 +708,9 @@ def check_track_matches_video(track, video, track_file=None, *, skip_unreadable:
             return
         raise
     if why is not None:
-        raise FileFormatError(track_file, f"the lip track does not match the video "
-                                          f"{Path(video).name}: it has {why}")
+        raise FileFormatError(
+            track_file, f"the lip track does not match the video {Path(video).name}: it has {why}"
+        )
 
 
 def _au_key(a: str):
@@ -654,6 +746,7 @@ def _lip_track_of(lip, path, check_files: bool):
     if lip.path is not None and check_files:
         check_regular_file(lip.path, MAX_TRACK_BYTES, "lip track file")
         track = getattr(lip, "track", None)  # read once and kept by the lip source
-        return (track if isinstance(track, LipTrack) else LipTrack.load(lip.path)), \
-            "timeline.lip_source.track.path"
+        return (
+            track if isinstance(track, LipTrack) else LipTrack.load(lip.path)
+        ), "timeline.lip_source.track.path"
     return None, None

@@ -27,10 +27,27 @@ import numpy as np
 from .atomic import atomic_path
 from .camera import VIEWS, Camera, view_camera
 
-__all__ = ["MATERIALS", "VIEWS", "Camera", "OffscreenRenderer", "add_head", "face_materials",
-           "group_material", "add_lights", "visible_subset", "apply_camera", "contact_sheet",
-           "parse_size", "polydata", "render_image", "render_png", "save_png", "set_view",
-           "update_normals", "view_camera"]
+__all__ = [
+    "MATERIALS",
+    "VIEWS",
+    "Camera",
+    "OffscreenRenderer",
+    "add_head",
+    "face_materials",
+    "group_material",
+    "add_lights",
+    "visible_subset",
+    "apply_camera",
+    "contact_sheet",
+    "parse_size",
+    "polydata",
+    "render_image",
+    "render_png",
+    "save_png",
+    "set_view",
+    "update_normals",
+    "view_camera",
+]
 from .errors import NurbsfaceError
 from .mesh import FaceMesh
 
@@ -62,7 +79,9 @@ def parse_size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in str(text).lower().split("x"))
     except ValueError:
-        raise ValueError(f"size must look like WIDTHxHEIGHT (e.g. 1024x1024), got {text!r}") from None
+        raise ValueError(
+            f"size must look like WIDTHxHEIGHT (e.g. 1024x1024), got {text!r}"
+        ) from None
     if not (16 <= w <= 8192 and 16 <= h <= 8192):
         raise ValueError(f"size {w}x{h} out of range (16..8192)")
     return w, h
@@ -78,16 +97,41 @@ def polydata(vertices: np.ndarray, faces: np.ndarray):
 #: Surface materials by kind: VTK lighting coefficients and the colour used when the mesh has no
 #: vertex colours. Enamel is brighter and glossier than skin, the eyes wet, gums and tongue moist.
 MATERIALS: dict[str, dict] = {
-    "skin": {"ambient": 0.12, "diffuse": 0.85, "specular": 0.15, "specular_power": 12.0,
-             "rgb": SKIN_RGB},
-    "teeth": {"ambient": 0.22, "diffuse": 0.85, "specular": 0.45, "specular_power": 40.0,
-              "rgb": (236, 230, 214)},
-    "gums": {"ambient": 0.16, "diffuse": 0.85, "specular": 0.3, "specular_power": 24.0,
-             "rgb": (200, 104, 112)},
-    "tongue": {"ambient": 0.16, "diffuse": 0.85, "specular": 0.3, "specular_power": 20.0,
-               "rgb": (196, 100, 106)},
-    "eyes": {"ambient": 0.15, "diffuse": 0.85, "specular": 0.55, "specular_power": 50.0,
-             "rgb": (238, 236, 230)},
+    "skin": {
+        "ambient": 0.12,
+        "diffuse": 0.85,
+        "specular": 0.15,
+        "specular_power": 12.0,
+        "rgb": SKIN_RGB,
+    },
+    "teeth": {
+        "ambient": 0.22,
+        "diffuse": 0.85,
+        "specular": 0.45,
+        "specular_power": 40.0,
+        "rgb": (236, 230, 214),
+    },
+    "gums": {
+        "ambient": 0.16,
+        "diffuse": 0.85,
+        "specular": 0.3,
+        "specular_power": 24.0,
+        "rgb": (200, 104, 112),
+    },
+    "tongue": {
+        "ambient": 0.16,
+        "diffuse": 0.85,
+        "specular": 0.3,
+        "specular_power": 20.0,
+        "rgb": (196, 100, 106),
+    },
+    "eyes": {
+        "ambient": 0.15,
+        "diffuse": 0.85,
+        "specular": 0.55,
+        "specular_power": 50.0,
+        "rgb": (238, 236, 230),
+    },
 }
 
 
@@ -101,8 +145,13 @@ def group_material(name: str) -> str:
         return "gums"
     if "teeth" in n or "tooth" in n:
         return "teeth"
-    if "eye" in n and "brow" not in n and "lash" not in n and "lid" not in n or any(
-            k in n for k in ("cornea", "iris", "sclera", "pupil")):
+    if (
+        "eye" in n
+        and "brow" not in n
+        and "lash" not in n
+        and "lid" not in n
+        or any(k in n for k in ("cornea", "iris", "sclera", "pupil"))
+    ):
         return "eyes"
     return "skin"
 
@@ -169,8 +218,14 @@ def _set_material(prop, kind: str) -> None:
     prop.SetInterpolationToPhong()
 
 
-def add_head(plotter, mesh: FaceMesh, vertices: np.ndarray | None = None, *, colors=None,
-             specular: float = 0.15) -> HeadActors:
+def add_head(
+    plotter,
+    mesh: FaceMesh,
+    vertices: np.ndarray | None = None,
+    *,
+    colors=None,
+    specular: float = 0.15,
+) -> HeadActors:
     """Add the head, smooth-shaded with per-vertex colours, one actor per material
     (:data:`MATERIALS`, chosen by group name: :func:`group_material`). A mesh whose groups are
     all skin is one actor drawing ``poly`` directly."""
@@ -180,9 +235,18 @@ def add_head(plotter, mesh: FaceMesh, vertices: np.ndarray | None = None, *, col
     kinds = list(MATERIALS)
     present = [kinds[k] for k in np.unique(mats)]
     if present == ["skin"]:
-        actor = plotter.add_mesh(poly, scalars="rgb", rgb=True, smooth_shading=True,
-                                 specular=specular, specular_power=12, ambient=0.12, diffuse=0.85,
-                                 show_scalar_bar=False, name="head")
+        actor = plotter.add_mesh(
+            poly,
+            scalars="rgb",
+            rgb=True,
+            smooth_shading=True,
+            specular=specular,
+            specular_power=12,
+            ambient=0.12,
+            diffuse=0.85,
+            show_scalar_bar=False,
+            name="head",
+        )
         return HeadActors(poly, actor, {})
     import vtk
 
@@ -208,8 +272,9 @@ def add_head(plotter, mesh: FaceMesh, vertices: np.ndarray | None = None, *, col
         _set_material(actor.GetProperty(), kind)
         if kind == "skin":
             actor.GetProperty().SetSpecular(specular)
-        plotter.add_actor(actor, name="head" if kind == "skin" else f"head_{kind}",
-                          reset_camera=False)
+        plotter.add_actor(
+            actor, name="head" if kind == "skin" else f"head_{kind}", reset_camera=False
+        )
         actors[kind] = actor
     main = actors.get("skin", next(iter(actors.values())))
     return HeadActors(poly, main, {k: a for k, a in actors.items() if a is not main})
@@ -222,13 +287,21 @@ def add_lights(plotter) -> None:
     pv = _pv()
     plotter.remove_all_lights()
     plotter.add_light(pv.Light(position=(0.4, 0.6, 1.0), light_type="camera light", intensity=0.8))
-    plotter.add_light(pv.Light(position=(-0.6, -0.2, 0.8), light_type="camera light", intensity=0.35))
+    plotter.add_light(
+        pv.Light(position=(-0.6, -0.2, 0.8), light_type="camera light", intensity=0.35)
+    )
 
 
 def update_normals(poly) -> None:
     """Recompute point normals in place after moving points (keeps smooth shading correct)."""
-    n = poly.compute_normals(point_normals=True, cell_normals=False, split_vertices=False,
-                             consistent_normals=False, auto_orient_normals=False, inplace=False)
+    n = poly.compute_normals(
+        point_normals=True,
+        cell_normals=False,
+        split_vertices=False,
+        consistent_normals=False,
+        auto_orient_normals=False,
+        inplace=False,
+    )
     poly.point_data["Normals"] = n.point_data["Normals"]
     poly.point_data.active_normals_name = "Normals"
 
@@ -260,8 +333,9 @@ def _kept_groups(mesh: FaceMesh, kept: np.ndarray) -> dict:
     return out
 
 
-def visible_subset(mesh: FaceMesh, cam: Camera, size, margin: float = 0.15,
-                   return_kept: bool = False):
+def visible_subset(
+    mesh: FaceMesh, cam: Camera, size, margin: float = 0.15, return_kept: bool = False
+):
     """Vertices and triangles of ``mesh`` a fixed camera can see (with a margin).
 
     Returns ``(used (k,) sorted vertex indices, faces (m, 3) original indices)``: triangles with
@@ -284,7 +358,8 @@ def visible_subset(mesh: FaceMesh, cam: Camera, size, margin: float = 0.15,
     fn = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
     to_cam = pos - v[f].mean(axis=1)
     cosang = np.einsum("ij,ij->i", fn, to_cam) / (
-        np.linalg.norm(fn, axis=1) * np.linalg.norm(to_cam, axis=1) + 1e-12)
+        np.linalg.norm(fn, axis=1) * np.linalg.norm(to_cam, axis=1) + 1e-12
+    )
     keep = ok_v[f].any(axis=1) & (cosang > -0.25)
     faces = f[keep]
     if return_kept:
@@ -304,15 +379,25 @@ class OffscreenRenderer:
     software renderer's time grows with the triangle count, so a close-up gets much cheaper.
     """
 
-    def __init__(self, mesh: FaceMesh, size=(800, 800), view: str = "front", *,
-                 background=BACKGROUND, colors=None, antialias: bool = True,
-                 cull: bool = False, cull_margin: float = 0.15):
+    def __init__(
+        self,
+        mesh: FaceMesh,
+        size=(800, 800),
+        view: str = "front",
+        *,
+        background=BACKGROUND,
+        colors=None,
+        antialias: bool = True,
+        cull: bool = False,
+        cull_margin: float = 0.15,
+    ):
         pv = _pv()
         self.mesh = mesh
         self._used = None
         if cull:
-            used, faces, faces_kept = visible_subset(mesh, view_camera(mesh, view), size,
-                                                     cull_margin, return_kept=True)
+            used, faces, faces_kept = visible_subset(
+                mesh, view_camera(mesh, view), size, cull_margin, return_kept=True
+            )
             if len(faces):
                 self._used = used
                 remap = np.full(mesh.n_vertices, -1, np.int64)
@@ -321,9 +406,14 @@ class OffscreenRenderer:
                 colors = None if colors is None else np.asarray(colors)[used]
                 if colors is None and vc is None:
                     colors = head_colors(mesh)[used]
-                mesh = FaceMesh(mesh.vertices[used], remap[faces], vertex_colors=vc,
-                                groups=_kept_groups(mesh, faces_kept), landmarks={},
-                                name=mesh.name)
+                mesh = FaceMesh(
+                    mesh.vertices[used],
+                    remap[faces],
+                    vertex_colors=vc,
+                    groups=_kept_groups(mesh, faces_kept),
+                    landmarks={},
+                    name=mesh.name,
+                )
         self.size = (int(size[0]), int(size[1]))
         import vtk
 
@@ -364,7 +454,8 @@ class OffscreenRenderer:
             # in place (the material parts are extracted from poly); pyvista's stub types
             # pyvista_ndarray.__setitem__ without slices
             self.head.poly.points[:] = (  # type: ignore[index]
-                vertices if self._used is None else vertices[self._used])
+                vertices if self._used is None else vertices[self._used]
+            )
             update_normals(self.head.poly)
             self.head.poly.Modified()
         self.plotter.render()
@@ -384,7 +475,9 @@ class OffscreenRenderer:
         return False
 
 
-def render_image(mesh: FaceMesh, vertices=None, size=(1024, 1024), view="front", **kw) -> np.ndarray:
+def render_image(
+    mesh: FaceMesh, vertices=None, size=(1024, 1024), view="front", **kw
+) -> np.ndarray:
     """Render a head to an (h, w, 3) uint8 RGB image."""
     with OffscreenRenderer(mesh, size, view, **kw) as r:
         return r.render(vertices)
@@ -407,8 +500,9 @@ def render_png(path, mesh: FaceMesh, vertices=None, size=(1024, 1024), view="fro
     return save_png(path, render_image(mesh, vertices, size, view, **kw))
 
 
-def contact_sheet(images: list[np.ndarray], labels: list[str], columns: int = 3,
-                  background=BACKGROUND) -> np.ndarray:
+def contact_sheet(
+    images: list[np.ndarray], labels: list[str], columns: int = 3, background=BACKGROUND
+) -> np.ndarray:
     """Tile equally sized RGB images with a label under each."""
     import cv2
 
@@ -423,6 +517,14 @@ def contact_sheet(images: list[np.ndarray], labels: list[str], columns: int = 3,
         sheet[y : y + h, x : x + w] = img
         scale = band / 40
         (tw, th), _ = cv2.getTextSize(lab, cv2.FONT_HERSHEY_SIMPLEX, scale, 2)
-        cv2.putText(sheet, lab, (x + (w - tw) // 2, y + h + (band + th) // 2),
-                    cv2.FONT_HERSHEY_SIMPLEX, scale, (235, 235, 235), 2, cv2.LINE_AA)
+        cv2.putText(
+            sheet,
+            lab,
+            (x + (w - tw) // 2, y + h + (band + th) // 2),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            scale,
+            (235, 235, 235),
+            2,
+            cv2.LINE_AA,
+        )
     return sheet

@@ -16,12 +16,23 @@ from .muscles import JawControl, LinearMuscle, LipSeal, MuscleSet, SphincterMusc
 __all__ = ["muscle_overlay", "add_muscles"]
 
 #: RGB 0..1 per muscle kind
-COLORS = {"linear": (0.15, 0.45, 0.95), "sphincter": (0.95, 0.35, 0.1), "fat": (1.0, 0.85, 0.1),
-          "reference": (0.9, 0.1, 0.1), "point": (0.1, 0.1, 0.1)}
+COLORS = {
+    "linear": (0.15, 0.45, 0.95),
+    "sphincter": (0.95, 0.35, 0.1),
+    "fat": (1.0, 0.85, 0.1),
+    "reference": (0.9, 0.1, 0.1),
+    "point": (0.1, 0.1, 0.1),
+}
 
 
-def muscle_overlay(ms: MuscleSet, vertices: np.ndarray, faces: np.ndarray,
-                   activations: dict | None = None, samples: int = 48, lift: float = 0.012) -> dict:
+def muscle_overlay(
+    ms: MuscleSet,
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    activations: dict | None = None,
+    samples: int = 48,
+    lift: float = 0.012,
+) -> dict:
     """Polylines and points to draw, in model units, lifted onto the skin's outside.
 
     Returns ``{"curves": [(kind, (k, 3) polyline, closed)], "points": [(kind, (3,))]}``.
@@ -57,7 +68,9 @@ def muscle_overlay(ms: MuscleSet, vertices: np.ndarray, faces: np.ndarray,
                 points.append((kind, up(p)[0]))
         elif isinstance(c, SphincterMuscle):
             cv = c.curve().with_weights(c.weights(a))
-            curves.append(("sphincter", up(cv.evaluate(uniform_params(samples, closed=True))), True))
+            curves.append(
+                ("sphincter", up(cv.evaluate(uniform_params(samples, closed=True))), True)
+            )
             for i, p in enumerate(c.control_points):
                 points.append(("fat" if i in c.current else "point", up(p)[0]))
         elif isinstance(c, (JawControl, LipSeal)):
@@ -65,8 +78,9 @@ def muscle_overlay(ms: MuscleSet, vertices: np.ndarray, faces: np.ndarray,
     return {"curves": curves, "points": points}
 
 
-def add_muscles(plotter, ms: MuscleSet, vertices: np.ndarray, faces: np.ndarray,
-                activations: dict | None = None) -> list:
+def add_muscles(
+    plotter, ms: MuscleSet, vertices: np.ndarray, faces: np.ndarray, activations: dict | None = None
+) -> list:
     """Add the overlay of :func:`muscle_overlay` to a pyvista plotter; returns the actors.
 
     Adds with ``render=False``: the caller renders once when the picture is complete."""
@@ -78,13 +92,25 @@ def add_muscles(plotter, ms: MuscleSet, vertices: np.ndarray, faces: np.ndarray,
     for kind, line, closed in ov["curves"]:
         pts = np.vstack([line, line[:1]]) if closed else line
         poly = pv.lines_from_points(pts)
-        actors.append(plotter.add_mesh(poly.tube(radius=0.007 * S), color=COLORS[kind],
-                                       smooth_shading=True, ambient=0.3, render=False))
+        actors.append(
+            plotter.add_mesh(
+                poly.tube(radius=0.007 * S),
+                color=COLORS[kind],
+                smooth_shading=True,
+                ambient=0.3,
+                render=False,
+            )
+        )
     for kind in ("point", "reference", "fat"):
         pts = [p for k, p in ov["points"] if k == kind]
         if pts:
             r = 0.016 * S if kind != "point" else 0.012 * S
-            glyphs = pv.PolyData(np.array(pts)).glyph(geom=pv.Sphere(radius=r), scale=False, orient=False)
-            actors.append(plotter.add_mesh(glyphs, color=COLORS[kind], smooth_shading=True, ambient=0.3,
-                                           render=False))
+            glyphs = pv.PolyData(np.array(pts)).glyph(
+                geom=pv.Sphere(radius=r), scale=False, orient=False
+            )
+            actors.append(
+                plotter.add_mesh(
+                    glyphs, color=COLORS[kind], smooth_shading=True, ambient=0.3, render=False
+                )
+            )
     return actors

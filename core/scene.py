@@ -40,13 +40,16 @@ def load_project_head(project) -> FaceMesh:
         marks = {}
     for k, v in marks.items():
         if not 0 <= int(v) < mesh.n_vertices:
-            raise FileFormatError(project.path, f"vertex {v} out of range for {mesh.name}", f"landmarks.{k}")
+            raise FileFormatError(
+                project.path, f"vertex {v} out of range for {mesh.name}", f"landmarks.{k}"
+            )
         mesh.landmarks[k] = int(v)
     return mesh
 
 
-def head_activations(timeline, times, au_to_muscles=None, lip_fn=None, known=None, *,
-                     overrides=None, live=None) -> dict[str, dict[str, np.ndarray]]:
+def head_activations(
+    timeline, times, au_to_muscles=None, lip_fn=None, known=None, *, overrides=None, live=None
+) -> dict[str, dict[str, np.ndarray]]:
     """The one "head at time t": the timeline's AU tracks and events through FACS
     (``au_to_muscles``, e.g. :meth:`FacsTable.au_map`), the lip source (``lip_fn``, e.g.
     :func:`lipsync.lip_timeline_fn`) and the muscle tracks, with the editor's slider pose
@@ -55,8 +58,13 @@ def head_activations(timeline, times, au_to_muscles=None, lip_fn=None, known=Non
     and restricted to the names ``known`` (the muscle set's). The CLI, the exporters, the editor
     and live mode all pose the head through this (:class:`Scene`); vertices are then
     ``MuscleSet.deform`` of one frame's activations."""
-    res = timeline.evaluate_many(np.atleast_1d(np.asarray(times, float)), au_to_muscles, lip_fn,
-                                 overrides=overrides, live=live)
+    res = timeline.evaluate_many(
+        np.atleast_1d(np.asarray(times, float)),
+        au_to_muscles,
+        lip_fn,
+        overrides=overrides,
+        live=live,
+    )
     if known is not None:
         known = set(known)
         res["muscle"] = {m: v for m, v in res["muscle"].items() if m in known}
@@ -78,13 +86,14 @@ class Scene:
 
     project: Project
     mesh: FaceMesh
-    muscles: MuscleSet       # bound to ``mesh``
+    muscles: MuscleSet  # bound to ``mesh``
     facs: FacsTable
     lip_track: LipTrack | None = None
     lip_result: L.LipSyncResult | None = None
     # FACS bound to the set's names (rebound when the names change)
-    _au_map: Callable[[dict], dict] | None = field(default=None, init=False, repr=False,
-                                                   compare=False)
+    _au_map: Callable[[dict], dict] | None = field(
+        default=None, init=False, repr=False, compare=False
+    )
     _au_map_names: tuple = field(default=(), init=False, repr=False, compare=False)
 
     @classmethod
@@ -122,8 +131,15 @@ class Scene:
 
     def pose(self, times, *, overrides=None, live=None) -> dict[str, dict[str, np.ndarray]]:
         """:func:`head_activations` of this project at ``times`` (seconds)."""
-        return head_activations(self.project.timeline, times, self.au_to_muscles, self.lip_fn(),
-                                self.muscles.names, overrides=overrides, live=live)
+        return head_activations(
+            self.project.timeline,
+            times,
+            self.au_to_muscles,
+            self.lip_fn(),
+            self.muscles.names,
+            overrides=overrides,
+            live=live,
+        )
 
     def activations_many(self, times, *, overrides=None, live=None) -> list[dict[str, float]]:
         """Muscle activations at each time (seconds), clipped to [0, 1]."""
@@ -145,8 +161,9 @@ class Scene:
         if self.lip_result is None:
             raise NurbsfaceError("the project has no lip track with lips in it to bake")
         src = self.project.timeline.lip_source
-        return L.bake_lip_tracks(self.lip_track, self.lip_result, src.offset if src else 0.0,
-                                 tolerance, interp)
+        return L.bake_lip_tracks(
+            self.lip_track, self.lip_result, src.offset if src else 0.0, tolerance, interp
+        )
 
     def vertices_at(self, t: float, *, overrides=None, live=None) -> np.ndarray:
         """The head at time ``t`` (s): :meth:`activations_at` deformed."""
@@ -175,9 +192,18 @@ def animation_audio(project):
     return project.video if timeline_is_the_videos(project) else None
 
 
-def render_animation(scene: Scene, out_path, *, fps: float | None = None, size=None, view=None,
-                     progress=None, force: bool = True, antialias: bool = False,
-                     audio_from="auto") -> int:
+def render_animation(
+    scene: Scene,
+    out_path,
+    *,
+    fps: float | None = None,
+    size=None,
+    view=None,
+    progress=None,
+    force: bool = True,
+    antialias: bool = False,
+    audio_from="auto",
+) -> int:
     """Render the project's timeline to an MP4 (one frame per 1/fps s). Returns the frame count.
 
     ``audio_from``: a file whose first audio stream is copied in, None for none, or "auto"
@@ -195,9 +221,12 @@ def render_animation(scene: Scene, out_path, *, fps: float | None = None, size=N
     view = view or rs.view
     times = scene.frame_times(fps)
     acts = scene.activations_many(times)
-    with OffscreenRenderer(scene.mesh, size, view, background=rs.background,
-                           antialias=antialias) as r, \
-            VideoWriter(out_path, fps, size, audio_from=audio_from, force=force) as w:
+    with (
+        OffscreenRenderer(
+            scene.mesh, size, view, background=rs.background, antialias=antialias
+        ) as r,
+        VideoWriter(out_path, fps, size, audio_from=audio_from, force=force) as w,
+    ):
         for i, a in enumerate(acts):
             img = r.render(scene.muscles.deform(a))
             w.write(np.ascontiguousarray(img[:, :, ::-1]))

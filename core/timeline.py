@@ -42,9 +42,21 @@ from .errors import FileFormatError, NurbsfaceError
 from .jsonio import Reader
 
 __all__ = [
-    "INTERPOLATIONS", "TARGET_KINDS", "Keyframe", "Track", "AUEvent", "LipSource", "Timeline",
-    "TimelineError", "pchip_slopes", "evaluate_keys", "bake_track", "rdp_indices", "per_frame",
-    "sampled_fn", "bake_tracks",
+    "INTERPOLATIONS",
+    "TARGET_KINDS",
+    "Keyframe",
+    "Track",
+    "AUEvent",
+    "LipSource",
+    "Timeline",
+    "TimelineError",
+    "pchip_slopes",
+    "evaluate_keys",
+    "bake_track",
+    "rdp_indices",
+    "per_frame",
+    "sampled_fn",
+    "bake_tracks",
 ]
 
 INTERPOLATIONS = ("constant", "linear", "smooth")
@@ -73,11 +85,14 @@ def per_frame(fn: Callable[[dict[str, float]], Mapping[str, float]]) -> AUToMusc
         table, names = load_facs(), muscle_set.names
         tl.evaluate_many(times, per_frame(lambda au: table.activations(au, known=names)))
     """
+
     def mapped(au_values: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
         if not au_values:
             return {}
         names = list(au_values)
-        stack = np.stack([np.asarray(au_values[k], dtype=float) for k in names], axis=1)  # (n, n_au)
+        stack = np.stack(
+            [np.asarray(au_values[k], dtype=float) for k in names], axis=1
+        )  # (n, n_au)
         out: dict[str, np.ndarray] = {}
         for i, row in enumerate(stack):
             for m, a in fn(dict(zip(names, row.tolist()))).items():
@@ -111,10 +126,14 @@ class Keyframe:
         object.__setattr__(self, "time", _finite(self.time, "keyframe time"))
         object.__setattr__(self, "value", _finite(self.value, "keyframe value"))
         if abs(self.time) > MAX_TIME or abs(self.value) > MAX_VALUE:
-            raise TimelineError(f"keyframe out of range: time {self.time:g} s (|t| <= {MAX_TIME:g}), "
-                                f"value {self.value:g} (|v| <= {MAX_VALUE:g})")
+            raise TimelineError(
+                f"keyframe out of range: time {self.time:g} s (|t| <= {MAX_TIME:g}), "
+                f"value {self.value:g} (|v| <= {MAX_VALUE:g})"
+            )
         if self.interp not in INTERPOLATIONS:
-            raise TimelineError(f"unknown interpolation {self.interp!r} (use one of {', '.join(INTERPOLATIONS)})")
+            raise TimelineError(
+                f"unknown interpolation {self.interp!r} (use one of {', '.join(INTERPOLATIONS)})"
+            )
 
     def replace(self, **changes) -> Keyframe:
         return dataclasses.replace(self, **changes)
@@ -161,8 +180,9 @@ def _pchip_end(h0, h1, m0, m1) -> float:
 _INTERP_CODE = {name: i for i, name in enumerate(INTERPOLATIONS)}
 
 
-def evaluate_keys(t: np.ndarray, v: np.ndarray, codes: np.ndarray, slopes: np.ndarray,
-                  times: np.ndarray) -> np.ndarray:
+def evaluate_keys(
+    t: np.ndarray, v: np.ndarray, codes: np.ndarray, slopes: np.ndarray, times: np.ndarray
+) -> np.ndarray:
     """Evaluate a key set at ``times`` (vectorised, one searchsorted and a Hermite per sample).
 
     t, v, codes (0 constant, 1 linear, 2 smooth), slopes : (n,) per key; times : any shape (s).
@@ -185,8 +205,12 @@ def evaluate_keys(t: np.ndarray, v: np.ndarray, codes: np.ndarray, slopes: np.nd
     d0 = np.where(code == 2, slopes[i], secant)
     d1 = np.where(code == 2, slopes[i + 1], secant)
     s2, s3 = s * s, s * s * s
-    out = ((2 * s3 - 3 * s2 + 1) * v0 + (s3 - 2 * s2 + s) * h * d0
-           + (-2 * s3 + 3 * s2) * v1 + (s3 - s2) * h * d1)
+    out = (
+        (2 * s3 - 3 * s2 + 1) * v0
+        + (s3 - 2 * s2 + s) * h * d0
+        + (-2 * s3 + 3 * s2) * v1
+        + (s3 - s2) * h * d1
+    )
     out = np.where(code == 0, v0, out)
     out = np.where(flat >= t[-1], v[-1], out)  # hold the last value (also exact at the last key)
     out = np.where(flat <= t[0], v[0], out)
@@ -208,7 +232,9 @@ class Track:
 
     def __init__(self, target_kind: str, target: str, keys: Sequence[Keyframe] = ()):
         if target_kind not in TARGET_KINDS:
-            raise TimelineError(f"track kind must be one of {', '.join(TARGET_KINDS)}, got {target_kind!r}")
+            raise TimelineError(
+                f"track kind must be one of {', '.join(TARGET_KINDS)}, got {target_kind!r}"
+            )
         if not isinstance(target, str) or not target:
             raise TimelineError(f"track target must be a non-empty string, got {target!r}")
         self.target_kind = target_kind
@@ -317,8 +343,11 @@ class Track:
         return Track(self.target_kind, self.target, self._keys)
 
     def to_dict(self) -> dict:
-        return {"kind": self.target_kind, "target": self.target,
-                "keys": [{"time": k.time, "value": k.value, "interp": k.interp} for k in self._keys]}
+        return {
+            "kind": self.target_kind,
+            "target": self.target,
+            "keys": [{"time": k.time, "value": k.value, "interp": k.interp} for k in self._keys],
+        }
 
 
 # --- AU events ------------------------------------------------------------------------------
@@ -350,8 +379,10 @@ class AUEvent:
         if max(abs(self.start), abs(self.end)) > MAX_TIME:
             raise TimelineError(f"AU event: times must be within +-{MAX_TIME:g} s")
         if not (self.start <= self.apex_start <= self.apex_end <= self.end):
-            raise TimelineError("AU event: times must satisfy start <= apex_start <= apex_end <= end, got "
-                                f"{self.start:g}, {self.apex_start:g}, {self.apex_end:g}, {self.end:g}")
+            raise TimelineError(
+                "AU event: times must satisfy start <= apex_start <= apex_end <= end, got "
+                f"{self.start:g}, {self.apex_start:g}, {self.apex_end:g}, {self.end:g}"
+            )
         if not 0.0 <= self.intensity <= 1.0:
             raise TimelineError(f"AU event: intensity must be in [0, 1], got {self.intensity:g}")
 
@@ -364,15 +395,27 @@ class AUEvent:
         onset = self.apex_start - self.start
         offset = self.end - self.apex_end
         with np.errstate(divide="ignore", invalid="ignore"):
-            up = (np.clip((t - self.start) / onset, 0.0, 1.0) if onset > 0
-                  else (t >= self.start).astype(float))
-            down = (np.clip((self.end - t) / offset, 0.0, 1.0) if offset > 0
-                    else (t <= self.end).astype(float))
+            up = (
+                np.clip((t - self.start) / onset, 0.0, 1.0)
+                if onset > 0
+                else (t >= self.start).astype(float)
+            )
+            down = (
+                np.clip((self.end - t) / offset, 0.0, 1.0)
+                if offset > 0
+                else (t <= self.end).astype(float)
+            )
         return self.intensity * np.minimum(_smoothstep(up), _smoothstep(down))
 
     def to_dict(self) -> dict:
-        return {"au": self.au, "start": self.start, "apex_start": self.apex_start,
-                "apex_end": self.apex_end, "end": self.end, "intensity": self.intensity}
+        return {
+            "au": self.au,
+            "start": self.start,
+            "apex_start": self.apex_start,
+            "apex_end": self.apex_end,
+            "end": self.end,
+            "intensity": self.intensity,
+        }
 
 
 # --- lip source -----------------------------------------------------------------------------
@@ -403,7 +446,9 @@ class LipSource:
             object.__setattr__(self, "path", Path(self.path))
         if isinstance(self.data, Mapping):
             if self.data.get("format") != "nurbsface-liptrack":
-                raise TimelineError("lip source: embedded data must be a 'nurbsface-liptrack' object")
+                raise TimelineError(
+                    "lip source: embedded data must be a 'nurbsface-liptrack' object"
+                )
             object.__setattr__(self, "data", LipTrack.from_dict(dict(self.data)))
         elif self.data is not None and not isinstance(self.data, LipTrack):
             raise TimelineError("lip source: embedded data must be a LipTrack")
@@ -453,8 +498,14 @@ class Timeline:
     settings_changed = Signal()
     changed = Signal()
 
-    def __init__(self, fps: float = 25.0, duration: float = 5.0, tracks: Sequence[Track] = (),
-                 events: Sequence[AUEvent] = (), lip_source: LipSource | None = None):
+    def __init__(
+        self,
+        fps: float = 25.0,
+        duration: float = 5.0,
+        tracks: Sequence[Track] = (),
+        events: Sequence[AUEvent] = (),
+        lip_source: LipSource | None = None,
+    ):
         self._fps = self._check_fps(fps)
         self._duration = self._check_duration(duration)
         self._tracks: list[Track] = []
@@ -646,11 +697,16 @@ class Timeline:
         names.update(e.au for e in self._events)
         return sorted(names, key=_au_sort_key)
 
-    def evaluate_many(self, times, au_to_muscles: AUToMuscles | None = None,
-                      lip_fn: LipFn | None = None,
-                      muscle_range: tuple[float, float] | None = (0.0, 1.0), *,
-                      overrides: Mapping[tuple[str, str], float] | None = None,
-                      live: Mapping[str, float] | None = None) -> dict[str, dict[str, np.ndarray]]:
+    def evaluate_many(
+        self,
+        times,
+        au_to_muscles: AUToMuscles | None = None,
+        lip_fn: LipFn | None = None,
+        muscle_range: tuple[float, float] | None = (0.0, 1.0),
+        *,
+        overrides: Mapping[tuple[str, str], float] | None = None,
+        live: Mapping[str, float] | None = None,
+    ) -> dict[str, dict[str, np.ndarray]]:
         """Evaluate at ``times`` ((n,) seconds) -> ``{"au": {au: (n,)}, "muscle": {m: (n,)}}``.
 
         ``au_to_muscles(au_values)`` maps ``{au: (n,) array}`` to ``{muscle: (n,) array}`` (it must
@@ -703,14 +759,25 @@ class Timeline:
             muscle = {k: np.clip(v, *muscle_range) for k, v in muscle.items()}
         return {"au": au, "muscle": muscle}
 
-    def evaluate(self, t: float, au_to_muscles: AUToMuscles | None = None,
-                 lip_fn: LipFn | None = None,
-                 muscle_range: tuple[float, float] | None = (0.0, 1.0), *,
-                 overrides: Mapping[tuple[str, str], float] | None = None,
-                 live: Mapping[str, float] | None = None) -> dict[str, dict[str, float]]:
+    def evaluate(
+        self,
+        t: float,
+        au_to_muscles: AUToMuscles | None = None,
+        lip_fn: LipFn | None = None,
+        muscle_range: tuple[float, float] | None = (0.0, 1.0),
+        *,
+        overrides: Mapping[tuple[str, str], float] | None = None,
+        live: Mapping[str, float] | None = None,
+    ) -> dict[str, dict[str, float]]:
         """Evaluate at one time (s) -> ``{"au": {au: value}, "muscle": {m: value}}`` (floats)."""
-        res = self.evaluate_many(np.array([float(t)]), au_to_muscles, lip_fn, muscle_range,
-                                 overrides=overrides, live=live)
+        res = self.evaluate_many(
+            np.array([float(t)]),
+            au_to_muscles,
+            lip_fn,
+            muscle_range,
+            overrides=overrides,
+            live=live,
+        )
         return {kind: {k: float(v[0]) for k, v in d.items()} for kind, d in res.items()}
 
     # --- serialisation ----------------------------------------------------------------------
@@ -724,20 +791,29 @@ class Timeline:
             elif self._lip.data is not None:
                 track = {"embedded": self._lip.data.to_dict()}
             lip = {"enabled": self._lip.enabled, "offset": self._lip.offset, "track": track}
-        return {"fps": self._fps, "duration": self._duration,
-                "tracks": [tr.to_dict() for tr in self._tracks],
-                "events": [e.to_dict() for e in self._events],
-                "lip_source": lip}
+        return {
+            "fps": self._fps,
+            "duration": self._duration,
+            "tracks": [tr.to_dict() for tr in self._tracks],
+            "events": [e.to_dict() for e in self._events],
+            "lip_source": lip,
+        }
 
     @classmethod
-    def from_dict(cls, data, source=None, field: str = "timeline",
-                  resolve: Callable[[str, str], Path] | None = None) -> Timeline:
+    def from_dict(
+        cls,
+        data,
+        source=None,
+        field: str = "timeline",
+        resolve: Callable[[str, str], Path] | None = None,
+    ) -> Timeline:
         """Validate and build. Errors are :class:`FileFormatError` naming ``source`` and the field
         (``timeline.tracks[2].keys[0].time``). ``resolve(stored, field) -> Path`` turns a stored
         lip-track path into a real one (the project checks that it exists)."""
         r = Reader(source)
-        obj = r.obj(data, field, required=("fps", "duration", "tracks", "events"),
-                    optional=("lip_source",))
+        obj = r.obj(
+            data, field, required=("fps", "duration", "tracks", "events"), optional=("lip_source",)
+        )
         fps = r.number(obj["fps"], f"{field}.fps", lo=0.0, lo_open=True, hi=MAX_FPS)
         duration = r.number(obj["duration"], f"{field}.duration", lo=0.0, hi=MAX_DURATION)
         tracks: list[Track] = []
@@ -748,7 +824,9 @@ class Timeline:
             kind = r.choice(tobj["kind"], f"{f}.kind", TARGET_KINDS)
             target = r.string(tobj["target"], f"{f}.target")
             if (kind, target) in seen:
-                raise FileFormatError(source, f"a second {kind} track for {target!r}", f"{f}.target")
+                raise FileFormatError(
+                    source, f"a second {kind} track for {target!r}", f"{f}.target"
+                )
             seen.add((kind, target))
             keys: list[Keyframe] = []
             for j, kd in enumerate(r.array(tobj["keys"], f"{f}.keys")):
@@ -758,18 +836,22 @@ class Timeline:
                 value = r.number(kobj["value"], f"{fk}.value", lo=-MAX_VALUE, hi=MAX_VALUE)
                 interp = r.choice(kobj["interp"], f"{fk}.interp", INTERPOLATIONS)
                 if keys and time - keys[-1].time <= TIME_EPS:
-                    raise FileFormatError(source, "keys must be in strictly increasing time order",
-                                          f"{fk}.time")
+                    raise FileFormatError(
+                        source, "keys must be in strictly increasing time order", f"{fk}.time"
+                    )
                 keys.append(Keyframe(time, value, interp))
             tracks.append(Track(kind, target, keys))
         events: list[AUEvent] = []
         for i, ed in enumerate(r.array(obj["events"], f"{field}.events")):
             f = f"{field}.events[{i}]"
-            eobj = r.obj(ed, f, required=("au", "start", "apex_start", "apex_end", "end", "intensity"))
+            eobj = r.obj(
+                ed, f, required=("au", "start", "apex_start", "apex_end", "end", "intensity")
+            )
             au = r.string(eobj["au"], f"{f}.au")
             start, apex_start, apex_end, end = (
                 r.number(eobj[k], f"{f}.{k}", lo=-MAX_TIME, hi=MAX_TIME)
-                for k in ("start", "apex_start", "apex_end", "end"))
+                for k in ("start", "apex_start", "apex_end", "end")
+            )
             inten = r.number(eobj["intensity"], f"{f}.intensity", lo=0.0, hi=1.0)
             try:
                 events.append(AUEvent(au, start, apex_start, apex_end, end, inten))
@@ -785,7 +867,9 @@ class Timeline:
             if lobj["track"] is not None:
                 tobj = r.obj(lobj["track"], f"{f}.track", optional=("path", "embedded"))
                 if len(tobj) != 1:
-                    raise FileFormatError(source, "give exactly one of 'path' or 'embedded'", f"{f}.track")
+                    raise FileFormatError(
+                        source, "give exactly one of 'path' or 'embedded'", f"{f}.track"
+                    )
                 if "path" in tobj:
                     stored = r.string(tobj["path"], f"{f}.track.path")
                     path = resolve(stored, f"{f}.track.path") if resolve else Path(stored)
@@ -794,10 +878,13 @@ class Timeline:
 
                     where = f"{f}.track.embedded"
                     try:
-                        data_ = LipTrack.from_dict(r.obj(tobj["embedded"], where, opaque=True), source)
+                        data_ = LipTrack.from_dict(
+                            r.obj(tobj["embedded"], where, opaque=True), source
+                        )
                     except FileFormatError as exc:
-                        raise FileFormatError(source, exc.problem,
-                                              f"{where}.{exc.field}" if exc.field else where) from None
+                        raise FileFormatError(
+                            source, exc.problem, f"{where}.{exc.field}" if exc.field else where
+                        ) from None
             lip = LipSource(path=path, data=data_, enabled=enabled, offset=offset)
         return cls(fps, duration, tracks, events, lip)
 
@@ -828,8 +915,13 @@ def sampled_fn(times, values: Mapping[str, Any]) -> LipFn:
     return fn
 
 
-def bake_tracks(times, values: Mapping[str, Any], target_kind: str = "muscle",
-                tolerance: float = 0.01, interp: str = "linear") -> list[Track]:
+def bake_tracks(
+    times,
+    values: Mapping[str, Any],
+    target_kind: str = "muscle",
+    tolerance: float = 0.01,
+    interp: str = "linear",
+) -> list[Track]:
     """:func:`bake_track` for each curve of ``values`` {name: (T,)}: the tracks to give to
     ``commands.BakeLipTrack`` (names sorted, so the result is deterministic)."""
     return [bake_track(times, values[k], target_kind, k, tolerance, interp) for k in sorted(values)]
@@ -852,7 +944,7 @@ def rdp_indices(t: np.ndarray, v: np.ndarray, tolerance: float) -> np.ndarray:
         a, b = stack.pop()
         if b - a < 2:
             continue
-        ts, vs = t[a + 1:b], v[a + 1:b]
+        ts, vs = t[a + 1 : b], v[a + 1 : b]
         chord = v[a] + (v[b] - v[a]) * (ts - t[a]) / (t[b] - t[a])
         err = np.abs(vs - chord)
         j = int(np.argmax(err))
@@ -903,7 +995,7 @@ def _prune_smooth(t, v, idx, tolerance) -> np.ndarray:
     keep = list(idx)
     i = 1
     while i < len(keep) - 1:
-        trial = keep[:i] + keep[i + 1:]
+        trial = keep[:i] + keep[i + 1 :]
         if _smooth_error(t, v, np.array(trial)) <= tolerance:
             keep = trial
         else:
@@ -911,8 +1003,9 @@ def _prune_smooth(t, v, idx, tolerance) -> np.ndarray:
     return np.array(keep)
 
 
-def bake_track(times, values, target_kind: str, target: str, tolerance: float = 0.01,
-               interp: str = "linear") -> Track:
+def bake_track(
+    times, values, target_kind: str, target: str, tolerance: float = 0.01, interp: str = "linear"
+) -> Track:
     """Bake a sampled curve (a lip-driven muscle activation, say) into an editable keyframe track.
 
     times : (n,) strictly increasing seconds; values : (n,). Keys are a subset of the samples, and

@@ -33,8 +33,16 @@ if TYPE_CHECKING:  # PyAV is imported lazily at run time
     from av.audio.stream import AudioStream
     from av.container import InputContainer
 
-__all__ = ["VideoReader", "VideoWriter", "FrameReader", "open_video", "open_frames", "open_camera",
-           "is_grayscale_video", "VIDEO_SUFFIXES"]
+__all__ = [
+    "VideoReader",
+    "VideoWriter",
+    "FrameReader",
+    "open_video",
+    "open_frames",
+    "open_camera",
+    "is_grayscale_video",
+    "VIDEO_SUFFIXES",
+]
 
 VIDEO_SUFFIXES = (".mp4", ".mov", ".m4v", ".avi", ".mkv", ".webm", ".mpg", ".mpeg", ".wmv")
 
@@ -80,8 +88,10 @@ class VideoReader:
         self._first: np.ndarray | None = first  # the frame read when opening, until iterated
 
     def __repr__(self) -> str:
-        return (f"VideoReader({str(self.path)!r}, fps={self.fps:.3f}, "
-                f"frame_count={self.frame_count}, size={self.size})")
+        return (
+            f"VideoReader({str(self.path)!r}, fps={self.fps:.3f}, "
+            f"frame_count={self.frame_count}, size={self.size})"
+        )
 
     def __len__(self) -> int:
         return self.frame_count
@@ -116,9 +126,9 @@ class VideoReader:
             stream = streams[0]
             stream.thread_type = "AUTO"
             step = 1.0 / self.fps
-            n_out = 0      # frames yielded
-            errors = 0     # packets that failed to decode
-            held = 0       # output slots filled by holding the previous frame
+            n_out = 0  # frames yielded
+            errors = 0  # packets that failed to decode
+            held = 0  # output slots filled by holding the previous frame
             t0 = None
             prev = None
             prev_t = None
@@ -170,14 +180,19 @@ class VideoReader:
                 med = float(np.median(d))
                 self.variable_rate = bool(med > 0 and np.mean(np.abs(d - med) > 0.25 * med) > 0.05)
             self.frames_lost = int(errors) if t0 is not None else 0
-            self.truncated = bool(self.frame_count and self.frames_read < 0.9 * self.frame_count - 2)
+            self.truncated = bool(
+                self.frame_count and self.frames_read < 0.9 * self.frame_count - 2
+            )
             if t0 is not None and errors:
                 import warnings
 
-                warnings.warn(NurbsfaceWarning(
-                    f"{self.path}: {errors} damaged frame{'s' if errors != 1 else ''} could not be "
-                    f"decoded and were skipped (the previous frame is held over them)"),
-                    stacklevel=2)
+                warnings.warn(
+                    NurbsfaceWarning(
+                        f"{self.path}: {errors} damaged frame{'s' if errors != 1 else ''} could not be "
+                        f"decoded and were skipped (the previous frame is held over them)"
+                    ),
+                    stacklevel=2,
+                )
             del held
 
     def _iter_cv(self) -> Iterator[np.ndarray]:
@@ -239,7 +254,9 @@ def _is_gray(frame: np.ndarray) -> bool:
     if f.ndim == 2 or f.shape[2] == 1:
         return True
     f = f[::4, ::4, :3].astype(np.int16)
-    return bool(np.abs(f[..., 0] - f[..., 1]).max() <= 2 and np.abs(f[..., 1] - f[..., 2]).max() <= 2)
+    return bool(
+        np.abs(f[..., 0] - f[..., 1]).max() <= 2 and np.abs(f[..., 1] - f[..., 2]).max() <= 2
+    )
 
 
 def is_grayscale_video(path) -> bool:
@@ -347,9 +364,9 @@ class FrameReader:
         self.path = None if reader is None else reader.path
         self.fps = 0.0 if reader is None else float(reader.fps)
         self.frame_count = 0 if reader is None else int(reader.frame_count)
-        self._cap = cap            # a camera, or OpenCV's capture of a constant-rate file
+        self._cap = cap  # a camera, or OpenCV's capture of a constant-rate file
         self._it: Iterator[np.ndarray] | None = None  # the reader's frame iterator (in order)
-        self._next = 0             # index of the frame the next read() returns
+        self._next = 0  # index of the frame the next read() returns
 
     def read(self) -> np.ndarray | None:
         """The next frame, or None at the end."""
@@ -435,8 +452,11 @@ def _resampled_count(path: Path, fps: float) -> int:
 
         with av.open(str(path)) as c:
             s = c.streams.video[0]
-            pts = [float(p.pts * p.time_base) for p in c.demux(s)
-                   if p.pts is not None and p.time_base is not None]
+            pts = [
+                float(p.pts * p.time_base)
+                for p in c.demux(s)
+                if p.pts is not None and p.time_base is not None
+            ]
     except Exception:  # noqa: BLE001 - the container's estimate stays
         return 0
     if not pts:
@@ -478,8 +498,9 @@ class VideoWriter:
     ``path`` is left untouched; on success the file appears at once (temp file + rename).
     """
 
-    def __init__(self, path, fps: float, size, audio_from=None, *, crf: int = 20,
-                 force: bool = True):
+    def __init__(
+        self, path, fps: float, size, audio_from=None, *, crf: int = 20, force: bool = True
+    ):
         import av
 
         self.path = Path(path)
@@ -547,8 +568,14 @@ class VideoWriter:
         if (f.shape[1], f.shape[0]) != self.size:
             f = cv2.resize(f, self.size, interpolation=cv2.INTER_AREA)
         if self.enc_size != self.size:
-            f = cv2.copyMakeBorder(f, 0, self.enc_size[1] - self.size[1], 0,
-                                   self.enc_size[0] - self.size[0], cv2.BORDER_REPLICATE)
+            f = cv2.copyMakeBorder(
+                f,
+                0,
+                self.enc_size[1] - self.size[1],
+                0,
+                self.enc_size[0] - self.size[0],
+                cv2.BORDER_REPLICATE,
+            )
         vf = av.VideoFrame.from_ndarray(np.ascontiguousarray(f), format="bgr24")
         for pkt in self._vs.encode(vf):
             self._out.mux(pkt)
@@ -567,8 +594,11 @@ class VideoWriter:
             for pkt in inp.demux(a):
                 if pkt.dts is None:
                     continue
-                if pkt.pts is not None and pkt.time_base is not None and \
-                        float(pkt.pts * pkt.time_base) > limit:
+                if (
+                    pkt.pts is not None
+                    and pkt.time_base is not None
+                    and float(pkt.pts * pkt.time_base) > limit
+                ):
                     break
                 pkt.stream = out
                 self._out.mux(pkt)
@@ -596,8 +626,11 @@ class VideoWriter:
                 self._mux_audio()
             except av_errors() as exc:
                 src = getattr(self, "_audio_src", None)
-                raise FileFormatError(src, f"its audio cannot be copied (damaged audio stream: "
-                                      f"{getattr(exc, 'strerror', None) or exc})") from None
+                raise FileFormatError(
+                    src,
+                    f"its audio cannot be copied (damaged audio stream: "
+                    f"{getattr(exc, 'strerror', None) or exc})",
+                ) from None
             self._out.close()
             self._close_audio_in()
         except BaseException as exc:

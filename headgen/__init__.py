@@ -5,22 +5,36 @@
 """
 
 from .build import (
-                    PARAMS,
-                    assemble,
-                    build_skin,
-                    derived_constants,
-                    flip_to_delaunay,
-                    generate,
-                    main,
-                    mirror_index,
-                    reassemble,
-                    save_head,
-                    signed_volume,
-                    skin_of,
-                    split_long_edges,
+    PARAMS,
+    assemble,
+    build_skin,
+    derived_constants,
+    flip_to_delaunay,
+    generate,
+    main,
+    mirror_index,
+    reassemble,
+    save_head,
+    signed_volume,
+    skin_of,
+    split_long_edges,
 )
 from .mouth import MOUTH_GROUPS, mouth_parts
 
-__all__ = ["MOUTH_GROUPS", "PARAMS", "assemble", "build_skin", "derived_constants",
-           "flip_to_delaunay", "generate", "main", "mirror_index", "mouth_parts", "reassemble",
-           "save_head", "signed_volume", "skin_of", "split_long_edges"]
+__all__ = [
+    "MOUTH_GROUPS",
+    "PARAMS",
+    "assemble",
+    "build_skin",
+    "derived_constants",
+    "flip_to_delaunay",
+    "generate",
+    "main",
+    "mirror_index",
+    "mouth_parts",
+    "reassemble",
+    "save_head",
+    "signed_volume",
+    "skin_of",
+    "split_long_edges",
+]

@@ -47,8 +47,17 @@ import numpy as np
 
 from ..core.progress import ProgressFn, report
 
-__all__ = ["PARAMS", "assemble", "build_skin", "derived_constants", "generate", "main",
-           "reassemble", "save_head", "skin_of"]
+__all__ = [
+    "PARAMS",
+    "assemble",
+    "build_skin",
+    "derived_constants",
+    "generate",
+    "main",
+    "reassemble",
+    "save_head",
+    "skin_of",
+]
 
 FORMAT = "nurbsface-head-params"
 VERSION = 1
@@ -65,119 +74,215 @@ PARAMS: dict = {
     "smooth_iterations": 20,
     "smooth_passband": 0.08,
     "eye": {
-        "x": 31.5, "y": 0.0, "z": 0.0,          # eyeball centre (left eye at +x)
+        "x": 31.5,
+        "y": 0.0,
+        "z": 0.0,  # eyeball centre (left eye at +x)
         "radius": 12.0,
-        "cornea_bulge": 0.9, "iris_radius": 6.0, "pupil_radius": 2.1,
-        "cavity_radius": 12.75,                 # cut, slightly larger than the eyeball
-        "cut_round": 1.1,                       # smooth-max radius of the lid cut (round margins)
-        "lid_radius": [14.3, 14.6, 13.9],       # lid shell ellipsoid (x, y, z semi-axes)
-        "socket_centre": [31.0, 0.5, 12.0], "socket_radii": [14.5, 11.5, 10.0],
-        "fissure_half_width": 14.2,             # almond opening half-width (u)
-        "upper_lid_height": 4.2,                # upper arc above the pupil: covers the iris top
+        "cornea_bulge": 0.9,
+        "iris_radius": 6.0,
+        "pupil_radius": 2.1,
+        "cavity_radius": 12.75,  # cut, slightly larger than the eyeball
+        "cut_round": 1.1,  # smooth-max radius of the lid cut (round margins)
+        "lid_radius": [14.3, 14.6, 13.9],  # lid shell ellipsoid (x, y, z semi-axes)
+        "socket_centre": [31.0, 0.5, 12.0],
+        "socket_radii": [14.5, 11.5, 10.0],
+        "fissure_half_width": 14.2,  # almond opening half-width (u)
+        "upper_lid_height": 4.2,  # upper arc above the pupil: covers the iris top
         "lower_lid_height": 5.5,
-        "canthal_tilt": 1.6,                    # lateral canthus higher than medial (mm)
-        "upper_peak_shift": -1.2,               # upper arc peak a little medial (mm)
-        "crease_height": 4.2, "crease_r": 1.3,  # supratarsal fold above the upper arc
+        "canthal_tilt": 1.6,  # lateral canthus higher than medial (mm)
+        "upper_peak_shift": -1.2,  # upper arc peak a little medial (mm)
+        "crease_height": 4.2,
+        "crease_r": 1.3,  # supratarsal fold above the upper arc
     },
     "cranium": {
         "centre": [0.0, 30.0, -68.0],
-        "rx_front": 73.0, "rx_back": 78.5,
-        "ry_top": 85.0, "ry_bottom": 88.0,
-        "rz_front": 90.0, "rz_back": 98.0,
+        "rx_front": 73.0,
+        "rx_back": 78.5,
+        "ry_top": 85.0,
+        "ry_bottom": 88.0,
+        "rz_front": 90.0,
+        "rz_back": 98.0,
     },
     "face": {
         # y-nodes of the swept face body and, per node: half-width, section centre z,
         # front depth (front z = zc + front), back depth, superellipse exponent.
-        "y":      [48.0, 22.0, 8.0, -8.0, -28.0, -50.0, -74.0, -95.0, -112.0, -124.0, -136.0],
+        "y": [48.0, 22.0, 8.0, -8.0, -28.0, -50.0, -74.0, -95.0, -112.0, -124.0, -136.0],
         "half_w": [70.0, 70.0, 69.5, 69.0, 68.0, 62.0, 55.5, 52.5, 44.0, 32.0, 19.0],
-        "zc":     [-60.0, -56.0, -54.0, -52.0, -50.0, -48.0, -46.0, -45.0, -42.0, -40.0, -38.0],
-        "front":  [68.0, 70.0, 73.0, 66.0, 64.0, 66.0, 64.0, 57.0, 56.0, 46.0, 36.0],
-        "back":   [60.0, 60.0, 60.0, 60.0, 60.0, 56.0, 50.0, 45.0, 42.0, 40.0, 38.0],
-        "expo":   [2.3, 2.6, 2.9, 3.0, 2.9, 2.6, 2.4, 2.4, 2.3, 2.1, 2.0],
-        "top_y": 30.0, "top_round": 14.0,
+        "zc": [-60.0, -56.0, -54.0, -52.0, -50.0, -48.0, -46.0, -45.0, -42.0, -40.0, -38.0],
+        "front": [68.0, 70.0, 73.0, 66.0, 64.0, 66.0, 64.0, 57.0, 56.0, 46.0, 36.0],
+        "back": [60.0, 60.0, 60.0, 60.0, 60.0, 56.0, 50.0, 45.0, 42.0, 40.0, 38.0],
+        "expo": [2.3, 2.6, 2.9, 3.0, 2.9, 2.6, 2.4, 2.4, 2.3, 2.1, 2.0],
+        "top_y": 30.0,
+        "top_round": 14.0,
         "blend": 16.0,
-        "jaw_menton": [-125.0, 4.0],            # (y, z) of the lowest chin point
-        "jaw_gonion": [-93.0, -52.0],           # (y, z) of the jaw angle
+        "jaw_menton": [-125.0, 4.0],  # (y, z) of the lowest chin point
+        "jaw_gonion": [-93.0, -52.0],  # (y, z) of the jaw angle
         "jaw_round": 7.0,
     },
-    "neck": {"centre_top": [0.0, -62.0, -64.0], "centre_bottom": [0.0, -170.0, -54.0],
-             "rx": 52.0, "rz": 51.0, "bottom_y": -168.0, "blend": 22.0, "top_above": 40.0},
-    "brow": {"centre": [27.0, 11.5, 6.0], "radii": [21.0, 7.0, 13.5], "blend": 8.0,
-             "glabella": [0.0, 9.0, 10.0], "glabella_radii": [14.0, 9.0, 12.5]},
+    "neck": {
+        "centre_top": [0.0, -62.0, -64.0],
+        "centre_bottom": [0.0, -170.0, -54.0],
+        "rx": 52.0,
+        "rz": 51.0,
+        "bottom_y": -168.0,
+        "blend": 22.0,
+        "top_above": 40.0,
+    },
+    "brow": {
+        "centre": [27.0, 11.5, 6.0],
+        "radii": [21.0, 7.0, 13.5],
+        "blend": 8.0,
+        "glabella": [0.0, 9.0, 10.0],
+        "glabella_radii": [14.0, 9.0, 12.5],
+    },
     "cheekbone": {"centre": [46.0, -16.0, -6.5], "radii": [18.0, 10.0, 16.0], "blend": 20.0},
     "cheek": {"centre": [32.0, -38.0, -2.0], "radii": [20.0, 18.0, 15.0], "blend": 20.0},
     "chin": {"centre": [0.0, -111.0, 2.0], "radii": [19.0, 11.0, 14.5], "blend": 10.0},
     "nose": {
         "nasion": [0.0, 1.0, 20.0],
-        "dorsum_a": [0.0, -1.0, 13.0], "dorsum_ra": 5.0,
-        "dorsum_b": [0.0, -36.0, 29.0], "dorsum_rb": 6.0,
-        "side_a": [0.0, -6.0, 7.0], "side_ra": 8.5,
-        "side_b": [0.0, -40.0, 14.5], "side_rb": 13.0,
-        "tip": [0.0, -39.0, 28.0], "tip_radii": [5.4, 7.0, 8.0], "tip_lobe_x": 3.4,
-        "ala": [12.8, -44.5, 17.5], "ala_radii": [5.0, 5.2, 9.5], "ala_blend": 4.0,
-        "columella_a": [0.0, -44.0, 29.0], "columella_b": [0.0, -50.5, 20.3],
+        "dorsum_a": [0.0, -1.0, 13.0],
+        "dorsum_ra": 5.0,
+        "dorsum_b": [0.0, -36.0, 29.0],
+        "dorsum_rb": 6.0,
+        "side_a": [0.0, -6.0, 7.0],
+        "side_ra": 8.5,
+        "side_b": [0.0, -40.0, 14.5],
+        "side_rb": 13.0,
+        "tip": [0.0, -39.0, 28.0],
+        "tip_radii": [5.4, 7.0, 8.0],
+        "tip_lobe_x": 3.4,
+        "ala": [12.8, -44.5, 17.5],
+        "ala_radii": [5.0, 5.2, 9.5],
+        "ala_blend": 4.0,
+        "columella_a": [0.0, -44.0, 29.0],
+        "columella_b": [0.0, -50.5, 20.3],
         "columella_r": 3.3,
-        "nostril": [6.4, -48.3, 23.8], "nostril_radii": [3.3, 2.8, 6.6], "nostril_tilt_deg": 18.0,
-        "alar_crease_a": [18.8, -40.0, 15.0], "alar_crease_b": [18.5, -48.5, 14.0],
+        "nostril": [6.4, -48.3, 23.8],
+        "nostril_radii": [3.3, 2.8, 6.6],
+        "nostril_tilt_deg": 18.0,
+        "alar_crease_a": [18.8, -40.0, 15.0],
+        "alar_crease_b": [18.5, -48.5, 14.0],
         "alar_crease_r": 1.2,
         "blend": 6.0,
     },
     "mouth": {
-        "y": -74.0, "corner_x": 25.0, "corner_rise": 0.6,
-        "arch_radius": 42.0,                    # dental-arch bend: z' = z + x^2 / (2 R)
-        "slit_gap": 2.4, "slit_back_z": 4.0,    # cut gap (>= 2 voxels), slit reaches back to z'
-        "cut_round": 0.7,                       # smooth-max radius of the slit (round lip edges)
-        "rest_gap": 0.6,                        # gap after narrowing the slit on the mesh
-        "cavity_centre": [0.0, -75.0, -2.0], "cavity_radii": [23.0, 11.0, 13.0],
-        "upper_lip": [0.0, -70.0, 18.2], "upper_lip_radii": [26.5, 4.8, 7.0],
-        "lower_lip": [0.0, -78.8, 16.0], "lower_lip_radii": [24.5, 5.6, 7.3],
+        "y": -74.0,
+        "corner_x": 25.0,
+        "corner_rise": 0.6,
+        "arch_radius": 42.0,  # dental-arch bend: z' = z + x^2 / (2 R)
+        "slit_gap": 2.4,
+        "slit_back_z": 4.0,  # cut gap (>= 2 voxels), slit reaches back to z'
+        "cut_round": 0.7,  # smooth-max radius of the slit (round lip edges)
+        "rest_gap": 0.6,  # gap after narrowing the slit on the mesh
+        "cavity_centre": [0.0, -75.0, -2.0],
+        "cavity_radii": [23.0, 11.0, 13.0],
+        "upper_lip": [0.0, -70.0, 18.2],
+        "upper_lip_radii": [26.5, 4.8, 7.0],
+        "lower_lip": [0.0, -78.8, 16.0],
+        "lower_lip_radii": [24.5, 5.6, 7.3],
         "lip_blend": 3.5,
-        "upper_skin": [0.0, -61.0, 8.0], "upper_skin_radii": [24.0, 12.0, 12.5],
-        "upper_vermilion": 7.0,                 # vermilion height at the midline (upper lip)
+        "upper_skin": [0.0, -61.0, 8.0],
+        "upper_skin_radii": [24.0, 12.0, 12.5],
+        "upper_vermilion": 7.0,  # vermilion height at the midline (upper lip)
         "lower_vermilion": 9.8,
-        "bow_peak_x": 5.8, "bow_peak": 1.3, "bow_dip": 0.9,
-        "philtrum_x": [3.4, 5.3], "philtrum_y": [-54.0, -66.0], "philtrum_z": [17.8, 20.6],
+        "bow_peak_x": 5.8,
+        "bow_peak": 1.3,
+        "bow_dip": 0.9,
+        "philtrum_x": [3.4, 5.3],
+        "philtrum_y": [-54.0, -66.0],
+        "philtrum_z": [17.8, 20.6],
         "philtrum_r": 1.6,
-        "mentolabial": [0.0, -93.0, 15.5], "mentolabial_radii": [14.0, 2.2, 3.0],
+        "mentolabial": [0.0, -93.0, 15.5],
+        "mentolabial_radii": [14.0, 2.2, 3.0],
     },
     "ear": {
         "centre": [69.5, -20.0, -77.0],
-        "face_yaw_deg": 22.0,                   # ear plane turned to face a little forward
-        "flare": 0.42, "flare_pivot": -9.0,     # behind the pivot the auricle stands off the head
-        "tilt_deg": 16.0,                       # long axis leaning back
+        "face_yaw_deg": 22.0,  # ear plane turned to face a little forward
+        "flare": 0.42,
+        "flare_pivot": -9.0,  # behind the pivot the auricle stands off the head
+        "tilt_deg": 16.0,  # long axis leaning back
         "plate_radii": [31.0, 17.5, 3.2],
-        "rim_radii": [29.0, 15.5], "rim_r": 2.6, "rim_w": 1.6,
-        "concha": [-4.5, -3.0, 2.8], "concha_radii": [11.0, 8.5, 6.5],
-        "root": [-4.5, -3.0, -7.0], "root_radii": [14.0, 11.5, 7.0],
-        "scapha_radii": [23.5, 11.0], "scapha_r": 2.4, "scapha_w": 4.3,
-        "lobule": [-23.0, 0.5, 0.5], "lobule_radii": [9.0, 8.5, 3.8],
-        "tragus": [-5.5, -11.5, 1.5], "tragus_radii": [4.2, 3.2, 3.2],
-        "canal": [-4.0, -6.5, -2.0], "canal_r": 3.0,
+        "rim_radii": [29.0, 15.5],
+        "rim_r": 2.6,
+        "rim_w": 1.6,
+        "concha": [-4.5, -3.0, 2.8],
+        "concha_radii": [11.0, 8.5, 6.5],
+        "root": [-4.5, -3.0, -7.0],
+        "root_radii": [14.0, 11.5, 7.0],
+        "scapha_radii": [23.5, 11.0],
+        "scapha_r": 2.4,
+        "scapha_w": 4.3,
+        "lobule": [-23.0, 0.5, 0.5],
+        "lobule_radii": [9.0, 8.5, 3.8],
+        "tragus": [-5.5, -11.5, 1.5],
+        "tragus_radii": [4.2, 3.2, 3.2],
+        "canal": [-4.0, -6.5, -2.0],
+        "canal_r": 3.0,
         "blend": 4.0,
     },
-    "jaw_pivot": [51.0, -24.0, -62.0],          # temporomandibular joint centre (left; mirror)
+    "jaw_pivot": [51.0, -24.0, -62.0],  # temporomandibular joint centre (left; mirror)
     # teeth, gums and tongue inside the mouth cavity (headgen/mouth.py): per tooth
     # [kind, width along the arch, height from the biting edge to the neck, depth, biting-edge y]
     "teeth": {
-        "n_lat": 14, "n_lon": 16, "expo": 2.6, "gap": 0.25, "clearance": 0.8,
-        "gum_n_lat": 8, "gum_n_lon": 14, "gum_expo": 2.4, "gum_height": 4.0,
-        "gum_overlap": 0.6, "gum_thick": 0.8,
-        "upper": {"labial_z": 8.0, "arch_radius": 16.0, "teeth": [
-            ["incisor", 8.0, 10.5, 5.0, -77.4], ["incisor", 6.4, 9.5, 4.6, -76.8],
-            ["canine", 7.0, 10.0, 6.0, -77.0], ["premolar", 6.4, 8.0, 7.0, -76.2]]},
-        "lower": {"labial_z": 3.8, "arch_radius": 14.0, "teeth": [
-            ["incisor", 5.2, 7.5, 4.4, -75.7], ["incisor", 5.8, 7.5, 4.6, -75.8],
-            ["canine", 6.6, 8.0, 5.6, -76.0], ["premolar", 6.6, 7.0, 6.6, -76.8]]},
-        "tongue": {"centre": [0.0, -80.5, -6.0], "radii": [11.0, 3.2, 6.0], "expo": 2.3,
-                   "tip_narrow": 0.35, "groove": 0.5, "tip_drop": 0.6, "n_lat": 16, "n_lon": 24},
+        "n_lat": 14,
+        "n_lon": 16,
+        "expo": 2.6,
+        "gap": 0.25,
+        "clearance": 0.8,
+        "gum_n_lat": 8,
+        "gum_n_lon": 14,
+        "gum_expo": 2.4,
+        "gum_height": 4.0,
+        "gum_overlap": 0.6,
+        "gum_thick": 0.8,
+        "upper": {
+            "labial_z": 8.0,
+            "arch_radius": 16.0,
+            "teeth": [
+                ["incisor", 8.0, 10.5, 5.0, -77.4],
+                ["incisor", 6.4, 9.5, 4.6, -76.8],
+                ["canine", 7.0, 10.0, 6.0, -77.0],
+                ["premolar", 6.4, 8.0, 7.0, -76.2],
+            ],
+        },
+        "lower": {
+            "labial_z": 3.8,
+            "arch_radius": 14.0,
+            "teeth": [
+                ["incisor", 5.2, 7.5, 4.4, -75.7],
+                ["incisor", 5.8, 7.5, 4.6, -75.8],
+                ["canine", 6.6, 8.0, 5.6, -76.0],
+                ["premolar", 6.6, 7.0, 6.6, -76.8],
+            ],
+        },
+        "tongue": {
+            "centre": [0.0, -80.5, -6.0],
+            "radii": [11.0, 3.2, 6.0],
+            "expo": 2.3,
+            "tip_narrow": 0.35,
+            "groove": 0.5,
+            "tip_drop": 0.6,
+            "n_lat": 16,
+            "n_lon": 24,
+        },
     },
     "colors": {
-        "skin": [226, 178, 152], "lip": [196, 112, 108], "mouth": [120, 45, 50],
+        "skin": [226, 178, 152],
+        "lip": [196, 112, 108],
+        "mouth": [120, 45, 50],
         "mouth_front": [176, 78, 84],
-        "tooth": [236, 230, 214], "tooth_neck": [214, 200, 172], "gum": [200, 104, 112],
-        "tongue": [196, 100, 106], "tongue_under": [160, 70, 80],
-        "brow": [118, 84, 66], "conjunctiva": [205, 132, 126], "lash": [62, 44, 38], "nostril": [140, 82, 78],
-        "sclera": [238, 236, 230], "iris": [92, 66, 44], "iris_ring": [50, 36, 26],
+        "tooth": [236, 230, 214],
+        "tooth_neck": [214, 200, 172],
+        "gum": [200, 104, 112],
+        "tongue": [196, 100, 106],
+        "tongue_under": [160, 70, 80],
+        "brow": [118, 84, 66],
+        "conjunctiva": [205, 132, 126],
+        "lash": [62, 44, 38],
+        "nostril": [140, 82, 78],
+        "sclera": [238, 236, 230],
+        "iris": [92, 66, 44],
+        "iris_ring": [50, 36, 26],
         "pupil": [14, 12, 12],
     },
 }
@@ -318,13 +423,13 @@ def _cranium(P):
         # and 2.5 vertically above the centre: a broad vault from the front, no egg top
         m = np.where(py > 0, 2.5, 2.0)
         ay = np.abs(py)
-        k0 = np.maximum((q ** m + ay ** m) ** (1.0 / m), 1e-3)
+        k0 = np.maximum((q**m + ay**m) ** (1.0 / m), 1e-3)
         gx = (q ** (1 - n)) * np.abs(px) ** (n - 1) / rx
         gz = (q ** (1 - n)) * np.abs(pz) ** (n - 1) / rz
         gq = np.sqrt(gx * gx + gz * gz)
         dq = k0 ** (1 - m) * q ** (m - 1)
         dy = k0 ** (1 - m) * ay ** (m - 1) / ry
-        g = np.sqrt((dq * gq) ** 2 + dy ** 2)
+        g = np.sqrt((dq * gq) ** 2 + dy**2)
         return (k0 - 1.0) / np.maximum(g, 1e-6)
 
     return fn
@@ -335,8 +440,10 @@ def _face_body(P):
 
     f = P["face"]
     ys = np.asarray(f["y"])[::-1]
-    prof = {k: PchipInterpolator(ys, np.asarray(f[k])[::-1], extrapolate=True)
-            for k in ("half_w", "zc", "front", "back", "expo")}
+    prof = {
+        k: PchipInterpolator(ys, np.asarray(f[k])[::-1], extrapolate=True)
+        for k in ("half_w", "zc", "front", "back", "expo")
+    }
     (my, mz), (gy, gz) = f["jaw_menton"], f["jaw_gonion"]
     slope = (gy - my) / (mz - gz)
 
@@ -347,7 +454,7 @@ def _face_body(P):
         dz = z - zc
         depth = np.where(dz > 0, fr, bk)
         Z = np.abs(dz) / depth
-        q = np.maximum((X ** n + Z ** n) ** (1.0 / n), 1e-3)
+        q = np.maximum((X**n + Z**n) ** (1.0 / n), 1e-3)
         gx = q ** (1 - n) * X ** (n - 1) / a
         gz_ = q ** (1 - n) * Z ** (n - 1) / depth
         d = (q - 1.0) / np.maximum(np.sqrt(gx * gx + gz_ * gz_), 1e-6)
@@ -380,7 +487,7 @@ def _ear_frame(E):
     u0 = np.array([0.0, np.cos(tilt), -np.sin(tilt)])
     u = u0 - (u0 @ n) * n
     u /= np.linalg.norm(u)
-    v = np.cross(n, u)          # points backward (-z) for the left ear
+    v = np.cross(n, u)  # points backward (-z) for the left ear
     if v[2] > 0:
         v = -v
     return u, v, n
@@ -404,8 +511,10 @@ def _ear(P):
         e2 = _ellipse2(a, b, ru, rv)
         rim = np.sqrt(e2 * e2 + (w - E["rim_w"]) ** 2) - E["rim_r"]
         # no helix rim along the front-lower attachment
-        ang = np.arctan2(b, a)              # 0 = up, +pi/2 = back, -pi/2 = front
-        front_low = np.clip((-ang - 0.5) / 0.6, 0.0, 1.0) * np.clip((np.pi + 0.9 - (-ang)) / 0.6, 0, 1)
+        ang = np.arctan2(b, a)  # 0 = up, +pi/2 = back, -pi/2 = front
+        front_low = np.clip((-ang - 0.5) / 0.6, 0.0, 1.0) * np.clip(
+            (np.pi + 0.9 - (-ang)) / 0.6, 0, 1
+        )
         rim = rim + 8.0 * front_low
         d = _smin(plate, rim, 1.5)
         d = _smin(d, _ellipsoid(a, b, w, E["lobule"], E["lobule_radii"]), 2.5)
@@ -458,7 +567,7 @@ def _lips(P):
         dy = y - yc
         ry = np.where(dy > 0, ry_top, r[1])
         pu = np.sqrt((x / r[0]) ** 2 + (dy / ry) ** 2 + ((zb - c[2]) / r[2]) ** 2)
-        k1 = np.sqrt((x / r[0] ** 2) ** 2 + (dy / ry ** 2) ** 2 + ((zb - c[2]) / r[2] ** 2) ** 2)
+        k1 = np.sqrt((x / r[0] ** 2) ** 2 + (dy / ry**2) ** 2 + ((zb - c[2]) / r[2] ** 2) ** 2)
         up = pu * (pu - 1.0) / np.maximum(k1, 1e-6)
         c2, r2 = M["lower_lip"], M["lower_lip_radii"]
         lo = _ellipsoid(x, y, zb, c2, r2)
@@ -472,7 +581,9 @@ def _philtrum(P):
     (xa, xb), (ya, yb), (za, zb) = M["philtrum_x"], M["philtrum_y"], M["philtrum_z"]
 
     def fn(x, y, z):
-        return _round_cone(x, y, z, (xa, ya, za), (xb, yb, zb), M["philtrum_r"], M["philtrum_r"] * 1.1)
+        return _round_cone(
+            x, y, z, (xa, ya, za), (xb, yb, zb), M["philtrum_r"], M["philtrum_r"] * 1.1
+        )
 
     return fn
 
@@ -496,30 +607,73 @@ def build_field(P: dict, h: float, progress: ProgressFn | None = None):
     _apply(d, grid, _neck(P), _union, P["neck"]["blend"], lo=(-95, -180, -150), hi=(95, -20, 40))
     report(progress, 3, steps, "brows")
     B = P["brow"]
-    _apply(d, grid, lambda x, y, z: _ellipsoid(x, y, z, B["centre"], B["radii"]), _union,
-           B["blend"], *_box_around(B["centre"], B["radii"], 14), mirror=True)
-    _apply(d, grid, lambda x, y, z: _ellipsoid(x, y, z, B["glabella"], B["glabella_radii"]),
-           _union, B["blend"], *_box_around(B["glabella"], B["glabella_radii"], 14))
+    _apply(
+        d,
+        grid,
+        lambda x, y, z: _ellipsoid(x, y, z, B["centre"], B["radii"]),
+        _union,
+        B["blend"],
+        *_box_around(B["centre"], B["radii"], 14),
+        mirror=True,
+    )
+    _apply(
+        d,
+        grid,
+        lambda x, y, z: _ellipsoid(x, y, z, B["glabella"], B["glabella_radii"]),
+        _union,
+        B["blend"],
+        *_box_around(B["glabella"], B["glabella_radii"], 14),
+    )
     for key in ("cheekbone", "cheek"):
         C = P[key]
-        _apply(d, grid, lambda x, y, z, C=C: _ellipsoid(x, y, z, C["centre"], C["radii"]),
-               _union, C["blend"], *_box_around(C["centre"], C["radii"], 20), mirror=True)
+        _apply(
+            d,
+            grid,
+            lambda x, y, z, C=C: _ellipsoid(x, y, z, C["centre"], C["radii"]),
+            _union,
+            C["blend"],
+            *_box_around(C["centre"], C["radii"], 20),
+            mirror=True,
+        )
     C = P["chin"]
-    _apply(d, grid, lambda x, y, z: _ellipsoid(x, y, z, C["centre"], C["radii"]), _union,
-           C["blend"], *_box_around(C["centre"], C["radii"], 16))
+    _apply(
+        d,
+        grid,
+        lambda x, y, z: _ellipsoid(x, y, z, C["centre"], C["radii"]),
+        _union,
+        C["blend"],
+        *_box_around(C["centre"], C["radii"], 16),
+    )
     report(progress, 4, steps, "eye sockets")
     Ey = P["eye"]
     ec = (Ey["x"], Ey["y"], Ey["z"])
-    _apply(d, grid, lambda x, y, z: _ellipsoid(x, y, z, Ey["socket_centre"], Ey["socket_radii"]),
-           _subtract, 5.0, *_box_around(Ey["socket_centre"], Ey["socket_radii"], 10), mirror=True)
-    _apply(d, grid, lambda x, y, z: _ellipsoid(x, y, z, ec, Ey["lid_radius"]), _union, 5.0,
-           *_box_around(ec, Ey["lid_radius"], 10), mirror=True)
+    _apply(
+        d,
+        grid,
+        lambda x, y, z: _ellipsoid(x, y, z, Ey["socket_centre"], Ey["socket_radii"]),
+        _subtract,
+        5.0,
+        *_box_around(Ey["socket_centre"], Ey["socket_radii"], 10),
+        mirror=True,
+    )
+    _apply(
+        d,
+        grid,
+        lambda x, y, z: _ellipsoid(x, y, z, ec, Ey["lid_radius"]),
+        _union,
+        5.0,
+        *_box_around(ec, Ey["lid_radius"], 10),
+        mirror=True,
+    )
+
     def crease(x, y, z):
         u, v = x - ec[0], y - ec[1]
         w = Ey["fissure_half_width"]
         s_ = np.clip(u / (0.95 * w), -1.0, 1.0)
-        vcr = 0.5 * Ey["canthal_tilt"] * s_ + (Ey["upper_lid_height"] + Ey["crease_height"]) * (
-            1.0 - s_ * s_) ** 0.5
+        vcr = (
+            0.5 * Ey["canthal_tilt"] * s_
+            + (Ey["upper_lid_height"] + Ey["crease_height"]) * (1.0 - s_ * s_) ** 0.5
+        )
         rr = np.sqrt(u * u + v * v + (z - ec[2]) ** 2)
         g = np.sqrt((v - vcr) ** 2 + (rr - max(Ey["lid_radius"])) ** 2) - Ey["crease_r"]
         return g + 6.0 * np.clip(np.abs(u) / w - 0.85, 0.0, 1.0) + 6.0 * (z < ec[2])
@@ -536,19 +690,36 @@ def build_field(P: dict, h: float, progress: ProgressFn | None = None):
         t = N["tip"]
         lobe = np.minimum(
             _ellipsoid(x, y, z, (N["tip_lobe_x"], t[1], t[2]), N["tip_radii"]),
-            _ellipsoid(x, y, z, (-N["tip_lobe_x"], t[1], t[2]), N["tip_radii"]))
+            _ellipsoid(x, y, z, (-N["tip_lobe_x"], t[1], t[2]), N["tip_radii"]),
+        )
         dd = _smin(dd, lobe, 3.0)
-        dd = _smin(dd, _round_cone(x, y, z, N["columella_a"], N["columella_b"],
-                                   N["columella_r"], N["columella_r"]), 2.5)
-        ala = np.minimum(_ellipsoid(x, y, z, N["ala"], N["ala_radii"]),
-                         _ellipsoid(-x, y, z, N["ala"], N["ala_radii"]))
+        dd = _smin(
+            dd,
+            _round_cone(
+                x, y, z, N["columella_a"], N["columella_b"], N["columella_r"], N["columella_r"]
+            ),
+            2.5,
+        )
+        ala = np.minimum(
+            _ellipsoid(x, y, z, N["ala"], N["ala_radii"]),
+            _ellipsoid(-x, y, z, N["ala"], N["ala_radii"]),
+        )
         return _smin(dd, ala, N["ala_blend"] + 2.0)
 
     _apply(d, grid, nose, _union, N["blend"], nlo, nhi)
     # alar crease: a groove where the ala meets the cheek
-    _apply(d, grid, lambda x, y, z: _round_cone(x, y, z, N["alar_crease_a"], N["alar_crease_b"],
-                                                N["alar_crease_r"], N["alar_crease_r"]),
-           _subtract, 1.5, (8, -56, 4), (28, -32, 28), mirror=True)
+    _apply(
+        d,
+        grid,
+        lambda x, y, z: _round_cone(
+            x, y, z, N["alar_crease_a"], N["alar_crease_b"], N["alar_crease_r"], N["alar_crease_r"]
+        ),
+        _subtract,
+        1.5,
+        (8, -56, 4),
+        (28, -32, 28),
+        mirror=True,
+    )
     # nostrils: tilted ellipsoids opening downward
     tilt = np.radians(N["nostril_tilt_deg"])
 
@@ -559,20 +730,42 @@ def build_field(P: dict, h: float, progress: ProgressFn | None = None):
     report(progress, 6, steps, "lips")
     M = P["mouth"]
     _apply(d, grid, _lips(P), _union, M["lip_blend"], (-40, -92, -5), (40, -58, 40))
-    _apply(d, grid, lambda x, y, z: _ellipsoid(x, y, z, M["upper_skin"], M["upper_skin_radii"]),
-           _union, 8.0, *_box_around(M["upper_skin"], M["upper_skin_radii"], 10))
+    _apply(
+        d,
+        grid,
+        lambda x, y, z: _ellipsoid(x, y, z, M["upper_skin"], M["upper_skin_radii"]),
+        _union,
+        8.0,
+        *_box_around(M["upper_skin"], M["upper_skin_radii"], 10),
+    )
     _apply(d, grid, _philtrum(P), _union, 3.0, (-1, -60, 10), (14, -44, 32), mirror=True)
-    _apply(d, grid, lambda x, y, z: _ellipsoid(x, y, z, M["mentolabial"], M["mentolabial_radii"]),
-           _subtract, 4.0, (-22, -102, 4), (22, -84, 28))
+    _apply(
+        d,
+        grid,
+        lambda x, y, z: _ellipsoid(x, y, z, M["mentolabial"], M["mentolabial_radii"]),
+        _subtract,
+        4.0,
+        (-22, -102, 4),
+        (22, -84, 28),
+    )
     report(progress, 7, steps, "ears")
     ear, ec_, er = _ear(P)
     _apply(d, grid, ear, _union, P["ear"]["blend"], tuple(ec_ - er), tuple(ec_ + er), mirror=True)
     E = P["ear"]
     u, v, n = _ear_frame(E)
     canal_c = ec_ + E["canal"][0] * u + E["canal"][1] * v + E["canal"][2] * n
-    _apply(d, grid, lambda x, y, z: _round_cone(x, y, z, canal_c + 3.0 * n, canal_c - 6.0 * n,
-                                                E["canal_r"], E["canal_r"] * 0.6),
-           _subtract, 1.0, tuple(canal_c - 12), tuple(canal_c + 12), mirror=True)
+    _apply(
+        d,
+        grid,
+        lambda x, y, z: _round_cone(
+            x, y, z, canal_c + 3.0 * n, canal_c - 6.0 * n, E["canal_r"], E["canal_r"] * 0.6
+        ),
+        _subtract,
+        1.0,
+        tuple(canal_c - 12),
+        tuple(canal_c + 12),
+        mirror=True,
+    )
     if not np.all(np.isfinite(d)):
         raise RuntimeError("head field has non-finite samples (a primitive is singular)")
     report(progress, 8, steps, "blur")
@@ -591,8 +784,12 @@ def _almond(P, u, v):
     w = Ey["fissure_half_width"]
     s = np.clip(u / w, -1.0, 1.0)
     vc = 0.5 * Ey["canthal_tilt"] * s
-    su = np.clip((u - Ey["upper_peak_shift"]) / (w - np.sign(u - Ey["upper_peak_shift"])
-                                                 * Ey["upper_peak_shift"]), -1, 1)
+    su = np.clip(
+        (u - Ey["upper_peak_shift"])
+        / (w - np.sign(u - Ey["upper_peak_shift"]) * Ey["upper_peak_shift"]),
+        -1,
+        1,
+    )
     upper = vc + Ey["upper_lid_height"] * (1.0 - su * su) ** 0.75
     lower = vc - Ey["lower_lid_height"] * (1.0 - s * s) ** 0.85
     return np.maximum(np.maximum(v - upper, lower - v), np.abs(u) - w)
@@ -612,8 +809,16 @@ def _cuts(P, d, grid):
         op = np.maximum(op, r - rl)
         return np.minimum(cav, op)
 
-    _apply(d, grid, eye_cut, _subtract, Ey["cut_round"],
-           (ex - rl, ey - rl, ez - rl), (ex + rl, ey + rl, ez + rl), mirror=True)
+    _apply(
+        d,
+        grid,
+        eye_cut,
+        _subtract,
+        Ey["cut_round"],
+        (ex - rl, ey - rl, ez - rl),
+        (ex + rl, ey + rl, ez + rl),
+        mirror=True,
+    )
 
     M = P["mouth"]
     W = M["corner_x"]
@@ -622,7 +827,7 @@ def _cuts(P, d, grid):
         zb = _mouth_bend(P, x, z)
         ym = _mouth_line(P, x)
         s = np.clip(np.abs(x) / W, 0.0, 1.0)
-        half = 0.5 * M["slit_gap"] * np.sqrt(np.clip(1.0 - s ** 6, 0.0, 1.0))
+        half = 0.5 * M["slit_gap"] * np.sqrt(np.clip(1.0 - s**6, 0.0, 1.0))
         slit = np.maximum(np.abs(y - ym) - half, np.abs(x) - W)
         slit = np.maximum(slit, M["slit_back_z"] - zb)
         cav = _ellipsoid(x, y, zb, M["cavity_centre"], M["cavity_radii"])
@@ -651,8 +856,10 @@ def _to_vtk(V, F):
     pts.SetData(numpy_to_vtk(np.ascontiguousarray(V, dtype=np.float64), deep=True))
     cells = vtk.vtkCellArray()
     offs = np.arange(0, 3 * len(F) + 1, 3, dtype=np.int64)
-    cells.SetData(numpy_to_vtkIdTypeArray(offs, deep=True),
-                  numpy_to_vtkIdTypeArray(np.ascontiguousarray(F.reshape(-1), dtype=np.int64), deep=True))
+    cells.SetData(
+        numpy_to_vtkIdTypeArray(offs, deep=True),
+        numpy_to_vtkIdTypeArray(np.ascontiguousarray(F.reshape(-1), dtype=np.int64), deep=True),
+    )
     pd = vtk.vtkPolyData()
     pd.SetPoints(pts)
     pd.SetPolys(cells)
@@ -770,7 +977,7 @@ def split_long_edges(V, F, max_len: float, max_rounds: int = 8):
         mid = np.full(len(uniq), -1, np.int64)
         mid[long_] = len(V) + np.arange(int(long_.sum()))
         V = np.vstack([V, 0.5 * (V[uniq[long_, 0]] + V[uniq[long_, 1]])])
-        M = mid[inv.reshape(-1)].reshape(-1, 3)      # M[f, k]: midpoint of edge (v_k, v_k+1)
+        M = mid[inv.reshape(-1)].reshape(-1, 3)  # M[f, k]: midpoint of edge (v_k, v_k+1)
         cnt = (M >= 0).sum(1)
         out = [F[cnt == 0]]
         r3 = np.arange(3)
@@ -794,14 +1001,22 @@ def split_long_edges(V, F, max_len: float, max_rounds: int = 8):
             d_am1 = np.linalg.norm(V[a] - V[m1], axis=1)
             d_m0c = np.linalg.norm(V[m0] - V[c], axis=1)
             use = d_am1 <= d_m0c
-            out += [np.stack([a, m0, m1], 1)[use], np.stack([a, m1, c], 1)[use],
-                    np.stack([a, m0, c], 1)[~use], np.stack([m0, m1, c], 1)[~use]]
+            out += [
+                np.stack([a, m0, m1], 1)[use],
+                np.stack([a, m1, c], 1)[use],
+                np.stack([a, m0, c], 1)[~use],
+                np.stack([m0, m1, c], 1)[~use],
+            ]
         rows = np.nonzero(cnt == 3)[0]
         if len(rows):
             a, b, c = F[rows, 0], F[rows, 1], F[rows, 2]
             m0, m1, m2 = M[rows, 0], M[rows, 1], M[rows, 2]
-            out += [np.stack([a, m0, m2], 1), np.stack([m0, b, m1], 1),
-                    np.stack([m2, m1, c], 1), np.stack([m0, m1, m2], 1)]
+            out += [
+                np.stack([a, m0, m2], 1),
+                np.stack([m0, b, m1], 1),
+                np.stack([m2, m1, c], 1),
+                np.stack([m0, m1, m2], 1),
+            ]
         F = np.vstack(out)
     return V, F
 
@@ -810,7 +1025,8 @@ def _corner_angle(p, q, r):
     """Angle (rad) at p of triangles (p, q, r); arrays (k, 3)."""
     u, v = q - p, r - p
     c = np.einsum("ij,ij->i", u, v) / np.maximum(
-        np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-30)
+        np.linalg.norm(u, axis=1) * np.linalg.norm(v, axis=1), 1e-30
+    )
     return np.arccos(np.clip(c, -1.0, 1.0))
 
 
@@ -844,7 +1060,7 @@ def flip_to_delaunay(V, F, rounds: int = 6, max_dihedral_deg: float = 12.0):
         nn = n1 / np.maximum(l1, 1e-30)[:, None] + n2 / np.maximum(l2, 1e-30)[:, None]
         t1 = np.cross(V[d] - V[a], V[c] - V[a])
         t2 = np.cross(V[b] - V[d], V[c] - V[d])
-        ok = ((np.einsum("ij,ij->i", t1, nn) > 1e-9) & (np.einsum("ij,ij->i", t2, nn) > 1e-9))
+        ok = (np.einsum("ij,ij->i", t1, nn) > 1e-9) & (np.einsum("ij,ij->i", t2, nn) > 1e-9)
         cand = np.nonzero((excess > 1e-6) & flat & ok & (c != d))[0]
         if len(cand) == 0:
             break
@@ -875,6 +1091,7 @@ def _mirror_merge(V, F):
     left half's vertices (midline included), then the mirror images of the off-midline ones.
     Returns (V, F).
     """
+
     def boundary(F):
         e = np.sort(np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]]), axis=1)
         uniq, cnt = np.unique(e, axis=0, return_counts=True)
@@ -899,7 +1116,7 @@ def _mirror_merge(V, F):
     V = V.copy()
     V[bnd, 0] = 0.0
     bad = V[:, 0] < 0.0
-    V[bad, 0] = 0.0        # only round-off can leave a vertex behind the midline
+    V[bad, 0] = 0.0  # only round-off can leave a vertex behind the midline
     n = len(V)
     is_b = np.zeros(n, bool)
     is_b[bnd] = True
@@ -948,7 +1165,7 @@ def _close_slit(P, V, F):
     zb = _mouth_bend(P, x, z)
     ym = _mouth_line(P, x)
     s = np.clip(np.abs(x) / M["corner_x"], 0.0, 1.0)
-    half = 0.5 * M["slit_gap"] * np.sqrt(np.clip(1.0 - s ** 6, 0.0, 1.0))
+    half = 0.5 * M["slit_gap"] * np.sqrt(np.clip(1.0 - s**6, 0.0, 1.0))
     shift = np.maximum(half - 0.5 * M["rest_gap"], 0.0)
     t = np.abs(y - ym)
     fall = np.clip((4.5 - t) / (4.5 - 1.6), 0.0, 1.0)
@@ -975,7 +1192,7 @@ def eyeball_mesh(P, side: float, n_theta: int = 36, n_phi: int = 48):
     th = np.pi * (th / np.pi) ** 1.35
     ph = np.linspace(0, 2 * np.pi, n_phi, endpoint=False)
     T, Ph = np.meshgrid(th, ph, indexing="ij")
-    arc = r0 * T                           # arc length from the front pole
+    arc = r0 * T  # arc length from the front pole
     ri = Ey["iris_radius"] * 1.05
     bulge = Ey["cornea_bulge"] * np.clip(1.0 - (arc / ri) ** 2, 0.0, 1.0)
     R = r0 + bulge
@@ -997,7 +1214,9 @@ def eyeball_mesh(P, side: float, n_theta: int = 36, n_phi: int = 48):
         F = F[:, ::-1].copy()
     arcs = np.concatenate([[0.0], arc.reshape(-1), [np.pi * r0]])
     col = np.empty((len(V), 3), float)
-    sclera, iris, ring, pupil = (np.asarray(C[k], float) for k in ("sclera", "iris", "iris_ring", "pupil"))
+    sclera, iris, ring, pupil = (
+        np.asarray(C[k], float) for k in ("sclera", "iris", "iris_ring", "pupil")
+    )
     rp, rI = Ey["pupil_radius"], Ey["iris_radius"]
     tI = np.clip((arcs - rp) / (rI - rp), 0, 1)[:, None]
     irisc = iris * (1 - 0.35 * tI) + ring * 0.35 * tI
@@ -1025,13 +1244,17 @@ def skin_colors(P, V):
     bow = M["bow_peak"] * _gauss(ax - M["bow_peak_x"], 3.2) - M["bow_dip"] * _gauss(x, 2.2)
     hu = (M["upper_vermilion"] + bow) * (1 - s * s) ** 0.65
     hl = M["lower_vermilion"] * (1 - s * s) ** 0.6
-    dv = np.where(y >= ym, (y - ym) - hu, (ym - y) - hl)     # < 0 on the vermilion
+    dv = np.where(y >= ym, (y - ym) - hu, (ym - y) - hl)  # < 0 on the vermilion
     lip = np.clip(0.5 - dv / 2.0, 0.0, 1.0)
     lip = lip * np.clip((zb - (M["slit_back_z"] - 2)) / 2.0, 0, 1)
     lip = lip * np.clip((M["corner_x"] + 1.5 - ax) / 2.0, 0, 1)
     cz, rz = M["cavity_centre"][2], M["cavity_radii"][2]
-    inner = (np.clip((M["slit_back_z"] + 1 - zb) / 3.0, 0, 1) * (np.abs(y - ym) < 14) * (ax < 30)
-             * (zb > cz - rz - 3.0))
+    inner = (
+        np.clip((M["slit_back_z"] + 1 - zb) / 3.0, 0, 1)
+        * (np.abs(y - ym) < 14)
+        * (ax < 30)
+        * (zb > cz - rz - 3.0)
+    )
     skin = np.asarray(C["skin"], float)
     col = skin * (1 - lip[:, None]) + np.asarray(C["lip"], float) * lip[:, None]
     # the mouth's inside: moist pink near the lips, darker toward the back and the cheeks (it
@@ -1044,7 +1267,11 @@ def skin_colors(P, V):
     # the slit's walls (the lips' inner mucosa, seen when the mouth opens): the vermilion turns
     # into the mouth's colour going in, and darkens toward the corners
     zf = M["lower_lip"][2]
-    into = np.clip((zf - 4.0 - zb) / 6.0, 0.0, 1.0) * (np.abs(y - ym) < 3.0) * (ax < M["corner_x"] + 1.0)
+    into = (
+        np.clip((zf - 4.0 - zb) / 6.0, 0.0, 1.0)
+        * (np.abs(y - ym) < 3.0)
+        * (ax < M["corner_x"] + 1.0)
+    )
     into = into * (zb > M["slit_back_z"] - 1.0)
     wall = np.asarray(C["mouth_front"], float) * (1.0 - 0.55 * side)[:, None]
     col = col * (1 - into[:, None]) + wall * into[:, None]
@@ -1054,7 +1281,9 @@ def skin_colors(P, V):
     by = 15.0 + 1.8 * _gauss(u - 5.0, 10.0) - 0.12 * np.maximum(u - 12.0, 0.0) ** 1.3
     bw = 4.4 - 2.2 * np.clip((u + 15.0) / 33.0, 0, 1)
     brow = np.clip(1.3 - np.abs(y - by) / bw, 0, 1) ** 0.8
-    brow *= np.clip((u + 17.5 - 2.0 * ((y - by) / 4.4) ** 2) / 3.5, 0, 1) * np.clip((20.5 - u) / 4.0, 0, 1)
+    brow *= np.clip((u + 17.5 - 2.0 * ((y - by) / 4.4) ** 2) / 3.5, 0, 1) * np.clip(
+        (20.5 - u) / 4.0, 0, 1
+    )
     brow = brow * np.clip((z + 5) / 5, 0, 1) * 0.62
     col = col * (1 - brow[:, None]) + np.asarray(C["brow"], float) * brow[:, None]
     # inside the eye cavities: pink conjunctiva / caruncle instead of skin
@@ -1075,13 +1304,19 @@ def skin_colors(P, V):
     wf = Ey["fissure_half_width"]
     sf = np.clip(ue / wf, -1, 1)
     vc = 0.5 * Ey["canthal_tilt"] * sf
-    su = np.clip((ue - Ey["upper_peak_shift"]) / (wf - np.sign(ue - Ey["upper_peak_shift"])
-                                                  * Ey["upper_peak_shift"]), -1, 1)
+    su = np.clip(
+        (ue - Ey["upper_peak_shift"])
+        / (wf - np.sign(ue - Ey["upper_peak_shift"]) * Ey["upper_peak_shift"]),
+        -1,
+        1,
+    )
     upper = vc + Ey["upper_lid_height"] * (1.0 - su * su) ** 0.75
     lower = vc - Ey["lower_lid_height"] * (1.0 - sf * sf) ** 0.85
     front = np.clip((z - Ey["z"] - 2.0) / 2.0, 0, 1) * (np.abs(ue) < wf + 1.5)
     lash_u = np.clip(1.0 - (ve - upper) / 1.3, 0, 1) * (ve > upper - 1.0) * front
-    lash_u *= np.clip((wf + 1.0 - np.abs(ue)) / 3.0, 0, 1) * (1.0 - 0.5 * (ue < 0) * np.clip(-ue / wf, 0, 1))
+    lash_u *= np.clip((wf + 1.0 - np.abs(ue)) / 3.0, 0, 1) * (
+        1.0 - 0.5 * (ue < 0) * np.clip(-ue / wf, 0, 1)
+    )
     lash_l = 0.35 * np.clip(1.0 - (lower - ve) / 0.9, 0, 1) * (ve < lower + 1.0) * front
     lash_l *= np.clip((wf - np.abs(ue)) / 4.0, 0, 1)
     lash = np.clip(0.9 * lash_u + lash_l, 0, 0.9)
@@ -1160,8 +1395,9 @@ def pick_landmarks(P, V, F, n_skin: int) -> dict[str, int]:
     on_mid = np.nonzero(Vs[:, 0] == 0.0)[0]
 
     def _fv(x, y):
-        i = _raycast_vertex(Vs, Fs, (x, y, 400.0), (0.0, 0.0, -1.0),
-                            on_mid if x == 0.0 and len(on_mid) else None)
+        i = _raycast_vertex(
+            Vs, Fs, (x, y, 400.0), (0.0, 0.0, -1.0), on_mid if x == 0.0 and len(on_mid) else None
+        )
         return i if i >= 0 else _front_vertex(Vs, x, y, r=rad)
 
     def _sv(y, z):
@@ -1224,8 +1460,8 @@ def pick_landmarks(P, V, F, n_skin: int) -> dict[str, int]:
     left["tragus"] = _nearest(Vs, trag + 3.0 * n)
     left["modiolus"] = _fv(M["corner_x"] + 6.0, float(_mouth_line(P, M["corner_x"])))
     # muscle origins on the skull, projected to the skin
-    left["infraorbital"] = _fv(ex - 5.0, ey - 15.0)           # levator labii superioris
-    left["zygomatic"] = _sv(cb[1] - 5.0, cb[2] - 22.0)        # zygomatic arch (zygomaticus major)
+    left["infraorbital"] = _fv(ex - 5.0, ey - 15.0)  # levator labii superioris
+    left["zygomatic"] = _sv(cb[1] - 5.0, cb[2] - 22.0)  # zygomatic arch (zygomaticus major)
     left["mandible"] = _fv(M["corner_x"] - 3.0, P["chin"]["centre"][1] - 2.0)  # depressor anguli
     for k, i in left.items():
         L[k + "_l"] = i
@@ -1240,7 +1476,10 @@ def derived_constants(P: dict) -> dict:
     Ey = P["eye"]
     jp = P["jaw_pivot"]
     return {
-        "units": "mm", "up": "+y", "forward": "+z", "subject_left": "+x",
+        "units": "mm",
+        "up": "+y",
+        "forward": "+z",
+        "subject_left": "+x",
         "eye_centre_l": [Ey["x"], Ey["y"], Ey["z"]],
         "eye_centre_r": [-Ey["x"], Ey["y"], Ey["z"]],
         "eyeball_radius": Ey["radius"],
@@ -1248,7 +1487,8 @@ def derived_constants(P: dict) -> dict:
         "mouth_line_y": P["mouth"]["y"],
         "mouth_corner_rise": P["mouth"]["corner_rise"],
         "mouth_half_width": P["mouth"]["corner_x"],
-        "jaw_pivot_l": list(jp), "jaw_pivot_r": [-jp[0], jp[1], jp[2]],
+        "jaw_pivot_l": list(jp),
+        "jaw_pivot_r": [-jp[0], jp[1], jp[2]],
         "jaw_pivot_axis": [1.0, 0.0, 0.0],
         # table estimates; generate() replaces them with the points measured on the skin
         "chin": [0.0, P["chin"]["centre"][1], P["chin"]["centre"][2] + P["chin"]["radii"][2]],
@@ -1332,13 +1572,18 @@ def assemble(P: dict, V: np.ndarray, F: np.ndarray) -> dict:
         "landmarks": landmarks,
         "params": P,
         "constants": consts,
-        "stats": {"vertices": int(len(Vall)), "faces": int(len(Fall)),
-                  "skin_vertices": n_skin, "grid_mm": P["grid_mm"]},
+        "stats": {
+            "vertices": int(len(Vall)),
+            "faces": int(len(Fall)),
+            "skin_vertices": n_skin,
+            "grid_mm": P["grid_mm"],
+        },
     }
 
 
-def generate(params: dict | None = None, grid_mm: float | None = None,
-             progress: ProgressFn | None = None) -> dict:
+def generate(
+    params: dict | None = None, grid_mm: float | None = None, progress: ProgressFn | None = None
+) -> dict:
     """Build the head. Returns a dict of arrays and metadata.
 
     Keys: vertices (n,3) float32 mm, faces (m,3) int32, colors (n,3) uint8, group_skin /
@@ -1388,35 +1633,61 @@ def save_head(head: dict, out_dir, stem: str = "default_head") -> list[Path]:
         with open(tmp, "wb") as fh:
             np.savez_compressed(fh, **arrays)
     lm = out / f"{stem}.landmarks.json"
-    atomic_write_json(lm, {"format": "nurbsface-landmarks", "version": 1,
-                           "landmarks": {k: int(v) for k, v in sorted(head["landmarks"].items())}})
+    atomic_write_json(
+        lm,
+        {
+            "format": "nurbsface-landmarks",
+            "version": 1,
+            "landmarks": {k: int(v) for k, v in sorted(head["landmarks"].items())},
+        },
+    )
     pj = out / f"{stem}.params.json"
-    atomic_write_json(pj, {"format": FORMAT, "version": VERSION,
-                           "generator": "nurbsface.headgen",
-                           "constants": head["constants"], "stats": head["stats"],
-                           "params": head["params"]})
+    atomic_write_json(
+        pj,
+        {
+            "format": FORMAT,
+            "version": VERSION,
+            "generator": "nurbsface.headgen",
+            "constants": head["constants"],
+            "stats": head["stats"],
+            "params": head["params"],
+        },
+    )
     return [npz, lm, pj]
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m nurbsface.headgen",
-                                 description="Generate the built-in default head.")
+    ap = argparse.ArgumentParser(
+        prog="python -m nurbsface.headgen", description="Generate the built-in default head."
+    )
     ap.add_argument("--out", default=None, help="output folder (default: the package resources)")
-    ap.add_argument("--grid", type=float, default=None, metavar="MM",
-                    help=f"grid spacing in mm (default {PARAMS['grid_mm']}; 3 for a fast coarse build)")
-    ap.add_argument("--reuse-skin", default=None, metavar="NPZ",
-                    help="fast path: keep the skin of this saved head (e.g. resources/"
-                         "default_head.npz) and rebuild the colours, eyes, teeth, gums, tongue, "
-                         "landmarks (valid while the skin's parameters are unchanged)")
+    ap.add_argument(
+        "--grid",
+        type=float,
+        default=None,
+        metavar="MM",
+        help=f"grid spacing in mm (default {PARAMS['grid_mm']}; 3 for a fast coarse build)",
+    )
+    ap.add_argument(
+        "--reuse-skin",
+        default=None,
+        metavar="NPZ",
+        help="fast path: keep the skin of this saved head (e.g. resources/"
+        "default_head.npz) and rebuild the colours, eyes, teeth, gums, tongue, "
+        "landmarks (valid while the skin's parameters are unchanged)",
+    )
     args = ap.parse_args(argv)
     if args.grid is not None and not (0.3 <= args.grid <= 6.0):
         print("error: --grid must be between 0.3 and 6 mm", file=sys.stderr)
         return 2
     if args.reuse_skin is not None and args.grid is not None:
-        print("error: --reuse-skin keeps the saved skin's grid: do not give --grid", file=sys.stderr)
+        print(
+            "error: --reuse-skin keeps the saved skin's grid: do not give --grid", file=sys.stderr
+        )
         return 2
     if args.out is None:
         from ..resources import RESOURCES
+
         out = RESOURCES
     else:
         out = Path(args.out)
@@ -1428,15 +1699,19 @@ def main(argv=None) -> int:
         try:
             head = reassemble(args.reuse_skin)
         except (OSError, KeyError, ValueError) as exc:
-            print(f"error: {args.reuse_skin}: cannot read the saved head's skin ({exc})",
-                  file=sys.stderr)
+            print(
+                f"error: {args.reuse_skin}: cannot read the saved head's skin ({exc})",
+                file=sys.stderr,
+            )
             return 2
     else:
         head = generate(grid_mm=args.grid, progress=prog)
     paths = save_head(head, out)
     st = head["stats"]
-    print(f"{st['vertices']} vertices ({st['skin_vertices']} skin), {st['faces']} faces, "
-          f"{st.get('total_s', '-')} s; wrote " + ", ".join(str(p) for p in paths))
+    print(
+        f"{st['vertices']} vertices ({st['skin_vertices']} skin), {st['faces']} faces, "
+        f"{st.get('total_s', '-')} s; wrote " + ", ".join(str(p) for p in paths)
+    )
     print(json.dumps({k: int(v) for k, v in head["landmarks"].items()}))
     return 0
 

@@ -35,7 +35,7 @@ def superellipsoid(n_lat: int, n_lon: int, p: float):
     Returns (V (n, 3), F (m, 3)) with outward orientation, ``n = 2 + (n_lat - 1) n_lon``.
     ``p = 2`` is the sphere; larger p is boxier.
     """
-    th = np.linspace(0.0, np.pi, n_lat + 1)[1:-1]          # from +y down to -y
+    th = np.linspace(0.0, np.pi, n_lat + 1)[1:-1]  # from +y down to -y
     ph = np.linspace(0.0, 2.0 * np.pi, n_lon, endpoint=False)
     T, Ph = np.meshgrid(th, ph, indexing="ij")
     e = 2.0 / p
@@ -113,23 +113,23 @@ def _tooth_shape(U, kind: str, upper: bool, width, height, depth):
     local coordinates in mm with the biting edge at y = 0 and the cervical end at y = height.
     """
     x, y, z = U[:, 0], U[:, 1], U[:, 2]
-    t = 0.5 * (y + 1.0)                                     # 0 at the biting edge, 1 at the root
+    t = 0.5 * (y + 1.0)  # 0 at the biting edge, 1 at the root
     if kind == "incisor":
-        thick = 0.35 + 0.65 * np.sqrt(t)                    # thin biting edge, thick neck
-        wide = 1.0 - 0.18 * t * t                           # narrower toward the neck
-        lab = 0.25 * (1.0 - x * x)                          # a slightly convex labial face
+        thick = 0.35 + 0.65 * np.sqrt(t)  # thin biting edge, thick neck
+        wide = 1.0 - 0.18 * t * t  # narrower toward the neck
+        lab = 0.25 * (1.0 - x * x)  # a slightly convex labial face
     elif kind == "canine":
         thick = 0.55 + 0.45 * np.sqrt(t)
         wide = 1.0 - 0.15 * t * t
         lab = 0.3 * (1.0 - x * x)
-    else:                                                   # premolar
+    else:  # premolar
         thick = 0.85 + 0.15 * t
         wide = 1.0 - 0.1 * t * t
         lab = 0.15 * (1.0 - x * x)
     X = 0.5 * width * x * wide
     Z = 0.5 * depth * (z * thick + lab * (z > 0) * 0.15)
     Y = height * t
-    if kind == "canine":                                    # a cusp tip at the middle
+    if kind == "canine":  # a cusp tip at the middle
         Y = Y - 0.9 * (1.0 - np.abs(x)) ** 2 * (1.0 - t) ** 2
     return np.stack([X, Y, Z], 1)
 
@@ -152,7 +152,7 @@ def _arch_row(P, upper: bool):
     up = np.array([0.0, 1.0, 0.0]) if upper else np.array([0.0, -1.0, 0.0])
     U, Fu = superellipsoid(T["n_lat"], T["n_lon"], T["expo"])
     G, Fg = superellipsoid(T["gum_n_lat"], T["gum_n_lon"], T["gum_expo"])
-    if not upper:   # the local frame (along, down, out) is left-handed: keep faces outward
+    if not upper:  # the local frame (along, down, out) is left-handed: keep faces outward
         Fu, Fg = Fu[:, ::-1].copy(), Fg[:, ::-1].copy()
     margin = T["clearance"]
     teeth, gums = [], []
@@ -179,8 +179,9 @@ def _arch_row(P, upper: bool):
 
         def make_gum(f, w=w, d=d, gc=gc, tt=tt, nn=nn, gh=gh):
             g = 0.5 + 0.5 * f
-            loc = G * np.array([0.5 * w + T["gum_overlap"] * g, 0.5 * gh * f,
-                                (0.5 * d + T["gum_thick"]) * g])
+            loc = G * np.array(
+                [0.5 * w + T["gum_overlap"] * g, 0.5 * gh * f, (0.5 * d + T["gum_thick"]) * g]
+            )
             return _place(loc, gc, tt, nn, up)
 
         gums.append((_fit(P, make_gum, margin), Fg))
@@ -198,11 +199,11 @@ def _tongue(P):
     def make(f):
         x, y, z = U[:, 0], U[:, 1], U[:, 2]
         front = np.clip(z, 0.0, 1.0)
-        X = r[0] * x * (1.0 - T["tip_narrow"] * front ** 2)
+        X = r[0] * x * (1.0 - T["tip_narrow"] * front**2)
         Y = r[1] * f * y
         # a shallow median groove on the top surface and a flatter, lower tip
         Y = Y - T["groove"] * np.exp(-((X / 4.0) ** 2)) * (y > 0) * f
-        Y = Y - T["tip_drop"] * front ** 2 * f
+        Y = Y - T["tip_drop"] * front**2 * f
         Z = r[2] * z
         return np.stack([X + c[0], Y + c[1], Z + c[2]], 1)
 
@@ -237,14 +238,23 @@ def mouth_parts(P) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray]]:
             cols_t.append(_tooth_colors(P, V, "tooth", "tooth_neck", edge, neck))
         for V, _ in gums:
             cols_g.append(np.tile(np.asarray(C["gum"], float), (len(V), 1)))
-        for name, parts, cols in ((("teeth_upper" if upper else "teeth_lower"), teeth, cols_t),
-                                  (("gums_upper" if upper else "gums_lower"), gums, cols_g)):
+        for name, parts, cols in (
+            (("teeth_upper" if upper else "teeth_lower"), teeth, cols_t),
+            (("gums_upper" if upper else "gums_lower"), gums, cols_g),
+        ):
             Vs, Fs, n = [], [], 0
             for V, F in parts:
                 Vs.append(V)
                 Fs.append(F + n)
                 n += len(V)
-            out.append((name, np.vstack(Vs), np.vstack(Fs), np.clip(np.vstack(cols), 0, 255).astype(np.uint8)))
+            out.append(
+                (
+                    name,
+                    np.vstack(Vs),
+                    np.vstack(Fs),
+                    np.clip(np.vstack(cols), 0, 255).astype(np.uint8),
+                )
+            )
     V, F = _tongue(P)
     top = np.clip((V[:, 1] - V[:, 1].min()) / (np.ptp(V[:, 1]) + 1e-9), 0, 1)[:, None]
     col = np.asarray(C["tongue_under"], float) * (1 - top) + np.asarray(C["tongue"], float) * top

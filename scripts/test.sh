@@ -21,10 +21,8 @@ step() {  # step NAME CMD...: run CMD, remember a failure
   shift
   "$@" || { echo "== FAILED: $*" >&2; status=1; }
 }
-# Files ruff format checks. Until the one-time `ruff format .` of the whole tree has been
-# committed, only the files already in ruff's format are listed; then set this to "." so
-# every file is checked.
-FORMAT_CHECK=(scripts/installed_layout.py core/camera.py)
+# Files ruff format checks: the whole tree (formatted once with `ruff format .`).
+FORMAT_CHECK=(.)
 if [ "${NURBSFACE_SKIP_CHECKS:-0}" != 1 ]; then
   # import-linter and mypy on the installed layout (nurbsface.core = core/, ...): see the script
   step "layer contracts (import-linter)" "$PY" scripts/installed_layout.py lint-imports

@@ -56,6 +56,8 @@ def pytest_terminal_summary(terminalreporter):
     if os.environ.get("NURBSFACE_REQUIRE_SHARED") == "1" and _shared_skips:
         terminalreporter.write_line(
             f"FAILED: {len(_shared_skips)} tests skipped because ../shared/data is missing "
-            "(NURBSFACE_REQUIRE_SHARED=1):", red=True)
+            "(NURBSFACE_REQUIRE_SHARED=1):",
+            red=True,
+        )
         for n in _shared_skips[:20]:
             terminalreporter.write_line(f"  {n}")

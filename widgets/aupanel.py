@@ -33,8 +33,16 @@ STEPS = 1000  # slider resolution
 class SliderRow(QWidget):
     """label | slider | value | key button."""
 
-    def __init__(self, panel: AUPanel, kind: str, target: str, label: str, tip: str = "",
-                 lo: float = 0.0, hi: float = 1.0):
+    def __init__(
+        self,
+        panel: AUPanel,
+        kind: str,
+        target: str,
+        label: str,
+        tip: str = "",
+        lo: float = 0.0,
+        hi: float = 1.0,
+    ):
         super().__init__()
         self.panel, self.kind, self.target = panel, kind, target
         self.lo, self.hi = lo, hi
@@ -145,8 +153,12 @@ class AUPanel(QWidget):
             self.expression_buttons[name] = b
         self.expr_box.setVisible(bool(names))
 
-    def set_targets(self, aus: list[tuple[str, str, str]], muscles: list[tuple[str, str]],
-                    muscle_range: tuple[float, float] = (0.0, 1.0)) -> None:
+    def set_targets(
+        self,
+        aus: list[tuple[str, str, str]],
+        muscles: list[tuple[str, str]],
+        muscle_range: tuple[float, float] = (0.0, 1.0),
+    ) -> None:
         """``aus``: (id, label, description); ``muscles``: (name, label). Rebuilds the rows."""
         # hide, never setParent(None): an unparented row is a top-level window, and rows that
         # outlived their deleteLater showed as stray windows over the editor after Import Mesh
@@ -196,7 +208,9 @@ class AUPanel(QWidget):
             r.label.setFixedWidth(w)
             if fm.horizontalAdvance(full[k]) + 6 > w:
                 r.label.setText(fm.elidedText(full[k], Qt.ElideMiddle, w - 6))
-                r.label.setToolTip(f"{full[k]}: {r.label.toolTip()}" if r.label.toolTip() != full[k] else full[k])
+                r.label.setToolTip(
+                    f"{full[k]}: {r.label.toolTip()}" if r.label.toolTip() != full[k] else full[k]
+                )
             r.full_label = full[k]
 
     def set_hint(self, text: str) -> None:
@@ -216,5 +230,9 @@ class AUPanel(QWidget):
     def _apply_filter(self, text: str) -> None:
         t = text.strip().lower()
         for (_kind, target), row in self.rows.items():
-            row.setVisible(not t or t in target.lower() or t in getattr(row, "full_label", row.label.text()).lower()
-                           or t in row.label.toolTip().lower())
+            row.setVisible(
+                not t
+                or t in target.lower()
+                or t in getattr(row, "full_label", row.label.text()).lower()
+                or t in row.label.toolTip().lower()
+            )

@@ -23,8 +23,12 @@ from PySide6.QtWidgets import (
     QWidget,
 )
 
-PARAM_COLORS = {"w": QColor(90, 200, 255), "h1": QColor(255, 190, 70), "h2": QColor(120, 230, 120),
-                "gap": QColor(240, 110, 200)}
+PARAM_COLORS = {
+    "w": QColor(90, 200, 255),
+    "h1": QColor(255, 190, 70),
+    "h2": QColor(120, 230, 120),
+    "gap": QColor(240, 110, 200),
+}
 
 
 def bgr_to_qimage(img: np.ndarray) -> QImage:
@@ -79,16 +83,27 @@ class ImageView(QWidget):
             p.fillRect(self.rect(), QColor(20, 21, 25))
             if self.image is None or self.image.isNull():
                 p.setPen(QColor(150, 150, 160))
-                p.drawText(self.rect().adjusted(8, 8, -8, -8), Qt.AlignCenter | Qt.TextWordWrap, self.placeholder)
+                p.drawText(
+                    self.rect().adjusted(8, 8, -8, -8),
+                    Qt.AlignCenter | Qt.TextWordWrap,
+                    self.placeholder,
+                )
                 return
             src = self.source_rect()
             s = min(self.width() / src.width(), self.height() / src.height())
             w, h = src.width() * s, src.height() * s
             p.setRenderHint(QPainter.SmoothPixmapTransform)
-            p.drawImage(QRectF((self.width() - w) / 2, (self.height() - h) / 2, w, h), self.image, src)
+            p.drawImage(
+                QRectF((self.width() - w) / 2, (self.height() - h) / 2, w, h), self.image, src
+            )
             if self.caption:
                 fm = p.fontMetrics()
-                box = QRectF(4, 4, min(self.width() - 8, fm.horizontalAdvance(self.caption) + 12), fm.height() + 6)
+                box = QRectF(
+                    4,
+                    4,
+                    min(self.width() - 8, fm.horizontalAdvance(self.caption) + 12),
+                    fm.height() + 6,
+                )
                 p.fillRect(box, QColor(0, 0, 0, 170))
                 p.setPen(QColor(235, 235, 235))
                 p.drawText(box, Qt.AlignCenter, self.caption)
@@ -111,7 +126,9 @@ class ParamPlot(QWidget):
         self.setMinimumHeight(110)
 
     def set_data(self, video, head, found) -> None:
-        self.video = {k: np.asarray(v, float) for k, v in (video or {}).items() if k in PARAM_COLORS}
+        self.video = {
+            k: np.asarray(v, float) for k, v in (video or {}).items() if k in PARAM_COLORS
+        }
         self.head = {k: np.asarray(v, float) for k, v in (head or {}).items() if k in PARAM_COLORS}
         self.found = None if found is None else np.asarray(found, bool)
         self.update()
@@ -135,7 +152,11 @@ class ParamPlot(QWidget):
                 p.setPen(QColor(150, 150, 160))
                 p.drawText(self.rect(), Qt.AlignCenter, "lip parameters over time appear here")
                 return
-            vals = [v[self.found] for v in list(self.video.values()) + list(self.head.values()) if len(v) == n]
+            vals = [
+                v[self.found]
+                for v in list(self.video.values()) + list(self.head.values())
+                if len(v) == n
+            ]
             allv = np.concatenate(vals) if vals else np.zeros(1)
             allv = allv[np.isfinite(allv)]
             lo, hi = (float(allv.min()), float(allv.max())) if len(allv) else (-1.0, 1.0)
@@ -207,10 +228,14 @@ class LipReviewPanel(QWidget):
         bar = QHBoxLayout()
         self.btn_import = QPushButton("Import video…")
         self.btn_bake = QPushButton("Bake to keyframes")
-        self.btn_bake.setToolTip("Turn the lip track into muscle keyframes (and switch the live lip track off)")
+        self.btn_bake.setToolTip(
+            "Turn the lip track into muscle keyframes (and switch the live lip track off)"
+        )
         self.chk_enabled = QCheckBox("Lip track drives the mouth")
         self.btn_live = QPushButton("Live…")
-        self.btn_live.setToolTip("Drive the head live from a video played at its real speed (or a camera)")
+        self.btn_live.setToolTip(
+            "Drive the head live from a video played at its real speed (or a camera)"
+        )
         self.chk_zoom = QCheckBox("Zoom to the mouth")
         self.chk_zoom.setToolTip("Show the video around the lips, enlarged, to judge them")
         self.chk_zoom.setChecked(True)
@@ -236,8 +261,10 @@ class LipReviewPanel(QWidget):
         self.progress_row.hide()
         lay.addWidget(self.progress_row)
         self.split = QSplitter(Qt.Horizontal)
-        self.video_view = ImageView("Import a video of a speaker: its frame and the extracted lip "
-                                    "contour appear here, next to the 3D head.")
+        self.video_view = ImageView(
+            "Import a video of a speaker: its frame and the extracted lip "
+            "contour appear here, next to the 3D head."
+        )
         self.split.addWidget(self.video_view)
         self.head_view = Viewport(view="lower-face", interactive=False)
         self.split.addWidget(self.head_view)
@@ -293,7 +320,9 @@ class LipReviewPanel(QWidget):
             self.fidelity.setText(f"frame {frame}: <b>no lips in this frame</b> — neutral mouth")
         elif fid is not None:
             parts = "  ".join(f"{k} <b>{v:.1%}</b>" for k, v in fid.items())
-            self.fidelity.setText(f"frame {frame} · fidelity error (|3D − video|, mouth widths): {parts}")
+            self.fidelity.setText(
+                f"frame {frame} · fidelity error (|3D − video|, mouth widths): {parts}"
+            )
 
     def set_live(self, running: bool) -> None:
         self.btn_live.setText("Stop live" if running else "Live…")

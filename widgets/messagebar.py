@@ -7,9 +7,9 @@ from PySide6.QtWidgets import QFrame, QHBoxLayout, QLabel, QToolButton
 
 _STYLES = {
     "error": "QFrame#MessageBar { background: #5a1f22; border: 1px solid #a33; border-radius: 4px; }"
-             "QLabel { color: #ffd9d9; }",
+    "QLabel { color: #ffd9d9; }",
     "info": "QFrame#MessageBar { background: #1f3a5a; border: 1px solid #3a6ea5; border-radius: 4px; }"
-            "QLabel { color: #dde9ff; }",
+    "QLabel { color: #dde9ff; }",
 }
 
 

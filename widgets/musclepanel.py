@@ -27,10 +27,20 @@ from PySide6.QtWidgets import (
 )
 
 PARAM_LABELS = {
-    "degree": "Degree", "reference": "Reference point (A)", "current": "Current point",
-    "K": "Contraction K", "zone_angle": "Zone angle Ω (°)", "rs": "Fall start Rs (model units)", "rf": "Fall finish Rf (model units)",
-    "gain": "Weight gain", "samples": "Curve samples", "zone_axis": "Zone axis", "lip": "Lip side",
-    "ra": "Radius Ra (model units)", "rb": "Radius Rb (model units)", "max_angle": "Max angle (°)",
+    "degree": "Degree",
+    "reference": "Reference point (A)",
+    "current": "Current point",
+    "K": "Contraction K",
+    "zone_angle": "Zone angle Ω (°)",
+    "rs": "Fall start Rs (model units)",
+    "rf": "Fall finish Rf (model units)",
+    "gain": "Weight gain",
+    "samples": "Curve samples",
+    "zone_axis": "Zone axis",
+    "lip": "Lip side",
+    "ra": "Radius Ra (model units)",
+    "rb": "Radius Rb (model units)",
+    "max_angle": "Max angle (°)",
 }
 #: spin-box steps for float parameters
 STEPS = {"K": 0.05, "zone_angle": 1.0, "gain": 0.1}
@@ -70,9 +80,9 @@ def format_driven(driven) -> str:
 
 
 class MusclePanel(QWidget):
-    selected = Signal(str)                  # "" for none
-    addRequested = Signal(str)              # "linear" | "sphincter"
-    finishAddRequested = Signal(str)        # name of the new muscle ("" = automatic)
+    selected = Signal(str)  # "" for none
+    addRequested = Signal(str)  # "linear" | "sphincter"
+    finishAddRequested = Signal(str)  # name of the new muscle ("" = automatic)
     cancelAddRequested = Signal()
     renameRequested = Signal(str, str)
     duplicateRequested = Signal(str)
@@ -80,10 +90,10 @@ class MusclePanel(QWidget):
     deleteRequested = Signal(str)
     paramEdited = Signal(str, str, object)  # muscle, param, value
     paramEditFinished = Signal()
-    fatEdited = Signal(str, object)         # muscle, list of {"index", "coupling"}
-    drivenEdited = Signal(str, object)      # sphincter, list of {"index", "gain"}
+    fatEdited = Signal(str, object)  # muscle, list of {"index", "coupling"}
+    drivenEdited = Signal(str, object)  # sphincter, list of {"index", "gain"}
     highlightToggled = Signal(bool)
-    landmarkTargetChosen = Signal(str)      # "" = stop picking landmarks
+    landmarkTargetChosen = Signal(str)  # "" = stop picking landmarks
     placeTemplateRequested = Signal()
 
     def __init__(self, parent=None):
@@ -133,7 +143,9 @@ class MusclePanel(QWidget):
         lay.addWidget(self.add_box)
         self.btn_add_linear.clicked.connect(lambda: self.addRequested.emit("linear"))
         self.btn_add_sphincter.clicked.connect(lambda: self.addRequested.emit("sphincter"))
-        self.btn_finish.clicked.connect(lambda: self.finishAddRequested.emit(self.new_name.text().strip()))
+        self.btn_finish.clicked.connect(
+            lambda: self.finishAddRequested.emit(self.new_name.text().strip())
+        )
         self.btn_cancel.clicked.connect(self.cancelAddRequested)
 
         self.lm_box = QGroupBox("Landmarks (for an imported mesh)")
@@ -150,15 +162,24 @@ class MusclePanel(QWidget):
         self.btn_lm_pick = QPushButton("Pick")
         self.btn_lm_pick.setCheckable(True)
         self.btn_place = QPushButton("Place template")
-        self.btn_place.setToolTip("Place the built-in muscle template on this head from its landmarks")
+        self.btn_place.setToolTip(
+            "Place the built-in muscle template on this head from its landmarks"
+        )
         ll.addWidget(self.lm_combo, 1)
         ll.addWidget(self.btn_lm_pick)
         ll.addWidget(self.btn_place)
         lay.addWidget(self.lm_box)
         self.btn_lm_pick.toggled.connect(
-            lambda on: self.landmarkTargetChosen.emit(self.lm_combo.currentData() or "" if on else ""))
+            lambda on: self.landmarkTargetChosen.emit(
+                self.lm_combo.currentData() or "" if on else ""
+            )
+        )
         self.lm_combo.currentIndexChanged.connect(
-            lambda _i: self.btn_lm_pick.isChecked() and self.landmarkTargetChosen.emit(self.lm_combo.currentData() or ""))
+            lambda _i: (
+                self.btn_lm_pick.isChecked()
+                and self.landmarkTargetChosen.emit(self.lm_combo.currentData() or "")
+            )
+        )
         self.btn_place.clicked.connect(self.placeTemplateRequested)
 
         self.param_box = QGroupBox("Parameters")
@@ -186,12 +207,19 @@ class MusclePanel(QWidget):
     def eventFilter(self, obj, ev):  # noqa: N802 - Qt API
         if obj is self.list and self.list.state() != QListWidget.EditingState:
             t = ev.type()
-            if t == QEvent.ShortcutOverride and ev.text() and ev.text().isprintable() \
-                    and not ev.modifiers() & (Qt.ControlModifier | Qt.AltModifier | Qt.MetaModifier):
+            if (
+                t == QEvent.ShortcutOverride
+                and ev.text()
+                and ev.text().isprintable()
+                and not ev.modifiers() & (Qt.ControlModifier | Qt.AltModifier | Qt.MetaModifier)
+            ):
                 ev.accept()  # the list's type-ahead search gets the letter, not a window shortcut
                 return True
-            if t == QEvent.KeyPress and ev.key() in (Qt.Key_Delete, Qt.Key_Backspace) \
-                    and not ev.modifiers() & (Qt.ControlModifier | Qt.AltModifier):
+            if (
+                t == QEvent.KeyPress
+                and ev.key() in (Qt.Key_Delete, Qt.Key_Backspace)
+                and not ev.modifiers() & (Qt.ControlModifier | Qt.AltModifier)
+            ):
                 self._emit_sel(self.deleteRequested)
                 return True
         return super().eventFilter(obj, ev)
@@ -206,7 +234,14 @@ class MusclePanel(QWidget):
             for i, (name, kind) in enumerate(names):
                 it = lw.item(i)
                 if it is None or it.data(Qt.UserRole) != name:
-                    j = next((k for k in range(i + 1, lw.count()) if lw.item(k).data(Qt.UserRole) == name), None)
+                    j = next(
+                        (
+                            k
+                            for k in range(i + 1, lw.count())
+                            if lw.item(k).data(Qt.UserRole) == name
+                        ),
+                        None,
+                    )
                     if j is not None:
                         it = lw.takeItem(j)
                     else:
@@ -235,8 +270,11 @@ class MusclePanel(QWidget):
 
     def _select_row(self, selected: str | None) -> None:
         lw = self.list
-        row = next((k for k in range(lw.count()) if lw.item(k).data(Qt.UserRole) == selected), -1) \
-            if selected else -1
+        row = (
+            next((k for k in range(lw.count()) if lw.item(k).data(Qt.UserRole) == selected), -1)
+            if selected
+            else -1
+        )
         if row >= 0:
             it = lw.item(row)
             if lw.currentItem() is not it:
@@ -255,7 +293,6 @@ class MusclePanel(QWidget):
     def _scroll_to_current(self) -> None:
         it = self.list.currentItem()
         if it is not None:
-
             self.list.scrollToItem(it)
 
     def current_name(self) -> str:
@@ -294,10 +331,13 @@ class MusclePanel(QWidget):
         self.btn_add_sphincter.setEnabled(not adding)
         if adding:
             need = "3 to 5" if kind == "linear" else "at least 4, around the mouth"
-            self.add_hint.setText(f"Adding a {kind} muscle: click its points on the skin ({need}); "
-                                  f"{n_points} picked.")
+            self.add_hint.setText(
+                f"Adding a {kind} muscle: click its points on the skin ({need}); {n_points} picked."
+            )
         else:
-            self.add_hint.setText("Pick its points on the skin in order: the bony attachment first.")
+            self.add_hint.setText(
+                "Pick its points on the skin in order: the bony attachment first."
+            )
 
     def set_landmark_reference(self, path, name: str | None = None) -> None:
         """Show the reference picture ``path`` (a PNG) of landmark ``name``; None hides it."""
@@ -310,8 +350,9 @@ class MusclePanel(QWidget):
 
         pm = QPixmap(str(path))
         self.lm_ref.setPixmap(pm)
-        self.lm_ref.setToolTip(f"{name}: the red dot on the built-in head — click the same place "
-                               "on this head")
+        self.lm_ref.setToolTip(
+            f"{name}: the red dot on the built-in head — click the same place on this head"
+        )
         self.lm_ref.show()
         self.lm_ref_name = name
 
@@ -330,8 +371,15 @@ class MusclePanel(QWidget):
         self.btn_place.setEnabled(all(n in have for n in names))
 
     # ------------------------------------------------------------------ parameters
-    def show_params(self, name: str | None, params: dict[str, tuple], values: dict,
-                    n_points: int = 0, fat=None, driven=None) -> None:
+    def show_params(
+        self,
+        name: str | None,
+        params: dict[str, tuple],
+        values: dict,
+        n_points: int = 0,
+        fat=None,
+        driven=None,
+    ) -> None:
         """Build the editor for muscle ``name``: ``params`` is the core PARAMS spec; ``fat``
         (linear) / ``driven`` (sphincter: [{"index", "gain"}]) add their point lists."""
         self._filling = True
@@ -386,12 +434,16 @@ class MusclePanel(QWidget):
             if driven is not None:
                 w = QLineEdit(format_driven(driven))
                 w.setPlaceholderText("driven control points, e.g. 0:1, 4:1")
-                w.setToolTip("The sphincter's driven control points (index:gain): their weights grow "
-                             "with the activation and pull the ring; Ctrl+drag a point to move it")
+                w.setToolTip(
+                    "The sphincter's driven control points (index:gain): their weights grow "
+                    "with the activation and pull the ring; Ctrl+drag a point to move it"
+                )
                 w.editingFinished.connect(lambda w=w: self._driven_edited(w.text()))
                 self.editors["driven"] = w
                 self.form.addRow("Driven points", w)
-            self.form.addRow(QLabel(f"<i>{n_points} control points — Ctrl+drag one on the skin to move it</i>"))
+            self.form.addRow(
+                QLabel(f"<i>{n_points} control points — Ctrl+drag one on the skin to move it</i>")
+            )
         finally:
             self._filling = False
 

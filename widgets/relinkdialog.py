@@ -63,10 +63,12 @@ class RelinkDialog(QDialog):
         self.missing = list(missing)
         self.choices: dict[str, Path | None] = {m.key: m.suggestion for m in self.missing}
         lay = QVBoxLayout(self)
-        head = QLabel(f"<b>{project_name}</b> refers to files that are not there any more "
-                      "(moved or renamed). Locate them, or open the project without the optional "
-                      "ones: its muscles, keys and events are kept; saving then drops the "
-                      "reference to a file left out.")
+        head = QLabel(
+            f"<b>{project_name}</b> refers to files that are not there any more "
+            "(moved or renamed). Locate them, or open the project without the optional "
+            "ones: its muscles, keys and events are kept; saving then drops the "
+            "reference to a file left out."
+        )
         head.setWordWrap(True)
         lay.addWidget(head)
         grid = QGridLayout()
@@ -101,8 +103,9 @@ class RelinkDialog(QDialog):
     def _browse(self, key: str) -> None:
         m = next(x for x in self.missing if x.key == key)
         start = str(self.choices.get(key) or m.stored.parent)
-        path, _ = QFileDialog.getOpenFileName(self, f"Locate {m.label.lower()} ({m.stored.name})", start,
-                                              m.filter)
+        path, _ = QFileDialog.getOpenFileName(
+            self, f"Locate {m.label.lower()} ({m.stored.name})", start, m.filter
+        )
         if path:
             self.locate(key, path)
 
@@ -125,5 +128,8 @@ class RelinkDialog(QDialog):
             else:
                 st.setText("<span style='color:#b80'>– the project opens without it</span>")
         self.btn_open.setEnabled(ok)
-        self.btn_open.setText("&Open" if all(self.choices.get(m.key) for m in self.missing)
-                              else "&Open without the missing files")
+        self.btn_open.setText(
+            "&Open"
+            if all(self.choices.get(m.key) for m in self.missing)
+            else "&Open without the missing files"
+        )

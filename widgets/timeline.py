@@ -47,19 +47,25 @@ ROW_H = 26
 LABEL_W = 190
 PAD = 10  # px between the labels and time 0
 KEY_R = 6
-HANDLE_R = 5      # px: pick radius / drawn half-size of an event's time handles
-EDGE_TOL = 3      # px: pick tolerance of the plateau's top edge (intensity)
+HANDLE_R = 5  # px: pick radius / drawn half-size of an event's time handles
+EDGE_TOL = 3  # px: pick tolerance of the plateau's top edge (intensity)
 EVENT_TIMES = ("start", "apex_start", "apex_end", "end")
-INTERP_COLORS = {"constant": QColor(230, 120, 80), "linear": QColor(240, 200, 80), "smooth": QColor(120, 200, 250)}
+INTERP_COLORS = {
+    "constant": QColor(230, 120, 80),
+    "linear": QColor(240, 200, 80),
+    "smooth": QColor(120, 200, 250),
+}
 
 
 @dataclass
 class RowData:
-    kind: str                 # "au" | "muscle" | "lip"
+    kind: str  # "au" | "muscle" | "lip"
     target: str
     label: str
-    keys: list[tuple[float, float, str]] = field(default_factory=list)   # (t, value, interp)
-    events: list[tuple] = field(default_factory=list)  # (start, apex_start, apex_end, end, intensity, id)
+    keys: list[tuple[float, float, str]] = field(default_factory=list)  # (t, value, interp)
+    events: list[tuple] = field(
+        default_factory=list
+    )  # (start, apex_start, apex_end, end, intensity, id)
     curve: list[tuple[float, float]] | None = None  # (t, value) samples, drawn as a line
 
 
@@ -70,9 +76,9 @@ class TimelineView(QWidget):
     dragFinished = Signal()
     keyDeleteRequested = Signal(str, str, float)
     interpRequested = Signal(str, str, float, str)
-    eventDragged = Signal(int, float)       # event id, new start (s)
-    eventEdited = Signal(int, object)       # event id, {field: new value} (AUEvent fields)
-    eventDeleteRequested = Signal(int)      # event id
+    eventDragged = Signal(int, float)  # event id, new start (s)
+    eventEdited = Signal(int, object)  # event id, {field: new value} (AUEvent fields)
+    eventDeleteRequested = Signal(int)  # event id
     statusMessage = Signal(str)
 
     def __init__(self, parent=None):
@@ -85,15 +91,17 @@ class TimelineView(QWidget):
         self.duration = 5.0
         self.fps = 25.0
         self.time = 0.0
-        self.t0 = 0.0            # left edge of the view (s)
-        self.px_per_s = 120.0    # zoom
-        self.row_offset = 0      # first visible row (vertical scroll)
+        self.t0 = 0.0  # left edge of the view (s)
+        self.px_per_s = 120.0  # zoom
+        self.row_offset = 0  # first visible row (vertical scroll)
         self.selected: tuple[str, str, float] | None = None
-        self.selected_event: int | None = None  # id (index in timeline.events) of the selected event
+        self.selected_event: int | None = (
+            None  # id (index in timeline.events) of the selected event
+        )
         self.event_dialog: EventDialog | None = None
         self._drag: dict | None = None
         self._scrubbing = False
-        self.auto_fit = True     # fit the time axis to the widget until the user zooms/scrolls
+        self.auto_fit = True  # fit the time axis to the widget until the user zooms/scrolls
         # rows that do not fit scroll with the wheel or this bar (never out of sight entirely)
         self.vbar = QScrollBar(Qt.Vertical, self)
         self.vbar.setToolTip("More tracks: scroll (wheel)")
@@ -132,9 +140,12 @@ class TimelineView(QWidget):
     def set_model(self, rows: list[RowData], duration: float, fps: float) -> None:
         self.rows = rows
         self.duration, self.fps = float(duration), float(fps)
-        if self.selected and not any(r.kind == self.selected[0] and r.target == self.selected[1]
-                                     and any(abs(k[0] - self.selected[2]) < 1e-9 for k in r.keys)
-                                     for r in self.rows):
+        if self.selected and not any(
+            r.kind == self.selected[0]
+            and r.target == self.selected[1]
+            and any(abs(k[0] - self.selected[2]) < 1e-9 for k in r.keys)
+            for r in self.rows
+        ):
             self.selected = None
         if self.selected_event is not None and self.find_event(self.selected_event) is None:
             self.selected_event = None
@@ -144,7 +155,9 @@ class TimelineView(QWidget):
     def set_time(self, t: float) -> None:
         self.time = float(t)
         x = self.t_to_x(t)
-        if not self.auto_fit and (x < LABEL_W or x > self.width() - 10):  # keep the playhead in view
+        if not self.auto_fit and (
+            x < LABEL_W or x > self.width() - 10
+        ):  # keep the playhead in view
             self.t0 = max(0.0, t - 0.25 * (self.width() - LABEL_W) / self.px_per_s)
         self.update()
 
@@ -190,9 +203,13 @@ class TimelineView(QWidget):
         base = r.bottom() - 3
         top = r.bottom() - 4 - max(0.0, min(1.0, ev[4])) * (ROW_H - 8)
         xs = [self.t_to_x(v) for v in ev[:4]]
-        return {"start": QPointF(xs[0], base), "apex_start": QPointF(xs[1], top),
-                "apex_end": QPointF(xs[2], top), "end": QPointF(xs[3], base),
-                "intensity": QPointF(0.5 * (xs[1] + xs[2]), top)}
+        return {
+            "start": QPointF(xs[0], base),
+            "apex_start": QPointF(xs[1], top),
+            "apex_end": QPointF(xs[2], top),
+            "end": QPointF(xs[3], base),
+            "intensity": QPointF(0.5 * (xs[1] + xs[2]), top),
+        }
 
     def event_hit(self, pos) -> tuple[int, tuple, str] | None:
         """(row, event tuple, part) under ``pos``; part is a time handle (``start``,
@@ -201,11 +218,16 @@ class TimelineView(QWidget):
         i = self.row_at(pos.y())
         if i is None:
             return None
-        evs = sorted((ev for ev in self.rows[i].events if len(ev) > 5),
-                     key=lambda ev: ev[5] != self.selected_event)
+        evs = sorted(
+            (ev for ev in self.rows[i].events if len(ev) > 5),
+            key=lambda ev: ev[5] != self.selected_event,
+        )
         for ev in evs:
             pts = self.event_points(i, ev)
-            d = {k: ((pts[k].x() - pos.x()) ** 2 + (pts[k].y() - pos.y()) ** 2) ** 0.5 for k in EVENT_TIMES}
+            d = {
+                k: ((pts[k].x() - pos.x()) ** 2 + (pts[k].y() - pos.y()) ** 2) ** 0.5
+                for k in EVENT_TIMES
+            }
             best = min(d.values())
             if best <= HANDLE_R + 1:
                 near = [k for k in EVENT_TIMES if d[k] <= best + 0.5]
@@ -213,7 +235,10 @@ class TimelineView(QWidget):
                     near = near[:1] if pos.x() < pts[near[0]].x() else near[-1:]
                 return i, ev, near[0]
             top = pts["apex_start"].y()
-            if (abs(pos.y() - top) <= EDGE_TOL and pts["apex_start"].x() < pos.x() < pts["apex_end"].x()):
+            if (
+                abs(pos.y() - top) <= EDGE_TOL
+                and pts["apex_start"].x() < pos.x() < pts["apex_end"].x()
+            ):
                 return i, ev, "intensity"
         t = self.x_to_t(pos.x())
         for ev in evs:
@@ -260,7 +285,9 @@ class TimelineView(QWidget):
             p.fillRect(r, QColor(40, 43, 50) if i % 2 else QColor(46, 49, 57))
             p.setPen(QColor(210, 210, 215))
             label = p.fontMetrics().elidedText(row.label, Qt.ElideRight, LABEL_W - 12)
-            p.drawText(QRectF(6, r.top(), LABEL_W - 10, ROW_H), Qt.AlignVCenter | Qt.AlignLeft, label)
+            p.drawText(
+                QRectF(6, r.top(), LABEL_W - 10, ROW_H), Qt.AlignVCenter | Qt.AlignLeft, label
+            )
             p.save()
             p.setClipRect(QRectF(LABEL_W, r.top(), w - LABEL_W, ROW_H))
             p.fillRect(QRectF(LABEL_W - 1, r.top(), 1, ROW_H), QColor(70, 72, 80))
@@ -268,7 +295,9 @@ class TimelineView(QWidget):
                 pts = self.event_points(i, ev)
                 poly = QPolygonF([pts[k] for k in EVENT_TIMES])
                 sel = len(ev) > 5 and ev[5] == self.selected_event
-                p.setPen(QPen(QColor(235, 255, 235) if sel else QColor(150, 220, 150), 2 if sel else 1))
+                p.setPen(
+                    QPen(QColor(235, 255, 235) if sel else QColor(150, 220, 150), 2 if sel else 1)
+                )
                 p.setBrush(QColor(110, 200, 110, 170) if sel else QColor(90, 170, 90, 120))
                 p.drawPolygon(poly)
                 if sel:
@@ -281,20 +310,35 @@ class TimelineView(QWidget):
             for t, v, interp in row.keys:
                 c = self.key_pos(i, t, v)
                 sel = self.selected == (row.kind, row.target, t)
-                diamond = QPolygonF([QPointF(c.x(), c.y() - KEY_R), QPointF(c.x() + KEY_R, c.y()),
-                                     QPointF(c.x(), c.y() + KEY_R), QPointF(c.x() - KEY_R, c.y())])
-                p.setPen(QPen(QColor(255, 255, 255) if sel else QColor(20, 20, 20), 2 if sel else 1))
+                diamond = QPolygonF(
+                    [
+                        QPointF(c.x(), c.y() - KEY_R),
+                        QPointF(c.x() + KEY_R, c.y()),
+                        QPointF(c.x(), c.y() + KEY_R),
+                        QPointF(c.x() - KEY_R, c.y()),
+                    ]
+                )
+                p.setPen(
+                    QPen(QColor(255, 255, 255) if sel else QColor(20, 20, 20), 2 if sel else 1)
+                )
                 p.setBrush(INTERP_COLORS.get(interp, QColor(200, 200, 200)))
                 p.drawPolygon(diamond)
             p.restore()
         if not self.rows:
             p.setPen(QColor(150, 150, 160))
-            p.drawText(QRectF(LABEL_W, RULER_H, w - LABEL_W, h - RULER_H), Qt.AlignCenter,
-                       "No tracks yet: set a slider and press K (or the \u25c6 button) to keyframe it")
+            p.drawText(
+                QRectF(LABEL_W, RULER_H, w - LABEL_W, h - RULER_H),
+                Qt.AlignCenter,
+                "No tracks yet: set a slider and press K (or the \u25c6 button) to keyframe it",
+            )
         # ruler
         p.fillRect(0, 0, w, RULER_H, QColor(28, 30, 35))
-        p.fillRect(QRectF(self.t_to_x(self.duration), RULER_H, max(0.0, w - self.t_to_x(self.duration)), h),
-                   QColor(0, 0, 0, 70))
+        p.fillRect(
+            QRectF(
+                self.t_to_x(self.duration), RULER_H, max(0.0, w - self.t_to_x(self.duration)), h
+            ),
+            QColor(0, 0, 0, 70),
+        )
         step = self._tick_step()
         t = (int(self.t0 / step)) * step
         p.setPen(QColor(170, 170, 180))
@@ -315,8 +359,11 @@ class TimelineView(QWidget):
                 f0 += 1
         p.setPen(QColor(200, 200, 210))
         frame = round(self.time * self.fps)
-        p.drawText(QRectF(6, 0, LABEL_W - 10, RULER_H), Qt.AlignVCenter | Qt.AlignLeft,
-                   f"{self.time:6.2f} s  · f{frame}")
+        p.drawText(
+            QRectF(6, 0, LABEL_W - 10, RULER_H),
+            Qt.AlignVCenter | Qt.AlignLeft,
+            f"{self.time:6.2f} s  · f{frame}",
+        )
         # playhead
         x = self.t_to_x(self.time)
         if x >= LABEL_W:
@@ -334,7 +381,11 @@ class TimelineView(QWidget):
             c = pts[k]
             p.setPen(QPen(QColor(20, 20, 20), 1))
             p.setBrush(QColor(255, 230, 120) if k == part else QColor(240, 245, 240))
-            p.drawRect(QRectF(c.x() - HANDLE_R + 1, c.y() - HANDLE_R + 1, 2 * HANDLE_R - 2, 2 * HANDLE_R - 2))
+            p.drawRect(
+                QRectF(
+                    c.x() - HANDLE_R + 1, c.y() - HANDLE_R + 1, 2 * HANDLE_R - 2, 2 * HANDLE_R - 2
+                )
+            )
         p.setPen(QColor(235, 235, 200))
         text = self.event_text(row.target, ev)
         x = pts["end"].x() + HANDLE_R + 4
@@ -345,8 +396,10 @@ class TimelineView(QWidget):
     @staticmethod
     def event_text(au: str, ev) -> str:
         s, a0, a1, e, inten = ev[:5]
-        return (f"AU{au}  start {s:.2f}  apex {a0:.2f}\u2013{a1:.2f}  end {e:.2f} s  "
-                f"intensity {inten:.2f}")
+        return (
+            f"AU{au}  start {s:.2f}  apex {a0:.2f}\u2013{a1:.2f}  end {e:.2f} s  "
+            f"intensity {inten:.2f}"
+        )
 
     def _tick_step(self) -> float:
         for s in (0.1, 0.2, 0.5, 1, 2, 5, 10, 30, 60):
@@ -379,8 +432,15 @@ class TimelineView(QWidget):
                 part = "intensity"
             self.selected = None
             self.selected_event = bar[5]
-            self._drag = {"id": bar[5], "part": part, "orig": tuple(bar[:5]), "au": self.rows[_i].target,
-                          "x0": pos.x(), "y0": pos.y(), "moved": False}
+            self._drag = {
+                "id": bar[5],
+                "part": part,
+                "orig": tuple(bar[:5]),
+                "au": self.rows[_i].target,
+                "x0": pos.x(),
+                "y0": pos.y(),
+                "moved": False,
+            }
             self._set_cursor(part)
             self.update()
             return
@@ -439,7 +499,9 @@ class TimelineView(QWidget):
         else:
             self.unsetCursor()
 
-    def event_drag_values(self, d: dict, dx: float, dy: float) -> tuple[float, float, float, float, float]:
+    def event_drag_values(
+        self, d: dict, dx: float, dy: float
+    ) -> tuple[float, float, float, float, float]:
         """New (start, apex_start, apex_end, end, intensity) for a drag of ``d["part"]`` by
         (``dx``, ``dy``) px from the press: times snapped to frames and clamped so that
         0 <= start <= apex_start <= apex_end <= end (the other handles stay), intensity in [0, 1]
@@ -474,7 +536,9 @@ class TimelineView(QWidget):
             self.eventDragged.emit(d["id"], new[0])
         else:
             names = ("intensity",) if d["part"] == "intensity" else (d["part"],)
-            self.eventEdited.emit(d["id"], {k: new[(*EVENT_TIMES, "intensity").index(k)] for k in names})
+            self.eventEdited.emit(
+                d["id"], {k: new[(*EVENT_TIMES, "intensity").index(k)] for k in names}
+            )
         text = self.event_text(d["au"], new)
         self.statusMessage.emit(text)
         QToolTip.showText(global_pos, text, self)
@@ -521,7 +585,9 @@ class TimelineView(QWidget):
         elif ev.modifiers() & Qt.ShiftModifier or abs(ev.angleDelta().x()) > abs(dy):
             self.t0 = max(0.0, self.t0 - (dy or ev.angleDelta().x()) / 120 * 60 / self.px_per_s)
         else:
-            self.row_offset = max(0, min(self.max_row_offset(), self.row_offset - (1 if dy > 0 else -1)))
+            self.row_offset = max(
+                0, min(self.max_row_offset(), self.row_offset - (1 if dy > 0 else -1))
+            )
             self._sync_bar()
         self.update()
 
@@ -530,7 +596,11 @@ class TimelineView(QWidget):
             self.eventDeleteRequested.emit(self.selected_event)
             self.selected_event = None
             return
-        if ev.key() in (Qt.Key_Delete, Qt.Key_Backspace) and self.selected and self.selected[0] != "lip":
+        if (
+            ev.key() in (Qt.Key_Delete, Qt.Key_Backspace)
+            and self.selected
+            and self.selected[0] != "lip"
+        ):
             self.keyDeleteRequested.emit(*self.selected)
             self.selected = None
             return
@@ -543,8 +613,12 @@ class TimelineView(QWidget):
             if e is not None:
                 menu = QMenu(self)
                 a = menu.addAction("Delete AU event")
-                a.triggered.connect(lambda: (setattr(self, "selected_event", None),
-                                             self.eventDeleteRequested.emit(e[1][5])))
+                a.triggered.connect(
+                    lambda: (
+                        setattr(self, "selected_event", None),
+                        self.eventDeleteRequested.emit(e[1][5]),
+                    )
+                )
                 menu.popup(ev.globalPosition().toPoint())
             return
         i, t, _v = hit
@@ -555,7 +629,9 @@ class TimelineView(QWidget):
         menu = QMenu(self)
         for name in ("constant", "linear", "smooth"):
             a = menu.addAction(f"Interpolation: {name}")
-            a.triggered.connect(lambda _=False, n=name: self.interpRequested.emit(row.kind, row.target, t, n))
+            a.triggered.connect(
+                lambda _=False, n=name: self.interpRequested.emit(row.kind, row.target, t, n)
+            )
         menu.addSeparator()
         d = menu.addAction("Delete keyframe")
         d.triggered.connect(lambda: self.keyDeleteRequested.emit(row.kind, row.target, t))
@@ -574,7 +650,9 @@ class EventDialog(QDialog):
         self.setWindowTitle(f"AU{au} event")
         self.t_max = max(float(t_max), float(values[3]))
         form = QFormLayout(self)
-        form.addRow(QLabel(f"<b>AU{au}</b>: onset start\u2192apex start, apex, offset apex end\u2192end"))
+        form.addRow(
+            QLabel(f"<b>AU{au}</b>: onset start\u2192apex start, apex, offset apex end\u2192end")
+        )
         self.boxes: list[QDoubleSpinBox] = []
         labels = ("Start", "Apex start", "Apex end", "End", "Intensity")
         for k, (label, v) in enumerate(zip(labels, values)):
@@ -604,7 +682,9 @@ class EventDialog(QDialog):
         b = self.boxes
         for k in range(4):
             b[k].blockSignals(True)
-            b[k].setRange(b[k - 1].value() if k > 0 else 0.0, b[k + 1].value() if k < 3 else self.t_max)
+            b[k].setRange(
+                b[k - 1].value() if k > 0 else 0.0, b[k + 1].value() if k < 3 else self.t_max
+            )
             b[k].blockSignals(False)
 
     def values(self) -> tuple[float, float, float, float, float]:

@@ -66,7 +66,9 @@ class TimelinePanel(QWidget):
         self.event_au.setMinimumContentsLength(14)
         bar.addWidget(self.event_au)
         self.btn_event = QPushButton("Add")
-        self.btn_event.setToolTip("An onset / apex / offset event of this AU starting at the playhead")
+        self.btn_event.setToolTip(
+            "An onset / apex / offset event of this AU starting at the playhead"
+        )
         bar.addWidget(self.btn_event)
         bar.addStretch(1)
         self.lip_offset_label = QLabel("Lip offset")
@@ -76,8 +78,10 @@ class TimelinePanel(QWidget):
         self.lip_offset.setDecimals(3)
         self.lip_offset.setSuffix(" s")
         self.lip_offset.setKeyboardTracking(False)
-        self.lip_offset.setToolTip("Lip-track sync nudge: seconds added to the timeline time to get the "
-                                   "video's time (positive: the video plays earlier). Steps are one frame.")
+        self.lip_offset.setToolTip(
+            "Lip-track sync nudge: seconds added to the timeline time to get the "
+            "video's time (positive: the video plays earlier). Steps are one frame."
+        )
         self.lip_offset.setEnabled(False)
         bar.addWidget(self.lip_offset)
         bar.addSpacing(12)
@@ -89,7 +93,9 @@ class TimelinePanel(QWidget):
         bar.addWidget(self.duration)
         self.btn_fit = QToolButton()
         self.btn_fit.setText("Fit")
-        self.btn_fit.setToolTip("Zoom the time axis to the whole animation (Ctrl+wheel zooms, wheel scrolls)")
+        self.btn_fit.setToolTip(
+            "Zoom the time axis to the whole animation (Ctrl+wheel zooms, wheel scrolls)"
+        )
         bar.addWidget(self.btn_fit)
         lay.addLayout(bar)
         self.view = TimelineView()
@@ -97,9 +103,11 @@ class TimelinePanel(QWidget):
         self.btn_play.clicked.connect(lambda _c: self.playToggled.emit())
         self.btn_prev.clicked.connect(lambda: self.stepRequested.emit(-1))
         self.btn_next.clicked.connect(lambda: self.stepRequested.emit(1))
-        self.btn_start.clicked.connect(lambda: self.stepRequested.emit(-10**9))
+        self.btn_start.clicked.connect(lambda: self.stepRequested.emit(-(10**9)))
         self.btn_key.clicked.connect(self.keyPoseRequested)
-        self.btn_event.clicked.connect(lambda: self.addEventRequested.emit(self.event_au.currentData() or ""))
+        self.btn_event.clicked.connect(
+            lambda: self.addEventRequested.emit(self.event_au.currentData() or "")
+        )
         self.duration.valueChanged.connect(self.durationChanged)
         self.btn_fit.clicked.connect(self.view.fit)
         self.lip_offset.valueChanged.connect(self.lipOffsetChanged)

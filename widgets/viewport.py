@@ -50,8 +50,9 @@ class FastNormals:
         m = len(f)
         self.n = int(n_vertices)
         self.f0, self.f1, self.f2 = (np.ascontiguousarray(f[:, k]) for k in range(3))
-        self.A = csr_matrix((np.ones(3 * m), (f.ravel(), np.repeat(np.arange(m), 3))),
-                            shape=(n_vertices, m))
+        self.A = csr_matrix(
+            (np.ones(3 * m), (f.ravel(), np.repeat(np.arange(m), 3))), shape=(n_vertices, m)
+        )
         # incremental state: the last vertices, their face normals and unnormalised sums
         self._last: np.ndarray | None = None
         self._fn: np.ndarray | None = None
@@ -91,7 +92,7 @@ class FastNormals:
         that moved since the last call are recomputed (an expression or a muscle moves part of
         the head); a large change, a new shape or every FULL_EVERY calls recompute all."""
         v = np.asarray(v, dtype=float)
-        if (self._last is None or v.shape != self._last.shape or self._since_full >= self.FULL_EVERY):
+        if self._last is None or v.shape != self._last.shape or self._since_full >= self.FULL_EVERY:
             return self.full(v)
         moved = np.flatnonzero((v != self._last).any(axis=1))
         if len(moved) == 0:
@@ -134,7 +135,11 @@ class _MouseFilter(QObject):
                 return self.vp._on_press(ev)
             if t == QEvent.MouseMove and self.vp._dragging is not None:
                 return self.vp._on_drag(ev)
-            if t == QEvent.MouseButtonRelease and ev.button() == Qt.LeftButton and self.vp._dragging is not None:
+            if (
+                t == QEvent.MouseButtonRelease
+                and ev.button() == Qt.LeftButton
+                and self.vp._dragging is not None
+            ):
                 return self.vp._on_release(ev)
         except Exception:  # noqa: BLE001 - a Qt callback must never raise
             log.exception("viewport mouse handling failed")
@@ -173,7 +178,9 @@ class Viewport(QWidget):
         # Key + fill camera lights (core.render.add_lights): the offscreen renders' lighting, and
         # a third cheaper per frame than pyvista's five-light kit under a software renderer.
         core_render.add_lights(self.plotter)
-        self.plotter._key_press_event_callbacks.clear() if hasattr(self.plotter, "_key_press_event_callbacks") else None
+        self.plotter._key_press_event_callbacks.clear() if hasattr(
+            self.plotter, "_key_press_event_callbacks"
+        ) else None
         self._filter = _MouseFilter(self)
         self.plotter.installEventFilter(self._filter)
         self.interactive = interactive
@@ -194,12 +201,14 @@ class Viewport(QWidget):
         self._picker = None
         self.last_render_s = 0.0
         self.render_count = 0
-        self._lod = None          # (poly, actor, vertex idx (k,), FastNormals) of the coarse head
+        self._lod = None  # (poly, actor, vertex idx (k,), FastNormals) of the coarse head
         self._lod_on = False
         self._full_pending: np.ndarray | None = None  # vertices the full head has not shown yet
 
     # ------------------------------------------------------------------ scene
-    def set_mesh(self, mesh, vertices: np.ndarray | None = None, *, reset_camera: bool = True) -> None:
+    def set_mesh(
+        self, mesh, vertices: np.ndarray | None = None, *, reset_camera: bool = True
+    ) -> None:
         """Show ``mesh`` (a FaceMesh): replaces the head actor (structure change only)."""
         if self._closed:
             return
@@ -221,8 +230,9 @@ class Viewport(QWidget):
             self.set_preset(self._view)
         self.request_render()
 
-    def set_vertices(self, vertices: np.ndarray, render: bool = True, *,
-                     normals: np.ndarray | None = None) -> None:
+    def set_vertices(
+        self, vertices: np.ndarray, render: bool = True, *, normals: np.ndarray | None = None
+    ) -> None:
         """Move the head's points in place (n, 3) and schedule a render (unless ``render``
         is False: the caller renders). ``normals`` (n, 3): the point normals of ``vertices``
         already computed by another view of the same mesh (:meth:`normals_for`), so that two
@@ -291,7 +301,9 @@ class Viewport(QWidget):
         faces_all = np.asarray(self.mesh.faces, dtype=np.int64)
         # each face group (skin, eyes, teeth, ...) is simplified on its own, so that an eyelid
         # and the eyeball under it never merge; small groups are kept whole
-        groups = [np.asarray(g, dtype=np.int64) for g in (self.mesh.groups or {}).values() if len(g)]
+        groups = [
+            np.asarray(g, dtype=np.int64) for g in (self.mesh.groups or {}).values() if len(g)
+        ]
         covered = np.zeros(len(faces_all), bool)
         for g in groups:
             covered[g] = True
@@ -334,11 +346,27 @@ class Viewport(QWidget):
         normals = FastNormals(faces, len(used))
         poly.point_data["Normals"] = normals(np.asarray(poly.points))
         poly.point_data.active_normals_name = "Normals"
-        actor = self.plotter.add_mesh(poly, scalars="rgb", rgb=True, smooth_shading=True, specular=0.15,
-                                      specular_power=12, ambient=0.12, diffuse=0.85, show_scalar_bar=False,
-                                      name="head_lod", pickable=False, reset_camera=False, render=False)
+        actor = self.plotter.add_mesh(
+            poly,
+            scalars="rgb",
+            rgb=True,
+            smooth_shading=True,
+            specular=0.15,
+            specular_power=12,
+            ambient=0.12,
+            diffuse=0.85,
+            show_scalar_bar=False,
+            name="head_lod",
+            pickable=False,
+            reset_camera=False,
+            render=False,
+        )
         actor.SetVisibility(False)
-        mapper_poly = pv.wrap(actor.GetMapper().GetInput()) if actor.GetMapper().GetInput() is not None else poly
+        mapper_poly = (
+            pv.wrap(actor.GetMapper().GetInput())
+            if actor.GetMapper().GetInput() is not None
+            else poly
+        )
         self._lod = (mapper_poly, actor, used, normals)
 
     def _update_normals(self) -> None:
@@ -383,8 +411,13 @@ class Viewport(QWidget):
             self._lod[0].Modified()
         self.request_render()
 
-    def set_overlay(self, curves: list[tuple[str, np.ndarray]], control_points: list[tuple[str, np.ndarray]],
-                    selected: str | None = None, pending: np.ndarray | None = None) -> None:
+    def set_overlay(
+        self,
+        curves: list[tuple[str, np.ndarray]],
+        control_points: list[tuple[str, np.ndarray]],
+        selected: str | None = None,
+        pending: np.ndarray | None = None,
+    ) -> None:
         """Draw muscle curves ((k, 3) polylines) and control points ((m, 3)); ``selected`` is
         highlighted and its points can be dragged; ``pending`` are points of a muscle being added.
 
@@ -399,13 +432,19 @@ class Viewport(QWidget):
         curves = [(n, np.asarray(c, float).reshape(-1, 3)) for n, c in curves]
         curves = [(n, c) for n, c in curves if len(c) >= 2]
         self._cps = [(n, p) for n, p in control_points if n == selected]
-        for actor_name, group in (("curves", [c for n, c in curves if n != selected]),
-                                  ("curve_sel", [c for n, c in curves if n == selected])):
+        for actor_name, group in (
+            ("curves", [c for n, c in curves if n != selected]),
+            ("curve_sel", [c for n, c in curves if n == selected]),
+        ):
             self._set_overlay_geometry(actor_name, group, lines=True)
         self._set_overlay_geometry("cps", [p for n, p in control_points if n != selected])
         self._set_overlay_geometry("cps_sel", [p for _, p in self._cps])
-        self._set_overlay_geometry("pending", [] if pending is None or not len(pending)
-                                   else [np.asarray(pending, float).reshape(-1, 3)])
+        self._set_overlay_geometry(
+            "pending",
+            []
+            if pending is None or not len(pending)
+            else [np.asarray(pending, float).reshape(-1, 3)],
+        )
         self.request_render()
 
     def set_labels(self, points: np.ndarray | None, texts: list[str] | None) -> None:
@@ -418,15 +457,29 @@ class Viewport(QWidget):
             self.request_render()
             return
         self.labels = list(texts)
-        self.plotter.add_point_labels(np.asarray(points, float), self.labels, name="labels", font_size=11,
-                                      point_size=1, show_points=False, shape_opacity=0.55,
-                                      text_color="white", always_visible=True, render=False,
-                                      reset_camera=False)
+        self.plotter.add_point_labels(
+            np.asarray(points, float),
+            self.labels,
+            name="labels",
+            font_size=11,
+            point_size=1,
+            show_points=False,
+            shape_opacity=0.55,
+            text_color="white",
+            always_visible=True,
+            render=False,
+            reset_camera=False,
+        )
         self.request_render()
 
     #: actor name -> (rgb, line width or point size)
-    _OVERLAY_STYLE = {"curves": (CURVE_RGB, 3), "curve_sel": (CURVE_SELECTED_RGB, 5),
-                      "cps": (POINT_RGB, 9), "cps_sel": (POINT_SELECTED_RGB, 15), "pending": (PENDING_RGB, 14)}
+    _OVERLAY_STYLE = {
+        "curves": (CURVE_RGB, 3),
+        "curve_sel": (CURVE_SELECTED_RGB, 5),
+        "cps": (POINT_RGB, 9),
+        "cps_sel": (POINT_SELECTED_RGB, 15),
+        "pending": (PENDING_RGB, 14),
+    }
 
     def _set_overlay_geometry(self, name: str, group: list, lines: bool = False) -> None:
         import pyvista as pv
@@ -454,12 +507,29 @@ class Viewport(QWidget):
         rgb, width = self._OVERLAY_STYLE[name]
         color = [v / 255 for v in rgb]
         if lines:
-            self.plotter.add_mesh(poly, color=color, line_width=width, name=name, render_lines_as_tubes=True,
-                                  lighting=False, show_scalar_bar=False, pickable=False, reset_camera=False,
-                                  render=False)
+            self.plotter.add_mesh(
+                poly,
+                color=color,
+                line_width=width,
+                name=name,
+                render_lines_as_tubes=True,
+                lighting=False,
+                show_scalar_bar=False,
+                pickable=False,
+                reset_camera=False,
+                render=False,
+            )
         else:
-            self.plotter.add_points(poly, color=color, point_size=width, render_points_as_spheres=True,
-                                    name=name, pickable=False, reset_camera=False, render=False)
+            self.plotter.add_points(
+                poly,
+                color=color,
+                point_size=width,
+                render_points_as_spheres=True,
+                name=name,
+                pickable=False,
+                reset_camera=False,
+                render=False,
+            )
         mapper = self.plotter.actors[name].GetMapper()
         polys[name] = pv.wrap(mapper.GetInput()) if mapper.GetInput() is not None else poly
         if name in ("curve_sel", "cps_sel", "pending"):

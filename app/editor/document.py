@@ -42,18 +42,18 @@ class EditorController(QObject):
     Blender), the selected muscle and the points of a muscle being added.
     """
 
-    meshReplaced = Signal()          # a new mesh (structure) is in place
-    deformed = Signal()              # self.vertices changed (after coalescing)
-    musclesChanged = Signal()        # muscle set structure or parameters changed
-    selectionChanged = Signal()      # selected muscle / pending points changed
-    poseChanged = Signal()           # slider values (overrides or timeline values) changed
-    timeChanged = Signal(float)      # playhead moved (seconds)
-    timelineChanged = Signal()       # tracks/keys/events changed
-    documentChanged = Signal()       # path / dirty flag changed (title bar)
-    lipChanged = Signal()            # lip track / video changed
-    error = Signal(str)              # a one-line message for the user
+    meshReplaced = Signal()  # a new mesh (structure) is in place
+    deformed = Signal()  # self.vertices changed (after coalescing)
+    musclesChanged = Signal()  # muscle set structure or parameters changed
+    selectionChanged = Signal()  # selected muscle / pending points changed
+    poseChanged = Signal()  # slider values (overrides or timeline values) changed
+    timeChanged = Signal(float)  # playhead moved (seconds)
+    timelineChanged = Signal()  # tracks/keys/events changed
+    documentChanged = Signal()  # path / dirty flag changed (title bar)
+    lipChanged = Signal()  # lip track / video changed
+    error = Signal(str)  # a one-line message for the user
     status = Signal(str)
-    info = Signal(str)               # a one-line notice for the message bar (not an error)
+    info = Signal(str)  # a one-line notice for the message bar (not an error)
 
     AUTOSAVE_MS = 60_000
 
@@ -128,8 +128,13 @@ class EditorController(QObject):
         from nurbsface.core.scene import load_project_head
 
         try:
-            proj = project if project is not None else (
-                core_project.load_recovery(path) if recover else core_project.Project.load(path))
+            proj = (
+                project
+                if project is not None
+                else (
+                    core_project.load_recovery(path) if recover else core_project.Project.load(path)
+                )
+            )
             mesh = load_project_head(proj)
         except (NurbsfaceError, OSError, ValueError) as exc:
             self.error.emit(str(exc))
@@ -296,8 +301,11 @@ class EditorController(QObject):
             self.selected = sel if sel in ms.names else None
             self.selectionChanged.emit()
 
-        return self.push(CallbackCommand(lambda: apply(new_data, select), lambda: apply(old_data, old_sel),
-                                         text=text))
+        return self.push(
+            CallbackCommand(
+                lambda: apply(new_data, select), lambda: apply(old_data, old_sel), text=text
+            )
+        )
 
     def _unique(self, base: str) -> str:
         names = set(self.muscles.names)
@@ -342,8 +350,13 @@ class EditorController(QObject):
         old = dict(self.mesh.landmarks)
         new = dict(old)
         new[name] = int(vid)
-        return self.push(CallbackCommand(lambda: self._set_landmarks(new), lambda: self._set_landmarks(old),
-                                         text=f"Set landmark {name}"))
+        return self.push(
+            CallbackCommand(
+                lambda: self._set_landmarks(new),
+                lambda: self._set_landmarks(old),
+                text=f"Set landmark {name}",
+            )
+        )
 
     def missing_landmarks(self) -> list[str]:
         from nurbsface.core.mesh import LANDMARK_NAMES
@@ -368,8 +381,10 @@ class EditorController(QObject):
             self.set_landmark(name, vid)
             missing = self.missing_landmarks()
             self.landmark_target = missing[0] if missing else None
-            self.status.emit(f"landmark {name} = vertex {vid}"
-                             + (f"; next: {self.landmark_target}" if self.landmark_target else ""))
+            self.status.emit(
+                f"landmark {name} = vertex {vid}"
+                + (f"; next: {self.landmark_target}" if self.landmark_target else "")
+            )
             self.selectionChanged.emit()
             return
         if self.pending_kind is None:
@@ -379,7 +394,9 @@ class EditorController(QObject):
             return
         limit = 5 if self.pending_kind == "linear" else 16
         if len(self.pending) >= limit:
-            self.error.emit(f"a {self.pending_kind} muscle has at most {limit} points: press Finish")
+            self.error.emit(
+                f"a {self.pending_kind} muscle has at most {limit} points: press Finish"
+            )
             return
         self.pending.append(int(vid))
         self.selectionChanged.emit()
@@ -397,24 +414,48 @@ class EditorController(QObject):
         name = self._unique(name or f"{kind}_muscle")
         if kind == "linear":
             length = float(np.linalg.norm(pts[-1] - pts[0]))
-            m = {"name": name, "type": "linear", "control_points": pts.tolist(),
-                 "degree": min(2, len(pts) - 1), "reference": 0, "current": 0, "K": 1.0,
-                 "zone_angle": 40.0, "rs": 0.55 * length, "rf": 1.2 * length, "gain": 2.0,
-                 "samples": 16, "zone_axis": "centroid", "lip": "both", "fat": []}
+            m = {
+                "name": name,
+                "type": "linear",
+                "control_points": pts.tolist(),
+                "degree": min(2, len(pts) - 1),
+                "reference": 0,
+                "current": 0,
+                "K": 1.0,
+                "zone_angle": 40.0,
+                "rs": 0.55 * length,
+                "rf": 1.2 * length,
+                "gain": 2.0,
+                "samples": 16,
+                "zone_axis": "centroid",
+                "lip": "both",
+                "fat": [],
+            }
         else:
             # like the template's orbicularis oris: every other point driven (raising all weights
             # alike would leave a rational curve unchanged), gain 3
             r = float(np.linalg.norm(pts - pts.mean(axis=0), axis=1).mean())
             cur = list(range(1, len(pts), 2))
-            m = {"name": name, "type": "sphincter", "control_points": pts.tolist(),
-                 "current": cur, "gains": [3.0] * len(cur), "degree": 3,
-                 "K": 1.0, "ra": 0.5 * r, "rb": 1.4 * r, "samples": 64}
+            m = {
+                "name": name,
+                "type": "sphincter",
+                "control_points": pts.tolist(),
+                "current": cur,
+                "gains": [3.0] * len(cur),
+                "degree": 3,
+                "K": 1.0,
+                "ra": 0.5 * r,
+                "rb": 1.4 * r,
+                "samples": 64,
+            }
         data = self.muscles.data()
         data["muscles"] = list(data["muscles"]) + [m]
         self.pending_kind, self.pending = None, []
         ok = self._structure_edit(data, f"Add muscle {name}", select=name)
         if ok:
-            self.status.emit(f"added {kind} muscle {name}: drive it with its slider, Ctrl+drag its points")
+            self.status.emit(
+                f"added {kind} muscle {name}: drive it with its slider, Ctrl+drag its points"
+            )
         if not ok:
             self.selectionChanged.emit()
         return ok
@@ -570,9 +611,12 @@ class EditorController(QObject):
         old = dict(self.overrides)
         new = dict(old)
         new[(kind, target)] = float(value)
-        cmd = CallbackCommand(lambda: self._set_overrides(new), lambda: self._set_overrides(old),
-                              text=f"Set {'AU' if kind == 'au' else ''}{target}",
-                              merge_key=("pose", kind, target))
+        cmd = CallbackCommand(
+            lambda: self._set_overrides(new),
+            lambda: self._set_overrides(old),
+            text=f"Set {'AU' if kind == 'au' else ''}{target}",
+            merge_key=("pose", kind, target),
+        )
         cmd.pose_only = True  # undoable, but poses are not saved: not a document change
         self.push(cmd)
 
@@ -587,8 +631,11 @@ class EditorController(QObject):
             new[("au", au)] = float(aus.get(au, 0.0))
         for m, a in self.facs.expression_muscles(name).items():
             new[("muscle", m)] = a
-        cmd = CallbackCommand(lambda: self._set_overrides(new), lambda: self._set_overrides(old),
-                              text=f"Expression: {name}")
+        cmd = CallbackCommand(
+            lambda: self._set_overrides(new),
+            lambda: self._set_overrides(old),
+            text=f"Expression: {name}",
+        )
         cmd.pose_only = True
         self.push(cmd)
 
@@ -598,8 +645,9 @@ class EditorController(QObject):
         if not self.overrides:
             return
         old = dict(self.overrides)
-        cmd = CallbackCommand(lambda: self._set_overrides({}), lambda: self._set_overrides(old),
-                              text="Neutral pose")
+        cmd = CallbackCommand(
+            lambda: self._set_overrides({}), lambda: self._set_overrides(old), text="Neutral pose"
+        )
         cmd.pose_only = True
         self.push(cmd)
 
@@ -619,11 +667,20 @@ class EditorController(QObject):
 
     def _muscle_track_values(self) -> dict[str, float]:
         tl = self.timeline
-        return {tr.target: float(tr.evaluate(self.time)) for tr in tl.tracks
-                if tr.target_kind == "muscle" and len(tr)} if tl is not None else {}
+        return (
+            {
+                tr.target: float(tr.evaluate(self.time))
+                for tr in tl.tracks
+                if tr.target_kind == "muscle" and len(tr)
+            }
+            if tl is not None
+            else {}
+        )
 
     # ------------------------------------------------------------------ timeline edits
-    def add_key(self, kind: str, target: str, value: float | None = None, interp: str = "smooth") -> bool:
+    def add_key(
+        self, kind: str, target: str, value: float | None = None, interp: str = "smooth"
+    ) -> bool:
         """Keyframe ``target`` at the playhead with the slider's value (or ``value``)."""
         from nurbsface.core.commands import AddKeyframe, MacroCommand
         from nurbsface.core.timeline import Keyframe
@@ -631,7 +688,9 @@ class EditorController(QObject):
         v = self.slider_values().get((kind, target), 0.0) if value is None else float(value)
         cmds = self._rest_keys([(kind, target)])
         cmds.append(AddKeyframe(self.timeline, kind, target, Keyframe(self.time, float(v), interp)))
-        ok = self.push(cmds[0] if len(cmds) == 1 else MacroCommand(cmds, text=f"Add keyframe ({target})"))
+        ok = self.push(
+            cmds[0] if len(cmds) == 1 else MacroCommand(cmds, text=f"Add keyframe ({target})")
+        )
         if ok:
             self.overrides.pop((kind, target), None)
         return ok
@@ -648,8 +707,15 @@ class EditorController(QObject):
             self.status.emit("nothing to key: move a slider or pick an expression first")
             return False
         cmds = self._rest_keys(targets)
-        cmds += [AddKeyframe(self.timeline, kind, target, Keyframe(self.time, float(vals[(kind, target)]), "smooth"))
-                 for kind, target in targets]
+        cmds += [
+            AddKeyframe(
+                self.timeline,
+                kind,
+                target,
+                Keyframe(self.time, float(vals[(kind, target)]), "smooth"),
+            )
+            for kind, target in targets
+        ]
         ok = self.push(MacroCommand(cmds, text=f"Key pose at {self.time:.2f} s"))
         if ok:
             for k in targets:
@@ -664,8 +730,11 @@ class EditorController(QObject):
 
         if self.time <= 0:
             return []
-        return [AddKeyframe(self.timeline, kind, target, Keyframe(0.0, 0.0, "smooth"))
-                for kind, target in targets if self.timeline.find_track(kind, target) is None]
+        return [
+            AddKeyframe(self.timeline, kind, target, Keyframe(0.0, 0.0, "smooth"))
+            for kind, target in targets
+            if self.timeline.find_track(kind, target) is None
+        ]
 
     def move_key(self, kind: str, target: str, t: float, new_t: float, new_v: float) -> bool:
         from nurbsface.core.commands import MoveKeyframe
@@ -682,14 +751,22 @@ class EditorController(QObject):
 
         return self.push(SetInterpolation(self.timeline, kind, target, interp, [t]))
 
-    def add_event(self, au: str, intensity: float = 1.0, onset: float = 0.25, apex: float = 0.5,
-                  offset: float = 0.35) -> bool:
+    def add_event(
+        self,
+        au: str,
+        intensity: float = 1.0,
+        onset: float = 0.25,
+        apex: float = 0.5,
+        offset: float = 0.35,
+    ) -> bool:
         """An AU event starting at the playhead: onset, apex and offset durations in seconds."""
         from nurbsface.core.commands import AddEvent
         from nurbsface.core.timeline import AUEvent
 
         t = self.time
-        ev = AUEvent(str(au), t, t + onset, t + onset + apex, t + onset + apex + offset, float(intensity))
+        ev = AUEvent(
+            str(au), t, t + onset, t + onset + apex, t + onset + apex + offset, float(intensity)
+        )
         return self.push(AddEvent(self.timeline, ev))
 
     def move_event(self, index: int, start: float) -> bool:
@@ -699,8 +776,16 @@ class EditorController(QObject):
 
         ev = self.timeline.events[index]
         dt = float(start) - ev.start
-        return self.push(EditEvent(self.timeline, ev, start=ev.start + dt, apex_start=ev.apex_start + dt,
-                                   apex_end=ev.apex_end + dt, end=ev.end + dt))
+        return self.push(
+            EditEvent(
+                self.timeline,
+                ev,
+                start=ev.start + dt,
+                apex_start=ev.apex_start + dt,
+                apex_end=ev.apex_end + dt,
+                end=ev.end + dt,
+            )
+        )
 
     def edit_event(self, index: int, changes: dict | None = None, **fields) -> bool:
         """Set fields of AU event ``index`` (``start``, ``apex_start``, ``apex_end``, ``end`` in
@@ -742,9 +827,16 @@ class EditorController(QObject):
         v = float(seconds)
         if v == tl.lip_source.offset:
             return True
-        return self.push(SetValue(tl, lambda t: t.lip_source.offset,
-                                  lambda t, o: t.set_lip_source(t.lip_source.replace(offset=o)), v,
-                                  text="Lip offset", merge_key=("lip-offset", id(tl))))
+        return self.push(
+            SetValue(
+                tl,
+                lambda t: t.lip_source.offset,
+                lambda t, o: t.set_lip_source(t.lip_source.replace(offset=o)),
+                v,
+                text="Lip offset",
+                merge_key=("lip-offset", id(tl)),
+            )
+        )
 
     def delete_event(self, index: int) -> bool:
         from nurbsface.core.commands import RemoveEvent
@@ -755,8 +847,16 @@ class EditorController(QObject):
         from nurbsface.core.commands import SetValue
 
         tl = self.timeline
-        return self.push(SetValue(tl, "duration", lambda t, v: t.set_duration(v), float(d),
-                                  text="Set duration", merge_key=("duration", id(tl))))
+        return self.push(
+            SetValue(
+                tl,
+                "duration",
+                lambda t, v: t.set_duration(v),
+                float(d),
+                text="Set duration",
+                merge_key=("duration", id(tl)),
+            )
+        )
 
     # ------------------------------------------------------------------ evaluation
     def au_to_muscles(self, au_values):

@@ -29,7 +29,10 @@ class FacsView:
         """(au id, slider label, description)."""
         out = []
         for au, unit in self.table.aus.items():
-            musc = ", ".join(sorted({m for m, _ in self._pairs.get(au, [])})) or "no muscle in this set"
+            musc = (
+                ", ".join(sorted({m for m, _ in self._pairs.get(au, [])}))
+                or "no muscle in this set"
+            )
             out.append((au, f"AU{au} {unit.name}", f"AU{au} {unit.name}: {musc}"))
         return out
 

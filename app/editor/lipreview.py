@@ -81,15 +81,16 @@ def analyse(path, mesh, muscle_data: dict, project, progress):
     def sub2(done, total, label=""):
         progress(n + done, 2 * n, "measuring the 3D lips")
 
-    L.measure_result(result, mesh, ms.deform, L.view_camera(mesh, PANEL_VIEW), PANEL_SIZE,
-                     progress=sub2)
+    L.measure_result(
+        result, mesh, ms.deform, L.view_camera(mesh, PANEL_VIEW), PANEL_SIZE, progress=sub2
+    )
     return track, result, gains
 
 
 class LipReview(QObject):
     """The lip-sync side of the editor (owned by the EditorController)."""
 
-    changed = Signal()                  # track / result replaced
+    changed = Signal()  # track / result replaced
     progress = Signal(int, int, str)
     busyChanged = Signal(bool)
 
@@ -100,9 +101,9 @@ class LipReview(QObject):
         self.result = None
         self.frames: FrameSource | None = None
         self.worker: Worker | None = None
-        self._gains = None        # the gains self.result was driven with
-        self._analysed = None     # (track, result, gains) of a finished import, until synced
-        self._measurer = None     # core LipMeasurer of the panel camera (built on first use)
+        self._gains = None  # the gains self.result was driven with
+        self._analysed = None  # (track, result, gains) of a finished import, until synced
+        self._measurer = None  # core LipMeasurer of the panel camera (built on first use)
         self.last_error = ""
 
     # ------------------------------------------------------------------ import
@@ -164,22 +165,28 @@ class LipReview(QObject):
             proj, tl = self.ctl.project, self.ctl.timeline
             # the analysed (and 3D-measured) result goes with this very track object
             self._analysed = (track, result, gains)
-            cmds = [SetLipSource(tl, LipSource(data=track)),
-                    SetValue(proj, "video", None, Path(path).resolve(), text="Set video")]
+            cmds = [
+                SetLipSource(tl, LipSource(data=track)),
+                SetValue(proj, "video", None, Path(path).resolve(), text="Set video"),
+            ]
             if not proj.gains.rows:
                 cmds.append(SetValue(proj, "gains", None, gains, text="Set gains"))
             # the timeline becomes the video's (frame k = video frame k), in the same undo step
             fps, dur = video_timing(track)
             before = (tl.fps, tl.duration)
             cmds.append(SetValue(tl, "fps", lambda t, v: t.set_fps(v), fps, text="Set frame rate"))
-            cmds.append(SetValue(tl, "duration", lambda t, v: t.set_duration(v), dur, text="Set duration"))
+            cmds.append(
+                SetValue(tl, "duration", lambda t, v: t.set_duration(v), dur, text="Set duration")
+            )
             self.ctl.push(MacroCommand(cmds, text=f"Import video {Path(path).name}"))
             self.sync()
             found = sum(f.found for f in track.frames)
             timing = ""
             if abs(before[0] - fps) > 1e-9 or abs(before[1] - dur) > 1e-9:
-                timing = (f"; timeline set to the video's {fps:g} fps, {dur:.2f} s "
-                          f"(was {before[0]:g} fps, {before[1]:.2f} s; undo to restore)")
+                timing = (
+                    f"; timeline set to the video's {fps:g} fps, {dur:.2f} s "
+                    f"(was {before[0]:g} fps, {before[1]:.2f} s; undo to restore)"
+                )
             msg = f"{Path(path).name}: lips found in {found} of {len(track.frames)} frames{timing}"
             self.ctl.status.emit(msg)
             if timing:
@@ -295,7 +302,9 @@ class LipReview(QObject):
         ok = self.ctl.push(BakeLipTrack(self.ctl.timeline, tracks))
         if ok:
             n = sum(len(t) for t in tracks)
-            self.ctl.status.emit(f"baked the lip track: {n} keyframes on {len(tracks)} muscle tracks")
+            self.ctl.status.emit(
+                f"baked the lip track: {n} keyframes on {len(tracks)} muscle tracks"
+            )
         return ok
 
     def shutdown(self) -> None:

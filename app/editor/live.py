@@ -57,9 +57,9 @@ class LiveSession(QObject):
         self.frames_rendered = 0
         self.frames_dropped = 0
         self.source = ""
-        self.last_frame = None       # BGR with the contour drawn
+        self.last_frame = None  # BGR with the contour drawn
         self.last_record = None
-        self._stream = None          # core LipStream of the current run
+        self._stream = None  # core LipStream of the current run
         self.wall_s = 0.0
         self.video_s = 0.0
 

@@ -48,8 +48,12 @@ class MuscleAdapter:
         if d.get("muscles"):
             ms = MuscleSet.from_dict(d)
         else:
-            ms = MuscleSet([], self.muscle_set.face, d.get("skin_groups", ["skin", "body"]),
-                           name=d.get("name", "muscles"))
+            ms = MuscleSet(
+                [],
+                self.muscle_set.face,
+                d.get("skin_groups", ["skin", "body"]),
+                name=d.get("name", "muscles"),
+            )
         self._install(ms)
         self.on_changed()
 

@@ -14,8 +14,9 @@ from collections.abc import Callable
 log = logging.getLogger("nurbsface.app")
 
 
-def guarded(fn: Callable, report: Callable[[str], object], *, args: bool = True,
-            what: str = "slot") -> Callable:
+def guarded(
+    fn: Callable, report: Callable[[str], object], *, args: bool = True, what: str = "slot"
+) -> Callable:
     """``fn`` wrapped so that it never raises (see the module docstring)."""
 
     @functools.wraps(fn)

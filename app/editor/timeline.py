@@ -34,7 +34,9 @@ def bind_timeline_panel(ctl, panel) -> None:
     def show_offset():
         tl = ctl.timeline
         if tl is not None:
-            panel.set_lip_offset(tl.lip_source.offset if tl.lip_source is not None else None, tl.fps)
+            panel.set_lip_offset(
+                tl.lip_source.offset if tl.lip_source is not None else None, tl.fps
+            )
 
     ctl.timelineChanged.connect(_guarded(ctl, show_offset))
     ctl.lipChanged.connect(_guarded(ctl, show_offset))

@@ -66,8 +66,13 @@ class FaceDetector:
     extra rotated passes (0 disables them).
     """
 
-    def __init__(self, work_height: int = 180, pad: float = 0.3, angle_step: float = 20.0,
-                 min_neighbors: int = 4):
+    def __init__(
+        self,
+        work_height: int = 180,
+        pad: float = 0.3,
+        angle_step: float = 20.0,
+        min_neighbors: int = 4,
+    ):
         import cv2
 
         # opencv-python ships cv2.data, its type stubs do not declare it
@@ -83,8 +88,9 @@ class FaceDetector:
     #: :meth:`detect_near`: face size in the work patch (pixels) and the patch side (face sizes).
     NEAR_FACE_PX, NEAR_SIDE = 48, 2.0
 
-    def detect_near(self, frame_bgr: np.ndarray, center, size: float,
-                    angle: float) -> FaceBox | None:
+    def detect_near(
+        self, frame_bgr: np.ndarray, center, size: float, angle: float
+    ) -> FaceBox | None:
         """A face near an expected box (verification while tracking): centre ``(x, y)`` and
         ``size`` in image pixels, roll ``angle`` (radians). Only a rotated, rescaled patch of
         ``NEAR_SIDE`` face sizes around the centre is searched (the face ``NEAR_FACE_PX``
@@ -99,17 +105,26 @@ class FaceDetector:
         # patch = k R(-angle) (img - centre) + side/2
         A = np.array([[c * k, s * k, 0.0], [-s * k, c * k, 0.0]])
         A[:, 2] = side / 2.0 - A[:, :2] @ np.asarray(center, dtype=np.float64)
-        patch = cv2.warpAffine(frame_bgr, A, (side, side), flags=cv2.INTER_AREA
-                               if k < 1 else cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-        g = cv2.equalizeHist(patch if patch.ndim == 2 else
-                             cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY))
+        patch = cv2.warpAffine(
+            frame_bgr,
+            A,
+            (side, side),
+            flags=cv2.INTER_AREA if k < 1 else cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )
+        g = cv2.equalizeHist(patch if patch.ndim == 2 else cv2.cvtColor(patch, cv2.COLOR_BGR2GRAY))
         lo, hi = int(0.7 * self.NEAR_FACE_PX), int(1.45 * self.NEAR_FACE_PX)
-        boxes = self._cascade.detectMultiScale(g, 1.1, self.min_neighbors, minSize=(lo, lo),
-                                               maxSize=(hi, hi))
+        boxes = self._cascade.detectMultiScale(
+            g, 1.1, self.min_neighbors, minSize=(lo, lo), maxSize=(hi, hi)
+        )
         if len(boxes) == 0:
             return None
-        b = min(boxes, key=lambda b: (b[0] + b[2] / 2.0 - side / 2.0) ** 2
-                + (b[1] + b[3] / 2.0 - side / 2.0) ** 2)
+        b = min(
+            boxes,
+            key=lambda b: (
+                (b[0] + b[2] / 2.0 - side / 2.0) ** 2 + (b[1] + b[3] / 2.0 - side / 2.0) ** 2
+            ),
+        )
         x, y, bw, bh = (float(t) for t in b)
         Ainv = cv2.invertAffineTransform(A)
         px, py = Ainv @ np.array([x + bw / 2.0, y + bh / 2.0, 1.0])
@@ -130,15 +145,16 @@ class FaceDetector:
             g = cv2.copyMakeBorder(g, p, p, p, p, cv2.BORDER_REPLICATE)
         H, W = g.shape
         min_side = max(20, int(0.12 * self.work_height))
-        for a_deg in (self.angles if angles is None else angles):
+        for a_deg in self.angles if angles is None else angles:
             if a_deg:
                 M = cv2.getRotationMatrix2D((W / 2.0, H / 2.0), a_deg, 1.0)
                 gi = cv2.warpAffine(g, M, (W, H), borderMode=cv2.BORDER_REPLICATE)
             else:
                 M = np.array([[1.0, 0, 0], [0, 1.0, 0]])
                 gi = g
-            boxes = self._cascade.detectMultiScale(gi, 1.15, self.min_neighbors,
-                                                   minSize=(min_side, min_side))
+            boxes = self._cascade.detectMultiScale(
+                gi, 1.15, self.min_neighbors, minSize=(min_side, min_side)
+            )
             if len(boxes) == 0:
                 continue
             x, y, bw, bh = max(boxes, key=lambda b: b[2] * b[3])
@@ -183,8 +199,9 @@ class YuNetDetector:
         import cv2
 
         path = str(weights or _weights_path())
-        self._net = cv2.FaceDetectorYN.create(path, "", (work_width, work_width), float(score),
-                                              0.3, 50)
+        self._net = cv2.FaceDetectorYN.create(
+            path, "", (work_width, work_width), float(score), 0.3, 50
+        )
         self.work_width = int(work_width)
         self.angles = [0.0]
         self._size: tuple[int, int] | None = None
@@ -211,9 +228,13 @@ class YuNetDetector:
         k = float(np.hypot(*A_inv[:, 0]))
         lm = pts[2:]
         eye = lm[1] - lm[0]
-        return FaceBox(center=(float(pts[1, 0]), float(pts[1, 1])), size=float(row[2]) * k,
-                       angle=float(np.arctan2(eye[1], eye[0])), landmarks=lm,
-                       score=float(row[14]))
+        return FaceBox(
+            center=(float(pts[1, 0]), float(pts[1, 1])),
+            size=float(row[2]) * k,
+            angle=float(np.arctan2(eye[1], eye[0])),
+            landmarks=lm,
+            score=float(row[14]),
+        )
 
     def detect(self, frame_bgr: np.ndarray, angles=None) -> FaceBox | None:
         import cv2
@@ -222,9 +243,15 @@ class YuNetDetector:
             frame_bgr = cv2.cvtColor(frame_bgr, cv2.COLOR_GRAY2BGR)
         h, w = frame_bgr.shape[:2]
         sc = min(self.work_width / max(h, w), 1.0)
-        img = frame_bgr if sc == 1.0 else cv2.resize(
-            frame_bgr, (max(int(round(w * sc)), 8), max(int(round(h * sc)), 8)),
-            interpolation=cv2.INTER_AREA)
+        img = (
+            frame_bgr
+            if sc == 1.0
+            else cv2.resize(
+                frame_bgr,
+                (max(int(round(w * sc)), 8), max(int(round(h * sc)), 8)),
+                interpolation=cv2.INTER_AREA,
+            )
+        )
         faces = self._run(img)
         if faces is None:
             return None
@@ -232,8 +259,9 @@ class YuNetDetector:
         sx, sy = w / img.shape[1], h / img.shape[0]
         return self._box(row, np.array([[sx, 0.0, 0.0], [0.0, sy, 0.0]]))
 
-    def detect_near(self, frame_bgr: np.ndarray, center, size: float,
-                    angle: float = 0.0) -> FaceBox | None:
+    def detect_near(
+        self, frame_bgr: np.ndarray, center, size: float, angle: float = 0.0
+    ) -> FaceBox | None:
         """A face near an expected one (re-anchoring while tracking): only an upright square of
         ``NEAR_SIDE`` face sizes around ``center`` is searched, rescaled so the face is
         ``NEAR_FACE_PX`` wide (about a third of a whole-frame search). Returns the face closest
@@ -244,8 +272,13 @@ class YuNetDetector:
         side = int(round(self.NEAR_SIDE * self.NEAR_FACE_PX))
         A = np.array([[k, 0.0, 0.0], [0.0, k, 0.0]])
         A[:, 2] = side / 2.0 - k * np.asarray(center, dtype=np.float64)
-        patch = cv2.warpAffine(frame_bgr, A, (side, side), flags=cv2.INTER_AREA if k < 1
-                               else cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+        patch = cv2.warpAffine(
+            frame_bgr,
+            A,
+            (side, side),
+            flags=cv2.INTER_AREA if k < 1 else cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_CONSTANT,
+        )
         if patch.ndim == 2:
             patch = cv2.cvtColor(patch, cv2.COLOR_GRAY2BGR)
         faces = self._run(patch)
@@ -261,9 +294,11 @@ def default_detector():
     """YuNet, or the Haar detector when YuNet cannot be loaded (then a warning is logged)."""
     try:
         return YuNetDetector()
-    except Exception as exc:   # an OpenCV without dnn, or missing weights
+    except Exception as exc:  # an OpenCV without dnn, or missing weights
         import logging
 
-        logging.getLogger(__name__).warning("YuNet face detector unavailable (%s); using Haar",
-                                            str(exc).splitlines()[0] if str(exc) else exc)
+        logging.getLogger(__name__).warning(
+            "YuNet face detector unavailable (%s); using Haar",
+            str(exc).splitlines()[0] if str(exc) else exc,
+        )
         return FaceDetector()

@@ -47,15 +47,23 @@ def compare_track(track, ref_frames: list[dict], noface_from: int | None = None)
         is_face = bool(r.get("face")) and (noface_from is None or i < noface_from)
         (face if is_face else noface).append((r, by.get(i)))
     found = [(r, f) for r, f in face if f is not None and f.found]
-    out: dict[str, Any] = {"n_face": len(face), "n_noface": len(noface),
-           "found_rate": len(found) / len(face) if face else float("nan"),
-           "rejected_rate": (sum(1 for _, f in noface if f is None or not f.found) / len(noface)
-                             if noface else float("nan"))}
+    out: dict[str, Any] = {
+        "n_face": len(face),
+        "n_noface": len(noface),
+        "found_rate": len(found) / len(face) if face else float("nan"),
+        "rejected_rate": (
+            sum(1 for _, f in noface if f is None or not f.found) / len(noface)
+            if noface
+            else float("nan")
+        ),
+    }
     if found:
-        R = np.array([[r["half_width"], r["h_upper"], r["h_lower"], r["inner_gap"]]
-                      for r, _ in found])
-        T = np.array([[f.w, f.h1_mid if f.h1_mid is not None else f.h1, f.h2, f.gap, f.h1]
-                      for _, f in found])
+        R = np.array(
+            [[r["half_width"], r["h_upper"], r["h_lower"], r["inner_gap"]] for r, _ in found]
+        )
+        T = np.array(
+            [[f.w, f.h1_mid if f.h1_mid is not None else f.h1, f.h2, f.gap, f.h1] for _, f in found]
+        )
         mw = 2 * R[:, 0]
         out["w_rel"] = float(np.median(np.abs(T[:, 0] - R[:, 0]) / R[:, 0]))
         out["h1_mid"] = float(np.median(np.abs(T[:, 1] - R[:, 1]) / mw))
@@ -64,9 +72,13 @@ def compare_track(track, ref_frames: list[dict], noface_from: int | None = None)
         out["gap"] = float(np.median(np.abs(T[:, 3] - R[:, 3]) / mw))
         a = T[:, 1] + T[:, 2] + T[:, 3]
         b = R[:, 1] + R[:, 2] + R[:, 3]
-        out["corr"] = float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else float("nan")
-        out["bias"] = {k: float(np.median((T[:, j] - R[:, j]) / mw))
-                       for j, k in ((0, "w"), (1, "h1_mid"), (2, "h2"), (3, "gap"))}
+        out["corr"] = (
+            float(np.corrcoef(a, b)[0, 1]) if a.std() > 0 and b.std() > 0 else float("nan")
+        )
+        out["bias"] = {
+            k: float(np.median((T[:, j] - R[:, j]) / mw))
+            for j, k in ((0, "w"), (1, "h1_mid"), (2, "h2"), (3, "gap"))
+        }
     return out
 
 
@@ -74,7 +86,10 @@ def format_row(name: str, m: dict) -> str:
     def pc(k):
         v = m.get(k)
         return "   -  " if v is None or v != v else f"{100 * v:5.1f}%"
+
     corr = m.get("corr")
-    return (f"{name:28s} found {pc('found_rate')} rejected {pc('rejected_rate')} | w {pc('w_rel')}"
-            f" h1 {pc('h1_mid')} (peak {pc('h1_peak')}) h2 {pc('h2')} gap {pc('gap')} corr "
-            + ("  -  " if corr is None or corr != corr else f"{corr:5.3f}"))
+    return (
+        f"{name:28s} found {pc('found_rate')} rejected {pc('rejected_rate')} | w {pc('w_rel')}"
+        f" h1 {pc('h1_mid')} (peak {pc('h1_peak')}) h2 {pc('h2')} gap {pc('gap')} corr "
+        + ("  -  " if corr is None or corr != corr else f"{corr:5.3f}")
+    )

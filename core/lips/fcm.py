@@ -19,13 +19,22 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["srgb_to_lab_luv", "lip_features", "lip_features_balanced", "SpatialFCM",
-           "neighbour_terms"]
+__all__ = [
+    "srgb_to_lab_luv",
+    "lip_features",
+    "lip_features_balanced",
+    "SpatialFCM",
+    "neighbour_terms",
+]
 
 # sRGB -> XYZ (D65), IEC 61966-2-1.
-_M_RGB2XYZ = np.array([[0.4124564, 0.3575761, 0.1804375],
-                       [0.2126729, 0.7151522, 0.0721750],
-                       [0.0193339, 0.1191920, 0.9503041]])
+_M_RGB2XYZ = np.array(
+    [
+        [0.4124564, 0.3575761, 0.1804375],
+        [0.2126729, 0.7151522, 0.0721750],
+        [0.0193339, 0.1191920, 0.9503041],
+    ]
+)
 # D65 white from its chromaticity (x, y) = (0.3127, 0.3290), Yn = 1 (as the colour package does)
 _WHITE = np.array([0.3127 / 0.3290, 1.0, (1.0 - 0.3127 - 0.3290) / 0.3290])
 _UN = 4 * _WHITE[0] / (_WHITE[0] + 15 * _WHITE[1] + 3 * _WHITE[2])
@@ -43,7 +52,7 @@ _LIN_LUT = _srgb_linear(np.arange(256) / 255.0).astype(np.float32)
 
 def _f(t: np.ndarray) -> np.ndarray:
     d = 6.0 / 29.0
-    return np.where(t > d ** 3, np.cbrt(t), t / (3 * d * d) + 4.0 / 29.0)
+    return np.where(t > d**3, np.cbrt(t), t / (3 * d * d) + 4.0 / 29.0)
 
 
 def _lin_to_lab_luv(lin: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -106,10 +115,14 @@ def lip_features_balanced(bgr: np.ndarray, ref_mask: np.ndarray, l_weight: float
     if bgr.dtype == np.uint8 and bgr.ndim == 3 and bgr.shape[2] == 3 and bgr.flags.c_contiguous:
         import cv2
 
-        lin = np.asarray(cv2.LUT(bgr, _LIN_LUT), dtype=np.float32)[..., ::-1]           # (h, w, 3) float32, R G B
+        lin = np.asarray(cv2.LUT(bgr, _LIN_LUT), dtype=np.float32)[
+            ..., ::-1
+        ]  # (h, w, 3) float32, R G B
     else:
         lin = _LIN_LUT[bgr[..., ::-1]]
-    ref = np.median(lin[ref_mask] if ref_mask.any() else lin.reshape(-1, 3), axis=0).astype(np.float64)
+    ref = np.median(lin[ref_mask] if ref_mask.any() else lin.reshape(-1, 3), axis=0).astype(
+        np.float64
+    )
     ref = np.maximum(ref, 1e-4)
     # L*a*b* of the one reference colour (the arithmetic of _lin_to_lab_luv, on scalars)
     f = _f((ref @ _M_RGB2XYZ.T) / _WHITE)
@@ -152,8 +165,10 @@ def _shift(a: np.ndarray, dy: int, dx: int) -> np.ndarray:
 
 
 #: The 4 shifts s whose distances also give those of −s: (s, index of s, index of −s).
-_PAIRS = [((dy, dx), _SHIFTS.index((dy, dx)), _SHIFTS.index((-dy, -dx)))
-          for dy, dx in [(0, 1), (1, -1), (1, 0), (1, 1)]]
+_PAIRS = [
+    ((dy, dx), _SHIFTS.index((dy, dx)), _SHIFTS.index((-dy, -dx)))
+    for dy, dx in [(0, 1), (1, -1), (1, 0), (1, 1)]
+]
 
 _VALID_CACHE: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, np.float32]] = {}
 
@@ -169,7 +184,7 @@ def _valid(h: int, w: int) -> tuple[np.ndarray, np.ndarray, np.float32]:
         r = np.arange(h)[:, None]
         s = np.arange(w)[None, :]
         for k, (dy, dx) in enumerate(_SHIFTS):
-            v[k] = ((r + dy >= 0) & (r + dy < h) & (s + dx >= 0) & (s + dx < w))
+            v[k] = (r + dy >= 0) & (r + dy < h) & (s + dx >= 0) & (s + dx < w)
         vc = _VALID_CACHE[key] = (v, v.sum(axis=0), v.sum())
     return vc
 
@@ -186,7 +201,7 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
     h, w, F = x.shape
     x = np.asarray(x, dtype=np.float32)
     valid, cnt, nvalid = _valid(h, w)
-    xp = np.empty((h + 2, w + 2, F), np.float32)    # edge-replicated copy (np.pad "edge")
+    xp = np.empty((h + 2, w + 2, F), np.float32)  # edge-replicated copy (np.pad "edge")
     xp[1:-1, 1:-1] = x
     xp[0, 1:-1], xp[-1, 1:-1] = x[0], x[-1]
     xp[:, 0], xp[:, -1] = xp[:, 1], xp[:, -2]
@@ -197,12 +212,12 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
     for (dy, dx), lp, lm in _PAIRS:
         c0, c1 = max(0, -dx), w + 2 - max(0, dx)
         r1 = h + 2 - dy
-        d = xp[dy:, c0 + dx:c1 + dx] - xp[:r1, c0:c1]
+        d = xp[dy:, c0 + dx : c1 + dx] - xp[:r1, c0:c1]
         e = E[:r1, c0:c1]
         np.einsum("hwf,hwf->hw", d, d, out=e)
         np.sqrt(e, out=e)
-        dist[lp] = E[1:h + 1, 1:w + 1]
-        dist[lm] = E[1 - dy:h + 1 - dy, 1 - dx:w + 1 - dx]
+        dist[lp] = E[1 : h + 1, 1 : w + 1]
+        dist[lm] = E[1 - dy : h + 1 - dy, 1 - dx : w + 1 - dx]
     avg = (dist * valid).sum(axis=0) / cnt
     mu = float(avg.mean())
     flat = avg.ravel()
@@ -212,7 +227,7 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
         lam = np.full_like(dist, 0.5)
     else:
         sigma = max((d95 - mu) / np.log(4.0), 1e-6) * sigma_scale
-        lam = dist - mu                      # 1/(1 + exp(−(Δ − μ)/σ)), in place
+        lam = dist - mu  # 1/(1 + exp(−(Δ − μ)/σ)), in place
         np.negative(lam, out=lam)
         lam /= np.float32(sigma)
         np.exp(lam, out=lam)
@@ -222,24 +237,27 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
     oml = valid - lam  # (1 − λ_l) for the neighbours that exist
     lsum = lam.sum(axis=0)
     # Σ_l (1 − λ_l) x_l in feature-major layout (long inner loops), then back to (h, w, F)
-    xpF = np.ascontiguousarray(xp.transpose(2, 0, 1))       # (F, h+2, w+2)
+    xpF = np.ascontiguousarray(xp.transpose(2, 0, 1))  # (F, h+2, w+2)
     acc = oml[0] * xpF[:, :h, :w]
     tmp = np.empty_like(acc)
     for k, (dy, dx) in enumerate(_SHIFTS[1:], 1):
-        np.multiply(oml[k], xpF[:, 1 + dy:1 + dy + h, 1 + dx:1 + dx + w], out=tmp)
+        np.multiply(oml[k], xpF[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w], out=tmp)
         acc += tmp
     xt = np.ascontiguousarray(((lsum * xpF[:, 1:-1, 1:-1] + acc) / cnt).transpose(1, 2, 0))
-    x2p = np.einsum("hwf,hwf->hw", xp, xp)                  # |x|² of the padded image
+    x2p = np.einsum("hwf,hwf->hw", xp, xp)  # |x|² of the padded image
     # Σ_l (1 − λ_l)|x_l|², summed in the order of .sum(axis=0) over the stacked shifts
     s2 = oml[0] * x2p[:h, :w]
     t2 = np.empty_like(s2)
     for k, (dy, dx) in enumerate(_SHIFTS[1:], 1):
-        np.multiply(oml[k], x2p[1 + dy:1 + dy + h, 1 + dx:1 + dx + w], out=t2)
+        np.multiply(oml[k], x2p[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w], out=t2)
         s2 += t2
     q = (lsum * x2p[1:-1, 1:-1] + s2) / cnt
     r = np.maximum(q - np.einsum("hwf,hwf->hw", xt, xt), 0.0)
-    return (xt.reshape(-1, F).astype(np.float64), r.reshape(-1).astype(np.float64),
-            float(lam.sum() / nvalid))
+    return (
+        xt.reshape(-1, F).astype(np.float64),
+        r.reshape(-1).astype(np.float64),
+        float(lam.sum() / nvalid),
+    )
 
 
 class SpatialFCM:
@@ -251,8 +269,14 @@ class SpatialFCM:
     Stops when ``max|Δu| < tol`` or after ``max_iter`` iterations. Fuzzifier ``m`` (default 2).
     """
 
-    def __init__(self, c: int = 2, m: float = 2.0, tol: float = 5e-3, max_iter: int = 100,
-                 sigma_scale: float = 1.0):
+    def __init__(
+        self,
+        c: int = 2,
+        m: float = 2.0,
+        tol: float = 5e-3,
+        max_iter: int = 100,
+        sigma_scale: float = 1.0,
+    ):
         if c < 2 or m <= 1.0:
             raise ValueError("SpatialFCM needs c >= 2 and m > 1")
         self.c, self.m, self.tol, self.max_iter = int(c), float(m), float(tol), int(max_iter)
@@ -267,15 +291,16 @@ class SpatialFCM:
         t = np.linspace(-1.5, 1.5, self.c)
         return mean[None, :] + t[:, None] * axis[None, :]
 
-    def memberships(self, xt: np.ndarray, r: np.ndarray, v: np.ndarray, x2=None,
-                    xtT=None) -> np.ndarray:
+    def memberships(
+        self, xt: np.ndarray, r: np.ndarray, v: np.ndarray, x2=None, xtT=None
+    ) -> np.ndarray:
         """``u`` ``(c, N)`` from the dissimilarities D_i = |x̃ − v_i|² + r (method.md §9).
         ``x2`` = |x̃|² + r and ``xtT`` = x̃ᵀ may be given (computed once per image by
         :meth:`fit_terms`)."""
         # |x̃ − v|² = |x̃|² − 2 x̃·v + |v|² (one matrix product instead of a (c, N, F) array)
         if x2 is None:
             x2 = np.einsum("nf,nf->n", xt, xt) + r
-        d = (2.0 * v) @ (xt.T if xtT is None else xtT)          # (c, N)
+        d = (2.0 * v) @ (xt.T if xtT is None else xtT)  # (c, N)
         np.subtract(x2[None, :], d, out=d)
         d += (v * v).sum(axis=1)[:, None]
         np.maximum(d, 1e-9, out=d)
@@ -293,7 +318,7 @@ class SpatialFCM:
         u = self.memberships(xt, r, v, x2, xtT)
         it = 0
         for it in range(1, (max_iter or self.max_iter) + 1):  # noqa: B007 - the count is returned
-            um = u * u if self.m == 2.0 else u ** self.m
+            um = u * u if self.m == 2.0 else u**self.m
             v = (um @ xt) / np.maximum(um.sum(axis=1, keepdims=True), 1e-12)
             un = self.memberships(xt, r, v, x2, xtT)
             du = float(np.abs(un - u).max())

@@ -23,9 +23,18 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["LipParams", "upper_curve", "lower_curve", "model_contour", "render_lip_mask",
-           "fit_lip_map", "refine_region", "region_indicator", "DELTA_GRID",
-           "XOFF_GRID"]
+__all__ = [
+    "LipParams",
+    "upper_curve",
+    "lower_curve",
+    "model_contour",
+    "render_lip_mask",
+    "fit_lip_map",
+    "refine_region",
+    "region_indicator",
+    "DELTA_GRID",
+    "XOFF_GRID",
+]
 
 
 @dataclass
@@ -101,26 +110,44 @@ def inner_contour(center, angle, inner_w, gap, gap_center, delta=2.0, skew=0.0, 
     return _to_image(x, y, center, angle)
 
 
-def render_lip_mask(shape, center, angle, w, h1, h2, x_off, delta, skew=0.0, gap=0.0,
-                    gap_center=0.0, inner_w=None, supersample: int = 4) -> np.ndarray:
+def render_lip_mask(
+    shape,
+    center,
+    angle,
+    w,
+    h1,
+    h2,
+    x_off,
+    delta,
+    skew=0.0,
+    gap=0.0,
+    gap_center=0.0,
+    inner_w=None,
+    supersample: int = 4,
+) -> np.ndarray:
     """Area-fraction image ``shape`` (h, w) float64 in [0, 1] of the lip region (outer minus
     inner), by supersampling. For synthetic tests."""
     H, W = shape
     ss = supersample
-    ys, xs = np.mgrid[0:H * ss, 0:W * ss]
+    ys, xs = np.mgrid[0 : H * ss, 0 : W * ss]
     X = (xs + 0.5) / ss - 0.5
     Y = (ys + 0.5) / ss - 0.5
     c, s = np.cos(angle), np.sin(angle)
     dx, dy = X - center[0], Y - center[1]
-    x = c * dx + s * dy          # inverse of image = centre + Rot(θ)[x, −y]
+    x = c * dx + s * dy  # inverse of image = centre + Rot(θ)[x, −y]
     y = s * dx - c * dy
     xi = x - skew * y
-    inside = (y <= upper_curve(xi, w, h1, x_off, delta)) & (y >= lower_curve(xi, w, h2, delta)) \
+    inside = (
+        (y <= upper_curve(xi, w, h1, x_off, delta))
+        & (y >= lower_curve(xi, w, h2, delta))
         & (np.abs(xi) <= w)
+    )
     if gap > 0:
         iw = w * 0.8 if inner_w is None else inner_w
         t = np.maximum(1.0 - (xi / iw) ** 2, 0.0) ** (1.0 / delta)
-        hole = (np.abs(xi) < iw) & (y < gap_center + 0.5 * gap * t) & (y > gap_center - 0.5 * gap * t)
+        hole = (
+            (np.abs(xi) < iw) & (y < gap_center + 0.5 * gap * t) & (y > gap_center - 0.5 * gap * t)
+        )
         inside &= ~hole
     return inside.reshape(H, ss, W, ss).mean(axis=(1, 3))
 
@@ -129,7 +156,7 @@ def render_lip_mask(shape, center, angle, w, h1, h2, x_off, delta, skew=0.0, gap
 #: 0 ≤ x_off < w/2).
 DELTA_GRID = np.array([1.0, 1.25, 1.5, 1.75, 2.0, 2.5, 3.0])
 XOFF_GRID = np.array([0.0, 0.06, 0.12, 0.18, 0.24, 0.30, 0.36, 0.42])
-_INV_DELTA = 1.0 / DELTA_GRID[:, None, None]      # (nd, 1, 1)
+_INV_DELTA = 1.0 / DELTA_GRID[:, None, None]  # (nd, 1, 1)
 
 
 def _crossing_top(p: np.ndarray, idx: np.ndarray, cols: np.ndarray) -> np.ndarray:
@@ -154,8 +181,9 @@ def _crossing_bottom(p: np.ndarray, idx: np.ndarray, cols: np.ndarray) -> np.nda
     return i1 + f
 
 
-def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
-                corners=None) -> LipParams | None:
+def fit_lip_map(
+    p: np.ndarray, mask: np.ndarray, min_cols: int = 5, corners=None
+) -> LipParams | None:
     """Fit the model to a lip-probability map ``p`` ``(H, W)`` in [0, 1] whose corner line is
     roughly horizontal; ``mask`` ``(H, W)`` bool: the lip pixels to use (the connected lip
     region, p > 0.5). ``corners``: optional ``(x_left, y_left, x_right, y_right)`` mouth corners
@@ -171,11 +199,11 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
     m = mask[:, cols]
     top_i = np.argmax(m, axis=0)
     bot_i = H - 1 - np.argmax(m[::-1], axis=0)
-    yt = _crossing_top(p, top_i, cols)       # image rows (down)
+    yt = _crossing_top(p, top_i, cols)  # image rows (down)
     yb = _crossing_bottom(p, bot_i, cols)
     xl_c, xr_c = cols[0], cols[-1]
     # Sub-pixel horizontal extent from the 0.5 crossing of the column maxima.
-    cml = (p[:, xl_c] * mask[:, xl_c]).max()     # lip-pixel maxima of the end columns
+    cml = (p[:, xl_c] * mask[:, xl_c]).max()  # lip-pixel maxima of the end columns
     cmr = (p[:, xr_c] * mask[:, xr_c]).max()
     pl = p[:, xl_c - 1].max() if xl_c > 0 else 0.0
     pr = p[:, xr_c + 1].max() if xr_c < W - 1 else 0.0
@@ -226,12 +254,15 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
     inv_d = _INV_DELTA
     xo = XOFF_GRID[None, :, None] * w
     au = np.abs(np.minimum(np.maximum(xi_u, -w), w))[None, None, :]
-    gu = np.maximum(1.0 - ((au - xo) / (w - xo)) ** 2, 0.0) ** inv_d       # (nd, nx, n)
+    gu = np.maximum(1.0 - ((au - xo) / (w - xo)) ** 2, 0.0) ** inv_d  # (nd, nx, n)
     h1g = (gu * yu).sum(-1) / np.maximum((gu * gu).sum(-1), 1e-9)
-    ru = ((h1g[..., None] * gu - yu) ** 2).sum(-1)                           # (nd, nx)
-    tl = np.maximum(1.0 - (np.minimum(np.maximum(xi_l, -w), w) / w) ** 2, 0.0)[None, :] ** inv_d[:, 0]
+    ru = ((h1g[..., None] * gu - yu) ** 2).sum(-1)  # (nd, nx)
+    tl = (
+        np.maximum(1.0 - (np.minimum(np.maximum(xi_l, -w), w) / w) ** 2, 0.0)[None, :]
+        ** inv_d[:, 0]
+    )
     h2g = (tl * yl).sum(-1) / np.maximum((tl * tl).sum(-1), 1e-9)
-    rl = ((h2g[:, None] * tl - yl) ** 2).sum(-1)                             # (nd,)
+    rl = ((h2g[:, None] * tl - yl) ** 2).sum(-1)  # (nd,)
     tot = ru + rl[:, None]
     di, xj = np.unravel_index(int(np.argmin(tot)), tot.shape)
     delta = float(DELTA_GRID[di])
@@ -244,13 +275,13 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
     # (all columns at once: runs of p < 0.5 between the top and bottom lip rows).
     central = np.abs(xi_u) <= 0.25 * w
     n_c = len(cols)
-    use = (bot_i - top_i) >= 2                                   # (n,) columns with room
+    use = (bot_i - top_i) >= 2  # (n,) columns with room
     rows = np.arange(H)[:, None]
     seg = (p[:, cols] < 0.5) & (rows >= top_i) & (rows <= bot_i) & use
     z = np.zeros((n_c, H + 2), np.int8)
     z[:, 1:-1] = seg.T
-    d = np.diff(z, axis=1)                                        # (n, H + 1)
-    jc, st = np.nonzero(d == 1)        # runs in column order, then row order: [st, en)
+    d = np.diff(z, axis=1)  # (n, H + 1)
+    jc, st = np.nonzero(d == 1)  # runs in column order, then row order: [st, en)
     en = np.nonzero(d == -1)[1]
     has = np.zeros(n_c, bool)
     has[jc] = True
@@ -265,8 +296,8 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
         lmax = np.zeros(n_c, L.dtype)
         np.maximum.at(lmax, jc, L)
         first = np.nonzero(L == lmax[jc])[0]
-        first = first[np.unique(jc[first], return_index=True)[1]]   # first longest run
-        jr, a0, a1 = jc[first], st[first], en[first] - 1   # first and last non-lip rows
+        first = first[np.unique(jc[first], return_index=True)[1]]  # first longest run
+        jr, a0, a1 = jc[first], st[first], en[first] - 1  # first and last non-lip rows
         cc = cols[jr]
         # sub-pixel: crossing above a0 and below a1
         # (rows clamped: a run touching the patch edge must not wrap or run off it)
@@ -276,7 +307,7 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
         yb2 = a1 + np.minimum(np.maximum((0.5 - pc) / np.maximum(pd - pc, 1e-6), 0), 1)
         g = np.maximum(yb2 - ya, 0.0)
         cen = central[jr]
-        gaps_l.append(g[cen] * abs(c))                 # along the corner-line normal
+        gaps_l.append(g[cen] * abs(c))  # along the corner-line normal
         ymid = 0.5 * (ya[cen] + yb2[cen])
         gcs_l.append(s * dx[jr[cen]] - c * (ymid - cy))
     gaps = np.concatenate(gaps_l) if gaps_l else np.zeros(0)
@@ -291,9 +322,21 @@ def fit_lip_map(p: np.ndarray, mask: np.ndarray, min_cols: int = 5,
     if gap <= 0.0:
         inner_w = 0.8 * w
     score = float(min(max(1.0 - rms / max(0.25 * (h1 + h2), 1.0), 0.0), 1.0))
-    return LipParams(center=(float(cx), float(cy)), angle=float(ang), w=float(w), h1=h1,
-                     h1_mid=h1_mid, h2=h2, x_off=x_off, delta=delta, skew=float(skew), gap=gap,
-                     gap_center=gap_center, inner_w=inner_w, score=score)
+    return LipParams(
+        center=(float(cx), float(cy)),
+        angle=float(ang),
+        w=float(w),
+        h1=h1,
+        h1_mid=h1_mid,
+        h2=h2,
+        x_off=x_off,
+        delta=delta,
+        skew=float(skew),
+        gap=gap,
+        gap_center=gap_center,
+        inner_w=inner_w,
+        score=score,
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -308,8 +351,16 @@ def _band(d: np.ndarray, tau: float) -> np.ndarray:
     return 1.0 / (1.0 + np.exp(-d / tau))
 
 
-def region_indicator(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: float, x_off_f: float,
-                     delta: float, skew: float, tau: float) -> np.ndarray:
+def region_indicator(
+    q: np.ndarray,
+    X: np.ndarray,
+    Y: np.ndarray,
+    angle: float,
+    x_off_f: float,
+    delta: float,
+    skew: float,
+    tau: float,
+) -> np.ndarray:
     """Soft lip indicator χ ∈ [0, 1] of the pixels ``(X, Y)`` (any shape, patch px, y down) for
     region parameters ``q`` = (cx, cy, w, h1, h2, gap, gap_center, inner_w) (REGION_PARAMS), the
     corner-line angle (radians), the Cupid's-bow offset as a fraction of w, δ and s.
@@ -323,7 +374,7 @@ def region_indicator(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: float, 
     c, s = np.cos(angle), np.sin(angle)
     dx, dy = X - cx, Y - cy
     x = c * dx + s * dy
-    y = s * dx - c * dy                       # up
+    y = s * dx - c * dy  # up
     xi = x - skew * y
     w = max(w, 1e-3)
     xo = x_off_f * w
@@ -331,8 +382,8 @@ def region_indicator(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: float, 
     tu = np.maximum(1.0 - ((np.abs(xi) - xo) / (w - xo)) ** 2, 0.0)
     tu = np.where(np.abs(xi) <= w, tu, 0.0)
     tl = np.maximum(1.0 - (xi / w) ** 2, 0.0)
-    yu = h1 * tu ** inv_d
-    yl = -h2 * tl ** inv_d
+    yu = h1 * tu**inv_d
+    yl = -h2 * tl**inv_d
     chi = _band(yu - y, tau) - _band(yl - y, tau)
     if g > 1e-3:
         th = np.maximum(1.0 - (xi / max(iw, 1e-3)) ** 2, 0.0) ** inv_d
@@ -342,8 +393,16 @@ def region_indicator(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: float, 
     return chi
 
 
-def region_indicator_jac(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: float,
-                         x_off_f: float, delta: float, skew: float, tau: float):
+def region_indicator_jac(
+    q: np.ndarray,
+    X: np.ndarray,
+    Y: np.ndarray,
+    angle: float,
+    x_off_f: float,
+    delta: float,
+    skew: float,
+    tau: float,
+):
     """:func:`region_indicator` and its analytic Jacobian: ``(chi (N,), J (N, 8))`` for flat
     pixel coordinates ``X, Y`` ``(N,)``; the columns follow :data:`REGION_PARAMS`."""
     cx, cy, w, h1, h2, g, gc, iw = q
@@ -366,14 +425,14 @@ def region_indicator_jac(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: flo
     inu = (tu > 0) & (ax <= w)
     tu = np.where(inu, tu, 0.0)
     tuc = np.maximum(tu, 1e-3)
-    pu = tu ** inv_d
-    dpu = np.where(inu, inv_d * tuc ** (inv_d - 1.0), 0.0)          # d(pu)/d(tu)
+    pu = tu**inv_d
+    dpu = np.where(inu, inv_d * tuc ** (inv_d - 1.0), 0.0)  # d(pu)/d(tu)
     tu_xi = -2.0 * a * sg / (w * (1.0 - f))
     tu_w = 2.0 * a * ax / (w * w * (1.0 - f))
     tl = 1.0 - (xi / w) ** 2
     inl = tl > 0
     tl = np.where(inl, tl, 0.0)
-    pl = tl ** inv_d
+    pl = tl**inv_d
     dpl = np.where(inl, inv_d * np.maximum(tl, 1e-3) ** (inv_d - 1.0), 0.0)
     tl_xi = -2.0 * xi / (w * w)
     tl_w = 2.0 * xi * xi / (w * w * w)
@@ -396,14 +455,14 @@ def region_indicator_jac(q: np.ndarray, X: np.ndarray, Y: np.ndarray, angle: flo
     if g <= 1e-3:
         # opening closed: only its growth matters (d chi / d gap at gap = 0)
         th = np.maximum(1.0 - (xi / iw) ** 2, 0.0)
-        ph = th ** inv_d
+        ph = th**inv_d
         Fh = _band(gc - y, tau)
         Jo[:, 5] = -chi_o * (Fh * (1.0 - Fh) / tau) * ph
         return chi_o, Jo
     th = 1.0 - (xi / iw) ** 2
     inh = th > 0
     th = np.where(inh, th, 0.0)
-    ph = th ** inv_d
+    ph = th**inv_d
     dph = np.where(inh, inv_d * np.maximum(th, 1e-3) ** (inv_d - 1.0), 0.0)
     hh = 0.5 * g * ph
     Ea = _band(gc + hh - y, tau)
@@ -440,9 +499,9 @@ def _hole_chi(q, xi, y, chi_o, delta, tau):
     th = 1.0 - (xi / iw) ** 2
     inh = th > 0
     th = np.where(inh, th, 0.0)
-    ph = th ** inv_d
+    ph = th**inv_d
     hph = 0.5 * g * ph
-    E = np.empty((2, xi.shape[0]))          # both logistic bands in one pass
+    E = np.empty((2, xi.shape[0]))  # both logistic bands in one pass
     np.add(gc, hph, out=E[0])
     np.subtract(gc, hph, out=E[1])
     E -= y
@@ -491,9 +550,15 @@ def _clamp_q(q: np.ndarray) -> np.ndarray:
     return q
 
 
-def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.6, 0.4, 0.4),
-                  eps: float = 0.02, support: np.ndarray | None = None,
-                  free=None) -> LipParams:
+def refine_region(
+    p: np.ndarray,
+    init: LipParams,
+    n_iter: int = 4,
+    taus=(1.0, 0.6, 0.4, 0.4),
+    eps: float = 0.02,
+    support: np.ndarray | None = None,
+    free=None,
+) -> LipParams:
     """Refine a fit by minimising the region cost of method.md §8.3 on the probability map ``p``
     ``(H, W)``: E(Θ) = −Σ_in log p − Σ_out log(1 − p).
 
@@ -518,10 +583,10 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
     X: np.ndarray | None
     Y: np.ndarray | None
     pb: np.ndarray
-    if support is None:   # the box itself, in raster order
+    if support is None:  # the box itself, in raster order
         rr = np.arange(H, dtype=np.float64)[y0:y1]
         cc = np.arange(W, dtype=np.float64)[x0:x1]
-        grid, X, Y = (rr, cc), None, None     # X, Y made only where needed
+        grid, X, Y = (rr, cc), None, None  # X, Y made only where needed
         pb = p[y0:y1, x0:x1].ravel()
     else:
         grid = None
@@ -538,8 +603,19 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
     b = (ell > 0).astype(np.float64)
     ang, dl, sk = init.angle, init.delta, init.skew
     xof = init.x_off / max(init.w, 1e-6)
-    q = np.array([init.center[0], init.center[1], init.w, init.h1, init.h2, init.gap,
-                  init.gap_center, max(init.inner_w, 0.3 * init.w)], dtype=np.float64)
+    q = np.array(
+        [
+            init.center[0],
+            init.center[1],
+            init.w,
+            init.h1,
+            init.h2,
+            init.gap,
+            init.gap_center,
+            max(init.inner_w, 0.3 * init.w),
+        ],
+        dtype=np.float64,
+    )
     q = _clamp_q(q)
     fidx = None if free is None else np.asarray(free, dtype=np.intp)
     if fidx is not None and set(fidx.tolist()) == {5, 6, 7}:
@@ -583,20 +659,30 @@ def refine_region(p: np.ndarray, init: LipParams, n_iter: int = 4, taus=(1.0, 0.
             step *= 0.5
     cx, cy, w, h1, h2, g, gc, iw = q
     h1_mid = float(upper_curve(0.0, w, h1, xof * w, dl))
-    return LipParams(center=(float(cx), float(cy)), angle=float(ang), w=float(w), h1=float(h1),
-                     h1_mid=h1_mid, h2=float(h2), x_off=float(xof * w), delta=float(dl),
-                     skew=float(sk), gap=float(g), gap_center=float(gc), inner_w=float(iw),
-                     score=init.score)
+    return LipParams(
+        center=(float(cx), float(cy)),
+        angle=float(ang),
+        w=float(w),
+        h1=float(h1),
+        h1_mid=h1_mid,
+        h2=float(h2),
+        x_off=float(xof * w),
+        delta=float(dl),
+        skew=float(sk),
+        gap=float(g),
+        gap_center=float(gc),
+        inner_w=float(iw),
+        score=init.score,
+    )
 
 
-def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus,
-                 grid=None) -> LipParams:
+def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus, grid=None) -> LipParams:
     """Fast path of :func:`refine_region` for the inner opening only (gap, gap_center,
     inner_w): the outer indicator is computed once per footprint scale (its geometry once) and
     the pixels outside the outer contour (where the opening cannot act) are dropped.
     ``grid`` ``(rows, cols)``: the pixels are that box in raster order (X, Y unused)."""
     c, s = np.cos(ang), np.sin(ang)
-    if grid is not None:   # the same products, once per row / column of the box
+    if grid is not None:  # the same products, once per row / column of the box
         dxr, dyr = grid[1] - q[0], grid[0] - q[1]
         y = ((s * dxr)[None, :] - (c * dyr)[:, None]).ravel()
         xi = ((c * dxr)[None, :] + (s * dyr)[:, None]).ravel() - sk * y
@@ -612,7 +698,7 @@ def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus,
     tu = np.maximum(1.0 - ((axi - xo) / (w - xo)) ** 2, 0.0)
     tu = np.where(axi <= w, tu, 0.0)
     tl = np.maximum(1.0 - (xi / w) ** 2, 0.0)
-    d_ul = np.stack([q[3] * tu ** inv_d - y, -q[4] * tl ** inv_d - y])   # (2, N)
+    d_ul = np.stack([q[3] * tu**inv_d - y, -q[4] * tl**inv_d - y])  # (2, N)
     eye3 = np.eye(3)
     cache = {}
     last = None
@@ -629,7 +715,7 @@ def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus,
         if xk.size == 0:
             break
         if last is not None and last[0] == tau and last[1] is q:
-            chi, st = last[2], last[3]      # the line search's accepted point, same scale
+            chi, st = last[2], last[3]  # the line search's accepted point, same scale
         else:
             chi, st = _hole_chi(q, xk, yk, co, dl, tau)
         J = _hole_jac(st, co, tau, x2k)
@@ -660,5 +746,6 @@ def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus,
                 break
             step *= 0.5
     h1_mid = float(upper_curve(0.0, q[2], q[3], xof * q[2], dl))
-    return replace(init, h1_mid=h1_mid, gap=float(q[5]), gap_center=float(q[6]),
-                   inner_w=float(q[7]))
+    return replace(
+        init, h1_mid=h1_mid, gap=float(q[5]), gap_center=float(q[6]), inner_w=float(q[7])
+    )

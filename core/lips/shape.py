@@ -33,8 +33,13 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["corner_lift", "lip_thickness", "lift_from_points", "lift_from_contours",
-           "annotate_frame"]
+__all__ = [
+    "corner_lift",
+    "lip_thickness",
+    "lift_from_points",
+    "lift_from_contours",
+    "annotate_frame",
+]
 
 
 def corner_lift(w, gap, gap_center):

@@ -57,8 +57,16 @@ from .fcm import SpatialFCM, lip_features_balanced
 from .model import LipParams, fit_lip_map, inner_contour, model_contour, refine_region
 from .shape import annotate_frame
 
-__all__ = ["LipFrame", "LipTrack", "LipAnalyzer", "analyze_video", "lip_contour",
-           "draw_lip_overlay", "TRACK_FORMAT", "TRACK_VERSION"]
+__all__ = [
+    "LipFrame",
+    "LipTrack",
+    "LipAnalyzer",
+    "analyze_video",
+    "lip_contour",
+    "draw_lip_overlay",
+    "TRACK_FORMAT",
+    "TRACK_VERSION",
+]
 
 TRACK_FORMAT = "nurbsface-liptrack"
 TRACK_VERSION = 1
@@ -193,7 +201,11 @@ class LipFrame:
     reason: str | None = None
 
     def to_dict(self) -> dict:
-        d: dict[str, object] = {"frame": int(self.frame), "time": round(float(self.time), 6), "found": bool(self.found)}
+        d: dict[str, object] = {
+            "frame": int(self.frame),
+            "time": round(float(self.time), 6),
+            "found": bool(self.found),
+        }
         for k in ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg"):
             v = getattr(self, k)
             d[k] = None if v is None else round(float(v), 4)
@@ -228,8 +240,11 @@ class LipFrame:
                     raise FileFormatError(path, "must not be negative", f"{where}.{k}")
         c = d.get("center")
         if c is not None:
-            if (not isinstance(c, (list, tuple)) or len(c) != 2
-                    or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in c)):
+            if (
+                not isinstance(c, (list, tuple))
+                or len(c) != 2
+                or not all(isinstance(x, (int, float)) and math.isfinite(x) for x in c)
+            ):
                 raise FileFormatError(path, "must be [x, y]", f"{where}.center")
             c = (float(c[0]), float(c[1]))
         elif found:
@@ -252,9 +267,17 @@ class LipFrame:
         if reason is not None and not isinstance(reason, str):
             raise FileFormatError(path, "must be a string", f"{where}.reason")
         # unknown keys (fields added by later versions) are ignored
-        return cls(frame=frame, time=t, found=found, center=c,
-                   confidence=0.0 if conf is None else conf, reason=reason, **kw,
-                   outer=contours["outer"], inner=contours["inner"])
+        return cls(
+            frame=frame,
+            time=t,
+            found=found,
+            center=c,
+            confidence=0.0 if conf is None else conf,
+            reason=reason,
+            **kw,
+            outer=contours["outer"],
+            inner=contours["inner"],
+        )
 
 
 @dataclass
@@ -292,7 +315,10 @@ class LipTrack:
         if len(fs) != 2:
             r.fail("frame_size", "must be [width, height] in pixels")
         size = (r.integer(fs[0], "frame_size[0]", lo=1), r.integer(fs[1], "frame_size[1]", lo=1))
-        out = [LipFrame.from_dict(f, path, f"frames[{i}]") for i, f in enumerate(r.array(d["frames"], "frames"))]
+        out = [
+            LipFrame.from_dict(f, path, f"frames[{i}]")
+            for i, f in enumerate(r.array(d["frames"], "frames"))
+        ]
         return cls(video=video, fps=fps, frame_size=size, frames=out)
 
     def save(self, path) -> None:
@@ -300,15 +326,23 @@ class LipTrack:
         JSON as ``to_dict``), so an hour-long track never exists as one big nested object."""
         head = self.to_dict_header()
         dumps = partial(json.dumps, allow_nan=False, ensure_ascii=False)
-        text = dumps(head)[:-1] + ', "frames": [' + ", ".join(
-            dumps(f.to_dict()) for f in self.frames) + "]}\n"
+        text = (
+            dumps(head)[:-1]
+            + ', "frames": ['
+            + ", ".join(dumps(f.to_dict()) for f in self.frames)
+            + "]}\n"
+        )
         atomic_write_text(path, text)
 
     def to_dict_header(self) -> dict:
         """The file's fields other than ``frames``."""
-        return {"format": TRACK_FORMAT, "version": TRACK_VERSION, "video": self.video,
-                "fps": float(self.fps),
-                "frame_size": [int(self.frame_size[0]), int(self.frame_size[1])]}
+        return {
+            "format": TRACK_FORMAT,
+            "version": TRACK_VERSION,
+            "video": self.video,
+            "fps": float(self.fps),
+            "frame_size": [int(self.frame_size[0]), int(self.frame_size[1])],
+        }
 
     @classmethod
     def load(cls, path) -> LipTrack:
@@ -319,17 +353,34 @@ class LipTrack:
     def to_csv(self, path=None) -> str:
         """CSV text (one row a frame; empty cells where not found); written atomically if
         ``path`` is given."""
-        cols = ["frame", "time", "found", "w", "h1", "h2", "x_off", "delta", "skew", "angle_deg",
-                "center_x", "center_y", "gap", "confidence", "h1_mid"]
+        cols = [
+            "frame",
+            "time",
+            "found",
+            "w",
+            "h1",
+            "h2",
+            "x_off",
+            "delta",
+            "skew",
+            "angle_deg",
+            "center_x",
+            "center_y",
+            "gap",
+            "confidence",
+            "h1_mid",
+        ]
         buf = io.StringIO()
         wr = csv.writer(buf, lineterminator="\n")
         wr.writerow(cols)
         for f in self.frames:
             d = f.to_dict()
-            cx, cy = (d["center"] if d["center"] else (None, None))
-            row = [d["frame"], d["time"], int(d["found"])] + [
-                d[k] for k in ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg")
-            ] + [cx, cy, d["gap"], d["confidence"], d.get("h1_mid")]
+            cx, cy = d["center"] if d["center"] else (None, None)
+            row = (
+                [d["frame"], d["time"], int(d["found"])]
+                + [d[k] for k in ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg")]
+                + [cx, cy, d["gap"], d["confidence"], d.get("h1_mid")]
+            )
             wr.writerow(["" if v is None else v for v in row])
         text = buf.getvalue()
         if path is not None:
@@ -348,16 +399,28 @@ def lip_contour(frame_record) -> tuple[np.ndarray, np.ndarray]:
     if d.get("outer") is not None:
         outer = np.asarray(d["outer"], dtype=np.float64)
     else:
-        outer = model_contour(d["center"], math.radians(d["angle_deg"] or 0.0), d["w"], d["h1"],
-                              d["h2"], d.get("x_off") or 0.0, d.get("delta") or 2.0,
-                              d.get("skew") or 0.0)
+        outer = model_contour(
+            d["center"],
+            math.radians(d["angle_deg"] or 0.0),
+            d["w"],
+            d["h1"],
+            d["h2"],
+            d.get("x_off") or 0.0,
+            d.get("delta") or 2.0,
+            d.get("skew") or 0.0,
+        )
     if d.get("inner") is not None:
         inner = np.asarray(d["inner"], dtype=np.float64)
     else:
-        inner = inner_contour(d["center"], math.radians(d["angle_deg"] or 0.0),
-                              d.get("inner_w") or 0.8 * d["w"], d["gap"],
-                              d.get("gap_center") or 0.0, d.get("delta") or 2.0,
-                              d.get("skew") or 0.0)
+        inner = inner_contour(
+            d["center"],
+            math.radians(d["angle_deg"] or 0.0),
+            d.get("inner_w") or 0.8 * d["w"],
+            d["gap"],
+            d.get("gap_center") or 0.0,
+            d.get("delta") or 2.0,
+            d.get("skew") or 0.0,
+        )
     return outer, inner
 
 
@@ -370,18 +433,30 @@ def draw_lip_overlay(frame_bgr: np.ndarray, rec, *, copy: bool = True) -> np.nda
     outer, inner = lip_contour(d)
     sc = max(1, int(round(img.shape[0] / 360)))
     if len(outer):
-        cv2.polylines(img, [np.round(outer * 4).astype(np.int32)], True, (0, 255, 0), sc,
-                      cv2.LINE_AA, shift=2)
-        cv2.polylines(img, [np.round(inner * 4).astype(np.int32)], True, (255, 0, 255), sc,
-                      cv2.LINE_AA, shift=2)
-        txt = (f"#{d['frame']} w {d['w']:.1f} h1 {d['h1']:.1f} h2 {d['h2']:.1f} "
-               f"gap {d['gap']:.1f} conf {d['confidence']:.2f}")
+        cv2.polylines(
+            img, [np.round(outer * 4).astype(np.int32)], True, (0, 255, 0), sc, cv2.LINE_AA, shift=2
+        )
+        cv2.polylines(
+            img,
+            [np.round(inner * 4).astype(np.int32)],
+            True,
+            (255, 0, 255),
+            sc,
+            cv2.LINE_AA,
+            shift=2,
+        )
+        txt = (
+            f"#{d['frame']} w {d['w']:.1f} h1 {d['h1']:.1f} h2 {d['h2']:.1f} "
+            f"gap {d['gap']:.1f} conf {d['confidence']:.2f}"
+        )
     else:
         txt = f"#{d['frame']} no lips"
-    cv2.putText(img, txt, (8, 20 * sc), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * sc, (0, 0, 0), 3 * sc,
-                cv2.LINE_AA)
-    cv2.putText(img, txt, (8, 20 * sc), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * sc, (255, 255, 255), sc,
-                cv2.LINE_AA)
+    cv2.putText(
+        img, txt, (8, 20 * sc), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * sc, (0, 0, 0), 3 * sc, cv2.LINE_AA
+    )
+    cv2.putText(
+        img, txt, (8, 20 * sc), cv2.FONT_HERSHEY_SIMPLEX, 0.5 * sc, (255, 255, 255), sc, cv2.LINE_AA
+    )
     return img
 
 
@@ -391,9 +466,9 @@ def draw_lip_overlay(frame_bgr: np.ndarray, rec, *, copy: bool = True) -> np.nda
 
 @dataclass
 class _Pose:
-    center: np.ndarray   # (2,) image px
-    w: float             # half-width, image px
-    angle: float         # radians
+    center: np.ndarray  # (2,) image px
+    w: float  # half-width, image px
+    angle: float  # radians
 
 
 @dataclass
@@ -401,6 +476,7 @@ class _Patch:
     """Stage *patch* output: the BGR mouth patch, the image->patch affine ``A`` (2x3), its scale
     ``S`` (patch px per image px), the extent above the centre ``up`` (half-widths) and the
     central ellipse / its surround masks."""
+
     img: np.ndarray
     A: np.ndarray
     S: float
@@ -413,6 +489,7 @@ class _Patch:
 class _Segmentation:
     """Stage *segment* output: balanced features ``x`` (h, w, F), the surround's own Lab colour
     ``ref_lab``, FCM memberships ``u`` (c, h, w) and prototypes ``v`` (c, F)."""
+
     x: np.ndarray
     ref_lab: np.ndarray
     u: np.ndarray
@@ -423,6 +500,7 @@ class _Segmentation:
 class _Clusters:
     """Stage *choose clusters* output: lip and skin cluster indices, the lip probability ``p``,
     the surround colour ``skin_ab`` and the lip-skin prototype distance ``sep``."""
+
     lip: int
     skin: int
     p: np.ndarray
@@ -434,6 +512,7 @@ class _Clusters:
 @dataclass
 class _Region:
     """Stage *regions* output: lip probability, the lip mask, corner estimates (patch px)."""
+
     p: np.ndarray
     mask: np.ndarray
     corners: tuple | None
@@ -444,6 +523,7 @@ class _Region:
 class _Fitted:
     """Stage *fit* output: the stable fit, the measurement widened to the mouth's ends, the
     corner line's height correction ``dy`` (patch px, down) and its centre row ``cy_line``."""
+
     fit: LipParams
     meas: LipParams
     dy: float | None = None
@@ -514,8 +594,9 @@ def _lip_columns(mask: np.ndarray):
     return cols, np.argmax(m, axis=0), H - 1 - np.argmax(m[::-1], axis=0)
 
 
-def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
-                  drift: int = 2, lip_cols=None):
+def _mouth_ends(
+    L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray, drift: int = 2, lip_cols=None
+):
     """Mouth corners ``(x_left, y_left, x_right, y_right)`` in patch pixels.
 
     The red lip region often stops short of the true corners, where the lips are thin and the
@@ -533,10 +614,10 @@ def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
     if len(cols) < 4:
         return None
     xl, xr = int(cols[0]), int(cols[-1])
-    L_slit = float(np.percentile(L[int(top.min()):int(bot.max()) + 1, xl:xr + 1], 5))
+    L_slit = float(np.percentile(L[int(top.min()) : int(bot.max()) + 1, xl : xr + 1], 5))
     if L_skin - L_slit < 4.0:
         return None
-    dk = (L_skin - L) / (L_skin - L_slit)          # 0 at skin, 1 at the slit
+    dk = (L_skin - L) / (L_skin - L_slit)  # 0 at skin, 1 at the slit
     dark = dk > 0.5
     ev = dark | (p > 0.5)
     half = 0.5 * (xr - xl)
@@ -545,8 +626,11 @@ def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
     for x0, j, step in ((xl, 0, -1), (xr, -1, 1)):
         r0 = int(top[j])
         col = slice(r0, int(bot[j]) + 1)
-        y = r0 + int(np.argmax(dk[col, x0])) if dark[col, x0].any() else \
-            int(0.5 * (top[j] + bot[j]))
+        y = (
+            r0 + int(np.argmax(dk[col, x0]))
+            if dark[col, x0].any()
+            else int(0.5 * (top[j] + bot[j]))
+        )
         x, last, ly, miss = x0, x0, y, 0
         for _ in range(lim):
             x += step
@@ -557,7 +641,7 @@ def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
             if ev[r0:r1, x].any():
                 seg = dk[r0:r1, x]
                 yy = r0 + int(np.argmax(seg))
-                if seg[yy - r0] > 0.5:                 # dark
+                if seg[yy - r0] > 0.5:  # dark
                     y = yy
                 last, ly, miss = x, y, 0
             else:
@@ -568,8 +652,7 @@ def _mouth_ends(L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray,
     return out[0], out[1], out[2], out[3]
 
 
-def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2,
-                  lip_cols=None):
+def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2, lip_cols=None):
     """Mouth corners from the dark commissure line, followed straight (``(x_l, y_l, x_r, y_r)``).
 
     The stable estimate: it drives the tracked pose and the corner heights.
@@ -592,7 +675,7 @@ def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2,
     xs = np.arange(W)
     ys = np.rint(yl + (yr - yl) * (xs - xl) / max(xr - xl, 1)).astype(int)
     rows = np.minimum(np.maximum(ys[None, :] + np.arange(-band, band + 1)[:, None], 0), H - 1)
-    bmin = L[rows, xs[None, :]].min(axis=0)                       # (W,)
+    bmin = L[rows, xs[None, :]].min(axis=0)  # (W,)
     L_slit = float(np.median(bmin[cols]))
     if L_skin - L_slit < 4.0:
         return None
@@ -624,7 +707,7 @@ def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2,
         cs = [min(max(int(c), 0), W - 1) for c in (xc, xc - step, xc - 2 * step)]
         y0 = int(ys[int(xc)])
         r0 = max(y0 - reach, 0)
-        prof = L[r0:max(min(y0 + reach + 1, H), r0), cs].mean(axis=1)
+        prof = L[r0 : max(min(y0 + reach + 1, H), r0), cs].mean(axis=1)
         return float(r0 + int(np.argmin(prof)))
 
     return float(cl), corner_y(cl, -1), float(cr), corner_y(cr, 1)
@@ -638,18 +721,21 @@ class LipAnalyzer:
     :func:`analyze_video` instead smooths offline with a centred filter.
     """
 
-    def __init__(self, smooth: bool = False,
-                 detector: YuNetDetector | FaceDetector | None = None,
-                 contour_points: int = 20):
+    def __init__(
+        self,
+        smooth: bool = False,
+        detector: YuNetDetector | FaceDetector | None = None,
+        contour_points: int = 20,
+    ):
         self.detector = detector or default_detector()
         self.fcm = SpatialFCM(c=3, m=2.0, tol=1e-2, max_iter=30)
         self.smooth = smooth
         self.n_contour = contour_points
         self.frame_index = 0
-        self._lost = 0   # consecutive frames without lips (paces re-detection)
-        self._shift_first: float | None = None   # ACQUIRE_SHIFTS entry that last succeeded
+        self._lost = 0  # consecutive frames without lips (paces re-detection)
+        self._shift_first: float | None = None  # ACQUIRE_SHIFTS entry that last succeeded
         self.timings: dict[str, float] = {}
-        self.debug: dict | None = None   # a dict: the last patch and clusters are put in it
+        self.debug: dict | None = None  # a dict: the last patch and clusters are put in it
         self.reset()
 
     def reset(self) -> None:
@@ -659,9 +745,9 @@ class LipAnalyzer:
         self._skin_ab: np.ndarray | None = None
         self._face_w: float | None = None
         self._face_angle: float | None = None
-        self._anchor_w: float | None = None   # detector's mouth half-width (patch scale)
-        self._mouth_off = np.zeros(2)   # mouth centre - face centre, face axes, face sizes
-        self._prior_off = np.zeros(2)   # tracked mouth - detector's mouth at acquisition (same)
+        self._anchor_w: float | None = None  # detector's mouth half-width (patch scale)
+        self._mouth_off = np.zeros(2)  # mouth centre - face centre, face axes, face sizes
+        self._prior_off = np.zeros(2)  # tracked mouth - detector's mouth at acquisition (same)
         self._verified = -math.inf
         self._euro: _OneEuro | None = None
 
@@ -687,10 +773,14 @@ class LipAnalyzer:
         dx, dy = c * d[0] + s * d[1], -s * d[0] + c * d[1]
         dx, dy = dx - self._prior_off[0], dy - self._prior_off[1]
         if box.landmarks is not None and not (
-                VERIFY_CORNER_W[0] <= pose.w / max(mw, 1e-6) <= VERIFY_CORNER_W[1]):
+            VERIFY_CORNER_W[0] <= pose.w / max(mw, 1e-6) <= VERIFY_CORNER_W[1]
+        ):
             return False
-        return (abs(dx) <= VERIFY_TOL and abs(dy) <= VERIFY_TOL
-                and VERIFY_W[0] <= pose.w / box.size <= VERIFY_W[1])
+        return (
+            abs(dx) <= VERIFY_TOL
+            and abs(dy) <= VERIFY_TOL
+            and VERIFY_W[0] <= pose.w / box.size <= VERIFY_W[1]
+        )
 
     def _doubtful(self, res) -> bool:
         """Is the frame's measurement ``res`` a jump from the tracked pose (DOUBT_W, DOUBT_MOVE)?"""
@@ -714,12 +804,13 @@ class LipAnalyzer:
         self._why: str | None = None
         try:
             return self._process(frame_bgr, idx, float(t))
-        except Exception as exc:   # issue 10 item 4: never a traceback on a frame
+        except Exception as exc:  # issue 10 item 4: never a traceback on a frame
             self.reset()
             self._lost += 1
             msg = str(exc).splitlines()[0] if str(exc) else ""
-            return LipFrame(frame=idx, time=float(t),
-                            reason=f"error: {type(exc).__name__}: {msg}"[:160])
+            return LipFrame(
+                frame=idx, time=float(t), reason=f"error: {type(exc).__name__}: {msg}"[:160]
+            )
 
     def _fail(self, reason: str):
         """Record why the current frame has no lips (first reason wins); returns None."""
@@ -728,9 +819,14 @@ class LipAnalyzer:
         return None
 
     def _process(self, frame_bgr, idx: int, t: float) -> LipFrame:
-        if (not isinstance(frame_bgr, np.ndarray) or frame_bgr.dtype != np.uint8
-                or frame_bgr.ndim not in (2, 3) or frame_bgr.shape[0] < 16
-                or frame_bgr.shape[1] < 16 or (frame_bgr.ndim == 3 and frame_bgr.shape[2] != 3)):
+        if (
+            not isinstance(frame_bgr, np.ndarray)
+            or frame_bgr.dtype != np.uint8
+            or frame_bgr.ndim not in (2, 3)
+            or frame_bgr.shape[0] < 16
+            or frame_bgr.shape[1] < 16
+            or (frame_bgr.ndim == 3 and frame_bgr.shape[2] != 3)
+        ):
             self.reset()
             return LipFrame(frame=idx, time=t, reason="not a BGR uint8 frame of 16x16 or more")
         if frame_bgr.ndim == 2:
@@ -743,8 +839,9 @@ class LipAnalyzer:
             res = self._analyse(frame_bgr, self._pose, initial=False)
             if res is None:
                 self.reset()
-            elif self._face_w is not None and (t - self._verified >= VERIFY_PERIOD
-                                               or self._doubtful(res)):
+            elif self._face_w is not None and (
+                t - self._verified >= VERIFY_PERIOD or self._doubtful(res)
+            ):
                 box = self._verify(frame_bgr, res[1])
                 self._verified = t
                 if box is not None and not self._consistent(res[1], box):
@@ -760,14 +857,15 @@ class LipAnalyzer:
             # after that a single angle every REDETECT_EVERY-th frame, cycling through the angles, so a
             # scene without a face costs a fraction of a detection per frame and a face that
             # comes back is found within REDETECT_EVERY x (number of angles) frames.
-            lost = self._lost - REDETECT_FULL   # < 0: still in the full-search frames
+            lost = self._lost - REDETECT_FULL  # < 0: still in the full-search frames
             angles = self.detector.angles
             ran = False
             if box is None and (lost < 0 or lost % REDETECT_EVERY == 0):
                 with self._timed("detect"):
                     box = self.detector.detect(
-                        frame_bgr, None if lost < 0 else
-                        [angles[(lost // REDETECT_EVERY) % len(angles)]])
+                        frame_bgr,
+                        None if lost < 0 else [angles[(lost // REDETECT_EVERY) % len(angles)]],
+                    )
                 ran = True
             if box is not None:
                 self._why = None
@@ -784,16 +882,21 @@ class LipAnalyzer:
                 res = None
                 # the prior, then lower (see ACQUIRE_SHIFTS); the shift that found this face's
                 # mouth last time first (the detector's bias is the face's own, e.g. a moustache)
-                shifts = ACQUIRE_SHIFTS if self._shift_first is None else (self._shift_first,) + \
-                    tuple(k for k in ACQUIRE_SHIFTS if k != self._shift_first)
+                shifts = (
+                    ACQUIRE_SHIFTS
+                    if self._shift_first is None
+                    else (self._shift_first,)
+                    + tuple(k for k in ACQUIRE_SHIFTS if k != self._shift_first)
+                )
                 for k in shifts:
                     c0 = np.array(mc, dtype=np.float64) + k * mw * np.array(
-                        [-math.sin(ma), math.cos(ma)])
+                        [-math.sin(ma), math.cos(ma)]
+                    )
                     res = self._analyse(frame_bgr, _Pose(c0, mw, ma), initial=True)
                     if res is not None:
                         self._shift_first = k
                         break
-                if res is not None:   # refine on a patch centred on the found mouth
+                if res is not None:  # refine on a patch centred on the found mouth
                     res2 = self._analyse(frame_bgr, res[1], initial=False)
                     res = res2 if res2 is not None else res
                     d = (res[1].center - np.asarray(mc)) / box.size
@@ -802,7 +905,7 @@ class LipAnalyzer:
                     self.reset()
             elif ran:
                 self._why = "no face"
-                self._shift_first = None   # the next face may be another person
+                self._shift_first = None  # the next face may be another person
         if res is None:
             self._lost += 1
             return LipFrame(frame=idx, time=t, reason=self._why or "lost (re-detection paced)")
@@ -849,8 +952,7 @@ class LipAnalyzer:
         with self._timed("region"):
             meas = self._opening(region, fitted)
         with self._timed("finish"):
-            if not self._shape_gates(fitted.fit, patch, pose, initial, region, cl,
-                                     meas.w):
+            if not self._shape_gates(fitted.fit, patch, pose, initial, region, cl, meas.w):
                 return None
             return self._to_image(patch, pose, fitted.fit, meas, region, seg, cl, initial)
 
@@ -872,7 +974,7 @@ class LipAnalyzer:
             y1 = int(min(math.ceil(corners[1].max()) + 2, frame.shape[0]))
             if x1 - x0 < 4 or y1 - y0 < 4:
                 return None
-            f = S * 1.6   # downsample to 1.6x the patch resolution, then warp
+            f = S * 1.6  # downsample to 1.6x the patch resolution, then warp
             nw, nh = max(int(round((x1 - x0) * f)), 2), max(int(round((y1 - y0) * f)), 2)
             src = cv2.resize(frame[y0:y1, x0:x1], (nw, nh), interpolation=cv2.INTER_AREA)
             fx, fy = nw / (x1 - x0), nh / (y1 - y0)
@@ -881,8 +983,9 @@ class LipAnalyzer:
             M[:, 0] = A[:, 0] / fx
             M[:, 1] = A[:, 1] / fy
             M[:, 2] = A[:, 2] + A[:, :2] @ np.array([x0, y0], float)
-        img = cv2.warpAffine(src, M, (PW, PH), flags=cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REPLICATE)
+        img = cv2.warpAffine(
+            src, M, (PW, PH), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
+        )
         central = _central_ellipse(PH, PW, ext[1])
         return _Patch(img=img, A=A, S=S, up=ext[1], central=central, around=~central)
 
@@ -925,8 +1028,14 @@ class LipAnalyzer:
         teeth = (L >= v[skin, 0] / L_WEIGHT + TEETH_DL) & (chroma <= TEETH_CHROMA)
         if teeth.any():
             p = np.where(teeth, 0.0, p)
-        return _Clusters(lip=lip, skin=skin, p=p, skin_ab=seg.ref_lab[1:3],
-                         sep=math.sqrt(float(dv @ dv)), teeth=teeth)
+        return _Clusters(
+            lip=lip,
+            skin=skin,
+            p=p,
+            skin_ab=seg.ref_lab[1:3],
+            sep=math.sqrt(float(dv @ dv)),
+            teeth=teeth,
+        )
 
     def _colour_gates(self, seg: _Segmentation, cl: _Clusters, initial: bool) -> bool:
         """Stage *presence gates* (colour): a skin-coloured surround (SKIN_HUE, SKIN_CHROMA_MIN),
@@ -937,8 +1046,11 @@ class LipAnalyzer:
             return bool(self._fail("surround is not skin-coloured"))
         if seg.v[cl.lip, 1] - seg.v[cl.skin, 1] < LIP_REDDER:
             return bool(self._fail("lips not redder than skin"))
-        if self._skin_ab is not None and not initial and \
-                np.hypot(*(cl.skin_ab - self._skin_ab)) > SKIN_DRIFT:
+        if (
+            self._skin_ab is not None
+            and not initial
+            and np.hypot(*(cl.skin_ab - self._skin_ab)) > SKIN_DRIFT
+        ):
             return bool(self._fail("surround colour left the face's skin"))
         return True
 
@@ -950,7 +1062,9 @@ class LipAnalyzer:
 
         PH, PW = cl.p.shape
         mask = cl.p > 0.5
-        _, lab_img, stats, cent = cv2.connectedComponentsWithStats(mask.view(np.uint8), connectivity=8)
+        _, lab_img, stats, cent = cv2.connectedComponentsWithStats(
+            mask.view(np.uint8), connectivity=8
+        )
         cx0, cy0 = PW / 2.0, patch.up * PATCH_W
         area = stats[1:, cv2.CC_STAT_AREA].astype(np.float64)
         dxc = np.abs(cent[1:, 0] - cx0) / PATCH_W
@@ -974,15 +1088,19 @@ class LipAnalyzer:
             # bright neutral highlight on the chin or cheek that touches the lips is not teeth
             ys, xs = np.nonzero(mask)
             box = np.zeros_like(mask)
-            box[ys.min():ys.max() + 1, xs.min():xs.max() + 1] = True
+            box[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1] = True
             tot = np.bincount(lab_t.ravel(), minlength=n_t)
             inside = np.bincount(lab_t[box], minlength=n_t)
             touch &= inside >= TEETH_INSIDE * np.maximum(tot, 1)
             mask = mask | touch[lab_t]
         L, L_skin = seg.x[..., 0] / L_WEIGHT, float(seg.v[cl.skin, 0] / L_WEIGHT)
         lip_cols = _lip_columns(mask)
-        return _Region(p=cl.p, mask=mask, corners=_line_corners(L, mask, L_skin, lip_cols=lip_cols),
-                       ends=_mouth_ends(L, mask, L_skin, cl.p, lip_cols=lip_cols))
+        return _Region(
+            p=cl.p,
+            mask=mask,
+            corners=_line_corners(L, mask, L_skin, lip_cols=lip_cols),
+            ends=_mouth_ends(L, mask, L_skin, cl.p, lip_cols=lip_cols),
+        )
 
     def _fit(self, region: _Region) -> _Fitted | None:
         """Stage *fit*: Liew's model fitted to the lip region (the stable fit, which drives the
@@ -1004,10 +1122,15 @@ class LipAnalyzer:
         # the corner line's height from the commissure rows at both ends (their mean)
         yl_line = fit.center[1] + ta * (ends[0] - fit.center[0])
         yr_line = fit.center[1] + ta * (ends[2] - fit.center[0])
-        dy = 0.5 * ((ends[1] - yl_line) + (ends[3] - yr_line)) * ca   # down, px
+        dy = 0.5 * ((ends[1] - yl_line) + (ends[3] - yr_line)) * ca  # down, px
         dy = float(min(max(dy, -0.5 * fit.h1), 0.5 * fit.h2))
-        meas = replace(fit, center=(cxn, cyn), w=wn, x_off=fit.x_off * wn / fit.w,
-                       inner_w=min(fit.inner_w * wn / fit.w, wn))
+        meas = replace(
+            fit,
+            center=(cxn, cyn),
+            w=wn,
+            x_off=fit.x_off * wn / fit.w,
+            inner_w=min(fit.inner_w * wn / fit.w, wn),
+        )
         return _Fitted(fit=fit, meas=meas, dy=dy, cy_line=cyn + dy / ca)
 
     def _opening(self, region: _Region, fitted: _Fitted):
@@ -1018,12 +1141,25 @@ class LipAnalyzer:
             return meas
         dy = fitted.dy
         assert fitted.cy_line is not None  # set together with dy (_fit)
-        return replace(meas, center=(meas.center[0], fitted.cy_line),
-                       h1=max(fitted.fit.h1 + dy, 0.0), h2=max(fitted.fit.h2 - dy, 0.0),
-                       h1_mid=max(meas.h1_mid + dy, 0.0), gap_center=meas.gap_center + dy)
+        return replace(
+            meas,
+            center=(meas.center[0], fitted.cy_line),
+            h1=max(fitted.fit.h1 + dy, 0.0),
+            h2=max(fitted.fit.h2 - dy, 0.0),
+            h1_mid=max(meas.h1_mid + dy, 0.0),
+            gap_center=meas.gap_center + dy,
+        )
 
-    def _shape_gates(self, fit, patch: _Patch, pose: _Pose, initial: bool, region: _Region,
-                     cl: _Clusters, w_meas: float | None = None) -> bool:
+    def _shape_gates(
+        self,
+        fit,
+        patch: _Patch,
+        pose: _Pose,
+        initial: bool,
+        region: _Region,
+        cl: _Clusters,
+        w_meas: float | None = None,
+    ) -> bool:
         """Stage *presence gates* (shape): plausible width and height in patch units
         (PLAUSIBLE_W, PLAUSIBLE_H), the corner line within MAX_TURN of the face's roll
         (method.md §8.3), a width plausible for the face (FACE_W), a model that fits at all, and
@@ -1041,16 +1177,26 @@ class LipAnalyzer:
             return bool(self._fail("corner line turned from the face"))
         w_img = fit.w / patch.S
         if self._face_w is not None and not (
-                FACE_W[0] * self._face_w <= w_img <= FACE_W[1] * self._face_w):
+            FACE_W[0] * self._face_w <= w_img <= FACE_W[1] * self._face_w
+        ):
             return bool(self._fail("width implausible for the face"))
-        if fit.score <= 0.0:   # contour rms error >= a quarter of the lip height: no lip shape
+        if fit.score <= 0.0:  # contour rms error >= a quarter of the lip height: no lip shape
             return bool(self._fail("the lip model does not fit the region"))
-        if cl.sep < SEP_MIN:   # colour gives no evidence of lips here (a cover, a blur)
+        if cl.sep < SEP_MIN:  # colour gives no evidence of lips here (a cover, a blur)
             return bool(self._fail("lips indistinguishable from skin"))
         return True
 
-    def _to_image(self, patch: _Patch, pose: _Pose, fit, meas, region: _Region,
-                  seg: _Segmentation, cl: _Clusters, initial: bool):
+    def _to_image(
+        self,
+        patch: _Patch,
+        pose: _Pose,
+        fit,
+        meas,
+        region: _Region,
+        seg: _Segmentation,
+        cl: _Clusters,
+        initial: bool,
+    ):
         """Stage *to image*: the measurement in image pixels, its confidence, the state kept
         for the next frame (prototypes, the face's skin colour, the next pose)."""
         import cv2
@@ -1064,11 +1210,24 @@ class LipAnalyzer:
         frac = float(region.mask.mean())
         conf = _clip01(fit.score) * _clip01((cl.sep - SEP_MIN) / 10.0)
         conf = _clip01(conf * (1.0 if LIP_SHARE[0] < frac < LIP_SHARE[1] else 0.5))
-        rec = LipFrame(frame=0, time=0.0, found=True, w=meas.w * k, h1=meas.h1 * k,
-                       h2=meas.h2 * k, x_off=meas.x_off * k, delta=meas.delta, skew=meas.skew,
-                       angle_deg=math.degrees(ang), center=(float(m_img[0]), float(m_img[1])),
-                       gap=meas.gap * k, confidence=conf, h1_mid=meas.h1_mid * k,
-                       gap_center=meas.gap_center * k, inner_w=meas.inner_w * k)
+        rec = LipFrame(
+            frame=0,
+            time=0.0,
+            found=True,
+            w=meas.w * k,
+            h1=meas.h1 * k,
+            h2=meas.h2 * k,
+            x_off=meas.x_off * k,
+            delta=meas.delta,
+            skew=meas.skew,
+            angle_deg=math.degrees(ang),
+            center=(float(m_img[0]), float(m_img[1])),
+            gap=meas.gap * k,
+            confidence=conf,
+            h1_mid=meas.h1_mid * k,
+            gap_center=meas.gap_center * k,
+            inner_w=meas.inner_w * k,
+        )
         self._attach_contours(rec)
         self._proto = seg.v
         if self._skin_ab is None or initial:
@@ -1082,21 +1241,22 @@ class LipAnalyzer:
             w_next = self._anchor_w
         elif initial:
             w_next = w_img
-        else:   # the scale follows w, at most SCALE_STEP a frame
+        else:  # the scale follows w, at most SCALE_STEP a frame
             w_next = float(min(max(w_img, pose.w / SCALE_STEP), pose.w * SCALE_STEP))
         if self._face_w is not None:
-            w_next = float(min(max(w_next, VERIFY_W[0] * self._face_w),
-                               VERIFY_W[1] * self._face_w))
+            w_next = float(min(max(w_next, VERIFY_W[0] * self._face_w), VERIFY_W[1] * self._face_w))
         return rec, _Pose(np.array([c_img[0], c_img[1]]), w_next, ang)
 
     def _attach_contours(self, rec: LipFrame) -> None:
         assert rec.angle_deg is not None  # a found frame (its parameters are set)
         a = math.radians(rec.angle_deg)
         n = self.n_contour // 2
-        rec.outer = model_contour(rec.center, a, rec.w, rec.h1, rec.h2, rec.x_off, rec.delta,
-                                  rec.skew, n=n + 1).astype(np.float32)
-        rec.inner = inner_contour(rec.center, a, rec.inner_w, rec.gap, rec.gap_center,
-                                  rec.delta, rec.skew, n=n).astype(np.float32)
+        rec.outer = model_contour(
+            rec.center, a, rec.w, rec.h1, rec.h2, rec.x_off, rec.delta, rec.skew, n=n + 1
+        ).astype(np.float32)
+        rec.inner = inner_contour(
+            rec.center, a, rec.inner_w, rec.gap, rec.gap_center, rec.delta, rec.skew, n=n
+        ).astype(np.float32)
         annotate_frame(rec)  # corner lift and lip thickness (shape.py, issue 11)
 
     def _one_euro(self, rec: LipFrame, t: float) -> LipFrame:
@@ -1115,8 +1275,14 @@ class LipAnalyzer:
 class _OneEuro:
     """One-Euro filter (Casiez, Roussel & Vogel, CHI 2012): adaptive low-pass with low lag."""
 
-    def __init__(self, x0: np.ndarray, t0: float, min_cutoff: float = 3.0, beta: float = 0.3,
-                 d_cutoff: float = 1.0):
+    def __init__(
+        self,
+        x0: np.ndarray,
+        t0: float,
+        min_cutoff: float = 3.0,
+        beta: float = 0.3,
+        d_cutoff: float = 1.0,
+    ):
         self.x, self.dx, self.t = x0.copy(), np.zeros_like(x0), t0
         self.min_cutoff, self.beta, self.d_cutoff = min_cutoff, beta, d_cutoff
 
@@ -1149,8 +1315,7 @@ def _center(f: LipFrame) -> tuple[float, float]:
 def _smooth_track(frames: list[LipFrame]) -> None:
     """Centred (zero-lag) smoothing inside runs of found frames: a 3-frame median, then the
     [1, 2, 1]/4 kernel. Contours are rebuilt from the smoothed parameters."""
-    keys = ("w", "h1", "h2", "gap", "x_off", "h1_mid", "angle_deg", "skew", "inner_w",
-            "gap_center")
+    keys = ("w", "h1", "h2", "gap", "x_off", "h1_mid", "angle_deg", "skew", "inner_w", "gap_center")
     n = len(frames)
     i = 0
     while i < n:
@@ -1183,8 +1348,13 @@ def _smooth_track(frames: list[LipFrame]) -> None:
         i = j
 
 
-def analyze_video(path, progress: ProgressFn | None = None, *, smooth: bool = True,
-                  analyzer: LipAnalyzer | None = None) -> LipTrack:
+def analyze_video(
+    path,
+    progress: ProgressFn | None = None,
+    *,
+    smooth: bool = True,
+    analyzer: LipAnalyzer | None = None,
+) -> LipTrack:
     """Analyse every frame of the video at ``path``; returns a :class:`LipTrack`.
 
     Raises :class:`~nurbsface.core.errors.FileFormatError` for a file that is not a readable
@@ -1209,11 +1379,10 @@ def analyze_video(path, progress: ProgressFn | None = None, *, smooth: bool = Tr
         for f in frames:
             if f.found:
                 an._attach_contours(f)
-    track = LipTrack(video=Path(path).name, fps=reader.fps, frame_size=reader.size,
-                     frames=frames)
+    track = LipTrack(video=Path(path).name, fps=reader.fps, frame_size=reader.size, frames=frames)
     if reader.truncated:
-        track.notes.append(f"{Path(path).name}: decoding stopped after {reader.frames_read} of "
-                           f"{reader.frame_count} frames (truncated file?)")
+        track.notes.append(
+            f"{Path(path).name}: decoding stopped after {reader.frames_read} of "
+            f"{reader.frame_count} frames (truncated file?)"
+        )
     return track
-
-

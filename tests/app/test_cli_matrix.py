@@ -31,15 +31,24 @@ TEMP_RE = re.compile(r"\.nf\d+-[A-Za-z0-9_]+\.tmp")
 
 # --------------------------------------------------------------------------- helpers
 def _env(**extra) -> dict:
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY",
-                                                             "QT_QPA_PLATFORM")}
+    env = {
+        k: v
+        for k, v in os.environ.items()
+        if k not in ("DISPLAY", "WAYLAND_DISPLAY", "QT_QPA_PLATFORM")
+    }
     env.update(OMP_NUM_THREADS="1", PYTHONWARNINGS="", **extra)
     return env
 
 
 def run_cli(args, cwd, timeout=120, env=None) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "nurbsface.app.cli", *map(str, args)], cwd=cwd,
-                          capture_output=True, text=True, timeout=timeout, env=env or _env())
+    return subprocess.run(
+        [sys.executable, "-m", "nurbsface.app.cli", *map(str, args)],
+        cwd=cwd,
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=env or _env(),
+    )
 
 
 def snapshot(folder: Path) -> dict[str, str]:
@@ -80,9 +89,11 @@ def write_video(path: Path, n=12, size=(64, 48), fps=10, gray=False, pts_ms=None
     s.options = {"g": "4"}
     for i in range(n):
         img = np.zeros((size[1], size[0], 3), np.uint8)
-        img[..., 0] = (i * 8) % 256  # the frame's index, readable back (tests/core/test_video_edges)
+        img[..., 0] = (
+            i * 8
+        ) % 256  # the frame's index, readable back (tests/core/test_video_edges)
         img[..., 1] = 90
-        img[size[1] // 3:, :, 2] = 200
+        img[size[1] // 3 :, :, 2] = 200
         if gray:
             img[:] = img.mean(axis=2, keepdims=True).astype(np.uint8)
         f = av.VideoFrame.from_ndarray(img, format="rgb24")
@@ -108,12 +119,25 @@ def tiny_head(folder: Path) -> tuple[Path, Path]:
 
     tm = trimesh.creation.icosphere(subdivisions=3, radius=1.0)
     V = tm.vertices * np.array([70.0, 100.0, 80.0])
-    targets = {"forehead": (0, 60), "brow_inner_l": (12, 35), "brow_inner_r": (-12, 35),
-               "brow_outer_l": (40, 33), "brow_outer_r": (-40, 33), "eye_inner_l": (12, 20),
-               "eye_inner_r": (-12, 20), "eye_outer_l": (40, 20), "eye_outer_r": (-40, 20),
-               "nose_tip": (0, -5), "mouth_corner_l": (22, -40), "mouth_corner_r": (-22, -40),
-               "upper_lip_top": (0, -30), "upper_lip_bottom": (0, -38), "lower_lip_top": (0, -43),
-               "lower_lip_bottom": (0, -50), "chin": (0, -75)}
+    targets = {
+        "forehead": (0, 60),
+        "brow_inner_l": (12, 35),
+        "brow_inner_r": (-12, 35),
+        "brow_outer_l": (40, 33),
+        "brow_outer_r": (-40, 33),
+        "eye_inner_l": (12, 20),
+        "eye_inner_r": (-12, 20),
+        "eye_outer_l": (40, 20),
+        "eye_outer_r": (-40, 20),
+        "nose_tip": (0, -5),
+        "mouth_corner_l": (22, -40),
+        "mouth_corner_r": (-22, -40),
+        "upper_lip_top": (0, -30),
+        "upper_lip_bottom": (0, -38),
+        "lower_lip_top": (0, -43),
+        "lower_lip_bottom": (0, -50),
+        "chin": (0, -75),
+    }
     lm, used = {}, set()
     for k, (x, y) in targets.items():
         p = np.array([x, y, 80 * np.sqrt(max(1 - (x / 70) ** 2 - (y / 100) ** 2, 0.0))])
@@ -138,13 +162,34 @@ def world(tmp_path_factory) -> Path:
     exists.* (outputs that must survive)."""
     w = tmp_path_factory.mktemp("world")
     tiny_head(w)
-    res = run_cli(["new", "p.json", "--mesh", "head.obj", "--landmarks", "head.landmarks.json",
-                   "--fps", "10", "--duration", "0.3", "--quiet"], w)
+    res = run_cli(
+        [
+            "new",
+            "p.json",
+            "--mesh",
+            "head.obj",
+            "--landmarks",
+            "head.landmarks.json",
+            "--fps",
+            "10",
+            "--duration",
+            "0.3",
+            "--quiet",
+        ],
+        w,
+    )
     assert res.returncode == 0, res.stderr
     d = json.loads((w / "p.json").read_text())
-    d["timeline"]["tracks"] = [{"kind": "au", "target": "12", "keys": [
-        {"time": 0.0, "value": 0.0, "interp": "linear"},
-        {"time": 0.2, "value": 1.0, "interp": "linear"}]}]
+    d["timeline"]["tracks"] = [
+        {
+            "kind": "au",
+            "target": "12",
+            "keys": [
+                {"time": 0.0, "value": 0.0, "interp": "linear"},
+                {"time": 0.2, "value": 1.0, "interp": "linear"},
+            ],
+        }
+    ]
     (w / "p.json").write_text(json.dumps(d, indent=1))
     d["timeline"]["duration"] = 4.0
     (w / "long.json").write_text(json.dumps(d, indent=1))
@@ -173,9 +218,21 @@ def project_variant(case: Path, name: str, mutate) -> str:
 
 
 def _lip_frame(i, found=True, w=30.0):
-    d = {"frame": i, "time": i / 10, "found": found, "w": w, "h1": 8.0, "h2": 9.0, "x_off": 0.0,
-         "delta": 0.0, "skew": 0.0, "angle_deg": 0.0, "center": [50.0, 60.0], "gap": 2.0,
-         "confidence": 0.9}
+    d = {
+        "frame": i,
+        "time": i / 10,
+        "found": found,
+        "w": w,
+        "h1": 8.0,
+        "h2": 9.0,
+        "x_off": 0.0,
+        "delta": 0.0,
+        "skew": 0.0,
+        "angle_deg": 0.0,
+        "center": [50.0, 60.0],
+        "gap": 2.0,
+        "confidence": 0.9,
+    }
     if not found:
         for k in ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg", "center", "gap"):
             d[k] = None
@@ -184,10 +241,22 @@ def _lip_frame(i, found=True, w=30.0):
 
 def _with_lips(frames, neutral=None, frame_size=(100, 100)):
     def mutate(d):
-        d["timeline"]["lip_source"] = {"enabled": True, "offset": 0.0, "track": {"embedded": {
-            "format": "nurbsface-liptrack", "version": 1, "video": "v.mp4", "fps": 10.0,
-            "frame_size": list(frame_size), "frames": frames}}}
+        d["timeline"]["lip_source"] = {
+            "enabled": True,
+            "offset": 0.0,
+            "track": {
+                "embedded": {
+                    "format": "nurbsface-liptrack",
+                    "version": 1,
+                    "video": "v.mp4",
+                    "fps": 10.0,
+                    "frame_size": list(frame_size),
+                    "frames": frames,
+                }
+            },
+        }
         d["gains"]["neutral_frame"] = neutral
+
     return mutate
 
 
@@ -247,32 +316,50 @@ CASES: list[tuple[str, list[str], str]] = [
     ("export-glb-is-mesh", ["export", P, "--glb", "head.obj", "--force"], "head.obj"),
     ("export-png-seq-is-project", ["export", P, "--png-seq", P, "--force"], P),
     ("animate-out-is-project", ["animate", P, "--out", P, "--force"], P),
-    ("new-over-its-mesh", ["new", "head.obj", "--mesh", "head.obj", "--landmarks",
-                           "head.landmarks.json", "--force"], "head.obj"),
-    ("lipsync-report-is-project", ["lipsync", "v.mp4", "--out", "o.mp4", "--project", P,
-                                   "--report", P, "--force"], P),
-    ("lipsync-out-is-projects-mesh", ["lipsync", "v.mp4", "--out", "head.obj", "--project", P,
-                                      "--force"], "head.obj"),
+    (
+        "new-over-its-mesh",
+        ["new", "head.obj", "--mesh", "head.obj", "--landmarks", "head.landmarks.json", "--force"],
+        "head.obj",
+    ),
+    (
+        "lipsync-report-is-project",
+        ["lipsync", "v.mp4", "--out", "o.mp4", "--project", P, "--report", P, "--force"],
+        P,
+    ),
+    (
+        "lipsync-out-is-projects-mesh",
+        ["lipsync", "v.mp4", "--out", "head.obj", "--project", P, "--force"],
+        "head.obj",
+    ),
     # ---- 3: one overwrite rule, outputs checked before the work
     ("render-exists", ["render", "--out", "exists.png", "--size", "32x32"], "exists.png"),
     ("lips-exists", ["lips", "v.mp4", "--out", "exists.json"], "exists.json"),
-    ("lips-overlay-exists", ["lips", "v.mp4", "--out", "t.json", "--overlay", "exists.mp4"],
-     "exists.mp4"),
+    (
+        "lips-overlay-exists",
+        ["lips", "v.mp4", "--out", "t.json", "--overlay", "exists.mp4"],
+        "exists.mp4",
+    ),
     ("lipsync-exists", ["lipsync", "v.mp4", "--out", "exists.mp4"], "exists.mp4"),
     ("animate-exists", ["animate", P, "--out", "exists.mp4"], "exists.mp4"),
     ("export-exists", ["export", P, "--csv", "o.csv", "--glb", "exists.glb"], "exists.glb"),
     ("new-exists", ["new", "exists.json"], "exists.json"),
     ("render-no-folder", ["render", "--out", "nodir/x.png", "--size", "32x32"], "nodir"),
-    ("render-folder-is-file", ["render", "--out", "notes.txt/x.png", "--size", "32x32"],
-     "notes.txt"),
+    (
+        "render-folder-is-file",
+        ["render", "--out", "notes.txt/x.png", "--size", "32x32"],
+        "notes.txt",
+    ),
     ("lips-no-folder", ["lips", "v.mp4", "--out", "t.json", "--csv", "nodir/t.csv"], "nodir"),
     ("export-seq-is-file", ["export", P, "--obj-seq", "notes.txt", "--force"], "notes.txt"),
     ("export-two-same", ["export", P, "--csv", "c.csv", "--glb", "c.csv"], "c.csv"),
     ("render-all-no-parent", ["render", "--all-expressions", "--out-dir", "a/b/c"], "a/b/c"),
     # ---- 5: projects that load never crash later
     ("unknown-au-key", ["export", "au_key.json", "--csv", "o.csv"], "au_key.json"),
-    ("unknown-au-event", ["animate", "au_event.json", "--out", "o.mp4", "--size", "32x32"],
-     "au_event.json"),
+    (
+        "unknown-au-event",
+        ["animate", "au_event.json", "--out", "o.mp4", "--size", "32x32"],
+        "au_event.json",
+    ),
     ("neutral-frame-out-of-range", ["export", "nf_range.json", "--csv", "o.csv"], "nf_range.json"),
     ("neutral-frame-no-lips", ["export", "nf_nolips.json", "--glb", "o.glb"], "nf_nolips.json"),
     ("zero-size-lip-track", ["export", "lip_zero.json", "--csv", "o.csv"], "lip_zero.json"),
@@ -281,34 +368,62 @@ CASES: list[tuple[str, list[str], str]] = [
     ("day-at-1000fps", ["export", "day.json", "--csv", "o.csv"], "day.json"),
     ("hour-at-1000fps", ["animate", "hour.json", "--out", "o.mp4", "--fps", "1000"], "--fps"),
     ("long-path", ["export", "x" * 5000 + ".json", "--csv", "o.csv"], "xxxxxxxx"),
-    ("huge-landmarks", ["render", "--mesh", "head.obj", "--landmarks", "huge.landmarks.json",
-                        "--out", "o.png"], "huge.landmarks.json"),
+    (
+        "huge-landmarks",
+        ["render", "--mesh", "head.obj", "--landmarks", "huge.landmarks.json", "--out", "o.png"],
+        "huge.landmarks.json",
+    ),
     # ---- 7: values the CLI accepts and then crashed on
     ("render-out-no-suffix", ["render", "--out", "x"], "--out"),
     ("render-out-folder", ["render", "--out", "dir.png", "--size", "32x32"], "dir.png"),
     ("render-out-dir-slash", ["render", "--out", "outdir/"], "outdir"),
     ("obj-face-index-1e20", ["render", "--mesh", "bigidx.obj", "--out", "o.png"], "bigidx.obj"),
-    ("landmarks-mouth-above-eyes", ["render", "--mesh", "head.obj", "--landmarks",
-                                    "mouth_up.landmarks.json", "--out", "o.png"],
-     "mouth_up.landmarks.json"),
-    ("landmarks-corners-same-vertex", ["new", "n.json", "--mesh", "head.obj", "--landmarks",
-                                       "corners.landmarks.json"], "corners.landmarks.json"),
+    (
+        "landmarks-mouth-above-eyes",
+        [
+            "render",
+            "--mesh",
+            "head.obj",
+            "--landmarks",
+            "mouth_up.landmarks.json",
+            "--out",
+            "o.png",
+        ],
+        "mouth_up.landmarks.json",
+    ),
+    (
+        "landmarks-corners-same-vertex",
+        ["new", "n.json", "--mesh", "head.obj", "--landmarks", "corners.landmarks.json"],
+        "corners.landmarks.json",
+    ),
     ("animate-fps-nan", ["animate", P, "--out", "o.mp4", "--fps", "nan"], "--fps"),
     ("animate-fps-0", ["animate", P, "--out", "o.mp4", "--fps", "0"], "--fps"),
     ("animate-fps-inf", ["animate", P, "--out", "o.mp4", "--fps", "inf"], "--fps"),
     ("export-fps-neg", ["export", P, "--csv", "o.csv", "--fps", "-5"], "--fps"),
     ("new-fps-nan", ["new", "n.json", "--fps", "nan"], "--fps"),
     ("new-duration-neg", ["new", "n.json", "--duration", "-1"], "--duration"),
-    ("lipsync-head-size-neg", ["lipsync", "v.mp4", "--out", "o.mp4", "--head-size", "-10"],
-     "--head-size"),
-    ("lipsync-head-size-huge", ["lipsync", "v.mp4", "--out", "o.mp4", "--head-size", "100000"],
-     "--head-size"),
+    (
+        "lipsync-head-size-neg",
+        ["lipsync", "v.mp4", "--out", "o.mp4", "--head-size", "-10"],
+        "--head-size",
+    ),
+    (
+        "lipsync-head-size-huge",
+        ["lipsync", "v.mp4", "--out", "o.mp4", "--head-size", "100000"],
+        "--head-size",
+    ),
     ("render-size-zero", ["render", "--out", "o.png", "--size", "0x0"], "--size"),
-    ("render-intensity-nan", ["render", "--out", "o.png", "--expression", "happiness",
-                              "--intensity", "nan"], "--intensity"),
+    (
+        "render-intensity-nan",
+        ["render", "--out", "o.png", "--expression", "happiness", "--intensity", "nan"],
+        "--intensity",
+    ),
     ("render-au-nan", ["render", "--out", "o.png", "--au", "12=nan"], "--au"),
-    ("export-max-targets-0", ["export", P, "--glb", "o.glb", "--baked", "--max-targets", "0"],
-     "--max-targets"),
+    (
+        "export-max-targets-0",
+        ["export", P, "--glb", "o.glb", "--baked", "--max-targets", "0"],
+        "--max-targets",
+    ),
     # ---- 8: the command line
     ("mistyped-command", ["rendr", "--out", "o.png"], "did you mean 'render'"),
     # ---- 9: video
@@ -320,8 +435,11 @@ CASES: list[tuple[str, list[str], str]] = [
     ("project-lip-track-folder", ["export", "lip_dir.json", "--csv", "o.csv"], "lip_dir.json"),
     ("render-mesh-fifo", ["render", "--mesh", "fifo.obj", "--out", "o.png"], "fifo.obj"),
     ("lips-video-fifo", ["lips", "fifo.mp4", "--out", "t.json"], "fifo.mp4"),
-    ("lipsync-track-fifo", ["lipsync", "v.mp4", "--out", "o.mp4", "--track", "fifo.json"],
-     "fifo.json"),
+    (
+        "lipsync-track-fifo",
+        ["lipsync", "v.mp4", "--out", "o.mp4", "--track", "fifo.json"],
+        "fifo.json",
+    ),
 ]
 
 EXTRA = {"grayscale-video": "grayscale"}
@@ -329,28 +447,64 @@ EXTRA = {"grayscale-video": "grayscale"}
 
 def _variants(case: Path) -> None:
     _files(case)
-    project_variant(case, "au_key.json", lambda d: d["timeline"]["tracks"].append(
-        {"kind": "au", "target": "999", "keys": [{"time": 0.0, "value": 1.0, "interp": "linear"}]}))
-    project_variant(case, "au_event.json", lambda d: d["timeline"]["events"].append(
-        {"au": "zz", "start": 0.0, "apex_start": 0.05, "apex_end": 0.1, "end": 0.15,
-         "intensity": 1.0}))
-    project_variant(case, "mus_key.json", lambda d: d["timeline"]["tracks"].append(
-        {"kind": "muscle", "target": "no_such_muscle",
-         "keys": [{"time": 0.0, "value": 1.0, "interp": "linear"}]}))
+    project_variant(
+        case,
+        "au_key.json",
+        lambda d: d["timeline"]["tracks"].append(
+            {
+                "kind": "au",
+                "target": "999",
+                "keys": [{"time": 0.0, "value": 1.0, "interp": "linear"}],
+            }
+        ),
+    )
+    project_variant(
+        case,
+        "au_event.json",
+        lambda d: d["timeline"]["events"].append(
+            {
+                "au": "zz",
+                "start": 0.0,
+                "apex_start": 0.05,
+                "apex_end": 0.1,
+                "end": 0.15,
+                "intensity": 1.0,
+            }
+        ),
+    )
+    project_variant(
+        case,
+        "mus_key.json",
+        lambda d: d["timeline"]["tracks"].append(
+            {
+                "kind": "muscle",
+                "target": "no_such_muscle",
+                "keys": [{"time": 0.0, "value": 1.0, "interp": "linear"}],
+            }
+        ),
+    )
     project_variant(case, "nf_range.json", _with_lips([_lip_frame(0), _lip_frame(1)], 10**6))
-    project_variant(case, "nf_nolips.json",
-                    _with_lips([_lip_frame(0, found=False), _lip_frame(1)], 0))
-    project_variant(case, "lip_zero.json",
-                    _with_lips([_lip_frame(0, w=0.0), _lip_frame(1, w=0.0)], 0))
+    project_variant(
+        case, "nf_nolips.json", _with_lips([_lip_frame(0, found=False), _lip_frame(1)], 0)
+    )
+    project_variant(
+        case, "lip_zero.json", _with_lips([_lip_frame(0, w=0.0), _lip_frame(1, w=0.0)], 0)
+    )
     project_variant(case, "lip_bad.json", _with_lips([{"frame": "x"}]))
     project_variant(case, "day.json", lambda d: d["timeline"].update(fps=1000.0, duration=86400.0))
     project_variant(case, "hour.json", lambda d: d["timeline"].update(fps=25.0, duration=3600.0))
     project_variant(case, "dev.json", lambda d: d.__setitem__("mesh", "/dev/zero"))
     project_variant(case, "fifo_mesh.json", lambda d: d.__setitem__("mesh", "fifo.obj"))
-    project_variant(case, "fifo_lm.json",
-                    lambda d: d.__setitem__("landmarks", {"path": "fifo.landmarks.json"}))
-    project_variant(case, "lip_dir.json", lambda d: d["timeline"].__setitem__(
-        "lip_source", {"enabled": True, "offset": 0.0, "track": {"path": "outdir"}}))
+    project_variant(
+        case, "fifo_lm.json", lambda d: d.__setitem__("landmarks", {"path": "fifo.landmarks.json"})
+    )
+    project_variant(
+        case,
+        "lip_dir.json",
+        lambda d: d["timeline"].__setitem__(
+            "lip_source", {"enabled": True, "offset": 0.0, "track": {"path": "outdir"}}
+        ),
+    )
 
 
 @pytest.mark.parametrize("name,args,expect", CASES, ids=[c[0] for c in CASES])
@@ -383,9 +537,18 @@ def test_output_folder_keeps_what_was_there(case):
     for k, v in before.items():
         if k != "frame_00001.obj":
             assert after[k] == v, k
-    assert sorted(after) == sorted(["p.json", "v.mp4", "notes.txt", "head.obj",
-                                    "head.landmarks.json", "frame_00000.obj",
-                                    "frame_00001.obj", "frame_00002.obj"])
+    assert sorted(after) == sorted(
+        [
+            "p.json",
+            "v.mp4",
+            "notes.txt",
+            "head.obj",
+            "head.landmarks.json",
+            "frame_00000.obj",
+            "frame_00001.obj",
+            "frame_00002.obj",
+        ]
+    )
     assert (proj / "frame_00001.obj").read_text() != "an old frame"
     # without --force the frames already there are refused, nothing changes
     before = snapshot(case)
@@ -406,8 +569,22 @@ def test_bom_project_is_accepted(case):
 def test_degenerate_mesh_gives_no_warning_flood(case):
     """Item 11: zero-area triangles everywhere: at most one line, no numpy RuntimeWarning."""
     _files(case)
-    res = run_cli(["render", "--mesh", "flat.obj", "--landmarks", "head.landmarks.json",
-                   "--out", "o.png", "--size", "32x32", "--expression", "happiness"], case)
+    res = run_cli(
+        [
+            "render",
+            "--mesh",
+            "flat.obj",
+            "--landmarks",
+            "head.landmarks.json",
+            "--out",
+            "o.png",
+            "--size",
+            "32x32",
+            "--expression",
+            "happiness",
+        ],
+        case,
+    )
     assert "Traceback" not in res.stderr and "Warning" not in res.stderr, res.stderr[-2000:]
     assert len(res.stderr.splitlines()) <= 1
     assert res.returncode in (0, 1)
@@ -453,8 +630,14 @@ def test_usage_error_is_one_line(case):
 
 # --------------------------------------------------------------------------- signals
 def _spawn(args, cwd):
-    return subprocess.Popen([sys.executable, "-m", "nurbsface.app.cli", *args], cwd=cwd,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=_env())
+    return subprocess.Popen(
+        [sys.executable, "-m", "nurbsface.app.cli", *args],
+        cwd=cwd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=_env(),
+    )
 
 
 def _wait_for_handlers(p, timeout=30.0) -> None:
@@ -464,7 +647,10 @@ def _wait_for_handlers(p, timeout=30.0) -> None:
     while time.time() < deadline and p.poll() is None:
         try:
             for line in Path(f"/proc/{p.pid}/status").read_text().splitlines():
-                if line.startswith("SigCgt:") and int(line.split()[1], 16) >> (signal.SIGTERM - 1) & 1:
+                if (
+                    line.startswith("SigCgt:")
+                    and int(line.split()[1], 16) >> (signal.SIGTERM - 1) & 1
+                ):
                     return
         except OSError:
             return
@@ -483,8 +669,18 @@ def test_interrupt_is_clean(case, sig, delay, cmd):
     if cmd == "render":
         args = ["render", "--out", "exists.png", "--size", "64x64", "--force"]
     else:
-        args = ["export", "long.json", "--png-seq", "seq", "--csv", "exists.csv", "--size",
-                "32x32", "--force", "--quiet"]
+        args = [
+            "export",
+            "long.json",
+            "--png-seq",
+            "seq",
+            "--csv",
+            "exists.csv",
+            "--size",
+            "32x32",
+            "--force",
+            "--quiet",
+        ]
     before = snapshot(case)
     p = _spawn(args, case)
     _wait_for_handlers(p)

@@ -74,7 +74,9 @@ def test_letters_in_the_muscle_list_do_not_fire_shortcuts_and_ctrl_y_redoes(wind
     for key in (Qt.Key_M, Qt.Key_P, Qt.Key_R):
         QTest.keyClick(lw, key)
     assert window.act_show_muscles.isChecked() == shown and window.act_pick.isChecked() == pick
-    assert window.ctl.selected is not None and window.ctl.selected.startswith(("m", "p", "r", "o", "l", "z"))
+    assert window.ctl.selected is not None and window.ctl.selected.startswith(
+        ("m", "p", "r", "o", "l", "z")
+    )
     ctl = window.ctl
     ctl.set_time(0.2)
     ctl.set_slider("au", "12", 0.5)

@@ -36,7 +36,9 @@ def test_save_then_open_restores_the_document(window, tmp_path):
     assert ctl.muscles.control("zygomaticus_major_l").K == 1.7
     ctl.set_time(0.4)
     ctl.flush()
-    assert np.abs(ctl.vertices - saved_vertices).max() < 1e-3, np.abs(ctl.vertices - saved_vertices).max()
+    assert np.abs(ctl.vertices - saved_vertices).max() < 1e-3, np.abs(
+        ctl.vertices - saved_vertices
+    ).max()
     assert ctl.undo_stack.count() == 0 and not ctl.modified
 
 

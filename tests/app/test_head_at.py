@@ -20,19 +20,38 @@ def _lip_track() -> LipTrack:
     frames = []
     for i in range(50):
         o = float(np.clip(np.sin((i - 20) / 15 * np.pi), 0, 1)) if 20 <= i < 35 else 0.0
-        frames.append(LipFrame(i, i / FPS, True, w=60.0 + 8 * o, h1=12.0, h2=14 + 6 * o, x_off=0.0,
-                               delta=0.0, skew=0.0, angle_deg=0.0, center=(320.0, 300.0), gap=18 * o,
-                               confidence=0.9))
+        frames.append(
+            LipFrame(
+                i,
+                i / FPS,
+                True,
+                w=60.0 + 8 * o,
+                h1=12.0,
+                h2=14 + 6 * o,
+                x_off=0.0,
+                delta=0.0,
+                skew=0.0,
+                angle_deg=0.0,
+                center=(320.0, 300.0),
+                gap=18 * o,
+                confidence=0.9,
+            )
+        )
     return LipTrack("synthetic.mp4", FPS, (640, 480), frames)
 
 
 @pytest.fixture
 def project_path(tmp_path):
-    tl = Timeline(fps=FPS, duration=2.0,
-                  tracks=[Track("au", "12", [Keyframe(0.0, 0.0, "linear"), Keyframe(1.0, 0.9, "smooth")]),
-                          Track("muscle", "corrugator_supercilii_l", [Keyframe(0.4, 0.7, "linear")])],
-                  events=[AUEvent("1", 0.2, 0.6, 1.0, 1.6, 0.8), AUEvent("26", 1.2, 1.4, 1.5, 1.9, 0.6)],
-                  lip_source=LipSource(data=_lip_track(), offset=0.08))
+    tl = Timeline(
+        fps=FPS,
+        duration=2.0,
+        tracks=[
+            Track("au", "12", [Keyframe(0.0, 0.0, "linear"), Keyframe(1.0, 0.9, "smooth")]),
+            Track("muscle", "corrugator_supercilii_l", [Keyframe(0.4, 0.7, "linear")]),
+        ],
+        events=[AUEvent("1", 0.2, 0.6, 1.0, 1.6, 0.8), AUEvent("26", 1.2, 1.4, 1.5, 1.9, 0.6)],
+        lip_source=LipSource(data=_lip_track(), offset=0.08),
+    )
     path = tmp_path / "same.json"
     Project(timeline=tl).save(path)
     return path
@@ -66,18 +85,22 @@ def test_pose_and_live_values_go_through_the_same_engine(ctl, project_path):
     cli = Scene.from_project(Project.load(project_path))
     assert ctl.open_project(project_path)
     ctl.set_time(1.0)
-    ctl.set_slider("au", "12", 0.3)   # a key sits at 1 s: this edits the key...
+    ctl.set_slider("au", "12", 0.3)  # a key sits at 1 s: this edits the key...
     ctl.set_time(0.6)
-    ctl.set_slider("au", "4", 0.8)    # ... here no key: the slider pose
+    ctl.set_slider("au", "4", 0.8)  # ... here no key: the slider pose
     ctl.set_slider("muscle", "corrugator_supercilii_l", 0.2)
     ctl.flush()
     pose = dict(ctl.overrides)
     assert pose == {("au", "4"): 0.8, ("muscle", "corrugator_supercilii_l"): 0.2}
-    cli = Scene.from_project(Project.load(project_path))  # the file on disk: the key edit is not in it
-    cli.project = ctl.project                               # the edited document
+    cli = Scene.from_project(
+        Project.load(project_path)
+    )  # the file on disk: the key edit is not in it
+    cli.project = ctl.project  # the edited document
     np.testing.assert_allclose(ctl.vertices, cli.vertices_at(0.6, overrides=pose), atol=1e-9)
     live = {"jaw": 0.5, "zygomaticus_major_l": 0.4}
     ctl.set_live_activations(live)
     ctl.flush()
-    np.testing.assert_allclose(ctl.vertices, cli.vertices_at(0.6, overrides=pose, live=live), atol=1e-9)
+    np.testing.assert_allclose(
+        ctl.vertices, cli.vertices_at(0.6, overrides=pose, live=live), atol=1e-9
+    )
     assert ctl.activations["jaw"] >= 0.5  # live values take the lip source's place

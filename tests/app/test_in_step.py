@@ -85,7 +85,9 @@ def test_shared_clip_tracks_match_their_videos():
         with open_video(v) as r:
             n = sum(1 for _ in r)
             fps, size = r.fps, r.size
-        tr = LipTrack(video=v.name, fps=fps, frame_size=size, frames=fake_track(fps, n, size).frames)
+        tr = LipTrack(
+            video=v.name, fps=fps, frame_size=size, frames=fake_track(fps, n, size).frames
+        )
         assert track_video_mismatch(tr, v) is None, name
 
 
@@ -108,14 +110,17 @@ def test_project_with_a_track_of_another_video_does_not_load(tmp_path):
     v = make_video(tmp_path / "v.mp4")
     for track, ok in ((fake_track(), True), (fake_track(n=40), False)):
         p = Project()
-        p.timeline = Timeline(fps=30.0, duration=len(track.frames) / 30.0,
-                              lip_source=LipSource(data=track.to_dict()))
+        p.timeline = Timeline(
+            fps=30.0, duration=len(track.frames) / 30.0, lip_source=LipSource(data=track.to_dict())
+        )
         p.video = v
         p.save(tmp_path / "p.json")
         if ok:
             assert len(Project.load(tmp_path / "p.json").timeline.lip_source.track.frames) == 20
         else:
-            with pytest.raises(FileFormatError, match=r"p\.json.*v\.mp4.*40 frames, the video has 20"):
+            with pytest.raises(
+                FileFormatError, match=r"p\.json.*v\.mp4.*40 frames, the video has 20"
+            ):
                 Project.load(tmp_path / "p.json")
 
 
@@ -190,7 +195,9 @@ def test_animate_and_export_mp4_carry_the_videos_audio(video_project, capsys):
     assert abs(audio_seconds(a) - 2.4) < 0.1
     e = d / "e.mp4"
     # another output rate over the same seconds keeps the sound in step
-    assert main(["export", str(p), "--mp4", str(e), "--size", "64x64", "--fps", "10", "--quiet"]) == 0
+    assert (
+        main(["export", str(p), "--mp4", str(e), "--size", "64x64", "--fps", "10", "--quiet"]) == 0
+    )
     assert "audio of speech.mp4" in capsys.readouterr().out
     assert abs(audio_seconds(e) - 2.4) < 0.1
     # a timeline that is not the video's (another length) gets no sound
@@ -199,8 +206,22 @@ def test_animate_and_export_mp4_carry_the_videos_audio(video_project, capsys):
     assert not timeline_is_the_videos(proj)
     proj.save(d / "short.json")
     s = d / "s.mp4"
-    assert main(["animate", str(d / "short.json"), "--out", str(s), "--size", "64x64", "--fps", "10",
-                 "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "animate",
+                str(d / "short.json"),
+                "--out",
+                str(s),
+                "--size",
+                "64x64",
+                "--fps",
+                "10",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert audio_seconds(s) == 0.0
 
 

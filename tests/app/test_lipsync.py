@@ -36,7 +36,11 @@ def test_video_import_fills_the_comparison_panel(window, qtbot):
     img = window.lip_panel.video_view.image
     assert img is not None and (img.width(), img.height()) == (640, 360)
     # the contour is drawn on the frame (green pixels that the raw frame does not have)
-    arr = np.frombuffer(img.constBits(), np.uint8).reshape(360, img.bytesPerLine())[:, :640 * 3].reshape(360, 640, 3)
+    arr = (
+        np.frombuffer(img.constBits(), np.uint8)
+        .reshape(360, img.bytesPerLine())[:, : 640 * 3]
+        .reshape(360, 640, 3)
+    )
     green = (arr[:, :, 1] > 200) & (arr[:, :, 0] < 80) & (arr[:, :, 2] < 80)
     assert green.sum() > 30
     # the 3D head next to it shows the same vertices as the main viewport, mouth driven by the lips

@@ -40,7 +40,9 @@ def test_bad_mesh_shows_an_error_and_the_window_stays_usable(window, tmp_path, q
     assert window.viewport.render_now() > 0
 
 
-def test_opening_a_missing_project_from_the_command_line_keeps_the_editor(qtbot, tmp_path, head_mesh):
+def test_opening_a_missing_project_from_the_command_line_keeps_the_editor(
+    qtbot, tmp_path, head_mesh
+):
     from nurbsface.app.main import create_window
 
     win = create_window(str(tmp_path / "missing.nface"))

@@ -82,12 +82,16 @@ def test_dragging_a_control_point_slides_it_over_the_skin(window, qtbot):
     before = ctl.muscles.control_points("zyg_test_l")[1].copy()
     # Pick on Skin went off with Finish: Ctrl+drag moves a control point
     assert not vp.pick_mode
-    QTest.mousePress(vp.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(start[0]), round(start[1])))
+    QTest.mousePress(
+        vp.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(start[0]), round(start[1]))
+    )
     assert vp._dragging == ("zyg_test_l", 1)
     for f in (0.3, 0.7, 1.0):
         p = start + f * (end - start)
         QTest.mouseMove(vp.plotter, QPoint(round(p[0]), round(p[1])))
-    QTest.mouseRelease(vp.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(end[0]), round(end[1])))
+    QTest.mouseRelease(
+        vp.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(end[0]), round(end[1]))
+    )
     cp = ctl.muscles.control_points("zyg_test_l")[1]
     vid = int(np.argmin(np.linalg.norm(ctl.rest - cp, axis=1)))
     assert np.allclose(cp, ctl.rest[vid])  # on a skin vertex
@@ -135,8 +139,10 @@ def test_landmark_picking_and_template_placement(window, qtbot):
     ctl = window.ctl
     lm = dict(ctl.mesh.landmarks)
     ctl._set_landmarks({})  # as for an imported mesh without landmarks
-    ctl.muscles.set_data({"format": "nurbsface-muscles", "muscles": []} | {
-        k: v for k, v in ctl.muscles.data().items() if k != "muscles"})
+    ctl.muscles.set_data(
+        {"format": "nurbsface-muscles", "muscles": []}
+        | {k: v for k, v in ctl.muscles.data().items() if k != "muscles"}
+    )
     assert ctl.muscles.names == []
     assert not window.au_panel.hint.isHidden() and "no muscles" in window.au_panel.hint.text()
     window.muscle_panel.btn_lm_pick.setChecked(True)
@@ -160,8 +166,9 @@ def test_imported_mesh_landmarks_picked_in_the_viewport_then_template(window, qt
     from tests.conftest import shared_file
 
     obj = shared_file("meshes/makehuman_head.obj")
-    marks = json.loads((Path(__file__).resolve().parents[1] / "data" / "makehuman_head.landmarks.json")
-                       .read_text())["landmarks"]
+    marks = json.loads(
+        (Path(__file__).resolve().parents[1] / "data" / "makehuman_head.landmarks.json").read_text()
+    )["landmarks"]
     ctl = window.ctl
     assert window.file_import_mesh(str(obj))
     assert ctl.mesh.n_vertices == 4727 and ctl.muscles.names == []
@@ -233,12 +240,16 @@ def test_dragging_a_sphincter_driven_point(window, qtbot):
     start = vp.world_to_display(before)[0]
     end = start + np.array([14.0, 10.0])
     n_cmds = ctl.undo_stack.count()
-    QTest.mousePress(vp.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(start[0]), round(start[1])))
+    QTest.mousePress(
+        vp.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(start[0]), round(start[1]))
+    )
     assert vp._dragging == (name, k)
     for f in (0.5, 1.0):
         p = start + f * (end - start)
         QTest.mouseMove(vp.plotter, QPoint(round(p[0]), round(p[1])))
-    QTest.mouseRelease(vp.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(end[0]), round(end[1])))
+    QTest.mouseRelease(
+        vp.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(end[0]), round(end[1]))
+    )
     cp = ctl.muscles.control_points(name)[k]
     assert not np.allclose(cp, before)
     vid = int(np.argmin(np.linalg.norm(ctl.rest - cp, axis=1)))

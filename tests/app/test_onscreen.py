@@ -16,8 +16,11 @@ def visible_interactors(win) -> list:
     from pyvistaqt import QtInteractor
 
     # a dock behind another tab is "visible" to Qt but parked outside the window: visibleRegion()
-    return [w for w in win.findChildren(QtInteractor)
-            if w.isVisible() and not w.visibleRegion().isEmpty() and w.width() > 20 and w.height() > 20]
+    return [
+        w
+        for w in win.findChildren(QtInteractor)
+        if w.isVisible() and not w.visibleRegion().isEmpty() and w.width() > 20 and w.height() > 20
+    ]
 
 
 def screen_pixels(widget) -> np.ndarray:
@@ -27,7 +30,9 @@ def screen_pixels(widget) -> np.ndarray:
     top_left = widget.mapToGlobal(QPoint(0, 0))
     screen = widget.screen()
     geo = screen.geometry()
-    pm = screen.grabWindow(0, top_left.x() - geo.x(), top_left.y() - geo.y(), widget.width(), widget.height())
+    pm = screen.grabWindow(
+        0, top_left.x() - geo.x(), top_left.y() - geo.y(), widget.width(), widget.height()
+    )
     img = pm.toImage().convertToFormat(QImage.Format_RGB888)
     w, h, bpl = img.width(), img.height(), img.bytesPerLine()
     arr = np.frombuffer(img.constBits(), np.uint8, count=bpl * h).reshape(h, bpl)[:, : 3 * w]
@@ -39,7 +44,9 @@ def assert_on_screen(win, qtbot, must_include: list) -> None:
     for m in must_include:
         assert m.plotter in views, f"{m} is not visible"
     for vp in views:
-        assert vp.ren_win.GetOffScreenRendering() == 0, f"{vp.objectName() or vp}: off-screen render window"
+        assert vp.ren_win.GetOffScreenRendering() == 0, (
+            f"{vp.objectName() or vp}: off-screen render window"
+        )
     for vp in views:
         vp._render()
     qtbot.wait(50)

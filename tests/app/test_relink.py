@@ -101,8 +101,14 @@ def test_relink_a_moved_video_and_a_moved_mesh(window, qtbot, tmp_path, monkeypa
     shutil.move(str(mesh_path), new_mesh)
     ctl.new_document()
     answers = {"Locate video": str(new_video), "Locate mesh": str(new_mesh)}
-    monkeypatch.setattr(QFileDialog, "getOpenFileName",
-                        lambda parent, title, *a, **k: (next(v for t, v in answers.items() if t.lower() in title.lower()), ""))
+    monkeypatch.setattr(
+        QFileDialog,
+        "getOpenFileName",
+        lambda parent, title, *a, **k: (
+            next(v for t, v in answers.items() if t.lower() in title.lower()),
+            "",
+        ),
+    )
     seen = {}
 
     def first(dlg):

@@ -38,7 +38,9 @@ def _tiny_obj(tmp_path):
 
 
 @pytest.mark.parametrize("action", ["import_mesh", "new", "open"])
-def test_replacing_actions_ask_and_cancel_keeps_the_work(window, qtbot, tmp_path, monkeypatch, action):
+def test_replacing_actions_ask_and_cancel_keeps_the_work(
+    window, qtbot, tmp_path, monkeypatch, action
+):
     ctl = window.ctl
     window.ask_on_close = True
     _edit(ctl)
@@ -49,7 +51,9 @@ def test_replacing_actions_ask_and_cancel_keeps_the_work(window, qtbot, tmp_path
         Project().save(other)
     target = {"import_mesh": _tiny_obj(tmp_path), "open": other}.get(action)
     monkeypatch.setattr(window, "_ask_path", lambda *a, **k: str(target) if target else None)
-    act = {"import_mesh": window.act_import_mesh, "new": window.act_new, "open": window.act_open}[action]
+    act = {"import_mesh": window.act_import_mesh, "new": window.act_new, "open": window.act_open}[
+        action
+    ]
     seen: list = []
     _answer(window, qtbot, "Cancel", seen)
     act.trigger()

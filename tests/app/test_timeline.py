@@ -30,7 +30,10 @@ def test_au_keyframe_then_playhead_matches_the_core_timeline(window):
     x = view.t_to_x(0.52)
     QTest.mouseClick(view, Qt.LeftButton, Qt.NoModifier, QPoint(round(x), 10))
     t = ctl.time
-    assert abs(t - 0.52) < 1.5 / ctl.timeline.fps and abs(t * ctl.timeline.fps - round(t * ctl.timeline.fps)) < 1e-9
+    assert (
+        abs(t - 0.52) < 1.5 / ctl.timeline.fps
+        and abs(t * ctl.timeline.fps - round(t * ctl.timeline.fps)) < 1e-9
+    )
     ctl.flush()
     # the core timeline's evaluation at that time...
     ev = ctl.timeline.evaluate(t, ctl.au_to_muscles)
@@ -97,7 +100,9 @@ def test_events_expression_key_pose_and_playback(window, qtbot):
     QTest.mousePress(view, Qt.LeftButton, Qt.NoModifier, QPoint(round(x0), y))
     QTest.mouseMove(view, QPoint(round(x0 + 0.2 * view.px_per_s), y))
     QTest.mouseMove(view, QPoint(round(x0 + 0.4 * view.px_per_s), y))
-    QTest.mouseRelease(view, Qt.LeftButton, Qt.NoModifier, QPoint(round(x0 + 0.4 * view.px_per_s), y))
+    QTest.mouseRelease(
+        view, Qt.LeftButton, Qt.NoModifier, QPoint(round(x0 + 0.4 * view.px_per_s), y)
+    )
     assert abs(ctl.timeline.events[0].start - 0.8) < 1.01 / ctl.timeline.fps
     assert ctl.undo_stack.count() == n + 1
     ctl.undo_stack.undo()
@@ -147,8 +152,13 @@ def _drag(view, start: QPointF, end: QPointF, steps: int = 4, mods=Qt.NoModifier
     QTest.mousePress(view, Qt.LeftButton, mods, start.toPoint())
     for k in range(1, steps + 1):
         f = k / steps
-        QTest.mouseMove(view, QPoint(round(start.x() + f * (end.x() - start.x())),
-                                     round(start.y() + f * (end.y() - start.y()))))
+        QTest.mouseMove(
+            view,
+            QPoint(
+                round(start.x() + f * (end.x() - start.x())),
+                round(start.y() + f * (end.y() - start.y())),
+            ),
+        )
     QTest.mouseRelease(view, Qt.LeftButton, mods, end.toPoint())
 
 
@@ -253,8 +263,23 @@ def _synthetic_lip_source():
     frames = []
     for i in range(50):
         o = 1.0 if 20 <= i < 30 else 0.0
-        frames.append(LipFrame(i, i / 25, True, w=60.0, h1=12.0, h2=14 + 6 * o, x_off=0.0, delta=0.0,
-                               skew=0.0, angle_deg=0.0, center=(320.0, 300.0), gap=18 * o, confidence=0.9))
+        frames.append(
+            LipFrame(
+                i,
+                i / 25,
+                True,
+                w=60.0,
+                h1=12.0,
+                h2=14 + 6 * o,
+                x_off=0.0,
+                delta=0.0,
+                skew=0.0,
+                angle_deg=0.0,
+                center=(320.0, 300.0),
+                gap=18 * o,
+                confidence=0.9,
+            )
+        )
     return LipSource(data=LipTrack("synthetic.mp4", 25.0, (640, 480), frames).to_dict())
 
 

@@ -11,8 +11,13 @@ from PySide6.QtTest import QTest
 
 def _inside(win, widget) -> bool:
     tl = widget.mapTo(win, QPoint(0, 0))
-    return (widget.isVisible() and tl.y() >= 0 and tl.y() + widget.height() <= win.height()
-            and tl.x() >= 0 and tl.x() + widget.width() <= win.width())
+    return (
+        widget.isVisible()
+        and tl.y() >= 0
+        and tl.y() + widget.height() <= win.height()
+        and tl.x() >= 0
+        and tl.x() + widget.width() <= win.width()
+    )
 
 
 @pytest.mark.parametrize("screen", [(1280, 720), (1366, 768)])

@@ -43,11 +43,17 @@ def golden_project(folder: Path):
     _, ms = _mesh_and_muscles()
     track = LipTrack.load(TRACK)
     dur = len(track.frames) / float(track.fps)
-    tracks = [Track("au", "12", [Keyframe(0.0, 0.0, "linear"), Keyframe(dur / 2, 0.8, "smooth")]),
-              Track("muscle", "corrugator_supercilii_l", [Keyframe(0.5, 0.6, "linear")])]
-    tl = Timeline(fps=float(track.fps), duration=dur, tracks=tracks,
-                  events=[AUEvent("1", 0.2, 0.6, 1.0, 1.6, 0.7)],
-                  lip_source=LipSource(data=track.to_dict()))
+    tracks = [
+        Track("au", "12", [Keyframe(0.0, 0.0, "linear"), Keyframe(dur / 2, 0.8, "smooth")]),
+        Track("muscle", "corrugator_supercilii_l", [Keyframe(0.5, 0.6, "linear")]),
+    ]
+    tl = Timeline(
+        fps=float(track.fps),
+        duration=dur,
+        tracks=tracks,
+        events=[AUEvent("1", 0.2, 0.6, 1.0, 1.6, 0.7)],
+        lip_source=LipSource(data=track.to_dict()),
+    )
     p = Project(muscles=ms.to_dict(), timeline=tl)
     path = Path(folder) / "golden.json"
     p.save(path)
@@ -75,11 +81,26 @@ def lipsync_report(folder: Path) -> dict:
     from tests.conftest import shared_file
 
     mesh, ms = _mesh_and_muscles()
-    run = render_lipsync(shared_file("video/single_face.mp4"), Path(folder) / "ls.mp4",
-                         track=LipTrack.load(TRACK), mesh=mesh, muscle_set=ms, head_size=96)
+    run = render_lipsync(
+        shared_file("video/single_face.mp4"),
+        Path(folder) / "ls.mp4",
+        track=LipTrack.load(TRACK),
+        mesh=mesh,
+        muscle_set=ms,
+        head_size=96,
+    )
     rep = run.report()
-    return {k: rep[k] for k in ("frames", "frames_with_lips", "neutral_video", "median_error",
-                                "per_frame", "gains")}
+    return {
+        k: rep[k]
+        for k in (
+            "frames",
+            "frames_with_lips",
+            "neutral_video",
+            "median_error",
+            "per_frame",
+            "gains",
+        )
+    }
 
 
 def glb_data(folder: Path) -> dict[str, np.ndarray]:
@@ -104,7 +125,9 @@ def glb_data(folder: Path) -> dict[str, np.ndarray]:
     for mi, mesh in enumerate(g.meshes):
         for pi, prim in enumerate(mesh.primitives):
             for ti, tgt in enumerate(prim.targets or []):
-                out[f"m{mi}p{pi}t{ti}"] = acc(tgt["POSITION"] if isinstance(tgt, dict) else tgt.POSITION)
+                out[f"m{mi}p{pi}t{ti}"] = acc(
+                    tgt["POSITION"] if isinstance(tgt, dict) else tgt.POSITION
+                )
         out[f"m{mi}names"] = np.array((mesh.extras or {}).get("targetNames", []))
     for ai, anim in enumerate(g.animations):
         for si, s in enumerate(anim.samplers):

@@ -108,7 +108,7 @@ def pick(path) -> dict[str, int]:
     zw = v[walk, 2]
     sub_i = next(i for i in range(1, len(walk) - 1) if zw[i] <= zw[i - 1] and zw[i] < zw[i + 1])
     top = sub_i + int(np.argmax(zw[sub_i:]))
-    lm["upper_lip_top"] = int(_sharpest_turn(v, walk[sub_i:top + 1]))
+    lm["upper_lip_top"] = int(_sharpest_turn(v, walk[sub_i : top + 1]))
     # walk down from the lower lip top along the outer profile
     low = [llt]
     while True:
@@ -119,7 +119,7 @@ def pick(path) -> dict[str, int]:
     z = v[low, 2]
     front = int(np.argmax(z[: len(z) // 2 + 1]))
     fold = next(i for i in range(front + 1, len(z) - 1) if z[i] <= z[i - 1] and z[i] < z[i + 1])
-    lm["lower_lip_bottom"] = int(_sharpest_turn(v, low[front:fold + 1]))
+    lm["lower_lip_bottom"] = int(_sharpest_turn(v, low[front : fold + 1]))
     chin_i = next(i for i in range(fold + 1, len(z) - 1) if z[i] >= z[i - 1] and z[i] > z[i + 1])
     lm["chin"] = int(low[chin_i])
     # eyes

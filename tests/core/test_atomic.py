@@ -91,8 +91,11 @@ def test_plan_refuses_before_any_work(tmp_path):
     (tmp_path / "d").mkdir()
     cases = [
         (dict(inputs=[tmp_path / "in.mp4"], force=True), tmp_path / "in.mp4", "is an input"),
-        (dict(inputs=[tmp_path / "d" / ".." / "in.mp4"], force=True), tmp_path / "in.mp4",
-         "is an input"),
+        (
+            dict(inputs=[tmp_path / "d" / ".." / "in.mp4"], force=True),
+            tmp_path / "in.mp4",
+            "is an input",
+        ),
         (dict(), tmp_path / "f", "already exists"),
         (dict(force=True), tmp_path / "d", "is a folder"),
         (dict(), tmp_path / "nodir" / "x.png", "does not exist"),
@@ -119,15 +122,19 @@ def test_plan_folder_only_adds_and_refuses_clashes(tmp_path):
     (d / "frame_00000.obj").write_text("old")
     with pytest.raises(OutputExistsError, match="frame_00000.obj"), OutputPlan() as plan:
         plan.folder(d, "frame_*.obj")
-    with pytest.raises(NurbsfaceError, match="would be overwritten"), \
-            OutputPlan(force=True, inputs=[d / "frame_00000.obj"]) as plan:
+    with (
+        pytest.raises(NurbsfaceError, match="would be overwritten"),
+        OutputPlan(force=True, inputs=[d / "frame_00000.obj"]) as plan,
+    ):
         plan.folder(d, "frame_*.obj")
     with OutputPlan(force=True, inputs=[d / "project.json"]) as plan:
         plan.folder(d, "frame_*.obj")
         for i in range(2):
             (plan.temp(d) / f"frame_{i:05d}.obj").write_text(f"new {i}")
     assert _names(d) == ["frame_00000.obj", "frame_00001.obj", "project.json"]
-    assert (d / "frame_00000.obj").read_text() == "new 0" and (d / "project.json").read_text() == "{}"
+    assert (d / "frame_00000.obj").read_text() == "new 0" and (
+        d / "project.json"
+    ).read_text() == "{}"
     assert _names(tmp_path) == ["proj"]
 
 
@@ -146,8 +153,10 @@ def test_messages_name_the_real_output(tmp_path):
         plan.file(out)
         raise NurbsfaceError(f"{plan.temp(out)}: could not encode the image")
     assert str(ei.value) == f"{out}: could not encode the image"
-    assert scrub_temp_names("/a/.x.glb.nf123-ab_c9.tmp.glb: Read-only file system") == \
-        "/a/x.glb: Read-only file system"
+    assert (
+        scrub_temp_names("/a/.x.glb.nf123-ab_c9.tmp.glb: Read-only file system")
+        == "/a/x.glb: Read-only file system"
+    )
 
 
 def test_stale_temporaries_of_dead_processes_are_removed(tmp_path):
@@ -156,8 +165,9 @@ def test_stale_temporaries_of_dead_processes_are_removed(tmp_path):
 
     from nurbsface.core.atomic import OutputPlan
 
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                          capture_output=True, text=True).stdout.strip()
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    ).stdout.strip()
     stale = tmp_path / f".x.csv.nf{dead}-abc123.tmp.csv"
     stale.write_text("half")
     mine = tmp_path / f".x.csv.nf{os.getpid()}-zzz.tmp.csv"  # a live process: left alone
@@ -184,7 +194,10 @@ def test_plan_checks_space_and_writability_up_front(tmp_path, monkeypatch):
     out = tmp_path / "x.glb"
     usage = collections.namedtuple("usage", "total used free")
     monkeypatch.setattr(atomic.shutil, "disk_usage", lambda p: usage(10**9, 10**9 - 1000, 1000))
-    with pytest.raises(NurbsfaceError, match=r"x\.glb: not enough free space"), OutputPlan() as plan:
+    with (
+        pytest.raises(NurbsfaceError, match=r"x\.glb: not enough free space"),
+        OutputPlan() as plan,
+    ):
         plan.file(out)
     monkeypatch.undo()
 

@@ -37,7 +37,11 @@ def cut(src: Path, dst: Path, n: int) -> Path:
         vs = inp.streams.video[0]
         rate = Fraction(vs.average_rate or 25).limit_denominator(1001)
         ost = out.add_stream("libx264", rate=rate)
-        ost.width, ost.height, ost.pix_fmt = vs.codec_context.width, vs.codec_context.height, "yuv420p"
+        ost.width, ost.height, ost.pix_fmt = (
+            vs.codec_context.width,
+            vs.codec_context.height,
+            "yuv420p",
+        )
         ost.options = {"crf": "12"}
         for i, fr in enumerate(inp.decode(vs)):
             if i >= n:
@@ -98,7 +102,10 @@ def test_find_videos_mirrors_layout_lists_and_refuses_clashes(tmp_path):
     (out / "sub" / "old.lipsync.mp4").write_bytes(b"\0")
     items = B.find_videos([tmp_path / "in", lst], out_dir=out)
     assert [(i.path.relative_to(tmp_path).as_posix(), i.rel) for i in items] == [
-        ("in/a.mp4", "a"), ("in/x/b.MOV", "x/b"), ("other/c.mp4", "c")]
+        ("in/a.mp4", "a"),
+        ("in/x/b.MOV", "x/b"),
+        ("other/c.mp4", "c"),
+    ]
     (tmp_path / "in" / "a.mov").write_bytes(b"\0")
     with pytest.raises(NurbsfaceError, match="same outputs"):
         B.find_videos([tmp_path / "in"], out_dir=out)
@@ -147,20 +154,42 @@ def test_batch_isolates_bad_videos_and_resumes(cluster, clips, tmp_path):
     assert not list(out.glob("noface*")) and not list(out.glob("corrupt*"))  # nothing for failures
     assert not _temps(out)
     # the CLI on the same cluster: the two done videos are skipped, the two failed redone
-    rc = cli_main(["batch", str(clips), "--out-dir", str(out), "--csv",
-                   "--scheduler", cluster.scheduler.address, "--quiet"])
+    rc = cli_main(
+        [
+            "batch",
+            str(clips),
+            "--out-dir",
+            str(out),
+            "--csv",
+            "--scheduler",
+            cluster.scheduler.address,
+            "--quiet",
+        ]
+    )
     assert rc == 2
     rows = _rows(out)
     assert len(rows) == 6 and sorted(r["rel"] for r in rows[4:]) == ["corrupt", "noface"]
     summ = json.loads((out / B.SUMMARY_JSON).read_text())
     assert summ["videos"] == 4 and summ["failed"] == 2
-    assert [r["status"] for r in summ["rows"]] == ["failed", "failed", "done", "done"]  # worst first
+    assert [r["status"] for r in summ["rows"]] == [
+        "failed",
+        "failed",
+        "done",
+        "done",
+    ]  # worst first
     assert {r["rel"]: r["this_run"] for r in summ["rows"]}["a/one"] is False
     # the good videos only (a list file), options changed (no CSV): both redone, exit 0
     good = clips / "good.txt"
     good.write_text("a/one.mp4\nb/deep/two.mp4\n")
-    args = ["batch", str(good), "--out-dir", str(out), "--scheduler", cluster.scheduler.address,
-            "--quiet"]
+    args = [
+        "batch",
+        str(good),
+        "--out-dir",
+        str(out),
+        "--scheduler",
+        cluster.scheduler.address,
+        "--quiet",
+    ]
     assert cli_main(args) == 0
     assert sorted(r["rel"] for r in _rows(out)[6:]) == ["a/one", "b/deep/two"]
     # a changed input (its mtime) is redone, the other skipped
@@ -178,11 +207,24 @@ def test_outputs_match_single_video_lips(cluster, clips, tmp_path):
     src = clips / "a" / "one.mp4"
     ref = tmp_path / "ref"
     ref.mkdir()
-    assert cli_main(["lips", str(src), "--out", str(ref / "one.json"), "--csv",
-                     str(ref / "one.csv"), "--quiet"]) == 0
+    assert (
+        cli_main(
+            [
+                "lips",
+                str(src),
+                "--out",
+                str(ref / "one.json"),
+                "--csv",
+                str(ref / "one.csv"),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     out = tmp_path / "out"
-    res = B.run_batch(B.find_videos([src]), out, cluster,
-                      options=B.BatchOptions(jobs=("lips",), csv=True))
+    res = B.run_batch(
+        B.find_videos([src]), out, cluster, options=B.BatchOptions(jobs=("lips",), csv=True)
+    )
     assert res.rows[0]["status"] == "done"
     assert (out / "one.lips.json").read_bytes() == (ref / "one.json").read_bytes()
     assert (out / "one.lips.csv").read_bytes() == (ref / "one.csv").read_bytes()
@@ -220,18 +262,39 @@ def test_all_jobs_match_the_single_video_commands(cluster, clips, tmp_path):
     src = tmp_path / "in" / "clip.mp4"
     cut(clips / "a" / "one.mp4", src, 3)
     out = tmp_path / "out"
-    res = B.run_batch(B.find_videos([src]), out, cluster,
-                      options=B.BatchOptions(jobs=JOBS_ALL, head_size=96))
+    res = B.run_batch(
+        B.find_videos([src]), out, cluster, options=B.BatchOptions(jobs=JOBS_ALL, head_size=96)
+    )
     row = res.rows[0]
     assert row["status"] == "done", row["error"]
     assert set(row["figures"]["fidelity_median"]) == {"w", "h1", "h2", "gap"}
     # the single-video commands, writing beside the batch's outputs (projects store relative paths)
-    assert cli_main(["lipsync", str(src), "--out", str(out / "ref.mp4"), "--report",
-                     str(out / "ref.json"), "--head-size", "96", "--quiet"]) == 0
-    assert cli_main(["new", str(out / "ref.project.json"), "--video", str(src), "--bake",
-                     "--quiet"]) == 0
-    assert cli_main(["export", str(out / "ref.project.json"), "--glb", str(out / "ref.glb"),
-                     "--quiet"]) == 0
+    assert (
+        cli_main(
+            [
+                "lipsync",
+                str(src),
+                "--out",
+                str(out / "ref.mp4"),
+                "--report",
+                str(out / "ref.json"),
+                "--head-size",
+                "96",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
+    assert (
+        cli_main(["new", str(out / "ref.project.json"), "--video", str(src), "--bake", "--quiet"])
+        == 0
+    )
+    assert (
+        cli_main(
+            ["export", str(out / "ref.project.json"), "--glb", str(out / "ref.glb"), "--quiet"]
+        )
+        == 0
+    )
     # the MP4 to within one grey level: `nurbsface lipsync` run twice no longer gives the same
     # bytes (its render/encode differs by +-1 at a few pixels), so frames are compared decoded
     a_frames, b_frames = _frames(out / "clip.lipsync.mp4"), _frames(out / "ref.mp4")
@@ -265,17 +328,33 @@ def _frames(path: Path) -> list:
 
 def test_killed_batch_resumes_with_only_the_unfinished(cluster, clips, tmp_path):
     corpus = tmp_path / "corpus"
-    base = [cut(shared_file("video/single_face.mp4"), tmp_path / "s.mp4", 20),
-            cut(shared_file("video/speakers/VideoReTalking_face5.mp4"), tmp_path / "v.mp4", 20)]
+    base = [
+        cut(shared_file("video/single_face.mp4"), tmp_path / "s.mp4", 20),
+        cut(shared_file("video/speakers/VideoReTalking_face5.mp4"), tmp_path / "v.mp4", 20),
+    ]
     names = [f"clip{i:02d}" for i in range(10)]
     for i, n in enumerate(names):
         (corpus / n[:5]).mkdir(parents=True, exist_ok=True)
         shutil.copyfile(base[i % 2], corpus / n[:5] / f"{n}.mp4")
     out = tmp_path / "out"
     env = dict(os.environ, OMP_NUM_THREADS="1", PYTHONPATH=str(ROOT))
-    proc = subprocess.Popen([sys.executable, "-m", "nurbsface.app.cli", "batch", str(corpus),
-                             "--out-dir", str(out), "--workers", "2", "--quiet"],
-                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "nurbsface.app.cli",
+            "batch",
+            str(corpus),
+            "--out-dir",
+            str(out),
+            "--workers",
+            "2",
+            "--quiet",
+        ],
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     manifest = out / B.MANIFEST_NAME
     t = time.perf_counter()
     while time.perf_counter() - t < 90 and proc.poll() is None:
@@ -295,12 +374,22 @@ def test_killed_batch_resumes_with_only_the_unfinished(cluster, clips, tmp_path)
         json.loads(p.read_text())
     with open(manifest, "ab") as fh:  # and the client died while writing a row
         fh.write(b'{"format": "nurbsface-batch-row", "rel": "clip0')
-    rc = cli_main(["batch", str(corpus), "--out-dir", str(out),
-                   "--scheduler", cluster.scheduler.address, "--quiet"])
+    rc = cli_main(
+        [
+            "batch",
+            str(corpus),
+            "--out-dir",
+            str(out),
+            "--scheduler",
+            cluster.scheduler.address,
+            "--quiet",
+        ]
+    )
     assert rc == 0
-    after = _rows(out)[len(before):]
-    assert sorted(r["rel"] for r in after) == sorted(f"{n[:5]}/{n}" for n in names
-                                                     if f"{n[:5]}/{n}" not in done_before)
+    after = _rows(out)[len(before) :]
+    assert sorted(r["rel"] for r in after) == sorted(
+        f"{n[:5]}/{n}" for n in names if f"{n[:5]}/{n}" not in done_before
+    )
     assert all(r["status"] == "done" for r in after)
     assert {r: (out / f"{r}.lips.json").stat().st_mtime_ns for r in done_before} == stamps
     assert not _temps(out)

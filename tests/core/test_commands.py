@@ -29,7 +29,14 @@ from nurbsface.core.errors import NurbsfaceError
 from nurbsface.core.timeline import AUEvent, Keyframe, LipSource, Timeline, TimelineError, Track
 
 #: the smallest valid embedded lip track (no frames)
-TINY_TRACK = {"format": "nurbsface-liptrack", "version": 1, "video": "clip.mp4", "fps": 25.0, "frame_size": [64, 48], "frames": []}
+TINY_TRACK = {
+    "format": "nurbsface-liptrack",
+    "version": 1,
+    "video": "clip.mp4",
+    "fps": 25.0,
+    "frame_size": [64, 48],
+    "frames": [],
+}
 
 pytestmark = pytest.mark.filterwarnings("error::RuntimeWarning")
 
@@ -45,11 +52,16 @@ def timeline_state(tl: Timeline):
 
 
 def make_timeline() -> Timeline:
-    return Timeline(fps=25, duration=4, tracks=[
-        Track("au", "12", [Keyframe(0, 0), Keyframe(1, 0.8), Keyframe(2, 0.2, "linear")]),
-        Track("muscle", "jaw", [Keyframe(0.5, 0.1, "constant"), Keyframe(1.5, 0.6)]),
-    ], events=[AUEvent("6", 0.5, 1.0, 1.5, 2.0, 0.7)],
-        lip_source=LipSource(data=TINY_TRACK, enabled=True))
+    return Timeline(
+        fps=25,
+        duration=4,
+        tracks=[
+            Track("au", "12", [Keyframe(0, 0), Keyframe(1, 0.8), Keyframe(2, 0.2, "linear")]),
+            Track("muscle", "jaw", [Keyframe(0.5, 0.1, "constant"), Keyframe(1.5, 0.6)]),
+        ],
+        events=[AUEvent("6", 0.5, 1.0, 1.5, 2.0, 0.7)],
+        lip_source=LipSource(data=TINY_TRACK, enabled=True),
+    )
 
 
 # --- stack ----------------------------------------------------------------------------------
@@ -248,11 +260,14 @@ def run_roundtrip(tl: Timeline, commands):
 
 def test_add_keyframe_roundtrip_creates_and_replaces():
     tl = make_timeline()
-    _, before, after = run_roundtrip(tl, [
-        AddKeyframe(tl, "au", "12", Keyframe(1.5, 0.4)),
-        AddKeyframe(tl, "au", "12", Keyframe(1.0, 0.3, "linear")),  # replaces the key at 1.0
-        AddKeyframe(tl, "au", "25", Keyframe(0.0, 1.0)),  # creates the track
-    ])
+    _, before, after = run_roundtrip(
+        tl,
+        [
+            AddKeyframe(tl, "au", "12", Keyframe(1.5, 0.4)),
+            AddKeyframe(tl, "au", "12", Keyframe(1.0, 0.3, "linear")),  # replaces the key at 1.0
+            AddKeyframe(tl, "au", "25", Keyframe(0.0, 1.0)),  # creates the track
+        ],
+    )
     assert tl.track("au", "12").key_at(1.0) == Keyframe(1.0, 0.3, "linear")
     assert tl.find_track("au", "25") is not None
     assert len(after["tracks"]) == len(before["tracks"]) + 1
@@ -296,17 +311,20 @@ def test_delete_interp_track_event_commands_roundtrip():
     tl = make_timeline()
     ev = tl.events[0]
     new_event = AUEvent("1", 0.0, 0.1, 0.2, 0.3, 1.0)
-    run_roundtrip(tl, [
-        DeleteKeyframe(tl, "au", "12", 2.0),
-        SetInterpolation(tl, "au", "12", "constant"),
-        SetInterpolation(tl, "muscle", "jaw", "linear", times=[1.5]),
-        AddTrack(tl, Track("muscle", "mentalis", [Keyframe(0, 0.2)])),
-        RemoveTrack(tl, "au", "12"),
-        AddEvent(tl, new_event),
-        EditEvent(tl, ev, intensity=0.3, end=3.0),
-        RemoveEvent(tl, new_event),
-        SetLipSource(tl, None),
-    ])
+    run_roundtrip(
+        tl,
+        [
+            DeleteKeyframe(tl, "au", "12", 2.0),
+            SetInterpolation(tl, "au", "12", "constant"),
+            SetInterpolation(tl, "muscle", "jaw", "linear", times=[1.5]),
+            AddTrack(tl, Track("muscle", "mentalis", [Keyframe(0, 0.2)])),
+            RemoveTrack(tl, "au", "12"),
+            AddEvent(tl, new_event),
+            EditEvent(tl, ev, intensity=0.3, end=3.0),
+            RemoveEvent(tl, new_event),
+            SetLipSource(tl, None),
+        ],
+    )
 
 
 def test_remove_track_undo_restores_position_and_signals():
@@ -348,8 +366,10 @@ def test_bake_lip_track_replaces_atomically_and_undoes():
     tl = make_timeline()
     changed = []
     tl.changed.connect(lambda: changed.append(1))
-    baked = [Track("muscle", "jaw", [Keyframe(0, 0.0), Keyframe(1, 1.0)]),
-             Track("muscle", "orbicularis_oris", [Keyframe(0, 0.5)])]
+    baked = [
+        Track("muscle", "jaw", [Keyframe(0, 0.0), Keyframe(1, 1.0)]),
+        Track("muscle", "orbicularis_oris", [Keyframe(0, 0.5)]),
+    ]
     st, before, after = run_roundtrip(tl, [BakeLipTrack(tl, baked)])
     assert len(changed) == 3  # one 'changed' per do / undo / redo, not one per track
     assert tl.lip_source.enabled is False
@@ -443,14 +463,36 @@ from hypothesis import strategies as st  # noqa: E402
 
 def _random_command(data, tl: Timeline):
     tracks = [t for t in tl.tracks]
-    kind = data.draw(st.sampled_from(["add", "move", "delete", "interp", "add_track", "remove_track",
-                                      "add_event", "edit_event", "remove_event", "bake"]))
+    kind = data.draw(
+        st.sampled_from(
+            [
+                "add",
+                "move",
+                "delete",
+                "interp",
+                "add_track",
+                "remove_track",
+                "add_event",
+                "edit_event",
+                "remove_event",
+                "bake",
+            ]
+        )
+    )
     time_ = st.integers(0, 40).map(lambda i: i / 10)
     if kind == "add" or not tracks and kind in ("move", "delete", "interp", "remove_track"):
         target = data.draw(st.sampled_from(["12", "26", "jaw"]))
         k = "muscle" if target == "jaw" else "au"
-        return AddKeyframe(tl, k, target, Keyframe(data.draw(time_), data.draw(st.floats(0, 1)),
-                                                    data.draw(st.sampled_from(["constant", "linear", "smooth"]))))
+        return AddKeyframe(
+            tl,
+            k,
+            target,
+            Keyframe(
+                data.draw(time_),
+                data.draw(st.floats(0, 1)),
+                data.draw(st.sampled_from(["constant", "linear", "smooth"])),
+            ),
+        )
     if kind in ("move", "delete", "interp"):
         tr = data.draw(st.sampled_from(tracks))
         if not len(tr):
@@ -458,12 +500,23 @@ def _random_command(data, tl: Timeline):
         key = data.draw(st.sampled_from(tr.keys))
         if kind == "move":
             free = [t / 10 for t in range(41) if tr.key_at(t / 10) is None or t / 10 == key.time]
-            return MoveKeyframe(tl, tr.target_kind, tr.target, key.time, data.draw(st.sampled_from(free)),
-                                data.draw(st.floats(0, 1)))
+            return MoveKeyframe(
+                tl,
+                tr.target_kind,
+                tr.target,
+                key.time,
+                data.draw(st.sampled_from(free)),
+                data.draw(st.floats(0, 1)),
+            )
         if kind == "delete":
             return DeleteKeyframe(tl, tr.target_kind, tr.target, key.time)
-        return SetInterpolation(tl, tr.target_kind, tr.target, data.draw(st.sampled_from(["constant", "linear", "smooth"])),
-                                times=[key.time])
+        return SetInterpolation(
+            tl,
+            tr.target_kind,
+            tr.target,
+            data.draw(st.sampled_from(["constant", "linear", "smooth"])),
+            times=[key.time],
+        )
     if kind == "add_track":
         name = f"m{data.draw(st.integers(0, 5))}"
         if tl.find_track("muscle", name) is not None:
@@ -477,11 +530,18 @@ def _random_command(data, tl: Timeline):
         return AddEvent(tl, AUEvent("12", s, s + 0.1, s + 0.5, s + 0.9, data.draw(st.floats(0, 1))))
     if kind == "edit_event":
         ev = data.draw(st.sampled_from(tl.events))
-        return EditEvent(tl, ev, intensity=data.draw(st.floats(0, 1)), end=ev.end + data.draw(st.floats(0, 1)))
+        return EditEvent(
+            tl, ev, intensity=data.draw(st.floats(0, 1)), end=ev.end + data.draw(st.floats(0, 1))
+        )
     if kind == "remove_event":
         return RemoveEvent(tl, data.draw(st.sampled_from(tl.events)))
-    return BakeLipTrack(tl, [Track("muscle", "jaw", [Keyframe(0, 0.1), Keyframe(2, 0.9)]),
-                             Track("muscle", "m9", [Keyframe(1, 0.3)])])
+    return BakeLipTrack(
+        tl,
+        [
+            Track("muscle", "jaw", [Keyframe(0, 0.1), Keyframe(2, 0.9)]),
+            Track("muscle", "m9", [Keyframe(1, 0.3)]),
+        ],
+    )
 
 
 @settings(max_examples=60, deadline=None)

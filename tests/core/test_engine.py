@@ -18,9 +18,23 @@ def _track(n=60, fps=25.0) -> LipTrack:
     frames = []
     for i in range(n):
         o = max(0.0, np.sin(i / 6.0))
-        frames.append(LipFrame(i, i / fps, i % 9 != 4, w=60 + 6 * o + rng.normal(0, 0.3), h1=12.0,
-                               h2=14 + 5 * o, x_off=0.0, delta=0.0, skew=0.0, angle_deg=0.0,
-                               center=(320.0, 300.0), gap=16 * o, confidence=0.9))
+        frames.append(
+            LipFrame(
+                i,
+                i / fps,
+                i % 9 != 4,
+                w=60 + 6 * o + rng.normal(0, 0.3),
+                h1=12.0,
+                h2=14 + 5 * o,
+                x_off=0.0,
+                delta=0.0,
+                skew=0.0,
+                angle_deg=0.0,
+                center=(320.0, 300.0),
+                gap=16 * o,
+                confidence=0.9,
+            )
+        )
     return LipTrack("synthetic.mp4", fps, (640, 480), frames)
 
 

@@ -38,17 +38,29 @@ def validate():
         pytest.skip("Node.js is not installed: cannot run the Khronos glTF-Validator")
     if not all((TOOLS / "node_modules" / m).is_dir() for m in ("gltf-validator", "three")):
         assert npm is not None, "node is present but npm is not: cannot install gltf-validator"
-        r = subprocess.run([npm, "ci", "--prefix", str(TOOLS), "--no-audit", "--no-fund"],
-                           capture_output=True, text=True, timeout=300)
+        r = subprocess.run(
+            [npm, "ci", "--prefix", str(TOOLS), "--no-audit", "--no-fund"],
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert r.returncode == 0, f"npm ci failed:\n{r.stdout}\n{r.stderr}"
 
     def run(path: Path) -> dict:
-        r = subprocess.run([node, str(TOOLS / "validate_gltf.mjs"), str(path)], capture_output=True,
-                           text=True, timeout=120, cwd=TOOLS)
+        r = subprocess.run(
+            [node, str(TOOLS / "validate_gltf.mjs"), str(path)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=TOOLS,
+        )
         assert r.returncode == 0, r.stderr
         rep = json.loads(r.stdout)
-        msgs = [f"{m['code']} {m.get('pointer')}: {m['message']}" for m in rep["issues"]["messages"]
-                if m["severity"] == 0]
+        msgs = [
+            f"{m['code']} {m.get('pointer')}: {m['message']}"
+            for m in rep["issues"]["messages"]
+            if m["severity"] == 0
+        ]
         assert rep["issues"]["numErrors"] == 0, "glTF-Validator errors:\n" + "\n".join(msgs[:20])
         return rep
 
@@ -62,8 +74,13 @@ def three_read(validate):
     node = shutil.which("node")
 
     def run(path: Path) -> dict:
-        r = subprocess.run([node, str(TOOLS / "three_read.mjs"), str(path)], capture_output=True,
-                           text=True, timeout=120, cwd=TOOLS)
+        r = subprocess.run(
+            [node, str(TOOLS / "three_read.mjs"), str(path)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=TOOLS,
+        )
         assert r.returncode == 0, f"three.js could not load {path}: {r.stderr}"
         return json.loads(r.stdout)
 
@@ -87,7 +104,9 @@ def test_three_js_reads_names_targets_and_animation(builtin_scene, lip_scene, th
     res = E.export_glb(lip_scene, out)
     d = three_read(out)
     head = next(m for m in d["meshes"] if re.fullmatch(r"head(_1)?", m["name"]))
-    assert head["morphTargets"] == res["targets"] and "AU12 Lip corner puller" in head["morphTargets"]
+    assert (
+        head["morphTargets"] == res["targets"] and "AU12 Lip corner puller" in head["morphTargets"]
+    )
     assert d["animations"][0]["duration"] == pytest.approx((N_FRAMES - 1) / FPS, abs=1e-4)
 
 
@@ -100,8 +119,9 @@ def _tiny_glb(path: Path, wrong_max: bool) -> None:
     if wrong_max:
         b.gltf.accessors[acc].max = [2.0, 1.0, 0.0]
     ind = b.accessor(np.array([0, 1, 2], np.uint16), "SCALAR", 5123, target=34963)
-    b.gltf.meshes.append(g.Mesh(primitives=[g.Primitive(attributes=g.Attributes(POSITION=acc),
-                                                         indices=ind)]))
+    b.gltf.meshes.append(
+        g.Mesh(primitives=[g.Primitive(attributes=g.Attributes(POSITION=acc), indices=ind)])
+    )
     b.gltf.scenes[0].nodes = [b.node(mesh=0)]
     path.write_bytes(b.to_bytes())
 
@@ -142,8 +162,11 @@ def _accessor(gltf, blob: bytes, i: int) -> np.ndarray:
         start = (bv.byteOffset or 0) + (off or 0)
         return np.frombuffer(blob, dtype, count * n, start).reshape(count, n)
 
-    out = (view(a.bufferView, a.byteOffset, a.count, dt, ncomp).astype(float)
-           if a.bufferView is not None else np.zeros((a.count, ncomp)))
+    out = (
+        view(a.bufferView, a.byteOffset, a.count, dt, ncomp).astype(float)
+        if a.bufferView is not None
+        else np.zeros((a.count, ncomp))
+    )
     if a.sparse is not None:
         s = a.sparse
         idt = {5125: np.uint32, 5123: np.uint16, 5121: np.uint8}[s.indices.componentType]
@@ -168,8 +191,12 @@ def _skin_targets(g, blob):
     """(neutral (k, 3), targets (K, k, 3)) of the head mesh's skin primitive, model units."""
     prim = next(p for p in _head(g).primitives if p.targets)
     pos = _accessor(g, blob, prim.attributes.POSITION)
-    tg = np.stack([_accessor(g, blob, t["POSITION"] if isinstance(t, dict) else t.POSITION)
-                   for t in prim.targets])
+    tg = np.stack(
+        [
+            _accessor(g, blob, t["POSITION"] if isinstance(t, dict) else t.POSITION)
+            for t in prim.targets
+        ]
+    )
     return pos, tg
 
 
@@ -194,10 +221,25 @@ def _lip_track(n: int = N_FRAMES) -> LipTrack:
     frames = []
     for i in range(n):
         s = np.sin(2 * np.pi * i / n)
-        frames.append(LipFrame(i, i / FPS, i != 5, w=60 * (1 + 0.12 * s), h1=12 + 3 * s,
-                               h2=14 + 5 * max(s, 0), x_off=0.5 * s, delta=0.1 * s, skew=0.0,
-                               angle_deg=0.0, center=(320.0, 300.0), gap=max(0.0, 9 * s),
-                               confidence=0.9) if i != 5 else LipFrame(i, i / FPS, False))
+        frames.append(
+            LipFrame(
+                i,
+                i / FPS,
+                i != 5,
+                w=60 * (1 + 0.12 * s),
+                h1=12 + 3 * s,
+                h2=14 + 5 * max(s, 0),
+                x_off=0.5 * s,
+                delta=0.1 * s,
+                skew=0.0,
+                angle_deg=0.0,
+                center=(320.0, 300.0),
+                gap=max(0.0, 9 * s),
+                confidence=0.9,
+            )
+            if i != 5
+            else LipFrame(i, i / FPS, False)
+        )
     return LipTrack(video="synthetic.mp4", fps=FPS, frame_size=(640, 480), frames=frames)
 
 
@@ -205,14 +247,20 @@ def _lip_track(n: int = N_FRAMES) -> LipTrack:
 def lip_scene():
     """A lip-sync project: a synthetic lip track (one frame without lips) driving the mouth
     through the shipped gains, plus an AU 12 event and an AU 1 keyframe track."""
-    tl = Timeline(fps=FPS, duration=N_FRAMES / FPS,
-                  events=[AUEvent("12", 0.08, 0.2, 0.36, 0.5, 0.8)],
-                  tracks=[Track("au", "1", [Keyframe(0.0, 0.0), Keyframe(0.3, 1.0, "linear"),
-                                            Keyframe(0.6, 0.2)])],
-                  lip_source=LipSource(data=_lip_track().to_dict()))
+    tl = Timeline(
+        fps=FPS,
+        duration=N_FRAMES / FPS,
+        events=[AUEvent("12", 0.08, 0.2, 0.36, 0.5, 0.8)],
+        tracks=[
+            Track("au", "1", [Keyframe(0.0, 0.0), Keyframe(0.3, 1.0, "linear"), Keyframe(0.6, 0.2)])
+        ],
+        lip_source=LipSource(data=_lip_track().to_dict()),
+    )
     p = Project(timeline=tl, gains=L.default_gains(), render=RenderSettings(size=(96, 96), fps=FPS))
     scene = Scene.from_project(p)
-    assert scene.lip_result is not None and any(a.max() > 0.05 for a in scene.lip_result.activations.values())
+    assert scene.lip_result is not None and any(
+        a.max() > 0.05 for a in scene.lip_result.activations.values()
+    )
     return scene
 
 
@@ -271,7 +319,9 @@ def test_lipsync_glb_au_rig_and_baked(lip_scene, validate, tmp_path):
     k = res["rig_error"]["worst_frame"]
     approx = pos + np.tensordot(w[k], tg, axes=1)
     exact = sc.vertices_at(times[k])[vid]
-    assert np.linalg.norm(approx - exact, axis=1).max() == pytest.approx(res["rig_error"]["max_mm"], rel=1e-3)
+    assert np.linalg.norm(approx - exact, axis=1).max() == pytest.approx(
+        res["rig_error"]["max_mm"], rel=1e-3
+    )
 
     res_b = E.export_glb(sc, tmp_path / "baked.glb", baked=True)
     validate(tmp_path / "baked.glb")
@@ -290,18 +340,25 @@ def test_lipsync_glb_au_rig_and_baked(lip_scene, validate, tmp_path):
     assert len(_head(gc).extras["targetNames"]) <= 8
     pos, tg = _skin_targets(gc, bc)
     t, w = _keys(gc, bc)
-    errs = [np.linalg.norm(pos + np.tensordot(w[k], tg, axes=1) - sc.vertices_at(times[k])[vid],
-                           axis=1).max() for k in range(N_FRAMES)]
+    errs = [
+        np.linalg.norm(
+            pos + np.tensordot(w[k], tg, axes=1) - sc.vertices_at(times[k])[vid], axis=1
+        ).max()
+        for k in range(N_FRAMES)
+    ]
     np.testing.assert_allclose(errs, res_c["baked_error"]["per_frame_max_mm"], atol=2e-3)
     assert max(errs) > 0.01  # not every frame is a sample ...
-    assert res_c["baked_error"]["max_mm"] < 0.25 * res["rig_error"]["max_mm"]  # ... still far better
+    assert (
+        res_c["baked_error"]["max_mm"] < 0.25 * res["rig_error"]["max_mm"]
+    )  # ... still far better
 
 
 def test_rig_error_zero_where_the_rig_is_exact(builtin_scene):
     """A single AU at intensity 1 is exactly its target; at 0.5 the muscles are not linear."""
     sc = builtin_scene
-    sc.project.timeline.add_track(Track("au", "12", [Keyframe(0.0, 1.0, "constant"),
-                                                     Keyframe(0.08, 0.5, "constant")]))
+    sc.project.timeline.add_track(
+        Track("au", "12", [Keyframe(0.0, 1.0, "constant"), Keyframe(0.08, 0.5, "constant")])
+    )
     try:
         e = E.rig_error(sc, [0.0, 0.04, 0.08])
         e_half = E.rig_error(sc, [0.0, 0.04, 0.08], levels=(0.5,))  # an in-between at 0.5
@@ -341,13 +398,16 @@ def test_csv_columns_rows_and_lip_parameters(lip_scene, tmp_path):
     assert {f"AU{a}" for a in sc.facs.aus} <= set(cols) and set(sc.muscles.names) <= set(cols)
     lips = [c for c in cols if c.startswith("lip_") and c[4:] in E.lip_csv_columns(_lip_track())]
     assert lips[:6] == ["lip_w", "lip_h1", "lip_h2", "lip_x_off", "lip_delta", "lip_gap"]
-    assert cols[-len(lips):] == lips  # the shape measures it has (lift, thickness) after them
+    assert cols[-len(lips) :] == lips  # the shape measures it has (lift, thickness) after them
     times = sc.frame_times()
     au12 = sc.au_values_many(times)["12"]
     np.testing.assert_allclose([float(r["AU12"]) for r in rows], au12, atol=1e-5)
     acts = sc.activations_many(times)
-    np.testing.assert_allclose([float(r["orbicularis_oris"]) for r in rows],
-                               [a.get("orbicularis_oris", 0.0) for a in acts], atol=1e-5)
+    np.testing.assert_allclose(
+        [float(r["orbicularis_oris"]) for r in rows],
+        [a.get("orbicularis_oris", 0.0) for a in acts],
+        atol=1e-5,
+    )
     track = _lip_track()
     assert rows[5]["lip_w"] == ""  # no lips in frame 5
     assert float(rows[3]["lip_w"]) == pytest.approx(track.frames[3].w, rel=1e-5)
@@ -401,10 +461,12 @@ def _stop_after(n: int):
 
 @pytest.mark.parametrize("kind", ["glb", "csv", "obj", "png"])
 def test_failure_mid_export_leaves_nothing(lip_scene, tmp_path, kind):
-    fn = {"glb": lambda p, **k: E.export_glb(lip_scene, p, baked=True, **k),
-          "csv": lambda p, **k: E.export_csv(lip_scene, p, **k),
-          "obj": lambda p, **k: E.export_obj_sequence(lip_scene, p, **k),
-          "png": lambda p, **k: E.export_png_sequence(lip_scene, p, size=(32, 32), fps=FPS / 4, **k)}[kind]
+    fn = {
+        "glb": lambda p, **k: E.export_glb(lip_scene, p, baked=True, **k),
+        "csv": lambda p, **k: E.export_csv(lip_scene, p, **k),
+        "obj": lambda p, **k: E.export_obj_sequence(lip_scene, p, **k),
+        "png": lambda p, **k: E.export_png_sequence(lip_scene, p, size=(32, 32), fps=FPS / 4, **k),
+    }[kind]
     out = tmp_path / f"out.{kind}"
     with pytest.raises(Cancelled):
         fn(out, progress=_stop_after(2))
@@ -439,15 +501,29 @@ def test_export_command_several_outputs_and_refusal(tmp_path, capsys, validate):
     from nurbsface.app.cli import main
 
     glb, csv_path = tmp_path / "e.glb", tmp_path / "e.csv"
-    rc = main(["export", "builtin", "--glb", str(glb), "--expressions", "--csv", str(csv_path),
-               "--fps", "5", "--quiet"])
+    rc = main(
+        [
+            "export",
+            "builtin",
+            "--glb",
+            str(glb),
+            "--expressions",
+            "--csv",
+            str(csv_path),
+            "--fps",
+            "5",
+            "--quiet",
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     assert "8 morph targets" in capsys.readouterr().out
     validate(glb)
     n_rows = len(csv_path.read_text().splitlines()) - 1
     assert n_rows == 25  # the empty builtin timeline: 5 s at 5 fps of the neutral face
     before = glb.read_bytes()
-    rc = main(["export", "builtin", "--csv", str(tmp_path / "new.csv"), "--glb", str(glb), "--quiet"])
+    rc = main(
+        ["export", "builtin", "--csv", str(tmp_path / "new.csv"), "--glb", str(glb), "--quiet"]
+    )
     err = capsys.readouterr().err
     assert rc == 1 and "already exists" in err and err.count("\n") == 1
     assert glb.read_bytes() == before and not (tmp_path / "new.csv").exists()

@@ -54,7 +54,9 @@ def builtin():
 
 @pytest.fixture(scope="module")
 def makehuman():
-    m = load_mesh(shared_file("meshes/makehuman_head.obj"), TEST_DATA / "makehuman_head.landmarks.json")
+    m = load_mesh(
+        shared_file("meshes/makehuman_head.obj"), TEST_DATA / "makehuman_head.landmarks.json"
+    )
     return Head(m, place_muscles(m))
 
 
@@ -66,12 +68,41 @@ def head(request):
 def test_set_has_the_22_muscles_and_controls(builtin):
     ms = builtin.ms
     assert len(ms.muscles) == 22
-    for n in ("zygomaticus_major_l", "zygomaticus_major_r", "depressor_anguli_oris_l", "mentalis",
-              "orbicularis_oris", "frontalis_medial_r", "corrugator_supercilii_l",
-              "levator_labii_superioris_l", "risorius_r", "jaw", "lip_seal"):
+    for n in (
+        "zygomaticus_major_l",
+        "zygomaticus_major_r",
+        "depressor_anguli_oris_l",
+        "mentalis",
+        "orbicularis_oris",
+        "frontalis_medial_r",
+        "corrugator_supercilii_l",
+        "levator_labii_superioris_l",
+        "risorius_r",
+        "jaw",
+        "lip_seal",
+    ):
         assert n in ms
-    for au in ("1", "2", "4", "6", "7", "9", "10", "12", "15", "16", "17", "18", "20", "22", "23",
-               "24", "25", "26", "27"):
+    for au in (
+        "1",
+        "2",
+        "4",
+        "6",
+        "7",
+        "9",
+        "10",
+        "12",
+        "15",
+        "16",
+        "17",
+        "18",
+        "20",
+        "22",
+        "23",
+        "24",
+        "25",
+        "26",
+        "27",
+    ):
         acts = FACS.activations({au: 1.0}, known=ms.names)
         assert acts and max(acts.values()) > 0, au
         assert np.abs(ms.displacements(acts)).max() > 0.005 * builtin.S, au
@@ -138,8 +169,11 @@ def test_close_mouth_shuts_the_lips_without_crossing(head):
     lw = fc.lower_weight(head.mesh.vertices, fc.lip_gap, 0.3 * head.S)
     m = head.q0[head.lm["upper_lip_bottom"]]
     half = head.q0[head.lm["mouth_corner_l"], 0]
-    near = (np.abs(head.q0[:, 0]) < 0.7 * half) & (np.abs(head.q0[:, 1] - m[1]) < 0.1) & (
-        head.q0[:, 2] > m[2] - 0.06)
+    near = (
+        (np.abs(head.q0[:, 0]) < 0.7 * half)
+        & (np.abs(head.q0[:, 1] - m[1]) < 0.1)
+        & (head.q0[:, 2] > m[2] - 0.06)
+    )
     up = near & (lw < 0.01)
     lo = near & (lw > 0.99)
     bins = np.linspace(-0.7 * half, 0.7 * half, 8)

@@ -21,9 +21,9 @@ from tests.core import golden_make as G
 
 pytestmark = pytest.mark.slow
 
-TOL_MM = 1e-3      # vertices (model units, mm; the head is ~200 mm tall)
-TOL_ACT = 1e-6     # activations
-TOL_Q = 1e-5       # normalised lip parameters
+TOL_MM = 1e-3  # vertices (model units, mm; the head is ~200 mm tall)
+TOL_ACT = 1e-6  # activations
+TOL_Q = 1e-5  # normalised lip parameters
 
 
 def _golden(name):

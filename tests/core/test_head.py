@@ -75,7 +75,9 @@ def test_size_and_finite(head, skin):
 def test_skin_is_one_closed_manifold_genus_zero_surface(skin):
     V, F = skin
     edges, counts = _edges(F)
-    assert np.all(counts == 2), f"{np.sum(counts == 1)} open and {np.sum(counts > 2)} non-manifold edges"
+    assert np.all(counts == 2), (
+        f"{np.sum(counts == 1)} open and {np.sum(counts > 2)} non-manifold edges"
+    )
     # oriented consistently: every directed edge appears once
     directed = np.vstack([F[:, [0, 1]], F[:, [1, 2]], F[:, [2, 0]]])
     assert len(np.unique(directed, axis=0)) == len(directed)
@@ -91,12 +93,12 @@ def test_outward_normals_and_eyes(head, skin):
     V, F = skin
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     vol = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0
-    assert 2.5e6 < vol < 7e6      # a head with a neck stub, mm^3, outward normals
+    assert 2.5e6 < vol < 7e6  # a head with a neck stub, mm^3, outward normals
     for g in ("eye_l", "eye_r"):
         Fe = head.faces[head.groups[g]]
         a, b, c = (head.vertices[Fe[:, k]] for k in range(3))
         ve = np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0
-        assert 6000 < ve < 8500   # ~ 4/3 pi 12^3 plus the corneal bulge
+        assert 6000 < ve < 8500  # ~ 4/3 pi 12^3 plus the corneal bulge
 
 
 def test_no_degenerate_faces(head):
@@ -104,8 +106,14 @@ def test_no_degenerate_faces(head):
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
     area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
     assert area2.min() > 1e-3
-    lens = np.stack([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
-                     np.linalg.norm(a - c, axis=1)], 1)
+    lens = np.stack(
+        [
+            np.linalg.norm(b - a, axis=1),
+            np.linalg.norm(c - b, axis=1),
+            np.linalg.norm(a - c, axis=1),
+        ],
+        1,
+    )
     # no needle: smallest altitude relative to the longest edge
     assert np.min(area2 / lens.max(1) ** 2) > 0.002
     assert len(np.unique(np.sort(F, axis=1), axis=0)) == len(F)
@@ -115,8 +123,14 @@ def test_triangles_are_even_sized_and_well_shaped(skin):
     """Muscle falloff and bending need vertices everywhere: no long edges, few slivers."""
     V, F = skin
     a, b, c = V[F[:, 0]], V[F[:, 1]], V[F[:, 2]]
-    E = np.stack([np.linalg.norm(b - a, axis=1), np.linalg.norm(c - b, axis=1),
-                  np.linalg.norm(a - c, axis=1)], 1)
+    E = np.stack(
+        [
+            np.linalg.norm(b - a, axis=1),
+            np.linalg.norm(c - b, axis=1),
+            np.linalg.norm(a - c, axis=1),
+        ],
+        1,
+    )
     assert E.max() < 6.0
     assert 1.0 < np.median(E) < 2.5
     area2 = np.linalg.norm(np.cross(b - a, c - a), axis=1)
@@ -131,15 +145,16 @@ def test_split_long_edges_and_flips_keep_a_closed_surface():
 
     # an octahedron of radius 10 with edges of 14.1 mm
     V = np.array([[10, 0, 0], [-10, 0, 0], [0, 10, 0], [0, -10, 0], [0, 0, 10], [0, 0, -10]], float)
-    F = np.array([[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5],
-                  [0, 3, 5]])
+    F = np.array(
+        [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]]
+    )
     V2, F2 = split_long_edges(V, F, 4.0)
     F2 = flip_to_delaunay(V2, F2)
     edges, counts = _edges(F2)
     assert np.all(counts == 2)
     assert len(V2) - len(edges) + len(F2) == 2
     assert np.linalg.norm(V2[edges[:, 0]] - V2[edges[:, 1]], axis=1).max() <= 4.0
-    assert signed_volume(V2, F2) == pytest.approx(signed_volume(V, F))   # planar splits
+    assert signed_volume(V2, F2) == pytest.approx(signed_volume(V, F))  # planar splits
 
 
 def test_smooth_shading_no_faceting(skin):
@@ -169,7 +184,7 @@ def test_lips_are_separate(head, skin, consts):
     xm = 0.5 * (V[edges[:, 0], 0] + V[edges[:, 1], 0])
     zm = 0.5 * (V[edges[:, 0], 2] + V[edges[:, 1], 2])
     W = consts["mouth_half_width"]
-    yl = ym + consts["mouth_corner_rise"] * (xm / W) ** 2      # the mouth line rises to the corners
+    yl = ym + consts["mouth_corner_rise"] * (xm / W) ** 2  # the mouth line rises to the corners
     crossing = ((y0 - yl) * (y1 - yl) < 0) & (np.abs(xm) < 0.8 * W) & (zm > 12)
     assert not crossing.any()
     # going from one lip to the other along the surface means going round the mouth cavity
@@ -234,11 +249,11 @@ def test_colours(head):
     redness = C[:, 0] - C[:, 1]
     skin = redness[[L["forehead"], L["cheek_l"], L["chin"]]]
     lips = redness[[L["upper_lip_bottom"], L["lower_lip_top"]]]
-    assert lips.min() > skin.max() + 20                             # vermilion is redder
+    assert lips.min() > skin.max() + 20  # vermilion is redder
     ev = head.group_vertices("eye_l")
     ce = C[ev]
-    assert (ce.min(1) > 200).mean() > 0.5                          # mostly white sclera
-    assert (ce.max(1) < 40).any()                                  # a pupil
+    assert (ce.min(1) > 200).mean() > 0.5  # mostly white sclera
+    assert (ce.max(1) < 40).any()  # a pupil
 
 
 # --------------------------------------------------------------------------- landmarks
@@ -246,10 +261,30 @@ def test_landmarks_by_rule(head, skin, consts):
     V, _ = skin
     L = head.landmarks
     assert set(LANDMARK_NAMES) <= set(L)
-    extra = {"nose_bridge", "nostril_l", "nostril_r", "cheekbone_l", "cheekbone_r", "cheek_l",
-             "cheek_r", "jaw_angle_l", "jaw_angle_r", "temple_l", "temple_r", "upper_eyelid_l",
-             "upper_eyelid_r", "lower_eyelid_l", "lower_eyelid_r", "philtrum", "mentalis",
-             "infraorbital_l", "zygomatic_l", "mandible_l", "modiolus_l", "tragus_l"}
+    extra = {
+        "nose_bridge",
+        "nostril_l",
+        "nostril_r",
+        "cheekbone_l",
+        "cheekbone_r",
+        "cheek_l",
+        "cheek_r",
+        "jaw_angle_l",
+        "jaw_angle_r",
+        "temple_l",
+        "temple_r",
+        "upper_eyelid_l",
+        "upper_eyelid_r",
+        "lower_eyelid_l",
+        "lower_eyelid_r",
+        "philtrum",
+        "mentalis",
+        "infraorbital_l",
+        "zygomatic_l",
+        "mandible_l",
+        "modiolus_l",
+        "tragus_l",
+    }
     assert extra <= set(L)
     assert all(0 <= i < len(V) for i in L.values()), "landmarks must be skin vertices"
     P = {k: V[i] for k, i in L.items()}
@@ -260,14 +295,20 @@ def test_landmarks_by_rule(head, skin, consts):
             mirrored = P[r] * np.array([-1.0, 1.0, 1.0])
             assert np.linalg.norm(P[k] - mirrored) < 1.0, k
         elif not k.endswith("_r"):
-            assert abs(P[k][0]) < 1.5, k          # midline landmarks
-    assert P["nose_tip"][2] > V[:, 2].max() - 0.5          # the most forward point (bilobed tip)
+            assert abs(P[k][0]) < 1.5, k  # midline landmarks
+    assert P["nose_tip"][2] > V[:, 2].max() - 0.5  # the most forward point (bilobed tip)
     brow = P["brow_inner_l"][1]
     eye = 0.5 * (P["eye_inner_l"][1] + P["eye_outer_l"][1])
     assert P["forehead"][1] > brow > eye > P["nose_tip"][1] > P["upper_lip_top"][1]
-    assert (P["upper_lip_top"][1] > P["upper_lip_bottom"][1] > P["lower_lip_top"][1]
-            > P["lower_lip_bottom"][1] > P["mentalis"][1] > P["chin"][1])
-    assert abs(eye - 0.0) < 3.0                                   # eye line at y = 0
+    assert (
+        P["upper_lip_top"][1]
+        > P["upper_lip_bottom"][1]
+        > P["lower_lip_top"][1]
+        > P["lower_lip_bottom"][1]
+        > P["mentalis"][1]
+        > P["chin"][1]
+    )
+    assert abs(eye - 0.0) < 3.0  # eye line at y = 0
     assert P["eye_outer_l"][0] > P["eye_inner_l"][0] > 0
     assert P["mouth_corner_l"][0] > 15 and abs(P["mouth_corner_l"][1] - consts["mouth_line_y"]) < 3
     assert P["jaw_angle_l"][2] < P["cheekbone_l"][2] < P["cheek_l"][2]
@@ -311,14 +352,16 @@ def test_generator_reproduces_the_shipped_head_coarsely(head):
     g = generate(grid_mm=2.0)
     V = g["vertices"].astype(float)
     assert set(g["landmarks"]) == set(head.landmarks)
-    off = {k: float(np.linalg.norm(V[g["landmarks"][k]] - head.vertices[i]))
-           for k, i in head.landmarks.items()}
+    off = {
+        k: float(np.linalg.norm(V[g["landmarks"][k]] - head.vertices[i]))
+        for k, i in head.landmarks.items()
+    }
     bad = {k: round(v, 1) for k, v in off.items() if v > 5.0}
     assert not bad, bad
     # and the shipped head was built from the current table (same anatomical constants)
     shipped = default_head_constants()
     for k, v in g["constants"].items():
-        if k in ("nose_tip", "chin", "menton", "face_width"):      # measured on the surface
+        if k in ("nose_tip", "chin", "menton", "face_width"):  # measured on the surface
             assert np.allclose(v, shipped[k], atol=5.0), k
         else:
             assert v == shipped[k], k
@@ -339,7 +382,7 @@ def test_cli_writes_the_three_files(tmp_path, capsys):
 
     p = json.loads((tmp_path / "default_head.params.json").read_text())
     assert p["format"] == "nurbsface-head-params" and p["params"]["grid_mm"] == 3.0
-    assert main(["--out", str(tmp_path), "--grid", "0.01"]) == 2     # refused, no traceback
+    assert main(["--out", str(tmp_path), "--grid", "0.01"]) == 2  # refused, no traceback
     assert "--grid" in capsys.readouterr().err
 
 
@@ -377,12 +420,16 @@ def _z_parity(points, tri):
         d = (B[:, 0] - A[:, 0]) * (C[:, 1] - A[:, 1]) - (B[:, 1] - A[:, 1]) * (C[:, 0] - A[:, 0])
         ok = np.abs(d) > 1e-12
         d = np.where(ok, d, 1.0)
-        u = ((P[:, 0] - A[:, 0]) * (C[:, 1] - A[:, 1]) - (P[:, 1] - A[:, 1]) * (C[:, 0] - A[:, 0])) / d
-        v = ((B[:, 0] - A[:, 0]) * (P[:, 1] - A[:, 1]) - (B[:, 1] - A[:, 1]) * (P[:, 0] - A[:, 0])) / d
+        u = (
+            (P[:, 0] - A[:, 0]) * (C[:, 1] - A[:, 1]) - (P[:, 1] - A[:, 1]) * (C[:, 0] - A[:, 0])
+        ) / d
+        v = (
+            (B[:, 0] - A[:, 0]) * (P[:, 1] - A[:, 1]) - (B[:, 1] - A[:, 1]) * (P[:, 0] - A[:, 0])
+        ) / d
         inside = ok & (u >= 0) & (v >= 0) & (u + v <= 1)
         zt = A[:, 2] + u * (B[:, 2] - A[:, 2]) + v * (C[:, 2] - A[:, 2])
         hit = inside & (zt > P[:, 2])
-        out[s:] [: len(p)] += np.bincount(pi[hit], minlength=len(p))
+        out[s:][: len(p)] += np.bincount(pi[hit], minlength=len(p))
     return out
 
 
@@ -395,9 +442,9 @@ def test_mouth_parts_are_closed_and_inside_the_mouth_cavity(head, skin, consts):
     for g in MOUTH:
         F = head.faces[head.groups[g]]
         edges, counts = _edges(F)
-        assert len(F) > 200 and np.all(counts == 2), g            # closed pieces
+        assert len(F) > 200 and np.all(counts == 2), g  # closed pieces
         a, b, c = (head.vertices[F[:, k]] for k in range(3))
-        assert np.einsum("ij,ij->i", a, np.cross(b, c)).sum() > 0, g   # outward
+        assert np.einsum("ij,ij->i", a, np.cross(b, c)).sum() > 0, g  # outward
     pv = head.group_vertices(*MOUTH)
     P = head.vertices[pv]
     # behind the lips, around the mouth line, within the mouth's width
@@ -438,7 +485,7 @@ def test_jaw_moves_lower_teeth_gums_tongue_rigidly_and_leaves_the_upper_teeth(he
         assert np.abs(V1[vi] - V0[vi]).max() < 1e-9, g
     vi = head.group_vertices("teeth_lower", "gums_lower", "tongue")
     d = V1[vi] - V0[vi]
-    assert np.linalg.norm(d, axis=1).min() > 1.0                 # the jaw opened
+    assert np.linalg.norm(d, axis=1).min() > 1.0  # the jaw opened
     # one rotation about the jaw axis maps all of them (rigid): fit it and check the residual
     piv = np.asarray(default_head_constants()["jaw_pivot_l"]) * [0, 1, 1]
     A, B = V0[vi] - piv, V1[vi] - piv
@@ -451,8 +498,9 @@ def test_jaw_moves_lower_teeth_gums_tongue_rigidly_and_leaves_the_upper_teeth(he
     assert abs(V1[ub, 1] - V0[ub, 1]) < 1.5
 
 
-@pytest.mark.parametrize("pose", ["neutral", "close mouth", "bite lip", "surprise", "happiness",
-                                  "disgust"])
+@pytest.mark.parametrize(
+    "pose", ["neutral", "close mouth", "bite lip", "surprise", "happiness", "disgust"]
+)
 def test_lips_do_not_cross_the_teeth(head, posed, consts, pose):
     """No lip vertex is inside a tooth or gum in the posed head (ray parity against the posed
     teeth and gums, which are closed)."""
@@ -481,20 +529,38 @@ def test_unsplit_teeth_group_is_split_per_tooth_by_the_slit(head):
     g = dict(head.groups)
     teeth = np.concatenate([g.pop("teeth_upper"), g.pop("teeth_lower")])
     g["teeth"] = teeth
-    mesh = FaceMesh(head.vertices, head.faces, groups=g, vertex_colors=head.vertex_colors,
-                    landmarks=head.landmarks)
+    mesh = FaceMesh(
+        head.vertices,
+        head.faces,
+        groups=g,
+        vertex_colors=head.vertex_colors,
+        landmarks=head.landmarks,
+    )
     ms = muscles_for(mesh)
     parts = split_teeth_groups(mesh, ms.face)
     assert set(parts["teeth:upper"]) == set(head.group_vertices("teeth_upper"))
     assert set(parts["teeth:lower"]) == set(head.group_vertices("teeth_lower"))
     jaw = next(c for c in ms.controls.values() if isinstance(c, JawControl))
     assert "teeth:lower" in jaw.jaw_groups(parts) and "teeth:upper" not in jaw.jaw_groups(parts)
-    assert {"helper-lower-teeth", "helper-tongue"} <= set(jaw.jaw_groups(
-        {"helper-upper-teeth": 0, "helper-lower-teeth": 0, "helper-tongue": 0, "body": 0}))
+    assert {"helper-lower-teeth", "helper-tongue"} <= set(
+        jaw.jaw_groups(
+            {"helper-upper-teeth": 0, "helper-lower-teeth": 0, "helper-tongue": 0, "body": 0}
+        )
+    )
     assert "helper-upper-teeth" not in jaw.jaw_groups({"helper-upper-teeth": 0})
-    assert [group_material(n) for n in ("teeth_upper", "helper-lower-teeth", "gums_lower",
-                                        "tongue", "helper-l-eye", "eye_r", "skin", "eyebrows")] \
-        == ["teeth", "teeth", "gums", "tongue", "eyes", "eyes", "skin", "skin"]
+    assert [
+        group_material(n)
+        for n in (
+            "teeth_upper",
+            "helper-lower-teeth",
+            "gums_lower",
+            "tongue",
+            "helper-l-eye",
+            "eye_r",
+            "skin",
+            "eyebrows",
+        )
+    ] == ["teeth", "teeth", "gums", "tongue", "eyes", "eyes", "skin", "skin"]
     V = ms.deform({jaw.name: 1.0})
     up, lo = parts["teeth:upper"], parts["teeth:lower"]
     assert np.abs(V[up] - head.vertices[up]).max() < 1e-9
@@ -553,21 +619,24 @@ def test_bite_lip_shows_the_upper_teeth_resting_on_the_lower_lip(head, posed, co
     near = (np.abs(cz[:, 0]) < 12) & (np.abs(cz[:, 1] - ym) < 14)
     F, kind = F[near], kind[near]
     xs = np.array([-4.0, 0.0, 4.0])
-    ys = np.arange(ym - 8, ym + 8, 0.25)[::-1]                    # top to bottom
+    ys = np.arange(ym - 8, ym + 8, 0.25)[::-1]  # top to bottom
     edge = head.vertices[head.group_vertices("teeth_upper"), 1].min()
     seen = {}
     for pose in ("neutral", "bite lip"):
         k, z = _first_hits(posed[pose], F, kind, xs, ys)
         seen[pose] = (k, z)
     # neutral: at most a glimpse through the slit (the lips are about 1 mm apart)
-    assert np.all((seen["neutral"][0] == 1).sum(axis=1) * 0.25 <= 1.5), "upper teeth seen in neutral"
+    assert np.all((seen["neutral"][0] == 1).sum(axis=1) * 0.25 <= 1.5), (
+        "upper teeth seen in neutral"
+    )
     k, z = seen["bite lip"]
     lip_front = head.vertices[head.landmarks["lower_lip_top"], 2] - 8.0
     for i in range(len(xs)):
         rows = np.nonzero(k[i] == 1)[0]
         assert len(rows) * 0.25 >= 3.0, f"x={xs[i]}: only {len(rows) * 0.25} mm of upper teeth seen"
         low = rows.max()
-        assert ys[low] >= edge - 0.25                              # the lip covers the very edge
+        assert ys[low] >= edge - 0.25  # the lip covers the very edge
         below = low + 1
         assert k[i, below] == 0 and z[i, below] > lip_front, (
-            f"x={xs[i]}: below the teeth is {k[i, below]} at z={z[i, below]:.1f}, not the lower lip")
+            f"x={xs[i]}: below the teeth is {k[i, below]} at z={z[i, below]:.1f}, not the lower lip"
+        )

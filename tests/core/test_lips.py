@@ -50,20 +50,29 @@ def test_lip_model_corners_and_peaks():
     assert upper_curve([-xo, xo], w, h1, xo, d) == pytest.approx([h1, h1])
     xi = np.linspace(-w, w, 2001)
     assert upper_curve(xi, w, h1, xo, d).max() == pytest.approx(h1, abs=1e-3)
-    assert upper_curve(0.0, w, h1, xo, d) < h1          # Cupid's bow dip
+    assert upper_curve(0.0, w, h1, xo, d) < h1  # Cupid's bow dip
     assert -lower_curve(0.0, w, h2, d) == pytest.approx(h2)
     # δ = 1: parabolas
     np.testing.assert_allclose(lower_curve(xi, w, h2, 1.0), -h2 * (1 - (xi / w) ** 2))
     c = model_contour((100.0, 50.0), math.radians(10), w, h1, h2, xo, d, n=11)
-    np.testing.assert_allclose(c[0], [100 - w * math.cos(math.radians(10)),
-                                      50 - w * math.sin(math.radians(10))], atol=1e-9)
+    np.testing.assert_allclose(
+        c[0], [100 - w * math.cos(math.radians(10)), 50 - w * math.sin(math.radians(10))], atol=1e-9
+    )
 
 
 @pytest.mark.parametrize("angle_deg,skew", [(0.0, 0.0), (0.0, 0.1), (6.0, 0.0)])
 def test_fit_recovers_rendered_lip(angle_deg, skew):
     H, W = 60, 100
-    truth = dict(center=(50.3, 28.6), angle=math.radians(angle_deg), w=30.0, h1=8.0, h2=12.0,
-                 x_off=0.18 * 30, delta=1.5, skew=skew)
+    truth = dict(
+        center=(50.3, 28.6),
+        angle=math.radians(angle_deg),
+        w=30.0,
+        h1=8.0,
+        h2=12.0,
+        x_off=0.18 * 30,
+        delta=1.5,
+        skew=skew,
+    )
     p = render_lip_mask((H, W), gap=5.0, gap_center=-1.0, inner_w=22.0, **truth)
     p = 0.03 + 0.94 * p
     fit = fit_lip_map(p, p > 0.5)
@@ -81,8 +90,11 @@ def test_fit_recovers_rendered_lip(angle_deg, skew):
 
 def test_analyzer_on_blank_and_tiny_frames_reports_not_found():
     an = LipAnalyzer()
-    for f in (np.zeros((360, 640, 3), np.uint8), np.full((8, 8, 3), 200, np.uint8),
-              np.random.default_rng(1).integers(0, 255, (360, 640, 3), dtype=np.uint8)):
+    for f in (
+        np.zeros((360, 640, 3), np.uint8),
+        np.full((8, 8, 3), 200, np.uint8),
+        np.random.default_rng(1).integers(0, 255, (360, 640, 3), dtype=np.uint8),
+    ):
         r = an.process(f, 0.0)
         assert not r.found and r.w is None and r.h1 is None and r.center is None
 
@@ -97,9 +109,27 @@ def test_analyze_video_bad_inputs(tmp_path):
 
 
 def _track():
-    fr = [LipFrame(0, 0.0), LipFrame(1, 1 / 30, True, 25.0, 7.0, 11.0, 3.0, 1.5, 0.02, -2.0,
-                                     (300.0, 250.0), 4.0, 0.8, h1_mid=6.5, gap_center=-1.0,
-                                     inner_w=20.0)]
+    fr = [
+        LipFrame(0, 0.0),
+        LipFrame(
+            1,
+            1 / 30,
+            True,
+            25.0,
+            7.0,
+            11.0,
+            3.0,
+            1.5,
+            0.02,
+            -2.0,
+            (300.0, 250.0),
+            4.0,
+            0.8,
+            h1_mid=6.5,
+            gap_center=-1.0,
+            inner_w=20.0,
+        ),
+    ]
     return LipTrack("v.mp4", 30.0, (640, 360), fr)
 
 
@@ -109,8 +139,21 @@ def test_track_roundtrip_and_validation(tmp_path):
     tr.save(p)
     d = json.loads(p.read_text())
     assert d["format"] == "nurbsface-liptrack" and d["version"] == 1
-    assert set(d["frames"][1]) >= {"frame", "time", "found", "w", "h1", "h2", "x_off", "delta",
-                                   "skew", "angle_deg", "center", "gap", "confidence"}
+    assert set(d["frames"][1]) >= {
+        "frame",
+        "time",
+        "found",
+        "w",
+        "h1",
+        "h2",
+        "x_off",
+        "delta",
+        "skew",
+        "angle_deg",
+        "center",
+        "gap",
+        "confidence",
+    }
     assert d["frames"][0]["w"] is None and d["frames"][0]["found"] is False
     back = LipTrack.load(p)
     assert back.frames[1].w == 25.0 and back.frames[1].center == (300.0, 250.0)
@@ -121,8 +164,11 @@ def test_track_roundtrip_and_validation(tmp_path):
     assert o0.shape == (0, 2)
     csv = tr.to_csv()
     assert csv.splitlines()[0].startswith("frame,time,found,w,h1")
-    for bad, field in ((dict(d, format="x"), "format"), (dict(d, version=2), "version"),
-                       (dict(d, fps=-1), "fps")):
+    for bad, field in (
+        (dict(d, format="x"), "format"),
+        (dict(d, version=2), "version"),
+        (dict(d, fps=-1), "fps"),
+    ):
         q = tmp_path / "bad.json"
         q.write_text(json.dumps(bad))
         with pytest.raises(FileFormatError, match=field):
@@ -166,8 +212,16 @@ def test_region_fit_recovers_the_opening_from_a_poor_start():
     from nurbsface.core.lips.model import refine_region, region_indicator, region_indicator_jac
 
     H, W = 42, 68
-    truth = dict(center=(34.3, 17.6), angle=math.radians(3.0), w=20.0, h1=6.0, h2=8.0,
-                 x_off=0.18 * 20, delta=1.5, skew=0.0)
+    truth = dict(
+        center=(34.3, 17.6),
+        angle=math.radians(3.0),
+        w=20.0,
+        h1=6.0,
+        h2=8.0,
+        x_off=0.18 * 20,
+        delta=1.5,
+        skew=0.0,
+    )
     p = 0.05 + 0.9 * render_lip_mask((H, W), gap=5.0, gap_center=-1.0, inner_w=15.0, **truth)
     fit = fit_lip_map(p, p > 0.5)
     start = replace(fit, gap=2.5, gap_center=0.5, inner_w=10.0)
@@ -175,7 +229,7 @@ def test_region_fit_recovers_the_opening_from_a_poor_start():
     assert r.gap == pytest.approx(5.0, abs=0.6)
     assert r.gap_center == pytest.approx(-1.0, abs=0.6)
     assert r.inner_w == pytest.approx(15.0, abs=2.0)
-    assert r.w == fit.w and r.h1 == fit.h1   # outer model untouched
+    assert r.w == fit.w and r.h1 == fit.h1  # outer model untouched
     # the analytic Jacobian matches central differences
     yy, xx = np.mgrid[0:H, 0:W]
     X, Y = xx.ravel().astype(float), yy.ravel().astype(float)

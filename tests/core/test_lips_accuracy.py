@@ -20,10 +20,15 @@ cv2.setNumThreads(1)
 
 BARS = {"w_rel": 0.06, "h1_mid": 0.06, "h2": 0.08, "gap": 0.08}
 
-_GRID = pytest.mark.xfail(strict=True, reason=(
-    "GRID_swiz3n (moustache over the upper lip): measured w 6.7 %, h1 7.8 %, h2 10.6 %, "
-    "gap 18.2 %, corr 0.84 at found 100 %: the dark upper lip under the moustache is not "
-    "separated from the skin by colour, so the corner line sits low and the opening is short"))
+_GRID = pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "GRID_swiz3n (moustache over the upper lip): measured w 6.7 %, h1 7.8 %, h2 10.6 %, "
+        "gap 18.2 %, corr 0.84 at found 100 %: the dark upper lip under the moustache is not "
+        "separated from the skin by colour, so the corner line sits low and the opening is short"
+    ),
+)
+
 
 def _case(rel, noface_from=None, marks=()):
     return pytest.param(rel, noface_from, marks=marks, id=rel.rsplit("/", 1)[-1])
@@ -65,5 +70,4 @@ def test_no_face_video_all_not_found():
     found = sum(f.found for f in track.frames)
     print(f"\nno_face.mp4: {found} of {n} frames reported found")
     assert n >= 90 and found <= 0.01 * n
-    assert all(f.w is None and f.center is None and f.reason for f in track.frames
-               if not f.found)
+    assert all(f.w is None and f.center is None and f.reason for f in track.frames if not f.found)

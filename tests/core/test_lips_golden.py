@@ -27,10 +27,15 @@ KEYS = ("w", "h1_mid", "h2", "gap")
 
 
 def _rows(track):
-    return [{"frame": f.frame, "found": f.found,
-             **({k: round(getattr(f, k), 3) for k in KEYS} if f.found else {}),
-             **({"center": [round(c, 2) for c in f.center]} if f.found else {})}
-            for f in track.frames]
+    return [
+        {
+            "frame": f.frame,
+            "found": f.found,
+            **({k: round(getattr(f, k), 3) for k in KEYS} if f.found else {}),
+            **({"center": [round(c, 2) for c in f.center]} if f.found else {}),
+        }
+        for f in track.frames
+    ]
 
 
 @pytest.mark.shared_data
@@ -49,6 +54,7 @@ def test_golden_track_single_face():
     for k in KEYS:
         d = np.median(np.abs(np.array([a[k] - b[k] for a, b in both])) / mw)
         assert d <= 0.02, f"{k}: median difference {100 * d:.1f} % of the mouth width"
-    dc = np.median(np.hypot(*np.array([np.subtract(a["center"], b["center"])
-                                        for a, b in both]).T) / mw)
+    dc = np.median(
+        np.hypot(*np.array([np.subtract(a["center"], b["center"]) for a, b in both]).T) / mw
+    )
     assert dc <= 0.02, f"centre: median difference {100 * dc:.1f} % of the mouth width"

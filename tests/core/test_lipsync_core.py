@@ -50,8 +50,16 @@ def test_neutral_is_most_relaxed_and_normalisation_is_scale_free():
     vals = []
     for t in range(50):
         open_ = max(0.0, np.sin(t / 4))
-        vals.append(dict(w=30 + 3 * open_, h1=8 + open_, h2=10 + 4 * open_, x_off=5, delta=1.5,
-                         gap=12 * open_ + rng.uniform(0, 0.1)))
+        vals.append(
+            dict(
+                w=30 + 3 * open_,
+                h1=8 + open_,
+                h2=10 + 4 * open_,
+                x_off=5,
+                delta=1.5,
+                gap=12 * open_ + rng.uniform(0, 0.1),
+            )
+        )
     vals[7] = None  # a frame without lips
     a, found = track_arrays(_track(vals))
     assert not found[7] and found.sum() == 49
@@ -70,20 +78,34 @@ def test_gains_round_trip_and_activation_clipping():
     g = Gains({"zygomaticus_major_l": {"w+": 4.0}, "orbicularis_oris": {"w-": 5.0, "x_off-": 2.0}})
     g2 = Gains.from_dict(json.loads(json.dumps(g.to_dict())))
     assert g2 == g
-    q = {"w": np.array([0.0, 0.1, 0.5, -0.1]), "h1": np.zeros(4), "h2": np.zeros(4),
-         "x_off": np.zeros(4), "delta": np.zeros(4), "gap": np.zeros(4)}
+    q = {
+        "w": np.array([0.0, 0.1, 0.5, -0.1]),
+        "h1": np.zeros(4),
+        "h2": np.zeros(4),
+        "x_off": np.zeros(4),
+        "delta": np.zeros(4),
+        "gap": np.zeros(4),
+    }
     acts = activations_from_features(g, features(q))
     np.testing.assert_allclose(acts["zygomaticus_major_l"], [0, 0.4, 1.0, 0])
     np.testing.assert_allclose(acts["orbicularis_oris"], [0, 0, 0, 0.5])
     assert set(features(q)) == set(FEATURES)
 
 
-@pytest.mark.parametrize("bad, field", [
-    ({"rows": {"m": {"nope": 1}}}, "gains.rows.m"),
-    ({"rows": {"m": {"w+": "x"}}}, "gains.rows.m.w+"),
-    ({"rows": [], }, "gains.rows"),
-    ({"rows": {}, "neutral_frame": -1}, "gains.neutral_frame"),
-])
+@pytest.mark.parametrize(
+    "bad, field",
+    [
+        ({"rows": {"m": {"nope": 1}}}, "gains.rows.m"),
+        ({"rows": {"m": {"w+": "x"}}}, "gains.rows.m.w+"),
+        (
+            {
+                "rows": [],
+            },
+            "gains.rows",
+        ),
+        ({"rows": {}, "neutral_frame": -1}, "gains.neutral_frame"),
+    ],
+)
 def test_bad_gains_name_the_field(bad, field):
     with pytest.raises(FileFormatError) as ei:
         Gains.from_dict(bad, "p.json")

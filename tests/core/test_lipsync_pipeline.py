@@ -36,14 +36,18 @@ def _fidelity(track, gains, mesh, ms):
 def test_default_gains_follow_the_video(rig, single_track):
     mesh, ms = rig
     r, med = _fidelity(single_track, L.default_gains(), mesh, ms)
-    print("\nsingle_face.mp4, default gains: median fidelity error "
-          + ", ".join(f"{k} {v:.2%}" for k, v in med.items()))
-    assert med["w"] <= 0.05            # relative to the neutral half-width
+    print(
+        "\nsingle_face.mp4, default gains: median fidelity error "
+        + ", ".join(f"{k} {v:.2%}" for k, v in med.items())
+    )
+    assert med["w"] <= 0.05  # relative to the neutral half-width
     for k in ("h1", "h2", "gap"):
-        assert med[k] <= 0.05, k       # in mouth widths
+        assert med[k] <= 0.05, k  # in mouth widths
     # the 3D mouth opening rises and falls with the speaker's
     ok = r.found
-    c = np.corrcoef(r.q_video["gap"][ok] + r.q_video["h2"][ok], r.q_3d["gap"][ok] + r.q_3d["h2"][ok])[0, 1]
+    c = np.corrcoef(
+        r.q_video["gap"][ok] + r.q_video["h2"][ok], r.q_3d["gap"][ok] + r.q_3d["h2"][ok]
+    )[0, 1]
     print(f"correlation of video and 3D mouth opening over time: {c:.3f}")
     assert c > 0.8
 
@@ -78,8 +82,22 @@ def test_lipsync_command_writes_side_by_side_video_and_report(tmp_path, single_t
     track = tmp_path / "t.json"
     single_track.save(track)
     out, rep = tmp_path / "out.mp4", tmp_path / "rep.json"
-    assert main(["lipsync", str(video), "--out", str(out), "--report", str(rep),
-                 "--track", str(track), "--quiet"]) == 0
+    assert (
+        main(
+            [
+                "lipsync",
+                str(video),
+                "--out",
+                str(out),
+                "--report",
+                str(rep),
+                "--track",
+                str(track),
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     cap = cv2.VideoCapture(str(out))
     src = cv2.VideoCapture(str(video))
     n_out, n_in = int(cap.get(cv2.CAP_PROP_FRAME_COUNT)), int(src.get(cv2.CAP_PROP_FRAME_COUNT))

@@ -13,8 +13,20 @@ from nurbsface.core.lips.track import LipFrame, LipTrack
 from tests.conftest import shared_file
 
 
-def _frame(i=0, *, w=30.0, h1=9.0, h2=11.0, gap=0.0, gap_center=0.0, h1_mid=8.0, angle=0.0,
-           center=(100.0, 120.0), found=True, fps=25.0):
+def _frame(
+    i=0,
+    *,
+    w=30.0,
+    h1=9.0,
+    h2=11.0,
+    gap=0.0,
+    gap_center=0.0,
+    h1_mid=8.0,
+    angle=0.0,
+    center=(100.0, 120.0),
+    found=True,
+    fps=25.0,
+):
     f = LipFrame(frame=i, time=i / fps, found=found)
     if not found:
         return f
@@ -51,7 +63,9 @@ def test_lift_from_points_is_rotation_and_scale_free():
     rot = np.array([[math.cos(0.4), -math.sin(0.4)], [math.sin(0.4), math.cos(0.4)]])
     lift2, _ = shape.lift_from_points(2 * rot @ b, 2 * rot @ a, 2 * rot @ m)  # order swapped too
     assert lift2 == pytest.approx(lift)
-    many = shape.lift_from_points(np.stack([a, a]), np.stack([b, b]), np.stack([m, a + (b - a) / 2]))[0]
+    many = shape.lift_from_points(
+        np.stack([a, a]), np.stack([b, b]), np.stack([m, a + (b - a) / 2])
+    )[0]
     assert many == pytest.approx([0.05, 0.0])
 
 
@@ -93,8 +107,10 @@ def test_video_lift_follows_the_reference_on_a_shared_clip():
     ok = np.isfinite(mine) & np.isfinite(theirs)
     r = np.corrcoef(mine[ok], theirs[ok])[0, 1]
     err = np.median(np.abs((mine[ok] - np.median(mine[ok])) - (theirs[ok] - np.median(theirs[ok]))))
-    print(f"\nsingle_face.mp4: video corner lift vs reference r {r:.3f}, median error {err:.4f} "
-          f"mouth widths over {ok.sum()} frames")
+    print(
+        f"\nsingle_face.mp4: video corner lift vs reference r {r:.3f}, median error {err:.4f} "
+        f"mouth widths over {ok.sum()} frames"
+    )
     assert ok.sum() > 60
     assert r > 0.5 and err < 0.015
 
@@ -135,7 +151,9 @@ def test_a_smile_in_the_video_raises_the_heads_corners(rig):
     assert r.activations["zygomaticus_major_l"][-1] > 0.05
     up = 1  # the head's y axis points up
     corners = [0, 1]
-    assert np.all(pose[corners, up] - rest[corners, up] > 0.3), pose[corners, up] - rest[corners, up]
+    assert np.all(pose[corners, up] - rest[corners, up] > 0.3), (
+        pose[corners, up] - rest[corners, up]
+    )
     lift = lambda p: np.mean(p[corners, up]) - p[3, up]  # noqa: E731 - corners above the inner upper lip
     assert lift(pose) > lift(rest)
 
@@ -169,7 +187,9 @@ def test_lip_height_features_are_net_of_the_corner_lift():
     frames = _neutral_frames() + [_corners_moved(10, -3.0), _corners_moved(11, 3.0)]
     r = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), L.default_gains())
     f = L.features(r.q_video)
-    assert f["lift-"][10] == pytest.approx(0.05, abs=1e-6) and f["lift+"][11] == pytest.approx(0.05, abs=1e-6)
+    assert f["lift-"][10] == pytest.approx(0.05, abs=1e-6) and f["lift+"][11] == pytest.approx(
+        0.05, abs=1e-6
+    )
     for k in ("h1+", "h1-", "h2+", "h2-"):
         assert abs(f[k][10]) < 1e-9 and abs(f[k][11]) < 1e-9, k
     # and a real lip change still reads as one with the corners still
@@ -199,11 +219,14 @@ def test_default_gains_are_stable_under_small_changes_of_the_head(rig):
                 if a:
                     out = out + (ms.deform({m: a}) - base) * s[m]
             return out
+
         return deform
 
-    for label, g in (("seed", L.derive_default_gains(mesh, ms.deform, ms.names, seed=1)),
-                     ("head", L.derive_default_gains(mesh, scaled(scale), ms.names)),
-                     ("weak DLI", L.derive_default_gains(mesh, scaled(weak), ms.names))):
+    for label, g in (
+        ("seed", L.derive_default_gains(mesh, ms.deform, ms.names, seed=1)),
+        ("head", L.derive_default_gains(mesh, scaled(scale), ms.names)),
+        ("weak DLI", L.derive_default_gains(mesh, scaled(weak), ms.names)),
+    ):
         for m, row in shipped.items():
             for f, v in row.items():
                 got = g.rows.get(m, {}).get(f, 0.0)
@@ -224,23 +247,23 @@ def test_missing_frames_hold_then_ease_to_neutral_without_a_jump():
     for fps in (25.0, 60.0):
         track, (n0, n1, n2) = _gap_track(fps)
         r = L.drive(track, L.default_gains())
-        a = np.stack(list(r.activations.values()))            # (muscles, T)
+        a = np.stack(list(r.activations.values()))  # (muscles, T)
         last = a[:, n0 - 1]
-        assert last.max() > 0.3                                 # the mouth was open and smiling
+        assert last.max() > 0.3  # the mouth was open and smiling
         t = np.arange(a.shape[1]) / fps
         lost = slice(n0, n0 + n1)
         held = (t[lost] - t[n0 - 1]) <= L.EASE_HOLD_S
         assert np.allclose(a[:, lost][:, held], last[:, None])  # held
         gone = (t[lost] - t[n0 - 1]) >= L.EASE_HOLD_S + L.EASE_OUT_S
-        assert np.allclose(a[:, lost][:, gone], 0.0)            # then neutral
+        assert np.allclose(a[:, lost][:, gone], 0.0)  # then neutral
         # no snap: the largest step while easing is a fraction of the whole change, and it is
         # the same motion in seconds at either frame rate
-        step = np.abs(np.diff(a[:, n0 - 1:n0 + n1 + n2], axis=1)).max()
+        step = np.abs(np.diff(a[:, n0 - 1 : n0 + n1 + n2], axis=1)).max()
         assert step < 2.0 / (L.EASE_OUT_S * fps) * last.max() + 1e-9
         # coming back: eased in from neutral, not snapped to the measured mouth
         back = a[:, n0 + n1]
         assert np.abs(back).max() < 0.5 * max(np.abs(a[:, -1]).max(), 1e-9) + 1e-9
-        assert np.allclose(a[:, -1], a[:, -2])                  # settled on the measurement
+        assert np.allclose(a[:, -1], a[:, -2])  # settled on the measurement
 
 
 def test_easing_reaches_the_baked_keys(rig):
@@ -258,10 +281,10 @@ def test_easing_reaches_the_baked_keys(rig):
     times = np.arange(n0 + n1 + n2) / fps
     zm = tracks["zygomaticus_major_l"].evaluate_many(times)
     assert zm[n0 - 1] > 0.1
-    assert zm[n0 + 1] == pytest.approx(zm[n0 - 1], abs=0.01)       # held in the keys
-    steps = np.abs(np.diff(zm[n0 - 1:]))
-    assert steps.max() < 0.5 * zm[n0 - 1]                            # eased, not snapped
-    assert zm[n0 + n1 - 1] == pytest.approx(0.0, abs=0.01)           # neutral by the gap's end
+    assert zm[n0 + 1] == pytest.approx(zm[n0 - 1], abs=0.01)  # held in the keys
+    steps = np.abs(np.diff(zm[n0 - 1 :]))
+    assert steps.max() < 0.5 * zm[n0 - 1]  # eased, not snapped
+    assert zm[n0 + n1 - 1] == pytest.approx(0.0, abs=0.01)  # neutral by the gap's end
 
 
 def test_calibration_fits_the_corner_rows(rig):
@@ -271,16 +294,17 @@ def test_calibration_fits_the_corner_rows(rig):
     frames = []
     for i in range(40):
         phase = i % 8
-        if phase in (2, 3):      # closed smile: corners 3 px up (the lips, seen from them, lower)
+        if phase in (2, 3):  # closed smile: corners 3 px up (the lips, seen from them, lower)
             frames.append(_corners_moved(i, 3.0))
-        elif phase in (5, 6):    # frown: corners 3 px down
+        elif phase in (5, 6):  # frown: corners 3 px down
             frames.append(_corners_moved(i, -3.0))
         else:
             frames.append(_frame(i))
     track = LipTrack("synthetic.mp4", 25.0, (200, 200), frames)
     full = L.default_gains()
-    bare = L.Gains({m: {f: g for f, g in r.items() if f not in L.SHAPE_FEATURES}
-                    for m, r in full.rows.items()})
+    bare = L.Gains(
+        {m: {f: g for f, g in r.items() if f not in L.SHAPE_FEATURES} for m, r in full.rows.items()}
+    )
     bare.rows = {m: r for m, r in bare.rows.items() if r}
     cam = L.default_camera(mesh)
 
@@ -301,7 +325,7 @@ def test_the_streaming_driver_eases_like_the_offline_one():
     track, (n0, n1, n2) = _gap_track(25.0)
     gains = L.default_gains()
     raw = L.LipStream(gains, warmup=3)
-    raw._ease = lambda acts, t: acts if acts is not None else {}   # the measured activations only
+    raw._ease = lambda acts, t: acts if acts is not None else {}  # the measured activations only
     measured = [raw.push(f) for f in track.frames]
     stream = L.LipStream(gains, warmup=3)
     shown = [stream.push(f) for f in track.frames]

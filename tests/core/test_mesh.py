@@ -41,7 +41,9 @@ def test_makehuman_landmarks_file(makehuman_obj):
 
 
 def _write_obj(path, verts, faces):
-    lines = [f"v {x} {y} {z}" for x, y, z in verts] + ["f " + " ".join(str(i + 1) for i in f) for f in faces]
+    lines = [f"v {x} {y} {z}" for x, y, z in verts] + [
+        "f " + " ".join(str(i + 1) for i in f) for f in faces
+    ]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -85,8 +87,11 @@ def test_other_formats_round_trip(tmp_path, suffix):
     m = load_mesh(p)
     assert m.n_faces == len(tm.faces)
     # STL stores triangle soup; positions of the faces' corners agree
-    np.testing.assert_allclose(np.sort(m.vertices[m.faces].reshape(-1, 3), axis=0),
-                               np.sort(tm.vertices[tm.faces].reshape(-1, 3), axis=0), atol=1e-3)
+    np.testing.assert_allclose(
+        np.sort(m.vertices[m.faces].reshape(-1, 3), axis=0),
+        np.sort(tm.vertices[tm.faces].reshape(-1, 3), axis=0),
+        atol=1e-3,
+    )
 
 
 def test_landmarks_round_trip_and_validation(tmp_path):

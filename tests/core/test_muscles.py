@@ -104,13 +104,27 @@ def _grid(n=41, size=100.0):
 
 
 def _face():
-    return FaceInfo([0, 40, 0], np.eye(3), 40.0, [0, 0.5, 0], [0, -0.5, 0], [15, 0, 0], [-15, 0, 0],
-                    [0, 15, -45])
+    return FaceInfo(
+        [0, 40, 0],
+        np.eye(3),
+        40.0,
+        [0, 0.5, 0],
+        [0, -0.5, 0],
+        [15, 0, 0],
+        [-15, 0, 0],
+        [0, 15, -45],
+    )
 
 
 def _linear(**kw):
-    args = dict(control_points=[[0, 40, 0], [0, 25, 0], [0, 10, 0]], degree=2, zone_angle=30,
-                rs=20.0, rf=40.0, gain=3.0)
+    args = dict(
+        control_points=[[0, 40, 0], [0, 25, 0], [0, 10, 0]],
+        degree=2,
+        zone_angle=30,
+        rs=20.0,
+        rf=40.0,
+        gain=3.0,
+    )
     args.update(kw)
     return LinearMuscle("m", **args)
 
@@ -126,7 +140,8 @@ def test_linear_muscle_pulls_towards_attachment_within_its_zone():
     moved = idx[np.linalg.norm(d[idx], axis=1) > 1e-9]
     # towards A (curve is straight: pure contraction) and no further than A
     cosang = np.einsum("ij,ij->i", d[moved], A - v[moved]) / (
-        np.linalg.norm(d[moved], axis=1) * np.linalg.norm(A - v[moved], axis=1))
+        np.linalg.norm(d[moved], axis=1) * np.linalg.norm(A - v[moved], axis=1)
+    )
     assert np.all(cosang > 0.999)
     assert np.all(np.linalg.norm(d[moved], axis=1) < np.linalg.norm(A - v[moved], axis=1))
     # region: within Rf of A and within the zone angle of the axis (pointing -y)
@@ -165,7 +180,9 @@ def test_bad_activations_are_clear_errors():
 def test_fatty_tissue_bulges_out_of_the_skin():
     v = _grid()
     # middle control point lifted 8 units out of the skin (+z), its weight follows the muscle
-    fat = _linear(control_points=[[0, 40, 0], [0, 25, 8], [0, 10, 0]], fat=[{"index": 1, "coupling": 1.0}])
+    fat = _linear(
+        control_points=[[0, 40, 0], [0, 25, 8], [0, 10, 0]], fat=[{"index": 1, "coupling": 1.0}]
+    )
     lean = _linear(control_points=[[0, 40, 0], [0, 25, 8], [0, 10, 0]])
     d_fat = MuscleSet([fat], _face()).bind(vertices=v).displacements({"m": 1.0})
     d_lean = MuscleSet([lean], _face()).bind(vertices=v).displacements({"m": 1.0})
@@ -225,11 +242,28 @@ def test_lip_seal_closes_without_crossing():
 
 # ------------------------------------------------------------------ data and events
 def _set():
-    P = np.array([[15, 0, 0], [10, 6, 0], [0, 8, 3], [-10, 6, 0], [-15, 0, 0], [-10, -6, 0],
-                  [0, -8, 3], [10, -6, 0]], float)
-    return MuscleSet([_linear(fat=[{"index": 1, "coupling": 0.5}]),
-                      SphincterMuscle("oo", P, [2, 6], [2.0, 2.0], ra=5.0, rb=12.0),
-                      JawControl(rigid_groups=["teeth"]), LipSeal()], _face())
+    P = np.array(
+        [
+            [15, 0, 0],
+            [10, 6, 0],
+            [0, 8, 3],
+            [-10, 6, 0],
+            [-15, 0, 0],
+            [-10, -6, 0],
+            [0, -8, 3],
+            [10, -6, 0],
+        ],
+        float,
+    )
+    return MuscleSet(
+        [
+            _linear(fat=[{"index": 1, "coupling": 0.5}]),
+            SphincterMuscle("oo", P, [2, 6], [2.0, 2.0], ra=5.0, rb=12.0),
+            JawControl(rigid_groups=["teeth"]),
+            LipSeal(),
+        ],
+        _face(),
+    )
 
 
 def test_json_round_trip(tmp_path):
@@ -242,18 +276,21 @@ def test_json_round_trip(tmp_path):
     assert np.array_equal(back.bind(vertices=v).deform(acts), ms.bind(vertices=v).deform(acts))
 
 
-@pytest.mark.parametrize("path,value,field", [
-    (("format",), "other", "format"),
-    (("version",), 2, "version"),
-    (("muscles", 0, "rf"), "far", "muscles.m.rf"),
-    (("muscles", 0, "degree"), 7, "muscles.m.degree"),
-    (("muscles", 0, "control_points"), [[0, 0, 0]], "muscles.m.control_points"),
-    (("muscles", 0, "current"), 9, "muscles.m.current"),
-    (("muscles", 1, "gains"), [1.0], "muscles.oo.gains"),
-    (("muscles", 1, "type"), "spring", "muscles[1].type"),
-    (("face", "scale"), -1, "face.scale"),
-    (("muscles", 0, "rs"), 80.0, "muscles.m.rf"),
-])
+@pytest.mark.parametrize(
+    "path,value,field",
+    [
+        (("format",), "other", "format"),
+        (("version",), 2, "version"),
+        (("muscles", 0, "rf"), "far", "muscles.m.rf"),
+        (("muscles", 0, "degree"), 7, "muscles.m.degree"),
+        (("muscles", 0, "control_points"), [[0, 0, 0]], "muscles.m.control_points"),
+        (("muscles", 0, "current"), 9, "muscles.m.current"),
+        (("muscles", 1, "gains"), [1.0], "muscles.oo.gains"),
+        (("muscles", 1, "type"), "spring", "muscles[1].type"),
+        (("face", "scale"), -1, "face.scale"),
+        (("muscles", 0, "rs"), 80.0, "muscles.m.rf"),
+    ],
+)
 def test_bad_fields_give_file_format_error(tmp_path, path, value, field):
     d = _set().to_dict()
     node = d
@@ -304,10 +341,24 @@ def test_edits_emit_events_and_refresh_lazily():
 
 def test_batched_frame_equals_muscle_by_muscle_sum():
     v = _grid()
-    ms = MuscleSet([_linear(), LinearMuscle("m2", [[10, 40, 0], [12, 20, 4], [15, 5, 0], [16, 0, 0]],
-                                            degree=3, zone_angle=40, rs=15.0, rf=45.0, gain=2.0,
-                                            fat=[{"index": 1, "coupling": 0.7}]),
-                    JawControl(), LipSeal()], _face()).bind(vertices=v)
+    ms = MuscleSet(
+        [
+            _linear(),
+            LinearMuscle(
+                "m2",
+                [[10, 40, 0], [12, 20, 4], [15, 5, 0], [16, 0, 0]],
+                degree=3,
+                zone_angle=40,
+                rs=15.0,
+                rf=45.0,
+                gain=2.0,
+                fat=[{"index": 1, "coupling": 0.7}],
+            ),
+            JawControl(),
+            LipSeal(),
+        ],
+        _face(),
+    ).bind(vertices=v)
     acts = {"m": 0.6, "m2": 0.9, "jaw": 0.4, "lip_seal": 0.5}
     total = ms.displacements(acts)
     ref = np.zeros_like(v)

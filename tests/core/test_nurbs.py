@@ -51,7 +51,9 @@ def test_against_geomdl_200_random_curves():
                 continue
             dref = np.array(ref.derivatives(float(uj), order=1)[1])
             worst_d = max(worst_d, float(np.abs(d[j] - dref).max() / (1 + np.abs(dref).max())))
-    print(f"max |ours - geomdl| over 240 curves: {worst:.2e} (points), {worst_d:.2e} (rel. derivative)")
+    print(
+        f"max |ours - geomdl| over 240 curves: {worst:.2e} (points), {worst_d:.2e} (rel. derivative)"
+    )
     assert worst < 1e-9
     assert worst_d < 1e-9
 

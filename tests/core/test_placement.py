@@ -30,7 +30,9 @@ def mh():
 def test_landmarks_file_is_what_the_rules_pick(mh):
     from tests.core.makehuman_landmarks import pick
 
-    assert load_landmarks(MH_LANDMARKS, mh.n_vertices) == pick(shared_file("meshes/makehuman_head.obj"))
+    assert load_landmarks(MH_LANDMARKS, mh.n_vertices) == pick(
+        shared_file("meshes/makehuman_head.obj")
+    )
 
 
 def test_makehuman_landmarks_are_anatomically_ordered(mh):
@@ -38,14 +40,22 @@ def test_makehuman_landmarks_are_anatomically_ordered(mh):
     q = {k: (p - o) @ axes.T / S for k, p in mh.landmark_points().items()}
     assert q["forehead"][1] > q["brow_inner_l"][1] > q["eye_inner_l"][1] > q["nose_tip"][1]
     assert q["nose_tip"][1] > q["upper_lip_top"][1] > q["upper_lip_bottom"][1]
-    assert q["upper_lip_bottom"][1] > q["lower_lip_top"][1] > q["lower_lip_bottom"][1] > q["chin"][1]
+    assert (
+        q["upper_lip_bottom"][1] > q["lower_lip_top"][1] > q["lower_lip_bottom"][1] > q["chin"][1]
+    )
     for s, sx in (("l", 1), ("r", -1)):
         assert sx * q[f"eye_outer_{s}"][0] > sx * q[f"eye_inner_{s}"][0] > 0
         assert sx * q[f"mouth_corner_{s}"][0] > 0.2
     assert q["nose_tip"][2] == max(v[2] for v in q.values())  # the nose sticks out most
     # upper and lower lip are different vertices, less than 2 % of S apart
-    assert 0 < np.linalg.norm(mh.vertices[mh.landmarks["upper_lip_bottom"]]
-                              - mh.vertices[mh.landmarks["lower_lip_top"]]) < 0.03 * S
+    assert (
+        0
+        < np.linalg.norm(
+            mh.vertices[mh.landmarks["upper_lip_bottom"]]
+            - mh.vertices[mh.landmarks["lower_lip_top"]]
+        )
+        < 0.03 * S
+    )
 
 
 def test_ray_hits_a_triangle():
@@ -60,8 +70,13 @@ def test_placement_follows_the_head_in_any_units_and_position(mh):
     ms = place_muscles(mh)
     # the same head in millimetres, moved: every control point and radius moves/scales with it
     k, shift = 100.0, np.array([5.0, -700.0, 30.0])
-    big = FaceMesh(mh.vertices * k + shift, mh.faces, dict(mh.groups), landmarks=dict(mh.landmarks),
-                   name="mh_mm")
+    big = FaceMesh(
+        mh.vertices * k + shift,
+        mh.faces,
+        dict(mh.groups),
+        landmarks=dict(mh.landmarks),
+        name="mh_mm",
+    )
     ms2 = place_muscles(big)
     assert ms2.face.scale == pytest.approx(k * ms.face.scale)
     for n in ms.names:

@@ -12,8 +12,14 @@ from tests.conftest import TEST_DATA, shared_file
 
 @pytest.fixture(scope="module")
 def mh_args():
-    return ["--mesh", str(shared_file("meshes/makehuman_head.obj")),
-            "--landmarks", str(TEST_DATA / "makehuman_head.landmarks.json"), "--size", "240x240"]
+    return [
+        "--mesh",
+        str(shared_file("meshes/makehuman_head.obj")),
+        "--landmarks",
+        str(TEST_DATA / "makehuman_head.landmarks.json"),
+        "--size",
+        "240x240",
+    ]
 
 
 def _read(p):
@@ -40,8 +46,20 @@ def test_bad_requests_are_one_line_errors(tmp_path, mh_args, capsys):
     assert main(["render", *mh_args, "--expression", "joy", "--out", out]) == 1
     assert main(["render", *mh_args, "--muscle", "zygomaticus_major_l=1.5", "--out", out]) == 1
     assert main(["render", *mh_args, "--muscle", "nosuch=0.5", "--out", out]) == 1
-    assert main(["render", "--mesh", str(shared_file("meshes/makehuman_head.obj")),
-                 "--expression", "anger", "--out", out]) == 1
+    assert (
+        main(
+            [
+                "render",
+                "--mesh",
+                str(shared_file("meshes/makehuman_head.obj")),
+                "--expression",
+                "anger",
+                "--out",
+                out,
+            ]
+        )
+        == 1
+    )
     assert main(["render", "--all-expressions"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 5 and all(e.startswith("nurbsface: error:") for e in err)

@@ -35,7 +35,14 @@ from nurbsface.core.project import (
 from nurbsface.core.timeline import AUEvent, Keyframe, LipSource, Timeline, Track
 
 #: the smallest valid embedded lip track (no frames)
-TINY_TRACK = {"format": "nurbsface-liptrack", "version": 1, "video": "clip.mp4", "fps": 25.0, "frame_size": [64, 48], "frames": []}
+TINY_TRACK = {
+    "format": "nurbsface-liptrack",
+    "version": 1,
+    "video": "clip.mp4",
+    "fps": 25.0,
+    "frame_size": [64, 48],
+    "frames": [],
+}
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -63,8 +70,9 @@ def make_folder(folder: Path) -> Path:
     """A project folder with the files a project refers to; returns the project path."""
     (folder / "assets").mkdir(parents=True, exist_ok=True)
     (folder / "assets" / "head.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
-    (folder / "assets" / "head.landmarks.json").write_text(json.dumps(
-        {"format": "nurbsface-landmarks", "version": 1, "landmarks": {"nose_tip": 0}}))
+    (folder / "assets" / "head.landmarks.json").write_text(
+        json.dumps({"format": "nurbsface-landmarks", "version": 1, "landmarks": {"nose_tip": 0}})
+    )
     (folder / "clip.mp4").write_bytes(b"\x00\x00\x00\x18ftypmp42")
     # a valid track with lips at the gains' neutral frame (3): load checks both
     (folder / "clip.liptrack.json").write_text(json.dumps(_track()))
@@ -72,29 +80,66 @@ def make_folder(folder: Path) -> Path:
 
 
 def _track() -> dict:
-    frames = [{"frame": i, "time": i / 25, "found": True, "w": 30.0, "h1": 8.0, "h2": 9.0,
-               "x_off": 0.0, "delta": 0.0, "skew": 0.0, "angle_deg": 0.0, "center": [32.0, 30.0],
-               "gap": 1.0, "confidence": 0.9} for i in range(5)]
-    return {"format": "nurbsface-liptrack", "version": 1, "video": "clip.mp4", "fps": 25.0,
-            "frame_size": [64, 48], "frames": frames}
+    frames = [
+        {
+            "frame": i,
+            "time": i / 25,
+            "found": True,
+            "w": 30.0,
+            "h1": 8.0,
+            "h2": 9.0,
+            "x_off": 0.0,
+            "delta": 0.0,
+            "skew": 0.0,
+            "angle_deg": 0.0,
+            "center": [32.0, 30.0],
+            "gap": 1.0,
+            "confidence": 0.9,
+        }
+        for i in range(5)
+    ]
+    return {
+        "format": "nurbsface-liptrack",
+        "version": 1,
+        "video": "clip.mp4",
+        "fps": 25.0,
+        "frame_size": [64, 48],
+        "frames": frames,
+    }
 
 
 def make_project(folder: Path, embedded: bool = False) -> Project:
-    tl = Timeline(fps=30, duration=3.2, tracks=[
-        Track("au", "12", [Keyframe(0, 0), Keyframe(0.5, 0.75), Keyframe(1.1, 0.1, "linear")]),
-        Track("au", "26", [Keyframe(0.2, 0.3, "constant")]),
-        Track("muscle", "jaw", [Keyframe(0, 0.1), Keyframe(1 / 3, 0.4), Keyframe(2.0, 0.0)]),
-    ], events=[AUEvent("6", 0.1, 0.4, 1.0, 1.6, 0.55)],
-        lip_source=(LipSource(data=_track())
-                    if embedded else LipSource(path=folder / "clip.liptrack.json", offset=0.04)))
-    gains = Gains({"zygomaticus_major_l": {"w+": 1.25}, "orbicularis_oris": {"w-": 0.8, "x_off-": 0.3}},
-                  neutral_frame=3, relaxed_fraction=0.25)
+    tl = Timeline(
+        fps=30,
+        duration=3.2,
+        tracks=[
+            Track("au", "12", [Keyframe(0, 0), Keyframe(0.5, 0.75), Keyframe(1.1, 0.1, "linear")]),
+            Track("au", "26", [Keyframe(0.2, 0.3, "constant")]),
+            Track("muscle", "jaw", [Keyframe(0, 0.1), Keyframe(1 / 3, 0.4), Keyframe(2.0, 0.0)]),
+        ],
+        events=[AUEvent("6", 0.1, 0.4, 1.0, 1.6, 0.55)],
+        lip_source=(
+            LipSource(data=_track())
+            if embedded
+            else LipSource(path=folder / "clip.liptrack.json", offset=0.04)
+        ),
+    )
+    gains = Gains(
+        {"zygomaticus_major_l": {"w+": 1.25}, "orbicularis_oris": {"w-": 0.8, "x_off-": 0.3}},
+        neutral_frame=3,
+        relaxed_fraction=0.25,
+    )
     return Project(
         mesh=folder / "assets" / "head.obj",
-        landmarks={"nose_tip": 0, "chin": 2} if embedded else folder / "assets" / "head.landmarks.json",
+        landmarks={"nose_tip": 0, "chin": 2}
+        if embedded
+        else folder / "assets" / "head.landmarks.json",
         muscles=muscle_dict(),
-        timeline=tl, video=folder / "clip.mp4", gains=gains,
-        render=RenderSettings((640, 480), "three-quarter", (10, 20, 30), 30.0))
+        timeline=tl,
+        video=folder / "clip.mp4",
+        gains=gains,
+        render=RenderSettings((640, 480), "three-quarter", (10, 20, 30), 30.0),
+    )
 
 
 @pytest.fixture
@@ -226,7 +271,9 @@ def test_serializer_failing_midway_leaves_previous_file(saved, monkeypatch):
     p = Project.load(saved)
     p.render = p.render.replace(fps=12.0)
     real = p.to_dict
-    monkeypatch.setattr(p, "to_dict", lambda folder=None: {**real(folder), "zz_unserialisable": object()})
+    monkeypatch.setattr(
+        p, "to_dict", lambda folder=None: {**real(folder), "zz_unserialisable": object()}
+    )
     written = []
     orig = project_mod._iterencode
 
@@ -332,6 +379,7 @@ def _set(path, value):
         for k in path[:-1]:
             obj = obj[k]
         obj[path[-1]] = value
+
     return f
 
 
@@ -341,32 +389,92 @@ def _del(path):
         for k in path[:-1]:
             obj = obj[k]
         del obj[path[-1]]
+
     return f
 
 
 CORRUPTIONS = [
     ("missing field", _del(["render"]), "render", "missing"),
-    ("missing nested", _del(["timeline", "tracks", 2, "keys", 0, "time"]), "timeline.tracks[2].keys[0].time", "missing"),
-    ("mistyped", _set(["timeline", "tracks", 2, "keys", 0, "time"], "0.5"), "timeline.tracks[2].keys[0].time", "must be a number"),
+    (
+        "missing nested",
+        _del(["timeline", "tracks", 2, "keys", 0, "time"]),
+        "timeline.tracks[2].keys[0].time",
+        "missing",
+    ),
+    (
+        "mistyped",
+        _set(["timeline", "tracks", 2, "keys", 0, "time"], "0.5"),
+        "timeline.tracks[2].keys[0].time",
+        "must be a number",
+    ),
     ("bool for number", _set(["timeline", "fps"], True), "timeline.fps", "must be a number"),
     ("unknown version", _set(["version"], 2), "version", "unsupported version 2"),
-    ("wrong format", _set(["format"], "nurbsface-landmarks"), "format", "expected 'nurbsface-project'"),
-    ("missing mesh file", _set(["mesh"], "assets/gone.obj"), "mesh", "referenced file 'assets/gone.obj' not found"),
+    (
+        "wrong format",
+        _set(["format"], "nurbsface-landmarks"),
+        "format",
+        "expected 'nurbsface-project'",
+    ),
+    (
+        "missing mesh file",
+        _set(["mesh"], "assets/gone.obj"),
+        "mesh",
+        "referenced file 'assets/gone.obj' not found",
+    ),
     ("missing video", _set(["video"], "../clip.mp4"), "video", "not found"),
-    ("missing lip track", _set(["timeline", "lip_source", "track", "path"], "x.json"), "timeline.lip_source.track.path", "not found"),
+    (
+        "missing lip track",
+        _set(["timeline", "lip_source", "track", "path"], "x.json"),
+        "timeline.lip_source.track.path",
+        "not found",
+    ),
     ("missing landmarks", _set(["landmarks", "path"], "lm.json"), "landmarks.path", "not found"),
     ("folder as file", _set(["mesh"], "assets"), "mesh", "not found"),
     ("out of range", _set(["render", "size", 0], 100000), "render.size[0]", "must be <= 8192"),
     ("bad view", _set(["render", "view"], "top"), "render.view", "must be one of"),
-    ("bad interp", _set(["timeline", "tracks", 0, "keys", 0, "interp"], "cubic"), "timeline.tracks[0].keys[0].interp", "must be one of"),
-    ("event order", _set(["timeline", "events", 0, "end"], 0.0), "timeline.events[0]", "start <= apex_start"),
-    ("intensity", _set(["timeline", "events", 0, "intensity"], 1.5), "timeline.events[0].intensity", "must be <= 1"),
-    ("unknown field", _set(["timeline", "tracks", 0, "colour"], "red"), "timeline.tracks[0].colour", "unknown field"),
-    ("gain type", _set(["gains", "rows", "orbicularis_oris", "w-"], "big"), "gains.rows.orbicularis_oris.w-", "must be a number"),
+    (
+        "bad interp",
+        _set(["timeline", "tracks", 0, "keys", 0, "interp"], "cubic"),
+        "timeline.tracks[0].keys[0].interp",
+        "must be one of",
+    ),
+    (
+        "event order",
+        _set(["timeline", "events", 0, "end"], 0.0),
+        "timeline.events[0]",
+        "start <= apex_start",
+    ),
+    (
+        "intensity",
+        _set(["timeline", "events", 0, "intensity"], 1.5),
+        "timeline.events[0].intensity",
+        "must be <= 1",
+    ),
+    (
+        "unknown field",
+        _set(["timeline", "tracks", 0, "colour"], "red"),
+        "timeline.tracks[0].colour",
+        "unknown field",
+    ),
+    (
+        "gain type",
+        _set(["gains", "rows", "orbicularis_oris", "w-"], "big"),
+        "gains.rows.orbicularis_oris.w-",
+        "must be a number",
+    ),
     ("muscles no format", _set(["muscles"], {"muscles": []}), "muscles.format", "missing"),
-    ("muscle param", _set(["muscles", "muscles", 0, "type"], "bicep"), "muscles.muscles[0].type", "unknown type"),
-    ("duplicate track", lambda d: d["timeline"]["tracks"].append(copy.deepcopy(d["timeline"]["tracks"][0])),
-     "timeline.tracks[3].target", "a second au track"),
+    (
+        "muscle param",
+        _set(["muscles", "muscles", 0, "type"], "bicep"),
+        "muscles.muscles[0].type",
+        "unknown type",
+    ),
+    (
+        "duplicate track",
+        lambda d: d["timeline"]["tracks"].append(copy.deepcopy(d["timeline"]["tracks"][0])),
+        "timeline.tracks[3].target",
+        "a second au track",
+    ),
 ]
 
 
@@ -384,14 +492,18 @@ def test_bad_file_names_file_and_field_and_touches_nothing(saved, name, mutate, 
     assert snapshot(saved.parent) == before
 
 
-@pytest.mark.parametrize("text,problem", [
-    (b"{\"format\": \"nurbsface-project\",", "not valid JSON"),
-    (b"", "not valid JSON"),
-    (b"[1, 2]", "must be an object"),
-    (b"{\"a\": NaN}", "NaN is not allowed"),
-    (b"\xff\xfe{}", "not UTF-8"),
-    (b"[" * 100000 + b"]" * 100000, "not valid JSON"),
-], ids=["truncated", "empty", "array", "nan", "not-utf8", "deep-nesting"])
+@pytest.mark.parametrize(
+    "text,problem",
+    [
+        (b'{"format": "nurbsface-project",', "not valid JSON"),
+        (b"", "not valid JSON"),
+        (b"[1, 2]", "must be an object"),
+        (b'{"a": NaN}', "NaN is not allowed"),
+        (b"\xff\xfe{}", "not UTF-8"),
+        (b"[" * 100000 + b"]" * 100000, "not valid JSON"),
+    ],
+    ids=["truncated", "empty", "array", "nan", "not-utf8", "deep-nesting"],
+)
 def test_unreadable_files(tmp_path, text, problem):
     path = tmp_path / "p.json"
     path.write_bytes(text)
@@ -439,12 +551,18 @@ def _paths(obj, prefix=()):
 
 
 JUNK = st.recursive(
-    st.none() | st.booleans() | st.integers(-10**30, 10**30) | st.floats(allow_nan=False)
-    | st.text(max_size=8) | st.sampled_from(["builtin", "assets", "clip.mp4", "../", "\x00", "smooth", "au"]),
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**30), 10**30)
+    | st.floats(allow_nan=False)
+    | st.text(max_size=8)
+    | st.sampled_from(["builtin", "assets", "clip.mp4", "../", "\x00", "smooth", "au"]),
     lambda ch: st.lists(ch, max_size=3) | st.dictionaries(st.text(max_size=5), ch, max_size=3),
-    max_leaves=6)
-NUMBERS = st.sampled_from([-1, -1e-9, 0, 0.5, 1, 1.0000001, 2, 255, 256, 16, 15, 8193, 1e308, -1e308,
-                           10**400, 3.5, -0.0])
+    max_leaves=6,
+)
+NUMBERS = st.sampled_from(
+    [-1, -1e-9, 0, 0.5, 1, 1.0000001, 2, 255, 256, 16, 15, 8193, 1e308, -1e308, 10**400, 3.5, -0.0]
+)
 
 
 @st.composite
@@ -483,7 +601,9 @@ def corrupted(draw):
             else:
                 parent[key] = draw(JUNK)
     text = json.dumps(data, allow_nan=True)
-    if draw(st.integers(0, 9)) == 9:  # sometimes truncate the file too (0 is what hypothesis favours)
+    if (
+        draw(st.integers(0, 9)) == 9
+    ):  # sometimes truncate the file too (0 is what hypothesis favours)
         text = text[: draw(st.integers(0, len(text) - 1))]
     return text
 
@@ -507,7 +627,6 @@ def test_fuzzed_files_load_or_raise_fileformaterror(text):
     assert out.read_bytes() == once
 
 
-
 def test_muscle_set_built_lazily_edits_saved_and_relayed(saved):
     p = Project.load(saved)
     got = []
@@ -525,7 +644,9 @@ def test_muscle_set_built_lazily_edits_saved_and_relayed(saved):
 
 
 def test_core_modules_import_without_qt():
-    code = ("import sys; sys.modules['PySide6'] = None; sys.modules['pyvistaqt'] = None; "
-            "import nurbsface.core.commands, nurbsface.core.timeline, nurbsface.core.project; "
-            "assert 'vtk' not in sys.modules and 'pyvista' not in sys.modules")
+    code = (
+        "import sys; sys.modules['PySide6'] = None; sys.modules['pyvistaqt'] = None; "
+        "import nurbsface.core.commands, nurbsface.core.timeline, nurbsface.core.project; "
+        "assert 'vtk' not in sys.modules and 'pyvista' not in sys.modules"
+    )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT, timeout=60)

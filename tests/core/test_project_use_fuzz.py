@@ -30,9 +30,21 @@ def _tiny_head(folder: Path) -> tuple[Path, Path]:
 
 
 def _frame(i, found=True, w=30.0):
-    d = {"frame": i, "time": i / 10, "found": found, "w": w, "h1": 8.0, "h2": 9.0, "x_off": 0.5,
-         "delta": 0.2, "skew": 0.0, "angle_deg": 1.0, "center": [50.0, 60.0], "gap": 2.0,
-         "confidence": 0.9}
+    d = {
+        "frame": i,
+        "time": i / 10,
+        "found": found,
+        "w": w,
+        "h1": 8.0,
+        "h2": 9.0,
+        "x_off": 0.5,
+        "delta": 0.2,
+        "skew": 0.0,
+        "angle_deg": 1.0,
+        "center": [50.0, 60.0],
+        "gap": 2.0,
+        "confidence": 0.9,
+    }
     if not found:
         for k in ("w", "h1", "h2", "x_off", "delta", "skew", "angle_deg", "center", "gap"):
             d[k] = None
@@ -52,21 +64,42 @@ def base(tmp_path_factory):
     mesh = load_mesh(obj, lm)
     ms = place_muscles(mesh)
     gains = L.derive_default_gains(mesh, ms.deform, ms.names)
-    track = {"format": "nurbsface-liptrack", "version": 1, "video": "v.mp4", "fps": 10.0,
-             "frame_size": [100, 100],
-             "frames": [_frame(0), _frame(1, w=34.0), _frame(2, found=False), _frame(3, w=28.0)]}
-    p = Project(mesh=obj, landmarks=lm, muscles=ms.to_dict(), gains=gains,
-                timeline=Timeline(fps=10.0, duration=0.4, lip_source=LipSource(data=track)))
+    track = {
+        "format": "nurbsface-liptrack",
+        "version": 1,
+        "video": "v.mp4",
+        "fps": 10.0,
+        "frame_size": [100, 100],
+        "frames": [_frame(0), _frame(1, w=34.0), _frame(2, found=False), _frame(3, w=28.0)],
+    }
+    p = Project(
+        mesh=obj,
+        landmarks=lm,
+        muscles=ms.to_dict(),
+        gains=gains,
+        timeline=Timeline(fps=10.0, duration=0.4, lip_source=LipSource(data=track)),
+    )
     path = folder / "base.json"
     p.save(path)
     data = json.loads(path.read_text())
     data["timeline"]["tracks"] = [
-        {"kind": "au", "target": "12", "keys": [{"time": 0.0, "value": 0.0, "interp": "linear"},
-                                                {"time": 0.3, "value": 1.0, "interp": "smooth"}]},
-        {"kind": "muscle", "target": ms.names[0],
-         "keys": [{"time": 0.1, "value": 0.5, "interp": "constant"}]}]
-    data["timeline"]["events"] = [{"au": "26", "start": 0.0, "apex_start": 0.1, "apex_end": 0.2,
-                                   "end": 0.3, "intensity": 0.7}]
+        {
+            "kind": "au",
+            "target": "12",
+            "keys": [
+                {"time": 0.0, "value": 0.0, "interp": "linear"},
+                {"time": 0.3, "value": 1.0, "interp": "smooth"},
+            ],
+        },
+        {
+            "kind": "muscle",
+            "target": ms.names[0],
+            "keys": [{"time": 0.1, "value": 0.5, "interp": "constant"}],
+        },
+    ]
+    data["timeline"]["events"] = [
+        {"au": "26", "start": 0.0, "apex_start": 0.1, "apex_end": 0.2, "end": 0.3, "intensity": 0.7}
+    ]
     data["gains"]["neutral_frame"] = 0
     path.write_text(json.dumps(data))
     Project.load(path)  # the base itself is valid
@@ -78,8 +111,15 @@ TIMES = st.sampled_from([0.0, 0.05, 0.1, 0.39, 0.4, 1.0, -0.1, 1e6, 1e-12, 3600.
 VALUES = st.sampled_from([0.0, 0.5, 1.0, -1.0, 2.0, 1e6, 1e-300])
 FRAMES_NF = st.sampled_from([None, 0, 1, 2, 3, 4, 10**6, -1])
 W = st.sampled_from([30.0, 0.0, -5.0, 1e-9, 1e9, None])
-JUNK = st.none() | st.booleans() | st.integers(-10**12, 10**12) | st.floats(allow_nan=False) \
-    | st.text(max_size=6) | st.just([]) | st.just({})
+JUNK = (
+    st.none()
+    | st.booleans()
+    | st.integers(-(10**12), 10**12)
+    | st.floats(allow_nan=False)
+    | st.text(max_size=6)
+    | st.just([])
+    | st.just({})
+)
 
 
 @st.composite
@@ -87,21 +127,48 @@ def edited(draw, data, muscles):
     d = copy.deepcopy(data)
     tl = d["timeline"]
     for _ in range(draw(st.integers(1, 4))):
-        kind = draw(st.sampled_from(["au_key", "au_event", "muscle", "key", "nf", "rate", "lip",
-                                     "lip_w", "offset", "junk", "delete"]))
+        kind = draw(
+            st.sampled_from(
+                [
+                    "au_key",
+                    "au_event",
+                    "muscle",
+                    "key",
+                    "nf",
+                    "rate",
+                    "lip",
+                    "lip_w",
+                    "offset",
+                    "junk",
+                    "delete",
+                ]
+            )
+        )
         try:  # an earlier junk edit may have removed what this one edits: skip it
             if kind == "au_key":
                 tl["tracks"][0]["target"] = draw(AU_NAMES)
             elif kind == "au_event":
-                tl["events"].append({"au": draw(AU_NAMES), "start": 0.0, "apex_start": draw(TIMES),
-                                     "apex_end": draw(TIMES), "end": draw(TIMES),
-                                     "intensity": draw(VALUES)})
+                tl["events"].append(
+                    {
+                        "au": draw(AU_NAMES),
+                        "start": 0.0,
+                        "apex_start": draw(TIMES),
+                        "apex_end": draw(TIMES),
+                        "end": draw(TIMES),
+                        "intensity": draw(VALUES),
+                    }
+                )
             elif kind == "muscle":
                 tl["tracks"][1]["target"] = draw(st.sampled_from(muscles + ["nope", ""]))
             elif kind == "key":
                 tr = tl["tracks"][draw(st.integers(0, 1))]
-                tr["keys"].append({"time": draw(TIMES), "value": draw(VALUES),
-                                   "interp": draw(st.sampled_from(["linear", "smooth", "constant", "x"]))})
+                tr["keys"].append(
+                    {
+                        "time": draw(TIMES),
+                        "value": draw(VALUES),
+                        "interp": draw(st.sampled_from(["linear", "smooth", "constant", "x"])),
+                    }
+                )
             elif kind == "nf":
                 d["gains"]["neutral_frame"] = draw(FRAMES_NF)
             elif kind == "rate":
@@ -117,10 +184,15 @@ def edited(draw, data, muscles):
                 if frames:
                     f = frames[draw(st.integers(0, len(frames) - 1))]
                     key = draw(st.sampled_from(["w", "h1", "h2", "gap", "x_off", "center"]))
-                    f[key] = draw(W) if key != "center" else draw(st.sampled_from(
-                        [None, [0.0, 0.0], [1e9, -1e9], [50.0]]))
+                    f[key] = (
+                        draw(W)
+                        if key != "center"
+                        else draw(st.sampled_from([None, [0.0, 0.0], [1e9, -1e9], [50.0]]))
+                    )
             elif kind == "offset":
-                tl["lip_source"]["offset"] = draw(st.sampled_from([0.0, 0.1, -0.5, 1e6, -1e6, 1e300]))
+                tl["lip_source"]["offset"] = draw(
+                    st.sampled_from([0.0, 0.1, -0.5, 1e6, -1e6, 1e300])
+                )
             elif kind == "junk":
                 where = draw(st.sampled_from(["gains", "timeline", "render"]))
                 key = draw(st.sampled_from(sorted(d[where])))
@@ -159,9 +231,16 @@ def test_projects_that_load_can_be_used(base):
     path = folder / "fuzz.json"
     outcome = {"loaded": 0, "refused": 0, "refused_later": 0}
 
-    @settings(max_examples=300, deadline=None, database=None,
-              suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large,
-                                     HealthCheck.function_scoped_fixture])
+    @settings(
+        max_examples=300,
+        deadline=None,
+        database=None,
+        suppress_health_check=[
+            HealthCheck.too_slow,
+            HealthCheck.data_too_large,
+            HealthCheck.function_scoped_fixture,
+        ],
+    )
     @given(edited(data, muscles))
     def one(text):
         from nurbsface.core.project import Project

@@ -19,7 +19,7 @@ def _scene():
     f = np.vstack([big.faces, small.faces + len(big.vertices)])
     col = np.zeros((len(v), 3), np.uint8)
     col[: len(big.vertices)] = (120, 120, 120)
-    col[len(big.vertices):] = (255, 0, 0)
+    col[len(big.vertices) :] = (255, 0, 0)
     return FaceMesh(v, f, vertex_colors=col), ball_centre
 
 

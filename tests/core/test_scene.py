@@ -80,8 +80,11 @@ def test_new_project_from_video_baked_and_reloaded(tmp_path):
     assert not p.timeline.lip_source.enabled  # baked: the keys drive, the source is off
     scene = Scene.from_project(p)
     lm = scene.mesh.landmarks
-    gaps = [scene.vertices_at(t)[lm["upper_lip_bottom"], 1] - scene.vertices_at(t)[lm["lower_lip_top"], 1]
-            for t in (0.1, 1.5)]
+    gaps = [
+        scene.vertices_at(t)[lm["upper_lip_bottom"], 1]
+        - scene.vertices_at(t)[lm["lower_lip_top"], 1]
+        for t in (0.1, 1.5)
+    ]
     assert gaps[1] > gaps[0] + 3.0  # the speaker's mouth is open at 1.5 s, closed at 0.1 s
     # the project file round-trips byte for byte
     before = proj.read_bytes()
@@ -94,8 +97,19 @@ def test_new_project_on_another_head_gets_its_own_gains(tmp_path, makehuman_obj)
     from tests.conftest import TEST_DATA
 
     proj = tmp_path / "mh.json"
-    assert main(["new", str(proj), "--mesh", str(makehuman_obj), "--landmarks",
-                 str(TEST_DATA / "makehuman_head.landmarks.json")]) == 0
+    assert (
+        main(
+            [
+                "new",
+                str(proj),
+                "--mesh",
+                str(makehuman_obj),
+                "--landmarks",
+                str(TEST_DATA / "makehuman_head.landmarks.json"),
+            ]
+        )
+        == 0
+    )
     p = Project.load(proj)
     assert p.mesh_path() == makehuman_obj.resolve()
     assert "jaw" in p.gains.rows and p.gains.rows != Project().gains.rows

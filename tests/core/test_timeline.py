@@ -21,7 +21,14 @@ from nurbsface.core.timeline import (
 )
 
 #: the smallest valid embedded lip track (no frames)
-TINY_TRACK = {"format": "nurbsface-liptrack", "version": 1, "video": "clip.mp4", "fps": 25.0, "frame_size": [64, 48], "frames": []}
+TINY_TRACK = {
+    "format": "nurbsface-liptrack",
+    "version": 1,
+    "video": "clip.mp4",
+    "fps": 25.0,
+    "frame_size": [64, 48],
+    "frames": [],
+}
 
 T = np.array([0.0, 0.3, 1.0, 1.5, 2.5, 3.0])
 V = np.array([0.0, 1.0, 0.2, 0.2, 0.9, 0.4])
@@ -71,8 +78,17 @@ def test_smooth_no_overshoot_on_monotone_data_and_flat_at_plateaus():
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.lists(st.tuples(st.floats(0.01, 1.0), st.floats(-2, 2), st.sampled_from(["constant", "linear", "smooth"])),
-                min_size=2, max_size=12))
+@given(
+    st.lists(
+        st.tuples(
+            st.floats(0.01, 1.0),
+            st.floats(-2, 2),
+            st.sampled_from(["constant", "linear", "smooth"]),
+        ),
+        min_size=2,
+        max_size=12,
+    )
+)
 def test_every_segment_stays_between_its_keys(spec):
     t = np.cumsum([s[0] for s in spec])
     keys = [Keyframe(ti, s[1], s[2]) for ti, s in zip(t, spec)]
@@ -141,7 +157,13 @@ def test_au_event_shape():
 
 def test_au_event_zero_length_ramps_are_steps_and_validation():
     e = AUEvent("1", 1.0, 1.0, 2.0, 2.0, 0.5)
-    assert e.evaluate_many(np.array([0.999, 1.0, 1.5, 2.0, 2.001])).tolist() == [0, 0.5, 0.5, 0.5, 0]
+    assert e.evaluate_many(np.array([0.999, 1.0, 1.5, 2.0, 2.001])).tolist() == [
+        0,
+        0.5,
+        0.5,
+        0.5,
+        0,
+    ]
     with pytest.raises(TimelineError):
         AUEvent("1", 1.0, 0.5, 2.0, 3.0)
     with pytest.raises(TimelineError):
@@ -152,16 +174,24 @@ def test_au_event_zero_length_ramps_are_steps_and_validation():
 def facs_table(au):
     """A toy linear FACS table: AU12 -> zygomaticus 1.0, AU26 -> jaw 0.5 + mentalis 0.2."""
     z = np.zeros_like(next(iter(au.values())))
-    return {"zygomaticus": au.get("12", z) * 1.0,
-            "jaw": au.get("26", z) * 0.5, "mentalis": au.get("26", z) * 0.2}
+    return {
+        "zygomaticus": au.get("12", z) * 1.0,
+        "jaw": au.get("26", z) * 0.5,
+        "mentalis": au.get("26", z) * 0.2,
+    }
 
 
 def test_evaluate_combines_sources():
-    tl = Timeline(fps=10, duration=3, tracks=[
-        Track("au", "12", [Keyframe(0, 0.6, "constant")]),
-        Track("muscle", "jaw", [Keyframe(0, 0.1, "constant")]),
-    ], events=[AUEvent("12", 0, 0, 2, 2, 0.7), AUEvent("26", 0, 0, 3, 3, 0.4)],
-        lip_source=LipSource(data=TINY_TRACK, offset=0.5))
+    tl = Timeline(
+        fps=10,
+        duration=3,
+        tracks=[
+            Track("au", "12", [Keyframe(0, 0.6, "constant")]),
+            Track("muscle", "jaw", [Keyframe(0, 0.1, "constant")]),
+        ],
+        events=[AUEvent("12", 0, 0, 2, 2, 0.7), AUEvent("26", 0, 0, 3, 3, 0.4)],
+        lip_source=LipSource(data=TINY_TRACK, offset=0.5),
+    )
     seen = []
 
     def lip(times):
@@ -170,8 +200,12 @@ def test_evaluate_combines_sources():
 
     r = tl.evaluate(1.0, facs_table, lip)
     assert r["au"] == {"12": 1.0, "26": pytest.approx(0.4)}  # 0.6 + 0.7 clipped to 1
-    assert r["muscle"] == {"zygomaticus": 1.0, "jaw": pytest.approx(0.3), "mentalis": pytest.approx(0.08),
-                           "orbicularis_oris": 0.3}
+    assert r["muscle"] == {
+        "zygomaticus": 1.0,
+        "jaw": pytest.approx(0.3),
+        "mentalis": pytest.approx(0.08),
+        "orbicularis_oris": 0.3,
+    }
     assert seen[-1].tolist() == [1.5]  # the lip track is read at t + offset
     r = tl.evaluate(2.5, facs_table, lip)
     assert r["au"]["12"] == pytest.approx(0.6)
@@ -180,8 +214,10 @@ def test_evaluate_combines_sources():
 
 
 def test_evaluate_many_matches_evaluate():
-    tl = Timeline(tracks=[track_of("smooth"), Track("muscle", "jaw", [Keyframe(0, 0), Keyframe(2, 1)])],
-                  events=[AUEvent("26", 0.5, 1, 1.2, 2, 0.9)])
+    tl = Timeline(
+        tracks=[track_of("smooth"), Track("muscle", "jaw", [Keyframe(0, 0), Keyframe(2, 1)])],
+        events=[AUEvent("26", 0.5, 1, 1.2, 2, 0.9)],
+    )
     times = tl.frame_times()
     many = tl.evaluate_many(times, facs_table)
     for k in (0, 13, 27, len(times) - 1):
@@ -197,8 +233,18 @@ def test_evaluate_many_matches_evaluate():
 def test_signals_on_every_change():
     tl = Timeline()
     log = []
-    for name in ("track_added", "track_removed", "key_added", "key_removed", "key_moved", "key_changed",
-                 "event_added", "event_removed", "event_changed", "lip_source_changed"):
+    for name in (
+        "track_added",
+        "track_removed",
+        "key_added",
+        "key_removed",
+        "key_moved",
+        "key_changed",
+        "event_added",
+        "event_removed",
+        "event_changed",
+        "lip_source_changed",
+    ):
         getattr(tl, name).connect(lambda *a, _n=name: log.append(_n))
     n_changed = []
     tl.changed.connect(lambda: n_changed.append(1))
@@ -212,8 +258,18 @@ def test_signals_on_every_change():
     tl.remove_event(tl.events[0])
     tl.set_lip_source(None)
     tl.remove_track("au", "1")
-    assert log == ["track_added", "key_added", "key_moved", "key_changed", "key_removed", "event_added",
-                   "event_changed", "event_removed", "lip_source_changed", "track_removed"]
+    assert log == [
+        "track_added",
+        "key_added",
+        "key_moved",
+        "key_changed",
+        "key_removed",
+        "event_added",
+        "event_changed",
+        "event_removed",
+        "lip_source_changed",
+        "track_removed",
+    ]
     assert len(n_changed) == len(log)
     tr.add_key(Keyframe(5, 1))  # a removed track no longer reaches the timeline
     assert log[-1] == "track_removed"
@@ -249,7 +305,9 @@ def test_bake_track_accuracy_and_reduction(interp):
 def test_smooth_bake_needs_fewer_keys_than_linear():
     t = np.linspace(0, 4, 241)
     v = np.sin(t) ** 2
-    assert len(bake_track(t, v, "au", "1", 0.005, "smooth")) < 0.7 * len(bake_track(t, v, "au", "1", 0.005, "linear"))
+    assert len(bake_track(t, v, "au", "1", 0.005, "smooth")) < 0.7 * len(
+        bake_track(t, v, "au", "1", 0.005, "linear")
+    )
 
 
 def test_bake_keeps_corners_and_endpoints():
@@ -266,25 +324,40 @@ def test_bake_keeps_corners_and_endpoints():
 
 # --- serialisation --------------------------------------------------------------------------
 def test_to_dict_from_dict_roundtrip():
-    tl = Timeline(fps=30, duration=2.5, tracks=[track_of("smooth"), Track("muscle", "jaw")],
-                  events=[AUEvent("6", 0, 0.1, 0.2, 0.3, 0.4)],
-                  lip_source=LipSource(data=TINY_TRACK, enabled=False))
+    tl = Timeline(
+        fps=30,
+        duration=2.5,
+        tracks=[track_of("smooth"), Track("muscle", "jaw")],
+        events=[AUEvent("6", 0, 0.1, 0.2, 0.3, 0.4)],
+        lip_source=LipSource(data=TINY_TRACK, enabled=False),
+    )
     d = tl.to_dict()
     tl2 = Timeline.from_dict(d, "p.json")
     assert tl2.to_dict() == d
 
 
-@pytest.mark.parametrize("mutate,field", [
-    (lambda d: d["tracks"][0]["keys"][1].__setitem__("time", "x"), "timeline.tracks[0].keys[1].time"),
-    (lambda d: d["tracks"][0]["keys"][1].__setitem__("time", 0.0), "timeline.tracks[0].keys[1].time"),
-    (lambda d: d["tracks"][0].__setitem__("kind", "viseme"), "timeline.tracks[0].kind"),
-    (lambda d: d["tracks"][0]["keys"][0].pop("interp"), "timeline.tracks[0].keys[0].interp"),
-    (lambda d: d["events"][0].__setitem__("end", -1.0), "timeline.events[0]"),
-    (lambda d: d.__setitem__("fps", 0), "timeline.fps"),
-    (lambda d: d.__setitem__("junk", 1), "timeline.junk"),
-])
+@pytest.mark.parametrize(
+    "mutate,field",
+    [
+        (
+            lambda d: d["tracks"][0]["keys"][1].__setitem__("time", "x"),
+            "timeline.tracks[0].keys[1].time",
+        ),
+        (
+            lambda d: d["tracks"][0]["keys"][1].__setitem__("time", 0.0),
+            "timeline.tracks[0].keys[1].time",
+        ),
+        (lambda d: d["tracks"][0].__setitem__("kind", "viseme"), "timeline.tracks[0].kind"),
+        (lambda d: d["tracks"][0]["keys"][0].pop("interp"), "timeline.tracks[0].keys[0].interp"),
+        (lambda d: d["events"][0].__setitem__("end", -1.0), "timeline.events[0]"),
+        (lambda d: d.__setitem__("fps", 0), "timeline.fps"),
+        (lambda d: d.__setitem__("junk", 1), "timeline.junk"),
+    ],
+)
 def test_from_dict_names_the_field(mutate, field):
-    d = Timeline(tracks=[track_of("linear")], events=[AUEvent("6", 0, 0.1, 0.2, 0.3, 0.4)]).to_dict()
+    d = Timeline(
+        tracks=[track_of("linear")], events=[AUEvent("6", 0, 0.1, 0.2, 0.3, 0.4)]
+    ).to_dict()
     mutate(d)
     with pytest.raises(FileFormatError) as ei:
         Timeline.from_dict(d, "proj.json")
@@ -297,7 +370,12 @@ def test_real_facs_table_through_per_frame():
     from nurbsface.core.timeline import per_frame
 
     table = load_facs()
-    names = ["zygomaticus_major_l", "zygomaticus_major_r", "orbicularis_oculi_l", "orbicularis_oculi_r"]
+    names = [
+        "zygomaticus_major_l",
+        "zygomaticus_major_r",
+        "orbicularis_oculi_l",
+        "orbicularis_oculi_r",
+    ]
     tl = Timeline(tracks=[Track("au", "12", [Keyframe(0, 0), Keyframe(1, 1, "linear")])])
     fn = per_frame(lambda au: table.activations(au, known=names))
     times = np.array([0.0, 0.25, 0.5, 1.0])
@@ -314,7 +392,10 @@ def test_sampled_source_and_bake_tracks_reproduce_lip_activations():
 
     fps = 25.0
     frames = np.arange(100) / fps
-    acts = {"orbicularis_oris": 0.5 + 0.3 * np.sin(frames * 3), "jaw": np.clip(np.sin(frames * 2), 0, 1)}
+    acts = {
+        "orbicularis_oris": 0.5 + 0.3 * np.sin(frames * 3),
+        "jaw": np.clip(np.sin(frames * 2), 0, 1),
+    }
     tl = Timeline(fps=fps, duration=4.0, lip_source=LipSource(data=TINY_TRACK))
     lip = sampled_fn(frames, acts)
     live = tl.evaluate_many(tl.frame_times(), lip_fn=lip)["muscle"]
@@ -326,7 +407,9 @@ def test_sampled_source_and_bake_tracks_reproduce_lip_activations():
         assert np.abs(baked[k] - live[k]).max() <= 0.01 + 1e-12
     assert sum(len(t) for t in tracks) < 0.5 * 2 * len(frames)
     x = np.array([-1.0, 0.5 / fps, 99.0])
-    np.testing.assert_allclose(lip(x)["jaw"], [acts["jaw"][0], acts["jaw"][:2].mean(), acts["jaw"][-1]])
+    np.testing.assert_allclose(
+        lip(x)["jaw"], [acts["jaw"][0], acts["jaw"][:2].mean(), acts["jaw"][-1]]
+    )
 
 
 def test_range_limits():
@@ -340,7 +423,9 @@ def test_range_limits():
         Timeline(duration=1e9)
     d = Timeline(tracks=[track_of("linear")]).to_dict()
     d["tracks"][0]["keys"][0]["value"] = 1e308
-    with pytest.raises(FileFormatError, match=r"timeline.tracks\[0\].keys\[0\].value: must be <= 1e\+06"):
+    with pytest.raises(
+        FileFormatError, match=r"timeline.tracks\[0\].keys\[0\].value: must be <= 1e\+06"
+    ):
         Timeline.from_dict(d, "p.json")
     # tiny secants do not warn or misbehave (harmonic mean overflow -> slope 0)
     tr = Track("au", "1", [Keyframe(0, 0), Keyframe(1, 1e-300), Keyframe(2, 1)])

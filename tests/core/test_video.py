@@ -16,7 +16,7 @@ def _frames(n=12, size=(64, 48)):
     for i in range(n):
         f = np.zeros((h, w, 3), np.uint8)
         f[:, : (i * 5) % w] = (40, 120, 220)
-        f[h // 3: h // 2, w // 4: w // 2] = (255, 255, 255)
+        f[h // 3 : h // 2, w // 4 : w // 2] = (255, 255, 255)
         out.append(f)
     return out
 
@@ -103,7 +103,9 @@ def test_audio_pass_through(tmp_path):
         t = np.arange(44100 // 2) / 44100.0
         samples = (0.2 * np.sin(2 * np.pi * 440 * t)).astype(np.float32)[None, :]
         for k in range(0, samples.shape[1], 1024):
-            fr = av.AudioFrame.from_ndarray(samples[:, k:k + 1024].copy(), format="fltp", layout="mono")
+            fr = av.AudioFrame.from_ndarray(
+                samples[:, k : k + 1024].copy(), format="fltp", layout="mono"
+            )
             fr.sample_rate = 44100
             for pkt in aus.encode(fr):
                 c.mux(pkt)

@@ -25,8 +25,9 @@ def test_damaged_middle_is_skipped_and_counted(tmp_path):
         frames = list(r)
     assert len(frames) == 60 and r.frames_read == 60  # the 3-failure stop read only 27
     assert 0 < r.frames_lost < 60
-    assert any(issubclass(w.category, NurbsfaceWarning) and "damaged" in str(w.message)
-               for w in got)
+    assert any(
+        issubclass(w.category, NurbsfaceWarning) and "damaged" in str(w.message) for w in got
+    )
     levels = [_level(f) for f in frames]
     assert levels[:27] == list(range(27))  # before the damage: every frame
     # after it decoding went on: new pictures again at the end (not the last good one held)

@@ -10,8 +10,10 @@ import os
 import pytest
 
 if os.environ.get("QT_QPA_PLATFORM") == "offscreen":  # pragma: no cover - a misconfigured run
-    pytest.skip("GUI tests need an X server (xvfb-run -a), not QT_QPA_PLATFORM=offscreen",
-                allow_module_level=True)
+    pytest.skip(
+        "GUI tests need an X server (xvfb-run -a), not QT_QPA_PLATFORM=offscreen",
+        allow_module_level=True,
+    )
 
 
 def open_interactors() -> list:
@@ -57,7 +59,9 @@ def no_leaks(qapp):
     for t in leaked_t:
         t.stop()
     assert not leaked_i, f"test leaked {len(leaked_i)} open QtInteractor(s)"
-    assert not leaked_t, f"test left {len(leaked_t)} QTimer(s) running: {[t.objectName() or t for t in leaked_t]}"
+    assert not leaked_t, (
+        f"test left {len(leaked_t)} QTimer(s) running: {[t.objectName() or t for t in leaked_t]}"
+    )
 
 
 @pytest.fixture(scope="session")

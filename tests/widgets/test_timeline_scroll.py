@@ -10,8 +10,16 @@ from PySide6.QtWidgets import QApplication
 
 def _wheel(view, dy):
     pos = QPointF(view.width() / 2, view.height() / 2)
-    ev = QWheelEvent(pos, view.mapToGlobal(pos.toPoint()), QPoint(0, 0), QPoint(0, dy), Qt.NoButton,
-                     Qt.NoModifier, Qt.NoScrollPhase, False)
+    ev = QWheelEvent(
+        pos,
+        view.mapToGlobal(pos.toPoint()),
+        QPoint(0, 0),
+        QPoint(0, dy),
+        Qt.NoButton,
+        Qt.NoModifier,
+        Qt.NoScrollPhase,
+        False,
+    )
     QApplication.sendEvent(view, ev)
 
 

@@ -46,7 +46,9 @@ def test_ctrl_click_picks_the_vertex_under_the_mouse(viewport, head_mesh, qtbot,
         target = int(front[np.argmax(v[front, 0] - 0.5 * np.abs(v[front, 1] - v[front, 1].mean()))])
     x, y = viewport.world_to_display(v[target])[0]
     with qtbot.waitSignal(viewport.vertexPicked, timeout=2000) as sig:
-        qtbot.mouseClick(viewport.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(x), round(y)))
+        qtbot.mouseClick(
+            viewport.plotter, Qt.LeftButton, Qt.ControlModifier, QPoint(round(x), round(y))
+        )
     got = sig.args[0]
     # the nearest vertex of the triangle under the pixel: the target or a neighbour < 1 px away
     assert got == target or np.linalg.norm(viewport.world_to_display(v[got])[0] - (x, y)) < 1.5
@@ -139,8 +141,9 @@ def test_normals_shared_between_views_of_one_head(viewport, head_mesh):
     viewport.set_vertices(rest, render=False, normals=shared)  # taken as given
     np.testing.assert_array_equal(np.asarray(viewport.head.poly.point_data["Normals"]), shared)
     viewport.set_vertices(rest, render=False, normals=np.zeros((3, 3)))  # wrong shape: computed
-    np.testing.assert_allclose(np.asarray(viewport.head.poly.point_data["Normals"]),
-                               viewport._normals(rest), atol=1e-12)
+    np.testing.assert_allclose(
+        np.asarray(viewport.head.poly.point_data["Normals"]), viewport._normals(rest), atol=1e-12
+    )
 
 
 def test_incremental_normals_match_a_full_computation(head_mesh):
