@@ -25,10 +25,10 @@ signed parts of the normalised parameters (``"w+"`` is ``max(q_w, 0)``, ``"w-"``
 ``max(-q_w, 0)``, ...) to a muscle activation, clipped to [0, 1]. The pattern follows the paper's
 table with the anatomy deciding where the extracted text is doubtful:
 
-- width up (w+) -> zygomaticus major and risorius, both sides (their lateral pulls add), and the
-  depressor anguli oris (the paper's "ZM + DAO": its downward pull cancels the zygomatic's
-  upward one, so the corners move out without rising unless the video's corner lift says so;
-  the fit decides how much); width down (w-) -> orbicularis oris (pucker);
+- width up (w+) -> zygomaticus major and risorius, both sides (their lateral pulls add); the
+  paper's "ZM + DAO" for the width is not taken: the depressor anguli oris on the width pulled a
+  broad smile's corners down on the head (an open smile read as dismay), so it answers to the
+  corner lift only (lift-, below); width down (w-) -> orbicularis oris (pucker);
 - upper-lip height up (h1+) -> levator labii superioris (it lifts the upper lip; the paper's
   "h1 -> mentalis" is the swap method.md suspects: mentalis has no insertion in the upper lip);
 - lower-lip height up (h2+) -> depressor labii inferioris (draws the lower lip down), lower-lip
@@ -749,7 +749,7 @@ def default_camera(mesh: FaceMesh) -> Camera:
 PATTERN: dict[str, tuple[str, ...]] = {
     "zygomaticus_major": ("w+", "lift+"),
     "risorius": ("w+",),
-    "depressor_anguli_oris": ("lift-", "w+"),
+    "depressor_anguli_oris": ("lift-",),
     "orbicularis_oris": ("w-", "x_off-", "round+"),
     "levator_labii_superioris": ("h1+",),
     "depressor_labii_inferioris": ("h2+", "gap+"),
@@ -833,7 +833,7 @@ def derive_default_gains(
     names,
     camera: Camera | None = None,
     size=(640, 640),
-    samples: int = 1200,
+    samples: int = 4000,
     seed: int = 0,
     refine: bool = True,
 ) -> Gains:
@@ -853,7 +853,7 @@ def derive_default_gains(
     features are net of the corner lift, so a frown's corners answer to the depressor anguli
     oris alone and a smile's to the zygomaticus, not also to levator / mentalis rows that
     would compete with them (with the raw heights a small change of the head moved the frown
-    gain by a factor 6). 1200 samples keep the sampling spread of the entries to a few percent
+    gain by a factor 6). 4000 samples keep the sampling spread of the entries to a few percent
     (tests/core/test_lipsync_shape.py checks another seed and perturbed heads).
     """
     camera = camera or default_camera(mesh)

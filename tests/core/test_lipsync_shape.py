@@ -222,15 +222,18 @@ def test_default_gains_are_stable_under_small_changes_of_the_head(rig):
 
         return deform
 
-    for label, g in (
-        ("seed", L.derive_default_gains(mesh, ms.deform, ms.names, seed=1)),
-        ("head", L.derive_default_gains(mesh, scaled(scale), ms.names)),
-        ("weak DLI", L.derive_default_gains(mesh, scaled(weak), ms.names)),
+    # a muscle whose response is scaled by s needs its gains scaled by about 1/s to move the
+    # lips as much: that is the expected value, the bound is on the rest of the change
+    for label, g, s in (
+        ("seed", L.derive_default_gains(mesh, ms.deform, ms.names, seed=1), None),
+        ("head", L.derive_default_gains(mesh, scaled(scale), ms.names), scale),
+        ("weak DLI", L.derive_default_gains(mesh, scaled(weak), ms.names), weak),
     ):
         for m, row in shipped.items():
             for f, v in row.items():
+                want = v / s[m] if s is not None and m in s else v
                 got = g.rows.get(m, {}).get(f, 0.0)
-                assert abs(got - v) <= 0.25 * abs(v) + 0.02, (label, m, f, got, v)
+                assert abs(got - want) <= 0.25 * abs(want) + 0.02, (label, m, f, got, want)
 
 
 # --------------------------------------------------------------------------- easing
