@@ -24,8 +24,19 @@ need no common unit. Frames count where both the track and the reference have li
 
 Baseline in the same run: the same default gains without the corner-lift and rounding rows
 (``lipsync.SHAPE_FEATURES``), i.e. the mapping before issue 11 item 2; the ratios printed are
-after / baseline of the lift error. A third line per clip, ``video``, is the tracker's own
-corner lift (``LipFrame.lift``) against the reference: the ceiling the head can reach.
+after / baseline of the lift error.
+
+Where the correlation is lost, two more lines per clip split the chain in two:
+
+- ``track``: the tracker's own measurement (``2 w``, ``LipFrame.lift``, ``gap``) against the
+  reference, the same four figures: what the head can at best follow;
+- ``head/trk``: the head (default gains) against the track it was driven from (width,
+  lift and opening of the head's landmarks against the track's own values): what the
+  mapping (features, gains, muscles) loses.
+
+And ``own``: the fidelity of the head against the project's own track (``measure_result``,
+the medians of ``fidelity_errors``: w relative, h1, h2, gap in mouth widths; the figures of
+tests/core/test_lipsync_pipeline.py), which must not get worse.
 """
 
 from __future__ import annotations
@@ -87,32 +98,69 @@ def _corr(a, b):
     return float(np.corrcoef(a[ok], b[ok])[0, 1])
 
 
-def fidelity(track, ref_frames, mesh, muscle_set, gains=None) -> dict:
-    """The issue-11 figures of one clip (see the module docstring)."""
+def compare(a, b, use) -> dict:
+    """The four figures of series ``a`` = (width, lift, opening) against ``b``, over ``use``."""
+    aw, al, ag = (np.where(use, x, np.nan) for x in a)
+    bw, bl, bg = (np.where(use, x, np.nan) for x in b)
+    ok = use & np.isfinite(al) & np.isfinite(bl)
+    dl = (al - np.nanmedian(al[ok])) - (bl - np.nanmedian(bl[ok])) if ok.any() else al
+    return {
+        "frames": int(use.sum()),
+        "width_corr": _corr(aw, bw),
+        "lift_corr": _corr(al, bl),
+        "lift_err": float(np.median(np.abs(dl[ok]))) if ok.any() else float("nan"),
+        "open_corr": _corr(ag, bg),
+    }
+
+
+def track_series(track, n: int):
+    """The track's own (width = 2 w, lift, opening) per frame, NaN where no lips."""
     from nurbsface.core import lipsync as L
 
-    result = L.drive(track, gains if gains is not None else L.default_gains())
-    n = min(len(track.frames), len(ref_frames))
+    a, _ = L.track_arrays(track)
+    return 2 * a["w"][:n], a["lift"][:n], a["gap"][:n]
+
+
+def head_points(result, mesh, muscle_set, n: int):
+    """(n, 6, 2) lip landmarks of the head posed at each frame, through the lip-sync camera."""
+    from nurbsface.core import lipsync as L
+
     camera = L.default_camera(mesh)
-    size = (480, 480)
     idx = L.lip_landmarks(mesh)
     pts = np.repeat(mesh.vertices[idx][None], n, axis=0)
     for i in range(n):
         if result.found[i]:
             pts[i] = muscle_set.deform(result.activation_at(i))[idx]
-    flat = L.project(pts.reshape(-1, 3), camera, size).reshape(n, 6, 2)
-    hw, hl, hg = head_series(flat)
-    rw, rl, rg = reference_series(ref_frames[:n])
-    use = result.found[:n] & np.isfinite(rw)
-    hw, hl, hg = (np.where(use, x, np.nan) for x in (hw, hl, hg))
-    dl = (hl - np.nanmedian(hl)) - (rl - np.nanmedian(rl[use]))
-    return {
-        "frames": int(use.sum()),
-        "width_corr": _corr(hw, rw),
-        "lift_corr": _corr(hl, rl),
-        "lift_err": float(np.nanmedian(np.abs(dl[use]))) if use.any() else float("nan"),
-        "open_corr": _corr(hg, rg),
-    }
+    return L.project(pts.reshape(-1, 3), camera, (480, 480)).reshape(n, 6, 2)
+
+
+def fidelity(track, ref_frames, mesh, muscle_set, gains=None, split: bool = False) -> dict:
+    """The issue-11 figures of one clip (see the module docstring). ``split``: also the
+    tracker against the reference (``"track"``) and the head against the track
+    (``"head_vs_track"``), each a dict of the same four figures."""
+    from nurbsface.core import lipsync as L
+
+    result = L.drive(track, gains if gains is not None else L.default_gains())
+    n = min(len(track.frames), len(ref_frames))
+    head = head_series(head_points(result, mesh, muscle_set, n))
+    ref = reference_series(ref_frames[:n])
+    use = result.found[:n] & np.isfinite(ref[0])
+    out = compare(head, ref, use)
+    if split:
+        trk = track_series(track, n)
+        out["track"] = compare(trk, ref, use)
+        out["head_vs_track"] = compare(head, trk, use)
+    return out
+
+
+def own_fidelity(track, mesh, muscle_set, gains) -> dict:
+    """Median fidelity errors of the head against the project's own track (w relative, h1,
+    h2, gap in mouth widths), as ``nurbsface lipsync --report`` gives them."""
+    from nurbsface.core import lipsync as L
+
+    r = L.drive(track, gains)
+    L.measure_result(r, mesh, muscle_set.deform, L.default_camera(mesh), (640, 640))
+    return L.summarise(r.errors)
 
 
 def video_lift(track, ref_frames) -> dict:
@@ -188,17 +236,19 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         track = _load_or_analyse(vid, args.tracks)
         f0 = fidelity(track, ref, mesh, muscle_set, base)
-        f = fidelity(track, ref, mesh, muscle_set, gains)
-        v = video_lift(track, ref)
+        f = fidelity(track, ref, mesh, muscle_set, gains, split=True)
+        own = own_fidelity(track, mesh, muscle_set, gains)
         name = Path(clip).stem
-        for label, x in (("baseline", f0), ("default", f)):
+        rows = (("baseline", f0), ("default", f), ("track", f["track"]))
+        for label, x in rows + (("head/trk", f["head_vs_track"]),):
             print(
                 f"{name:28s} {label:8s} {x['frames']:6d} {x['width_corr']:8.3f} {x['lift_corr']:7.3f} "
                 f"{x['lift_err']:9.4f} {x['open_corr']:7.3f}"
             )
         print(
-            f"{name:28s} {'video':8s} {'':6s} {'':8s} {v['lift_corr']:7.3f} {v['lift_err']:9.4f}"
-            f"   lift err after/baseline {f['lift_err'] / f0['lift_err']:.2f}"
+            f"{name:28s} {'own':8s} "
+            + ", ".join(f"{k} {v:.2%}" for k, v in own.items())
+            + f"   lift err after/baseline {f['lift_err'] / f0['lift_err']:.2f}"
             f"  ({time.perf_counter() - t0:.1f} s)"
         )
     return 0
