@@ -578,11 +578,17 @@ def drive(
     """Muscle activations for every frame of a lip track. Frames without lips hold the last
     activations and ease to neutral (:func:`ease_missing`; ``ease_out=0`` and ``hold=0`` snap to
     neutral as before)."""
+    from .lips.shape import smooth_lift
+
     arrays, found = track_arrays(track)
+    times = frame_times(track, len(found))
+    # the corner lift, the noisiest measure, gets a centred running median (spikes out,
+    # onsets kept: lips/shape.py) before anything is derived from it
+    arrays["lift"] = smooth_lift(arrays["lift"], found, times)
     p0 = neutral_reference(arrays, found, gains.neutral_frame, gains.relaxed_fraction)
     q = normalise(arrays, p0)
     acts = activations_from_features(gains, features(q))
-    acts = ease_missing(acts, found, frame_times(track, len(found)), hold, ease_out, ease_in)
+    acts = ease_missing(acts, found, times, hold, ease_out, ease_in)
     return LipSyncResult(found, p0, q, acts)
 
 

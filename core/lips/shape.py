@@ -27,6 +27,13 @@ from the speaker's neutral mouth, so it is formed in :func:`nurbsface.core.lipsy
 from the per-frame ``thickness`` and ``w`` stored here.
 
 All functions take scalars or equal-shaped arrays (pixels) and return float64 of that shape.
+
+**Temporal smoothing of the lift** (:func:`smooth_lift`): the lift is a difference of two
+heights of a few pixels each, divided by the width, and a single frame where the fit loses a
+corner gives a spike far larger than the corners' real motion. The lip-sync driver takes a
+centred running median over ``LIFT_MEDIAN_S`` seconds inside each run of frames with lips: a
+median removes isolated spikes but keeps a step (a smile's onset) where it is, without the lag
+or the rounding of a mean, and frames without lips are never mixed in.
 """
 
 from __future__ import annotations
@@ -39,7 +46,12 @@ __all__ = [
     "lift_from_points",
     "lift_from_contours",
     "annotate_frame",
+    "smooth_lift",
+    "LIFT_MEDIAN_S",
 ]
+
+#: Length of the centred running median of the corner lift (seconds; 5 frames at 25-30 fps)
+LIFT_MEDIAN_S = 0.17
 
 
 def corner_lift(w, gap, gap_center):
@@ -102,3 +114,36 @@ def annotate_frame(frame) -> None:
     frame.lift = float(corner_lift(frame.w, frame.gap, frame.gap_center))
     h1 = frame.h1_mid if frame.h1_mid is not None else frame.h1
     frame.thickness = float(lip_thickness(h1, frame.h2, frame.gap))
+
+
+def smooth_lift(lift, found, times, span: float = LIFT_MEDIAN_S):
+    """Centred running median of a per-frame lift ``(T,)`` over ``span`` seconds (an odd number
+    of frames, from the median frame interval of ``times``), inside each run of ``found``
+    frames; near a run's ends the window shrinks symmetrically, so a frame is only mixed with
+    frames of its own run. NaN stays NaN (ignored by the median). Returns float64 ``(T,)``."""
+    x = np.asarray(lift, np.float64).copy()
+    found = np.asarray(found, bool) & np.isfinite(x)
+    t = np.asarray(times, np.float64)
+    n = len(x)
+    dt = float(np.median(np.diff(t))) if n > 1 else 1.0
+    half = int(round(0.5 * span / dt)) if dt > 0 else 0
+    if half < 1 or n < 3:
+        return x
+    # run boundaries: for each frame, the first and last index of its run of found frames
+    idx = np.arange(n)
+    start = np.maximum.accumulate(np.where(~found, idx + 1, 0))
+    end = (n - 1) - np.maximum.accumulate(np.where(~found[::-1], idx + 1, 0))[::-1]
+    k = np.minimum(np.minimum(idx - start, end - idx), half)  # symmetric reach in the run
+    pad = np.concatenate([np.full(half, np.nan), np.where(found, x, np.nan), np.full(half, np.nan)])
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)  # (T, 2h+1), centred
+    off = np.arange(-half, half + 1)
+    masked = np.where(np.abs(off)[None, :] <= k[:, None], win, np.nan)
+    out = x.copy()
+    with np.errstate(all="ignore"):
+        import warnings
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            med = np.nanmedian(masked[found], axis=1)
+    out[found] = med
+    return out

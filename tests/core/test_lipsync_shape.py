@@ -184,14 +184,16 @@ def test_a_pucker_in_the_video_narrows_the_heads_mouth(rig):
 def test_lip_height_features_are_net_of_the_corner_lift():
     """Corners moved with the lips unmoved (the frown of :func:`_corners_moved`) give corner
     features only: no lip-height feature for levator / mentalis to answer a second time."""
-    frames = _neutral_frames() + [_corners_moved(10, -3.0), _corners_moved(11, 3.0)]
+    # each held for 5 frames (drive's running median of the lift removes single frames)
+    frames = _neutral_frames() + [_corners_moved(10 + i, -3.0) for i in range(5)]
+    frames += [_corners_moved(15 + i, 3.0) for i in range(5)]
     r = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), L.default_gains())
     f = L.features(r.q_video)
-    assert f["lift-"][10] == pytest.approx(0.05, abs=1e-6) and f["lift+"][11] == pytest.approx(
+    assert f["lift-"][12] == pytest.approx(0.05, abs=1e-6) and f["lift+"][17] == pytest.approx(
         0.05, abs=1e-6
     )
     for k in ("h1+", "h1-", "h2+", "h2-"):
-        assert abs(f[k][10]) < 1e-9 and abs(f[k][11]) < 1e-9, k
+        assert abs(f[k][12]) < 1e-9 and abs(f[k][17]) < 1e-9, k
     # and a real lip change still reads as one with the corners still
     q = {k: np.array([0.0]) for k in ("w", "x_off", "delta", "gap", "lift", "round")}
     q.update(h1=np.array([0.04]), h2=np.array([-0.03]))
@@ -341,3 +343,39 @@ def test_the_streaming_driver_eases_like_the_offline_one():
         assert np.allclose(got, want[m], atol=1e-12), m
     zm = np.array([a.get("zygomaticus_major_l", 0.0) for a in shown])
     assert zm[n0 - 1] > 0.1 and zm[n0 + 1] == pytest.approx(zm[n0 - 1])  # held, not zeroed
+
+
+# --------------------------------------------------------------------------- lift smoothing
+def test_lift_median_removes_a_spike_and_keeps_an_onset():
+    fps = 25.0
+    t = np.arange(30) / fps
+    lift = np.zeros(30)
+    lift[5] = 0.12  # one frame where the fit lost a corner
+    lift[15:] = 0.06  # a smile from frame 15 on
+    found = np.ones(30, bool)
+    out = shape.smooth_lift(lift, found, t)
+    assert out[5] == pytest.approx(0.0)
+    assert np.all(out[:15] == 0.0) and np.all(out[15:] == pytest.approx(0.06))  # onset in place
+    # a frame rate three times higher: the same span in seconds removes a 3-frame spike
+    t3 = np.arange(90) / (3 * fps)
+    l3 = np.zeros(90)
+    l3[30:33] = 0.12
+    assert np.allclose(shape.smooth_lift(l3, np.ones(90, bool), t3), 0.0)
+    # the window never mixes frames across a gap without lips, and frames without lips stay
+    l2 = np.array([0.0, 0.0, 0.0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1])
+    f2 = np.array([1, 1, 1, 0, 1, 1, 1, 1, 1], bool)
+    l2[3] = np.nan
+    out2 = shape.smooth_lift(l2, f2, np.arange(9) / fps)
+    assert np.isnan(out2[3]) and np.allclose(out2[:3], 0.0) and np.allclose(out2[4:], 0.1)
+
+
+def test_a_one_frame_lift_spike_does_not_move_the_heads_corners():
+    """drive() smooths the lift before the features: a single-frame corner glitch leaves the
+    zygomaticus at rest, a held closed smile drives it from its first frame."""
+    frames = _neutral_frames(12)
+    frames[6] = _corners_moved(6, 4.0)  # one frame only
+    frames += [_corners_moved(12 + i, 3.0) for i in range(8)]
+    r = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), L.default_gains())
+    zm = r.activations["zygomaticus_major_l"]
+    assert zm[6] == pytest.approx(zm[5], abs=1e-9)
+    assert zm[12] > 0.03 and zm[12] == pytest.approx(zm[16], rel=1e-6)
