@@ -575,9 +575,10 @@ def drive(
     ease_out: float = EASE_OUT_S,
     ease_in: float = EASE_IN_S,
 ) -> LipSyncResult:
-    """Muscle activations for every frame of a lip track. Frames without lips hold the last
-    activations and ease to neutral (:func:`ease_missing`; ``ease_out=0`` and ``hold=0`` snap to
-    neutral as before)."""
+    """Muscle activations for every frame of a lip track. The corner lift is first taken
+    through a centred running median (:func:`~nurbsface.core.lips.shape.smooth_lift`, method.md
+    §7.6). Frames without lips hold the last activations and ease to neutral
+    (:func:`ease_missing`; ``ease_out=0`` and ``hold=0`` snap to neutral as before)."""
     from .lips.shape import smooth_lift
 
     arrays, found = track_arrays(track)
