@@ -1088,13 +1088,27 @@ class LipAnalyzer:
             # bright neutral highlight on the chin or cheek that touches the lips is not teeth
             ys, xs = np.nonzero(mask)
             box = np.zeros_like(mask)
-            box[ys.min() : ys.max() + 1, xs.min() : xs.max() + 1] = True
-            tot = np.bincount(lab_t.ravel(), minlength=n_t)
+            y0, y1 = int(ys.min()), int(ys.max()) + 1
+            box[y0:y1, xs.min() : xs.max() + 1] = True
+            tot = np.maximum(np.bincount(lab_t.ravel(), minlength=n_t), 1)
             inside = np.bincount(lab_t[box], minlength=n_t)
-            touch &= inside >= TEETH_INSIDE * np.maximum(tot, 1)
+            # When the upper lip has no colour of its own (pigmented like the skin, or under a
+            # moustache) the red region is the lower lip alone and the teeth stand above its
+            # box: teeth within the lips' columns and above them by at most the box's own
+            # height are the mouth's too (position decides: the lower lip is always red, a
+            # highlight on the chin lies below it, one on a cheek beside it). They widen the
+            # region that the outer model is fitted to, not the one the corners are walked
+            # from (whose ends stay the red lips').
+            box[max(2 * y0 - y1, 0) : y0] = box[y0]
+            above = np.bincount(lab_t[box], minlength=n_t)
+            core = touch & (inside >= TEETH_INSIDE * tot)
+            touch &= above >= TEETH_INSIDE * tot
+            mask_c = mask | core[lab_t]
             mask = mask | touch[lab_t]
+        else:
+            mask_c = mask
         L, L_skin = seg.x[..., 0] / L_WEIGHT, float(seg.v[cl.skin, 0] / L_WEIGHT)
-        lip_cols = _lip_columns(mask)
+        lip_cols = _lip_columns(mask_c)
         return _Region(
             p=cl.p,
             mask=mask,

@@ -23,9 +23,11 @@ BARS = {"w_rel": 0.06, "h1_mid": 0.06, "h2": 0.08, "gap": 0.08}
 _GRID = pytest.mark.xfail(
     strict=True,
     reason=(
-        "GRID_swiz3n (moustache over the upper lip): measured w 6.7 %, h1 7.8 %, h2 10.6 %, "
-        "gap 18.2 %, corr 0.84 at found 100 %: the dark upper lip under the moustache is not "
-        "separated from the skin by colour, so the corner line sits low and the opening is short"
+        "GRID_swiz3n (moustache over the upper lip): measured w 6.7 %, h1 7.7 %, h2 10.6 %, "
+        "gap 16.6 %, corr 0.90 at found 100 %: the upper lip is pigmented like the skin "
+        "(CIELAB a* 8.6 against the cheek's 5.7, the lower lip's 21) and framed by the dark "
+        "moustache, so colour finds the lower lip and the red inner band above the teeth only; "
+        "the reference counts that band as opening"
     ),
 )
 
