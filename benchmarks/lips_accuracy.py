@@ -49,7 +49,7 @@ def main(argv=None) -> int:
         dt = time.perf_counter() - t0
         refs = load_reference(DATA / ref)
         m = compare_track(track, refs, noface_from=nf)
-        pooled += confidence_errors(track, refs, nf)
+        pooled += confidence_errors(track, refs, nf, Path(vid).stem)
         print(format_row(Path(vid).name, m) + f"  ({len(track.frames)} frames, {dt:.1f} s)")
         if "bias" in m:
             print(
@@ -71,11 +71,16 @@ def main(argv=None) -> int:
 
 #: Confidence bins of the confidence-versus-error table.
 CONF_BINS = (0.0, 0.2, 0.4, 0.6, 0.8, 1.01)
+#: Number of equal-count confidence bins (quantiles) of the second table.
+CONF_QUANTILES = 5
+#: A frame "fails" when its error exceeds this (the tightest per-figure bar, 6 %).
+FRAME_BAR = 0.06
 
 
-def confidence_errors(track, refs, noface_from):
-    """``[(confidence, error)]`` of the found frames that have a reference face; error = mean of
-    |w - ref|/ref and |h1|, |h2|, |gap| errors as fractions of the reference mouth width."""
+def confidence_errors(track, refs, noface_from, clip=""):
+    """``[(confidence, error, clip)]`` of the found frames that have a reference face; error =
+    mean of |w - ref|/ref and |h1|, |h2|, |gap| errors as fractions of the reference mouth
+    width."""
     out = []
     by = {f.frame: f for f in track.frames}
     for r in refs:
@@ -90,16 +95,29 @@ def confidence_errors(track, refs, noface_from):
             + abs(f.h2 - r["h_lower"]) / mw
             + abs(f.gap - r["inner_gap"]) / mw
         ) / 4
-        out.append((f.confidence, e))
+        out.append((f.confidence, e, clip))
     return out
 
 
 def print_confidence_table(pairs):
+    """How the error grows as confidence falls (issue 10 item 3): fixed confidence bins, then
+    equal-count bins (quantiles of confidence, so every row has the same weight), each with
+    the median and 90th-percentile error and the share of frames over FRAME_BAR; the pooled
+    Spearman correlation and the one within each clip."""
     import numpy as np
 
     if not pairs:
         return
-    a = np.array(pairs)
+    a = np.array([(c, e) for c, e, *_ in pairs], dtype=np.float64)
+    clips = np.array([p[2] if len(p) > 2 else "" for p in pairs])
+
+    def row(label, sel):
+        print(
+            f"    {label}: {len(sel):4d} frames, median error {100 * np.median(sel):5.1f} %, "
+            f"90th percentile {100 * np.percentile(sel, 90):5.1f} %, "
+            f"over {100 * FRAME_BAR:.0f} %: {100 * np.mean(sel > FRAME_BAR):3.0f} %"
+        )
+
     print(
         "error against the reference by confidence (all clips pooled; error = mean of the w, "
         "h1, h2, gap errors):"
@@ -107,11 +125,21 @@ def print_confidence_table(pairs):
     for lo, hi in zip(CONF_BINS[:-1], CONF_BINS[1:]):
         sel = a[(a[:, 0] >= lo) & (a[:, 0] < hi), 1]
         if len(sel):
-            print(
-                f"    confidence {lo:.1f}-{min(hi, 1.0):.1f}: {len(sel):4d} frames, median error "
-                f"{100 * np.median(sel):5.1f} %, 90th percentile {100 * np.percentile(sel, 90):5.1f} %"
-            )
+            row(f"confidence {lo:.1f}-{min(hi, 1.0):.1f}", sel)
+    print("  the same in equal-count bins, lowest confidence first:")
+    order = np.argsort(a[:, 0], kind="stable")
+    for k, idx in enumerate(np.array_split(order, CONF_QUANTILES)):
+        if len(idx):
+            c = a[idx, 0]
+            row(f"quantile {k + 1} (conf {c.min():.2f}-{c.max():.2f})", a[idx, 1])
     print(f"    Spearman correlation of confidence and error: {_spearman(a[:, 0], a[:, 1]):+.2f}")
+    within = []
+    for name in dict.fromkeys(clips):
+        m = clips == name
+        if name and m.sum() >= 5:
+            within.append(f"{name} {_spearman(a[m, 0], a[m, 1]):+.2f}")
+    if within:
+        print("    within each clip: " + ", ".join(within))
 
 
 def _spearman(x, y):

@@ -157,6 +157,9 @@ MAX_TURN = 30.0
 FACE_W = (0.06, 0.45)
 #: Confidence halves when the lip region covers less or more than this share of the patch.
 LIP_SHARE = (0.03, 0.6)
+#: Confidence: a frame-to-frame jump of this size (|log w ratio| + |change of h1 + h2| / w)
+#: lowers the confidence by e^-1 (a quarter: the DOUBT_W jump of the width alone costs ~60 %).
+JUMP_SCALE = 0.25
 #: Without a detector anchor the patch scale follows the measured w by at most this factor a frame.
 SCALE_STEP = 1.15
 
@@ -750,6 +753,7 @@ class LipAnalyzer:
         self._prior_off = np.zeros(2)  # tracked mouth - detector's mouth at acquisition (same)
         self._verified = -math.inf
         self._euro: _OneEuro | None = None
+        self._last_wh: tuple[float, float] | None = None  # last found frame's (w, h1 + h2)
 
     def _verify(self, frame, pose: _Pose):
         """The face near where the tracked mouth ``pose`` implies it (FaceBox or None)."""
@@ -908,10 +912,21 @@ class LipAnalyzer:
                 self._shift_first = None  # the next face may be another person
         if res is None:
             self._lost += 1
+            self._last_wh = None
             return LipFrame(frame=idx, time=t, reason=self._why or "lost (re-detection paced)")
         self._lost = 0
         rec, pose = res
         self._pose = pose
+        # Temporal consistency (presence stage): a real mouth changes its width and lip height
+        # little between two frames at video rates, so a jump lowers the confidence (by
+        # e^-1 for a jump of JUMP_SCALE: log-ratio of w plus the change of h1 + h2 in w).
+        assert rec.w is not None and rec.h1 is not None and rec.h2 is not None
+        h = rec.h1 + rec.h2
+        if self._last_wh is not None:
+            w0, h0 = self._last_wh
+            jump = abs(math.log(max(rec.w, 1e-6) / max(w0, 1e-6))) + abs(h - h0) / max(rec.w, 1e-6)
+            rec.confidence = float(rec.confidence * math.exp(-jump / JUMP_SCALE))
+        self._last_wh = (rec.w, h)
         rec.frame, rec.time = idx, t
         if self.smooth:
             rec = self._one_euro(rec, t)
@@ -1222,7 +1237,16 @@ class LipAnalyzer:
         k = 1.0 / patch.S
         w_img = fit.w * k
         frac = float(region.mask.mean())
-        conf = _clip01(fit.score) * _clip01((cl.sep - SEP_MIN) / 10.0)
+        # Confidence (issue 10 item 3: it must predict the error). The cue that ranks frames
+        # best on the shared clips is the *colour support* of the fitted region: the mean lip
+        # membership over the pixels the outer model is fitted to, 0 at the membership
+        # threshold 0.5, 1 for a region that is lips beyond doubt (teeth, weak memberships and
+        # a boundary the clustering hesitates on lower it). Times the colour separation of lips
+        # from skin (a cover or a blur over the mouth), the lip-share check, and (in
+        # :meth:`_process`) the frame-to-frame consistency. The fit residual (``fit.score``)
+        # gates the frame (_shape_gates) but ranked frames worse than the support did.
+        support = _clip01((float(cl.p[region.mask].mean()) - 0.5) / 0.5)
+        conf = support * _clip01((cl.sep - SEP_MIN) / 10.0)
         conf = _clip01(conf * (1.0 if LIP_SHARE[0] < frac < LIP_SHARE[1] else 0.5))
         rec = LipFrame(
             frame=0,

@@ -9,7 +9,10 @@ measured when marked, so that the bar stays asserted and a fix shows up as an XP
 
 from __future__ import annotations
 
+from functools import cache
+
 import cv2
+import numpy as np
 import pytest
 
 from nurbsface.core.lips.evaluate import compare_track, format_row, load_reference
@@ -51,10 +54,16 @@ def _ref(rel):
     return rel.rsplit(".", 1)[0] + ".mediapipe.json"
 
 
+@cache
+def _track(rel):
+    """The track of a shared clip, analysed once for every test of this module."""
+    return analyze_video(shared_file(rel))
+
+
 @pytest.mark.shared_data
 @pytest.mark.parametrize("rel,noface_from", CASES)
 def test_accuracy(rel, noface_from):
-    track = analyze_video(shared_file(rel))
+    track = _track(rel)
     m = compare_track(track, load_reference(shared_file(_ref(rel))), noface_from=noface_from)
     print("\n" + format_row(rel.rsplit("/", 1)[-1], m))
     assert m["found_rate"] >= 0.99
@@ -73,3 +82,39 @@ def test_no_face_video_all_not_found():
     print(f"\nno_face.mp4: {found} of {n} frames reported found")
     assert n >= 90 and found <= 0.01 * n
     assert all(f.w is None and f.center is None and f.reason for f in track.frames if not f.found)
+
+
+@pytest.mark.shared_data
+def test_confidence_predicts_error():
+    """Issue 10 item 3: over the found frames of every shared clip, pooled, the confidence ranks
+    the error against the reference (Spearman correlation at most -0.3; it measured -0.40 when
+    written, -0.10 with the confidence of the fit residual alone), and the least confident
+    fifth of the frames has a larger median error than the most confident fifth."""
+    from scipy.stats import spearmanr
+
+    pairs = []
+    for p in CASES:
+        rel, nf = p.values
+        by = {f.frame: f for f in _track(rel).frames}
+        for r in load_reference(shared_file(_ref(rel))):
+            f = by.get(int(r["frame"]))
+            if not r.get("face") or f is None or not f.found or (nf and r["frame"] >= nf):
+                continue
+            mw = 2 * r["half_width"]
+            e = (
+                abs(f.w - r["half_width"]) / r["half_width"]
+                + abs(f.h1_mid - r["h_upper"]) / mw
+                + abs(f.h2 - r["h_lower"]) / mw
+                + abs(f.gap - r["inner_gap"]) / mw
+            ) / 4  # the error of benchmarks/lips_accuracy.py
+            pairs.append((f.confidence, e))
+    a = np.array(pairs)
+    rho = float(spearmanr(a[:, 0], a[:, 1])[0])
+    order = np.argsort(a[:, 0], kind="stable")
+    low, high = a[order[: len(a) // 5], 1], a[order[-(len(a) // 5) :], 1]
+    print(
+        f"\nSpearman(confidence, error) {rho:+.2f} over {len(a)} frames; median error "
+        f"{100 * np.median(low):.1f} % (lowest fifth) vs {100 * np.median(high):.1f} % (highest)"
+    )
+    assert rho <= -0.3
+    assert np.median(low) > np.median(high)
