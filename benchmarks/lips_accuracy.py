@@ -1,8 +1,11 @@
 """Accuracy of the lip tracker against the MediaPipe reference, per shared video (issue 4).
 
-Run: OMP_NUM_THREADS=1 python benchmarks/lips_accuracy.py [--overlay-dir DIR]
+Run: OMP_NUM_THREADS=1 python benchmarks/lips_accuracy.py [--overlay-dir DIR [--zoom Z]] [--only NAME]
 Prints found/rejected rates, w median relative error, h1/h2/gap median absolute errors as % of
-the reference mouth width (2 x half_width), and the correlation of the total opening.
+the reference mouth width (2 x half_width), the correlation of the total opening, and how the
+error grows as the confidence falls. ``--overlay-dir`` writes stills with the fitted contour
+(outer green, inner magenta) and the reference's (outer blue, inner yellow); ``--zoom`` crops
+them to the mouth and enlarges them (small mouths: GRID's is ~45 px wide).
 """
 
 from __future__ import annotations
@@ -32,18 +35,22 @@ def main(argv=None) -> int:
 
     cv2.setNumThreads(1)
     from nurbsface.core.lips.evaluate import compare_track, format_row, load_reference
-    from nurbsface.core.lips.track import analyze_video, draw_lip_overlay
+    from nurbsface.core.lips.track import analyze_video
     from nurbsface.core.video import open_video
 
     ap = argparse.ArgumentParser()
     ap.add_argument("--overlay-dir", help="also write PNG stills with the fitted contour")
     ap.add_argument("--every", type=int, default=6, help="still every N frames")
+    ap.add_argument("--zoom", type=float, default=0.0, help="crop stills to the mouth, scaled Z x")
+    ap.add_argument("--only", help="only the clips whose name contains this")
     args = ap.parse_args(argv)
     if not DATA.exists():
         print(f"shared data missing: {DATA}", file=sys.stderr)
         return 2
     pooled = []  # (confidence, error) of every found frame with a reference face
     for vid, ref, nf in VIDEOS:
+        if args.only and args.only not in vid:
+            continue
         t0 = time.perf_counter()
         track = analyze_video(DATA / vid)
         dt = time.perf_counter() - t0
@@ -61,12 +68,53 @@ def main(argv=None) -> int:
             out.mkdir(parents=True, exist_ok=True)
             for i, img in enumerate(open_video(DATA / vid)):
                 if i % args.every == 0 or (nf and nf - 2 <= i <= nf + 2):
+                    r = refs[i] if i < len(refs) else {}
                     cv2.imwrite(
                         str(out / f"{Path(vid).stem}_{i:03d}.png"),
-                        draw_lip_overlay(img, track.frames[i]),
+                        overlay_with_reference(img, track.frames[i], r, args.zoom),
                     )
     print_confidence_table(pooled)
     return 0
+
+
+def overlay_with_reference(img, frame, ref: dict, zoom: float = 0.0):
+    """The still of :func:`~nurbsface.core.lips.track.draw_lip_overlay` with the reference's
+    outer (blue) and inner (yellow) contours drawn too; ``zoom`` > 0 crops it to the mouth
+    (2 half-widths each side, from the reference or else the track) and scales it by ``zoom``
+    (cubic), drawing the contours at that scale."""
+    import cv2
+    import numpy as np
+
+    from nurbsface.core.lips.track import draw_lip_overlay, lip_contour
+
+    polys = []
+    if ref.get("face") and ref.get("outer"):
+        polys += [
+            (np.asarray(ref["outer"]), (255, 128, 0)),
+            (np.asarray(ref["inner"]), (0, 255, 255)),
+        ]
+    o, inner = lip_contour(frame)
+    if len(o):
+        polys += [(o, (0, 255, 0)), (inner, (255, 0, 255))]
+    centre = ref.get("center") if ref.get("face") else frame.center
+    hw = ref.get("half_width") if ref.get("face") else frame.w
+    if zoom <= 0 or centre is None or not hw:
+        out = draw_lip_overlay(img, frame)
+        for pts, col in polys[:2] if ref.get("face") else []:
+            cv2.polylines(out, [np.round(pts * 4).astype(np.int32)], True, col, 1, cv2.LINE_AA, 2)
+        return out
+    H, W = img.shape[:2]
+    x0, y0 = int(max(centre[0] - 2 * hw, 0)), int(max(centre[1] - 1.6 * hw, 0))
+    x1, y1 = int(min(centre[0] + 2 * hw, W)), int(min(centre[1] + 1.6 * hw, H))
+    big = cv2.resize(img[y0:y1, x0:x1], None, fx=zoom, fy=zoom, interpolation=cv2.INTER_CUBIC)
+    for pts, col in polys:
+        q = np.round((pts - [x0, y0] + 0.5) * zoom * 4).astype(np.int32)
+        cv2.polylines(big, [q], True, col, 1, cv2.LINE_AA, shift=2)
+    d = frame.to_dict()
+    txt = f"#{d['frame']} conf {d['confidence']:.2f}" if d["found"] else f"#{d['frame']} no lips"
+    cv2.putText(big, txt, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
+    cv2.putText(big, txt, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+    return big
 
 
 #: Confidence bins of the confidence-versus-error table.
