@@ -1114,10 +1114,12 @@ class LipAnalyzer:
             # highlight on the chin lies below it, one on a cheek beside it). They widen the
             # region that the outer model is fitted to, not the one the corners are walked
             # from (whose ends stay the red lips').
+            # (and inside the central mouth ellipse: a highlight on the skin above the upper
+            # lip lies beyond it)
             box[max(2 * y0 - y1, 0) : y0] = box[y0]
-            above = np.bincount(lab_t[box], minlength=n_t)
+            above = np.bincount(lab_t[box & patch.central], minlength=n_t)
             core = touch & (inside >= TEETH_INSIDE * tot)
-            touch &= above >= TEETH_INSIDE * tot
+            touch = core | (touch & (above >= TEETH_INSIDE * tot))
             mask_c = mask | core[lab_t]
             mask = mask | touch[lab_t]
         else:
