@@ -63,6 +63,13 @@ def main(argv=None) -> int:
                 "    median signed error (% of mouth width): "
                 + ", ".join(f"{k} {100 * v:+.1f}" for k, v in m["bias"].items())
             )
+            b = boundary_offsets(track, refs, nf)
+            if b:
+                print(
+                    "    boundaries at the centre line (tracked - reference, % of mouth width, "
+                    "+ = lower in the picture): "
+                    + ", ".join(f"{k} {100 * v:+.1f}" for k, v in b.items())
+                )
         if args.overlay_dir:
             out = Path(args.overlay_dir)
             out.mkdir(parents=True, exist_ok=True)
@@ -75,6 +82,50 @@ def main(argv=None) -> int:
                     )
     print_confidence_table(pooled)
     return 0
+
+
+def boundary_offsets(track, refs, noface_from) -> dict:
+    """Median signed offsets of the tracked boundaries from the reference's along the
+    reference's corner-line normal at the mouth centre, as fractions of the reference mouth
+    width (positive: the tracked one lies lower in the picture): the corner line, the outer
+    top and bottom, the inner (opening) top and bottom. Says which curve is off where the
+    h1/h2/gap errors only say that a height is."""
+    import numpy as np
+
+    by = {f.frame: f for f in track.frames}
+    rows = []
+    for r in refs:
+        i = int(r["frame"])
+        f = by.get(i)
+        if not r.get("face") or f is None or not f.found or (noface_from and i >= noface_from):
+            continue
+        if not r.get("inner"):
+            continue
+        a = np.radians(r["angle_deg"])
+        n, t = np.array([-np.sin(a), np.cos(a)]), np.array([np.cos(a), np.sin(a)])
+        c = np.asarray(r["center"], dtype=np.float64)
+        line = float((np.asarray(f.center) - c) @ n)
+        inner = np.asarray(r["inner"], dtype=np.float64) - c
+        near = np.argsort(np.abs(inner @ t))[:4]  # the inner points nearest the centre line
+        r_it, r_ib = float((inner[near] @ n).min()), float((inner[near] @ n).max())
+        gc = f.gap_center if f.gap_center is not None else 0.0
+        rows.append(
+            np.array(
+                [
+                    line,
+                    line - f.h1_mid + r["h_upper"],
+                    line + f.h2 - r["h_lower"],
+                    line - gc - 0.5 * f.gap - r_it,
+                    line - gc + 0.5 * f.gap - r_ib,
+                ]
+            )
+            / (2 * r["half_width"])
+        )
+    if not rows:
+        return {}
+    med = np.median(np.array(rows), axis=0)
+    keys = ("line", "outer top", "outer bottom", "inner top", "inner bottom")
+    return {k: float(v) for k, v in zip(keys, med)}
 
 
 def overlay_with_reference(img, frame, ref: dict, zoom: float = 0.0):
