@@ -30,7 +30,9 @@ _GRID = pytest.mark.xfail(
         "gap 16.6 %, corr 0.90 at found 100 %: the upper lip is pigmented like the skin "
         "(CIELAB a* 8.6 against the cheek's 5.7, the lower lip's 21) and framed by the dark "
         "moustache, so colour finds the lower lip and the red inner band above the teeth only; "
-        "the reference counts that band as opening"
+        "the reference counts that band as opening. At the centre line the tracked corner line "
+        "lies 10 %, the outer top 17 %, the opening's top 12 % of the mouth width below the "
+        "reference's (benchmarks/lips_accuracy.py prints these boundary offsets)"
     ),
 )
 
