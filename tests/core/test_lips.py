@@ -273,3 +273,57 @@ def test_tracker_that_drifted_off_the_mouth_is_put_back_by_face_verification():
     an._verified = -math.inf
     r1 = an.process(frames[1], 1 / 30)
     assert r1.found and math.dist(r1.center, good) < 0.3 * r0.w
+
+
+def _region_of(mask_lip, teeth, up=0.8):
+    """Stage *regions* of the analyser on a synthetic patch: lips ``mask_lip``, teeth
+    ``teeth`` (both (PH, PW) bool), skin elsewhere (balanced features: skin at the origin)."""
+    from nurbsface.core.lips import track as T
+
+    PH, PW = mask_lip.shape
+    central = T._central_ellipse(PH, PW, up)
+    patch = T._Patch(
+        img=np.zeros((PH, PW, 3), np.uint8),
+        A=np.eye(2, 3),
+        S=1.0,
+        up=up,
+        central=central,
+        around=~central,
+    )
+    x = np.zeros((PH, PW, 5), np.float32)
+    x[..., 0] = 66.0 * T.L_WEIGHT
+    x[teeth, 0] = 90.0 * T.L_WEIGHT
+    x[mask_lip, 0], x[mask_lip, 1] = 55.0 * T.L_WEIGHT, 20.0
+    # prototypes (balanced features): lips, skin, a third cluster
+    v = np.array([[55.0 * T.L_WEIGHT, 20, 0, 20, 0], [66.0 * T.L_WEIGHT, 0, 0, 0, 0], [0.0] * 5])
+    seg = T._Segmentation(x=x, ref_lab=np.array([60.0, 10.0, 15.0]), u=np.zeros((3, PH, PW)), v=v)
+    cl = T._Clusters(
+        lip=0,
+        skin=1,
+        p=mask_lip.astype(np.float64),
+        skin_ab=np.array([10.0, 15.0]),
+        sep=20.0,
+        teeth=teeth,
+    )
+    return LipAnalyzer.__new__(LipAnalyzer)._lip_region(patch, seg, cl)
+
+
+def test_teeth_above_a_lower_lip_alone_are_inside_the_mouth():
+    """When colour finds only the lower lip (an upper lip pigmented like the skin, or under a
+    moustache), the teeth that touch it from above stand out of its bounding box: they are
+    still the mouth's (the outer model encloses them and the opening fit sees them), while a
+    bright neutral patch beside the lips (a highlight on the cheek) is not."""
+    from nurbsface.core.lips.track import PATCH_W
+
+    PH, PW = int(2.1 * PATCH_W), int(3.4 * PATCH_W)
+    cy, cx = int(0.8 * PATCH_W), PW // 2
+    lip = np.zeros((PH, PW), bool)
+    lip[cy + 1 : cy + 7, cx - 12 : cx + 13] = True  # the lower lip
+    teeth = np.zeros((PH, PW), bool)
+    teeth[cy - 4 : cy + 1, cx - 7 : cx + 8] = True  # upper teeth, above the lower lip's box
+    region = _region_of(lip, teeth)
+    assert region is not None and region.mask[teeth].all()
+    side = np.zeros((PH, PW), bool)
+    side[cy - 4 : cy + 2, cx + 13 : cx + 18] = True  # beside the lips, touching them
+    region = _region_of(lip, side)
+    assert region is not None and not region.mask[side].any()
