@@ -1,0 +1,117 @@
+"""End-to-end lip-sync fidelity on every shared clip (issue 11): the head posed from the
+lip-synced timeline against the clip's MediaPipe reference, measured by
+benchmarks/lipsync_fidelity.py (width, corner lift and opening of the head's landmarks).
+
+Goals, on every clip: width correlation >= 0.85, corner-lift correlation >= 0.85 with a median
+error (each series' median removed) <= 0.015 mouth widths, opening correlation >= 0.9. Each goal
+is its own test per clip; a clip that does not reach a goal yet is ``xfail(strict=True)`` with
+the figure it measured and the stage that loses it (the benchmark's ``track`` and ``head/trk``
+lines), so the goal stays asserted, a regression on a clip that meets it fails, and a fix shows
+up as an XPASS. The figures are printed (``pytest -s``).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from functools import cache
+from pathlib import Path
+
+import pytest
+
+from tests.conftest import shared_file
+
+ROOT = Path(__file__).resolve().parents[2]
+
+GOALS = {"width_corr": 0.85, "lift_corr": 0.85, "lift_err": 0.015, "open_corr": 0.9}
+
+CLIPS = [
+    "video/single_face.mp4",
+    "video/face_noface.mov",
+    "video/variants/single_face_tilt18.mp4",
+    "video/variants/single_face_closeup.mp4",
+    "video/variants/single_face_dimwarm.mp4",
+    "video/speakers/GRID_swiz3n.mp4",
+    "video/speakers/VideoReTalking_face5.mp4",
+]
+
+_TRACKER_LIFT = (
+    "the tracker's own corner lift is the limit (track vs reference r {t}): its corner line "
+    "sits low in open smiles and falls with the opening far more than the reference's"
+)
+#: (clip stem, goal) -> why it is not met yet, with the figure measured when marked
+NOT_YET = {
+    ("single_face", "lift_corr"): "0.68; " + _TRACKER_LIFT.format(t="0.70"),
+    ("face_noface", "lift_corr"): "0.64; " + _TRACKER_LIFT.format(t="0.67"),
+    ("single_face_tilt18", "width_corr"): "0.848; the tracked width (r 0.84) loses it",
+    ("single_face_tilt18", "lift_corr"): "0.49; " + _TRACKER_LIFT.format(t="0.43"),
+    ("single_face_tilt18", "lift_err"): "0.021; " + _TRACKER_LIFT.format(t="0.43"),
+    ("single_face_closeup", "lift_corr"): "0.55; " + _TRACKER_LIFT.format(t="0.55"),
+    ("single_face_closeup", "lift_err"): "0.0155; " + _TRACKER_LIFT.format(t="0.55"),
+    ("single_face_dimwarm", "lift_corr"): "0.47; " + _TRACKER_LIFT.format(t="0.37"),
+    ("single_face_dimwarm", "lift_err"): "0.017; " + _TRACKER_LIFT.format(t="0.37"),
+    ("GRID_swiz3n", "width_corr"): "0.41; moustache: the tracked width (r 0.36) loses it",
+    ("GRID_swiz3n", "lift_corr"): "0.46; " + _TRACKER_LIFT.format(t="0.65"),
+    ("GRID_swiz3n", "lift_err"): "0.050; " + _TRACKER_LIFT.format(t="0.65"),
+    ("GRID_swiz3n", "open_corr"): "0.87; the tracked opening (r 0.84) loses it",
+    ("VideoReTalking_face5", "lift_err"): (
+        "0.0375; the head's corners fall with its jaw on top of the tracked lift's own fall "
+        "with the opening (head vs track lift error 0.023)"
+    ),
+    ("VideoReTalking_face5", "open_corr"): "0.83; the tracked opening (r 0.84) loses it",
+}
+
+
+def _bench():
+    spec = importlib.util.spec_from_file_location(
+        "lipsync_fidelity", ROOT / "benchmarks" / "lipsync_fidelity.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@cache
+def _rig():
+    from nurbsface.core.lipsync_video import default_rig
+
+    return default_rig()
+
+
+@cache
+def _figures(rel: str) -> dict:
+    from nurbsface.core import lipsync as L
+    from nurbsface.core.lips.evaluate import load_reference
+    from nurbsface.core.lips.track import analyze_video
+
+    vid = shared_file(rel)
+    ref = load_reference(vid.with_name(vid.stem + ".mediapipe.json"))
+    mesh, ms = _rig()
+    f = _bench().fidelity(analyze_video(vid), ref, mesh, ms, L.default_gains(), split=True)
+    t, h = f["track"], f["head_vs_track"]
+    print(
+        f"\n{vid.stem}: width r {f['width_corr']:.3f}, lift r {f['lift_corr']:.3f}, lift err "
+        f"{f['lift_err']:.4f}, opening r {f['open_corr']:.3f} (track vs reference: "
+        f"{t['width_corr']:.3f}, {t['lift_corr']:.3f}, {t['lift_err']:.4f}, {t['open_corr']:.3f}; "
+        f"head vs track: {h['width_corr']:.3f}, {h['lift_corr']:.3f}, {h['lift_err']:.4f}, "
+        f"{h['open_corr']:.3f})"
+    )
+    return f
+
+
+def _cases():
+    for rel in CLIPS:
+        stem = Path(rel).stem
+        for goal in GOALS:
+            why = NOT_YET.get((stem, goal))
+            marks = [pytest.mark.xfail(strict=True, reason=f"measured {why}")] if why else []
+            yield pytest.param(rel, goal, marks=marks, id=f"{stem}-{goal}")
+
+
+@pytest.mark.parametrize("rel,goal", list(_cases()))
+def test_end_to_end_fidelity_goal(rel, goal):
+    f = _figures(rel)
+    assert f["frames"] > 50
+    if goal == "lift_err":
+        assert f[goal] <= GOALS[goal], f"{goal} {f[goal]:.4f}"
+    else:
+        assert f[goal] >= GOALS[goal], f"{goal} {f[goal]:.3f}"
