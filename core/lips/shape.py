@@ -38,6 +38,8 @@ or the rounding of a mean, and frames without lips are never mixed in.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 __all__ = [
@@ -139,11 +141,7 @@ def smooth_lift(lift, found, times, span: float = LIFT_MEDIAN_S):
     off = np.arange(-half, half + 1)
     masked = np.where(np.abs(off)[None, :] <= k[:, None], win, np.nan)
     out = x.copy()
-    with np.errstate(all="ignore"):
-        import warnings
-
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            med = np.nanmedian(masked[found], axis=1)
-    out[found] = med
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN window: stays NaN
+        out[found] = np.nanmedian(masked[found], axis=1)
     return out
