@@ -40,7 +40,9 @@ table with the anatomy deciding where the extracted text is doubtful:
   lip's inner midline, in mouth widths) up (lift+) -> zygomaticus major (a smile), down (lift-)
   -> depressor anguli oris (a frown); the lip-height features are taken net of it (``h1 +
   lift``, ``h2 - lift``: the heights are measured from the corner line, so moved corners alone
-  change them), so corners and lips answer to their own muscles (:func:`features`); rounding (round+: the lips' thickness per mouth width
+  change them), so corners and lips answer to their own muscles (:func:`features`); a fall
+  of the corners counts only beyond what the opening does by itself on this head (the jaw row
+  already drags the head's corners down, :attr:`Gains.lift_per_gap`); rounding (round+: the lips' thickness per mouth width
   rising, the width falling while the lips stay thick) -> orbicularis oris (a pucker).
 
 **Fidelity.** The same parameters are measured on the 3D result (:func:`measure_3d`): the lip
@@ -212,8 +214,18 @@ def normalise(arrays: Mapping[str, np.ndarray], p0: Mapping[str, float]) -> dict
     return q
 
 
-def features(q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+def features(q: Mapping[str, np.ndarray], lift_per_gap: float = 0.0) -> dict[str, np.ndarray]:
     """Signed parts of the normalised parameters (the columns of S); NaN or absent -> 0.
+
+    ``lift_per_gap`` (:attr:`Gains.lift_per_gap`, <= 0: the head's own corner lift per unit
+    of opening when its jaw drops): a jaw that opens drags the corners down relative to the
+    upper lip's inner midline, on a face and on the head alike, and the head's jaw row does
+    that by itself. So the frown feature is the fall *beyond* the opening's own drag,
+    ``lift- = max(lift_per_gap * gap+ - lift, 0)``: counting the drag again would pull the
+    corners down twice on every open vowel. The rise stays counted from the corner line as
+    measured (``lift+ = max(lift, 0)``): corners that fall less than the head's jaw would make
+    them are not taken for a smile (holding them up would widen the mouth on every vowel).
+    0 (the default): the lift as measured on both sides.
 
     The lip heights are measured from the corner line, so corners that rise by ``lift`` lower
     ``h1`` and deepen ``h2`` by as much with the lips themselves unmoved (geometry). The
@@ -237,6 +249,9 @@ def features(q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         f[k + "+"] = np.maximum(v, 0.0)
         f[k + "-"] = np.maximum(-v, 0.0)
     f["gap+"] = np.maximum(np.nan_to_num(np.asarray(q["gap"], float)), 0.0)
+    drag = min(float(lift_per_gap), 0.0)
+    if drag and "lift" in q:
+        f["lift-"] = np.maximum(drag * f["gap+"] - lift, 0.0)
     r = q.get("round")
     f["round+"] = (
         np.maximum(np.nan_to_num(np.asarray(r, float)), 0.0)
@@ -252,12 +267,20 @@ class Gains:
     """The sparse gain matrix S: ``rows[muscle][feature] = gain`` (activation per unit feature).
 
     ``neutral_frame``: the frame used as the neutral reference (``None``: the most relaxed frames,
-    ``relaxed_fraction`` of them).
+    ``relaxed_fraction`` of them). ``lift_per_gap``: the head's own corner-lift change per unit
+    of opening through its jaw (<= 0, measured on the head by :func:`derive_default_gains`);
+    the frown feature counts the corners' fall beyond it (:func:`features`). Optional in files
+    (0: the lift as measured, the behaviour of records written before it existed).
     """
 
     rows: dict[str, dict[str, float]] = field(default_factory=dict)
     neutral_frame: int | None = None
     relaxed_fraction: float = 0.2
+    lift_per_gap: float = 0.0
+
+    def features(self, q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """:func:`features` with this matrix's :attr:`lift_per_gap`."""
+        return features(q, self.lift_per_gap)
 
     def to_dict(self) -> dict:
         return {
@@ -266,10 +289,13 @@ class Gains:
             },
             "neutral_frame": self.neutral_frame,
             "relaxed_fraction": float(self.relaxed_fraction),
+            "lift_per_gap": float(self.lift_per_gap),
         }
 
     #: the fields of a stored gains record (``project["gains"]``, the default-gains file's "gains")
     FIELDS = ("rows", "neutral_frame", "relaxed_fraction")
+    #: fields a record may also have (records written before them lack them)
+    OPTIONAL = ("lift_per_gap",)
 
     @classmethod
     def from_dict(
@@ -279,7 +305,12 @@ class Gains:
         ``complete``: every field of :attr:`FIELDS` must be there (a saved project's record);
         else only ``rows`` (the others default)."""
         r = Reader(source)
-        obj = r.obj(d, field, required=cls.FIELDS if complete else ("rows",), optional=cls.FIELDS)
+        obj = r.obj(
+            d,
+            field,
+            required=cls.FIELDS if complete else ("rows",),
+            optional=cls.FIELDS + cls.OPTIONAL,
+        )
         out: dict[str, dict[str, float]] = {}
         for m, row in r.obj(obj["rows"], f"{field}.rows", opaque=True).items():
             r.obj(row, f"{field}.rows.{m}", opaque=True)
@@ -299,7 +330,8 @@ class Gains:
             lo_open=True,
             hi=1.0,
         )
-        return cls(out, nf, rf)
+        lpg = r.number(obj.get("lift_per_gap", 0.0), f"{field}.lift_per_gap", lo=-1.0, hi=0.0)
+        return cls(out, nf, rf, lpg)
 
     def matrix(self, muscles: list[str]) -> np.ndarray:
         """Dense S of shape (len(muscles), len(FEATURES))."""
@@ -588,7 +620,7 @@ def drive(
     arrays["lift"] = smooth_lift(arrays["lift"], found, times)
     p0 = neutral_reference(arrays, found, gains.neutral_frame, gains.relaxed_fraction)
     q = normalise(arrays, p0)
-    acts = activations_from_features(gains, features(q))
+    acts = activations_from_features(gains, gains.features(q))
     acts = ease_missing(acts, found, times, hold, ease_out, ease_in)
     return LipSyncResult(found, p0, q, acts)
 
@@ -701,7 +733,7 @@ class LipStream:
             p0 = neutral_reference(seen, np.ones(len(self.rows), bool), None, self.fraction)
             if len(self.rows) >= self.warmup:
                 self.p0 = p0
-        acts = activations_from_features(self.gains, features(normalise(arrays, p0)))
+        acts = activations_from_features(self.gains, self.gains.features(normalise(arrays, p0)))
         return self._ease(
             {m: float(a[0]) for m, a in acts.items() if self.known is None or m in self.known}, t
         )
@@ -865,13 +897,17 @@ def derive_default_gains(
     """
     camera = camera or default_camera(mesh)
     groups, J = response_matrix(mesh, deform, names, camera, size)
+    lpg = lift_per_gap(groups, J)
     rng = np.random.default_rng(seed)
     lo = np.array([-0.20, -0.05, -0.05, 0.0, -0.08, -0.12])
     hi = np.array([0.45, 0.15, 0.30, 0.40, 0.10, 0.10])
     q = rng.uniform(lo, hi, size=(samples, len(FIT_PARAMS)))
     # h1 and h2 are heights above / below the corner line: corners rising by ``lift`` lower the
     # upper lip's height above them and deepen the lower lip's by as much (geometry, not a
-    # statistic), so the drawn lip heights are taken relative to lips that stay put
+    # statistic), so the drawn lip heights are taken relative to lips that stay put. The drawn
+    # lift is the corners' own motion (no opening's drag in it), so the features of these
+    # samples are taken without ``lift_per_gap``: on a video, features() removes the drag from
+    # a measured fall and recovers that same own motion
     q[:, 1] -= q[:, 4]
     q[:, 2] += q[:, 4]
     qd = {k: q[:, i] for i, k in enumerate(FIT_PARAMS)}
@@ -892,7 +928,7 @@ def derive_default_gains(
         )
         for m, r in shape_rows.items():
             lin.setdefault(m, {}).update(r)
-        return Gains(lin)
+        return Gains(lin, lift_per_gap=lpg)
     resp = LipResponse(mesh, deform, names, camera, size)
     q1 = q.copy()
     q1[:, k:] = np.nan
@@ -915,7 +951,19 @@ def derive_default_gains(
     x = _fit_nonlinear(
         resp, q, feats, x, loss="linear", free=lambda s: late(s) or s[0] in CORNER_GROUPS
     )
-    return Gains(_rows_from_slots(x, names))
+    return Gains(_rows_from_slots(x, names), lift_per_gap=lpg)
+
+
+def lift_per_gap(groups: list[str], J: np.ndarray) -> float:
+    """The head's own corner-lift change per unit of opening when its jaw drops:
+    ``J[lift, jaw] / J[gap, jaw]`` of :func:`response_matrix` (a secant to activation 0.5; the
+    built-in head's is about -0.44 and within 4 % of that from activation 0.1 to 1), rounded to
+    4 places and at most 0; 0 without a jaw group or when it does not open the mouth."""
+    if "jaw" not in groups:
+        return 0.0
+    j = groups.index("jaw")
+    gap, lift = J[FIT_PARAMS.index("gap"), j], J[FIT_PARAMS.index("lift"), j]
+    return round(min(float(lift / gap), 0.0), 4) if gap > 1e-6 else 0.0
 
 
 def _fit_gains(
@@ -1107,9 +1155,11 @@ def calibrate(
         ],
         axis=1,
     )
-    feats = features({k: v[found] for k, v in result.q_video.items()})
+    feats = base.features({k: v[found] for k, v in result.q_video.items()})
     x = _fit_nonlinear(resp, q, feats, _slots_from_gains(base, resp.groups, names))
-    return Gains(_rows_from_slots(x, names), base.neutral_frame, base.relaxed_fraction)
+    return Gains(
+        _rows_from_slots(x, names), base.neutral_frame, base.relaxed_fraction, base.lift_per_gap
+    )
 
 
 def _main(argv=None) -> int:

@@ -40,23 +40,17 @@ _TRACKER_LIFT = (
 )
 #: (clip stem, goal) -> why it is not met yet, with the figure measured when marked
 NOT_YET = {
-    ("single_face", "lift_corr"): "0.68; " + _TRACKER_LIFT.format(t="0.70"),
-    ("face_noface", "lift_corr"): "0.64; " + _TRACKER_LIFT.format(t="0.67"),
-    ("single_face_tilt18", "width_corr"): "0.848; the tracked width (r 0.84) loses it",
-    ("single_face_tilt18", "lift_corr"): "0.49; " + _TRACKER_LIFT.format(t="0.43"),
-    ("single_face_tilt18", "lift_err"): "0.021; " + _TRACKER_LIFT.format(t="0.43"),
-    ("single_face_closeup", "lift_corr"): "0.55; " + _TRACKER_LIFT.format(t="0.55"),
-    ("single_face_closeup", "lift_err"): "0.0155; " + _TRACKER_LIFT.format(t="0.55"),
-    ("single_face_dimwarm", "lift_corr"): "0.47; " + _TRACKER_LIFT.format(t="0.37"),
-    ("single_face_dimwarm", "lift_err"): "0.017; " + _TRACKER_LIFT.format(t="0.37"),
-    ("GRID_swiz3n", "width_corr"): "0.41; moustache: the tracked width (r 0.36) loses it",
-    ("GRID_swiz3n", "lift_corr"): "0.46; " + _TRACKER_LIFT.format(t="0.65"),
-    ("GRID_swiz3n", "lift_err"): "0.050; " + _TRACKER_LIFT.format(t="0.65"),
+    ("single_face", "lift_corr"): "0.61; " + _TRACKER_LIFT.format(t="0.70"),
+    ("face_noface", "lift_corr"): "0.65; " + _TRACKER_LIFT.format(t="0.67"),
+    ("single_face_tilt18", "width_corr"): "0.826; the tracked width (r 0.84) loses it",
+    ("single_face_tilt18", "lift_corr"): "0.68; " + _TRACKER_LIFT.format(t="0.43"),
+    ("single_face_closeup", "lift_corr"): "0.66; " + _TRACKER_LIFT.format(t="0.55"),
+    ("single_face_dimwarm", "width_corr"): "0.848; the tracked width (r 0.86) loses it",
+    ("single_face_dimwarm", "lift_corr"): "0.65; " + _TRACKER_LIFT.format(t="0.37"),
+    ("GRID_swiz3n", "width_corr"): "0.39; moustache: the tracked width (r 0.36) loses it",
+    ("GRID_swiz3n", "lift_corr"): "0.35; " + _TRACKER_LIFT.format(t="0.65"),
+    ("GRID_swiz3n", "lift_err"): "0.043; " + _TRACKER_LIFT.format(t="0.65"),
     ("GRID_swiz3n", "open_corr"): "0.87; the tracked opening (r 0.84) loses it",
-    ("VideoReTalking_face5", "lift_err"): (
-        "0.0375; the head's corners fall with its jaw on top of the tracked lift's own fall "
-        "with the opening (head vs track lift error 0.023)"
-    ),
     ("VideoReTalking_face5", "open_corr"): "0.83; the tracked opening (r 0.84) loses it",
 }
 

@@ -71,6 +71,14 @@ def test_default_gains_file_matches_the_built_in_head(rig):
     for m, row in derived.rows.items():
         for f, g in row.items():
             assert shipped.rows[m].get(f, 0.0) == pytest.approx(g, rel=0.05, abs=0.02), (m, f)
+    assert shipped.lift_per_gap == pytest.approx(derived.lift_per_gap, abs=0.01)
+    # and it is what the head's jaw does to its corners: lift per opening at small and large
+    meas = L.LipMeasurer(mesh, L.default_camera(mesh), (640, 640))
+    for a in (0.15, 0.9):
+        q = meas.q(ms.deform({"jaw": a}))
+        assert float(q["gap"]) > 0.05
+        assert float(q["lift"]) / float(q["gap"]) == pytest.approx(shipped.lift_per_gap, rel=0.08)
+    assert shipped.lift_per_gap < -0.2  # the built-in head's jaw drags its corners down
 
 
 def test_lipsync_command_writes_side_by_side_video_and_report(tmp_path, single_track):

@@ -379,3 +379,57 @@ def test_a_one_frame_lift_spike_does_not_move_the_heads_corners():
     zm = r.activations["zygomaticus_major_l"]
     assert zm[6] == pytest.approx(zm[5], abs=1e-9)
     assert zm[12] > 0.03 and zm[12] == pytest.approx(zm[16], rel=1e-6)
+
+
+# --------------------------------------------------------------------------- the opening's drag
+def test_the_frown_feature_counts_the_fall_beyond_the_openings_own_drag():
+    lpg = -0.44
+    gap = np.array([0.0, 0.2, 0.2, 0.2, 0.0])
+    lift = np.array([-0.03, lpg * 0.2, lpg * 0.2 - 0.03, 0.04, 0.04])
+    q = {k: np.zeros(5) for k in ("w", "h1", "h2", "x_off", "delta", "round")}
+    q.update(gap=gap, lift=lift)
+    f = L.features(q, lpg)
+    # closed mouth: as measured; an opening that drags the corners as the head's jaw does:
+    # no frown; a fall 0.03 beyond that drag: 0.03
+    assert f["lift-"] == pytest.approx([0.03, 0.0, 0.03, 0.0, 0.0])
+    # the rise is counted from the corner line as measured, opening or not
+    assert f["lift+"] == pytest.approx([0.0, 0.0, 0.0, 0.04, 0.04])
+    # without the head's figure: the lift as measured on both sides (the old behaviour)
+    f0 = L.features(q)
+    assert f0["lift-"] == pytest.approx(np.maximum(-lift, 0.0))
+
+
+def _open_vowel(i, gap, extra_fall=0.0, lpg=-0.44, w=30.0):
+    """An open mouth whose corners fall by ``lpg`` per unit of opening (in mouth widths: the
+    head's own jaw drag) plus ``extra_fall`` mouth widths."""
+    lift = lpg * gap / (2 * w) - extra_fall  # corner lift in mouth widths (neutral lift 0)
+    return _frame(i, w=w, gap=gap, gap_center=-gap / 2 - 2 * w * lift)
+
+
+def test_an_open_vowel_leaves_the_depressor_at_rest_a_frown_on_top_does_not():
+    gains = L.default_gains()
+    lpg = gains.lift_per_gap
+    frames = _neutral_frames(10)
+    frames += [_open_vowel(10 + i, 12.0, lpg=lpg) for i in range(5)]
+    frames += [_open_vowel(15 + i, 12.0, extra_fall=0.04, lpg=lpg) for i in range(5)]
+    r = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), gains)
+    assert r.q_video["lift"][12] < -0.05  # the video's corners do fall with the opening
+    dao = r.activations["depressor_anguli_oris_l"]
+    assert dao[12] == pytest.approx(0.0, abs=1e-9)
+    assert dao[17] > 0.05
+    # gains without the head's figure (a record written before it) frown on the open vowel
+    old = L.Gains(gains.rows, gains.neutral_frame, gains.relaxed_fraction)
+    r0 = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), old)
+    assert r0.activations["depressor_anguli_oris_l"][12] > 0.05
+
+
+def test_gains_records_carry_lift_per_gap_and_old_ones_still_load(tmp_path):
+    from nurbsface.core.errors import FileFormatError
+
+    g = L.Gains({"jaw": {"gap+": 1.0}}, None, 0.2, -0.4)
+    back = L.Gains.from_dict(g.to_dict(), "p.json", complete=True)
+    assert back.lift_per_gap == pytest.approx(-0.4) and back.rows == g.rows
+    old = {k: v for k, v in g.to_dict().items() if k != "lift_per_gap"}
+    assert L.Gains.from_dict(old, "p.json", complete=True).lift_per_gap == 0.0
+    with pytest.raises(FileFormatError, match="lift_per_gap"):
+        L.Gains.from_dict(dict(g.to_dict(), lift_per_gap=0.5), "p.json")
