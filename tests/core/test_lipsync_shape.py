@@ -433,3 +433,31 @@ def test_gains_records_carry_lift_per_gap_and_old_ones_still_load(tmp_path):
     assert L.Gains.from_dict(old, "p.json", complete=True).lift_per_gap == 0.0
     with pytest.raises(FileFormatError, match="lift_per_gap"):
         L.Gains.from_dict(dict(g.to_dict(), lift_per_gap=0.5), "p.json")
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "measured r 0.54, median difference 0.026 mouth widths: in the open smiles of the "
+        "turned copy the tracked corner at the lower side of the picture follows the lower "
+        "lip's edge down (core/lips/track.py corner ends), so the corner line sits low there "
+        "(lift -0.10 where the upright clip gives 0.00); the lift formula itself is rotation-free "
+        "(test_lift_from_points_is_rotation_and_scale_free, test_corner_lift_of_known_geometry)"
+    ),
+)
+def test_the_tracked_lift_of_a_turned_copy_is_the_upright_ones():
+    """single_face.mp4 and its copy turned 18 degrees (variants/single_face_tilt18.mp4, the
+    same frames): the per-frame corner lift of the two tracks agrees (each track's median
+    removed: r >= 0.85, median difference <= 0.01 mouth widths)."""
+    from nurbsface.core.lips.track import analyze_video
+
+    a, fa = L.track_arrays(analyze_video(shared_file("video/single_face.mp4")))
+    b, fb = L.track_arrays(analyze_video(shared_file("video/variants/single_face_tilt18.mp4")))
+    n = min(len(fa), len(fb))
+    ok = fa[:n] & fb[:n] & np.isfinite(a["lift"][:n]) & np.isfinite(b["lift"][:n])
+    la, lb = a["lift"][:n][ok], b["lift"][:n][ok]
+    r = np.corrcoef(la, lb)[0, 1]
+    d = np.median(np.abs((la - np.median(la)) - (lb - np.median(lb))))
+    print(f"\nupright vs turned 18 degrees: lift r {r:.3f}, median difference {d:.4f}")
+    assert ok.sum() > 60
+    assert r >= 0.85 and d <= 0.01
