@@ -598,7 +598,13 @@ def _lip_columns(mask: np.ndarray):
 
 
 def _mouth_ends(
-    L: np.ndarray, mask: np.ndarray, L_skin: float, p: np.ndarray, drift: int = 2, lip_cols=None
+    L: np.ndarray,
+    mask: np.ndarray,
+    L_skin: float,
+    p: np.ndarray,
+    drift: int = 2,
+    lip_cols=None,
+    commissure=None,
 ):
     """Mouth corners ``(x_left, y_left, x_right, y_right)`` in patch pixels.
 
@@ -611,6 +617,18 @@ def _mouth_ends(
     The followed row moves only onto dark pixels (the commissure line). ``L``: L* of the patch
     ``(H, W)``; ``mask`` the lip region; ``p`` the lip probability; ``lip_cols`` optionally
     :func:`_lip_columns` of ``mask``.
+
+    The corner's *height* is followed from the commissure when ``commissure`` (the
+    ``(x_l, y_l, x_r, y_r)`` of :func:`_line_corners`: the darkest point of the mouth line
+    beside each lip end) is given. A walk that starts at the darkest pixel of the lip region's
+    end column starts, in an open mouth, on the shadow along the lower lip's edge (that column
+    holds the lower lip and the dark gap above it), follows that edge and puts the corner
+    low: the corner lift falls as the jaw opens (benchmarks/lips_corners.py: the tracked
+    corners' error against the reference correlated -0.45 with the opening). So the height
+    walk starts on the commissure point, which lies on the line between the two lip ends, and
+    follows the mouth line outward with the same rule over the same total reach; the corner's
+    *extent* (x, so the mouth width) stays the walk from the lip region's end. Each end height
+    is sub-pixel (:func:`_tip_height`).
     """
     H, W = mask.shape
     cols, top, bot = _lip_columns(mask) if lip_cols is None else lip_cols
@@ -625,17 +643,11 @@ def _mouth_ends(
     ev = dark | (p > 0.5)
     half = 0.5 * (xr - xl)
     lim = max(int(0.7 * half), 1)
-    out = []
-    for x0, j, step in ((xl, 0, -1), (xr, -1, 1)):
-        r0 = int(top[j])
-        col = slice(r0, int(bot[j]) + 1)
-        y = (
-            r0 + int(np.argmax(dk[col, x0]))
-            if dark[col, x0].any()
-            else int(0.5 * (top[j] + bot[j]))
-        )
-        x, last, ly, miss = x0, x0, y, 0
-        for _ in range(lim):
+
+    def walk(x: int, y: int, step: int, n: int) -> tuple[int, int]:
+        """Follow the mouth line from ``(x, y)`` for at most ``n`` columns: (last x, its row)."""
+        last, ly, miss = x, y, 0
+        for _ in range(n):
             x += step
             if x < 0 or x >= W:
                 break
@@ -651,8 +663,51 @@ def _mouth_ends(
                 miss += 1
                 if miss > 1:
                     break
-        out += [last + 0.5 * step, float(ly)]
+        return last, ly
+
+    out: list[float] = []
+    for x0, j, step, side in ((xl, 0, -1, 0), (xr, -1, 1, 2)):
+        r0 = int(top[j])
+        col = slice(r0, int(bot[j]) + 1)
+        y = (
+            r0 + int(np.argmax(dk[col, x0]))
+            if dark[col, x0].any()
+            else int(0.5 * (top[j] + bot[j]))
+        )
+        last, ly = walk(x0, y, step, lim)
+        yc = _tip_height(dk, dark, last, ly, 2 * drift)
+        if commissure is not None:
+            xc = int(round(float(commissure[side])))
+            if 0 <= xc < W and (xc - x0) * step >= 0:  # at or beyond the lip region's end
+                yc0 = min(max(int(round(float(commissure[side + 1]))), 0), H - 1)
+                lc, lyc = walk(xc, yc0, step, lim - abs(xc - x0))
+                yc = _tip_height(dk, dark, lc, lyc, 2 * drift)
+        out += [last + 0.5 * step, yc]
     return out[0], out[1], out[2], out[3]
+
+
+def _tip_height(dk: np.ndarray, dark: np.ndarray, x: int, y: int, reach: int) -> float:
+    """Sub-pixel height of the mouth line in column ``x`` at the end of the corner walk.
+
+    The walk follows the single darkest row (an integer row: one patch pixel is 1/32 of the
+    mouth width, so two corners quantised to rows move the corner lift in steps of 0.015 mouth
+    widths), and in an open mouth that row lies wherever the shadow beside the teeth is
+    deepest. The commissure at the walk's end is a short run of dark pixels; its height is the
+    darkness-weighted centroid of the contiguous dark run through ``y`` (at most ``reach`` rows
+    either side), the same rule for any face and light since ``dk`` is scaled between the
+    face's own skin and mouth slit. Falls back to ``y`` when the pixel is not dark.
+    """
+    H = dk.shape[0]
+    if not dark[y, x]:
+        return float(y)
+    lo, hi = max(y - reach, 0), min(y + reach + 1, H)
+    col = dark[lo:hi, x]
+    k = y - lo
+    # the contiguous run of dark rows through row y
+    a = k - int(np.argmin(col[k::-1])) + 1 if not col[: k + 1].all() else 0
+    b = k + int(np.argmin(col[k:])) - 1 if not col[k:].all() else len(col) - 1
+    wgt = dk[lo + a : lo + b + 1, x]
+    return float(lo + a + (np.arange(b - a + 1) * wgt).sum() / max(float(wgt.sum()), 1e-9))
 
 
 def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2, lip_cols=None):
@@ -1126,11 +1181,12 @@ class LipAnalyzer:
             mask_c = mask
         L, L_skin = seg.x[..., 0] / L_WEIGHT, float(seg.v[cl.skin, 0] / L_WEIGHT)
         lip_cols = _lip_columns(mask_c)
+        corners = _line_corners(L, mask, L_skin, lip_cols=lip_cols)
         return _Region(
             p=cl.p,
             mask=mask,
-            corners=_line_corners(L, mask, L_skin, lip_cols=lip_cols),
-            ends=_mouth_ends(L, mask, L_skin, cl.p, lip_cols=lip_cols),
+            corners=corners,
+            ends=_mouth_ends(L, mask, L_skin, cl.p, lip_cols=lip_cols, commissure=corners),
         )
 
     def _fit(self, region: _Region) -> _Fitted | None:

@@ -34,22 +34,22 @@ CLIPS = [
     "video/speakers/VideoReTalking_face5.mp4",
 ]
 
-_TRACKER_LIFT = (
-    "the tracker's own corner lift is the limit (track vs reference r {t}): its corner line "
-    "sits low in open smiles and falls with the opening far more than the reference's"
+_TRACKER_LIFT = "the tracker's own corner lift (track vs reference r {t}) limits it"
+_BOTH_LIFT = (
+    "the tracked lift (r {t} against the reference) and the head's following of it (r {h}) "
+    "both lose it"
 )
 #: (clip stem, goal) -> why it is not met yet, with the figure measured when marked
 NOT_YET = {
-    ("single_face", "lift_corr"): "0.61; " + _TRACKER_LIFT.format(t="0.70"),
-    ("face_noface", "lift_corr"): "0.65; " + _TRACKER_LIFT.format(t="0.67"),
-    ("single_face_tilt18", "width_corr"): "0.826; the tracked width (r 0.84) loses it",
-    ("single_face_tilt18", "lift_corr"): "0.68; " + _TRACKER_LIFT.format(t="0.43"),
-    ("single_face_closeup", "lift_corr"): "0.66; " + _TRACKER_LIFT.format(t="0.55"),
-    ("single_face_dimwarm", "width_corr"): "0.848; the tracked width (r 0.86) loses it",
-    ("single_face_dimwarm", "lift_corr"): "0.65; " + _TRACKER_LIFT.format(t="0.37"),
-    ("GRID_swiz3n", "width_corr"): "0.39; moustache: the tracked width (r 0.36) loses it",
-    ("GRID_swiz3n", "lift_corr"): "0.35; " + _TRACKER_LIFT.format(t="0.65"),
-    ("GRID_swiz3n", "lift_err"): "0.043; " + _TRACKER_LIFT.format(t="0.65"),
+    ("single_face", "lift_corr"): "0.70; " + _BOTH_LIFT.format(t="0.84", h="0.70"),
+    ("face_noface", "lift_corr"): "0.69; " + _BOTH_LIFT.format(t="0.73", h="0.69"),
+    ("single_face_tilt18", "width_corr"): "0.849; the tracked width (r 0.84) loses it",
+    ("single_face_tilt18", "lift_corr"): "0.75; " + _TRACKER_LIFT.format(t="0.66"),
+    ("single_face_closeup", "lift_corr"): "0.77; " + _BOTH_LIFT.format(t="0.84", h="0.80"),
+    ("single_face_dimwarm", "lift_corr"): "0.71; " + _TRACKER_LIFT.format(t="0.44"),
+    ("GRID_swiz3n", "width_corr"): "0.38; moustache: the tracked width (r 0.36) loses it",
+    ("GRID_swiz3n", "lift_corr"): "0.34; " + _TRACKER_LIFT.format(t="0.64"),
+    ("GRID_swiz3n", "lift_err"): "0.043; " + _TRACKER_LIFT.format(t="0.64"),
     ("GRID_swiz3n", "open_corr"): "0.87; the tracked opening (r 0.84) loses it",
     ("VideoReTalking_face5", "open_corr"): "0.83; the tracked opening (r 0.84) loses it",
 }

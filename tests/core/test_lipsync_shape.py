@@ -438,10 +438,10 @@ def test_gains_records_carry_lift_per_gap_and_old_ones_still_load(tmp_path):
 @pytest.mark.xfail(
     strict=True,
     reason=(
-        "measured r 0.54, median difference 0.026 mouth widths: in the open smiles of the "
-        "turned copy the tracked corner at the lower side of the picture follows the lower "
-        "lip's edge down (core/lips/track.py corner ends), so the corner line sits low there "
-        "(lift -0.10 where the upright clip gives 0.00); the lift formula itself is rotation-free "
+        "measured r 0.78, median difference 0.0102 mouth widths (r 0.54, 0.026 before the "
+        "corner heights were followed from the commissure, core/lips/track.py _mouth_ends): "
+        "the turned copy's patch frame follows its fitted corner line, so the corner walk sees "
+        "a differently resampled mouth; the lift formula itself is rotation-free "
         "(test_lift_from_points_is_rotation_and_scale_free, test_corner_lift_of_known_geometry)"
     ),
 )
