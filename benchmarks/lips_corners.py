@@ -155,8 +155,8 @@ def write_stills(vid: Path, track, refs, d, out: Path, n: int, zoom: float = 6.0
         z = zoom * 45.0 / max(hw, 1.0) * 0.5
         big = cv2.resize(img[y0:y1, x0:x1], None, fx=z, fy=z, interpolation=cv2.INTER_CUBIC)
 
-        def q(p):
-            return np.round((np.asarray(p) - [x0, y0] + 0.5) * z * 4).astype(np.int32)
+        def q(p, o=(x0, y0), z=z):
+            return np.round((np.asarray(p) - o + 0.5) * z * 4).astype(np.int32)
 
         outer, inner = np.asarray(r["outer"], float), np.asarray(r["inner"], float)
         cv2.polylines(big, [q(outer)], True, (255, 128, 0), 1, cv2.LINE_AA, 2)
@@ -164,14 +164,20 @@ def write_stills(vid: Path, track, refs, d, out: Path, n: int, zoom: float = 6.0
         cv2.polylines(big, [q(f.outer)], True, (0, 255, 0), 1, cv2.LINE_AA, 2)
         cv2.polylines(big, [q(f.inner)], True, (255, 0, 255), 1, cv2.LINE_AA, 2)
         ta, tb, tm = tracked_points(f)
-        for p, col in ((outer[0], (255, 128, 0)), (outer[10], (255, 128, 0)), (inner[5], (0, 255, 255))):
+        for p, col in (
+            (outer[0], (255, 128, 0)),
+            (outer[10], (255, 128, 0)),
+            (inner[5], (0, 255, 255)),
+        ):
             cv2.circle(big, tuple(q(p)), 4 * 4, col, 2, cv2.LINE_AA, 2)
         for p, col in ((ta, (0, 255, 0)), (tb, (0, 255, 0)), (tm, (255, 0, 255))):
             cv2.circle(big, tuple(q(p)), 3 * 4, col, -1, cv2.LINE_AA, 2)
         j = int(np.nonzero(d["frame"] == i)[0][0])
         txt = f"#{i} lift trk {d['lift'][j]:+.3f} ref {d['ref_lift'][j]:+.3f}"
         cv2.putText(big, txt, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (0, 0, 0), 3, cv2.LINE_AA)
-        cv2.putText(big, txt, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
+        cv2.putText(
+            big, txt, (6, 18), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA
+        )
         p = out / f"{vid.stem}_{i:03d}.png"
         cv2.imwrite(str(p), big)
         paths.append(p)
