@@ -675,14 +675,13 @@ def _mouth_ends(
             else int(0.5 * (top[j] + bot[j]))
         )
         last, ly = walk(x0, y, step, lim)
-        yc = _tip_height(dk, dark, last, ly, 2 * drift)
-        if commissure is not None:
-            xc = int(round(float(commissure[side])))
-            if 0 <= xc < W and (xc - x0) * step >= 0:  # at or beyond the lip region's end
-                yc0 = min(max(int(round(float(commissure[side + 1]))), 0), H - 1)
-                lc, lyc = walk(xc, yc0, step, lim - abs(xc - x0))
-                yc = _tip_height(dk, dark, lc, lyc, 2 * drift)
-        out += [last + 0.5 * step, yc]
+        xc = -1 if commissure is None else int(round(float(commissure[side])))
+        if 0 <= xc < W and (xc - x0) * step >= 0:  # at or beyond the lip region's end
+            yc0 = min(max(int(round(float(commissure[side + 1]))), 0), H - 1)
+            xt, yt = walk(xc, yc0, step, lim - abs(xc - x0))
+        else:
+            xt, yt = last, ly
+        out += [last + 0.5 * step, _tip_height(dk, dark, xt, yt, 2 * drift)]
     return out[0], out[1], out[2], out[3]
 
 
