@@ -199,20 +199,28 @@ class YuNetDetector:
         import cv2
 
         path = str(weights or _weights_path())
-        self._net = cv2.FaceDetectorYN.create(
-            path, "", (work_width, work_width), float(score), 0.3, 50
-        )
+
+        def make():
+            return cv2.FaceDetectorYN.create(
+                path, "", (work_width, work_width), float(score), 0.3, 50
+            )
+
+        # One network per kind of search: a whole-frame search and the fixed-size square of
+        # detect_near alternate while tracking, and re-shaping one network to the other input
+        # size (setInputSize) costs about half a millisecond each time (measured on one core).
+        self._nets = {"frame": [make(), None], "near": [make(), None]}
         self.work_width = int(work_width)
         self.angles = [0.0]
-        self._size: tuple[int, int] | None = None
 
-    def _run(self, img: np.ndarray) -> np.ndarray | None:
-        """Raw YuNet rows ``(n, 15)`` on ``img`` (already at the working size) or None."""
+    def _run(self, img: np.ndarray, kind: str = "frame") -> np.ndarray | None:
+        """Raw YuNet rows ``(n, 15)`` on ``img`` (already at the working size) or None;
+        ``kind`` picks the network ("frame" or "near", each keeps its own input size)."""
         h, w = img.shape[:2]
-        if (w, h) != self._size:
-            self._net.setInputSize((w, h))
-            self._size = (w, h)
-        _, faces = self._net.detect(img)
+        slot = self._nets[kind]
+        if (w, h) != slot[1]:
+            slot[0].setInputSize((w, h))
+            slot[1] = (w, h)
+        _, faces = slot[0].detect(img)
         if faces is None:
             return None
         faces = faces[np.isfinite(faces).all(axis=1) & (faces[:, 2] > 1) & (faces[:, 3] > 1)]
@@ -281,7 +289,7 @@ class YuNetDetector:
         )
         if patch.ndim == 2:
             patch = cv2.cvtColor(patch, cv2.COLOR_GRAY2BGR)
-        faces = self._run(patch)
+        faces = self._run(patch, "near")
         if faces is None:
             return None
         cx = faces[:, 0] + faces[:, 2] / 2 - side / 2
