@@ -132,25 +132,32 @@ def lip_features_balanced(bgr: np.ndarray, ref_mask: np.ndarray, l_weight: float
     return _features_from_lin(np.minimum(lin * gains, 1.0), l_weight), ref_lab
 
 
+#: ``_M_RGB2XYZ`` with a fourth row giving X + 15 Y + 3 Z (the denominator of u', v').
+_M_RGB2XYZD = np.vstack([_M_RGB2XYZ, np.array([1.0, 15.0, 3.0]) @ _M_RGB2XYZ])
+_WHITE_COL = _WHITE[:, None]
+
+
 def _features_from_lin(lin: np.ndarray, l_weight: float) -> np.ndarray:
     """:func:`lip_features` of linear sRGB ``lin`` ``(h, w, 3)``: ``(h, w, 5)`` float32, the
-    arithmetic of :func:`_lin_to_lab_luv` written straight into the feature array."""
-    xyz = lin @ _M_RGB2XYZ.T
-    f = _f(xyz / _WHITE)
-    fx, fy, fz = f[..., 0], f[..., 1], f[..., 2]
+    arithmetic of :func:`_lin_to_lab_luv` on channel-major rows (contiguous, one matrix
+    product for X, Y, Z and the u'v' denominator), transposed once at the end."""
+    h, w = lin.shape[:2]
+    xyzd = _M_RGB2XYZD @ lin.reshape(-1, 3).T  # (4, N) float64: X, Y, Z, X + 15Y + 3Z
+    f = _f(xyzd[:3] / _WHITE_COL)
+    fx, fy, fz = f
+    out = np.empty((5, h * w), dtype=np.float32)
     L = 116.0 * fy - 16.0
-    out = np.empty(lin.shape[:2] + (5,), dtype=np.float32)
-    out[..., 0] = l_weight * L
-    out[..., 1] = 500.0 * (fx - fy)
-    out[..., 2] = 200.0 * (fy - fz)
-    X, Y = xyz[..., 0], xyz[..., 1]
-    den = X + 15.0 * Y + 3.0 * xyz[..., 2]
-    ok = den > 1e-12
-    safe = np.where(ok, den, 1.0)
-    L13 = 13.0 * L
-    out[..., 3] = L13 * (np.where(ok, 4.0 * X / safe, _UN) - _UN)
-    out[..., 4] = L13 * (np.where(ok, 9.0 * Y / safe, _VN) - _VN)
-    return out
+    np.multiply(L, l_weight, out=out[0])
+    np.subtract(fx, fy, out=f[0])
+    np.multiply(f[0], 500.0, out=out[1])
+    np.subtract(fy, fz, out=f[2])
+    np.multiply(f[2], 200.0, out=out[2])
+    # u', v' (a black pixel has den ~ 0, and L* ~ 0 there, so u*, v* ~ 0 whatever u', v')
+    inv = 1.0 / np.maximum(xyzd[3], 1e-12)
+    L *= 13.0
+    out[3] = L * (4.0 * xyzd[0] * inv - _UN)
+    out[4] = L * (9.0 * xyzd[1] * inv - _VN)
+    return np.ascontiguousarray(out.T).reshape(h, w, 5)
 
 
 _SHIFTS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
@@ -236,23 +243,20 @@ def neighbour_terms(x: np.ndarray, sigma_scale: float = 1.0):
     lam *= valid
     oml = valid - lam  # (1 − λ_l) for the neighbours that exist
     lsum = lam.sum(axis=0)
-    # Σ_l (1 − λ_l) x_l in feature-major layout (long inner loops), then back to (h, w, F)
-    xpF = np.ascontiguousarray(xp.transpose(2, 0, 1))  # (F, h+2, w+2)
+    # Σ_l (1 − λ_l) x_l and Σ_l (1 − λ_l)|x_l|² in one pass: |x|² is carried as an extra
+    # channel of the padded image, feature-major (long inner loops)
+    xpF = np.empty((F + 1, h + 2, w + 2), np.float32)
+    xpF[:F] = xp.transpose(2, 0, 1)
+    np.einsum("hwf,hwf->hw", xp, xp, out=xpF[F])  # |x|² of the padded image
     acc = oml[0] * xpF[:, :h, :w]
     tmp = np.empty_like(acc)
     for k, (dy, dx) in enumerate(_SHIFTS[1:], 1):
         np.multiply(oml[k], xpF[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w], out=tmp)
         acc += tmp
-    xt = np.ascontiguousarray(((lsum * xpF[:, 1:-1, 1:-1] + acc) / cnt).transpose(1, 2, 0))
-    x2p = np.einsum("hwf,hwf->hw", xp, xp)  # |x|² of the padded image
-    # Σ_l (1 − λ_l)|x_l|², summed in the order of .sum(axis=0) over the stacked shifts
-    s2 = oml[0] * x2p[:h, :w]
-    t2 = np.empty_like(s2)
-    for k, (dy, dx) in enumerate(_SHIFTS[1:], 1):
-        np.multiply(oml[k], x2p[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w], out=t2)
-        s2 += t2
-    q = (lsum * x2p[1:-1, 1:-1] + s2) / cnt
-    r = np.maximum(q - np.einsum("hwf,hwf->hw", xt, xt), 0.0)
+    acc += lsum * xpF[:, 1:-1, 1:-1]
+    acc /= cnt
+    xt = np.ascontiguousarray(acc[:F].transpose(1, 2, 0))
+    r = np.maximum(acc[F] - np.einsum("hwf,hwf->hw", xt, xt), 0.0)
     return (
         xt.reshape(-1, F).astype(np.float64),
         r.reshape(-1).astype(np.float64),
@@ -291,18 +295,32 @@ class SpatialFCM:
         t = np.linspace(-1.5, 1.5, self.c)
         return mean[None, :] + t[:, None] * axis[None, :]
 
-    def memberships(
-        self, xt: np.ndarray, r: np.ndarray, v: np.ndarray, x2=None, xtT=None
-    ) -> np.ndarray:
+    def memberships(self, xt: np.ndarray, r: np.ndarray, v: np.ndarray, aug=None) -> np.ndarray:
         """``u`` ``(c, N)`` from the dissimilarities D_i = |x̃ − v_i|² + r (method.md §9).
-        ``x2`` = |x̃|² + r and ``xtT`` = x̃ᵀ may be given (computed once per image by
-        :meth:`fit_terms`)."""
-        # |x̃ − v|² = |x̃|² − 2 x̃·v + |v|² (one matrix product instead of a (c, N, F) array)
-        if x2 is None:
-            x2 = np.einsum("nf,nf->n", xt, xt) + r
-        d = (2.0 * v) @ (xt.T if xtT is None else xtT)  # (c, N)
-        np.subtract(x2[None, :], d, out=d)
-        d += (v * v).sum(axis=1)[:, None]
+        ``aug`` = :meth:`_augmented` of ``(xt, r)`` may be given (it is once per image)."""
+        return self._memberships(v, self._augmented(xt, r) if aug is None else aug)
+
+    @staticmethod
+    def _augmented(xt: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """``(F + 2, N)``: the rows of x̃ᵀ, a row of ones and |x̃|² + r, so that the
+        dissimilarities of all prototypes are one matrix product (:meth:`_memberships`)."""
+        N, F = xt.shape
+        aug = np.empty((F + 2, N))
+        aug[:F] = xt.T
+        aug[F] = 1.0
+        np.einsum("nf,nf->n", xt, xt, out=aug[F + 1])
+        aug[F + 1] += r
+        return aug
+
+    def _memberships(self, v: np.ndarray, aug: np.ndarray) -> np.ndarray:
+        # D = |x̃ − v|² + r = −2 v·x̃ + |v|² + (|x̃|² + r): one (c, F + 2) @ (F + 2, N) product
+        # instead of a (c, N, F) array
+        c, F = v.shape
+        k = np.empty((c, F + 2))
+        np.multiply(v, -2.0, out=k[:, :F])
+        np.einsum("cf,cf->c", v, v, out=k[:, F])
+        k[:, F + 1] = 1.0
+        d = k @ aug  # (c, N)
         np.maximum(d, 1e-9, out=d)
         if self.m == 2.0:
             np.divide(1.0, d, out=d)
@@ -313,15 +331,20 @@ class SpatialFCM:
 
     def fit_terms(self, xt: np.ndarray, r: np.ndarray, v0=None, max_iter=None):
         v = self.init_prototypes(xt) if v0 is None else np.array(v0, dtype=np.float64)
-        x2 = np.einsum("nf,nf->n", xt, xt) + r
-        xtT = np.ascontiguousarray(xt.T)
-        u = self.memberships(xt, r, v, x2, xtT)
+        aug = self._augmented(xt, r)
+        F = xt.shape[1]
+        # x̃ with a column of ones: one product gives the u^m-weighted sums and the weights
+        xt1 = aug[: F + 1].T
+        u = self._memberships(v, aug)
         it = 0
         for it in range(1, (max_iter or self.max_iter) + 1):  # noqa: B007 - the count is returned
             um = u * u if self.m == 2.0 else u**self.m
-            v = (um @ xt) / np.maximum(um.sum(axis=1, keepdims=True), 1e-12)
-            un = self.memberships(xt, r, v, x2, xtT)
-            du = float(np.abs(un - u).max())
+            s = um @ xt1  # (c, F + 1)
+            v = s[:, :F] / np.maximum(s[:, F:], 1e-12)
+            un = self._memberships(v, aug)
+            np.subtract(un, u, out=u)
+            np.abs(u, out=u)
+            du = float(u.max())
             u = un
             if du < self.tol:
                 break
