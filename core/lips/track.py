@@ -43,7 +43,7 @@ import math
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
-from functools import partial
+from functools import lru_cache, partial
 from pathlib import Path
 
 import numpy as np
@@ -475,7 +475,7 @@ class _Pose:
 class _Patch:
     """Stage *patch* output: the BGR mouth patch, the image->patch affine ``A`` (2x3), its scale
     ``S`` (patch px per image px), the extent above the centre ``up`` (half-widths) and the
-    central ellipse / its surround masks."""
+    central ellipse / its surround masks (shared, read-only: :func:`_patch_masks`)."""
 
     img: np.ndarray
     A: np.ndarray
@@ -483,6 +483,8 @@ class _Patch:
     up: float
     central: np.ndarray
     around: np.ndarray
+    #: ``(PH * PW, 2)``: flattened memberships @ mean_wts = their means in central, around
+    mean_wts: np.ndarray
 
 
 @dataclass
@@ -549,6 +551,21 @@ def _central_ellipse(PH: int, PW: int, up: float) -> np.ndarray:
     ex = (xx - PW / 2.0) / PATCH_W
     ey = (yy - up * PATCH_W) / (PATCH_W * 0.45)
     return (ex * ex + ey * ey) <= 1.0
+
+
+@lru_cache(maxsize=8)
+def _patch_masks(PH: int, PW: int, up: float):
+    """The constants of a patch geometry (the patch is a fixed size in mouth widths, so there
+    are only a few): ``(central, around, mean_weights)`` with the central ellipse and its
+    surround ``(PH, PW)`` bool and ``mean_weights`` ``(PH * PW, 2)`` float64, whose product
+    with flattened memberships gives their means inside and around the ellipse. Read-only."""
+    central = _central_ellipse(PH, PW, up)
+    around = ~central
+    wts = np.stack([central.ravel(), around.ravel()], axis=1).astype(np.float64)
+    wts /= np.maximum(wts.sum(axis=0), 1.0)
+    for a in (central, around, wts):
+        a.flags.writeable = False
+    return central, around, wts
 
 
 #: Floor of the per-feature skin spread in :func:`_feature_scale` (feature units, ~1 CIELAB
@@ -986,8 +1003,8 @@ class LipAnalyzer:
         img = cv2.warpAffine(
             src, M, (PW, PH), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
         )
-        central = _central_ellipse(PH, PW, ext[1])
-        return _Patch(img=img, A=A, S=S, up=ext[1], central=central, around=~central)
+        central, around, wts = _patch_masks(PH, PW, ext[1])
+        return _Patch(img=img, A=A, S=S, up=ext[1], central=central, around=around, mean_wts=wts)
 
     def _features(self, patch: _Patch):
         """Stage *segment* (features): skin-referenced white balance (the surround of the mouth
@@ -1007,8 +1024,7 @@ class LipAnalyzer:
         clusters can be lips, colour which of them. Skin: the other cluster with the most
         membership around the mouth."""
         u, v = seg.u, seg.v
-        inside = u[:, patch.central].mean(axis=1)
-        outside = u[:, patch.around].mean(axis=1)
+        inside, outside = (u.reshape(u.shape[0], -1) @ patch.mean_wts).T
         if self.debug is not None:
             self.debug.update(patch=patch.img, u=u, v=v, inside=inside, outside=outside)
         cand = np.nonzero(inside > outside * DENSER_INSIDE)[0]
