@@ -483,50 +483,64 @@ def region_indicator_jac(
     return chi_o * keep, J
 
 
-def _band_tmp(d: np.ndarray, tau: float) -> np.ndarray:
-    """:func:`_band` of a temporary ``d`` (overwritten): the same operations, in place."""
-    np.negative(d, out=d)
-    d /= tau
-    np.exp(d, out=d)
-    d += 1.0
-    return np.divide(1.0, d, out=d)
+class _HoleTerms:
+    """The opening's soft indicator on the pixels inside the outer contour, at one footprint
+    scale ``tau`` (:func:`_refine_hole`): χ = χ_o · (1 − [F(gc + hh − y) − F(gc − hh − y)])
+    with hh = ½ g · max(1 − (ξ/iw)², 0)^(1/δ) and F the logistic of scale tau, and its
+    Jacobian in (gap, gap_center, inner_w). The per-pixel constants (ξ², y/tau, χ_o) are made
+    once per scale; each evaluation is then a handful of whole-array operations."""
 
+    def __init__(self, xi, y, chi_o, wt, b, delta, tau):
+        self.xi = xi
+        self.x2 = xi * xi
+        self.yt = y / tau
+        self.co = chi_o
+        self.wt = wt
+        self.b = b
+        self.inv_d = 1.0 / delta
+        self.tau = tau
 
-def _hole_chi(q, xi, y, chi_o, delta, tau):
-    """χ of :func:`_hole_terms` and the intermediate terms its Jacobian needs."""
-    g, gc, iw = q[5], q[6], max(q[7], 1e-3)
-    inv_d = 1.0 / delta
-    th = 1.0 - (xi / iw) ** 2
-    inh = th > 0
-    th = np.where(inh, th, 0.0)
-    ph = th**inv_d
-    hph = 0.5 * g * ph
-    E = np.empty((2, xi.shape[0]))  # both logistic bands in one pass
-    np.add(gc, hph, out=E[0])
-    np.subtract(gc, hph, out=E[1])
-    E -= y
-    Ea, Eb = _band_tmp(E, tau)
-    return chi_o * (1.0 - (Ea - Eb)), (g, iw, inv_d, th, inh, ph, E)
+    def chi(self, q):
+        """χ at ``q`` and the state its Jacobian needs (:meth:`jac`)."""
+        g, gc, iw = q[5], q[6], max(q[7], 1e-3)
+        th = self.xi / iw  # (the arithmetic of region_indicator: the opening's ends exact)
+        np.square(th, out=th)
+        np.subtract(1.0, th, out=th)
+        np.maximum(th, 0.0, out=th)
+        ph = th**self.inv_d
+        # both logistic bands in one pass: E = 1 / (1 + exp((y − gc ∓ hh) / tau))
+        hht = ph * (0.5 * g / self.tau)
+        c0 = self.yt - gc / self.tau
+        E = np.empty((2, th.shape[0]))
+        np.subtract(c0, hht, out=E[0])
+        np.add(c0, hht, out=E[1])
+        np.exp(E, out=E)
+        E += 1.0
+        np.divide(1.0, E, out=E)
+        hole = E[0] - E[1]
+        np.subtract(1.0, hole, out=hole)
+        hole *= self.co
+        return hole, (g, iw, th, ph, E)
 
-
-def _hole_jac(state, chi_o, tau, xi2x2) -> np.ndarray:
-    """The ``(N, 3)`` Jacobian of :func:`_hole_terms` from :func:`_hole_chi`'s state."""
-    g, iw, inv_d, th, inh, ph, E = state
-    dEa, dEb = E * (1.0 - E) / tau
-    J = np.empty((th.shape[0], 3))
-    t = -chi_o * (dEa + dEb) * 0.5
-    J[:, 0] = t * ph
-    J[:, 1] = -chi_o * (dEa - dEb)
-    dph = np.where(inh, inv_d * np.maximum(th, 1e-3) ** (inv_d - 1.0), 0.0)
-    J[:, 2] = t * g * dph * (xi2x2 / (iw * iw * iw))
-    return J
-
-
-def _hole_terms(q, xi, y, chi_o, delta, tau):
-    """χ and its Jacobian in (gap, gap_center, inner_w) only, the outer indicator ``chi_o``
-    and the local coordinates ``xi, y`` (N,) given (the outer model is held fixed)."""
-    chi, st = _hole_chi(q, xi, y, chi_o, delta, tau)
-    return chi, _hole_jac(st, chi_o, tau, 2.0 * xi * xi)
+    def jac(self, state) -> np.ndarray:
+        """The ``(3, N)`` Jacobian rows (gap, gap_center, inner_w) at :meth:`chi`'s state."""
+        g, iw, th, ph, E = state
+        dE = E * (1.0 - E)  # tau x the logistic's derivative
+        J = np.empty((3, th.shape[0]))
+        t = dE[0] + dE[1]
+        t *= self.co * (-0.5 / self.tau)
+        np.multiply(t, ph, out=J[0])
+        np.subtract(dE[1], dE[0], out=J[1])
+        J[1] *= self.co
+        J[1] *= 1.0 / self.tau
+        # d ph / d th, with th held off 0 where the opening's curve ends
+        inv_d = self.inv_d
+        dph = np.maximum(th, 1e-3) ** (inv_d - 1.0)
+        dph[th <= 0.0] = 0.0
+        np.multiply(t, dph, out=J[2])
+        J[2] *= self.x2
+        J[2] *= g * inv_d * 2.0 / (iw * iw * iw)
+        return J
 
 
 def _solve_small(A: np.ndarray, b: np.ndarray):
@@ -700,29 +714,23 @@ def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus, grid=None
     tl = np.maximum(1.0 - (xi / w) ** 2, 0.0)
     d_ul = np.stack([q[3] * tu**inv_d - y, -q[4] * tl**inv_d - y])  # (2, N)
     eye3 = np.eye(3)
-    cache = {}
-    last = None
+    terms = None
     for it in range(n_iter):
         tau = taus[min(it, len(taus) - 1)]
-        if tau not in cache:
+        if terms is None or terms.tau != tau:
             F_u, F_l = _band(d_ul, tau)
             chi_o = F_u - F_l
             k = chi_o > 1e-3
             # outside the outer contour χ = χ_o ≈ 0 whatever the opening: constant cost
-            xk = xi[k]
-            cache[tau] = (xk, y[k], chi_o[k], wt[k], b[k], 2.0 * xk * xk)
-        xk, yk, co, wk, bk, x2k = cache[tau]
-        if xk.size == 0:
+            terms = _HoleTerms(xi[k], y[k], chi_o[k], wt[k], b[k], dl, tau)
+        if terms.co.size == 0:
             break
-        if last is not None and last[0] == tau and last[1] is q:
-            chi, st = last[2], last[3]  # the line search's accepted point, same scale
-        else:
-            chi, st = _hole_chi(q, xk, yk, co, dl, tau)
-        J = _hole_jac(st, co, tau, x2k)
-        r = chi - bk
-        Jw = J * wk[:, None]
-        A = J.T @ Jw
-        g = Jw.T @ r
+        chi, st = terms.chi(q)
+        J = terms.jac(st)
+        r = chi - terms.b
+        Jw = J * terms.wt
+        A = Jw @ J.T
+        g = Jw @ r
         lam = 1e-3 * (A[0, 0] + A[1, 1] + A[2, 2]) / 3 + 1e-6
         step = _solve_small(A + lam * eye3, g)
         if step is None:
@@ -732,17 +740,15 @@ def _refine_hole(q, X, Y, wt, b, init, ang, xof, dl, sk, n_iter, taus, grid=None
         mx = np.abs(step).max()
         if mx > lim:
             step *= lim / mx
-        e0 = float((wk * r * r).sum())
+        e0 = float(r @ (terms.wt * r))
         for _ in range(3):
             qn = q.copy()
             qn[5:8] += step
             qn = _clamp_q(qn)
             qn[:5] = q[:5]
-            chn, stn = _hole_chi(qn, xk, yk, co, dl, tau)
-            rn = chn - bk
-            if float((wk * rn * rn).sum()) <= e0:
+            rn = terms.chi(qn)[0] - terms.b
+            if float(rn @ (terms.wt * rn)) <= e0:
                 q = qn
-                last = (tau, q, chn, stn)
                 break
             step *= 0.5
     h1_mid = float(upper_curve(0.0, q[2], q[3], xof * q[2], dl))
