@@ -182,23 +182,26 @@ def _crossing_bottom(p: np.ndarray, idx: np.ndarray, cols: np.ndarray) -> np.nda
 
 
 def fit_lip_map(
-    p: np.ndarray, mask: np.ndarray, min_cols: int = 5, corners=None
+    p: np.ndarray, mask: np.ndarray, min_cols: int = 5, corners=None, lip_cols=None
 ) -> LipParams | None:
     """Fit the model to a lip-probability map ``p`` ``(H, W)`` in [0, 1] whose corner line is
     roughly horizontal; ``mask`` ``(H, W)`` bool: the lip pixels to use (the connected lip
     region, p > 0.5). ``corners``: optional ``(x_left, y_left, x_right, y_right)`` mouth corners
     found by another cue (the dark commissure line); by default the ends of the lip region. Returns
     :class:`LipParams` in the map's pixel units, or None when there are fewer than
-    ``min_cols`` lip columns.
+    ``min_cols`` lip columns. ``lip_cols``: optionally ``(cols, top, bottom)`` of ``mask``
+    already found (the columns holding lip pixels, the first and last lip row in each).
     """
     H, W = p.shape
-    colany = mask.any(axis=0)
-    cols = np.nonzero(colany)[0]
+    if lip_cols is None:
+        cols = np.nonzero(mask.any(axis=0))[0]
+        m = mask[:, cols]
+        top_i = np.argmax(m, axis=0)
+        bot_i = H - 1 - np.argmax(m[::-1], axis=0)
+    else:
+        cols, top_i, bot_i = lip_cols
     if len(cols) < min_cols:
         return None
-    m = mask[:, cols]
-    top_i = np.argmax(m, axis=0)
-    bot_i = H - 1 - np.argmax(m[::-1], axis=0)
     yt = _crossing_top(p, top_i, cols)  # image rows (down)
     yb = _crossing_bottom(p, bot_i, cols)
     xl_c, xr_c = cols[0], cols[-1]

@@ -519,6 +519,8 @@ class _Region:
     mask: np.ndarray
     corners: tuple | None
     ends: tuple | None
+    #: :func:`_lip_columns` of ``mask``
+    lip_cols: tuple | None = None
 
 
 @dataclass
@@ -722,7 +724,7 @@ def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2,
 
     def corner_y(xc, step):
         cs = [min(max(int(c), 0), W - 1) for c in (xc, xc - step, xc - 2 * step)]
-        y0 = int(ys[int(xc)])
+        y0 = min(max(int(ys[int(xc)]), 0), H - 1)  # the line may leave the patch
         r0 = max(y0 - reach, 0)
         prof = L[r0 : max(min(y0 + reach + 1, H), r0), cs].mean(axis=1)
         return float(r0 + int(np.argmin(prof)))
@@ -932,6 +934,8 @@ class LipAnalyzer:
         rec.frame, rec.time = idx, t
         if self.smooth:
             rec = self._one_euro(rec, t)
+        # contours of the record returned only (an acquisition analyses the frame twice)
+        self._attach_contours(rec)
         return rec
 
     # -- one frame at a known pose: the stages --------------------------------------------------
@@ -1096,7 +1100,14 @@ class LipAnalyzer:
             # (and the opening fit sees them as opening), also where the upper lip above them
             # is too thin or dark to segment.
             n_t, lab_t = cv2.connectedComponents(cl.teeth.view(np.uint8), connectivity=8)
-            near = cv2.dilate(mask.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
+            # the lips dilated by one pixel (8-neighbourhood): a 3x3 box sum of the 0/1 mask
+            # (a fraction of cv2.dilate's set-up cost on a patch this small)
+            near = (
+                cv2.boxFilter(
+                    mask.view(np.uint8), -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT
+                )
+                > 0
+            )
             touch = np.zeros(n_t, bool)
             touch[np.unique(lab_t[near & cl.teeth])] = True
             touch[0] = False
@@ -1116,6 +1127,7 @@ class LipAnalyzer:
             mask=mask,
             corners=_line_corners(L, mask, L_skin, lip_cols=lip_cols),
             ends=_mouth_ends(L, mask, L_skin, cl.p, lip_cols=lip_cols),
+            lip_cols=lip_cols,
         )
 
     def _fit(self, region: _Region) -> _Fitted | None:
@@ -1123,7 +1135,7 @@ class LipAnalyzer:
         tracked pose), then widened to the mouth's ends followed through the dark commissure
         (w and the corner line's height; the angle stays the stable fit's: feeding these back
         into the pose makes tracking drift)."""
-        fit = fit_lip_map(region.p, region.mask, corners=region.corners)
+        fit = fit_lip_map(region.p, region.mask, corners=region.corners, lip_cols=region.lip_cols)
         if fit is None:
             return None
         ends = region.ends
@@ -1244,7 +1256,6 @@ class LipAnalyzer:
             gap_center=meas.gap_center * k,
             inner_w=meas.inner_w * k,
         )
-        self._attach_contours(rec)
         self._proto = seg.v
         if self._skin_ab is None or initial:
             self._skin_ab = cl.skin_ab.copy()
@@ -1284,7 +1295,6 @@ class LipAnalyzer:
         sm = self._euro(vals, t)
         for k, v in zip(keys, sm):
             setattr(rec, k, float(v))
-        self._attach_contours(rec)
         return rec
 
 
