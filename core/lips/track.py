@@ -970,11 +970,13 @@ class LipAnalyzer:
             fitted = self._fit(region)
         if fitted is None:
             return self._fail("lip model fit failed")
+        # the shape gates read the outer fit only (the opening fit moves neither w nor the
+        # corner line's angle): a rejected fit costs no opening fit
+        if not self._shape_gates(fitted.fit, patch, pose, initial, region, cl, fitted.meas.w):
+            return None
         with self._timed("region"):
             meas = self._opening(region, fitted)
         with self._timed("finish"):
-            if not self._shape_gates(fitted.fit, patch, pose, initial, region, cl, meas.w):
-                return None
             return self._to_image(patch, pose, fitted.fit, meas, region, seg, cl, initial)
 
     def _cut_patch(self, frame, pose: _Pose, initial: bool) -> _Patch | None:
