@@ -487,7 +487,12 @@ class _Patch:
     central: np.ndarray
     around: np.ndarray
     #: ``(PH * PW, 2)``: flattened memberships @ mean_wts = their means in central, around
-    mean_wts: np.ndarray
+    #: (made from the masks when not given)
+    mean_wts: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.mean_wts is None:
+            self.mean_wts = _mean_weights(self.central, self.around)
 
 
 @dataclass
@@ -522,7 +527,7 @@ class _Region:
     mask: np.ndarray
     corners: tuple | None
     ends: tuple | None
-    #: :func:`_lip_columns` of ``mask``
+    #: :func:`_lip_columns` of ``mask`` (for the outer fit)
     lip_cols: tuple | None = None
 
 
@@ -558,6 +563,13 @@ def _central_ellipse(PH: int, PW: int, up: float) -> np.ndarray:
     return (ex * ex + ey * ey) <= 1.0
 
 
+def _mean_weights(central: np.ndarray, around: np.ndarray) -> np.ndarray:
+    """``(PH * PW, 2)``: the weights of the means over ``central`` and ``around``."""
+    wts = np.stack([central.ravel(), around.ravel()], axis=1).astype(np.float64)
+    wts /= np.maximum(wts.sum(axis=0), 1.0)
+    return wts
+
+
 @lru_cache(maxsize=8)
 def _patch_masks(PH: int, PW: int, up: float):
     """The constants of a patch geometry (the patch is a fixed size in mouth widths, so there
@@ -566,8 +578,7 @@ def _patch_masks(PH: int, PW: int, up: float):
     with flattened memberships gives their means inside and around the ellipse. Read-only."""
     central = _central_ellipse(PH, PW, up)
     around = ~central
-    wts = np.stack([central.ravel(), around.ravel()], axis=1).astype(np.float64)
-    wts /= np.maximum(wts.sum(axis=0), 1.0)
+    wts = _mean_weights(central, around)
     for a in (central, around, wts):
         a.flags.writeable = False
     return central, around, wts
@@ -1160,7 +1171,8 @@ class LipAnalyzer:
             mask=mask,
             corners=_line_corners(L, mask, L_skin, lip_cols=lip_cols),
             ends=_mouth_ends(L, mask, L_skin, cl.p, lip_cols=lip_cols),
-            lip_cols=lip_cols,
+            # the outer model is fitted to ``mask`` (with the teeth above the red lips)
+            lip_cols=lip_cols if mask_c is mask else _lip_columns(mask),
         )
 
     def _fit(self, region: _Region) -> _Fitted | None:
