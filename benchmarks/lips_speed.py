@@ -3,8 +3,10 @@
 Run: OMP_NUM_THREADS=1 python benchmarks/lips_speed.py [VIDEO ...]
 For each clip: decodes the frames once (timed: the decode baseline), brings them to 360 px
 height (640x360 for the 16:9 clips; the others keep their aspect), then analyses the same
-in-memory frames with a fresh LipAnalyzer (best of 3). Prints decode fps, analysis fps, the
-ratio analysis/decode, milliseconds per stage, and the slowest clip (the figure of the issue).
+in-memory frames with a fresh LipAnalyzer (best of 5: on a shared machine the minimum is the
+steadiest figure). Prints decode fps, analysis fps, the ratio analysis/decode, milliseconds per
+stage, how many analyses and detector runs the clip took (a frame where tracking fails costs
+a whole-frame detection and two more analyses), and the slowest clip (the figure of the issue).
 Times are CPU times of this single-threaded process (CLOCK); the per-stage figures are wall
 times (the analyser's own timings), so on a loaded machine they add up to more.
 """
@@ -37,7 +39,7 @@ CLIPS = [
 ]
 
 
-def bench(path: Path, reps: int = 3):
+def bench(path: Path, reps: int = 5):
     import cv2
 
     from nurbsface.core.lips.track import LipAnalyzer
@@ -60,8 +62,8 @@ def bench(path: Path, reps: int = 3):
             found += an.process(f, i / 30.0).found
         dt = CLOCK() - t0
         if best is None or dt < best[0]:
-            best = (dt, dict(an.timings), found)
-    dt, timings, found = best
+            best = (dt, dict(an.timings), found, dict(an.counts))
+    dt, timings, found, counts = best
     size = frames[0].shape[1], frames[0].shape[0]
     return dict(
         name=path.name,
@@ -74,6 +76,8 @@ def bench(path: Path, reps: int = 3):
         stages=", ".join(
             f"{k} {1000 * v / n:.2f}" for k, v in sorted(timings.items(), key=lambda kv: -kv[1])
         ),
+        runs=f"{counts.get('warp', 0)} analyses, {counts.get('detect', 0)} whole-frame "
+        f"detections, {counts.get('verify', 0)} face searches near the track",
     )
 
 
@@ -91,7 +95,7 @@ def main(argv=None) -> int:
             f"{r['name']:28s} {r['n']:4d} frames {r['size'][0]}x{r['size'][1]} found "
             f"{r['found']:4d} | decode {r['dec_fps']:7.1f} fps | analysis {r['fps']:7.1f} fps"
             f" | analysis/decode time {r['ratio']:.2f}\n    per stage (ms/frame): "
-            f"{r['stages']}"
+            f"{r['stages']}\n    {r['runs']} in {r['n']} frames"
         )
     slow = min(rows, key=lambda r: r["fps"])
     print(f"slowest: {slow['name']} {slow['fps']:.1f} fps of analysis")

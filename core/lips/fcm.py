@@ -111,18 +111,18 @@ def lip_features_balanced(bgr: np.ndarray, ref_mask: np.ndarray, l_weight: float
     (the contrast the segmentation needs). Returns ``(x (h, w, 5) float32, ref_lab (3,))`` with
     ``ref_lab`` the CIE L*a*b* of the reference colour before balancing (for presence checks).
     """
-    lin: np.ndarray[Any, np.dtype[np.float32]]  # the LUT is float32
+    lin_bgr: np.ndarray[Any, np.dtype[np.float32]]  # the LUT is float32
     if bgr.dtype == np.uint8 and bgr.ndim == 3 and bgr.shape[2] == 3 and bgr.flags.c_contiguous:
         import cv2
 
-        lin = np.asarray(cv2.LUT(bgr, _LIN_LUT), dtype=np.float32)[
-            ..., ::-1
-        ]  # (h, w, 3) float32, R G B
+        lin_bgr = np.asarray(cv2.LUT(bgr, _LIN_LUT), dtype=np.float32)  # (h, w, 3) B G R
     else:
-        lin = _LIN_LUT[bgr[..., ::-1]]
-    ref = np.median(lin[ref_mask] if ref_mask.any() else lin.reshape(-1, 3), axis=0).astype(
-        np.float64
-    )
+        lin_bgr = _LIN_LUT[bgr]
+    lin = lin_bgr[..., ::-1]  # R G B (a view)
+    # the per-channel median, gathered from the contiguous B G R array (then put in R G B order)
+    ref = np.median(lin_bgr[ref_mask] if ref_mask.any() else lin_bgr.reshape(-1, 3), axis=0)[
+        ::-1
+    ].astype(np.float64)
     ref = np.maximum(ref, 1e-4)
     # L*a*b* of the one reference colour (the arithmetic of _lin_to_lab_luv, on scalars)
     f = _f((ref @ _M_RGB2XYZ.T) / _WHITE)

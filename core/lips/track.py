@@ -768,6 +768,7 @@ class LipAnalyzer:
         self._lost = 0  # consecutive frames without lips (paces re-detection)
         self._shift_first: float | None = None  # ACQUIRE_SHIFTS entry that last succeeded
         self.timings: dict[str, float] = {}
+        self.counts: dict[str, int] = {}  # how many times each timed stage ran
         self.debug: dict | None = None  # a dict: the last patch and clusters are put in it
         self.reset()
 
@@ -973,6 +974,7 @@ class LipAnalyzer:
             yield
         finally:
             self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - t0
+            self.counts[stage] = self.counts.get(stage, 0) + 1
 
     def _analyse(self, frame, pose: _Pose, initial: bool):
         """Lips at ``pose`` in ``frame``: ``(LipFrame, next pose)`` or None (the reason is
