@@ -1161,9 +1161,9 @@ class LipAnalyzer:
             box[max(2 * y0 - y1, 0) : y0] = box[y0]
             above = np.bincount(lab_t[box & patch.central], minlength=n_t)
             core = touch & (inside >= TEETH_INSIDE * tot)
-            touch = core | (touch & (above >= TEETH_INSIDE * tot))
+            joined = core | (touch & (above >= TEETH_INSIDE * tot))
             mask_c = mask | core[lab_t]
-            mask = mask | touch[lab_t]
+            mask = mask | joined[lab_t]
         else:
             mask_c = mask
         L, L_skin = seg.x[..., 0] / L_WEIGHT, float(seg.v[cl.skin, 0] / L_WEIGHT)
