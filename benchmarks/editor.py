@@ -92,15 +92,21 @@ def main() -> int:
                 break
         app.processEvents()
 
+    renders: dict[str, list] = {}
+    counting = [""]
+
     def timed(action) -> float:
         """Seconds from ``action()`` (an input event) until its renders are done."""
         settle()
         if prof is not None and profiling[0]:
             prof.enable()
+        r0 = vp.render_count + hv.render_count
         t0 = time.perf_counter()
         action()
         settle()
         dt = time.perf_counter() - t0
+        if counting[0]:
+            renders.setdefault(counting[0], []).append(vp.render_count + hv.render_count - r0)
         if prof is not None and profiling[0]:
             prof.disable()
         return dt
@@ -128,7 +134,9 @@ def main() -> int:
         """Like timed(), with a bare render measured just before: the ratio of the pair does
         not depend on how loaded the machine is at that moment."""
         b = bare_once()
+        counting[0] = name
         dt = timed(action)
+        counting[0] = ""
         pair_ratios.setdefault(name, []).append(dt / b)
         return dt
 
@@ -152,6 +160,18 @@ def main() -> int:
         f"{vp.width()}x{vp.height()} px; {n} repeats; medians"
     )
     print(f"{'bare render':28s} {base:7.1f} ms   1.00x  (baseline: the head alone)")
+    # the same head without backface culling (how the viewport drew it before issue 15's work)
+    cull_ratios = []
+    for _ in range(max(3, n // 2)):
+        b = bare_once()
+        vp.head.set_backface_culling(False)
+        nc = bare_once()
+        vp.head.set_backface_culling(vp.BACKFACE_CULLING)
+        cull_ratios.append(nc / b)
+    print(
+        f"{'bare render, no culling':28s} {'':7s}    {float(np.median(cull_ratios)):5.2f}x  "
+        "(back faces drawn too)"
+    )
     print(f"{'render with muscle overlay':28s} {with_overlay:7.1f} ms  {with_overlay / base:5.2f}x")
     results = {}
 
@@ -161,8 +181,11 @@ def main() -> int:
         flag = "ok" if m <= goal_ms else f"goal {goal_ms:.0f} ms"
         pr = pair_ratios.get(name)
         ratio = float(np.median(pr)) if pr else m / base
+        rc = renders.get(name)
+        nr = f"{np.mean(rc):4.1f} renders" if rc else ""
         print(
-            f"{name:28s} {m:7.1f} ms  {ratio:5.2f}x  p90 {np.percentile(xs, 90) * 1e3:6.1f} ms  {flag}"
+            f"{name:28s} {m:7.1f} ms  {ratio:5.2f}x  p90 {np.percentile(xs, 90) * 1e3:6.1f} ms  "
+            f"{nr}  {flag}"
         )
 
     # slider drag: one drag (sliderDown) of several steps; each step is one update

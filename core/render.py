@@ -18,7 +18,7 @@ points through exactly the camera a picture was rendered with.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -200,13 +200,68 @@ def _eye_colors(P: np.ndarray) -> np.ndarray:
 
 @dataclass
 class HeadActors:
-    """What :func:`add_head` put in a plotter: update ``poly.points`` in place per frame
-    (then ``poly.Modified()``). ``actor`` draws the skin; ``parts`` {material: actor} the other
-    materials (teeth, gums, tongue, eyes), fed from ``poly`` through a cell extraction."""
+    """What :func:`add_head` put in a plotter.
+
+    ``poly`` holds the whole mesh (points, ``rgb``, ``Normals``): write into it in place, then
+    call :meth:`sync` (or ``poly.Modified()`` when the head is one actor drawing ``poly``).
+    ``actor`` draws the skin; ``parts`` {material: actor} the other materials (teeth, gums,
+    tongue, eyes). Each material is its own small PolyData (``pieces``: material -> (PolyData,
+    vertex indices into ``poly``, face indices into the mesh)), fed by array copies in
+    :meth:`sync`: no VTK pipeline re-executes per frame (a cell extraction of the whole head per
+    material cost more than the copies)."""
 
     poly: pyvista.PolyData
     actor: object
     parts: dict | None = None
+    pieces: dict = field(default_factory=dict)
+
+    def sync(self, points: bool = True, normals: bool = True, colors: bool = False) -> None:
+        """Push ``poly``'s points / normals / colours to the pieces and mark them modified."""
+        self.poly.Modified()
+        if not self.pieces:
+            return
+        from vtkmodules.util.numpy_support import vtk_to_numpy
+
+        pd = self.poly.GetPointData()
+        src = {
+            "points": vtk_to_numpy(self.poly.GetPoints().GetData()) if points else None,
+            "Normals": vtk_to_numpy(pd.GetArray("Normals"))
+            if normals and pd.GetArray("Normals") is not None
+            else None,
+            "rgb": vtk_to_numpy(pd.GetArray("rgb")) if colors else None,
+        }
+        for piece, used, _faces in self.pieces.values():
+            ppd = piece.GetPointData()
+            for key, arr in src.items():
+                if arr is None:
+                    continue
+                if key == "points":
+                    target = piece.GetPoints().GetData()
+                else:
+                    target = ppd.GetArray(key)
+                    if target is None or target.GetNumberOfTuples() != len(used):
+                        piece.point_data[key] = arr[used]
+                        if key == "Normals":
+                            piece.point_data.active_normals_name = "Normals"
+                        continue
+                view = vtk_to_numpy(target)  # aliases the VTK array's memory
+                if view.dtype == arr.dtype:
+                    np.take(arr, used, axis=0, out=view)
+                else:
+                    view[:] = arr[used]
+                target.Modified()
+            piece.Modified()
+
+    def mesh_face(self, actor, cell: int) -> int:
+        """The mesh face index of cell ``cell`` of ``actor`` (a picked cell)."""
+        for kind, (_piece, _used, faces) in self.pieces.items():
+            if (self.actor if kind == "skin" else (self.parts or {}).get(kind)) is actor:
+                return int(faces[cell])
+        return int(cell)
+
+    def set_backface_culling(self, on: bool) -> None:
+        for a in [self.actor, *(self.parts or {}).values()]:
+            a.GetProperty().SetBackfaceCulling(bool(on))
 
 
 def _set_material(prop, kind: str) -> None:
@@ -252,17 +307,18 @@ def add_head(
 
     update_normals(poly)
     actors = {}
+    pieces = {}
+    rgb_all = np.asarray(poly.point_data["rgb"])
+    nrm_all = np.asarray(poly.point_data["Normals"])
     for kind in present:
-        ids = vtk.vtkIdList()
-        for i in np.nonzero(mats == kinds.index(kind))[0]:
-            ids.InsertNextId(int(i))
-        ex = vtk.vtkExtractCells()
-        ex.SetInputData(poly)
-        ex.SetCellList(ids)
-        geo = vtk.vtkGeometryFilter()
-        geo.SetInputConnection(ex.GetOutputPort())
+        fidx = np.flatnonzero(mats == kinds.index(kind))
+        used, inv = np.unique(np.asarray(mesh.faces)[fidx].ravel(), return_inverse=True)
+        piece = polydata(np.asarray(poly.points)[used], inv.reshape(-1, 3))
+        piece.point_data["rgb"] = rgb_all[used]
+        piece.point_data["Normals"] = nrm_all[used]
+        piece.point_data.active_normals_name = "Normals"
         mapper = vtk.vtkPolyDataMapper()
-        mapper.SetInputConnection(geo.GetOutputPort())
+        mapper.SetInputData(piece)
         mapper.SetScalarModeToUsePointFieldData()
         mapper.SelectColorArray("rgb")
         mapper.SetColorModeToDirectScalars()
@@ -273,11 +329,18 @@ def add_head(
         if kind == "skin":
             actor.GetProperty().SetSpecular(specular)
         plotter.add_actor(
-            actor, name="head" if kind == "skin" else f"head_{kind}", reset_camera=False
+            actor,
+            name="head" if kind == "skin" else f"head_{kind}",
+            reset_camera=False,
+            render=False,
         )
         actors[kind] = actor
-    main = actors.get("skin", next(iter(actors.values())))
-    return HeadActors(poly, main, {k: a for k, a in actors.items() if a is not main})
+        pieces[kind] = (piece, used, fidx)
+    main_kind = "skin" if "skin" in actors else next(iter(actors))
+    main = actors[main_kind]
+    if main_kind != "skin":
+        pieces["skin"] = pieces.pop(main_kind)
+    return HeadActors(poly, main, {k: a for k, a in actors.items() if a is not main}, pieces)
 
 
 def add_lights(plotter) -> None:
@@ -457,7 +520,7 @@ class OffscreenRenderer:
                 vertices if self._used is None else vertices[self._used]
             )
             update_normals(self.head.poly)
-            self.head.poly.Modified()
+            self.head.sync()
         self.plotter.render()
         img = self.plotter.screenshot(return_img=True)
         return np.ascontiguousarray(img[:, :, :3])

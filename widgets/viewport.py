@@ -38,20 +38,30 @@ class FastNormals:
     """Area-weighted vertex normals of a fixed triangle topology, per frame in a few array ops:
     face normals (cross products, (m, 3)) summed onto vertices with a precomputed sparse
     incidence matrix (n x m). ~5x faster than vtkPolyDataNormals on the built-in head, and the
-    same result as core.mesh.vertex_normals (area weighting) for a consistent mesh."""
+    same result as core.mesh.vertex_normals (area weighting) for a consistent mesh.
+
+    In float32 by default (``dtype``): OpenGL gets float32 normals anyway, and the gathers and
+    cross products of 127k faces take about half the time of float64 (within ~1e-5 of the
+    float64 result)."""
 
     #: recompute everything (no accumulated rounding) every this many incremental updates
     FULL_EVERY = 200
+    #: a full pass when more than 1/this of the vertices moved: the partial update's scatter
+    #: costs about as much per face as the full pass, so it only pays for small moves (measured:
+    #: 15k of 64k vertices moved took 2.5x a full pass)
+    PARTIAL_FRACTION = 16
 
-    def __init__(self, faces: np.ndarray, n_vertices: int):
+    def __init__(self, faces: np.ndarray, n_vertices: int, dtype=np.float32):
         from scipy.sparse import csr_matrix
 
         f = np.asarray(faces, dtype=np.int64)
         m = len(f)
         self.n = int(n_vertices)
+        self.dtype = np.dtype(dtype)
         self.f0, self.f1, self.f2 = (np.ascontiguousarray(f[:, k]) for k in range(3))
         self.A = csr_matrix(
-            (np.ones(3 * m), (f.ravel(), np.repeat(np.arange(m), 3))), shape=(n_vertices, m)
+            (np.ones(3 * m, dtype=self.dtype), (f.ravel(), np.repeat(np.arange(m), 3))),
+            shape=(n_vertices, m),
         )
         # incremental state: the last vertices, their face normals and unnormalised sums
         self._last: np.ndarray | None = None
@@ -64,7 +74,7 @@ class FastNormals:
         ax, ay, az = x[f0], y[f0], z[f0]
         e1x, e1y, e1z = x[f1] - ax, y[f1] - ay, z[f1] - az
         e2x, e2y, e2z = x[f2] - ax, y[f2] - ay, z[f2] - az
-        fn = np.empty((len(f0), 3))
+        fn = np.empty((len(f0), 3), dtype=self.dtype)
         fn[:, 0] = e1y * e2z - e1z * e2y
         fn[:, 1] = e1z * e2x - e1x * e2z
         fn[:, 2] = e1x * e2y - e1y * e2x
@@ -79,7 +89,7 @@ class FastNormals:
     def full(self, v: np.ndarray) -> np.ndarray:
         """(n, 3) vertices -> (n, 3) unit normals, all faces recomputed (resets the state)."""
         v = np.asarray(v, dtype=float)
-        x, y, z = np.ascontiguousarray(v.T)
+        x, y, z = np.ascontiguousarray(v.T, dtype=self.dtype)
         self._fn = self._face_normals(x, y, z, self.f0, self.f1, self.f2)
         self._sum = self.A @ self._fn
         self._unit = self._normalise(self._sum)
@@ -97,20 +107,22 @@ class FastNormals:
         moved = np.flatnonzero((v != self._last).any(axis=1))
         if len(moved) == 0:
             return self._unit.copy()
-        if len(moved) > self.n // 2:
+        if len(moved) > self.n // self.PARTIAL_FRACTION:
             return self.full(v)
         mark = np.zeros(self.n, dtype=bool)
         mark[moved] = True
         fidx = np.flatnonzero(mark[self.f0] | mark[self.f1] | mark[self.f2])
         f0, f1, f2 = self.f0[fidx], self.f1[fidx], self.f2[fidx]
-        x, y, z = v[:, 0], v[:, 1], v[:, 2]
+        x, y, z = np.ascontiguousarray(v.T, dtype=self.dtype)
         fn = self._face_normals(x, y, z, f0, f1, f2)
         d = fn - self._fn[fidx]
         self._fn[fidx] = fn
         verts = np.concatenate((f0, f1, f2))
         for c in range(3):
             self._sum[:, c] += np.bincount(verts, weights=np.tile(d[:, c], 3), minlength=self.n)
-        touched = np.unique(verts)
+        hit = np.zeros(self.n, dtype=bool)
+        hit[verts] = True
+        touched = np.flatnonzero(hit)
         self._unit[touched] = self._normalise(self._sum[touched])
         self._last[moved] = v[moved]
         self._since_full += 1
@@ -217,7 +229,9 @@ class Viewport(QWidget):
             self.plotter.remove_actor(self._lod[1], render=False)
         self._lod, self._lod_on, self._full_pending = None, False, None
         self.head = self._render_mod.add_head(self.plotter, mesh, vertices)
+        self.head.set_backface_culling(self.BACKFACE_CULLING)
         self._base_rgb = np.asarray(self.head.poly.point_data["rgb"]).copy()
+        self.__dict__.pop("_highlight_last", None)
         self._normals = FastNormals(mesh.faces, mesh.n_vertices)
         self._update_normals()
         import vtk
@@ -255,9 +269,16 @@ class Viewport(QWidget):
                 self.head.poly.point_data.active_normals_name = "Normals"
             else:
                 self._update_normals()
-            self.head.poly.Modified()
+            self.head.sync()
         if render:
             self.request_render()
+
+    #: Skip triangles facing away from the camera (VTK backface culling): a closed head's back
+    #: faces are hidden anyway, and a software renderer spends about a third of a frame shading
+    #: them (measured on the built-in head: 42 -> 27 ms). What changes on screen: the inside of
+    #: an open cut (a MakeHuman head's neck) is not drawn (see the README, "Editor: design
+    #: choices").
+    BACKFACE_CULLING = True
 
     #: vtkQuadricClustering divisions of the coarse head, per face group (about a quarter of the
     #: built-in head's triangles; a software renderer draws it ~2x faster)
@@ -361,6 +382,7 @@ class Viewport(QWidget):
             reset_camera=False,
             render=False,
         )
+        actor.GetProperty().SetBackfaceCulling(self.BACKFACE_CULLING)
         actor.SetVisibility(False)
         mapper_poly = (
             pv.wrap(actor.GetMapper().GetInput())
@@ -399,13 +421,23 @@ class Viewport(QWidget):
         """Tint the skin by per-vertex weights in [0, 1] (the influence region); None clears."""
         if self._closed or self.head is None or self._base_rgb is None:
             return
+        key = None if weights is None else np.asarray(weights, dtype=float)
+        last = getattr(self, "_highlight_last", None)
+        if (key is None and last is None and hasattr(self, "_highlight_last")) or (
+            key is not None
+            and last is not None
+            and key.shape == last.shape
+            and np.array_equal(key, last)
+        ):
+            return  # the same tint: no colour upload, no render
+        self._highlight_last = None if key is None else key.copy()
         rgb = self.head.poly.point_data["rgb"]
         if weights is None:
             rgb[:] = self._base_rgb
         else:
             w = np.clip(np.asarray(weights, dtype=float), 0.0, 1.0)[:, None] * 0.75
             rgb[:] = (self._base_rgb * (1 - w) + HIGHLIGHT_RGB * w).astype(np.uint8)
-        self.head.poly.Modified()
+        self.head.sync(points=False, normals=False, colors=True)
         if self._lod is not None:
             self._lod[0].point_data["rgb"][:] = np.asarray(rgb)[self._lod[2]]
             self._lod[0].Modified()
@@ -451,6 +483,8 @@ class Viewport(QWidget):
         """Name points in the view (the landmarks picked so far); None removes the labels."""
         if self._closed:
             return
+        if (points is None or not len(points)) and not getattr(self, "labels", None):
+            return  # no labels before, none now: nothing to redraw
         self.plotter.remove_actor("labels", render=False)
         self.labels = []
         if points is None or not len(points):
@@ -484,7 +518,9 @@ class Viewport(QWidget):
     def _set_overlay_geometry(self, name: str, group: list, lines: bool = False) -> None:
         import pyvista as pv
 
-        actor = self.plotter.actors.get(name)
+        # our own map: pyvista's ``plotter.actors`` builds a dict of every actor on each access
+        ovl = self.__dict__.setdefault("_overlay_actor_map", {})
+        actor = ovl.get(name)
         if not group:
             if actor is not None:
                 actor.SetVisibility(False)
@@ -530,7 +566,8 @@ class Viewport(QWidget):
                 reset_camera=False,
                 render=False,
             )
-        mapper = self.plotter.actors[name].GetMapper()
+        ovl[name] = self.plotter.actors[name]
+        mapper = ovl[name].GetMapper()
         polys[name] = pv.wrap(mapper.GetInput()) if mapper.GetInput() is not None else poly
         if name in ("curve_sel", "cps_sel", "pending"):
             self._draw_on_top(name)
@@ -631,7 +668,7 @@ class Viewport(QWidget):
         if not ok or self._picker.GetCellId() < 0:
             return None
         pos = np.array(self._picker.GetPickPosition())
-        cell = int(self._picker.GetCellId())
+        cell = self.head.mesh_face(self._picker.GetActor(), int(self._picker.GetCellId()))
         tri = self.mesh.faces[cell]
         v = self.vertices[tri]
         return int(tri[int(np.argmin(np.linalg.norm(v - pos, axis=1)))])

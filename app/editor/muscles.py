@@ -35,9 +35,14 @@ class MuscleAdapter:
         if self.project.muscles is not ms:
             self.project.muscles = ms
         self._cache: dict[str, np.ndarray] = {}
+        self._curves: dict[str, tuple[int, np.ndarray | None]] = {}
 
     def _relay(self, name, field) -> None:
         self._cache.pop(name, None)
+        if name in self._curves:
+            self._curves.pop(name, None)
+        else:  # a change not tied to one known muscle: drop every cached curve
+            self._curves.clear()
         self.on_changed()
 
     # -- data snapshots for structure edits
@@ -90,7 +95,14 @@ class MuscleAdapter:
         return np.asarray(c.control_points, float) if hasattr(c, "control_points") else None
 
     def curve_points(self, name, n: int = 48) -> np.ndarray | None:
-        """(n, 3) polyline of the neutral NURBS curve (closed for a sphincter)."""
+        """(n, 3) polyline of the neutral NURBS curve (closed for a sphincter); cached until the
+        muscle changes (a selection change redraws the overlay without evaluating every curve)."""
+        hit = self._curves.get(name)
+        if hit is None or hit[0] != n:
+            hit = self._curves[name] = (n, self._curve_points(name, n))
+        return hit[1]
+
+    def _curve_points(self, name, n: int) -> np.ndarray | None:
         c = self.control(name)
         try:
             cur = c.curve()

@@ -84,7 +84,8 @@ def test_normals_follow_the_moved_points(viewport, head_mesh):
     v[:, 2] += 0.2 * np.sin(v[:, 1] / 7.0)  # a wavy deformation
     viewport.set_vertices(v)
     n = np.asarray(viewport.head.poly.point_data["Normals"])
-    assert np.allclose(n, vertex_normals(v, head_mesh.faces), atol=1e-9)
+    # FastNormals works in float32 (what OpenGL is given): within 1e-4 of the float64 normals
+    assert np.allclose(n, vertex_normals(v, head_mesh.faces), atol=1e-4)
 
 
 def test_overlay_actors_are_reused_and_follow_the_selection(viewport, head_mesh):
@@ -156,14 +157,16 @@ def test_incremental_normals_match_a_full_computation(head_mesh):
     fnorm = FastNormals(head_mesh.faces, len(rest))
     rng = np.random.default_rng(3)
     v = rest.copy()
-    np.testing.assert_allclose(fnorm(v), vertex_normals(v, head_mesh.faces), atol=1e-9)
+    np.testing.assert_allclose(fnorm(v), vertex_normals(v, head_mesh.faces), atol=1e-4)
     for k in range(6):
         region = rng.choice(len(rest), size=2000 if k != 4 else 50000, replace=False)
         v = v.copy()
         v[region] += rng.normal(scale=0.3, size=(len(region), 3))
         got = fnorm(v)
-        np.testing.assert_allclose(got, vertex_normals(v, head_mesh.faces), atol=1e-8)
+        # float32 sums over randomly jolted triangles: a few normals ~2e-4 off (a wrong
+        # partial update is off by ~1)
+        np.testing.assert_allclose(got, vertex_normals(v, head_mesh.faces), atol=1e-3)
     # the returned array is the caller's: changing it does not change later results
     got[:] = 0.0
-    np.testing.assert_allclose(fnorm(v), vertex_normals(v, head_mesh.faces), atol=1e-8)
-    np.testing.assert_allclose(fnorm(rest), vertex_normals(rest, head_mesh.faces), atol=1e-8)
+    np.testing.assert_allclose(fnorm(v), vertex_normals(v, head_mesh.faces), atol=1e-3)
+    np.testing.assert_allclose(fnorm(rest), vertex_normals(rest, head_mesh.faces), atol=1e-4)
