@@ -551,7 +551,8 @@ class MainWindow(QMainWindow):
         tl = self.ctl.timeline
         if tl is not None:
             self.timeline_panel.set_time(t, tl.fps, tl.duration)
-        self._refresh_sliders()
+        # the sliders follow through poseChanged, which set_time emits right after (refreshing
+        # them here too cost a second evaluation of the timeline per playback frame)
 
     def timeline_rows(self) -> list[RowData]:
         """Rows of the timeline view: keyframe tracks, AU event rows, the lip track."""
@@ -799,13 +800,34 @@ class MainWindow(QMainWindow):
             self.show_error(f"cannot show the mesh: {exc}")
         self._update_title()
 
+    #: while the animation plays with the review panel showing, the main view renders every
+    #: other frame at most, and at most every this many seconds (the panel's head and video
+    #: show every frame): the panel is what a lip review watches, and two software-rendered
+    #: views per frame cannot keep a 30 fps video's pace. The main view shows the last frame
+    #: when playback stops.
+    PLAY_MAIN_VIEW_S = 1 / 12
+
     def _on_deformed(self) -> None:
+        import time as _time
+
         if self.ctl.vertices is not None:
             if self.live.running and self.lip_panel_shown():
                 self.viewport.set_vertices(self.ctl.vertices, render=False)
+            elif self.ctl.playing and self.lip_panel_shown():
+                now = _time.perf_counter()
+                due = not self._play_main_last and (
+                    now - self._play_main_t >= self.PLAY_MAIN_VIEW_S
+                )
+                self._play_main_last = due
+                if due:
+                    self._play_main_t = now
+                self.viewport.set_vertices(self.ctl.vertices, render=due)
             else:
                 self.viewport.set_vertices(self.ctl.vertices)
             self._update_lip_frame()
+
+    _play_main_t = 0.0
+    _play_main_last = False  # the main view rendered the previous playback frame
 
     def _on_rendered(self, dt: float) -> None:
         self.perf_label.setText(

@@ -46,7 +46,9 @@ def main() -> int:
     )
     ap.add_argument("--no-video", action="store_true", help="skip the lip-review figures")
     ap.add_argument(
-        "--profile", default="", help="cProfile one interaction: slider|expression|muscle|scrub"
+        "--profile",
+        default="",
+        help="cProfile one interaction: slider|expression|muscle|scrub|playback (with the review panel)",
     )
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -235,14 +237,22 @@ def main() -> int:
         ctl.set_duration(max(ctl.timeline.duration, seconds + 0.5))
         ctl.set_time(0.0)
         settle()
-        r0 = vp.render_count
+        r0, h0 = vp.render_count, hv.render_count
+        frames = ctl.lip.frames
+        s0 = frames.seeks if frames is not None else 0
         shown = []
         ctl.timeChanged.connect(shown.append)
+        if prof is not None and profiling[0]:
+            prof.enable()
         ctl.play()
         pump(seconds)
         ctl.pause()
+        if prof is not None and profiling[0]:
+            prof.disable()
         ctl.timeChanged.disconnect(shown.append)
         settle()
+        playback.seeks = (frames.seeks if frames is not None else 0) - s0
+        playback.panel_fps = (hv.render_count - h0) / seconds
         return len(set(shown)) / seconds, (vp.render_count - r0) / seconds
 
     fps = ctl.timeline.fps
@@ -285,11 +295,14 @@ def main() -> int:
             report("lip-review scrub", xs)
             vfps = float(ctl.lip.track.fps)
             ctl.set_duration(max(ctl.timeline.duration, nf / vfps))
-            f_shown, _ = playback(min(3.0, nf / vfps - 0.2))
+            profiling[0] = args.profile == "playback"
+            f_shown, f_main = playback(min(3.0, nf / vfps - 0.2))
             results["playback_review"] = f_shown
             print(
                 f"{'playback (review panel)':28s} {f_shown:7.1f} fps  (video {vfps:g} fps, "
-                f"timeline {ctl.timeline.fps:g} fps)"
+                f"timeline {ctl.timeline.fps:g} fps): the panel's head rendered "
+                f"{playback.panel_fps:.1f}/s, the main view {f_main:.1f}/s; "
+                f"{playback.seeks} video frames read on the GUI thread"
             )
     win.close()
     if prof is not None:

@@ -131,11 +131,18 @@ class ParamPlot(QWidget):
         }
         self.head = {k: np.asarray(v, float) for k, v in (head or {}).items() if k in PARAM_COLORS}
         self.found = None if found is None else np.asarray(found, bool)
+        self._curves = None
         self.update()
 
     def set_frame(self, i: int) -> None:
+        if int(i) == self.frame:
+            return
         self.frame = int(i)
         self.update()
+
+    def resizeEvent(self, ev) -> None:  # noqa: N802
+        self._curves = None
+        super().resizeEvent(ev)
 
     def _n(self) -> int:
         return len(self.found) if self.found is not None else 0
@@ -143,60 +150,81 @@ class ParamPlot(QWidget):
     def _x(self, i: float) -> float:
         return 30 + (self.width() - 40) * i / max(self._n() - 1, 1)
 
+    _curves = None  # the plot without its playhead (a QPixmap), redrawn on new data or size
+
     def paintEvent(self, _ev) -> None:  # noqa: N802
+        """The curves come from a cached picture; only the playhead is drawn per frame (the
+        curves were redrawn on every playback frame)."""
+        from PySide6.QtGui import QPixmap
+
+        dpr = self.devicePixelRatioF() or 1.0
+        if self._curves is None or self._curves.size() != self.size() * dpr:
+            pm = QPixmap(self.size() * dpr)
+            pm.setDevicePixelRatio(dpr)
+            pp = QPainter(pm)
+            try:
+                pp.setFont(self.font())
+                self._paint_curves(pp)
+            finally:
+                pp.end()
+            self._curves = pm
         p = QPainter(self)
         try:
-            p.fillRect(self.rect(), QColor(30, 32, 38))
-            n = self._n()
-            if n == 0:
-                p.setPen(QColor(150, 150, 160))
-                p.drawText(self.rect(), Qt.AlignCenter, "lip parameters over time appear here")
-                return
-            vals = [
-                v[self.found]
-                for v in list(self.video.values()) + list(self.head.values())
-                if len(v) == n
-            ]
-            allv = np.concatenate(vals) if vals else np.zeros(1)
-            allv = allv[np.isfinite(allv)]
-            lo, hi = (float(allv.min()), float(allv.max())) if len(allv) else (-1.0, 1.0)
-            if hi - lo < 1e-6:
-                lo, hi = lo - 0.5, hi + 0.5
-            top, bottom = 8.0, self.height() - 18.0
-
-            def y(v):
-                return bottom - (v - lo) / (hi - lo) * (bottom - top)
-
-            p.setPen(QColor(70, 72, 80))
-            p.drawLine(QPointF(30, y(0.0)), QPointF(self.width() - 10, y(0.0)))
-            for src, dash in ((self.video, Qt.SolidLine), (self.head, Qt.DashLine)):
-                for k, v in src.items():
-                    if len(v) != n:
-                        continue
-                    pen = QPen(PARAM_COLORS[k], 1.6)
-                    pen.setStyle(dash)
-                    p.setPen(pen)
-                    run: list[QPointF] = []
-                    for i in range(n):
-                        if self.found[i] and np.isfinite(v[i]):
-                            run.append(QPointF(self._x(i), y(v[i])))
-                        elif run:
-                            p.drawPolyline(QPolygonF(run))
-                            run = []
-                    if run:
-                        p.drawPolyline(QPolygonF(run))
-            x = 36
-            for k, c in PARAM_COLORS.items():
-                p.setPen(c)
-                p.drawText(QPointF(x, self.height() - 4), k)
-                x += 34
-            p.setPen(QColor(180, 180, 190))
-            p.drawText(QPointF(x + 6, self.height() - 4), "solid: video   dashed: 3D head")
-            px = self._x(self.frame)
-            p.setPen(QPen(QColor(255, 80, 70), 2))
-            p.drawLine(QPointF(px, 0), QPointF(px, self.height()))
+            p.drawPixmap(0, 0, self._curves)
+            if self._n():
+                px = self._x(self.frame)
+                p.setPen(QPen(QColor(255, 80, 70), 2))
+                p.drawLine(QPointF(px, 0), QPointF(px, self.height()))
         finally:
             p.end()
+
+    def _paint_curves(self, p: QPainter) -> None:
+        p.fillRect(self.rect(), QColor(30, 32, 38))
+        n = self._n()
+        if n == 0:
+            p.setPen(QColor(150, 150, 160))
+            p.drawText(self.rect(), Qt.AlignCenter, "lip parameters over time appear here")
+            return
+        vals = [
+            v[self.found]
+            for v in list(self.video.values()) + list(self.head.values())
+            if len(v) == n
+        ]
+        allv = np.concatenate(vals) if vals else np.zeros(1)
+        allv = allv[np.isfinite(allv)]
+        lo, hi = (float(allv.min()), float(allv.max())) if len(allv) else (-1.0, 1.0)
+        if hi - lo < 1e-6:
+            lo, hi = lo - 0.5, hi + 0.5
+        top, bottom = 8.0, self.height() - 18.0
+
+        def y(v):
+            return bottom - (v - lo) / (hi - lo) * (bottom - top)
+
+        p.setPen(QColor(70, 72, 80))
+        p.drawLine(QPointF(30, y(0.0)), QPointF(self.width() - 10, y(0.0)))
+        for src, dash in ((self.video, Qt.SolidLine), (self.head, Qt.DashLine)):
+            for k, v in src.items():
+                if len(v) != n:
+                    continue
+                pen = QPen(PARAM_COLORS[k], 1.6)
+                pen.setStyle(dash)
+                p.setPen(pen)
+                run: list[QPointF] = []
+                for i in range(n):
+                    if self.found[i] and np.isfinite(v[i]):
+                        run.append(QPointF(self._x(i), y(v[i])))
+                    elif run:
+                        p.drawPolyline(QPolygonF(run))
+                        run = []
+                if run:
+                    p.drawPolyline(QPolygonF(run))
+        x = 36
+        for k, c in PARAM_COLORS.items():
+            p.setPen(c)
+            p.drawText(QPointF(x, self.height() - 4), k)
+            x += 34
+        p.setPen(QColor(180, 180, 190))
+        p.drawText(QPointF(x + 6, self.height() - 4), "solid: video   dashed: 3D head")
 
     def _scrub(self, ev) -> None:
         n = self._n()
@@ -266,7 +294,7 @@ class LipReviewPanel(QWidget):
             "contour appear here, next to the 3D head."
         )
         self.split.addWidget(self.video_view)
-        self.head_view = Viewport(view="lower-face", interactive=False)
+        self.head_view = Viewport(view="lower-face", interactive=False, cull_to_view=True)
         self.split.addWidget(self.head_view)
         self.split.setSizes([560, 400])
         lay.addWidget(self.split, 3)

@@ -46,10 +46,9 @@ class FastNormals:
 
     #: recompute everything (no accumulated rounding) every this many incremental updates
     FULL_EVERY = 200
-    #: a full pass when more than 1/this of the vertices moved: the partial update's scatter
-    #: costs about as much per face as the full pass, so it only pays for small moves (measured:
-    #: 15k of 64k vertices moved took 2.5x a full pass)
-    PARTIAL_FRACTION = 16
+    #: a full pass when more than 1/this of the vertices moved (a partial update costs about as
+    #: much per face as the full pass, plus a fixed part)
+    PARTIAL_FRACTION = 8
 
     def __init__(self, faces: np.ndarray, n_vertices: int, dtype=np.float32):
         from scipy.sparse import csr_matrix
@@ -69,6 +68,7 @@ class FastNormals:
         self._sum: np.ndarray | None = None
         self._unit: np.ndarray | None = None
         self._since_full = 0
+        self._Acsc = None  # column-sliceable copy of A (partial updates), made on first use
 
     def _face_normals(self, x, y, z, f0, f1, f2) -> np.ndarray:
         ax, ay, az = x[f0], y[f0], z[f0]
@@ -104,27 +104,28 @@ class FastNormals:
         v = np.asarray(v, dtype=float)
         if self._last is None or v.shape != self._last.shape or self._since_full >= self.FULL_EVERY:
             return self.full(v)
-        moved = np.flatnonzero((v != self._last).any(axis=1))
-        if len(moved) == 0:
+        moved_mask = (v != self._last).any(axis=1)
+        n_moved = int(np.count_nonzero(moved_mask))
+        if n_moved == 0:
             return self._unit.copy()
-        if len(moved) > self.n // self.PARTIAL_FRACTION:
+        if n_moved > self.n // self.PARTIAL_FRACTION:
             return self.full(v)
-        mark = np.zeros(self.n, dtype=bool)
-        mark[moved] = True
-        fidx = np.flatnonzero(mark[self.f0] | mark[self.f1] | mark[self.f2])
+        fidx = np.flatnonzero(moved_mask[self.f0] | moved_mask[self.f1] | moved_mask[self.f2])
         f0, f1, f2 = self.f0[fidx], self.f1[fidx], self.f2[fidx]
         x, y, z = np.ascontiguousarray(v.T, dtype=self.dtype)
         fn = self._face_normals(x, y, z, f0, f1, f2)
         d = fn - self._fn[fidx]
         self._fn[fidx] = fn
-        verts = np.concatenate((f0, f1, f2))
-        for c in range(3):
-            self._sum[:, c] += np.bincount(verts, weights=np.tile(d[:, c], 3), minlength=self.n)
+        if self._Acsc is None:
+            self._Acsc = self.A.tocsc()
+        self._sum += self._Acsc[:, fidx] @ d
         hit = np.zeros(self.n, dtype=bool)
-        hit[verts] = True
+        hit[f0] = True
+        hit[f1] = True
+        hit[f2] = True
         touched = np.flatnonzero(hit)
         self._unit[touched] = self._normalise(self._sum[touched])
-        self._last[moved] = v[moved]
+        self._last[moved_mask] = v[moved_mask]
         self._since_full += 1
         return self._unit.copy()
 
@@ -174,7 +175,14 @@ class Viewport(QWidget):
     dragFinished = Signal()
     rendered = Signal(float)
 
-    def __init__(self, parent=None, *, view: str = "front", interactive: bool = True):
+    def __init__(
+        self,
+        parent=None,
+        *,
+        view: str = "front",
+        interactive: bool = True,
+        cull_to_view: bool = False,
+    ):
         super().__init__(parent)
         from pyvistaqt import QtInteractor
 
@@ -196,6 +204,11 @@ class Viewport(QWidget):
         self._filter = _MouseFilter(self)
         self.plotter.installEventFilter(self._filter)
         self.interactive = interactive
+        # a fixed camera (the review panel's lower-face view) draws only the triangles it can
+        # see (core.render.visible_subset, with a margin for the motion and the view's aspect)
+        self.cull_to_view = bool(cull_to_view) and not interactive
+        self._used: np.ndarray | None = None  # full-mesh vertex indices of the drawn subset
+        self._full_mesh = None
         self.pick_mode = False
         self._closed = False
         self._timer = QTimer(self)
@@ -224,6 +237,13 @@ class Viewport(QWidget):
         """Show ``mesh`` (a FaceMesh): replaces the head actor (structure change only)."""
         if self._closed:
             return
+        self._full_mesh, self._used = mesh, None
+        if self.cull_to_view:
+            full = np.asarray(mesh.vertices if vertices is None else vertices, dtype=float)
+            mesh, self._used = self._visible_mesh(mesh)
+            if self._used is not None:
+                self._full_vertices = full
+                vertices = full[self._used]
         self.mesh = mesh
         if self._lod is not None:
             self.plotter.remove_actor(self._lod[1], render=False)
@@ -253,6 +273,10 @@ class Viewport(QWidget):
         views of one head compute them once."""
         if self._closed or self.head is None:
             return
+        if self._used is not None and len(vertices) == self._full_mesh.n_vertices:
+            self._full_vertices = np.asarray(vertices)
+            vertices = self._full_vertices[self._used]
+            normals = None if normals is None else np.asarray(normals)[self._used]
         if self._lod_on:
             # level of detail while dragging / playing: only the coarse head follows; the full
             # one catches up when set_lod(False) ends the interaction
@@ -299,7 +323,7 @@ class Viewport(QWidget):
         self._lod_on = on
         poly, actor, idx, _n = self._lod
         if on:
-            poly.points[:] = self.vertices[idx]
+            poly.points[:] = self._drawn_vertices[idx]
             poly.point_data["rgb"][:] = np.asarray(self.head.poly.point_data["rgb"])[idx]
             poly.Modified()
         elif self._full_pending is not None:
@@ -362,7 +386,7 @@ class Viewport(QWidget):
         del tree
         used, inv = np.unique(f.ravel(), return_inverse=True)
         faces = inv.reshape(-1, 3)
-        poly = self._render_mod.polydata(self.vertices[used], faces)
+        poly = self._render_mod.polydata(self._drawn_vertices[used], faces)
         poly.point_data["rgb"] = np.asarray(self.head.poly.point_data["rgb"])[used]
         normals = FastNormals(faces, len(used))
         poly.point_data["Normals"] = normals(np.asarray(poly.points))
@@ -412,7 +436,15 @@ class Viewport(QWidget):
 
     @property
     def vertices(self) -> np.ndarray:
-        """The head's current vertices (n, 3) (while the coarse head shows: the latest ones)."""
+        """The head's current vertices (n, 3) of the whole mesh (while the coarse head shows:
+        the latest ones; a view culled to its camera: the last ones it was given)."""
+        if self._used is not None:
+            return self._full_vertices
+        return self._drawn_vertices
+
+    @property
+    def _drawn_vertices(self) -> np.ndarray:
+        """The vertices of the mesh this view draws (a culled view: its subset)."""
         if self._full_pending is not None:
             return self._full_pending
         return np.asarray(self.head.poly.points)
@@ -584,10 +616,49 @@ class Viewport(QWidget):
         m.SetRelativeCoincidentTopologyPointOffsetParameter(-66000)
 
     # ------------------------------------------------------------------ camera
+    #: margin of the drawn subset of a fixed view, in parts of the picture's size (the skin's
+    #: motion, the zoom of set_preset, a view up to ~2.4x wider than tall)
+    CULL_MARGIN = 0.25
+
+    def _visible_mesh(self, mesh):
+        """(the part of ``mesh`` the fixed ``self._view`` camera can see, its vertex indices);
+        (mesh, None) when culling keeps nearly everything or fails."""
+        from nurbsface.core.mesh import FaceMesh
+
+        r = self._render_mod
+        try:
+            cam = r.view_camera(mesh, self._view)
+            used, faces, kept = r.visible_subset(
+                mesh, cam, (960, 480), self.CULL_MARGIN, return_kept=True
+            )
+        except Exception:  # noqa: BLE001 - no culling: draw everything
+            log.exception("cannot cull the head to the view")
+            return mesh, None
+        if not len(faces) or len(faces) > 0.9 * len(mesh.faces):
+            return mesh, None
+        remap = np.full(mesh.n_vertices, -1, np.int64)
+        remap[used] = np.arange(len(used))
+        colors = r.head_colors(mesh)[used]
+        sub = FaceMesh(
+            np.asarray(mesh.vertices)[used],
+            remap[faces],
+            vertex_colors=colors,
+            groups=r._kept_groups(mesh, kept),
+            landmarks={},
+            name=mesh.name,
+        )
+        self._culled_view = self._view
+        return sub, used
+
     def set_preset(self, view: str) -> None:
         if self._closed or self.mesh is None:
             return
-        self._render_mod.set_view(self.plotter, self.mesh, view)
+        if self._used is not None and view != getattr(self, "_culled_view", view):
+            self._view = view  # another fixed view: another visible subset (the pose comes
+            self.set_mesh(self._full_mesh, None, reset_camera=True)  # with the next vertices)
+            return
+        # the camera of the whole mesh (a culled view's subset has no landmarks to frame)
+        self._render_mod.set_view(self.plotter, self._full_mesh or self.mesh, view)
         self.plotter.camera.zoom(0.88)  # a margin around the face in a wide viewport
         self._view = view
         self.request_render()
@@ -670,7 +741,7 @@ class Viewport(QWidget):
         pos = np.array(self._picker.GetPickPosition())
         cell = self.head.mesh_face(self._picker.GetActor(), int(self._picker.GetCellId()))
         tri = self.mesh.faces[cell]
-        v = self.vertices[tri]
+        v = self._drawn_vertices[tri]
         return int(tri[int(np.argmin(np.linalg.norm(v - pos, axis=1)))])
 
     def _grab_control_point(self, x: float, y: float) -> tuple[str, int] | None:

@@ -26,20 +26,130 @@ PANEL_SIZE = (480, 480)  # the size the fidelity is measured at (pixels; only ra
 
 
 class FrameSource:
-    """Decoded frames of a video by index (core :class:`~nurbsface.core.video.FrameReader`, which
-    seeks) with a small LRU cache (GUI thread only)."""
+    """Decoded frames of a video by index, for the review panel (scrubbing and playback).
 
-    def __init__(self, path, cache: int = 48):
+    A background thread decodes the video in order (no seek per frame) into memory around the
+    playhead: the frames from :meth:`hint` on first, then those before it, up to
+    ``budget_bytes`` (the whole of a short clip; a window around the playhead of a long one).
+    :meth:`get` returns a decoded frame at once; a frame the thread has not reached yet is read
+    on the GUI thread (core :class:`~nurbsface.core.video.FrameReader`, which seeks), kept in a
+    small LRU cache. OpenCV decodes without the GIL, so the thread does not slow the editor
+    down. ``prefetch=False``: no thread (tests, a camera)."""
+
+    BUDGET_BYTES = 384 * 2**20
+
+    def __init__(self, path, cache: int = 48, *, prefetch: bool = True, budget_bytes=None):
+        import threading
+
         from nurbsface.core.video import open_frames
 
         self.path = Path(path)
         self.reader = open_frames(self.path)
         self._cache: OrderedDict[int, np.ndarray] = OrderedDict()
         self._size = cache
+        self.n = int(self.reader.frame_count or 0)
+        self.budget = int(budget_bytes or self.BUDGET_BYTES)
+        self._pre: dict[int, np.ndarray] = {}  # decoded by the thread
+        self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._hint = 0
+        self._stop = False
+        self.seeks = 0  # GUI-thread reads that were not prefetched (tests, read-outs)
+        self._thread = None
+        if prefetch and self.n > 0:
+            self._thread = threading.Thread(
+                target=self._run, name=f"frames {self.path.name}", daemon=True
+            )
+            self._thread.start()
 
+    # -- the decoding thread
+    def _window(self, per_frame: int) -> tuple[int, int]:
+        keep = max(8, self.budget // max(per_frame, 1))
+        if keep >= self.n:
+            return 0, self.n
+        lo = max(0, self._hint - keep // 4)
+        return lo, min(self.n, lo + keep)
+
+    def _next_missing(self, per_frame: int) -> int | None:
+        lo, hi = self._window(per_frame)
+        for i in range(max(self._hint, lo), hi):
+            if i not in self._pre:
+                return i
+        for i in range(max(self._hint, lo) - 1, lo - 1, -1):
+            if i not in self._pre:
+                return i
+        return None
+
+    def _run(self) -> None:
+        from nurbsface.core.video import open_frames
+
+        try:
+            rd = open_frames(self.path)
+        except Exception:  # noqa: BLE001 - no prefetch: the GUI thread reads on demand
+            log.warning("cannot prefetch the frames of %s", self.path.name)
+            return
+        per_frame = 0
+        try:
+            while True:
+                with self._lock:
+                    while not self._stop:
+                        i = self._next_missing(per_frame) if per_frame else self._hint
+                        if i is not None:
+                            break
+                        self._wake.wait(0.5)
+                    if self._stop:
+                        return
+                if rd._next != i:
+                    rd.seek(i)
+                img = rd.read() if rd._next == i else None
+                if img is None:
+                    with self._lock:
+                        self.n = min(self.n, i)  # the container's count was too high
+                    continue
+                per_frame = per_frame or img.nbytes
+                with self._lock:
+                    self._pre[i] = img
+                    lo, hi = self._window(per_frame)
+                    if len(self._pre) * per_frame > self.budget:
+                        for k in [k for k in self._pre if not lo <= k < hi]:
+                            del self._pre[k]
+        except Exception:  # noqa: BLE001 - a worker thread never raises
+            log.exception("frame prefetch failed")
+        finally:
+            rd.close()
+
+    def hint(self, i: int) -> None:
+        """The playhead is at frame ``i``: decode from there on."""
+        i = min(max(int(i), 0), max(self.n - 1, 0))
+        with self._lock:
+            if i != self._hint:
+                self._hint = i
+                self._wake.notify()
+
+    def prefetched(self, i: int) -> bool:
+        with self._lock:
+            return int(i) in self._pre
+
+    def wait_prefetched(self, i: int, timeout: float = 5.0) -> bool:
+        """Block until frame ``i`` is decoded by the thread (tests, the benchmark)."""
+        import time
+
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout:
+            if self.prefetched(i) or self._thread is None or not self._thread.is_alive():
+                return self.prefetched(i)
+            time.sleep(0.01)
+        return False
+
+    # -- the GUI thread
     def get(self, i: int) -> np.ndarray | None:
         """BGR frame ``i`` (h, w, 3) uint8, or None past the end."""
         i = int(i)
+        self.hint(i)
+        with self._lock:
+            img = self._pre.get(i)
+        if img is not None:
+            return img
         if i in self._cache:
             self._cache.move_to_end(i)
             return self._cache[i]
@@ -48,6 +158,7 @@ class FrameSource:
             for _ in range(i - nxt):  # playback skipped a frame or two: decode on, no seek
                 if not self.reader.grab():
                     break
+        self.seeks += 1
         img = self.reader.get(i)
         if img is None:
             return None
@@ -57,6 +168,11 @@ class FrameSource:
         return img
 
     def close(self) -> None:
+        with self._lock:
+            self._stop = True
+            self._wake.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=5.0)
         self.reader.close()
 
 

@@ -170,3 +170,74 @@ def test_incremental_normals_match_a_full_computation(head_mesh):
     got[:] = 0.0
     np.testing.assert_allclose(fnorm(v), vertex_normals(v, head_mesh.faces), atol=1e-3)
     np.testing.assert_allclose(fnorm(rest), vertex_normals(rest, head_mesh.faces), atol=1e-4)
+
+
+def _shot(qtbot, vp):
+    vp.render_now()
+    return vp.screenshot().astype(int)
+
+
+def test_a_view_culled_to_its_camera_draws_the_same_picture(qtbot, head_mesh):
+    """The review panel's fixed lower-face view draws only the triangles its camera can see: the
+    picture is the one of the whole head, the mesh it draws much smaller, and it follows moved
+    vertices given for the whole mesh."""
+    from nurbsface.widgets.viewport import Viewport
+
+    views = [
+        Viewport(view="lower-face", interactive=False, cull_to_view=cull) for cull in (False, True)
+    ]
+    try:
+        for vp in views:
+            vp.resize(300, 340)
+            vp.show()
+            qtbot.waitExposed(vp)
+            vp.set_mesh(head_mesh)
+        full, culled = views
+        assert culled.mesh.n_faces < 0.7 * head_mesh.n_faces
+        assert full.mesh.n_faces == head_mesh.n_faces
+        v = head_mesh.vertices.copy()
+        v[:, 1] -= 0.3 * np.exp(-(((v[:, 1] - v[:, 1].min()) / 20.0) ** 2))  # the chin drops
+        for vp in views:
+            vp.set_vertices(v)
+        a, b = _shot(qtbot, full), _shot(qtbot, culled)
+        differ = (np.abs(a - b).max(axis=2) > 24).mean()
+        assert differ < 0.002, differ
+        np.testing.assert_allclose(culled.vertices, v)
+    finally:
+        for vp in views:
+            vp.close()
+
+
+def test_backface_culling_does_not_change_the_built_in_head(viewport, qtbot):
+    """Back faces are skipped (a software renderer paid a third of a frame for them); the
+    closed built-in head looks the same from every preset."""
+    for view in ("front", "three-quarter", "side"):
+        viewport.set_preset(view)
+        viewport.head.set_backface_culling(True)
+        a = _shot(qtbot, viewport)
+        viewport.head.set_backface_culling(False)
+        b = _shot(qtbot, viewport)
+        viewport.head.set_backface_culling(True)
+        assert (np.abs(a - b).max(axis=2) > 24).mean() < 0.001, view
+    assert viewport.head.actor.GetProperty().GetBackfaceCulling()
+
+
+def test_head_materials_follow_the_moved_points_without_a_pipeline(viewport, head_mesh):
+    """Each material is its own PolyData fed by copies from the whole head's arrays."""
+    pieces = viewport.head.pieces
+    assert {"skin", "teeth", "eyes"} <= set(pieces)
+    v = head_mesh.vertices + np.array([0.0, 0.0, 1.5])
+    viewport.set_vertices(v, render=False)
+    for kind, (poly, used, faces) in pieces.items():
+        np.testing.assert_allclose(np.asarray(poly.points), v[used], err_msg=kind)
+        n = np.asarray(poly.point_data["Normals"])
+        np.testing.assert_allclose(n, viewport._normals(v)[used], atol=1e-6, err_msg=kind)
+        # the piece's cells are the mesh's faces (picking maps a cell back to the mesh face)
+        tri = used[np.asarray(poly.faces).reshape(-1, 4)[:, 1:]]
+        np.testing.assert_array_equal(tri, head_mesh.faces[faces])
+    # the tint reaches the skin piece
+    w = np.zeros(head_mesh.n_vertices)
+    w[pieces["skin"][1][:50]] = 1.0
+    viewport.set_highlight(w)
+    rgb = np.asarray(pieces["skin"][0].point_data["rgb"])
+    assert (rgb[:50] != viewport._base_rgb[pieces["skin"][1][:50]]).any()

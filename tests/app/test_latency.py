@@ -1,0 +1,143 @@
+"""Editor latency (issue 15) by counting work, never by timing it: one render per user action,
+only the views that changed, the review video decoded ahead of the playhead, the main view
+rendering every other frame while the review panel plays."""
+
+from __future__ import annotations
+
+import numpy as np
+from PySide6.QtCore import QPoint, Qt
+
+from tests.conftest import shared_file
+
+
+def _settle(qtbot, window):
+    """Let the coalescing timers fire."""
+    qtbot.waitUntil(
+        lambda: (
+            not (
+                window.ctl._deform_timer.isActive()
+                or window.viewport._timer.isActive()
+                or window.lip_panel.head_view._timer.isActive()
+                or window._overlay_timer.isActive()
+            )
+        ),
+        timeout=5000,
+    )
+    qtbot.wait(20)
+
+
+def test_expression_and_muscle_clicks_render_the_main_view_once(window, qtbot):
+    vp, hv = window.viewport, window.lip_panel.head_view
+    window.dock_aus.raise_()
+    _settle(qtbot, window)
+    for name, button in list(window.au_panel.expression_buttons.items())[:3]:
+        r0, h0 = vp.render_count, hv.render_count
+        qtbot.mouseClick(button, Qt.LeftButton)
+        _settle(qtbot, window)
+        assert vp.render_count - r0 == 1, name
+        assert hv.render_count == h0  # the review panel is a hidden tab: it never renders
+    lw = window.muscle_panel.list
+    for row in (2, 9, 4):
+        it = lw.item(row)
+        lw.scrollToItem(it)
+        _settle(qtbot, window)
+        r0 = vp.render_count
+        qtbot.mouseClick(
+            lw.viewport(), Qt.LeftButton, Qt.NoModifier, lw.visualItemRect(it).center()
+        )
+        _settle(qtbot, window)
+        assert window.ctl.selected == it.data(Qt.UserRole)
+        assert vp.render_count - r0 == 1
+    # clicking the selected row again changes nothing: no render at all
+    r0 = vp.render_count
+    qtbot.mouseClick(lw.viewport(), Qt.LeftButton, Qt.NoModifier, lw.visualItemRect(it).center())
+    _settle(qtbot, window)
+    assert vp.render_count == r0
+
+
+def test_muscle_curves_are_cached_until_the_muscle_changes(window):
+    ctl = window.ctl
+    name = ctl.muscles.names[0]
+    a = ctl.muscles.curve_points(name)
+    assert ctl.muscles.curve_points(name) is a  # a selection change re-uses it
+    pts = ctl.muscles.control_points(name)
+    vid = int(np.argmin(np.linalg.norm(ctl.rest - (pts[1] + [0.0, 3.0, 0.0]), axis=1)))
+    ctl.move_control_point(name, 1, vid)
+    b = ctl.muscles.curve_points(name)
+    assert b is not a and not np.allclose(a, b)
+
+
+def _import(window, qtbot):
+    video = shared_file("video/single_face.mp4")
+    assert window.file_import_video(str(video))
+    qtbot.waitUntil(lambda: not window.ctl.lip.busy, timeout=60000)
+    assert window.ctl.lip.track is not None
+    window.dock_lips.show()
+    window.dock_lips.raise_()
+    qtbot.waitUntil(window.lip_panel_shown, timeout=5000)
+    _settle(qtbot, window)
+
+
+def test_review_scrub_renders_each_view_once_from_prefetched_frames(window, qtbot):
+    _import(window, qtbot)
+    ctl, lp = window.ctl, window.lip_panel
+    frames = ctl.lip.frames
+    n = len(ctl.lip.track.frames)
+    assert frames.wait_prefetched(n - 1, timeout=20)  # a short clip is decoded whole, in order
+    vp, hv = window.viewport, lp.head_view
+    seeks = frames.seeks
+    for f in (5, 40, 17, 63):
+        r0, h0 = vp.render_count, hv.render_count
+        qtbot.mouseClick(lp.plot, Qt.LeftButton, Qt.NoModifier, QPoint(round(lp.plot._x(f)), 20))
+        _settle(qtbot, window)
+        assert window.lip_frame_shown == f
+        assert (vp.render_count - r0, hv.render_count - h0) == (1, 1)
+    assert frames.seeks == seeks  # every frame came from the decoding thread
+
+
+def test_review_playback_renders_the_panel_every_frame_and_the_main_view_every_other(window, qtbot):
+    _import(window, qtbot)
+    ctl = window.ctl
+    vp, hv = window.viewport, window.lip_panel.head_view
+    ctl.play()
+    ctl._play_timer.stop()  # the frames are stepped here, not by the wall clock
+    assert vp.lod_active and hv.lod_active
+    _settle(qtbot, window)  # the switch to the coarse heads renders once
+    r0, h0 = vp.render_count, hv.render_count
+    k = 12
+    for i in range(1, k + 1):
+        ctl.set_time(i / ctl.timeline.fps)
+        _settle(qtbot, window)
+    main, panel = vp.render_count - r0, hv.render_count - h0
+    assert panel == k
+    assert 1 <= main <= (k + 1) // 2
+    ctl.pause()
+    _settle(qtbot, window)
+    # stopped: both views show the last frame at full detail
+    assert not vp.lod_active and not hv.lod_active
+    np.testing.assert_allclose(vp.vertices, ctl.vertices)
+    np.testing.assert_allclose(hv.vertices, ctl.vertices)
+
+
+def test_frame_source_decodes_ahead_of_the_playhead_within_its_budget():
+    from nurbsface.app.editor.lipreview import FrameSource
+    from nurbsface.core.video import open_frames
+
+    path = shared_file("video/single_face.mp4")
+    with open_frames(path) as rd:
+        ref = [rd.read() for _ in range(72)]
+    frame_bytes = ref[0].nbytes
+    fs = FrameSource(path, budget_bytes=20 * frame_bytes)  # room for 20 of the 72 frames
+    try:
+        fs.hint(40)  # the window: a quarter of the budget before the playhead, the rest after
+        assert fs.wait_prefetched(54, timeout=20)  # from the playhead on...
+        assert fs.wait_prefetched(35, timeout=20)  # ...then a little before it
+        assert not any(fs.prefetched(i) for i in (5, 34, 55, 70))  # nothing past the budget
+        for i in (40, 47, 54):
+            np.testing.assert_array_equal(fs.get(i), ref[i])
+        assert fs.seeks == 0
+        np.testing.assert_array_equal(fs.get(3), ref[3])  # not decoded yet: read on demand
+        assert fs.seeks == 1
+    finally:
+        fs.close()
+    assert not fs._thread.is_alive()
