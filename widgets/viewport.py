@@ -304,9 +304,9 @@ class Viewport(QWidget):
     #: choices").
     BACKFACE_CULLING = True
 
-    #: vtkQuadricClustering divisions of the coarse head, per face group (about a quarter of the
-    #: built-in head's triangles; a software renderer draws it ~2x faster)
-    LOD_DIVISIONS = 110
+    #: the part of each large face group's triangles the coarse head keeps (a software
+    #: renderer's time goes with the triangle count)
+    LOD_KEEP = 0.3
 
     def set_lod(self, on: bool) -> None:
         """Show a coarse head (``on``) while a slider is dragged or the animation plays; back
@@ -354,19 +354,23 @@ class Viewport(QWidget):
             covered[g] = True
         if not groups or not covered.all():
             groups.append(np.flatnonzero(~covered))
-        n = self.LOD_DIVISIONS
-        tree = cKDTree(rest)
         parts = []
         for g in groups:
             gf = faces_all[g]
             if len(gf) < 4000:
                 parts.append(gf)
                 continue
-            qc = vtk.vtkQuadricClustering()
-            qc.SetInputData(self._render_mod.polydata(rest, gf))
-            qc.SetNumberOfDivisions(n, n, n)
-            qc.Update()
-            dec = pv.wrap(qc.GetOutput())
+            # vtkDecimatePro keeps the topology and the boundaries (the mouth slit, the eye
+            # openings) and its points are mesh vertices: vertex clustering merged the upper and
+            # lower lips of the closed rest mouth, so an open mouth played as a closed slab
+            dp = vtk.vtkDecimatePro()
+            dp.SetInputData(self._render_mod.polydata(rest, gf))
+            dp.SetTargetReduction(1.0 - self.LOD_KEEP)
+            dp.PreserveTopologyOn()
+            dp.BoundaryVertexDeletionOff()
+            dp.SplittingOff()
+            dp.Update()
+            dec = pv.wrap(dp.GetOutput())
             if dec.n_cells == 0:
                 parts.append(gf)
                 continue
@@ -383,7 +387,6 @@ class Viewport(QWidget):
         fn = np.cross(rest[f[:, 1]] - rest[f[:, 0]], rest[f[:, 2]] - rest[f[:, 0]])
         flip = np.einsum("ij,ij->i", fn, vn[f].sum(axis=1)) < 0
         f[flip] = f[flip][:, ::-1]
-        del tree
         used, inv = np.unique(f.ravel(), return_inverse=True)
         faces = inv.reshape(-1, 3)
         poly = self._render_mod.polydata(self._drawn_vertices[used], faces)

@@ -141,3 +141,24 @@ def test_frame_source_decodes_ahead_of_the_playhead_within_its_budget():
     finally:
         fs.close()
     assert not fs._thread.is_alive()
+
+
+def test_the_coarse_head_keeps_an_open_mouth_open(window, qtbot):
+    """Playback and slider drags show a coarse head: it must keep the mouth's opening (vertex
+    clustering merged the closed rest lips, and an open mouth played as a closed slab)."""
+    ctl, vp = window.ctl, window.viewport
+    ctl.apply_expression("surprise")
+    ctl.flush()
+    vp.set_preset("mouth")
+    full = vp.screenshot().astype(int)
+    vp.set_lod(True)
+    coarse = vp.screenshot().astype(int)
+    vp.set_lod(False)
+    assert vp._lod[0].n_cells < 0.45 * ctl.mesh.n_faces
+    # the coarse head's points are mesh vertices (they follow the deformation by index)
+    np.testing.assert_allclose(np.asarray(vp._lod[0].points), ctl.vertices[vp._lod[2]])
+    differ = (np.abs(full - coarse).max(axis=2) > 40).mean()
+    assert differ < 0.06, differ
+    # the teeth show between the lips in both (bright, greyish-white pixels; skin is redder)
+    teeth = [((img.min(axis=2) > 150) & (np.ptp(img, axis=2) < 45)).sum() for img in (full, coarse)]
+    assert teeth[0] > 200 and teeth[1] > 0.5 * teeth[0], teeth
