@@ -287,6 +287,8 @@ class MainWindow(QMainWindow):
         ap.dragStarted.connect(g(lambda: self.viewport.set_lod(True)))
         ap.editFinished.connect(g(lambda: self.viewport.set_lod(self.ctl.playing)))
         c.playStateChanged.connect(g(self.viewport.set_lod))
+        c.playStateChanged.connect(g(self.viewport.set_overlay_hidden))
+        c.playStateChanged.connect(g(lambda playing: playing or self._refresh_sliders()))
         c.playStateChanged.connect(g(self.lip_panel.head_view.set_lod))
         ap.expressionClicked.connect(g(c.apply_expression))
         ap.resetClicked.connect(g(c.reset_pose))
@@ -784,11 +786,24 @@ class MainWindow(QMainWindow):
         self.timeline_panel.set_aus(c.facs.au_rows())
         self._refresh_sliders()
 
+    #: while playing, the sliders (a read-out then) follow at most this often; every frame
+    #: repainted a column of sliders. They show the exact values when playback stops.
+    PLAY_SLIDERS_S = 0.1
+
     def _refresh_sliders(self) -> None:
+        import time as _time
+
+        if self.ctl.playing:
+            now = _time.perf_counter()
+            if now - self._sliders_t < self.PLAY_SLIDERS_S:
+                return
+            self._sliders_t = now
         try:
             self.au_panel.set_values(self.ctl.slider_values(), self.ctl.keyed_targets())
         except Exception:  # noqa: BLE001
             log.exception("slider refresh failed")
+
+    _sliders_t = 0.0
 
     # ------------------------------------------------------------------ view updates
     def _on_mesh_replaced(self) -> None:

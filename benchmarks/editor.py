@@ -77,6 +77,10 @@ def main() -> int:
     pump(0.5)
     vp = win.viewport
     hv = win.lip_panel.head_view
+    for v in (vp, hv):  # the coarse heads are decimated in the background: not while timing
+        job = getattr(v, "_lod_job", None)
+        while job is not None and job[1].is_alive():
+            pump(0.05)
     ctl = win.ctl
     ctl.flush()
     vp.render_now()

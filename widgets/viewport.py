@@ -130,6 +130,65 @@ class FastNormals:
         return self._unit.copy()
 
 
+def coarse_faces(
+    rest: np.ndarray,
+    faces_all: np.ndarray,
+    groups: list,
+    keep: float,
+    keep_small: float,
+    min_faces: int,
+) -> np.ndarray:
+    """(k, 3) triangles over vertex indices of ``rest``: the coarse head of a level of detail.
+
+    Each face group (skin, eyes, teeth, ...) is simplified on its own, so that an eyelid and the
+    eyeball under it never merge; groups under ``min_faces`` are kept whole, the others keep
+    ``keep`` (the large ones) or ``keep_small`` of their triangles. vtkDecimatePro keeps the
+    topology and the boundaries (the mouth slit, the eye openings) and its points are mesh
+    vertices: vertex clustering merged the upper and lower lips of the closed rest mouth, so an
+    open mouth played as a closed slab. No GL: safe off the GUI thread."""
+    import pyvista as pv
+    import vtk
+    from scipy.spatial import cKDTree
+
+    from nurbsface.core.render import polydata
+
+    covered = np.zeros(len(faces_all), bool)
+    for g in groups:
+        covered[g] = True
+    groups = list(groups)
+    if not groups or not covered.all():
+        groups.append(np.flatnonzero(~covered))
+    parts = []
+    for g in groups:
+        gf = faces_all[g]
+        if len(gf) < min_faces:
+            parts.append(gf)
+            continue
+        dp = vtk.vtkDecimatePro()
+        dp.SetInputData(polydata(rest, gf))
+        dp.SetTargetReduction(1.0 - (keep if len(gf) >= 20 * min_faces else keep_small))
+        dp.PreserveTopologyOn()
+        dp.BoundaryVertexDeletionOff()
+        dp.SplittingOff()
+        dp.Update()
+        dec = pv.wrap(dp.GetOutput())
+        if dec.n_cells == 0:
+            parts.append(gf)
+            continue
+        tri = np.asarray(dec.faces).reshape(-1, 4)[:, 1:]
+        gv = np.unique(gf)  # the decimated points are this group's own vertices
+        _, j = cKDTree(rest[gv]).query(np.asarray(dec.points))
+        parts.append(gv[j][tri])
+    f = np.concatenate(parts)
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    # wind every coarse triangle like the surface under it
+    vn = FastNormals(faces_all, len(rest))(rest)
+    fn = np.cross(rest[f[:, 1]] - rest[f[:, 0]], rest[f[:, 2]] - rest[f[:, 0]])
+    flip = np.einsum("ij,ij->i", fn, vn[f].sum(axis=1)) < 0
+    f[flip] = f[flip][:, ::-1]
+    return f
+
+
 class _MouseFilter(QObject):
     """Intercepts mouse/key events on the interactor before VTK sees them."""
 
@@ -248,6 +307,7 @@ class Viewport(QWidget):
         if self._lod is not None:
             self.plotter.remove_actor(self._lod[1], render=False)
         self._lod, self._lod_on, self._full_pending = None, False, None
+        self._lod_job = None
         self.head = self._render_mod.add_head(self.plotter, mesh, vertices)
         self.head.set_backface_culling(self.BACKFACE_CULLING)
         self._base_rgb = np.asarray(self.head.poly.point_data["rgb"]).copy()
@@ -262,6 +322,8 @@ class Viewport(QWidget):
         self._picker.AddPickList(self.head.actor)
         if reset_camera:
             self.set_preset(self._view)
+        if self.PREBUILD_LOD:
+            self._start_lod_faces()
         self.request_render()
 
     def set_vertices(
@@ -304,9 +366,13 @@ class Viewport(QWidget):
     #: choices").
     BACKFACE_CULLING = True
 
-    #: the part of each large face group's triangles the coarse head keeps (a software
-    #: renderer's time goes with the triangle count)
-    LOD_KEEP = 0.3
+    #: the part of each face group's triangles the coarse head keeps: a software renderer's
+    #: time goes with the triangle count (~0.4 us a triangle under llvmpipe, whatever the
+    #: view's size). The skin keeps LOD_KEEP, smaller groups (eyes, teeth) LOD_KEEP_SMALL,
+    #: groups under LOD_MIN_FACES are kept whole.
+    LOD_KEEP = 0.2
+    LOD_KEEP_SMALL = 0.4
+    LOD_MIN_FACES = 1000
 
     def set_lod(self, on: bool) -> None:
         """Show a coarse head (``on``) while a slider is dragged or the animation plays; back
@@ -337,56 +403,71 @@ class Viewport(QWidget):
     def lod_active(self) -> bool:
         return self._lod_on
 
+    def set_overlay_hidden(self, hidden: bool) -> None:
+        """Hide the muscle overlay and labels (while the animation plays: they mark the rest
+        pose, and a software renderer pays for their tubes and spheres on every frame)."""
+        hidden = bool(hidden)
+        if self._closed or hidden == self._overlay_hidden:
+            return
+        self._overlay_hidden = hidden
+        for name, actor in list(self.__dict__.get("_overlay_actor_map", {}).items()):
+            actor.SetVisibility(not hidden and name in self._overlay_shown)
+        labels = self.plotter.actors.get("labels")
+        if labels is not None:
+            labels.SetVisibility(not hidden)
+        self.request_render()
+
+    _overlay_hidden = False
+    _overlay_shown: set = frozenset()  # overlay actors that have geometry to show
+
+    #: decimate the coarse head in a background thread as soon as a mesh is shown (VTK
+    #: releases the GIL while it works), so that the first slider drag or playback does not
+    #: wait ~1 s for it; False: on first use (the GUI tests, where most windows never play)
+    PREBUILD_LOD = True
+
+    def _start_lod_faces(self) -> None:
+        import threading
+
+        mesh = self.mesh
+        box: dict = {}
+        rest = np.array(mesh.vertices, dtype=float)
+        faces = np.array(mesh.faces, dtype=np.int64)
+        groups = [np.array(g, dtype=np.int64) for g in (mesh.groups or {}).values() if len(g)]
+        params = (self.LOD_KEEP, self.LOD_KEEP_SMALL, self.LOD_MIN_FACES)
+
+        def work():
+            try:
+                box["faces"] = coarse_faces(rest, faces, groups, *params)
+            except Exception as exc:  # noqa: BLE001 - reported when the LOD is needed
+                box["error"] = exc
+
+        t = threading.Thread(target=work, name="coarse head", daemon=True)
+        self._lod_job = (mesh, t, box)
+        t.start()
+
     def _build_lod(self) -> None:
         import pyvista as pv
-        import vtk
-        from scipy.spatial import cKDTree
 
-        rest = np.asarray(self.mesh.vertices, dtype=float)
-        faces_all = np.asarray(self.mesh.faces, dtype=np.int64)
-        # each face group (skin, eyes, teeth, ...) is simplified on its own, so that an eyelid
-        # and the eyeball under it never merge; small groups are kept whole
-        groups = [
-            np.asarray(g, dtype=np.int64) for g in (self.mesh.groups or {}).values() if len(g)
-        ]
-        covered = np.zeros(len(faces_all), bool)
-        for g in groups:
-            covered[g] = True
-        if not groups or not covered.all():
-            groups.append(np.flatnonzero(~covered))
-        parts = []
-        for g in groups:
-            gf = faces_all[g]
-            if len(gf) < 4000:
-                parts.append(gf)
-                continue
-            # vtkDecimatePro keeps the topology and the boundaries (the mouth slit, the eye
-            # openings) and its points are mesh vertices: vertex clustering merged the upper and
-            # lower lips of the closed rest mouth, so an open mouth played as a closed slab
-            dp = vtk.vtkDecimatePro()
-            dp.SetInputData(self._render_mod.polydata(rest, gf))
-            dp.SetTargetReduction(1.0 - self.LOD_KEEP)
-            dp.PreserveTopologyOn()
-            dp.BoundaryVertexDeletionOff()
-            dp.SplittingOff()
-            dp.Update()
-            dec = pv.wrap(dp.GetOutput())
-            if dec.n_cells == 0:
-                parts.append(gf)
-                continue
-            tri = np.asarray(dec.faces).reshape(-1, 4)[:, 1:]
-            # snap to this group's own vertices
-            gv = np.unique(gf)
-            _, j = cKDTree(rest[gv]).query(np.asarray(dec.points))
-            parts.append(gv[j][tri])
-        f = np.concatenate(parts)
-        keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-        f = f[keep]
-        # wind every coarse triangle like the surface under it (clustering can flip some)
-        vn = FastNormals(faces_all, len(rest))(rest)
-        fn = np.cross(rest[f[:, 1]] - rest[f[:, 0]], rest[f[:, 2]] - rest[f[:, 0]])
-        flip = np.einsum("ij,ij->i", fn, vn[f].sum(axis=1)) < 0
-        f[flip] = f[flip][:, ::-1]
+        job = getattr(self, "_lod_job", None)
+        if job is not None and job[0] is self.mesh:
+            job[1].join()
+            if "error" in job[2]:
+                raise job[2]["error"]
+            f = job[2]["faces"]
+        else:
+            f = coarse_faces(
+                np.asarray(self.mesh.vertices, dtype=float),
+                np.asarray(self.mesh.faces, dtype=np.int64),
+                [
+                    np.asarray(g, dtype=np.int64)
+                    for g in (self.mesh.groups or {}).values()
+                    if len(g)
+                ],
+                self.LOD_KEEP,
+                self.LOD_KEEP_SMALL,
+                self.LOD_MIN_FACES,
+            )
+        self._lod_job = None
         used, inv = np.unique(f.ravel(), return_inverse=True)
         faces = inv.reshape(-1, 3)
         poly = self._render_mod.polydata(self._drawn_vertices[used], faces)
@@ -539,6 +620,8 @@ class Viewport(QWidget):
             render=False,
             reset_camera=False,
         )
+        if self._overlay_hidden:
+            self.plotter.actors["labels"].SetVisibility(False)
         self.request_render()
 
     #: actor name -> (rgb, line width or point size)
@@ -556,6 +639,9 @@ class Viewport(QWidget):
         # our own map: pyvista's ``plotter.actors`` builds a dict of every actor on each access
         ovl = self.__dict__.setdefault("_overlay_actor_map", {})
         actor = ovl.get(name)
+        shown = set(self._overlay_shown)
+        shown.discard(name) if not group else shown.add(name)
+        self._overlay_shown = shown
         if not group:
             if actor is not None:
                 actor.SetVisibility(False)
@@ -573,7 +659,7 @@ class Viewport(QWidget):
         if actor is not None and name in polys:
             polys[name].shallow_copy(poly)
             polys[name].Modified()
-            actor.SetVisibility(True)
+            actor.SetVisibility(not self._overlay_hidden)
             return
         rgb, width = self._OVERLAY_STYLE[name]
         color = [v / 255 for v in rgb]
@@ -602,6 +688,7 @@ class Viewport(QWidget):
                 render=False,
             )
         ovl[name] = self.plotter.actors[name]
+        ovl[name].SetVisibility(not self._overlay_hidden)
         mapper = ovl[name].GetMapper()
         polys[name] = pv.wrap(mapper.GetInput()) if mapper.GetInput() is not None else poly
         if name in ("curve_sel", "cps_sel", "pending"):

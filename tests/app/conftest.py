@@ -4,7 +4,12 @@ from __future__ import annotations
 
 import pytest
 
-from tests.widgets.conftest import head_mesh, no_leaks, viewport  # noqa: F401 - re-exported fixtures
+from tests.widgets.conftest import (  # noqa: F401 - re-exported fixtures
+    _no_lod_prebuild,
+    head_mesh,
+    no_leaks,
+    viewport,
+)
 
 
 @pytest.fixture(autouse=True, scope="session")

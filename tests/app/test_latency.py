@@ -162,3 +162,18 @@ def test_the_coarse_head_keeps_an_open_mouth_open(window, qtbot):
     # the teeth show between the lips in both (bright, greyish-white pixels; skin is redder)
     teeth = [((img.min(axis=2) > 150) & (np.ptp(img, axis=2) < 45)).sum() for img in (full, coarse)]
     assert teeth[0] > 200 and teeth[1] > 0.5 * teeth[0], teeth
+
+
+def test_playing_hides_the_muscle_overlay_and_stopping_brings_it_back(window, qtbot):
+    vp = window.viewport
+    window.ctl.select_muscle(window.ctl.muscles.names[0])
+    window.flush_overlay()
+    shown = {n for n, a in vp._overlay_actor_map.items() if a.GetVisibility()}
+    assert {"curves", "cps", "curve_sel", "cps_sel"} <= shown
+    window.ctl.play()
+    assert not any(a.GetVisibility() for a in vp._overlay_actor_map.values())
+    window.ctl.select_muscle(window.ctl.muscles.names[1])  # an overlay update while playing
+    window.flush_overlay()
+    assert not any(a.GetVisibility() for a in vp._overlay_actor_map.values())
+    window.ctl.pause()
+    assert {n for n, a in vp._overlay_actor_map.items() if a.GetVisibility()} == shown

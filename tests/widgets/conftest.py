@@ -46,6 +46,15 @@ def active_timers() -> list:
 
 
 @pytest.fixture(autouse=True)
+def _no_lod_prebuild(monkeypatch):
+    """Most test windows never play: no background decimation of a coarse head per viewport
+    (it is built on first use instead; test_viewport checks the prebuild)."""
+    from nurbsface.widgets.viewport import Viewport
+
+    monkeypatch.setattr(Viewport, "PREBUILD_LOD", False)
+
+
+@pytest.fixture(autouse=True)
 def no_leaks(qapp):
     """Fail the test if it leaks a QtInteractor or leaves a QTimer running."""
     before_i = {id(o) for o in open_interactors()}

@@ -241,3 +241,35 @@ def test_head_materials_follow_the_moved_points_without_a_pipeline(viewport, hea
     viewport.set_highlight(w)
     rgb = np.asarray(pieces["skin"][0].point_data["rgb"])
     assert (rgb[:50] != viewport._base_rgb[pieces["skin"][1][:50]]).any()
+
+
+def test_the_coarse_head_is_decimated_in_the_background(qtbot, head_mesh, monkeypatch):
+    """With PREBUILD_LOD the coarse head's triangles are computed off the GUI thread as soon as
+    the mesh is shown; the first set_lod uses them (the same triangles as on first use)."""
+    from nurbsface.widgets.viewport import Viewport, coarse_faces
+
+    monkeypatch.setattr(Viewport, "PREBUILD_LOD", True)
+    vp = Viewport()
+    try:
+        vp.resize(400, 400)
+        vp.show()
+        qtbot.waitExposed(vp)
+        vp.set_mesh(head_mesh)
+        mesh, thread, box = vp._lod_job
+        assert mesh is head_mesh and thread.daemon
+        thread.join(30)
+        assert "faces" in box
+        vp.set_lod(True)
+        assert vp.lod_active and vp._lod_job is None
+        groups = [np.asarray(g) for g in head_mesh.groups.values() if len(g)]
+        want = coarse_faces(
+            head_mesh.vertices,
+            head_mesh.faces,
+            groups,
+            vp.LOD_KEEP,
+            vp.LOD_KEEP_SMALL,
+            vp.LOD_MIN_FACES,
+        )
+        assert vp._lod[0].n_cells == len(want) < 0.3 * head_mesh.n_faces
+    finally:
+        vp.close()
