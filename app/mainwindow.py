@@ -61,7 +61,16 @@ class MainWindow(QMainWindow):
         self._closed = False
         self.au_panel = AUPanel()
         self.muscle_panel = MusclePanel()
-        self.dock_muscles = self._dock("Muscles", self.muscle_panel, Qt.LeftDockWidgetArea)
+        # in a scroll area: with an imported head the landmark box and its reference picture
+        # made the panel taller than a 768 px screen allows (the window grew to 823 px)
+        from PySide6.QtWidgets import QFrame, QScrollArea
+
+        self.muscle_scroll = QScrollArea()
+        self.muscle_scroll.setWidgetResizable(True)
+        self.muscle_scroll.setFrameShape(QFrame.NoFrame)
+        self.muscle_scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
+        self.muscle_scroll.setWidget(self.muscle_panel)
+        self.dock_muscles = self._dock("Muscles", self.muscle_scroll, Qt.LeftDockWidgetArea)
         self.dock_aus = self._dock("Expressions && AUs", self.au_panel, Qt.RightDockWidgetArea)
         self.lip_panel = LipReviewPanel()
         self.dock_lips = self._dock("Lip-sync review", self.lip_panel, Qt.RightDockWidgetArea)
@@ -507,8 +516,9 @@ class MainWindow(QMainWindow):
         )
         i = lip.frame_index(self.ctl.time)
         if i is None and lip.track is not None and self.ctl.timeline is not None:
-            # the timeline's last frame may lie half a video frame past the video's last one
-            i = lip.frame_index(self.ctl.time - 0.5 / float(lip.track.fps))
+            # the timeline's last frame may lie up to a video frame past the video's last one
+            # (a 72-frame clip is 2.40 s long: the playhead's end, 2.40 s, is "frame 72")
+            i = lip.frame_index(self.ctl.time - 1.0 / float(lip.track.fps))
         if i is None:
             lp.set_fidelity(None, None, False)
             if lip.track is not None:

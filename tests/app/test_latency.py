@@ -177,3 +177,16 @@ def test_playing_hides_the_muscle_overlay_and_stopping_brings_it_back(window, qt
     assert not any(a.GetVisibility() for a in vp._overlay_actor_map.values())
     window.ctl.pause()
     assert {n for n, a in vp._overlay_actor_map.items() if a.GetVisibility()} == shown
+
+
+def test_the_playhead_at_the_end_shows_the_videos_last_frame(window, qtbot):
+    """A 72-frame clip at 30 fps is 2.40 s: the playhead's end (2.40 s, "frame 72") shows the
+    last video frame, not "no video frame here"."""
+    _import(window, qtbot)
+    ctl = window.ctl
+    n = len(ctl.lip.track.frames)
+    ctl.set_time(ctl.timeline.duration)
+    ctl.flush()
+    _settle(qtbot, window)
+    assert window.lip_frame_shown == n - 1
+    assert window.lip_panel.video_view.image is not None

@@ -59,3 +59,20 @@ def test_docks_collapse(window, qtbot):
     window.dock_muscles.toggleViewAction().trigger()
     qtbot.wait(50)
     assert window.dock_muscles.isVisible()
+
+
+@pytest.mark.parametrize("screen", [(1280, 720), (1366, 768)])
+def test_window_fits_with_an_imported_head_and_the_landmark_box(window, qtbot, screen):
+    """An imported head shows the landmark box with its reference picture: the muscle panel
+    scrolls instead of growing the window past the screen (it grew to 823 px on 1366x768)."""
+    from tests.conftest import shared_file
+
+    sw, sh = screen
+    assert window.file_import_mesh(str(shared_file("meshes/makehuman_head.obj")))
+    window.ctl.set_landmark_target("forehead")
+    qtbot.wait(50)
+    assert window.muscle_panel.lm_box.isVisible()
+    window.fit_to_screen(QRect(0, 0, sw, sh))
+    qtbot.wait(50)
+    assert window.width() <= sw and window.height() <= sh, window.size()
+    assert _inside(window, window.statusBar())
