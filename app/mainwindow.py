@@ -428,9 +428,12 @@ class MainWindow(QMainWindow):
         med = float(np.median(lat[-60:])) * 1e3
         rec = self.live.last_record
         state = "lips found" if rec is not None and rec.found else "no lips"
+        lv = self.live
         self.lip_panel.live_label.setText(
-            f"<b>LIVE</b> frame {self.live.last_index} ({state}) · latency frame→head "
-            f"<b>{lat[-1] * 1e3:.0f} ms</b> (median {med:.0f} ms) · dropped {self.live.frames_dropped}"
+            f"<b>LIVE</b> frame {lv.last_index} ({state}) · latency frame→head "
+            f"<b>{lat[-1] * 1e3:.0f} ms</b> (median {med:.0f} ms) · shown "
+            f"{lv.frames_rendered} of {lv.frames_total} frames ({lv.frames_dropped} analysed "
+            f"but superseded, {lv.frames_skipped} skipped while behind)"
         )
 
     def _on_live_stopped(self, why: str) -> None:
@@ -438,7 +441,9 @@ class MainWindow(QMainWindow):
         st = self.live.stats()
         if st["latency_ms_median"] is not None:
             self.lip_panel.live_label.setText(
-                f"live ended ({why}): {st['frames_rendered']} frames rendered of {st['frames_read']} read, "
+                f"live ended ({why}): {st['frames_rendered']} of {st['frames_total']} frames "
+                f"shown ({st['frames_dropped']} analysed but superseded, {st['frames_skipped']} "
+                "skipped while behind), "
                 f"latency median <b>{st['latency_ms_median']} ms</b>, p95 {st['latency_ms_p95']} ms, "
                 f"{st['rendered_fps']} fps"
             )

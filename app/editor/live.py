@@ -35,8 +35,12 @@ class _Mailbox(QObject):
 class LiveSession(QObject):
     """One live run. ``started``/``stopped(str)``, ``updated()`` after every rendered frame.
 
-    After (or during) the run: ``latencies`` (s, per rendered frame), ``frames_read``,
-    ``frames_rendered``, ``frames_dropped``, ``stats()``.
+    After (or during) the run: ``latencies`` (s, per rendered frame) and the frame counters,
+    which add up: of ``frames_total`` source frames, ``frames_skipped`` were passed over unread
+    while the analysis was late (as a camera drops them) and ``frames_read`` were analysed; of
+    those, ``frames_rendered`` reached the screen and ``frames_dropped`` were replaced by a newer
+    one before the GUI took them (``frames_read == frames_rendered + frames_dropped`` once the
+    run is over). ``stats()`` gives them all.
     """
 
     started = Signal()
@@ -56,6 +60,7 @@ class LiveSession(QObject):
         self.frames_read = 0
         self.frames_rendered = 0
         self.frames_dropped = 0
+        self.frames_skipped = 0
         self.source = ""
         self.last_frame = None  # BGR with the contour drawn
         self.last_record = None
@@ -87,7 +92,7 @@ class LiveSession(QObject):
             return False
         self.source = str(source)
         self.latencies.clear()
-        self.frames_read = self.frames_rendered = self.frames_dropped = 0
+        self.frames_read = self.frames_rendered = self.frames_dropped = self.frames_skipped = 0
         self._stream = LipStream(gains_for(self.ctl.project), self.ctl.muscles.names)
         self.video_s = 0.0
         w = Worker(lambda progress: self._run(cap, fps, progress), name="live")
@@ -107,8 +112,17 @@ class LiveSession(QObject):
     def wait(self, ms: int = 5000) -> None:
         pool().waitForDone(ms)
 
+    @property
+    def frames_total(self) -> int:
+        """Source frames passed so far (analysed or skipped)."""
+        return self.frames_read + self.frames_skipped
+
     def _finish(self, why: str, error: bool = False) -> None:
         self.worker = None
+        with self._lock:  # a frame analysed but never shown: dropped
+            if self._latest is not None:
+                self._latest = None
+                self.frames_dropped += 1
         self.wall_s = time.perf_counter() - self._t_start
         self.ctl.set_live_activations(None)
         if error:
@@ -132,12 +146,11 @@ class LiveSession(QObject):
                     if now < due:
                         time.sleep(due - now)
                     elif now - due > 1.0 / fps:  # we are late: skip frames like a camera would
-                        skip = int((now - due) * fps)
-                        for _ in range(skip):
+                        for _ in range(int((now - due) * fps)):
                             if not cap.grab():
                                 return None
-                        self.frames_dropped += skip
-                        i += skip
+                            self.frames_skipped += 1
+                            i += 1
                 frame = cap.read()
                 captured = time.perf_counter()
                 if frame is None:
@@ -160,6 +173,8 @@ class LiveSession(QObject):
     def _on_ready(self) -> None:
         with self._lock:
             item, self._latest = self._latest, None
+            if item is not None and self.worker is None:
+                self.frames_dropped += 1  # arrived after the run ended: never shown
         if item is None or self.worker is None:
             return
         try:
@@ -192,6 +207,8 @@ class LiveSession(QObject):
             "frames_read": self.frames_read,
             "frames_rendered": self.frames_rendered,
             "frames_dropped": self.frames_dropped,
+            "frames_skipped": self.frames_skipped,
+            "frames_total": self.frames_total,
             "wall_s": round(self.wall_s, 3),
             "latency_ms_median": round(float(np.median(lat)), 1) if len(lat) else None,
             "latency_ms_p95": round(float(np.percentile(lat, 95)), 1) if len(lat) else None,

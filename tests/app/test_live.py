@@ -19,8 +19,13 @@ def test_a_video_played_live_drives_the_head_at_real_speed(window, qtbot):
     # played at real speed: never faster than the video, and frames were dropped rather than
     # queued (no upper time bounds: how many frames a loaded machine renders is a benchmark)
     assert st["wall_s"] >= 2.3, st
-    assert st["frames_read"] + st["frames_dropped"] >= 60
     assert st["frames_rendered"] >= 1
+    # the counters add up (issue 15): every source frame was analysed or skipped, every analysed
+    # frame was shown or superseded, and the label's figures are these
+    assert st["frames_total"] == st["frames_read"] + st["frames_skipped"] >= 70
+    assert st["frames_read"] == st["frames_rendered"] + st["frames_dropped"]
+    text = window.lip_panel.live_label.text()
+    assert f"{st['frames_rendered']} of {st['frames_total']} frames shown" in text, text
     lat = np.asarray(window.live.latencies)
     assert len(lat) == st["frames_rendered"] and np.all(lat > 0)
     assert "latency" in window.lip_panel.live_label.text()
