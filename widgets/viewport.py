@@ -374,10 +374,34 @@ class Viewport(QWidget):
     LOD_KEEP_SMALL = 0.4
     LOD_MIN_FACES = 1000
 
+    #: a view this small for its mesh (more triangles than TRIS_PER_PIXEL times its pixels:
+    #: the review panel's narrow head) always shows the coarse head; its picture is the same
+    #: at that size, at a fraction of the render time
+    TRIS_PER_PIXEL = 1.0
+
+    def _too_small(self) -> bool:
+        if self.mesh is None or not self.isVisible():
+            return False
+        ratio = self.plotter.devicePixelRatioF() or 1.0
+        px = max(self.plotter.width() * self.plotter.height() * ratio * ratio, 1.0)
+        return self.mesh.n_faces > self.TRIS_PER_PIXEL * px
+
+    def resizeEvent(self, ev) -> None:  # noqa: N802
+        super().resizeEvent(ev)
+        if self.head is not None and not self._closed:
+            self._apply_lod()
+
     def set_lod(self, on: bool) -> None:
         """Show a coarse head (``on``) while a slider is dragged or the animation plays; back
-        to the full head (with the latest vertices) when it ends. Built on first use."""
-        on = bool(on)
+        to the full head (with the latest vertices) when it ends (unless the view is too small
+        for the full head: :attr:`TRIS_PER_PIXEL`). Built on first use."""
+        self._lod_asked = bool(on)
+        self._apply_lod()
+
+    _lod_asked = False
+
+    def _apply_lod(self) -> None:
+        on = self._lod_asked or self._too_small()
         if self._closed or self.head is None or on == self._lod_on:
             return
         if on and self._lod is None:

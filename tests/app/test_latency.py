@@ -113,8 +113,9 @@ def test_review_playback_renders_the_panel_every_frame_and_the_main_view_every_o
     assert 1 <= main <= (k + 1) // 2
     ctl.pause()
     _settle(qtbot, window)
-    # stopped: both views show the last frame at full detail
-    assert not vp.lod_active and not hv.lod_active
+    # stopped: both views show the last frame, at full detail unless the panel's view is too
+    # small for it (TRIS_PER_PIXEL)
+    assert not vp.lod_active and hv.lod_active == hv._too_small()
     np.testing.assert_allclose(vp.vertices, ctl.vertices)
     np.testing.assert_allclose(hv.vertices, ctl.vertices)
 

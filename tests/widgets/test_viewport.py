@@ -273,3 +273,18 @@ def test_the_coarse_head_is_decimated_in_the_background(qtbot, head_mesh, monkey
         assert vp._lod[0].n_cells == len(want) < 0.3 * head_mesh.n_faces
     finally:
         vp.close()
+
+
+def test_a_view_too_small_for_its_triangles_shows_the_coarse_head(viewport, qtbot, head_mesh):
+    """More triangles than pixels: the coarse head, whose picture is the same at that size."""
+    v = head_mesh.vertices + np.array([0.0, 0.5, 0.0])
+    viewport.set_vertices(v)
+    assert not viewport.lod_active  # 640x560 px for 127k triangles
+    viewport.resize(150, 200)
+    qtbot.waitUntil(lambda: viewport.lod_active, timeout=3000)
+    np.testing.assert_allclose(viewport.vertices, v)
+    viewport.set_lod(False)  # a drag ending does not bring the full head back while small
+    assert viewport.lod_active
+    viewport.resize(640, 560)
+    qtbot.waitUntil(lambda: not viewport.lod_active, timeout=3000)
+    np.testing.assert_allclose(np.asarray(viewport.head.poly.points), v)
