@@ -301,6 +301,7 @@ def add_head(
             diffuse=0.85,
             show_scalar_bar=False,
             name="head",
+            render=False,
         )
         return HeadActors(poly, actor, {})
     import vtk
