@@ -97,16 +97,15 @@ class ImageView(QWidget):
                 QRectF((self.width() - w) / 2, (self.height() - h) / 2, w, h), self.image, src
             )
             if self.caption:
+                # wrapped to the view's width (a narrow panel cut a one-line caption at both
+                # ends: "35.2 h1 6.9 h2 22.5 gap 11.9 |")
                 fm = p.fontMetrics()
-                box = QRectF(
-                    4,
-                    4,
-                    min(self.width() - 8, fm.horizontalAdvance(self.caption) + 12),
-                    fm.height() + 6,
-                )
+                room = max(self.width() - 20, 40)
+                text = fm.boundingRect(0, 0, room, 10 * fm.height(), Qt.TextWordWrap, self.caption)
+                box = QRectF(4, 4, text.width() + 12, text.height() + 6)
                 p.fillRect(box, QColor(0, 0, 0, 170))
                 p.setPen(QColor(235, 235, 235))
-                p.drawText(box, Qt.AlignCenter, self.caption)
+                p.drawText(box.adjusted(6, 3, -6, -3), Qt.AlignLeft | Qt.TextWordWrap, self.caption)
         finally:
             p.end()
 
