@@ -189,6 +189,32 @@ def coarse_faces(
     return f
 
 
+def _fill_overlay_poly(target, group: list, lines: bool) -> None:
+    """Replace ``target``'s points and its line (``lines``) or vertex cells by ``group``: a
+    list of (k, 3) polylines or point sets, through VTK arrays made from numpy."""
+    import vtk
+    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
+
+    pts = np.ascontiguousarray(np.vstack(group), dtype=float)
+    vp = vtk.vtkPoints()
+    vp.SetData(numpy_to_vtk(pts, deep=True))
+    sizes = np.array([len(c) for c in group]) if lines else np.ones(len(pts), np.int64)
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    cells = vtk.vtkCellArray()
+    cells.SetData(
+        numpy_to_vtkIdTypeArray(offsets, deep=True),
+        numpy_to_vtkIdTypeArray(np.arange(len(pts), dtype=np.int64), deep=True),
+    )
+    target.SetPoints(vp)
+    if lines:
+        target.SetVerts(vtk.vtkCellArray())
+        target.SetLines(cells)
+    else:
+        target.SetLines(vtk.vtkCellArray())
+        target.SetVerts(cells)
+    target.Modified()
+
+
 class _MouseFilter(QObject):
     """Intercepts mouse/key events on the interactor before VTK sees them."""
 
@@ -572,11 +598,20 @@ class Viewport(QWidget):
             return  # the same tint: no colour upload, no render
         self._highlight_last = None if key is None else key.copy()
         rgb = self.head.poly.point_data["rgb"]
-        if weights is None:
-            rgb[:] = self._base_rgb
+        # only the vertices tinted before or now change (an influence region is a small part
+        # of the head)
+        touched = np.zeros(len(self._base_rgb), dtype=bool)
+        for a in (key, last):
+            if a is not None and a.shape == touched.shape:
+                touched |= a > 0
+        if last is None and key is None:
+            touched[:] = True
+        idx = np.flatnonzero(touched)
+        if key is None:
+            rgb[idx] = self._base_rgb[idx]
         else:
-            w = np.clip(np.asarray(weights, dtype=float), 0.0, 1.0)[:, None] * 0.75
-            rgb[:] = (self._base_rgb * (1 - w) + HIGHLIGHT_RGB * w).astype(np.uint8)
+            w = np.clip(key[idx], 0.0, 1.0)[:, None] * 0.75
+            rgb[idx] = (self._base_rgb[idx] * (1 - w) + HIGHLIGHT_RGB * w).astype(np.uint8)
         self.head.sync(points=False, normals=False, colors=True)
         if self._lod is not None:
             self._lod[0].point_data["rgb"][:] = np.asarray(rgb)[self._lod[2]]
@@ -670,6 +705,12 @@ class Viewport(QWidget):
             if actor is not None:
                 actor.SetVisibility(False)
             return
+        polys = self.__dict__.setdefault("_overlay_polys", {})
+        if actor is not None and name in polys:
+            # new geometry straight into the actor's PolyData (no pyvista object per update)
+            _fill_overlay_poly(polys[name], group, lines)
+            actor.SetVisibility(not self._overlay_hidden)
+            return
         if lines:
             pts, cells, off = [], [], 0
             for c in group:
@@ -679,12 +720,6 @@ class Viewport(QWidget):
             poly = pv.PolyData(np.vstack(pts), lines=np.concatenate(cells))
         else:
             poly = pv.PolyData(np.vstack(group))
-        polys = self.__dict__.setdefault("_overlay_polys", {})
-        if actor is not None and name in polys:
-            polys[name].shallow_copy(poly)
-            polys[name].Modified()
-            actor.SetVisibility(not self._overlay_hidden)
-            return
         rgb, width = self._OVERLAY_STYLE[name]
         color = [v / 255 for v in rgb]
         if lines:
