@@ -61,7 +61,16 @@ class MainWindow(QMainWindow):
         self._closed = False
         self.au_panel = AUPanel()
         self.muscle_panel = MusclePanel()
-        self.dock_muscles = self._dock("Muscles", self.muscle_panel, Qt.LeftDockWidgetArea)
+        # in a scroll area: with an imported head the landmark box and its reference picture
+        # made the panel taller than a 768 px screen allows (the window grew to 823 px)
+        from PySide6.QtWidgets import QFrame, QScrollArea
+
+        self.muscle_scroll = QScrollArea()
+        self.muscle_scroll.setWidgetResizable(True)
+        self.muscle_scroll.setFrameShape(QFrame.NoFrame)
+        self.muscle_scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
+        self.muscle_scroll.setWidget(self.muscle_panel)
+        self.dock_muscles = self._dock("Muscles", self.muscle_scroll, Qt.LeftDockWidgetArea)
         self.dock_aus = self._dock("Expressions && AUs", self.au_panel, Qt.RightDockWidgetArea)
         self.lip_panel = LipReviewPanel()
         self.dock_lips = self._dock("Lip-sync review", self.lip_panel, Qt.RightDockWidgetArea)
@@ -287,6 +296,8 @@ class MainWindow(QMainWindow):
         ap.dragStarted.connect(g(lambda: self.viewport.set_lod(True)))
         ap.editFinished.connect(g(lambda: self.viewport.set_lod(self.ctl.playing)))
         c.playStateChanged.connect(g(self.viewport.set_lod))
+        c.playStateChanged.connect(g(self.viewport.set_overlay_hidden))
+        c.playStateChanged.connect(g(lambda playing: playing or self._refresh_sliders()))
         c.playStateChanged.connect(g(self.lip_panel.head_view.set_lod))
         ap.expressionClicked.connect(g(c.apply_expression))
         ap.resetClicked.connect(g(c.reset_pose))
@@ -417,9 +428,12 @@ class MainWindow(QMainWindow):
         med = float(np.median(lat[-60:])) * 1e3
         rec = self.live.last_record
         state = "lips found" if rec is not None and rec.found else "no lips"
+        lv = self.live
         self.lip_panel.live_label.setText(
-            f"<b>LIVE</b> frame {self.live.last_index} ({state}) · latency frame→head "
-            f"<b>{lat[-1] * 1e3:.0f} ms</b> (median {med:.0f} ms) · dropped {self.live.frames_dropped}"
+            f"<b>LIVE</b> frame {lv.last_index} ({state}) · latency frame→head "
+            f"<b>{lat[-1] * 1e3:.0f} ms</b> (median {med:.0f} ms) · shown "
+            f"{lv.frames_rendered} of {lv.frames_total} frames ({lv.frames_dropped} analysed "
+            f"but superseded, {lv.frames_skipped} skipped while behind)"
         )
 
     def _on_live_stopped(self, why: str) -> None:
@@ -427,7 +441,9 @@ class MainWindow(QMainWindow):
         st = self.live.stats()
         if st["latency_ms_median"] is not None:
             self.lip_panel.live_label.setText(
-                f"live ended ({why}): {st['frames_rendered']} frames rendered of {st['frames_read']} read, "
+                f"live ended ({why}): {st['frames_rendered']} of {st['frames_total']} frames "
+                f"shown ({st['frames_dropped']} analysed but superseded, {st['frames_skipped']} "
+                "skipped while behind), "
                 f"latency median <b>{st['latency_ms_median']} ms</b>, p95 {st['latency_ms_p95']} ms, "
                 f"{st['rendered_fps']} fps"
             )
@@ -505,8 +521,9 @@ class MainWindow(QMainWindow):
         )
         i = lip.frame_index(self.ctl.time)
         if i is None and lip.track is not None and self.ctl.timeline is not None:
-            # the timeline's last frame may lie half a video frame past the video's last one
-            i = lip.frame_index(self.ctl.time - 0.5 / float(lip.track.fps))
+            # the timeline's last frame may lie up to a video frame past the video's last one
+            # (a 72-frame clip is 2.40 s long: the playhead's end, 2.40 s, is "frame 72")
+            i = lip.frame_index(self.ctl.time - 1.0 / float(lip.track.fps))
         if i is None:
             lp.set_fidelity(None, None, False)
             if lip.track is not None:
@@ -551,7 +568,8 @@ class MainWindow(QMainWindow):
         tl = self.ctl.timeline
         if tl is not None:
             self.timeline_panel.set_time(t, tl.fps, tl.duration)
-        self._refresh_sliders()
+        # the sliders follow through poseChanged, which set_time emits right after (refreshing
+        # them here too cost a second evaluation of the timeline per playback frame)
 
     def timeline_rows(self) -> list[RowData]:
         """Rows of the timeline view: keyframe tracks, AU event rows, the lip track."""
@@ -783,11 +801,24 @@ class MainWindow(QMainWindow):
         self.timeline_panel.set_aus(c.facs.au_rows())
         self._refresh_sliders()
 
+    #: while playing, the sliders (a read-out then) follow at most this often; every frame
+    #: repainted a column of sliders. They show the exact values when playback stops.
+    PLAY_SLIDERS_S = 0.1
+
     def _refresh_sliders(self) -> None:
+        import time as _time
+
+        if self.ctl.playing:
+            now = _time.perf_counter()
+            if now - self._sliders_t < self.PLAY_SLIDERS_S:
+                return
+            self._sliders_t = now
         try:
             self.au_panel.set_values(self.ctl.slider_values(), self.ctl.keyed_targets())
         except Exception:  # noqa: BLE001
             log.exception("slider refresh failed")
+
+    _sliders_t = 0.0
 
     # ------------------------------------------------------------------ view updates
     def _on_mesh_replaced(self) -> None:
@@ -799,13 +830,34 @@ class MainWindow(QMainWindow):
             self.show_error(f"cannot show the mesh: {exc}")
         self._update_title()
 
+    #: while the animation plays with the review panel showing, the main view renders every
+    #: other frame at most, and at most every this many seconds (the panel's head and video
+    #: show every frame): the panel is what a lip review watches, and two software-rendered
+    #: views per frame cannot keep a 30 fps video's pace. The main view shows the last frame
+    #: when playback stops.
+    PLAY_MAIN_VIEW_S = 1 / 12
+
     def _on_deformed(self) -> None:
+        import time as _time
+
         if self.ctl.vertices is not None:
             if self.live.running and self.lip_panel_shown():
                 self.viewport.set_vertices(self.ctl.vertices, render=False)
+            elif self.ctl.playing and self.lip_panel_shown():
+                now = _time.perf_counter()
+                due = not self._play_main_last and (
+                    now - self._play_main_t >= self.PLAY_MAIN_VIEW_S
+                )
+                self._play_main_last = due
+                if due:
+                    self._play_main_t = now
+                self.viewport.set_vertices(self.ctl.vertices, render=due)
             else:
                 self.viewport.set_vertices(self.ctl.vertices)
             self._update_lip_frame()
+
+    _play_main_t = 0.0
+    _play_main_last = False  # the main view rendered the previous playback frame
 
     def _on_rendered(self, dt: float) -> None:
         self.perf_label.setText(

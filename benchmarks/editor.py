@@ -46,7 +46,9 @@ def main() -> int:
     )
     ap.add_argument("--no-video", action="store_true", help="skip the lip-review figures")
     ap.add_argument(
-        "--profile", default="", help="cProfile one interaction: slider|expression|muscle|scrub"
+        "--profile",
+        default="",
+        help="cProfile one interaction: slider|expression|muscle|scrub|playback (with the review panel)",
     )
     args = ap.parse_args()
     os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -75,6 +77,10 @@ def main() -> int:
     pump(0.5)
     vp = win.viewport
     hv = win.lip_panel.head_view
+    for v in (vp, hv):  # the coarse heads are decimated in the background: not while timing
+        job = getattr(v, "_lod_job", None)
+        while job is not None and job[1].is_alive():
+            pump(0.05)
     ctl = win.ctl
     ctl.flush()
     vp.render_now()
@@ -92,15 +98,21 @@ def main() -> int:
                 break
         app.processEvents()
 
+    renders: dict[str, list] = {}
+    counting = [""]
+
     def timed(action) -> float:
         """Seconds from ``action()`` (an input event) until its renders are done."""
         settle()
         if prof is not None and profiling[0]:
             prof.enable()
+        r0 = vp.render_count + hv.render_count
         t0 = time.perf_counter()
         action()
         settle()
         dt = time.perf_counter() - t0
+        if counting[0]:
+            renders.setdefault(counting[0], []).append(vp.render_count + hv.render_count - r0)
         if prof is not None and profiling[0]:
             prof.disable()
         return dt
@@ -128,7 +140,9 @@ def main() -> int:
         """Like timed(), with a bare render measured just before: the ratio of the pair does
         not depend on how loaded the machine is at that moment."""
         b = bare_once()
+        counting[0] = name
         dt = timed(action)
+        counting[0] = ""
         pair_ratios.setdefault(name, []).append(dt / b)
         return dt
 
@@ -152,6 +166,18 @@ def main() -> int:
         f"{vp.width()}x{vp.height()} px; {n} repeats; medians"
     )
     print(f"{'bare render':28s} {base:7.1f} ms   1.00x  (baseline: the head alone)")
+    # the same head without backface culling (how the viewport drew it before issue 15's work)
+    cull_ratios = []
+    for _ in range(max(3, n // 2)):
+        b = bare_once()
+        vp.head.set_backface_culling(False)
+        nc = bare_once()
+        vp.head.set_backface_culling(vp.BACKFACE_CULLING)
+        cull_ratios.append(nc / b)
+    print(
+        f"{'bare render, no culling':28s} {'':7s}    {float(np.median(cull_ratios)):5.2f}x  "
+        "(back faces drawn too)"
+    )
     print(f"{'render with muscle overlay':28s} {with_overlay:7.1f} ms  {with_overlay / base:5.2f}x")
     results = {}
 
@@ -161,8 +187,11 @@ def main() -> int:
         flag = "ok" if m <= goal_ms else f"goal {goal_ms:.0f} ms"
         pr = pair_ratios.get(name)
         ratio = float(np.median(pr)) if pr else m / base
+        rc = renders.get(name)
+        nr = f"{np.mean(rc):4.1f} renders" if rc else ""
         print(
-            f"{name:28s} {m:7.1f} ms  {ratio:5.2f}x  p90 {np.percentile(xs, 90) * 1e3:6.1f} ms  {flag}"
+            f"{name:28s} {m:7.1f} ms  {ratio:5.2f}x  p90 {np.percentile(xs, 90) * 1e3:6.1f} ms  "
+            f"{nr}  {flag}"
         )
 
     # slider drag: one drag (sliderDown) of several steps; each step is one update
@@ -212,14 +241,22 @@ def main() -> int:
         ctl.set_duration(max(ctl.timeline.duration, seconds + 0.5))
         ctl.set_time(0.0)
         settle()
-        r0 = vp.render_count
+        r0, h0 = vp.render_count, hv.render_count
+        frames = ctl.lip.frames
+        s0 = frames.seeks if frames is not None else 0
         shown = []
         ctl.timeChanged.connect(shown.append)
+        if prof is not None and profiling[0]:
+            prof.enable()
         ctl.play()
         pump(seconds)
         ctl.pause()
+        if prof is not None and profiling[0]:
+            prof.disable()
         ctl.timeChanged.disconnect(shown.append)
         settle()
+        playback.seeks = (frames.seeks if frames is not None else 0) - s0
+        playback.panel_fps = (hv.render_count - h0) / seconds
         return len(set(shown)) / seconds, (vp.render_count - r0) / seconds
 
     fps = ctl.timeline.fps
@@ -262,11 +299,14 @@ def main() -> int:
             report("lip-review scrub", xs)
             vfps = float(ctl.lip.track.fps)
             ctl.set_duration(max(ctl.timeline.duration, nf / vfps))
-            f_shown, _ = playback(min(3.0, nf / vfps - 0.2))
+            profiling[0] = args.profile == "playback"
+            f_shown, f_main = playback(min(3.0, nf / vfps - 0.2))
             results["playback_review"] = f_shown
             print(
                 f"{'playback (review panel)':28s} {f_shown:7.1f} fps  (video {vfps:g} fps, "
-                f"timeline {ctl.timeline.fps:g} fps)"
+                f"timeline {ctl.timeline.fps:g} fps): the panel's head rendered "
+                f"{playback.panel_fps:.1f}/s, the main view {f_main:.1f}/s; "
+                f"{playback.seeks} video frames read on the GUI thread"
             )
     win.close()
     if prof is not None:
