@@ -38,20 +38,29 @@ class FastNormals:
     """Area-weighted vertex normals of a fixed triangle topology, per frame in a few array ops:
     face normals (cross products, (m, 3)) summed onto vertices with a precomputed sparse
     incidence matrix (n x m). ~5x faster than vtkPolyDataNormals on the built-in head, and the
-    same result as core.mesh.vertex_normals (area weighting) for a consistent mesh."""
+    same result as core.mesh.vertex_normals (area weighting) for a consistent mesh.
+
+    In float32 by default (``dtype``): OpenGL gets float32 normals anyway, and the gathers and
+    cross products of 127k faces take about half the time of float64 (within ~1e-5 of the
+    float64 result)."""
 
     #: recompute everything (no accumulated rounding) every this many incremental updates
     FULL_EVERY = 200
+    #: a full pass when more than 1/this of the vertices moved (a partial update costs about as
+    #: much per face as the full pass, plus a fixed part)
+    PARTIAL_FRACTION = 8
 
-    def __init__(self, faces: np.ndarray, n_vertices: int):
+    def __init__(self, faces: np.ndarray, n_vertices: int, dtype=np.float32):
         from scipy.sparse import csr_matrix
 
         f = np.asarray(faces, dtype=np.int64)
         m = len(f)
         self.n = int(n_vertices)
+        self.dtype = np.dtype(dtype)
         self.f0, self.f1, self.f2 = (np.ascontiguousarray(f[:, k]) for k in range(3))
         self.A = csr_matrix(
-            (np.ones(3 * m), (f.ravel(), np.repeat(np.arange(m), 3))), shape=(n_vertices, m)
+            (np.ones(3 * m, dtype=self.dtype), (f.ravel(), np.repeat(np.arange(m), 3))),
+            shape=(n_vertices, m),
         )
         # incremental state: the last vertices, their face normals and unnormalised sums
         self._last: np.ndarray | None = None
@@ -59,12 +68,13 @@ class FastNormals:
         self._sum: np.ndarray | None = None
         self._unit: np.ndarray | None = None
         self._since_full = 0
+        self._Acsc = None  # column-sliceable copy of A (partial updates), made on first use
 
     def _face_normals(self, x, y, z, f0, f1, f2) -> np.ndarray:
         ax, ay, az = x[f0], y[f0], z[f0]
         e1x, e1y, e1z = x[f1] - ax, y[f1] - ay, z[f1] - az
         e2x, e2y, e2z = x[f2] - ax, y[f2] - ay, z[f2] - az
-        fn = np.empty((len(f0), 3))
+        fn = np.empty((len(f0), 3), dtype=self.dtype)
         fn[:, 0] = e1y * e2z - e1z * e2y
         fn[:, 1] = e1z * e2x - e1x * e2z
         fn[:, 2] = e1x * e2y - e1y * e2x
@@ -79,7 +89,7 @@ class FastNormals:
     def full(self, v: np.ndarray) -> np.ndarray:
         """(n, 3) vertices -> (n, 3) unit normals, all faces recomputed (resets the state)."""
         v = np.asarray(v, dtype=float)
-        x, y, z = np.ascontiguousarray(v.T)
+        x, y, z = np.ascontiguousarray(v.T, dtype=self.dtype)
         self._fn = self._face_normals(x, y, z, self.f0, self.f1, self.f2)
         self._sum = self.A @ self._fn
         self._unit = self._normalise(self._sum)
@@ -94,27 +104,115 @@ class FastNormals:
         v = np.asarray(v, dtype=float)
         if self._last is None or v.shape != self._last.shape or self._since_full >= self.FULL_EVERY:
             return self.full(v)
-        moved = np.flatnonzero((v != self._last).any(axis=1))
-        if len(moved) == 0:
+        moved_mask = (v != self._last).any(axis=1)
+        n_moved = int(np.count_nonzero(moved_mask))
+        if n_moved == 0:
             return self._unit.copy()
-        if len(moved) > self.n // 2:
+        if n_moved > self.n // self.PARTIAL_FRACTION:
             return self.full(v)
-        mark = np.zeros(self.n, dtype=bool)
-        mark[moved] = True
-        fidx = np.flatnonzero(mark[self.f0] | mark[self.f1] | mark[self.f2])
+        fidx = np.flatnonzero(moved_mask[self.f0] | moved_mask[self.f1] | moved_mask[self.f2])
         f0, f1, f2 = self.f0[fidx], self.f1[fidx], self.f2[fidx]
-        x, y, z = v[:, 0], v[:, 1], v[:, 2]
+        x, y, z = np.ascontiguousarray(v.T, dtype=self.dtype)
         fn = self._face_normals(x, y, z, f0, f1, f2)
         d = fn - self._fn[fidx]
         self._fn[fidx] = fn
-        verts = np.concatenate((f0, f1, f2))
-        for c in range(3):
-            self._sum[:, c] += np.bincount(verts, weights=np.tile(d[:, c], 3), minlength=self.n)
-        touched = np.unique(verts)
+        if self._Acsc is None:
+            self._Acsc = self.A.tocsc()
+        self._sum += self._Acsc[:, fidx] @ d
+        hit = np.zeros(self.n, dtype=bool)
+        hit[f0] = True
+        hit[f1] = True
+        hit[f2] = True
+        touched = np.flatnonzero(hit)
         self._unit[touched] = self._normalise(self._sum[touched])
-        self._last[moved] = v[moved]
+        self._last[moved_mask] = v[moved_mask]
         self._since_full += 1
         return self._unit.copy()
+
+
+def coarse_faces(
+    rest: np.ndarray,
+    faces_all: np.ndarray,
+    groups: list,
+    keep: float,
+    keep_small: float,
+    min_faces: int,
+) -> np.ndarray:
+    """(k, 3) triangles over vertex indices of ``rest``: the coarse head of a level of detail.
+
+    Each face group (skin, eyes, teeth, ...) is simplified on its own, so that an eyelid and the
+    eyeball under it never merge; groups under ``min_faces`` are kept whole, the others keep
+    ``keep`` (the large ones) or ``keep_small`` of their triangles. vtkDecimatePro keeps the
+    topology and the boundaries (the mouth slit, the eye openings) and its points are mesh
+    vertices: vertex clustering merged the upper and lower lips of the closed rest mouth, so an
+    open mouth played as a closed slab. No GL: safe off the GUI thread."""
+    import pyvista as pv
+    import vtk
+    from scipy.spatial import cKDTree
+
+    from nurbsface.core.render import polydata
+
+    covered = np.zeros(len(faces_all), bool)
+    for g in groups:
+        covered[g] = True
+    groups = list(groups)
+    if not groups or not covered.all():
+        groups.append(np.flatnonzero(~covered))
+    parts = []
+    for g in groups:
+        gf = faces_all[g]
+        if len(gf) < min_faces:
+            parts.append(gf)
+            continue
+        dp = vtk.vtkDecimatePro()
+        dp.SetInputData(polydata(rest, gf))
+        dp.SetTargetReduction(1.0 - (keep if len(gf) >= 20 * min_faces else keep_small))
+        dp.PreserveTopologyOn()
+        dp.BoundaryVertexDeletionOff()
+        dp.SplittingOff()
+        dp.Update()
+        dec = pv.wrap(dp.GetOutput())
+        if dec.n_cells == 0:
+            parts.append(gf)
+            continue
+        tri = np.asarray(dec.faces).reshape(-1, 4)[:, 1:]
+        gv = np.unique(gf)  # the decimated points are this group's own vertices
+        _, j = cKDTree(rest[gv]).query(np.asarray(dec.points))
+        parts.append(gv[j][tri])
+    f = np.concatenate(parts)
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    # wind every coarse triangle like the surface under it
+    vn = FastNormals(faces_all, len(rest))(rest)
+    fn = np.cross(rest[f[:, 1]] - rest[f[:, 0]], rest[f[:, 2]] - rest[f[:, 0]])
+    flip = np.einsum("ij,ij->i", fn, vn[f].sum(axis=1)) < 0
+    f[flip] = f[flip][:, ::-1]
+    return f
+
+
+def _fill_overlay_poly(target, group: list, lines: bool) -> None:
+    """Replace ``target``'s points and its line (``lines``) or vertex cells by ``group``: a
+    list of (k, 3) polylines or point sets, through VTK arrays made from numpy."""
+    import vtk
+    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray
+
+    pts = np.ascontiguousarray(np.vstack(group), dtype=float)
+    vp = vtk.vtkPoints()
+    vp.SetData(numpy_to_vtk(pts, deep=True))
+    sizes = np.array([len(c) for c in group]) if lines else np.ones(len(pts), np.int64)
+    offsets = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
+    cells = vtk.vtkCellArray()
+    cells.SetData(
+        numpy_to_vtkIdTypeArray(offsets, deep=True),
+        numpy_to_vtkIdTypeArray(np.arange(len(pts), dtype=np.int64), deep=True),
+    )
+    target.SetPoints(vp)
+    if lines:
+        target.SetVerts(vtk.vtkCellArray())
+        target.SetLines(cells)
+    else:
+        target.SetLines(vtk.vtkCellArray())
+        target.SetVerts(cells)
+    target.Modified()
 
 
 class _MouseFilter(QObject):
@@ -162,7 +260,14 @@ class Viewport(QWidget):
     dragFinished = Signal()
     rendered = Signal(float)
 
-    def __init__(self, parent=None, *, view: str = "front", interactive: bool = True):
+    def __init__(
+        self,
+        parent=None,
+        *,
+        view: str = "front",
+        interactive: bool = True,
+        cull_to_view: bool = False,
+    ):
         super().__init__(parent)
         from pyvistaqt import QtInteractor
 
@@ -184,6 +289,11 @@ class Viewport(QWidget):
         self._filter = _MouseFilter(self)
         self.plotter.installEventFilter(self._filter)
         self.interactive = interactive
+        # a fixed camera (the review panel's lower-face view) draws only the triangles it can
+        # see (core.render.visible_subset, with a margin for the motion and the view's aspect)
+        self.cull_to_view = bool(cull_to_view) and not interactive
+        self._used: np.ndarray | None = None  # full-mesh vertex indices of the drawn subset
+        self._full_mesh = None
         self.pick_mode = False
         self._closed = False
         self._timer = QTimer(self)
@@ -212,12 +322,22 @@ class Viewport(QWidget):
         """Show ``mesh`` (a FaceMesh): replaces the head actor (structure change only)."""
         if self._closed:
             return
+        self._full_mesh, self._used = mesh, None
+        if self.cull_to_view:
+            full = np.asarray(mesh.vertices if vertices is None else vertices, dtype=float)
+            mesh, self._used = self._visible_mesh(mesh)
+            if self._used is not None:
+                self._full_vertices = full
+                vertices = full[self._used]
         self.mesh = mesh
         if self._lod is not None:
             self.plotter.remove_actor(self._lod[1], render=False)
         self._lod, self._lod_on, self._full_pending = None, False, None
+        self._lod_job = None
         self.head = self._render_mod.add_head(self.plotter, mesh, vertices)
+        self.head.set_backface_culling(self.BACKFACE_CULLING)
         self._base_rgb = np.asarray(self.head.poly.point_data["rgb"]).copy()
+        self.__dict__.pop("_highlight_last", None)
         self._normals = FastNormals(mesh.faces, mesh.n_vertices)
         self._update_normals()
         import vtk
@@ -228,6 +348,8 @@ class Viewport(QWidget):
         self._picker.AddPickList(self.head.actor)
         if reset_camera:
             self.set_preset(self._view)
+        if self.PREBUILD_LOD:
+            self._start_lod_faces()
         self.request_render()
 
     def set_vertices(
@@ -239,6 +361,10 @@ class Viewport(QWidget):
         views of one head compute them once."""
         if self._closed or self.head is None:
             return
+        if self._used is not None and len(vertices) == self._full_mesh.n_vertices:
+            self._full_vertices = np.asarray(vertices)
+            vertices = self._full_vertices[self._used]
+            normals = None if normals is None else np.asarray(normals)[self._used]
         if self._lod_on:
             # level of detail while dragging / playing: only the coarse head follows; the full
             # one catches up when set_lod(False) ends the interaction
@@ -255,18 +381,53 @@ class Viewport(QWidget):
                 self.head.poly.point_data.active_normals_name = "Normals"
             else:
                 self._update_normals()
-            self.head.poly.Modified()
+            self.head.sync()
         if render:
             self.request_render()
 
-    #: vtkQuadricClustering divisions of the coarse head, per face group (about a quarter of the
-    #: built-in head's triangles; a software renderer draws it ~2x faster)
-    LOD_DIVISIONS = 110
+    #: Skip triangles facing away from the camera (VTK backface culling): a closed head's back
+    #: faces are hidden anyway, and a software renderer spends about a third of a frame shading
+    #: them (measured on the built-in head: 42 -> 27 ms). What changes on screen: the inside of
+    #: an open cut (a MakeHuman head's neck) is not drawn (see the README, "Editor: design
+    #: choices").
+    BACKFACE_CULLING = True
+
+    #: the part of each face group's triangles the coarse head keeps: a software renderer's
+    #: time goes with the triangle count (~0.4 us a triangle under llvmpipe, whatever the
+    #: view's size). The skin keeps LOD_KEEP, smaller groups (eyes, teeth) LOD_KEEP_SMALL,
+    #: groups under LOD_MIN_FACES are kept whole.
+    LOD_KEEP = 0.2
+    LOD_KEEP_SMALL = 0.4
+    LOD_MIN_FACES = 1000
+
+    #: a view this small for its mesh (more triangles than TRIS_PER_PIXEL times its pixels:
+    #: the review panel's narrow head) always shows the coarse head; its picture is the same
+    #: at that size, at a fraction of the render time
+    TRIS_PER_PIXEL = 1.0
+
+    def _too_small(self) -> bool:
+        if self.mesh is None or not self.isVisible():
+            return False
+        ratio = self.plotter.devicePixelRatioF() or 1.0
+        px = max(self.plotter.width() * self.plotter.height() * ratio * ratio, 1.0)
+        return self.mesh.n_faces > self.TRIS_PER_PIXEL * px
+
+    def resizeEvent(self, ev) -> None:  # noqa: N802
+        super().resizeEvent(ev)
+        if self.head is not None and not self._closed:
+            self._apply_lod()
 
     def set_lod(self, on: bool) -> None:
         """Show a coarse head (``on``) while a slider is dragged or the animation plays; back
-        to the full head (with the latest vertices) when it ends. Built on first use."""
-        on = bool(on)
+        to the full head (with the latest vertices) when it ends (unless the view is too small
+        for the full head: :attr:`TRIS_PER_PIXEL`). Built on first use."""
+        self._lod_asked = bool(on)
+        self._apply_lod()
+
+    _lod_asked = False
+
+    def _apply_lod(self) -> None:
+        on = self._lod_asked or self._too_small()
         if self._closed or self.head is None or on == self._lod_on:
             return
         if on and self._lod is None:
@@ -278,7 +439,7 @@ class Viewport(QWidget):
         self._lod_on = on
         poly, actor, idx, _n = self._lod
         if on:
-            poly.points[:] = self.vertices[idx]
+            poly.points[:] = self._drawn_vertices[idx]
             poly.point_data["rgb"][:] = np.asarray(self.head.poly.point_data["rgb"])[idx]
             poly.Modified()
         elif self._full_pending is not None:
@@ -292,56 +453,74 @@ class Viewport(QWidget):
     def lod_active(self) -> bool:
         return self._lod_on
 
+    def set_overlay_hidden(self, hidden: bool) -> None:
+        """Hide the muscle overlay and labels (while the animation plays: they mark the rest
+        pose, and a software renderer pays for their tubes and spheres on every frame)."""
+        hidden = bool(hidden)
+        if self._closed or hidden == self._overlay_hidden:
+            return
+        self._overlay_hidden = hidden
+        for name, actor in list(self.__dict__.get("_overlay_actor_map", {}).items()):
+            actor.SetVisibility(not hidden and name in self._overlay_shown)
+        labels = self.plotter.actors.get("labels")
+        if labels is not None:
+            labels.SetVisibility(not hidden)
+        self.request_render()
+
+    _overlay_hidden = False
+    _overlay_shown: set = frozenset()  # overlay actors that have geometry to show
+
+    #: decimate the coarse head in a background thread as soon as a mesh is shown (VTK
+    #: releases the GIL while it works), so that the first slider drag or playback does not
+    #: wait ~1 s for it; False: on first use (the GUI tests, where most windows never play)
+    PREBUILD_LOD = True
+
+    def _start_lod_faces(self) -> None:
+        import threading
+
+        mesh = self.mesh
+        box: dict = {}
+        rest = np.array(mesh.vertices, dtype=float)
+        faces = np.array(mesh.faces, dtype=np.int64)
+        groups = [np.array(g, dtype=np.int64) for g in (mesh.groups or {}).values() if len(g)]
+        params = (self.LOD_KEEP, self.LOD_KEEP_SMALL, self.LOD_MIN_FACES)
+
+        def work():
+            try:
+                box["faces"] = coarse_faces(rest, faces, groups, *params)
+            except Exception as exc:  # noqa: BLE001 - reported when the LOD is needed
+                box["error"] = exc
+
+        t = threading.Thread(target=work, name="coarse head", daemon=True)
+        self._lod_job = (mesh, t, box)
+        t.start()
+
     def _build_lod(self) -> None:
         import pyvista as pv
-        import vtk
-        from scipy.spatial import cKDTree
 
-        rest = np.asarray(self.mesh.vertices, dtype=float)
-        faces_all = np.asarray(self.mesh.faces, dtype=np.int64)
-        # each face group (skin, eyes, teeth, ...) is simplified on its own, so that an eyelid
-        # and the eyeball under it never merge; small groups are kept whole
-        groups = [
-            np.asarray(g, dtype=np.int64) for g in (self.mesh.groups or {}).values() if len(g)
-        ]
-        covered = np.zeros(len(faces_all), bool)
-        for g in groups:
-            covered[g] = True
-        if not groups or not covered.all():
-            groups.append(np.flatnonzero(~covered))
-        n = self.LOD_DIVISIONS
-        tree = cKDTree(rest)
-        parts = []
-        for g in groups:
-            gf = faces_all[g]
-            if len(gf) < 4000:
-                parts.append(gf)
-                continue
-            qc = vtk.vtkQuadricClustering()
-            qc.SetInputData(self._render_mod.polydata(rest, gf))
-            qc.SetNumberOfDivisions(n, n, n)
-            qc.Update()
-            dec = pv.wrap(qc.GetOutput())
-            if dec.n_cells == 0:
-                parts.append(gf)
-                continue
-            tri = np.asarray(dec.faces).reshape(-1, 4)[:, 1:]
-            # snap to this group's own vertices
-            gv = np.unique(gf)
-            _, j = cKDTree(rest[gv]).query(np.asarray(dec.points))
-            parts.append(gv[j][tri])
-        f = np.concatenate(parts)
-        keep = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
-        f = f[keep]
-        # wind every coarse triangle like the surface under it (clustering can flip some)
-        vn = FastNormals(faces_all, len(rest))(rest)
-        fn = np.cross(rest[f[:, 1]] - rest[f[:, 0]], rest[f[:, 2]] - rest[f[:, 0]])
-        flip = np.einsum("ij,ij->i", fn, vn[f].sum(axis=1)) < 0
-        f[flip] = f[flip][:, ::-1]
-        del tree
+        job = getattr(self, "_lod_job", None)
+        if job is not None and job[0] is self.mesh:
+            job[1].join()
+            if "error" in job[2]:
+                raise job[2]["error"]
+            f = job[2]["faces"]
+        else:
+            f = coarse_faces(
+                np.asarray(self.mesh.vertices, dtype=float),
+                np.asarray(self.mesh.faces, dtype=np.int64),
+                [
+                    np.asarray(g, dtype=np.int64)
+                    for g in (self.mesh.groups or {}).values()
+                    if len(g)
+                ],
+                self.LOD_KEEP,
+                self.LOD_KEEP_SMALL,
+                self.LOD_MIN_FACES,
+            )
+        self._lod_job = None
         used, inv = np.unique(f.ravel(), return_inverse=True)
         faces = inv.reshape(-1, 3)
-        poly = self._render_mod.polydata(self.vertices[used], faces)
+        poly = self._render_mod.polydata(self._drawn_vertices[used], faces)
         poly.point_data["rgb"] = np.asarray(self.head.poly.point_data["rgb"])[used]
         normals = FastNormals(faces, len(used))
         poly.point_data["Normals"] = normals(np.asarray(poly.points))
@@ -361,6 +540,7 @@ class Viewport(QWidget):
             reset_camera=False,
             render=False,
         )
+        actor.GetProperty().SetBackfaceCulling(self.BACKFACE_CULLING)
         actor.SetVisibility(False)
         mapper_poly = (
             pv.wrap(actor.GetMapper().GetInput())
@@ -390,7 +570,15 @@ class Viewport(QWidget):
 
     @property
     def vertices(self) -> np.ndarray:
-        """The head's current vertices (n, 3) (while the coarse head shows: the latest ones)."""
+        """The head's current vertices (n, 3) of the whole mesh (while the coarse head shows:
+        the latest ones; a view culled to its camera: the last ones it was given)."""
+        if self._used is not None:
+            return self._full_vertices
+        return self._drawn_vertices
+
+    @property
+    def _drawn_vertices(self) -> np.ndarray:
+        """The vertices of the mesh this view draws (a culled view: its subset)."""
         if self._full_pending is not None:
             return self._full_pending
         return np.asarray(self.head.poly.points)
@@ -399,13 +587,32 @@ class Viewport(QWidget):
         """Tint the skin by per-vertex weights in [0, 1] (the influence region); None clears."""
         if self._closed or self.head is None or self._base_rgb is None:
             return
+        key = None if weights is None else np.asarray(weights, dtype=float)
+        last = getattr(self, "_highlight_last", None)
+        if (key is None and last is None and hasattr(self, "_highlight_last")) or (
+            key is not None
+            and last is not None
+            and key.shape == last.shape
+            and np.array_equal(key, last)
+        ):
+            return  # the same tint: no colour upload, no render
+        self._highlight_last = None if key is None else key.copy()
         rgb = self.head.poly.point_data["rgb"]
-        if weights is None:
-            rgb[:] = self._base_rgb
+        # only the vertices tinted before or now change (an influence region is a small part
+        # of the head)
+        touched = np.zeros(len(self._base_rgb), dtype=bool)
+        for a in (key, last):
+            if a is not None and a.shape == touched.shape:
+                touched |= a > 0
+        if last is None and key is None:
+            touched[:] = True
+        idx = np.flatnonzero(touched)
+        if key is None:
+            rgb[idx] = self._base_rgb[idx]
         else:
-            w = np.clip(np.asarray(weights, dtype=float), 0.0, 1.0)[:, None] * 0.75
-            rgb[:] = (self._base_rgb * (1 - w) + HIGHLIGHT_RGB * w).astype(np.uint8)
-        self.head.poly.Modified()
+            w = np.clip(key[idx], 0.0, 1.0)[:, None] * 0.75
+            rgb[idx] = (self._base_rgb[idx] * (1 - w) + HIGHLIGHT_RGB * w).astype(np.uint8)
+        self.head.sync(points=False, normals=False, colors=True)
         if self._lod is not None:
             self._lod[0].point_data["rgb"][:] = np.asarray(rgb)[self._lod[2]]
             self._lod[0].Modified()
@@ -451,6 +658,8 @@ class Viewport(QWidget):
         """Name points in the view (the landmarks picked so far); None removes the labels."""
         if self._closed:
             return
+        if (points is None or not len(points)) and not getattr(self, "labels", None):
+            return  # no labels before, none now: nothing to redraw
         self.plotter.remove_actor("labels", render=False)
         self.labels = []
         if points is None or not len(points):
@@ -470,6 +679,8 @@ class Viewport(QWidget):
             render=False,
             reset_camera=False,
         )
+        if self._overlay_hidden:
+            self.plotter.actors["labels"].SetVisibility(False)
         self.request_render()
 
     #: actor name -> (rgb, line width or point size)
@@ -484,10 +695,21 @@ class Viewport(QWidget):
     def _set_overlay_geometry(self, name: str, group: list, lines: bool = False) -> None:
         import pyvista as pv
 
-        actor = self.plotter.actors.get(name)
+        # our own map: pyvista's ``plotter.actors`` builds a dict of every actor on each access
+        ovl = self.__dict__.setdefault("_overlay_actor_map", {})
+        actor = ovl.get(name)
+        shown = set(self._overlay_shown)
+        shown.discard(name) if not group else shown.add(name)
+        self._overlay_shown = shown
         if not group:
             if actor is not None:
                 actor.SetVisibility(False)
+            return
+        polys = self.__dict__.setdefault("_overlay_polys", {})
+        if actor is not None and name in polys:
+            # new geometry straight into the actor's PolyData (no pyvista object per update)
+            _fill_overlay_poly(polys[name], group, lines)
+            actor.SetVisibility(not self._overlay_hidden)
             return
         if lines:
             pts, cells, off = [], [], 0
@@ -498,12 +720,6 @@ class Viewport(QWidget):
             poly = pv.PolyData(np.vstack(pts), lines=np.concatenate(cells))
         else:
             poly = pv.PolyData(np.vstack(group))
-        polys = self.__dict__.setdefault("_overlay_polys", {})
-        if actor is not None and name in polys:
-            polys[name].shallow_copy(poly)
-            polys[name].Modified()
-            actor.SetVisibility(True)
-            return
         rgb, width = self._OVERLAY_STYLE[name]
         color = [v / 255 for v in rgb]
         if lines:
@@ -530,7 +746,9 @@ class Viewport(QWidget):
                 reset_camera=False,
                 render=False,
             )
-        mapper = self.plotter.actors[name].GetMapper()
+        ovl[name] = self.plotter.actors[name]
+        ovl[name].SetVisibility(not self._overlay_hidden)
+        mapper = ovl[name].GetMapper()
         polys[name] = pv.wrap(mapper.GetInput()) if mapper.GetInput() is not None else poly
         if name in ("curve_sel", "cps_sel", "pending"):
             self._draw_on_top(name)
@@ -547,10 +765,49 @@ class Viewport(QWidget):
         m.SetRelativeCoincidentTopologyPointOffsetParameter(-66000)
 
     # ------------------------------------------------------------------ camera
+    #: margin of the drawn subset of a fixed view, in parts of the picture's size (the skin's
+    #: motion, the zoom of set_preset, a view up to ~2.4x wider than tall)
+    CULL_MARGIN = 0.25
+
+    def _visible_mesh(self, mesh):
+        """(the part of ``mesh`` the fixed ``self._view`` camera can see, its vertex indices);
+        (mesh, None) when culling keeps nearly everything or fails."""
+        from nurbsface.core.mesh import FaceMesh
+
+        r = self._render_mod
+        try:
+            cam = r.view_camera(mesh, self._view)
+            used, faces, kept = r.visible_subset(
+                mesh, cam, (960, 480), self.CULL_MARGIN, return_kept=True
+            )
+        except Exception:  # noqa: BLE001 - no culling: draw everything
+            log.exception("cannot cull the head to the view")
+            return mesh, None
+        if not len(faces) or len(faces) > 0.9 * len(mesh.faces):
+            return mesh, None
+        remap = np.full(mesh.n_vertices, -1, np.int64)
+        remap[used] = np.arange(len(used))
+        colors = r.head_colors(mesh)[used]
+        sub = FaceMesh(
+            np.asarray(mesh.vertices)[used],
+            remap[faces],
+            vertex_colors=colors,
+            groups=r._kept_groups(mesh, kept),
+            landmarks={},
+            name=mesh.name,
+        )
+        self._culled_view = self._view
+        return sub, used
+
     def set_preset(self, view: str) -> None:
         if self._closed or self.mesh is None:
             return
-        self._render_mod.set_view(self.plotter, self.mesh, view)
+        if self._used is not None and view != getattr(self, "_culled_view", view):
+            self._view = view  # another fixed view: another visible subset (the pose comes
+            self.set_mesh(self._full_mesh, None, reset_camera=True)  # with the next vertices)
+            return
+        # the camera of the whole mesh (a culled view's subset has no landmarks to frame)
+        self._render_mod.set_view(self.plotter, self._full_mesh or self.mesh, view)
         self.plotter.camera.zoom(0.88)  # a margin around the face in a wide viewport
         self._view = view
         self.request_render()
@@ -631,9 +888,9 @@ class Viewport(QWidget):
         if not ok or self._picker.GetCellId() < 0:
             return None
         pos = np.array(self._picker.GetPickPosition())
-        cell = int(self._picker.GetCellId())
+        cell = self.head.mesh_face(self._picker.GetActor(), int(self._picker.GetCellId()))
         tri = self.mesh.faces[cell]
-        v = self.vertices[tri]
+        v = self._drawn_vertices[tri]
         return int(tri[int(np.argmin(np.linalg.norm(v - pos, axis=1)))])
 
     def _grab_control_point(self, x: float, y: float) -> tuple[str, int] | None:

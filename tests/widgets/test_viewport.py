@@ -84,7 +84,8 @@ def test_normals_follow_the_moved_points(viewport, head_mesh):
     v[:, 2] += 0.2 * np.sin(v[:, 1] / 7.0)  # a wavy deformation
     viewport.set_vertices(v)
     n = np.asarray(viewport.head.poly.point_data["Normals"])
-    assert np.allclose(n, vertex_normals(v, head_mesh.faces), atol=1e-9)
+    # FastNormals works in float32 (what OpenGL is given): within 1e-4 of the float64 normals
+    assert np.allclose(n, vertex_normals(v, head_mesh.faces), atol=1e-4)
 
 
 def test_overlay_actors_are_reused_and_follow_the_selection(viewport, head_mesh):
@@ -156,14 +157,134 @@ def test_incremental_normals_match_a_full_computation(head_mesh):
     fnorm = FastNormals(head_mesh.faces, len(rest))
     rng = np.random.default_rng(3)
     v = rest.copy()
-    np.testing.assert_allclose(fnorm(v), vertex_normals(v, head_mesh.faces), atol=1e-9)
+    np.testing.assert_allclose(fnorm(v), vertex_normals(v, head_mesh.faces), atol=1e-4)
     for k in range(6):
         region = rng.choice(len(rest), size=2000 if k != 4 else 50000, replace=False)
         v = v.copy()
         v[region] += rng.normal(scale=0.3, size=(len(region), 3))
         got = fnorm(v)
-        np.testing.assert_allclose(got, vertex_normals(v, head_mesh.faces), atol=1e-8)
+        # float32 sums over randomly jolted triangles: a few normals ~2e-4 off (a wrong
+        # partial update is off by ~1)
+        np.testing.assert_allclose(got, vertex_normals(v, head_mesh.faces), atol=1e-3)
     # the returned array is the caller's: changing it does not change later results
     got[:] = 0.0
-    np.testing.assert_allclose(fnorm(v), vertex_normals(v, head_mesh.faces), atol=1e-8)
-    np.testing.assert_allclose(fnorm(rest), vertex_normals(rest, head_mesh.faces), atol=1e-8)
+    np.testing.assert_allclose(fnorm(v), vertex_normals(v, head_mesh.faces), atol=1e-3)
+    np.testing.assert_allclose(fnorm(rest), vertex_normals(rest, head_mesh.faces), atol=1e-4)
+
+
+def _shot(qtbot, vp):
+    vp.render_now()
+    return vp.screenshot().astype(int)
+
+
+def test_a_view_culled_to_its_camera_draws_the_same_picture(qtbot, head_mesh):
+    """The review panel's fixed lower-face view draws only the triangles its camera can see: the
+    picture is the one of the whole head, the mesh it draws much smaller, and it follows moved
+    vertices given for the whole mesh."""
+    from nurbsface.widgets.viewport import Viewport
+
+    views = [
+        Viewport(view="lower-face", interactive=False, cull_to_view=cull) for cull in (False, True)
+    ]
+    try:
+        for vp in views:
+            vp.resize(300, 340)
+            vp.show()
+            qtbot.waitExposed(vp)
+            vp.set_mesh(head_mesh)
+        full, culled = views
+        assert culled.mesh.n_faces < 0.7 * head_mesh.n_faces
+        assert full.mesh.n_faces == head_mesh.n_faces
+        v = head_mesh.vertices.copy()
+        v[:, 1] -= 0.3 * np.exp(-(((v[:, 1] - v[:, 1].min()) / 20.0) ** 2))  # the chin drops
+        for vp in views:
+            vp.set_vertices(v)
+        a, b = _shot(qtbot, full), _shot(qtbot, culled)
+        differ = (np.abs(a - b).max(axis=2) > 24).mean()
+        assert differ < 0.002, differ
+        np.testing.assert_allclose(culled.vertices, v)
+    finally:
+        for vp in views:
+            vp.close()
+
+
+def test_backface_culling_does_not_change_the_built_in_head(viewport, qtbot):
+    """Back faces are skipped (a software renderer paid a third of a frame for them); the
+    closed built-in head looks the same from every preset."""
+    for view in ("front", "three-quarter", "side"):
+        viewport.set_preset(view)
+        viewport.head.set_backface_culling(True)
+        a = _shot(qtbot, viewport)
+        viewport.head.set_backface_culling(False)
+        b = _shot(qtbot, viewport)
+        viewport.head.set_backface_culling(True)
+        assert (np.abs(a - b).max(axis=2) > 24).mean() < 0.001, view
+    assert viewport.head.actor.GetProperty().GetBackfaceCulling()
+
+
+def test_head_materials_follow_the_moved_points_without_a_pipeline(viewport, head_mesh):
+    """Each material is its own PolyData fed by copies from the whole head's arrays."""
+    pieces = viewport.head.pieces
+    assert {"skin", "teeth", "eyes"} <= set(pieces)
+    v = head_mesh.vertices + np.array([0.0, 0.0, 1.5])
+    viewport.set_vertices(v, render=False)
+    for kind, (poly, used, faces) in pieces.items():
+        np.testing.assert_allclose(np.asarray(poly.points), v[used], err_msg=kind)
+        n = np.asarray(poly.point_data["Normals"])
+        np.testing.assert_allclose(n, viewport._normals(v)[used], atol=1e-6, err_msg=kind)
+        # the piece's cells are the mesh's faces (picking maps a cell back to the mesh face)
+        tri = used[np.asarray(poly.faces).reshape(-1, 4)[:, 1:]]
+        np.testing.assert_array_equal(tri, head_mesh.faces[faces])
+    # the tint reaches the skin piece
+    w = np.zeros(head_mesh.n_vertices)
+    w[pieces["skin"][1][:50]] = 1.0
+    viewport.set_highlight(w)
+    rgb = np.asarray(pieces["skin"][0].point_data["rgb"])
+    assert (rgb[:50] != viewport._base_rgb[pieces["skin"][1][:50]]).any()
+
+
+def test_the_coarse_head_is_decimated_in_the_background(qtbot, head_mesh, monkeypatch):
+    """With PREBUILD_LOD the coarse head's triangles are computed off the GUI thread as soon as
+    the mesh is shown; the first set_lod uses them (the same triangles as on first use)."""
+    from nurbsface.widgets.viewport import Viewport, coarse_faces
+
+    monkeypatch.setattr(Viewport, "PREBUILD_LOD", True)
+    vp = Viewport()
+    try:
+        vp.resize(400, 400)
+        vp.show()
+        qtbot.waitExposed(vp)
+        vp.set_mesh(head_mesh)
+        mesh, thread, box = vp._lod_job
+        assert mesh is head_mesh and thread.daemon
+        thread.join(30)
+        assert "faces" in box
+        vp.set_lod(True)
+        assert vp.lod_active and vp._lod_job is None
+        groups = [np.asarray(g) for g in head_mesh.groups.values() if len(g)]
+        want = coarse_faces(
+            head_mesh.vertices,
+            head_mesh.faces,
+            groups,
+            vp.LOD_KEEP,
+            vp.LOD_KEEP_SMALL,
+            vp.LOD_MIN_FACES,
+        )
+        assert vp._lod[0].n_cells == len(want) < 0.3 * head_mesh.n_faces
+    finally:
+        vp.close()
+
+
+def test_a_view_too_small_for_its_triangles_shows_the_coarse_head(viewport, qtbot, head_mesh):
+    """More triangles than pixels: the coarse head, whose picture is the same at that size."""
+    v = head_mesh.vertices + np.array([0.0, 0.5, 0.0])
+    viewport.set_vertices(v)
+    assert not viewport.lod_active  # 640x560 px for 127k triangles
+    viewport.resize(150, 200)
+    qtbot.waitUntil(lambda: viewport.lod_active, timeout=3000)
+    np.testing.assert_allclose(viewport.vertices, v)
+    viewport.set_lod(False)  # a drag ending does not bring the full head back while small
+    assert viewport.lod_active
+    viewport.resize(640, 560)
+    qtbot.waitUntil(lambda: not viewport.lod_active, timeout=3000)
+    np.testing.assert_allclose(np.asarray(viewport.head.poly.points), v)
