@@ -31,4 +31,31 @@ def run_editor(project_path: str | None = None) -> int:
     app.setOrganizationName("nurbsface")
     win = create_window(project_path)
     win.show()
+    _quit_on_signals(app, win)
     return int(app.exec())
+
+
+def _quit_on_signals(app, win) -> None:
+    """SIGTERM / Ctrl+C end the editor (after an autosave of unsaved work). The CLI's handler
+    raises an exception, which inside a Qt callback is printed and swallowed: the editor kept
+    running. Python runs signal handlers only between bytecodes, so a timer wakes it."""
+    import signal
+
+    from PySide6.QtCore import QTimer
+
+    def on_signal(signum, _frame):
+        try:
+            win.ctl.autosave()
+        finally:
+            win.ask_on_close = False
+            app.quit()
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        try:
+            signal.signal(sig, on_signal)
+        except (ValueError, OSError):  # not the main thread, or no such signal here
+            pass
+    tick = QTimer(win)
+    tick.setObjectName("signal wake-up")
+    tick.timeout.connect(lambda: None)
+    tick.start(250)

@@ -70,6 +70,12 @@ class MainWindow(QMainWindow):
         self.muscle_scroll.setFrameShape(QFrame.NoFrame)
         self.muscle_scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
         self.muscle_scroll.setWidget(self.muscle_panel)
+        # as wide as the panel needs (its fields were cut at the right edge), scrolling only
+        # vertically
+        self.muscle_scroll.setMinimumWidth(
+            self.muscle_panel.minimumSizeHint().width()
+            + self.muscle_scroll.verticalScrollBar().sizeHint().width()
+        )
         self.dock_muscles = self._dock("Muscles", self.muscle_scroll, Qt.LeftDockWidgetArea)
         self.dock_aus = self._dock("Expressions && AUs", self.au_panel, Qt.RightDockWidgetArea)
         self.lip_panel = LipReviewPanel()

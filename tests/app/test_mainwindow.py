@@ -55,3 +55,23 @@ def test_opening_a_missing_project_from_the_command_line_keeps_the_editor(
     finally:
         win.close()
     assert win.viewport.closed
+
+
+def test_sigterm_ends_the_editor():
+    """SIGTERM (and Ctrl+C) end the running editor: the CLI's handler raised an exception that
+    Qt printed and swallowed inside a callback, and the editor kept running."""
+    import subprocess
+    import sys
+
+    code = (
+        "import os, signal\n"
+        "from PySide6.QtCore import QTimer\n"
+        "from PySide6.QtWidgets import QApplication\n"
+        "app = QApplication([])\n"
+        "QTimer.singleShot(1500, lambda: os.kill(os.getpid(), signal.SIGTERM))\n"
+        "from nurbsface.app.main import run_editor\n"
+        "raise SystemExit(run_editor(None))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    assert "Traceback" not in r.stderr, r.stderr[-2000:]
