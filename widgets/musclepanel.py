@@ -185,6 +185,9 @@ class MusclePanel(QWidget):
         self.param_box = QGroupBox("Parameters")
         self.form = QFormLayout(self.param_box)
         self.form.setFieldGrowthPolicy(QFormLayout.AllNonFixedFieldsGrow)
+        # a long label ("Fall finish Rf (model units)") goes above its field when the dock is
+        # narrow: the form fits the dock's width instead of being cut at its right edge
+        self.form.setRowWrapPolicy(QFormLayout.WrapLongRows)
         # the form of a muscle is taller than a laptop screen allows: it scrolls instead of
         # growing the dock (and the window) past the screen
         self.param_scroll = QScrollArea()
@@ -441,9 +444,11 @@ class MusclePanel(QWidget):
                 w.editingFinished.connect(lambda w=w: self._driven_edited(w.text()))
                 self.editors["driven"] = w
                 self.form.addRow("Driven points", w)
-            self.form.addRow(
-                QLabel(f"<i>{n_points} control points — Ctrl+drag one on the skin to move it</i>")
+            hint = QLabel(
+                f"<i>{n_points} control points — Ctrl+drag one on the skin to move it</i>"
             )
+            hint.setWordWrap(True)  # one line of it was wider than the dock: the form was cut
+            self.form.addRow(hint)
         finally:
             self._filling = False
 

@@ -76,3 +76,19 @@ def test_window_fits_with_an_imported_head_and_the_landmark_box(window, qtbot, s
     qtbot.wait(50)
     assert window.width() <= sw and window.height() <= sh, window.size()
     assert _inside(window, window.statusBar())
+
+
+def test_the_parameter_form_fits_the_docks_width(window, qtbot):
+    """No field of the parameter form is cut at the dock's right edge (a one-line hint under
+    the form made it 359 px wide in a 308 px view)."""
+    window.fit_to_screen(QRect(0, 0, 1366, 768))
+    mp = window.muscle_panel
+    kinds = {}
+    for n in window.ctl.muscles.names:
+        kinds.setdefault(window.ctl.muscles.kind(n), n)
+    for name in kinds.values():
+        window.ctl.select_muscle(name)
+        qtbot.wait(30)
+        room = mp.param_scroll.viewport().width()
+        assert mp.param_box.minimumSizeHint().width() <= room, name
+        assert mp.param_box.width() <= room, name
