@@ -43,7 +43,7 @@ import math
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
-from functools import partial
+from functools import lru_cache, partial
 from pathlib import Path
 
 import numpy as np
@@ -478,7 +478,7 @@ class _Pose:
 class _Patch:
     """Stage *patch* output: the BGR mouth patch, the image->patch affine ``A`` (2x3), its scale
     ``S`` (patch px per image px), the extent above the centre ``up`` (half-widths) and the
-    central ellipse / its surround masks."""
+    central ellipse / its surround masks (shared, read-only: :func:`_patch_masks`)."""
 
     img: np.ndarray
     A: np.ndarray
@@ -486,6 +486,13 @@ class _Patch:
     up: float
     central: np.ndarray
     around: np.ndarray
+    #: ``(PH * PW, 2)``: flattened memberships @ mean_wts = their means in central, around
+    #: (made from the masks when not given)
+    mean_wts: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.mean_wts is None:
+            self.mean_wts = _mean_weights(self.central, self.around)
 
 
 @dataclass
@@ -520,6 +527,8 @@ class _Region:
     mask: np.ndarray
     corners: tuple | None
     ends: tuple | None
+    #: :func:`_lip_columns` of ``mask`` (for the outer fit)
+    lip_cols: tuple | None = None
 
 
 @dataclass
@@ -552,6 +561,27 @@ def _central_ellipse(PH: int, PW: int, up: float) -> np.ndarray:
     ex = (xx - PW / 2.0) / PATCH_W
     ey = (yy - up * PATCH_W) / (PATCH_W * 0.45)
     return (ex * ex + ey * ey) <= 1.0
+
+
+def _mean_weights(central: np.ndarray, around: np.ndarray) -> np.ndarray:
+    """``(PH * PW, 2)``: the weights of the means over ``central`` and ``around``."""
+    wts = np.stack([central.ravel(), around.ravel()], axis=1).astype(np.float64)
+    wts /= np.maximum(wts.sum(axis=0), 1.0)
+    return wts
+
+
+@lru_cache(maxsize=8)
+def _patch_masks(PH: int, PW: int, up: float):
+    """The constants of a patch geometry (the patch is a fixed size in mouth widths, so there
+    are only a few): ``(central, around, mean_weights)`` with the central ellipse and its
+    surround ``(PH, PW)`` bool and ``mean_weights`` ``(PH * PW, 2)`` float64, whose product
+    with flattened memberships gives their means inside and around the ellipse. Read-only."""
+    central = _central_ellipse(PH, PW, up)
+    around = ~central
+    wts = _mean_weights(central, around)
+    for a in (central, around, wts):
+        a.flags.writeable = False
+    return central, around, wts
 
 
 #: Floor of the per-feature skin spread in :func:`_feature_scale` (feature units, ~1 CIELAB
@@ -708,7 +738,7 @@ def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2,
 
     def corner_y(xc, step):
         cs = [min(max(int(c), 0), W - 1) for c in (xc, xc - step, xc - 2 * step)]
-        y0 = int(ys[int(xc)])
+        y0 = min(max(int(ys[int(xc)]), 0), H - 1)  # the line may leave the patch
         r0 = max(y0 - reach, 0)
         prof = L[r0 : max(min(y0 + reach + 1, H), r0), cs].mean(axis=1)
         return float(r0 + int(np.argmin(prof)))
@@ -738,6 +768,7 @@ class LipAnalyzer:
         self._lost = 0  # consecutive frames without lips (paces re-detection)
         self._shift_first: float | None = None  # ACQUIRE_SHIFTS entry that last succeeded
         self.timings: dict[str, float] = {}
+        self.counts: dict[str, int] = {}  # how many times each timed stage ran
         self.debug: dict | None = None  # a dict: the last patch and clusters are put in it
         self.reset()
 
@@ -930,6 +961,8 @@ class LipAnalyzer:
         rec.frame, rec.time = idx, t
         if self.smooth:
             rec = self._one_euro(rec, t)
+        # contours of the record returned only (an acquisition analyses the frame twice)
+        self._attach_contours(rec)
         return rec
 
     # -- one frame at a known pose: the stages --------------------------------------------------
@@ -941,6 +974,7 @@ class LipAnalyzer:
             yield
         finally:
             self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - t0
+            self.counts[stage] = self.counts.get(stage, 0) + 1
 
     def _analyse(self, frame, pose: _Pose, initial: bool):
         """Lips at ``pose`` in ``frame``: ``(LipFrame, next pose)`` or None (the reason is
@@ -964,11 +998,13 @@ class LipAnalyzer:
             fitted = self._fit(region)
         if fitted is None:
             return self._fail("lip model fit failed")
+        # the shape gates read the outer fit only (the opening fit moves neither w nor the
+        # corner line's angle): a rejected fit costs no opening fit
+        if not self._shape_gates(fitted.fit, patch, pose, initial, region, cl, fitted.meas.w):
+            return None
         with self._timed("region"):
             meas = self._opening(region, fitted)
         with self._timed("finish"):
-            if not self._shape_gates(fitted.fit, patch, pose, initial, region, cl, meas.w):
-                return None
             return self._to_image(patch, pose, fitted.fit, meas, region, seg, cl, initial)
 
     def _cut_patch(self, frame, pose: _Pose, initial: bool) -> _Patch | None:
@@ -1001,8 +1037,8 @@ class LipAnalyzer:
         img = cv2.warpAffine(
             src, M, (PW, PH), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE
         )
-        central = _central_ellipse(PH, PW, ext[1])
-        return _Patch(img=img, A=A, S=S, up=ext[1], central=central, around=~central)
+        central, around, wts = _patch_masks(PH, PW, ext[1])
+        return _Patch(img=img, A=A, S=S, up=ext[1], central=central, around=around, mean_wts=wts)
 
     def _features(self, patch: _Patch):
         """Stage *segment* (features): skin-referenced white balance (the surround of the mouth
@@ -1022,8 +1058,7 @@ class LipAnalyzer:
         clusters can be lips, colour which of them. Skin: the other cluster with the most
         membership around the mouth."""
         u, v = seg.u, seg.v
-        inside = u[:, patch.central].mean(axis=1)
-        outside = u[:, patch.around].mean(axis=1)
+        inside, outside = (u.reshape(u.shape[0], -1) @ patch.mean_wts).T
         if self.debug is not None:
             self.debug.update(patch=patch.img, u=u, v=v, inside=inside, outside=outside)
         cand = np.nonzero(inside > outside * DENSER_INSIDE)[0]
@@ -1095,7 +1130,14 @@ class LipAnalyzer:
             # (and the opening fit sees them as opening), also where the upper lip above them
             # is too thin or dark to segment.
             n_t, lab_t = cv2.connectedComponents(cl.teeth.view(np.uint8), connectivity=8)
-            near = cv2.dilate(mask.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
+            # the lips dilated by one pixel (8-neighbourhood): a 3x3 box sum of the 0/1 mask
+            # (a fraction of cv2.dilate's set-up cost on a patch this small)
+            near = (
+                cv2.boxFilter(
+                    mask.view(np.uint8), -1, (3, 3), normalize=False, borderType=cv2.BORDER_CONSTANT
+                )
+                > 0
+            )
             touch = np.zeros(n_t, bool)
             touch[np.unique(lab_t[near & cl.teeth])] = True
             touch[0] = False
@@ -1119,9 +1161,9 @@ class LipAnalyzer:
             box[max(2 * y0 - y1, 0) : y0] = box[y0]
             above = np.bincount(lab_t[box & patch.central], minlength=n_t)
             core = touch & (inside >= TEETH_INSIDE * tot)
-            touch = core | (touch & (above >= TEETH_INSIDE * tot))
+            joined = core | (touch & (above >= TEETH_INSIDE * tot))
             mask_c = mask | core[lab_t]
-            mask = mask | touch[lab_t]
+            mask = mask | joined[lab_t]
         else:
             mask_c = mask
         L, L_skin = seg.x[..., 0] / L_WEIGHT, float(seg.v[cl.skin, 0] / L_WEIGHT)
@@ -1131,6 +1173,8 @@ class LipAnalyzer:
             mask=mask,
             corners=_line_corners(L, mask, L_skin, lip_cols=lip_cols),
             ends=_mouth_ends(L, mask, L_skin, cl.p, lip_cols=lip_cols),
+            # the outer model is fitted to ``mask`` (with the teeth above the red lips)
+            lip_cols=lip_cols if mask_c is mask else _lip_columns(mask),
         )
 
     def _fit(self, region: _Region) -> _Fitted | None:
@@ -1138,7 +1182,7 @@ class LipAnalyzer:
         tracked pose), then widened to the mouth's ends followed through the dark commissure
         (w and the corner line's height; the angle stays the stable fit's: feeding these back
         into the pose makes tracking drift)."""
-        fit = fit_lip_map(region.p, region.mask, corners=region.corners)
+        fit = fit_lip_map(region.p, region.mask, corners=region.corners, lip_cols=region.lip_cols)
         if fit is None:
             return None
         ends = region.ends
@@ -1268,7 +1312,6 @@ class LipAnalyzer:
             gap_center=meas.gap_center * k,
             inner_w=meas.inner_w * k,
         )
-        self._attach_contours(rec)
         self._proto = seg.v
         if self._skin_ab is None or initial:
             self._skin_ab = cl.skin_ab.copy()
@@ -1308,7 +1351,6 @@ class LipAnalyzer:
         sm = self._euro(vals, t)
         for k, v in zip(keys, sm):
             setattr(rec, k, float(v))
-        self._attach_contours(rec)
         return rec
 
 

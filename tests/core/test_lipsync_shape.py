@@ -184,14 +184,16 @@ def test_a_pucker_in_the_video_narrows_the_heads_mouth(rig):
 def test_lip_height_features_are_net_of_the_corner_lift():
     """Corners moved with the lips unmoved (the frown of :func:`_corners_moved`) give corner
     features only: no lip-height feature for levator / mentalis to answer a second time."""
-    frames = _neutral_frames() + [_corners_moved(10, -3.0), _corners_moved(11, 3.0)]
+    # each held for 5 frames (drive's running median of the lift removes single frames)
+    frames = _neutral_frames() + [_corners_moved(10 + i, -3.0) for i in range(5)]
+    frames += [_corners_moved(15 + i, 3.0) for i in range(5)]
     r = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), L.default_gains())
     f = L.features(r.q_video)
-    assert f["lift-"][10] == pytest.approx(0.05, abs=1e-6) and f["lift+"][11] == pytest.approx(
+    assert f["lift-"][12] == pytest.approx(0.05, abs=1e-6) and f["lift+"][17] == pytest.approx(
         0.05, abs=1e-6
     )
     for k in ("h1+", "h1-", "h2+", "h2-"):
-        assert abs(f[k][10]) < 1e-9 and abs(f[k][11]) < 1e-9, k
+        assert abs(f[k][12]) < 1e-9 and abs(f[k][17]) < 1e-9, k
     # and a real lip change still reads as one with the corners still
     q = {k: np.array([0.0]) for k in ("w", "x_off", "delta", "gap", "lift", "round")}
     q.update(h1=np.array([0.04]), h2=np.array([-0.03]))
@@ -341,3 +343,121 @@ def test_the_streaming_driver_eases_like_the_offline_one():
         assert np.allclose(got, want[m], atol=1e-12), m
     zm = np.array([a.get("zygomaticus_major_l", 0.0) for a in shown])
     assert zm[n0 - 1] > 0.1 and zm[n0 + 1] == pytest.approx(zm[n0 - 1])  # held, not zeroed
+
+
+# --------------------------------------------------------------------------- lift smoothing
+def test_lift_median_removes_a_spike_and_keeps_an_onset():
+    fps = 25.0
+    t = np.arange(30) / fps
+    lift = np.zeros(30)
+    lift[5] = 0.12  # one frame where the fit lost a corner
+    lift[15:] = 0.06  # a smile from frame 15 on
+    found = np.ones(30, bool)
+    out = shape.smooth_lift(lift, found, t)
+    assert out[5] == pytest.approx(0.0)
+    assert np.all(out[:15] == 0.0) and np.all(out[15:] == pytest.approx(0.06))  # onset in place
+    # a frame rate three times higher: the same span in seconds removes a 3-frame spike
+    t3 = np.arange(90) / (3 * fps)
+    l3 = np.zeros(90)
+    l3[30:33] = 0.12
+    assert np.allclose(shape.smooth_lift(l3, np.ones(90, bool), t3), 0.0)
+    # the window never mixes frames across a gap without lips, and frames without lips stay
+    l2 = np.array([0.0, 0.0, 0.0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1])
+    f2 = np.array([1, 1, 1, 0, 1, 1, 1, 1, 1], bool)
+    l2[3] = np.nan
+    out2 = shape.smooth_lift(l2, f2, np.arange(9) / fps)
+    assert np.isnan(out2[3]) and np.allclose(out2[:3], 0.0) and np.allclose(out2[4:], 0.1)
+
+
+def test_a_one_frame_lift_spike_does_not_move_the_heads_corners():
+    """drive() smooths the lift before the features: a single-frame corner glitch leaves the
+    zygomaticus at rest, a held closed smile drives it from its first frame."""
+    frames = _neutral_frames(12)
+    frames[6] = _corners_moved(6, 4.0)  # one frame only
+    frames += [_corners_moved(12 + i, 3.0) for i in range(8)]
+    r = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), L.default_gains())
+    zm = r.activations["zygomaticus_major_l"]
+    assert zm[6] == pytest.approx(zm[5], abs=1e-9)
+    assert zm[12] > 0.03 and zm[12] == pytest.approx(zm[16], rel=1e-6)
+
+
+# --------------------------------------------------------------------------- the opening's drag
+def test_the_frown_feature_counts_the_fall_beyond_the_openings_own_drag():
+    lpg = -0.44
+    gap = np.array([0.0, 0.2, 0.2, 0.2, 0.0])
+    lift = np.array([-0.03, lpg * 0.2, lpg * 0.2 - 0.03, 0.04, 0.04])
+    q = {k: np.zeros(5) for k in ("w", "h1", "h2", "x_off", "delta", "round")}
+    q.update(gap=gap, lift=lift)
+    f = L.features(q, lpg)
+    # closed mouth: as measured; an opening that drags the corners as the head's jaw does:
+    # no frown; a fall 0.03 beyond that drag: 0.03
+    assert f["lift-"] == pytest.approx([0.03, 0.0, 0.03, 0.0, 0.0])
+    # the rise is counted from the corner line as measured, opening or not
+    assert f["lift+"] == pytest.approx([0.0, 0.0, 0.0, 0.04, 0.04])
+    # without the head's figure: the lift as measured on both sides (the old behaviour)
+    f0 = L.features(q)
+    assert f0["lift-"] == pytest.approx(np.maximum(-lift, 0.0))
+
+
+def _open_vowel(i, gap, extra_fall=0.0, lpg=-0.44, w=30.0):
+    """An open mouth whose corners fall by ``lpg`` per unit of opening (in mouth widths: the
+    head's own jaw drag) plus ``extra_fall`` mouth widths."""
+    lift = lpg * gap / (2 * w) - extra_fall  # corner lift in mouth widths (neutral lift 0)
+    return _frame(i, w=w, gap=gap, gap_center=-gap / 2 - 2 * w * lift)
+
+
+def test_an_open_vowel_leaves_the_depressor_at_rest_a_frown_on_top_does_not():
+    gains = L.default_gains()
+    lpg = gains.lift_per_gap
+    frames = _neutral_frames(10)
+    frames += [_open_vowel(10 + i, 12.0, lpg=lpg) for i in range(5)]
+    frames += [_open_vowel(15 + i, 12.0, extra_fall=0.04, lpg=lpg) for i in range(5)]
+    r = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), gains)
+    assert r.q_video["lift"][12] < -0.05  # the video's corners do fall with the opening
+    dao = r.activations["depressor_anguli_oris_l"]
+    assert dao[12] == pytest.approx(0.0, abs=1e-9)
+    assert dao[17] > 0.05
+    # gains without the head's figure (a record written before it) frown on the open vowel
+    old = L.Gains(gains.rows, gains.neutral_frame, gains.relaxed_fraction)
+    r0 = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), old)
+    assert r0.activations["depressor_anguli_oris_l"][12] > 0.05
+
+
+def test_gains_records_carry_lift_per_gap_and_old_ones_still_load(tmp_path):
+    from nurbsface.core.errors import FileFormatError
+
+    g = L.Gains({"jaw": {"gap+": 1.0}}, None, 0.2, -0.4)
+    back = L.Gains.from_dict(g.to_dict(), "p.json", complete=True)
+    assert back.lift_per_gap == pytest.approx(-0.4) and back.rows == g.rows
+    old = {k: v for k, v in g.to_dict().items() if k != "lift_per_gap"}
+    assert L.Gains.from_dict(old, "p.json", complete=True).lift_per_gap == 0.0
+    with pytest.raises(FileFormatError, match="lift_per_gap"):
+        L.Gains.from_dict(dict(g.to_dict(), lift_per_gap=0.5), "p.json")
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason=(
+        "measured r 0.54, median difference 0.026 mouth widths: in the open smiles of the "
+        "turned copy the tracked corner at the lower side of the picture follows the lower "
+        "lip's edge down (core/lips/track.py corner ends), so the corner line sits low there "
+        "(lift -0.10 where the upright clip gives 0.00); the lift formula itself is rotation-free "
+        "(test_lift_from_points_is_rotation_and_scale_free, test_corner_lift_of_known_geometry)"
+    ),
+)
+def test_the_tracked_lift_of_a_turned_copy_is_the_upright_ones():
+    """single_face.mp4 and its copy turned 18 degrees (variants/single_face_tilt18.mp4, the
+    same frames): the per-frame corner lift of the two tracks agrees (each track's median
+    removed: r >= 0.85, median difference <= 0.01 mouth widths)."""
+    from nurbsface.core.lips.track import analyze_video
+
+    a, fa = L.track_arrays(analyze_video(shared_file("video/single_face.mp4")))
+    b, fb = L.track_arrays(analyze_video(shared_file("video/variants/single_face_tilt18.mp4")))
+    n = min(len(fa), len(fb))
+    ok = fa[:n] & fb[:n] & np.isfinite(a["lift"][:n]) & np.isfinite(b["lift"][:n])
+    la, lb = a["lift"][:n][ok], b["lift"][:n][ok]
+    r = np.corrcoef(la, lb)[0, 1]
+    d = np.median(np.abs((la - np.median(la)) - (lb - np.median(lb))))
+    print(f"\nupright vs turned 18 degrees: lift r {r:.3f}, median difference {d:.4f}")
+    assert ok.sum() > 60
+    assert r >= 0.85 and d <= 0.01
