@@ -220,7 +220,7 @@ class HeadActors:
         self.poly.Modified()
         if not self.pieces:
             return
-        from vtkmodules.util.numpy_support import vtk_to_numpy
+        from vtk.util.numpy_support import vtk_to_numpy
 
         pd = self.poly.GetPointData()
         src = {
