@@ -370,8 +370,21 @@ class Viewport(QWidget):
             # one catches up when set_lod(False) ends the interaction
             self._full_pending = np.array(vertices, dtype=float, copy=True)
             poly, _actor, idx, normals = self._lod
-            poly.points[:] = self._full_pending[idx]
-            poly.point_data["Normals"] = normals(np.asarray(poly.points))
+            # straight into the VTK arrays (pyvista's attribute access cost ~1 ms a frame)
+            from vtkmodules.util.numpy_support import vtk_to_numpy
+
+            pts = poly.GetPoints().GetData()
+            pv_ = vtk_to_numpy(pts)
+            np.take(self._full_pending, idx, axis=0, out=pv_)
+            pts.Modified()
+            nrm = normals(pv_)
+            arr = poly.GetPointData().GetArray("Normals")
+            if arr is not None and arr.GetNumberOfTuples() == len(nrm):
+                view = vtk_to_numpy(arr)
+                view[:] = nrm
+                arr.Modified()
+            else:
+                poly.point_data["Normals"] = nrm
             poly.Modified()
         else:
             self._full_pending = None

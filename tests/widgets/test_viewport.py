@@ -121,6 +121,8 @@ def test_level_of_detail_follows_and_hands_back_the_latest_vertices(viewport, he
     viewport.set_vertices(moved)
     viewport.render_now()
     assert np.allclose(np.asarray(poly.points), moved[idx])
+    # its normals follow too (written into the VTK array in place)
+    np.testing.assert_allclose(np.asarray(poly.point_data["Normals"]), _n(moved[idx]), atol=1e-6)
     assert np.allclose(viewport.vertices, moved)  # the latest, although the full head is stale
     viewport.set_lod(False)
     assert not actor.GetVisibility() and viewport.head.actor.GetVisibility()
