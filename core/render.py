@@ -284,6 +284,10 @@ def add_head(
     """Add the head, smooth-shaded with per-vertex colours, one actor per material
     (:data:`MATERIALS`, chosen by group name: :func:`group_material`). A mesh whose groups are
     all skin is one actor drawing ``poly`` directly."""
+    # a head shown before in this plotter goes entirely: the new one may lack some of its
+    # materials (an imported head without gums would otherwise keep the old head's gums)
+    for kind in MATERIALS:
+        plotter.remove_actor("head" if kind == "skin" else f"head_{kind}", render=False)
     poly = polydata(mesh.vertices if vertices is None else vertices, mesh.faces)
     poly.point_data["rgb"] = head_colors(mesh) if colors is None else np.asarray(colors, np.uint8)
     mats = face_materials(mesh)

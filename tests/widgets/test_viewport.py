@@ -290,3 +290,21 @@ def test_a_view_too_small_for_its_triangles_shows_the_coarse_head(viewport, qtbo
     viewport.resize(640, 560)
     qtbot.waitUntil(lambda: not viewport.lod_active, timeout=3000)
     np.testing.assert_allclose(np.asarray(viewport.head.poly.points), v)
+
+
+def test_a_new_head_replaces_every_material_of_the_old_one(viewport, head_mesh):
+    """Importing a head without teeth or gums after the built-in head left the built-in gums
+    floating in the scene (a pink ring seen from above): every old head actor goes."""
+    import pyvista as pv
+
+    from nurbsface.core.mesh import FaceMesh
+
+    before = {k for k in viewport.plotter.actors if k.startswith("head")}
+    assert {"head", "head_gums", "head_teeth"} <= before  # the built-in head has them
+    sphere = pv.Sphere(radius=80.0).triangulate()
+    plain = FaceMesh(np.asarray(sphere.points, float), sphere.faces.reshape(-1, 4)[:, 1:])
+    viewport.set_mesh(plain)
+    after = {k for k in viewport.plotter.actors if k.startswith("head")}
+    assert after == {"head"}, after
+    viewport.set_mesh(head_mesh)
+    assert {k for k in viewport.plotter.actors if k.startswith("head")} == before
