@@ -268,6 +268,15 @@ class EditorController(QObject):
 
     def _on_timeline_changed(self) -> None:
         self.lip.sync()
+        tl = self.timeline
+        if tl is not None:
+            # a shorter timeline or a new frame rate (a video import, its undo) keeps the
+            # playhead on the timeline and on a frame of it; the slider pose stays
+            t = min(max(self.time, 0.0), tl.duration)
+            t = min(round(t * tl.fps) / tl.fps, tl.duration)
+            if t != self.time:
+                self.time = t
+                self.timeChanged.emit(t)
         self.timelineChanged.emit()
         self.poseChanged.emit()
         self.mark_dirty()

@@ -59,3 +59,18 @@ def test_import_sets_fps_and_duration_undoably_and_stays_frame_locked(window, qt
     QTest.keyClick(w, Qt.Key_Left)
     ctl.flush()
     assert ctl.lip.frame_index(ctl.time) == 48 == _timeline_frame(window)
+
+
+def test_import_with_the_playhead_past_the_videos_end_brings_it_onto_the_timeline(window, qtbot):
+    """Playhead at 4 s, then a 2.4 s video imported: the label said "5.00 / 2.40 s (f150)"."""
+    video = shared_file("video/single_face.mp4")  # 30 fps, 2.4 s
+    ctl = window.ctl
+    ctl.set_time(4.0)
+    ctl.flush()
+    assert window.file_import_video(str(video))
+    qtbot.waitUntil(lambda: not ctl.lip.busy, timeout=60000)
+    ctl.flush()
+    tl = ctl.timeline
+    assert ctl.time <= tl.duration + 1e-9
+    assert abs(ctl.time * tl.fps - round(ctl.time * tl.fps)) < 1e-6  # on a video frame
+    assert _timeline_frame(window) == round(ctl.time * tl.fps) <= 72
