@@ -289,6 +289,8 @@ class MainWindow(QMainWindow):
         c.documentChanged.connect(self._update_title)
         c.undo_stack.indexChanged.connect(self._on_undo_index)
         c.status.connect(self._clear_old_error)
+        # a new document: messages about the old one ("... undo to restore") no longer hold
+        c.meshReplaced.connect(self.messages.hide)
         self.viewport.rendered.connect(self._on_rendered)
         c.musclesChanged.connect(self._on_muscles_changed)
         c.selectionChanged.connect(self._on_selection_changed)
@@ -910,11 +912,11 @@ class MainWindow(QMainWindow):
         self._controls_box = box
 
     def _clear_old_error(self, _text: str = "") -> None:
-        """A later success clears an error shown more than a moment ago."""
+        """A later success clears a message (error or note) shown more than a moment ago."""
         import time as _time
 
         if (
-            self.messages.kind == "error"
+            self.messages.kind in ("error", "info")
             and self.messages.isVisible()
             and _time.monotonic() - getattr(self, "_error_t", 0.0) > 1.0
         ):
@@ -929,6 +931,9 @@ class MainWindow(QMainWindow):
         self.statusBar().showMessage(text, 10000)
 
     def show_info(self, text: str) -> None:
+        import time as _time
+
+        self._error_t = _time.monotonic()
         self.messages.show_message(text, "info")
 
     # ------------------------------------------------------------------ file menu

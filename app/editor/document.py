@@ -177,6 +177,8 @@ class EditorController(QObject):
         self.undo_stack.clear()
         self.overrides.clear()
         self.pending.clear()
+        self.pending_kind = None
+        self.landmark_target = None  # landmark picking belongs to the head it was started on
         self.selected = None
         self.time = 0.0
         self._timeline = project.timeline
@@ -204,6 +206,7 @@ class EditorController(QObject):
         self.timelineChanged.emit()
         self.lipChanged.emit()
         self.timeChanged.emit(self.time)
+        self.selectionChanged.emit()
         self.documentChanged.emit()
         self.mark_dirty()
 

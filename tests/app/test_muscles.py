@@ -320,3 +320,26 @@ def test_landmark_reference_picture_beside_the_landmark_being_picked(window, tmp
     assert ctl.landmark_target != first and mp.lm_ref_name == ctl.landmark_target
     mp.btn_lm_pick.setChecked(False)
     assert mp.lm_ref.isHidden()
+
+
+def test_a_new_document_drops_the_old_heads_landmark_picking_and_messages(window, qtbot):
+    """After landmark picking on an imported head, a new project on the built-in head showed
+    the landmark box with Pick still pressed (clicks set landmarks of the built-in head), and
+    the import's note ('... undo to restore') stayed although the undo stack was new."""
+    from tests.conftest import shared_file
+
+    ctl, mp = window.ctl, window.muscle_panel
+    assert window.file_import_mesh(str(shared_file("meshes/makehuman_head.obj")))
+    mp.btn_lm_pick.setChecked(True)
+    assert ctl.landmark_target is not None and mp.btn_lm_pick.isChecked()
+    window.show_info("imported.obj: ... (undo to restore)")
+    assert window.messages.isVisible()
+    ctl.undo_stack.setClean()  # nothing to ask about
+    window.file_new()
+    assert ctl.landmark_target is None and ctl.pending_kind is None
+    assert not mp.btn_lm_pick.isChecked()
+    assert not mp.lm_box.isVisibleTo(window)  # the built-in head has its landmarks
+    assert not window.messages.isVisible()
+    marks = dict(ctl.mesh.landmarks)
+    ctl.pick_vertex(10)
+    assert dict(ctl.mesh.landmarks) == marks
