@@ -25,7 +25,21 @@ __all__ = [
     "lip_features_balanced",
     "SpatialFCM",
     "neighbour_terms",
+    "median_rows",
 ]
+
+
+def median_rows(a: np.ndarray) -> np.ndarray:
+    """The exact median of each row of ``a`` ``(k, n)`` (``np.median(a, axis=1)``, same values
+    and dtype) by one ``np.partition`` of a copy: the median's own checks and wrapping cost more
+    than the partition on the few hundred values of a mouth patch."""
+    n = a.shape[1]
+    h = n // 2
+    if n % 2:
+        return np.partition(a, h, axis=1)[:, h]
+    q = np.partition(a, [h - 1, h], axis=1)
+    return (q[:, h - 1] + q[:, h]) / 2
+
 
 # sRGB -> XYZ (D65), IEC 61966-2-1.
 _M_RGB2XYZ = np.array(
@@ -120,9 +134,8 @@ def lip_features_balanced(bgr: np.ndarray, ref_mask: np.ndarray, l_weight: float
         lin_bgr = _LIN_LUT[bgr]
     lin = lin_bgr[..., ::-1]  # R G B (a view)
     # the per-channel median, gathered from the contiguous B G R array (then put in R G B order)
-    ref = np.median(lin_bgr[ref_mask] if ref_mask.any() else lin_bgr.reshape(-1, 3), axis=0)[
-        ::-1
-    ].astype(np.float64)
+    px = lin_bgr[ref_mask] if ref_mask.any() else lin_bgr.reshape(-1, 3)
+    ref = median_rows(px.T)[::-1].astype(np.float64)
     ref = np.maximum(ref, 1e-4)
     # L*a*b* of the one reference colour (the arithmetic of _lin_to_lab_luv, on scalars)
     f = _f((ref @ _M_RGB2XYZ.T) / _WHITE)

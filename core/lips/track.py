@@ -53,7 +53,7 @@ from ..errors import FileFormatError
 from ..jsonio import Reader, check_header, read_json
 from ..progress import ProgressFn, report
 from .detect import FaceDetector, YuNetDetector, default_detector
-from .fcm import SpatialFCM, lip_features_balanced
+from .fcm import SpatialFCM, lip_features_balanced, median_rows
 from .model import LipParams, fit_lip_map, inner_contour, model_contour, refine_region
 from .shape import annotate_frame
 
@@ -602,8 +602,9 @@ def _feature_scale(x: np.ndarray, ref: np.ndarray) -> np.ndarray:
     (FCMS is invariant to a common scale). The skin-referenced white balance
     (:func:`~nurbsface.core.lips.fcm.lip_features_balanced`) has already put skin at the origin.
     """
-    d = np.abs(x[:, 1:] - x[:, :-1]).reshape(-1, x.shape[-1])
-    mad = np.maximum(1.4826 / math.sqrt(2.0) * np.median(d, axis=0), SPREAD_FLOOR)
+    xc = np.ascontiguousarray(x.transpose(2, 0, 1))  # feature-major: one row a feature
+    d = np.abs(xc[:, :, 1:] - xc[:, :, :-1]).reshape(x.shape[-1], -1)
+    mad = np.maximum(1.4826 / math.sqrt(2.0) * median_rows(d), SPREAD_FLOOR)
     w = 1.0 / mad
     return (w / np.exp(np.log(w).mean())).astype(np.float32)
 
@@ -616,6 +617,24 @@ def _clip01(v: float) -> float:
 def _hue_chroma(lab_ab: np.ndarray) -> tuple[float, float]:
     a, b = float(lab_ab[0]), float(lab_ab[1])
     return math.degrees(math.atan2(b, a)), math.hypot(a, b)
+
+
+def _percentile(a: np.ndarray, q: float) -> float:
+    """``float(np.percentile(a, q))`` of a float array (its default linear interpolation, the
+    same value: the arithmetic in the array's own precision, as numpy does it) by one
+    ``np.partition`` of the two order statistics it interpolates between."""
+    v = a.ravel()
+    n = v.size
+    ft = v.dtype.type
+    idx = (n - 1) * (ft(q) / ft(100))  # the virtual index, in the array's precision
+    if idx >= n - 1:
+        return float(v.max())
+    lo = int(math.floor(idx))
+    part = np.partition(v, [lo, lo + 1])
+    x0, x1 = part[lo], part[lo + 1]
+    t = idx - ft(lo)
+    d = x1 - x0  # numpy's _lerp: from the nearer end, so t = 1 gives x1 exactly
+    return float(x1 - d * (1 - t) if t >= 0.5 else x0 + d * t)
 
 
 def _lip_columns(mask: np.ndarray):
@@ -665,7 +684,7 @@ def _mouth_ends(
     if len(cols) < 4:
         return None
     xl, xr = int(cols[0]), int(cols[-1])
-    L_slit = float(np.percentile(L[int(top.min()) : int(bot.max()) + 1, xl : xr + 1], 5))
+    L_slit = _percentile(L[int(top.min()) : int(bot.max()) + 1, xl : xr + 1], 5.0)
     if L_skin - L_slit < 4.0:
         return None
     dk = (L_skin - L) / (L_skin - L_slit)  # 0 at skin, 1 at the slit
@@ -763,7 +782,7 @@ def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2,
     ys = np.rint(yl + (yr - yl) * (xs - xl) / max(xr - xl, 1)).astype(int)
     rows = np.minimum(np.maximum(ys[None, :] + np.arange(-band, band + 1)[:, None], 0), H - 1)
     bmin = L[rows, xs[None, :]].min(axis=0)  # (W,)
-    L_slit = float(np.median(bmin[cols]))
+    L_slit = float(median_rows(bmin[None, cols])[0])
     if L_skin - L_slit < 4.0:
         return None
     thr = L_slit + 0.5 * (L_skin - L_slit)
@@ -977,17 +996,20 @@ class LipAnalyzer:
                     else (self._shift_first,)
                     + tuple(k for k in ACQUIRE_SHIFTS if k != self._shift_first)
                 )
+                lz = None
                 for k in shifts:
                     c0 = np.array(mc, dtype=np.float64) + k * mw * np.array(
                         [-math.sin(ma), math.cos(ma)]
                     )
-                    res = self._analyse(frame_bgr, _Pose(c0, mw, ma), initial=True)
-                    if res is not None:
+                    # lazy: the record (its opening fit) only if the refinement fails
+                    lz = self._analyse(frame_bgr, _Pose(c0, mw, ma), initial=True, lazy=True)
+                    if lz is not None:
                         self._shift_first = k
                         break
-                if res is not None:  # refine on a patch centred on the found mouth
-                    res2 = self._analyse(frame_bgr, res[1], initial=False)
-                    res = res2 if res2 is not None else res
+                if lz is not None:  # refine on a patch centred on the found mouth
+                    res = self._analyse(frame_bgr, lz[1], initial=False)
+                    if res is None:
+                        res = (lz[0](), lz[1])
                     d = (res[1].center - np.asarray(mc)) / box.size
                     self._prior_off = np.array([ca * d[0] + sa * d[1], -sa * d[0] + ca * d[1]])
                 if res is None:
@@ -1030,9 +1052,13 @@ class LipAnalyzer:
             self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - t0
             self.counts[stage] = self.counts.get(stage, 0) + 1
 
-    def _analyse(self, frame, pose: _Pose, initial: bool):
+    def _analyse(self, frame, pose: _Pose, initial: bool, lazy: bool = False):
         """Lips at ``pose`` in ``frame``: ``(LipFrame, next pose)`` or None (the reason is
-        recorded by :meth:`_fail`). ``initial``: right after a detection (wider tolerances)."""
+        recorded by :meth:`_fail`). ``initial``: right after a detection (wider tolerances).
+        ``lazy``: the record is returned as a function that makes it, and the opening fit (the
+        costliest stage, which the state for the next analysis does not depend on) runs only
+        when it is called: an acquisition's first analysis, whose record the refinement on
+        the same frame replaces when that succeeds."""
         with self._timed("warp"):
             patch = self._cut_patch(frame, pose, initial)
         if patch is None:
@@ -1056,10 +1082,14 @@ class LipAnalyzer:
         # corner line's angle): a rejected fit costs no opening fit
         if not self._shape_gates(fitted.fit, patch, pose, initial, region, cl, fitted.meas.w):
             return None
-        with self._timed("region"):
-            meas = self._opening(region, fitted)
         with self._timed("finish"):
-            return self._to_image(patch, pose, fitted.fit, meas, region, seg, cl, initial)
+            make, nxt = self._to_image(patch, pose, fitted.fit, region, seg, cl, initial)
+
+        def record() -> LipFrame:
+            with self._timed("region"):  # the opening fit and the record made from it
+                return make(self._opening(region, fitted))
+
+        return (record if lazy else record()), nxt
 
     def _cut_patch(self, frame, pose: _Pose, initial: bool) -> _Patch | None:
         """Stage *patch*: the rotation-normalised mouth patch (PATCH_W px per half-width),
@@ -1321,19 +1351,19 @@ class LipAnalyzer:
         patch: _Patch,
         pose: _Pose,
         fit,
-        meas,
         region: _Region,
         seg: _Segmentation,
         cl: _Clusters,
         initial: bool,
     ):
-        """Stage *to image*: the measurement in image pixels, its confidence, the state kept
-        for the next frame (prototypes, the face's skin colour, the next pose)."""
+        """Stage *to image*: the state kept for the next frame (prototypes, the face's skin
+        colour, the next pose) and the maker of the record: ``(make(meas) -> LipFrame, next
+        pose)``, ``make`` putting the measurement ``meas`` (the opening fit's) in image pixels
+        with its confidence."""
         import cv2
 
         Ainv = cv2.invertAffineTransform(patch.A)
         c_img = Ainv @ np.array([fit.center[0], fit.center[1], 1.0])
-        m_img = Ainv @ np.array([meas.center[0], meas.center[1], 1.0])
         ang = pose.angle + fit.angle
         k = 1.0 / patch.S
         w_img = fit.w * k
@@ -1349,24 +1379,28 @@ class LipAnalyzer:
         support = _clip01((float(cl.p[region.mask].mean()) - 0.5) / 0.5)
         conf = support * _clip01((cl.sep - SEP_MIN) / 10.0)
         conf = _clip01(conf * (1.0 if LIP_SHARE[0] < frac < LIP_SHARE[1] else 0.5))
-        rec = LipFrame(
-            frame=0,
-            time=0.0,
-            found=True,
-            w=meas.w * k,
-            h1=meas.h1 * k,
-            h2=meas.h2 * k,
-            x_off=meas.x_off * k,
-            delta=meas.delta,
-            skew=meas.skew,
-            angle_deg=math.degrees(ang),
-            center=(float(m_img[0]), float(m_img[1])),
-            gap=meas.gap * k,
-            confidence=conf,
-            h1_mid=meas.h1_mid * k,
-            gap_center=meas.gap_center * k,
-            inner_w=meas.inner_w * k,
-        )
+
+        def make(meas) -> LipFrame:
+            m_img = Ainv @ np.array([meas.center[0], meas.center[1], 1.0])
+            return LipFrame(
+                frame=0,
+                time=0.0,
+                found=True,
+                w=meas.w * k,
+                h1=meas.h1 * k,
+                h2=meas.h2 * k,
+                x_off=meas.x_off * k,
+                delta=meas.delta,
+                skew=meas.skew,
+                angle_deg=math.degrees(ang),
+                center=(float(m_img[0]), float(m_img[1])),
+                gap=meas.gap * k,
+                confidence=conf,
+                h1_mid=meas.h1_mid * k,
+                gap_center=meas.gap_center * k,
+                inner_w=meas.inner_w * k,
+            )
+
         self._proto = seg.v
         if self._skin_ab is None or initial:
             self._skin_ab = cl.skin_ab.copy()
@@ -1383,7 +1417,7 @@ class LipAnalyzer:
             w_next = float(min(max(w_img, pose.w / SCALE_STEP), pose.w * SCALE_STEP))
         if self._face_w is not None:
             w_next = float(min(max(w_next, VERIFY_W[0] * self._face_w), VERIFY_W[1] * self._face_w))
-        return rec, _Pose(np.array([c_img[0], c_img[1]]), w_next, ang)
+        return make, _Pose(np.array([c_img[0], c_img[1]]), w_next, ang)
 
     def _attach_contours(self, rec: LipFrame) -> None:
         assert rec.angle_deg is not None  # a found frame (its parameters are set)
