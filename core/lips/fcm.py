@@ -31,14 +31,15 @@ __all__ = [
 
 def median_rows(a: np.ndarray) -> np.ndarray:
     """The exact median of each row of ``a`` ``(k, n)`` (``np.median(a, axis=1)``, same values
-    and dtype) by one ``np.partition`` of a copy: the median's own checks and wrapping cost more
-    than the partition on the few hundred values of a mouth patch."""
+    and dtype) by one single-index ``np.partition`` of a copy: for an even ``n`` the lower middle
+    value is the largest of those the partition put below the upper one (a partition at two
+    indices, as ``np.median`` does, costs about six times one on a mouth patch's values)."""
     n = a.shape[1]
     h = n // 2
+    q = np.partition(a, h, axis=1)
     if n % 2:
-        return np.partition(a, h, axis=1)[:, h]
-    q = np.partition(a, [h - 1, h], axis=1)
-    return (q[:, h - 1] + q[:, h]) / 2
+        return q[:, h]
+    return (q[:, :h].max(axis=1) + q[:, h]) / 2
 
 
 # sRGB -> XYZ (D65), IEC 61966-2-1.

@@ -621,8 +621,8 @@ def _hue_chroma(lab_ab: np.ndarray) -> tuple[float, float]:
 
 def _percentile(a: np.ndarray, q: float) -> float:
     """``float(np.percentile(a, q))`` of a float array (its default linear interpolation, the
-    same value: the arithmetic in the array's own precision, as numpy does it) by one
-    ``np.partition`` of the two order statistics it interpolates between."""
+    same value: the arithmetic in the array's own precision, as numpy does it) from one
+    single-index ``np.partition`` (the two order statistics it interpolates between)."""
     v = a.ravel()
     n = v.size
     ft = v.dtype.type
@@ -630,8 +630,8 @@ def _percentile(a: np.ndarray, q: float) -> float:
     if idx >= n - 1:
         return float(v.max())
     lo = int(math.floor(idx))
-    part = np.partition(v, [lo, lo + 1])
-    x0, x1 = part[lo], part[lo + 1]
+    part = np.partition(v, lo + 1)  # one index: the lo-th value is the largest below it
+    x0, x1 = part[: lo + 1].max(), part[lo + 1]
     t = idx - ft(lo)
     d = x1 - x0  # numpy's _lerp: from the nearer end, so t = 1 gives x1 exactly
     return float(x1 - d * (1 - t) if t >= 0.5 else x0 + d * t)
