@@ -99,6 +99,13 @@ class MainWindow(QMainWindow):
         self._build_menus()
         self._build_toolbar()
         self.perf_label = QLabel("")
+        # fixed size: its text changes with every render (see TimelinePanel.time_label)
+        fm = self.perf_label.fontMetrics()
+        self.perf_label.setFixedSize(
+            fm.horizontalAdvance("deform 0000.0 ms · render 0000.0 ms") + 8,
+            fm.height() + 4,
+        )
+        self.perf_label.setAlignment(Qt.AlignRight | Qt.AlignVCenter)
         self.statusBar().addPermanentWidget(self.perf_label)
         self._connect()
         self.fit_to_screen()

@@ -9,7 +9,7 @@ view) fed with the same vertices as the main viewport.
 from __future__ import annotations
 
 import numpy as np
-from PySide6.QtCore import QPointF, QRectF, Qt, Signal
+from PySide6.QtCore import QEvent, QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QColor, QImage, QPainter, QPen, QPolygonF
 from PySide6.QtWidgets import (
     QCheckBox,
@@ -238,6 +238,29 @@ class ParamPlot(QWidget):
         self._scrub(ev)
 
 
+class _LabelStrip(QWidget):
+    """A fixed-height strip (two lines) holding one label outside any layout, so that a new
+    text never asks the window for a new layout; shown and hidden with its label."""
+
+    def __init__(self, label: QLabel, lines: int = 2):
+        super().__init__()
+        self.label = label
+        label.setParent(self)
+        self.setFixedHeight(lines * label.fontMetrics().lineSpacing() + 4)
+        self.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Fixed)
+        label.installEventFilter(self)
+
+    def eventFilter(self, obj, ev):  # noqa: N802 - Qt API
+        t = ev.type()
+        if obj is self.label and t in (QEvent.ShowToParent, QEvent.HideToParent):
+            self.setVisible(t == QEvent.ShowToParent)
+        return False
+
+    def resizeEvent(self, ev) -> None:  # noqa: N802
+        self.label.setGeometry(self.rect())
+        super().resizeEvent(ev)
+
+
 class LipReviewPanel(QWidget):
     importRequested = Signal()
     cancelRequested = Signal()
@@ -297,20 +320,17 @@ class LipReviewPanel(QWidget):
         self.split.addWidget(self.head_view)
         self.split.setSizes([560, 400])
         lay.addWidget(self.split, 3)
+        # the per-frame texts must never lay the window out again: a width set by the text
+        # grew the dock on every scrub (both 3D views were resized and rendered twice), and a
+        # label in a layout asks the whole window for a new layout at each text (every
+        # playback frame): each label lives in a fixed-height strip, outside any layout
         self.live_label = QLabel("")
-        self.live_label.setTextFormat(Qt.RichText)
-        self.live_label.hide()
-        lay.addWidget(self.live_label)
         self.fidelity = QLabel("")
-        self.fidelity.setTextFormat(Qt.RichText)
-        # the per-frame text must never resize the panel: a width set by its text grew the dock
-        # on every scrub, so both 3D views were resized and rendered a second time
         for label in (self.live_label, self.fidelity):
+            label.setTextFormat(Qt.RichText)
             label.setWordWrap(True)
-            label.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Fixed)
-        for label in (self.live_label, self.fidelity):
-            label.setFixedHeight(2 * label.fontMetrics().lineSpacing() + 4)
-        lay.addWidget(self.fidelity)
+            lay.addWidget(_LabelStrip(label))
+        self.live_label.hide()
         self.plot = ParamPlot()
         lay.addWidget(self.plot, 1)
         self.btn_import.clicked.connect(self.importRequested)

@@ -53,7 +53,13 @@ class TimelinePanel(QWidget):
         for b in (self.btn_start, self.btn_prev, self.btn_play, self.btn_next):
             bar.addWidget(b)
         self.time_label = QLabel("0.00 s")
-        self.time_label.setMinimumWidth(96)
+        # a fixed size: a label whose size can change asks its window to lay out again at each
+        # new text (every playback frame relaid and repainted the whole main window)
+        fm = self.time_label.fontMetrics()
+        self.time_label.setFixedSize(
+            fm.horizontalAdvance("000.00 / 000.00 s  (f00000)") + 6,
+            self.time_label.sizeHint().height(),
+        )
         bar.addWidget(self.time_label)
         bar.addSpacing(12)
         self.btn_key = QPushButton("\u25c6 Key pose")

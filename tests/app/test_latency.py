@@ -191,3 +191,35 @@ def test_the_playhead_at_the_end_shows_the_videos_last_frame(window, qtbot):
     _settle(qtbot, window)
     assert window.lip_frame_shown == n - 1
     assert window.lip_panel.video_view.image is not None
+
+
+def test_playback_frames_do_not_lay_the_window_out_again(window, qtbot):
+    """The per-frame texts (the time, the fidelity, the render read-out) have fixed sizes: a
+    label whose size could change asked the whole window for a new layout every frame."""
+    from PySide6.QtCore import QEvent, QObject
+    from PySide6.QtWidgets import QApplication, QDockWidget, QMainWindow
+
+    _import(window, qtbot)
+    ctl = window.ctl
+    seen = []
+
+    class Count(QObject):
+        def eventFilter(self, obj, ev):  # noqa: N802
+            if ev.type() == QEvent.LayoutRequest and isinstance(obj, (QMainWindow, QDockWidget)):
+                seen.append(type(obj).__name__)
+            return False
+
+    ctl.play()
+    ctl._play_timer.stop()
+    _settle(qtbot, window)
+    f = Count()
+    QApplication.instance().installEventFilter(f)
+    try:
+        for i in range(1, 11):
+            ctl.set_time(i / ctl.timeline.fps)
+            _settle(qtbot, window)
+    finally:
+        QApplication.instance().removeEventFilter(f)
+        ctl.pause()
+    assert window.lip_frame_shown == 10
+    assert len(seen) <= 1, seen
