@@ -32,7 +32,9 @@ def run_editor(project_path: str | None = None) -> int:
     win = create_window(project_path)
     win.show()
     _quit_on_signals(app, win)
-    return int(app.exec())
+    code = int(app.exec())
+    win.shutdown()  # VTK closed (and its threads joined) before the interpreter tears down
+    return code
 
 
 def _quit_on_signals(app, win) -> None:
@@ -48,6 +50,7 @@ def _quit_on_signals(app, win) -> None:
             win.ctl.autosave()
         finally:
             win.ask_on_close = False
+            win.close()
             app.quit()
 
     for sig in (signal.SIGTERM, signal.SIGINT):

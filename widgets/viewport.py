@@ -956,6 +956,10 @@ class Viewport(QWidget):
             return
         self._closed = True
         self._timer.stop()
+        job = getattr(self, "_lod_job", None)
+        if job is not None:  # VTK still decimating in the background: let it finish first
+            job[1].join(30)
+            self._lod_job = None
         try:
             self.plotter.removeEventFilter(self._filter)
             self.plotter.close()

@@ -59,7 +59,8 @@ def test_opening_a_missing_project_from_the_command_line_keeps_the_editor(
 
 def test_sigterm_ends_the_editor():
     """SIGTERM (and Ctrl+C) end the running editor: the CLI's handler raised an exception that
-    Qt printed and swallowed inside a callback, and the editor kept running."""
+    Qt printed and swallowed inside a callback, and the editor kept running. Sent early, while
+    the coarse heads are still decimated in the background (quitting then crashed in VTK)."""
     import subprocess
     import sys
 
@@ -68,7 +69,7 @@ def test_sigterm_ends_the_editor():
         "from PySide6.QtCore import QTimer\n"
         "from PySide6.QtWidgets import QApplication\n"
         "app = QApplication([])\n"
-        "QTimer.singleShot(1500, lambda: os.kill(os.getpid(), signal.SIGTERM))\n"
+        "QTimer.singleShot(300, lambda: os.kill(os.getpid(), signal.SIGTERM))\n"
         "from nurbsface.app.main import run_editor\n"
         "raise SystemExit(run_editor(None))\n"
     )
