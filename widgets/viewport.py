@@ -137,8 +137,11 @@ def coarse_faces(
     keep: float,
     keep_small: float,
     min_faces: int,
-) -> np.ndarray:
-    """(k, 3) triangles over vertex indices of ``rest``: the coarse head of a level of detail.
+    return_groups: bool = False,
+):
+    """(k, 3) triangles over vertex indices of ``rest``: the coarse head of a level of detail
+    (``return_groups``: and (k,) the index into ``groups`` each triangle comes from, or
+    ``len(groups)`` for the faces of no group).
 
     Each face group (skin, eyes, teeth, ...) is simplified on its own, so that an eyelid and the
     eyeball under it never merge; groups under ``min_faces`` are kept whole, the others keep
@@ -158,9 +161,10 @@ def coarse_faces(
     groups = list(groups)
     if not groups or not covered.all():
         groups.append(np.flatnonzero(~covered))
-    parts = []
-    for g in groups:
+    parts, labels = [], []
+    for gi, g in enumerate(groups):
         gf = faces_all[g]
+        labels.append(gi)
         if len(gf) < min_faces:
             parts.append(gf)
             continue
@@ -180,13 +184,15 @@ def coarse_faces(
         _, j = cKDTree(rest[gv]).query(np.asarray(dec.points))
         parts.append(gv[j][tri])
     f = np.concatenate(parts)
-    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])]
+    lab = np.concatenate([np.full(len(p), gi, np.int64) for gi, p in zip(labels, parts)])
+    ok = (f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 0] != f[:, 2])
+    f, lab = f[ok], lab[ok]
     # wind every coarse triangle like the surface under it
     vn = FastNormals(faces_all, len(rest))(rest)
     fn = np.cross(rest[f[:, 1]] - rest[f[:, 0]], rest[f[:, 2]] - rest[f[:, 0]])
     flip = np.einsum("ij,ij->i", fn, vn[f].sum(axis=1)) < 0
     f[flip] = f[flip][:, ::-1]
-    return f
+    return (f, lab) if return_groups else f
 
 
 def _fill_overlay_poly(target, group: list, lines: bool) -> None:
@@ -314,6 +320,7 @@ class Viewport(QWidget):
         self._lod = None  # (poly, actor, vertex idx (k,), FastNormals) of the coarse head
         self._lod_on = False
         self._full_pending: np.ndarray | None = None  # vertices the full head has not shown yet
+        self.lod_shared_normals = 0  # coarse-head updates that took another view's normals
 
     # ------------------------------------------------------------------ scene
     def set_mesh(
@@ -330,8 +337,9 @@ class Viewport(QWidget):
                 self._full_vertices = full
                 vertices = full[self._used]
         self.mesh = mesh
-        if self._lod is not None:
-            self.plotter.remove_actor(self._lod[1], render=False)
+        for _piece, actor, _sub in self._lod_pieces:
+            self.plotter.remove_actor(actor, render=False)
+        self._lod_pieces = []
         self._lod, self._lod_on, self._full_pending = None, False, None
         self._lod_job = None
         self.head = self._render_mod.add_head(self.plotter, mesh, vertices)
@@ -369,7 +377,7 @@ class Viewport(QWidget):
             # level of detail while dragging / playing: only the coarse head follows; the full
             # one catches up when set_lod(False) ends the interaction
             self._full_pending = np.array(vertices, dtype=float, copy=True)
-            poly, _actor, idx, normals = self._lod
+            poly, _actor, idx, fast = self._lod
             # straight into the VTK arrays (pyvista's attribute access cost ~1 ms a frame)
             from vtkmodules.util.numpy_support import vtk_to_numpy
 
@@ -377,15 +385,18 @@ class Viewport(QWidget):
             pv_ = vtk_to_numpy(pts)
             np.take(self._full_pending, idx, axis=0, out=pv_)
             pts.Modified()
-            nrm = normals(pv_)
             arr = poly.GetPointData().GetArray("Normals")
-            if arr is not None and arr.GetNumberOfTuples() == len(nrm):
-                view = vtk_to_numpy(arr)
-                view[:] = nrm
-                arr.Modified()
+            view = vtk_to_numpy(arr)
+            if normals is not None and np.shape(normals) == np.shape(vertices):
+                # the full head's normals at the coarse head's vertices (another view computed
+                # them): no second pass, and the shading of the full head
+                np.take(np.asarray(normals, dtype=view.dtype), idx, axis=0, out=view)
+                self.lod_shared_normals += 1
             else:
-                poly.point_data["Normals"] = nrm
+                view[:] = fast(pv_)
+            arr.Modified()
             poly.Modified()
+            self._lod_push()
         else:
             self._full_pending = None
             self.head.poly.points[:] = vertices
@@ -450,16 +461,17 @@ class Viewport(QWidget):
                 log.exception("cannot build the coarse head")
                 return
         self._lod_on = on
-        poly, actor, idx, _n = self._lod
+        poly, actor, idx, fast = self._lod
         if on:
             poly.points[:] = self._drawn_vertices[idx]
             poly.point_data["rgb"][:] = np.asarray(self.head.poly.point_data["rgb"])[idx]
+            poly.point_data["Normals"][:] = fast(np.asarray(poly.points))
             poly.Modified()
+            self._lod_push(rgb=True)
         elif self._full_pending is not None:
             pending, self._full_pending = self._full_pending, None
             self.set_vertices(pending, render=False)
-        actor.SetVisibility(on)
-        self.head.actor.SetVisibility(not on)
+        self._lod_visible(on)
         self.request_render()
 
     @property
@@ -488,6 +500,14 @@ class Viewport(QWidget):
     #: wait ~1 s for it; False: on first use (the GUI tests, where most windows never play)
     PREBUILD_LOD = True
 
+    def _lod_groups(self, mesh) -> tuple[list, list]:
+        """(face index arrays, their material kinds) of ``mesh``'s groups, for coarse_faces."""
+        from nurbsface.core.render import group_material
+
+        named = [(n, np.array(g, dtype=np.int64)) for n, g in (mesh.groups or {}).items()]
+        named = [(n, g) for n, g in named if len(g)]
+        return [g for _, g in named], [group_material(n) for n, _ in named]
+
     def _start_lod_faces(self) -> None:
         import threading
 
@@ -495,12 +515,12 @@ class Viewport(QWidget):
         box: dict = {}
         rest = np.array(mesh.vertices, dtype=float)
         faces = np.array(mesh.faces, dtype=np.int64)
-        groups = [np.array(g, dtype=np.int64) for g in (mesh.groups or {}).values() if len(g)]
+        groups, _kinds = self._lod_groups(mesh)
         params = (self.LOD_KEEP, self.LOD_KEEP_SMALL, self.LOD_MIN_FACES)
 
         def work():
             try:
-                box["faces"] = coarse_faces(rest, faces, groups, *params)
+                box["faces"] = coarse_faces(rest, faces, groups, *params, return_groups=True)
             except Exception as exc:  # noqa: BLE001 - reported when the LOD is needed
                 box["error"] = exc
 
@@ -509,58 +529,112 @@ class Viewport(QWidget):
         t.start()
 
     def _build_lod(self) -> None:
-        import pyvista as pv
+        """The coarse head: ``self._lod`` = (PolyData of all its triangles and points: what the
+        pieces are copied from, never drawn itself; the skin's actor; its vertex indices into
+        the drawn mesh; its FastNormals), and ``self._lod_pieces``: one actor per material
+        (skin, teeth, gums, tongue, eyes), with the full head's materials, so that the coarse
+        head looks like the full one and replaces all of its actors (the full teeth and eyes
+        stayed drawn under the coarse ones, frozen at the pose the coarse head started from)."""
+        import vtk
 
+        r = self._render_mod
+        groups, kinds = self._lod_groups(self.mesh)
         job = getattr(self, "_lod_job", None)
         if job is not None and job[0] is self.mesh:
             job[1].join()
             if "error" in job[2]:
                 raise job[2]["error"]
-            f = job[2]["faces"]
+            f, lab = job[2]["faces"]
         else:
-            f = coarse_faces(
+            f, lab = coarse_faces(
                 np.asarray(self.mesh.vertices, dtype=float),
                 np.asarray(self.mesh.faces, dtype=np.int64),
-                [
-                    np.asarray(g, dtype=np.int64)
-                    for g in (self.mesh.groups or {}).values()
-                    if len(g)
-                ],
+                groups,
                 self.LOD_KEEP,
                 self.LOD_KEEP_SMALL,
                 self.LOD_MIN_FACES,
+                return_groups=True,
             )
         self._lod_job = None
+        kinds = [*kinds, "skin"]  # the faces of no group (coarse_faces' last label)
         used, inv = np.unique(f.ravel(), return_inverse=True)
         faces = inv.reshape(-1, 3)
-        poly = self._render_mod.polydata(self._drawn_vertices[used], faces)
-        poly.point_data["rgb"] = np.asarray(self.head.poly.point_data["rgb"])[used]
+        poly = r.polydata(self._drawn_vertices[used], faces)
+        rgb = np.asarray(self.head.poly.point_data["rgb"])[used]
+        poly.point_data["rgb"] = rgb
         normals = FastNormals(faces, len(used))
-        poly.point_data["Normals"] = normals(np.asarray(poly.points))
-        poly.point_data.active_normals_name = "Normals"
-        actor = self.plotter.add_mesh(
-            poly,
-            scalars="rgb",
-            rgb=True,
-            smooth_shading=True,
-            specular=0.15,
-            specular_power=12,
-            ambient=0.12,
-            diffuse=0.85,
-            show_scalar_bar=False,
-            name="head_lod",
-            pickable=False,
-            reset_camera=False,
-            render=False,
-        )
-        actor.GetProperty().SetBackfaceCulling(self.BACKFACE_CULLING)
-        actor.SetVisibility(False)
-        mapper_poly = (
-            pv.wrap(actor.GetMapper().GetInput())
-            if actor.GetMapper().GetInput() is not None
-            else poly
-        )
-        self._lod = (mapper_poly, actor, used, normals)
+        nrm = normals(np.asarray(poly.points))
+        poly.point_data["Normals"] = nrm
+        face_kind = np.array([kinds[i] for i in lab]) if len(lab) else np.array([], str)
+        pieces = []
+        main = None
+        for kind in r.MATERIALS:
+            fidx = np.flatnonzero(face_kind == kind)
+            if not len(fidx):
+                continue
+            sub, sinv = np.unique(faces[fidx].ravel(), return_inverse=True)
+            piece = r.polydata(np.asarray(poly.points)[sub], sinv.reshape(-1, 3))
+            piece.point_data["rgb"] = rgb[sub]
+            piece.point_data["Normals"] = nrm[sub]
+            piece.point_data.active_normals_name = "Normals"
+            mapper = vtk.vtkPolyDataMapper()
+            mapper.SetInputData(piece)
+            mapper.SetScalarModeToUsePointFieldData()
+            mapper.SelectColorArray("rgb")
+            mapper.SetColorModeToDirectScalars()
+            mapper.ScalarVisibilityOn()
+            actor = vtk.vtkActor()
+            actor.SetMapper(mapper)
+            r._set_material(actor.GetProperty(), kind)
+            actor.GetProperty().SetBackfaceCulling(self.BACKFACE_CULLING)
+            actor.PickableOff()
+            actor.SetVisibility(False)
+            self.plotter.add_actor(
+                actor,
+                name="head_lod" if kind == "skin" else f"head_lod_{kind}",
+                reset_camera=False,
+                render=False,
+            )
+            pieces.append((piece, actor, sub))
+            if kind == "skin" or main is None:
+                main = actor
+        self._lod_pieces = pieces
+        self._lod = (poly, main, used, normals)
+
+    _lod_pieces: list = []
+
+    def _lod_push(self, points: bool = True, normals: bool = True, rgb: bool = False) -> None:
+        """Copy the coarse head's points / normals / colours (``self._lod[0]``) into the
+        material pieces it draws, in place in their VTK arrays."""
+        from vtkmodules.util.numpy_support import vtk_to_numpy
+
+        poly = self._lod[0]
+        pd = poly.GetPointData()
+        src = []
+        if points:
+            src.append(("points", vtk_to_numpy(poly.GetPoints().GetData())))
+        if normals:
+            src.append(("Normals", vtk_to_numpy(pd.GetArray("Normals"))))
+        if rgb:
+            src.append(("rgb", vtk_to_numpy(pd.GetArray("rgb"))))
+        for piece, _actor, sub in self._lod_pieces:
+            ppd = piece.GetPointData()
+            for key, arr in src:
+                target = piece.GetPoints().GetData() if key == "points" else ppd.GetArray(key)
+                view = vtk_to_numpy(target)
+                if view.dtype == arr.dtype and view.shape == (len(sub), arr.shape[1]):
+                    np.take(arr, sub, axis=0, out=view)
+                else:
+                    view[:] = arr[sub]
+                target.Modified()
+            piece.Modified()
+
+    def _lod_visible(self, on: bool) -> None:
+        for _piece, actor, _sub in self._lod_pieces:
+            actor.SetVisibility(on)
+        self.head.actor.SetVisibility(not on)
+        for a in (self.head.parts or {}).values():
+            a.SetVisibility(not on)
 
     def _update_normals(self) -> None:
         """Point normals for smooth shading, in place (FastNormals; core.render.update_normals
@@ -629,6 +703,7 @@ class Viewport(QWidget):
         if self._lod is not None:
             self._lod[0].point_data["rgb"][:] = np.asarray(rgb)[self._lod[2]]
             self._lod[0].Modified()
+            self._lod_push(points=False, normals=False, rgb=True)
         self.request_render()
 
     def set_overlay(

@@ -21,7 +21,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from PySide6.QtCore import QObject, QTimer, Signal
+from PySide6.QtCore import QObject, Qt, QTimer, Signal
 
 from nurbsface.core.errors import NurbsfaceError
 
@@ -97,6 +97,9 @@ class EditorController(QObject):
         self.playing = False
         self._play_timer = QTimer(self)
         self._play_timer.setObjectName("playback")
+        # a coarse timer (Qt's default) may fire up to 5% late: a 33 ms period played a 30 fps
+        # video at ~27 frames a second although each frame took less than its period
+        self._play_timer.setTimerType(Qt.PreciseTimer)
         self._play_timer.timeout.connect(self._tick)
         self._play_t0 = 0.0
         self._play_wall0 = 0.0

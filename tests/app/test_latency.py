@@ -223,3 +223,37 @@ def test_playback_frames_do_not_lay_the_window_out_again(window, qtbot):
         ctl.pause()
     assert window.lip_frame_shown == 10
     assert len(seen) <= 1, seen
+
+
+def test_the_coarse_head_replaces_every_material_and_takes_the_main_views_normals(window, qtbot):
+    """The review panel's small view shows the coarse head: it draws every material itself
+    (the full teeth and eyes stayed drawn under it, frozen at an old pose) and, when the main
+    view shows the same vertices at full detail, takes its normals instead of a second pass."""
+    _import(window, qtbot)
+    ctl, vp, hv = window.ctl, window.viewport, window.lip_panel.head_view
+    assert hv.lod_active and not vp.lod_active
+    kinds = {
+        n for n, a in hv.plotter.actors.items() if n.startswith("head_lod") and a.GetVisibility()
+    }
+    assert {"head_lod", "head_lod_teeth", "head_lod_eyes"} <= kinds
+    full = [hv.head.actor, *hv.head.parts.values()]
+    assert not any(a.GetVisibility() for a in full)
+    shared = hv.lod_shared_normals
+    ctl.apply_expression("surprise")
+    _settle(qtbot, window)
+    assert hv.lod_shared_normals == shared + 1
+    poly, _actor, idx, _n = hv._lod
+    want = vp.normals_for(ctl.vertices)[hv._used][idx]
+    np.testing.assert_allclose(np.asarray(poly.point_data["Normals"]), want, atol=1e-6)
+    for piece, _a, sub in hv._lod_pieces:  # every piece follows the new vertices
+        np.testing.assert_allclose(np.asarray(piece.points), ctl.vertices[hv._used][idx][sub])
+    # playing: the main view is coarse too (no full normals to share); the panel's own
+    ctl.play()
+    ctl._play_timer.stop()
+    ctl.set_time(0.5)
+    _settle(qtbot, window)
+    assert hv.lod_shared_normals == shared + 1
+    np.testing.assert_allclose(
+        np.asarray(poly.point_data["Normals"]), _n(np.asarray(poly.points)), atol=1e-5
+    )
+    ctl.pause()
