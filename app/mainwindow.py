@@ -357,6 +357,7 @@ class MainWindow(QMainWindow):
         lp.bakeRequested.connect(g(c.lip.bake))
         lp.enableToggled.connect(g(c.lip.set_enabled))
         lp.plot.scrubbed.connect(g(self._scrub_frame))
+        lp.plot.dragging.connect(g(self._scrub_dragging))
         lp.liveRequested.connect(g(self._live_clicked))
         lp.zoomToggled.connect(g(lambda _on: self._update_lip_frame()))
         self.live.started.connect(lambda: lp.set_live(True))
@@ -493,6 +494,17 @@ class MainWindow(QMainWindow):
         c = (lo + hi) / 2
         half = max(hi[0] - lo[0], 1.0) * 1.1  # the mouth about half the width of the view
         return QRectF(c[0] - half, c[1] - half * 0.6, 2 * half, 1.2 * half), caption
+
+    def _scrub_dragging(self, on: bool) -> None:
+        """A drag across the lip plot shows the coarse head in the main view (each frame of the
+        drag costs a fraction of a full render); its release brings back the full head, and
+        the panel's coarse head takes the full head's normals again."""
+        self.viewport.set_lod(on or self.ctl.playing)
+        v = self.ctl.vertices
+        if not on and v is not None and self.lip_panel_shown():
+            n = self.viewport.normals_for(v)
+            if n is not None:
+                self.lip_panel.head_view.set_vertices(v, normals=n)
 
     def _scrub_frame(self, i: int) -> None:
         lip = self.ctl.lip

@@ -297,6 +297,64 @@ def main() -> int:
                     )
                 )
             report("lip-review scrub", xs)
+            # where a scrub's time goes: each view's own render (a profile's per-call Render
+            # time is the mean of the big main view's and the small panel's)
+            split = {"main": [], "panel": []}
+            take_main = split["main"].append
+            take_panel = split["panel"].append
+            vp.rendered.connect(take_main)
+            hv.rendered.connect(take_panel)
+            for i in range(max(5, n // 2)):
+                f = (7 + 13 * i) % max(nf - 1, 1)
+                timed(
+                    lambda f=f: QTest.mouseClick(
+                        plot, Qt.LeftButton, Qt.NoModifier, QPoint(round(plot._x(f)), 20)
+                    )
+                )
+            vp.rendered.disconnect(take_main)
+            hv.rendered.disconnect(take_panel)
+            mm, pm = med(split["main"]), med(split["panel"])
+            print(
+                f"{'  of which renders':28s} main view {mm:5.1f} ms ({mm / base:4.2f}x, "
+                f"{vp.width()}x{vp.height()} px, "
+                f"{'coarse' if vp.lod_active else 'full'} head), review panel {pm:5.1f} ms "
+                f"({pm / base:4.2f}x, {hv.width()}x{hv.height()} px, "
+                f"{'coarse' if hv.lod_active else 'full'} head)"
+            )
+            # a drag across the plot (button held): each move is one update of both views,
+            # the main view's coarse head meanwhile; the release brings back its full head
+            from PySide6.QtCore import QEvent, QPointF
+            from PySide6.QtGui import QMouseEvent
+
+            def move(x):
+                p = QPointF(x, plot.height() // 2)
+                ev = QMouseEvent(
+                    QEvent.MouseMove,
+                    p,
+                    plot.mapToGlobal(p),
+                    Qt.NoButton,
+                    Qt.LeftButton,
+                    Qt.NoModifier,
+                )
+                QApplication.sendEvent(plot, ev)
+
+            y = plot.height() // 2
+            QTest.mousePress(plot, Qt.LeftButton, Qt.NoModifier, QPoint(round(plot._x(2)), y))
+            settle()
+            xs = []
+            for i in range(n):
+                f = 3 + (i * 5) % max(nf - 4, 1)
+                xs.append(timed_pair("lip-review scrub drag", lambda f=f: move(round(plot._x(f)))))
+            report("lip-review scrub drag", xs)
+            xs = [
+                timed_pair(
+                    "  its release (full head)",
+                    lambda: QTest.mouseRelease(
+                        plot, Qt.LeftButton, Qt.NoModifier, QPoint(round(plot._x(nf // 2)), y)
+                    ),
+                )
+            ]
+            report("  its release (full head)", xs)
             vfps = float(ctl.lip.track.fps)
             ctl.set_duration(max(ctl.timeline.duration, nf / vfps))
             profiling[0] = args.profile == "playback"

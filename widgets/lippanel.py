@@ -112,9 +112,12 @@ class ImageView(QWidget):
 
 class ParamPlot(QWidget):
     """Normalised lip parameters over frames: video (solid) and 3D head (dashed), playhead line.
-    A click or drag scrubs (``scrubbed(frame)``)."""
+    A click or drag scrubs (``scrubbed(frame)``); ``dragging(True)`` at the first move with the
+    button held, ``dragging(False)`` at its release (a click alone emits neither)."""
 
     scrubbed = Signal(int)
+    dragging = Signal(bool)
+    _drag = False
 
     def __init__(self, parent=None):
         super().__init__(parent)
@@ -235,7 +238,15 @@ class ParamPlot(QWidget):
         self._scrub(ev)
 
     def mouseMoveEvent(self, ev) -> None:  # noqa: N802
+        if ev.buttons() & Qt.LeftButton and not self._drag:
+            self._drag = True
+            self.dragging.emit(True)
         self._scrub(ev)
+
+    def mouseReleaseEvent(self, ev) -> None:  # noqa: N802
+        if self._drag:
+            self._drag = False
+            self.dragging.emit(False)
 
 
 class _LabelStrip(QWidget):
