@@ -238,10 +238,10 @@ class ParamPlot(QWidget):
         self._scrub(ev)
 
     def mouseMoveEvent(self, ev) -> None:  # noqa: N802
+        self._scrub(ev)  # first: the switch to a drag renders with the new frame, once
         if ev.buttons() & Qt.LeftButton and not self._drag:
             self._drag = True
             self.dragging.emit(True)
-        self._scrub(ev)
 
     def mouseReleaseEvent(self, ev) -> None:  # noqa: N802
         if self._drag:

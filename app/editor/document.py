@@ -103,6 +103,7 @@ class EditorController(QObject):
         self._play_timer.timeout.connect(self._tick)
         self._play_t0 = 0.0
         self._play_wall0 = 0.0
+        self._play_frame = 0
 
     # ------------------------------------------------------------------ document
     @property
@@ -587,7 +588,11 @@ class EditorController(QObject):
         self.playing = True
         self._play_t0 = self.time
         self._play_wall0 = time.perf_counter()
-        self._play_timer.start(max(1, int(1000 / self.timeline.fps)))
+        self._play_frame = 0
+        # ticks at twice the frame rate; a frame is shown when the wall clock enters it (see
+        # _tick): a frame's work that overran its period delays the next frame by less than
+        # half a period instead of dropping it
+        self._play_timer.start(max(1, int(500 / self.timeline.fps)))
         self.playStateChanged.emit(True)
 
     def pause(self) -> None:
@@ -599,12 +604,19 @@ class EditorController(QObject):
 
     def _tick(self) -> None:
         try:
-            t = self._play_t0 + (time.perf_counter() - self._play_wall0)
-            if t >= self.timeline.duration:
+            elapsed = time.perf_counter() - self._play_wall0
+            if self._play_t0 + elapsed >= self.timeline.duration:
                 self.set_time(self.timeline.duration)
                 self.pause()
                 return
-            self.set_time(t)
+            # the playhead steps frame by frame (from where play started) at the wall clock's
+            # pace: the frame the clock is in, once; frames whose time passed while an earlier
+            # one was drawn are dropped
+            k = int(elapsed * self.timeline.fps + 1e-9)
+            if k == self._play_frame:
+                return
+            self._play_frame = k
+            self.set_time(self._play_t0 + k / self.timeline.fps)
         except Exception:  # noqa: BLE001
             log.exception("playback tick failed")
             self.pause()

@@ -257,3 +257,63 @@ def test_the_coarse_head_replaces_every_material_and_takes_the_main_views_normal
         np.asarray(poly.point_data["Normals"]), _n(np.asarray(poly.points)), atol=1e-5
     )
     ctl.pause()
+
+
+def test_a_drag_across_the_lip_plot_shows_the_coarse_head_until_its_release(window, qtbot):
+    from PySide6.QtCore import QEvent, QPointF
+    from PySide6.QtGui import QMouseEvent
+    from PySide6.QtWidgets import QApplication
+
+    _import(window, qtbot)
+    ctl, lp = window.ctl, window.lip_panel
+    vp, hv, plot = window.viewport, lp.head_view, lp.plot
+    y = plot.height() // 2
+    qtbot.mousePress(plot, Qt.LeftButton, Qt.NoModifier, QPoint(round(plot._x(4)), y))
+    _settle(qtbot, window)
+    assert window.lip_frame_shown == 4 and not vp.lod_active  # a press alone: full head
+    for f in (9, 15, 22):
+        r0, h0 = vp.render_count, hv.render_count
+        p = QPointF(plot._x(f), y)
+        QApplication.sendEvent(
+            plot,
+            QMouseEvent(
+                QEvent.MouseMove, p, plot.mapToGlobal(p), Qt.NoButton, Qt.LeftButton, Qt.NoModifier
+            ),
+        )
+        _settle(qtbot, window)
+        assert window.lip_frame_shown == f and vp.lod_active
+        # one render of each view per move (the first move's switch to the coarse head is
+        # coalesced with its frame)
+        assert (vp.render_count - r0, hv.render_count - h0) == (1, 1)
+        np.testing.assert_allclose(vp.vertices, ctl.vertices)
+    r0, h0 = vp.render_count, hv.render_count
+    qtbot.mouseRelease(plot, Qt.LeftButton, Qt.NoModifier, QPoint(round(plot._x(22)), y))
+    _settle(qtbot, window)
+    assert not vp.lod_active and (vp.render_count - r0, hv.render_count - h0) == (1, 1)
+    np.testing.assert_allclose(np.asarray(vp.head.poly.points), ctl.vertices)
+    # the panel's coarse head has the full head's normals again
+    poly, _a, idx, _n = hv._lod
+    want = vp.normals_for(ctl.vertices)[hv._used][idx]
+    np.testing.assert_allclose(np.asarray(poly.point_data["Normals"]), want, atol=1e-6)
+
+
+def test_playback_steps_the_playhead_frame_by_frame_at_the_wall_clocks_pace(window, qtbot):
+    """Each timeline frame the wall clock enters is shown once, on the frame grid from where
+    play started; the timer ticks at twice the frame rate so that a late frame does not cost
+    the next one."""
+    ctl = window.ctl
+    ctl.set_duration(3.0)
+    ctl.set_time(0.1)
+    fps = ctl.timeline.fps
+    t0 = ctl.time
+    shown = []
+    ctl.timeChanged.connect(shown.append)
+    ctl.play()
+    assert ctl._play_timer.interval() == int(500 / fps)
+    qtbot.wait(600)
+    ctl.pause()
+    ctl.timeChanged.disconnect(shown.append)
+    k = np.round((np.asarray(shown) - t0) * fps, 6)
+    assert len(k) >= 3
+    np.testing.assert_allclose(k, np.round(k))  # on the grid
+    assert k[0] >= 1 and np.all(np.diff(k) >= 1)  # each frame once, in order
