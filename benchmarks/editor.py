@@ -280,6 +280,9 @@ def main() -> int:
             win.dock_lips.show()
             win.dock_lips.raise_()
             pump(0.3)
+            job = getattr(hv, "_lod_job", None)  # a view culled again for its shape decimates
+            while job is not None and job[1].is_alive():  # its coarse head in the background
+                pump(0.05)
             profiling[0] = args.profile == "scrub"
             plot = win.lip_panel.plot
             nf = len(ctl.lip.result.found)

@@ -439,7 +439,19 @@ class Viewport(QWidget):
     def resizeEvent(self, ev) -> None:  # noqa: N802
         super().resizeEvent(ev)
         if self.head is not None and not self._closed:
+            if self.cull_to_view and self._recull_due():
+                # a fixed view culled for another shape: cull again once the resizing stops
+                t = self.__dict__.get("_recull_timer")
+                if t is None:
+                    t = self._recull_timer = QTimer(self)
+                    t.setSingleShot(True)
+                    t.setInterval(self.RECULL_MS)
+                    t.timeout.connect(self._recull)
+                t.start()
             self._apply_lod()
+
+    #: a resized fixed view is culled again this long after the last resize
+    RECULL_MS = 150
 
     def set_lod(self, on: bool) -> None:
         """Show a coarse head (``on``) while a slider is dragged or the animation plays; back
@@ -863,10 +875,11 @@ class Viewport(QWidget):
         from nurbsface.core.mesh import FaceMesh
 
         r = self._render_mod
+        size = self._cull_size()
         try:
             cam = r.view_camera(mesh, self._view)
             used, faces, kept = r.visible_subset(
-                mesh, cam, (960, 480), self.CULL_MARGIN, return_kept=True
+                mesh, cam, size, self.CULL_MARGIN, return_kept=True
             )
         except Exception:  # noqa: BLE001 - no culling: draw everything
             log.exception("cannot cull the head to the view")
@@ -885,7 +898,37 @@ class Viewport(QWidget):
             name=mesh.name,
         )
         self._culled_view = self._view
+        self._culled_size = size
         return sub, used
+
+    #: the picture a fixed view is culled for before it has a size of its own (hidden)
+    CULL_DEFAULT_SIZE = (960, 480)
+
+    def _cull_size(self) -> tuple[int, int]:
+        """The view's size in pixels when it is laid out (the review panel's narrow view sees
+        a narrow strip of the face: culled for a 2:1 picture it drew twice the triangles it
+        shows), else CULL_DEFAULT_SIZE."""
+        w, h = self.plotter.width(), self.plotter.height()
+        if not self.isVisible() or w < 32 or h < 32:
+            return self.CULL_DEFAULT_SIZE
+        return int(w), int(h)
+
+    def _recull_due(self) -> bool:
+        """The view's shape has changed enough since it was culled that its subset may miss
+        part of the picture (or draw much more than it)."""
+        if self._used is None and not self.cull_to_view:
+            return False
+        old = getattr(self, "_culled_size", None)
+        new = self._cull_size()
+        if old is None or new == self.CULL_DEFAULT_SIZE:
+            return False
+        return abs(np.log((new[0] / new[1]) / (old[0] / old[1]))) > 0.1
+
+    def _recull(self) -> None:
+        if self._closed or self._full_mesh is None or not self._recull_due():
+            return
+        self.set_mesh(self._full_mesh, np.array(self.vertices), reset_camera=True)
+        self._apply_lod()
 
     def set_preset(self, view: str) -> None:
         if self._closed or self.mesh is None:

@@ -317,3 +317,28 @@ def test_playback_steps_the_playhead_frame_by_frame_at_the_wall_clocks_pace(wind
     assert len(k) >= 3
     np.testing.assert_allclose(k, np.round(k))  # on the grid
     assert k[0] >= 1 and np.all(np.diff(k) >= 1)  # each frame once, in order
+
+
+def test_the_panels_view_is_culled_for_its_own_shape_and_again_when_it_changes(window, qtbot):
+    """The panel's fixed camera draws only what it can see in its own (narrow) picture; a
+    wider panel is culled again once the resizing stops, keeping the pose."""
+    _import(window, qtbot)
+    ctl, lp = window.ctl, window.lip_panel
+    hv = lp.head_view
+    w, h = hv.plotter.width(), hv.plotter.height()
+    assert hv._culled_size == (w, h)
+    narrow = hv.mesh.n_faces
+    ctl.apply_expression("surprise")
+    _settle(qtbot, window)
+    total = sum(lp.split.sizes())
+    lp.split.setSizes([total // 4, total - total // 4])
+    qtbot.wait(hv.RECULL_MS + 200)
+    qtbot.waitUntil(
+        lambda: hv._culled_size == (hv.plotter.width(), hv.plotter.height()), timeout=3000
+    )
+    assert hv.plotter.width() > 1.2 * w
+    assert hv.mesh.n_faces > narrow
+    np.testing.assert_allclose(hv.vertices, ctl.vertices)
+    job = hv._lod_job
+    if job is not None:
+        job[1].join(30)
