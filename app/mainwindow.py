@@ -61,21 +61,13 @@ class MainWindow(QMainWindow):
         self._closed = False
         self.au_panel = AUPanel()
         self.muscle_panel = MusclePanel()
-        # in a scroll area: with an imported head the landmark box and its reference picture
-        # made the panel taller than a 768 px screen allows (the window grew to 823 px)
-        from PySide6.QtWidgets import QFrame, QScrollArea
+        # the dock's one scroll area (vertical only, the panel as wide as the dock): with an
+        # imported head the landmark box and its reference picture made the panel taller than a
+        # 768 px screen allows (the window grew to 823 px). Its minimum width follows the
+        # panel's, so no field is ever cut at the right edge
+        from nurbsface.widgets.fit import VScrollArea
 
-        self.muscle_scroll = QScrollArea()
-        self.muscle_scroll.setWidgetResizable(True)
-        self.muscle_scroll.setFrameShape(QFrame.NoFrame)
-        self.muscle_scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
-        self.muscle_scroll.setWidget(self.muscle_panel)
-        # as wide as the panel needs (its fields were cut at the right edge), scrolling only
-        # vertically
-        self.muscle_scroll.setMinimumWidth(
-            self.muscle_panel.minimumSizeHint().width()
-            + self.muscle_scroll.verticalScrollBar().sizeHint().width()
-        )
+        self.muscle_scroll = VScrollArea(self.muscle_panel)
         self.dock_muscles = self._dock("Muscles", self.muscle_scroll, Qt.LeftDockWidgetArea)
         self.dock_aus = self._dock("Expressions && AUs", self.au_panel, Qt.RightDockWidgetArea)
         self.lip_panel = LipReviewPanel()
@@ -123,7 +115,16 @@ class MainWindow(QMainWindow):
         self.resize(max(w, self.minimumSizeHint().width()), max(h, self.minimumSizeHint().height()))
         side = 330 if w >= 1366 else 300
         self.resizeDocks([self.dock_muscles, self.dock_aus], [side, side], Qt.Horizontal)
-        self.resizeDocks([self.dock_timeline], [200 if h >= 800 else 160], Qt.Vertical)
+        # the timeline shows 4 track rows on a 720 px screen, 5 on a 768 px laptop, 7 on a big
+        # screen (160 px showed 3); its bar and title on top of that come from the widgets
+        from nurbsface.widgets.timeline import ROW_H, RULER_H
+
+        rows = 4 if h < 700 else 5 if h < 850 else 7
+        view = self.timeline_panel.view
+        extra = self.dock_timeline.minimumSizeHint().height() - view.minimumHeight()
+        self.resizeDocks(
+            [self.dock_timeline], [RULER_H + rows * ROW_H + 2 + max(extra, 0)], Qt.Vertical
+        )
 
     def _dock(self, title: str, widget, area) -> QDockWidget:
         d = QDockWidget(title, self)
@@ -403,6 +404,7 @@ class MainWindow(QMainWindow):
             if not source:
                 return False
         self.ctl.pause()
+        self._live_zoom = None  # the previous run's mouth
         ok = self.live.start(source)
         if ok:
             self.dock_lips.show()
@@ -426,8 +428,22 @@ class MainWindow(QMainWindow):
             self.lip_panel.head_view.set_vertices(self.ctl.vertices, render=False)
             self.lip_panel.head_view.render_now()
             if self.live.last_frame is not None:
-                self.lip_panel.video_view.set_image(bgr_to_qimage(self.live.last_frame))
+                focus = self._live_focus(self.live.last_record)
+                self.lip_panel.video_view.set_image(
+                    bgr_to_qimage(self.live.last_frame), focus, f"live frame {self.live.last_index}"
+                )
                 self.lip_panel.video_view.repaint()
+
+    def _live_focus(self, rec):
+        """The live video zooms to the mouth like the review (when "Zoom to the mouth" is on);
+        a frame without lips keeps the last zoom (no jump to the whole frame and back)."""
+        if not self.lip_panel.chk_zoom.isChecked():
+            self._live_zoom = None
+            return None
+        if rec is not None and getattr(rec, "found", False):
+            d = rec.to_dict() if hasattr(rec, "to_dict") else rec
+            self._live_zoom = self._mouth_rect(d)
+        return getattr(self, "_live_zoom", None)
 
     def _on_live_frame(self) -> None:
         lat = self.live.latencies
@@ -460,8 +476,6 @@ class MainWindow(QMainWindow):
 
     def _mouth_focus(self, i: int, found: bool):
         """(QRectF around the lips of frame ``i`` or None, a readable caption)."""
-        from PySide6.QtCore import QRectF
-
         lip = self.ctl.lip
         rec = lip.track.frames[i]
         d = rec.to_dict() if hasattr(rec, "to_dict") else rec
@@ -473,19 +487,26 @@ class MainWindow(QMainWindow):
             )
         if not self.lip_panel.chk_zoom.isChecked() or not found:
             return None, caption
+        return self._mouth_rect(d), caption
+
+    @staticmethod
+    def _mouth_rect(d):
+        """QRectF around the lips of one lip-frame record (a dict), or None (no contour)."""
+        from PySide6.QtCore import QRectF
+
         try:
             from nurbsface.core.lips.track import lip_contour
 
             outer, _inner = lip_contour(d)
         except Exception:  # noqa: BLE001 - no contour: show the whole frame
-            return None, caption
+            return None
         if not len(outer):
-            return None, caption
+            return None
         outer = np.asarray(outer, float)
         lo, hi = outer.min(axis=0), outer.max(axis=0)
         c = (lo + hi) / 2
         half = max(hi[0] - lo[0], 1.0) * 1.1  # the mouth about half the width of the view
-        return QRectF(c[0] - half, c[1] - half * 0.6, 2 * half, 1.2 * half), caption
+        return QRectF(c[0] - half, c[1] - half * 0.6, 2 * half, 1.2 * half)
 
     def _scrub_frame(self, i: int) -> None:
         lip = self.ctl.lip

@@ -14,7 +14,6 @@ from PySide6.QtGui import QColor, QImage, QPainter, QPen, QPolygonF
 from PySide6.QtWidgets import (
     QCheckBox,
     QHBoxLayout,
-    QLabel,
     QProgressBar,
     QPushButton,
     QSizePolicy,
@@ -297,19 +296,16 @@ class LipReviewPanel(QWidget):
         self.split.addWidget(self.head_view)
         self.split.setSizes([560, 400])
         lay.addWidget(self.split, 3)
-        self.live_label = QLabel("")
-        self.live_label.setTextFormat(Qt.RichText)
+        # the per-frame text must never resize the panel on every frame: a width set by its text
+        # grew the dock on every scrub, so both 3D views were resized and rendered a second
+        # time. FitLabel: as tall as its text needs (a fixed two lines cut the live status's
+        # third line at 1280x720), growing only when a text needs more
+        from .fit import FitLabel
+
+        self.live_label = FitLabel("")
         self.live_label.hide()
         lay.addWidget(self.live_label)
-        self.fidelity = QLabel("")
-        self.fidelity.setTextFormat(Qt.RichText)
-        # the per-frame text must never resize the panel: a width set by its text grew the dock
-        # on every scrub, so both 3D views were resized and rendered a second time
-        for label in (self.live_label, self.fidelity):
-            label.setWordWrap(True)
-            label.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Fixed)
-        for label in (self.live_label, self.fidelity):
-            label.setFixedHeight(2 * label.fontMetrics().lineSpacing() + 4)
+        self.fidelity = FitLabel("")
         lay.addWidget(self.fidelity)
         self.plot = ParamPlot()
         lay.addWidget(self.plot, 1)
@@ -355,6 +351,9 @@ class LipReviewPanel(QWidget):
         self.btn_live.setText("Stop live" if running else "Live…")
         self.btn_import.setEnabled(not running)
         self.live_label.setVisible(running or bool(self.live_label.text()))
+        # the review's per-frame fidelity says nothing about the live frames: its room goes to
+        # the live video
+        self.fidelity.setVisible(not running)
 
     def shutdown(self) -> None:
         self.head_view.shutdown()

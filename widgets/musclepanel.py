@@ -12,7 +12,6 @@ from PySide6.QtWidgets import (
     QComboBox,
     QDoubleSpinBox,
     QFormLayout,
-    QFrame,
     QGroupBox,
     QHBoxLayout,
     QLabel,
@@ -20,11 +19,12 @@ from PySide6.QtWidgets import (
     QListWidget,
     QListWidgetItem,
     QPushButton,
-    QScrollArea,
     QSpinBox,
     QVBoxLayout,
     QWidget,
 )
+
+from .fit import ElideLabel
 
 PARAM_LABELS = {
     "degree": "Degree",
@@ -79,6 +79,25 @@ def format_driven(driven) -> str:
     return ", ".join(f"{d['index']}:{d['gain']:g}" for d in driven or [])
 
 
+class _MuscleList(QListWidget):
+    """The muscle list: prefers the height of its rows, 3 to 8 (the default 192 px for every
+    list pushed the parameter form of the dock's one scroll area out of sight)."""
+
+    def sizeHint(self):  # noqa: N802 - Qt API
+        s = super().sizeHint()
+        rows = min(max(self.count(), 3), 8)
+        row_h = self.sizeHintForRow(0) if self.count() else self.fontMetrics().lineSpacing() + 2
+        s.setHeight(rows * max(row_h, 1) + 2 * self.frameWidth() + 4)
+        return s
+
+    def resizeEvent(self, ev) -> None:  # noqa: N802 - Qt API
+        super().resizeEvent(ev)
+        # the highlighted row stays in sight when the dock's layout changes the list's height
+        it = self.currentItem()
+        if it is not None and it.isSelected():
+            self.scrollToItem(it)
+
+
 class MusclePanel(QWidget):
     selected = Signal(str)  # "" for none
     addRequested = Signal(str)  # "linear" | "sphincter"
@@ -100,8 +119,14 @@ class MusclePanel(QWidget):
         super().__init__(parent)
         lay = QVBoxLayout(self)
         lay.setContentsMargins(4, 4, 4, 4)
-        self.list = QListWidget()
-        self.list.setMinimumHeight(90)
+        self.list = _MuscleList()
+        # the dock scrolls as a whole (one scroll area): the list asks for up to 8 rows (an
+        # empty one, on an imported head, for 3: the landmark box below it is what matters
+        # then) and grows when the dock has room; a long name is shortened in the middle
+        # ("levator_lab…nasi_l", side suffix kept) rather than giving it a horizontal scrollbar
+        self.list.setMinimumHeight(3 * self.list.fontMetrics().lineSpacing() + 8)
+        self.list.setHorizontalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
+        self.list.setTextElideMode(Qt.ElideMiddle)
         self.list.currentItemChanged.connect(self._on_current)
         self.list.itemChanged.connect(self._on_item_renamed)
         lay.addWidget(self.list, 2)
@@ -150,14 +175,20 @@ class MusclePanel(QWidget):
 
         self.lm_box = QGroupBox("Landmarks (for an imported mesh)")
         lv = QVBoxLayout(self.lm_box)
+        # the landmark box on a row of its own, its buttons on the next: one row of the three
+        # cut "Place template" and the landmark's name on a 1366x768 screen
         ll = QHBoxLayout()
         lv.addLayout(ll)
+        lb = QHBoxLayout()
+        lv.addLayout(lb)
         # where the landmark being picked lies on the built-in head (core.landmark_ref)
         self.lm_ref = QLabel()
         self.lm_ref.setAlignment(Qt.AlignCenter)
         self.lm_ref.hide()
         lv.addWidget(self.lm_ref)
         self.lm_combo = QComboBox()
+        self.lm_combo.setSizeAdjustPolicy(QComboBox.AdjustToMinimumContentsLengthWithIcon)
+        self.lm_combo.setMinimumContentsLength(14)
         self.lm_combo.setToolTip("Landmark to set with the next pick on the skin")
         self.btn_lm_pick = QPushButton("Pick")
         self.btn_lm_pick.setCheckable(True)
@@ -166,8 +197,9 @@ class MusclePanel(QWidget):
             "Place the built-in muscle template on this head from its landmarks"
         )
         ll.addWidget(self.lm_combo, 1)
-        ll.addWidget(self.btn_lm_pick)
-        ll.addWidget(self.btn_place)
+        lb.addWidget(self.btn_lm_pick)
+        lb.addWidget(self.btn_place)
+        lb.addStretch(1)
         lay.addWidget(self.lm_box)
         self.btn_lm_pick.toggled.connect(
             lambda on: self.landmarkTargetChosen.emit(
@@ -184,19 +216,18 @@ class MusclePanel(QWidget):
 
         self.param_box = QGroupBox("Parameters")
         self.form = QFormLayout(self.param_box)
+        # the muscle's name on its own elided line: in the box's title a long name made the
+        # form wider than the dock
+        self.param_name = ElideLabel("")
+        self.param_name.setObjectName("param_name")
         self.form.setFieldGrowthPolicy(QFormLayout.AllNonFixedFieldsGrow)
         # a long label ("Fall finish Rf (model units)") goes above its field when the dock is
         # narrow: the form fits the dock's width instead of being cut at its right edge
         self.form.setRowWrapPolicy(QFormLayout.WrapLongRows)
-        # the form of a muscle is taller than a laptop screen allows: it scrolls instead of
-        # growing the dock (and the window) past the screen
-        self.param_scroll = QScrollArea()
-        self.param_scroll.setWidgetResizable(True)
-        self.param_scroll.setFrameShape(QFrame.NoFrame)
-        self.param_scroll.setHorizontalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
-        self.param_scroll.setWidget(self.param_box)
-        self.param_scroll.setMinimumHeight(90)
-        lay.addWidget(self.param_scroll, 3)
+        # the form of a muscle is taller than a laptop screen allows: the whole panel scrolls
+        # in its dock (app/mainwindow.py puts it in one VScrollArea; a second scroll area here
+        # gave two nested scrollbars)
+        lay.addWidget(self.param_box)
         self.highlight = QCheckBox("Highlight the influence region")
         self.highlight.setChecked(True)
         self.highlight.toggled.connect(self.highlightToggled)
@@ -254,11 +285,12 @@ class MusclePanel(QWidget):
                     lw.insertItem(i, it)
                 if it.text() != name:
                     it.setText(name)
-                tip = f"{kind} — double-click to rename"
+                tip = f"{name} ({kind}) — double-click to rename"
                 if it.toolTip() != tip:
                     it.setToolTip(tip)
             while lw.count() > len(names):
                 lw.takeItem(lw.count() - 1)
+            lw.updateGeometry()  # its preferred height follows the number of rows
             self._select_row(selected)
         finally:
             self._filling = False
@@ -390,10 +422,15 @@ class MusclePanel(QWidget):
             while self.form.rowCount():
                 self.form.removeRow(0)
             self.editors = {}
-            self.param_box.setTitle(f"Parameters — {name}" if name else "Parameters")
+            # removeRow deleted the previous name label: a new one per form
+            self.param_name = ElideLabel(name or "")
+            self.param_name.setObjectName("param_name")
             if not name:
-                self.form.addRow(QLabel("Select a muscle in the list, or add one."))
+                hint = QLabel("Select a muscle in the list, or add one.")
+                hint.setWordWrap(True)
+                self.form.addRow(hint)
                 return
+            self.form.addRow(self.param_name)
             for p, spec in params.items():
                 kind = spec[0]
                 lo, hi = spec[1], spec[2] if len(spec) > 2 else None
@@ -454,7 +491,7 @@ class MusclePanel(QWidget):
 
     def current_params_for(self, name: str) -> None:
         """The form (same shape) now edits muscle ``name``."""
-        self.param_box.setTitle(f"Parameters — {name}" if name else "Parameters")
+        self.param_name.setText(name or "")
 
     def update_values(self, values: dict, fat=None, driven=None) -> None:
         """Show new values in the existing editors (no signals, focus kept)."""
