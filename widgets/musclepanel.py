@@ -216,10 +216,9 @@ class MusclePanel(QWidget):
 
         self.param_box = QGroupBox("Parameters")
         self.form = QFormLayout(self.param_box)
-        # the muscle's name on its own elided line: in the box's title a long name made the
-        # form wider than the dock
-        self.param_name = ElideLabel("")
-        self.param_name.setObjectName("param_name")
+        # the muscle's name on its own elided line (show_params): in the box's title a long
+        # name made the form wider than the dock
+        self.param_name: ElideLabel | None = None
         self.form.setFieldGrowthPolicy(QFormLayout.AllNonFixedFieldsGrow)
         # a long label ("Fall finish Rf (model units)") goes above its field when the dock is
         # narrow: the form fits the dock's width instead of being cut at its right edge
@@ -422,14 +421,17 @@ class MusclePanel(QWidget):
             while self.form.rowCount():
                 self.form.removeRow(0)
             self.editors = {}
-            # removeRow deleted the previous name label: a new one per form
-            self.param_name = ElideLabel(name or "")
-            self.param_name.setObjectName("param_name")
+            self.param_name = None  # removeRow deleted the previous form's name label
             if not name:
                 hint = QLabel("Select a muscle in the list, or add one.")
                 hint.setWordWrap(True)
                 self.form.addRow(hint)
                 return
+            self.param_name = ElideLabel(name, parent=self.param_box)
+            self.param_name.setObjectName("param_name")
+            bold = self.param_name.font()
+            bold.setBold(True)
+            self.param_name.setFont(bold)
             self.form.addRow(self.param_name)
             for p, spec in params.items():
                 kind = spec[0]
@@ -491,7 +493,8 @@ class MusclePanel(QWidget):
 
     def current_params_for(self, name: str) -> None:
         """The form (same shape) now edits muscle ``name``."""
-        self.param_name.setText(name or "")
+        if self.param_name is not None:
+            self.param_name.setText(name or "")
 
     def update_values(self, values: dict, fat=None, driven=None) -> None:
         """Show new values in the existing editors (no signals, focus kept)."""
