@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from PySide6.QtCore import QEvent, QSize, Qt
 from PySide6.QtGui import QPainter
-from PySide6.QtWidgets import QFrame, QLabel, QScrollArea, QSizePolicy, QWidget
+from PySide6.QtWidgets import QFrame, QScrollArea, QSizePolicy, QWidget
 
 
 class VScrollArea(QScrollArea):
@@ -97,45 +97,3 @@ class ElideLabel(QWidget):
             p.drawText(self.rect(), Qt.AlignVCenter | Qt.AlignLeft, self.elided())
         finally:
             p.end()
-
-
-class FitLabel(QLabel):
-    """A word-wrapped status line that is always tall enough for its text (a fixed two-line
-    height cut the live status at 1280x720) yet does not change height on every new text: it
-    grows when a text needs more room and fits its text again only when its width changes (the
-    3D view above it is resized, and rendered again, when it does)."""
-
-    def __init__(self, text: str = "", min_lines: int = 2, parent=None):
-        super().__init__(parent)
-        self.min_lines = min_lines
-        self.setTextFormat(Qt.RichText)
-        self.setWordWrap(True)
-        self.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Fixed)
-        self._fit_width = -1
-        self.setFixedHeight(self._floor())
-        self.setText(text)
-
-    def _floor(self) -> int:
-        return self.min_lines * self.fontMetrics().lineSpacing() + 4
-
-    def needed_height(self, width: int | None = None) -> int:
-        w = self.width() if width is None else width
-        need = self.heightForWidth(w) if self.text() else 0
-        return max(self._floor(), need)
-
-    def refit(self, grow_only: bool = False) -> None:
-        h = self.needed_height()
-        if grow_only:
-            h = max(h, self.height())
-        if h != self.height():
-            self.setFixedHeight(h)
-
-    def setText(self, text: str) -> None:  # noqa: N802 - Qt API
-        super().setText(text)
-        self.refit(grow_only=True)
-
-    def resizeEvent(self, ev) -> None:  # noqa: N802 - Qt API
-        super().resizeEvent(ev)
-        if self.width() != self._fit_width:
-            self._fit_width = self.width()
-            self.refit()

@@ -9,11 +9,12 @@ view) fed with the same vertices as the main viewport.
 from __future__ import annotations
 
 import numpy as np
-from PySide6.QtCore import QPointF, QRectF, Qt, Signal
+from PySide6.QtCore import QEvent, QPointF, QRectF, Qt, Signal
 from PySide6.QtGui import QColor, QImage, QPainter, QPen, QPolygonF
 from PySide6.QtWidgets import (
     QCheckBox,
     QHBoxLayout,
+    QLabel,
     QProgressBar,
     QPushButton,
     QSizePolicy,
@@ -237,6 +238,57 @@ class ParamPlot(QWidget):
         self._scrub(ev)
 
 
+class _LabelStrip(QWidget):
+    """A fixed-height strip (two lines at least) holding one label outside any layout, so that
+    a new text never asks the window for a new layout; shown and hidden with its label.
+
+    It is as tall as its label's text needs at its width (a fixed two lines cut the live
+    status's third line at 1280x720): it grows when a new text needs more room (rare: the
+    window is laid out again then) and fits its text again only when its width changes."""
+
+    def __init__(self, label: QLabel, lines: int = 2):
+        super().__init__()
+        self.label = label
+        label.setParent(self)
+        self.floor = lines * label.fontMetrics().lineSpacing() + 4
+        self.setFixedHeight(self.floor)
+        self.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Fixed)
+        self._fit_width = -1
+        label.installEventFilter(self)
+
+    def needed_height(self) -> int:
+        need = self.label.heightForWidth(self.width()) if self.label.text() else 0
+        return max(self.floor, need)
+
+    def refit(self, grow_only: bool = False) -> None:
+        h = self.needed_height()
+        if grow_only:
+            h = max(h, self.height())
+        if h != self.height():
+            self.setFixedHeight(h)
+
+    def event(self, ev) -> bool:
+        # a new text of the label (QLabel.setText asks its parent, this strip, for a layout)
+        if ev.type() == QEvent.LayoutRequest:
+            self.refit(grow_only=True)
+        return super().event(ev)
+
+    def eventFilter(self, obj, ev):  # noqa: N802 - Qt API
+        t = ev.type()
+        if obj is self.label and t in (QEvent.ShowToParent, QEvent.HideToParent):
+            self.setVisible(t == QEvent.ShowToParent)
+            if t == QEvent.ShowToParent:
+                self.refit(grow_only=True)
+        return False
+
+    def resizeEvent(self, ev) -> None:  # noqa: N802
+        self.label.setGeometry(self.rect())
+        super().resizeEvent(ev)
+        if self.width() != self._fit_width:
+            self._fit_width = self.width()
+            self.refit()
+
+
 class LipReviewPanel(QWidget):
     importRequested = Signal()
     cancelRequested = Signal()
@@ -296,17 +348,17 @@ class LipReviewPanel(QWidget):
         self.split.addWidget(self.head_view)
         self.split.setSizes([560, 400])
         lay.addWidget(self.split, 3)
-        # the per-frame text must never resize the panel on every frame: a width set by its text
-        # grew the dock on every scrub, so both 3D views were resized and rendered a second
-        # time. FitLabel: as tall as its text needs (a fixed two lines cut the live status's
-        # third line at 1280x720), growing only when a text needs more
-        from .fit import FitLabel
-
-        self.live_label = FitLabel("")
+        # the per-frame texts must never lay the window out again: a width set by the text
+        # grew the dock on every scrub (both 3D views were resized and rendered twice), and a
+        # label in a layout asks the whole window for a new layout at each text (every
+        # playback frame): each label lives in a fixed-height strip, outside any layout
+        self.live_label = QLabel("")
+        self.fidelity = QLabel("")
+        for label in (self.live_label, self.fidelity):
+            label.setTextFormat(Qt.RichText)
+            label.setWordWrap(True)
+            lay.addWidget(_LabelStrip(label))
         self.live_label.hide()
-        lay.addWidget(self.live_label)
-        self.fidelity = FitLabel("")
-        lay.addWidget(self.fidelity)
         self.plot = ParamPlot()
         lay.addWidget(self.plot, 1)
         self.btn_import.clicked.connect(self.importRequested)

@@ -5,7 +5,7 @@ stay inside the window, from 1280x720 up."""
 from __future__ import annotations
 
 import pytest
-from PySide6.QtCore import QPoint, QRect, Qt
+from PySide6.QtCore import QPoint, QRect, Qt, QTimer
 from PySide6.QtTest import QTest
 
 
@@ -183,7 +183,10 @@ def test_live_mode_text_is_not_cut_and_the_video_is_zoomed_to_the_mouth(window, 
     assert lp.chk_zoom.isChecked()
     seen, sizes = [], []
 
-    def check():
+    def check():  # once the event loop has laid out the new text, as the screen shows it
+        QTimer.singleShot(0, measure)
+
+    def measure():
         lab = lp.live_label
         need = lab.heightForWidth(lab.width())
         rec = window.live.last_record
@@ -193,6 +196,7 @@ def test_live_mode_text_is_not_cut_and_the_video_is_zoomed_to_the_mouth(window, 
     window.live.updated.connect(check)
     assert window.start_live(str(shared_file("video/single_face.mp4")))
     qtbot.waitUntil(lambda: not window.live.running, timeout=120000)
+    qtbot.wait(50)
     assert seen
     # the taller status text does not push the window past the screen
     assert all(w <= 1280 and h <= 720 and m <= 720 for w, h, m in sizes), sizes
