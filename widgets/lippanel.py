@@ -250,26 +250,54 @@ class ParamPlot(QWidget):
 
 
 class _LabelStrip(QWidget):
-    """A fixed-height strip (two lines) holding one label outside any layout, so that a new
-    text never asks the window for a new layout; shown and hidden with its label."""
+    """A fixed-height strip (two lines at least) holding one label outside any layout, so that
+    a new text never asks the window for a new layout; shown and hidden with its label.
+
+    It is as tall as its label's text needs at its width (a fixed two lines cut the live
+    status's third line at 1280x720): it grows when a new text needs more room (rare: the
+    window is laid out again then) and fits its text again only when its width changes."""
 
     def __init__(self, label: QLabel, lines: int = 2):
         super().__init__()
         self.label = label
         label.setParent(self)
-        self.setFixedHeight(lines * label.fontMetrics().lineSpacing() + 4)
+        self.floor = lines * label.fontMetrics().lineSpacing() + 4
+        self.setFixedHeight(self.floor)
         self.setSizePolicy(QSizePolicy.Ignored, QSizePolicy.Fixed)
+        self._fit_width = -1
         label.installEventFilter(self)
+
+    def needed_height(self) -> int:
+        need = self.label.heightForWidth(self.width()) if self.label.text() else 0
+        return max(self.floor, need)
+
+    def refit(self, grow_only: bool = False) -> None:
+        h = self.needed_height()
+        if grow_only:
+            h = max(h, self.height())
+        if h != self.height():
+            self.setFixedHeight(h)
+
+    def event(self, ev) -> bool:
+        # a new text of the label (QLabel.setText asks its parent, this strip, for a layout)
+        if ev.type() == QEvent.LayoutRequest:
+            self.refit(grow_only=True)
+        return super().event(ev)
 
     def eventFilter(self, obj, ev):  # noqa: N802 - Qt API
         t = ev.type()
         if obj is self.label and t in (QEvent.ShowToParent, QEvent.HideToParent):
             self.setVisible(t == QEvent.ShowToParent)
+            if t == QEvent.ShowToParent:
+                self.refit(grow_only=True)
         return False
 
     def resizeEvent(self, ev) -> None:  # noqa: N802
         self.label.setGeometry(self.rect())
         super().resizeEvent(ev)
+        if self.width() != self._fit_width:
+            self._fit_width = self.width()
+            self.refit()
 
 
 class LipReviewPanel(QWidget):
@@ -386,6 +414,9 @@ class LipReviewPanel(QWidget):
         self.btn_live.setText("Stop live" if running else "Live…")
         self.btn_import.setEnabled(not running)
         self.live_label.setVisible(running or bool(self.live_label.text()))
+        # the review's per-frame fidelity says nothing about the live frames: its room goes to
+        # the live video
+        self.fidelity.setVisible(not running)
 
     def shutdown(self) -> None:
         self.head_view.shutdown()
