@@ -10,6 +10,12 @@ from PySide6.QtCore import QPoint, Qt
 from tests.conftest import shared_file
 
 
+def _recull_pending(view) -> bool:
+    """The panel's view is waiting to be culled again for its new shape (after a resize)."""
+    t = view.__dict__.get("_recull_timer")
+    return t is not None and t.isActive()
+
+
 def _settle(qtbot, window):
     """Let the coalescing timers fire."""
     qtbot.waitUntil(
@@ -19,6 +25,7 @@ def _settle(qtbot, window):
                 or window.viewport._timer.isActive()
                 or window.lip_panel.head_view._timer.isActive()
                 or window._overlay_timer.isActive()
+                or _recull_pending(window.lip_panel.head_view)
             )
         ),
         timeout=5000,
@@ -337,7 +344,16 @@ def test_the_panels_view_is_culled_for_its_own_shape_and_again_when_it_changes(w
         lambda: hv._culled_size == (hv.plotter.width(), hv.plotter.height()), timeout=3000
     )
     assert hv.plotter.width() > 1.2 * w
-    assert hv.mesh.n_faces > narrow
+    from nurbsface.core import render as r
+
+    mesh = ctl.mesh
+    cam = r.view_camera(mesh, hv._view)
+    for size in ((w, h), (hv.plotter.width(), hv.plotter.height())):
+        _used, want = r.visible_subset(mesh, cam, size, hv.CULL_MARGIN)
+        if size == (w, h):
+            assert narrow == len(want)
+        else:
+            assert hv.mesh.n_faces == len(want)
     np.testing.assert_allclose(hv.vertices, ctl.vertices)
     job = hv._lod_job
     if job is not None:
