@@ -899,7 +899,11 @@ class MainWindow(QMainWindow):
                 self._play_main_last = due
                 if due:
                     self._play_main_t = now
-                self.viewport.set_vertices(self.ctl.vertices, render=due)
+                self.viewport.set_vertices(self.ctl.vertices, render=False)
+                self._update_lip_frame()
+                if due:  # after the panel's (its render timer started first): the frame a
+                    self.viewport.request_render()  # review watches is on screen first
+                return
             else:
                 self.viewport.set_vertices(self.ctl.vertices)
             self._update_lip_frame()

@@ -362,11 +362,14 @@ def main() -> int:
             ctl.set_duration(max(ctl.timeline.duration, nf / vfps))
             profiling[0] = args.profile == "playback"
             f_shown, f_main = playback(min(3.0, nf / vfps - 0.2))
-            results["playback_review"] = f_shown
+            # what the review watches: the frames the panel's head was rendered with (a
+            # playhead frame replaced before its render was never on screen)
+            f_seen = min(f_shown, playback.panel_fps)
+            results["playback_review"] = f_seen
             print(
-                f"{'playback (review panel)':28s} {f_shown:7.1f} fps  (video {vfps:g} fps, "
-                f"timeline {ctl.timeline.fps:g} fps): the panel's head rendered "
-                f"{playback.panel_fps:.1f}/s, the main view {f_main:.1f}/s; "
+                f"{'playback (review panel)':28s} {f_seen:7.1f} fps  (video {vfps:g} fps, "
+                f"timeline {ctl.timeline.fps:g} fps): playhead frames {f_shown:.1f}/s, the "
+                f"panel's head rendered {playback.panel_fps:.1f}/s, the main view {f_main:.1f}/s; "
                 f"{playback.seeks} video frames read on the GUI thread"
             )
     win.close()

@@ -358,3 +358,25 @@ def test_the_panels_view_is_culled_for_its_own_shape_and_again_when_it_changes(w
     job = hv._lod_job
     if job is not None:
         job[1].join(30)
+
+
+def test_a_playback_frame_renders_the_panel_before_the_main_view(window, qtbot):
+    _import(window, qtbot)
+    ctl = window.ctl
+    vp, hv = window.viewport, window.lip_panel.head_view
+    ctl.play()
+    ctl._play_timer.stop()
+    _settle(qtbot, window)
+    order = []
+    vp.rendered.connect(lambda _dt: order.append("main"))
+    hv.rendered.connect(lambda _dt: order.append("panel"))
+    frames = []
+    for i in range(1, 9):
+        order.clear()
+        window._play_main_t = 0.0  # the main view is due by the clock at every other frame
+        ctl.set_time(i / ctl.timeline.fps)
+        _settle(qtbot, window)
+        frames.append(list(order))
+    ctl.pause()
+    both = [f for f in frames if "main" in f]
+    assert both and all(f == ["panel", "main"] for f in both), frames
