@@ -16,8 +16,11 @@ In one run, on the built-in head in the real main window (1366x768, the docks as
   influence highlight are rendered;
 * ``lip-review scrub``: a click on the lip parameter plot (a new frame: the video frame, the
   contour, both heads) until rendered (needs the video's lip analysis, done once first);
+  Followed by each view's own render time in a scrub (the main view, the panel's small view);
+* ``lip-review scrub drag``: one mouse move with the button held across the lip plot (the main
+  view shows the coarse head meanwhile), and ``its release`` (the full head back);
 * ``playback``: frames shown per second while playing, with and without the review panel, against
-  the video's own rate.
+  the video's own rate (with the panel: the frames its head was rendered with).
 
 Each figure is the median wall time from the input event until the last render it causes, and the
 median of its ratios to a bare render measured just before each repeat (so that the ratio does not
