@@ -444,6 +444,7 @@ class Viewport(QWidget):
                 t = self.__dict__.get("_recull_timer")
                 if t is None:
                     t = self._recull_timer = QTimer(self)
+                    t.setObjectName("viewport re-cull")
                     t.setSingleShot(True)
                     t.setInterval(self.RECULL_MS)
                     t.timeout.connect(self._recull)
@@ -1074,6 +1075,9 @@ class Viewport(QWidget):
             return
         self._closed = True
         self._timer.stop()
+        recull = self.__dict__.get("_recull_timer")
+        if recull is not None:
+            recull.stop()
         job = getattr(self, "_lod_job", None)
         if job is not None:  # VTK still decimating in the background: let it finish first
             job[1].join(30)
