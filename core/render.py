@@ -308,7 +308,6 @@ def add_head(
             render=False,
         )
         return HeadActors(poly, actor, {})
-    import vtk
 
     update_normals(poly)
     actors = {}
@@ -317,20 +316,9 @@ def add_head(
     nrm_all = np.asarray(poly.point_data["Normals"])
     for kind in present:
         fidx = np.flatnonzero(mats == kinds.index(kind))
-        used, inv = np.unique(np.asarray(mesh.faces)[fidx].ravel(), return_inverse=True)
-        piece = polydata(np.asarray(poly.points)[used], inv.reshape(-1, 3))
-        piece.point_data["rgb"] = rgb_all[used]
-        piece.point_data["Normals"] = nrm_all[used]
-        piece.point_data.active_normals_name = "Normals"
-        mapper = vtk.vtkPolyDataMapper()
-        mapper.SetInputData(piece)
-        mapper.SetScalarModeToUsePointFieldData()
-        mapper.SelectColorArray("rgb")
-        mapper.SetColorModeToDirectScalars()
-        mapper.ScalarVisibilityOn()
-        actor = vtk.vtkActor()
-        actor.SetMapper(mapper)
-        _set_material(actor.GetProperty(), kind)
+        piece, used, actor = material_piece(
+            np.asarray(poly.points), np.asarray(mesh.faces)[fidx], rgb_all, nrm_all, kind
+        )
         if kind == "skin":
             actor.GetProperty().SetSpecular(specular)
         plotter.add_actor(
@@ -346,6 +334,29 @@ def add_head(
     if main_kind != "skin":
         pieces["skin"] = pieces.pop(main_kind)
     return HeadActors(poly, main, {k: a for k, a in actors.items() if a is not main}, pieces)
+
+
+def material_piece(points: np.ndarray, faces: np.ndarray, rgb, normals, kind: str):
+    """The part of a head that ``faces`` (k, 3) of ``points`` make, as its own PolyData (per
+    vertex colours and normals taken from ``rgb`` and ``normals``) drawn by a vtkActor with the
+    material ``kind``. Returns (piece, used vertex indices into ``points``, actor)."""
+    import vtk
+
+    used, inv = np.unique(np.asarray(faces).ravel(), return_inverse=True)
+    piece = polydata(np.asarray(points)[used], inv.reshape(-1, 3))
+    piece.point_data["rgb"] = np.asarray(rgb)[used]
+    piece.point_data["Normals"] = np.asarray(normals)[used]
+    piece.point_data.active_normals_name = "Normals"
+    mapper = vtk.vtkPolyDataMapper()
+    mapper.SetInputData(piece)
+    mapper.SetScalarModeToUsePointFieldData()
+    mapper.SelectColorArray("rgb")
+    mapper.SetColorModeToDirectScalars()
+    mapper.ScalarVisibilityOn()
+    actor = vtk.vtkActor()
+    actor.SetMapper(mapper)
+    _set_material(actor.GetProperty(), kind)
+    return piece, used, actor
 
 
 def add_lights(plotter) -> None:

@@ -548,7 +548,6 @@ class Viewport(QWidget):
         (skin, teeth, gums, tongue, eyes), with the full head's materials, so that the coarse
         head looks like the full one and replaces all of its actors (the full teeth and eyes
         stayed drawn under the coarse ones, frozen at the pose the coarse head started from)."""
-        import vtk
 
         r = self._render_mod
         groups, kinds = self._lod_groups(self.mesh)
@@ -585,20 +584,9 @@ class Viewport(QWidget):
             fidx = np.flatnonzero(face_kind == kind)
             if not len(fidx):
                 continue
-            sub, sinv = np.unique(faces[fidx].ravel(), return_inverse=True)
-            piece = r.polydata(np.asarray(poly.points)[sub], sinv.reshape(-1, 3))
-            piece.point_data["rgb"] = rgb[sub]
-            piece.point_data["Normals"] = nrm[sub]
-            piece.point_data.active_normals_name = "Normals"
-            mapper = vtk.vtkPolyDataMapper()
-            mapper.SetInputData(piece)
-            mapper.SetScalarModeToUsePointFieldData()
-            mapper.SelectColorArray("rgb")
-            mapper.SetColorModeToDirectScalars()
-            mapper.ScalarVisibilityOn()
-            actor = vtk.vtkActor()
-            actor.SetMapper(mapper)
-            r._set_material(actor.GetProperty(), kind)
+            piece, sub, actor = r.material_piece(
+                np.asarray(poly.points), faces[fidx], rgb, nrm, kind
+            )
             actor.GetProperty().SetBackfaceCulling(self.BACKFACE_CULLING)
             actor.PickableOff()
             actor.SetVisibility(False)
