@@ -30,18 +30,10 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = (ROOT / ".." / "shared" / "data" / "video").resolve()
-
-CLIPS = [
-    "single_face.mp4",
-    "face_noface.mov",
-    "variants/single_face_tilt18.mp4",
-    "variants/single_face_closeup.mp4",
-    "variants/single_face_dimwarm.mp4",
-    "speakers/GRID_swiz3n.mp4",
-    "speakers/VideoReTalking_face5.mp4",
-]
+# the clips, the correlation and the track cache of the end-to-end benchmark, so that both
+# report on the same clips in the same way (run as a script: this folder is on sys.path)
+from lipsync_fidelity import CLIPS, DATA, _corr  # noqa: E402
+from lipsync_fidelity import _load_or_analyse as load_or_analyse  # noqa: E402
 
 
 def tracked_points(f):
@@ -99,13 +91,6 @@ def corner_rows(track, refs):
             }
         )
     return {k: np.array([row[k] for row in rows]) for k in rows[0]} if rows else {}
-
-
-def _corr(a, b):
-    ok = np.isfinite(a) & np.isfinite(b)
-    if ok.sum() < 3 or a[ok].std() == 0 or b[ok].std() == 0:
-        return float("nan")
-    return float(np.corrcoef(a[ok], b[ok])[0, 1])
 
 
 def _err(a, b):
@@ -182,20 +167,6 @@ def write_stills(vid: Path, track, refs, d, out: Path, n: int, zoom: float = 6.0
         cv2.imwrite(str(p), big)
         paths.append(p)
     return paths
-
-
-def load_or_analyse(vid: Path, cache: Path | None):
-    from nurbsface.core.lips.track import LipTrack, analyze_video
-
-    if cache is not None:
-        p = cache / f"{vid.stem}.track.json"
-        if p.exists():
-            return LipTrack.load(p)
-    track = analyze_video(vid)
-    if cache is not None:
-        cache.mkdir(parents=True, exist_ok=True)
-        track.save(cache / f"{vid.stem}.track.json")
-    return track
 
 
 def main(argv=None) -> int:
