@@ -782,7 +782,7 @@ def _line_corners(L: np.ndarray, mask: np.ndarray, L_skin: float, band: int = 2,
     ys = np.rint(yl + (yr - yl) * (xs - xl) / max(xr - xl, 1)).astype(int)
     rows = np.minimum(np.maximum(ys[None, :] + np.arange(-band, band + 1)[:, None], 0), H - 1)
     bmin = L[rows, xs[None, :]].min(axis=0)  # (W,)
-    L_slit = float(median_rows(bmin[None, cols])[0])
+    L_slit = float(np.median(bmin[cols]))
     if L_skin - L_slit < 4.0:
         return None
     thr = L_slit + 0.5 * (L_skin - L_slit)
