@@ -300,6 +300,7 @@ class MainWindow(QMainWindow):
         # a new document: messages about the old one ("... undo to restore") no longer hold
         c.meshReplaced.connect(self.messages.hide)
         self.viewport.rendered.connect(self._on_rendered)
+        self.viewport.refined.connect(self._guard(self._on_main_refined))
         c.musclesChanged.connect(self._on_muscles_changed)
         c.selectionChanged.connect(self._on_selection_changed)
         c.poseChanged.connect(self._refresh_sliders)
@@ -520,9 +521,15 @@ class MainWindow(QMainWindow):
         """A drag across the lip plot shows the coarse head in the main view (each frame of the
         drag costs a fraction of a full render); its release brings back the full head, and
         the panel's coarse head takes the full head's normals again."""
+        if not on:
+            self.viewport.hold_lod()  # the full head follows once the playhead rests
         self.viewport.set_lod(on or self.ctl.playing)
+
+    def _on_main_refined(self) -> None:
+        """The main view shows the full head again after a scrub: the panel's coarse head
+        takes its normals again (the same shading as the full head)."""
         v = self.ctl.vertices
-        if not on and v is not None and self.lip_panel_shown():
+        if v is not None and self.lip_panel_shown() and not self.live.running:
             n = self.viewport.normals_for(v)
             if n is not None:
                 self.lip_panel.head_view.set_vertices(v, normals=n)
@@ -606,10 +613,12 @@ class MainWindow(QMainWindow):
         target = max(0.0, min(target, tl.duration))
         if abs(round(target * tl.fps) - round(c.time * tl.fps)) < 1:
             return
+        self.viewport.hold_lod()  # stepping is scrubbing: coarse head, full once it rests
         c.set_time(target)
 
     def _scrub(self, t: float) -> None:
         self.ctl.pause()
+        self.viewport.hold_lod()  # coarse head while scrubbing, the full one once it rests
         self.ctl.set_time(t)
 
     def _on_time_changed(self, t: float) -> None:

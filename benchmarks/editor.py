@@ -18,7 +18,11 @@ In one run, on the built-in head in the real main window (1366x768, the docks as
   contour, both heads) until rendered (needs the video's lip analysis, done once first);
   Followed by each view's own render time in a scrub (the main view, the panel's small view);
 * ``lip-review scrub drag``: one mouse move with the button held across the lip plot (the main
-  view shows the coarse head meanwhile), and ``its release`` (the full head back);
+  view shows the coarse head meanwhile), and ``its release``;
+* scrubs (a click on the lip plot, the drag's release, an arrow key) show the main view's coarse
+  head, and the full head follows once the playhead has rested ``Viewport.REFINE_MS``: ``full
+  head once resting`` is that refinement's own cost (an idle-time render, not an answer to an
+  input); ``arrow key step``: Right/Left with the review panel showing;
 * ``playback``: frames shown per second while playing, with and without the review panel, against
   the video's own rate (with the panel: the frames its head was rendered with).
 
@@ -100,6 +104,12 @@ def main() -> int:
             ):
                 break
         app.processEvents()
+
+    def rest():
+        """End any scrub's coarse hold (the full head back), as a resting playhead has."""
+        vp.refine_now()
+        hv.refine_now()
+        settle()
 
     renders: dict[str, list] = {}
     counting = [""]
@@ -289,11 +299,12 @@ def main() -> int:
             profiling[0] = args.profile == "scrub"
             plot = win.lip_panel.plot
             nf = len(ctl.lip.result.found)
-            xs = []
+            xs, refine = [], []
             for i in range(n):
                 f = (3 + 11 * i) % max(nf - 1, 1)
                 x = round(plot._x(f))
                 y = plot.height() // 2
+                rest()  # a single click from a resting playhead (the full head shown)
                 xs.append(
                     timed_pair(
                         "lip-review scrub",
@@ -302,23 +313,44 @@ def main() -> int:
                         ),
                     )
                 )
+                # the full head, REFINE_MS after the last scrub (timed here by ending the
+                # wait at once: the refinement's own cost, not an answer to an input)
+                refine.append(timed_pair("  full head once resting", vp.refine_now))
             report("lip-review scrub", xs)
+            report("  full head once resting", refine)
+            # stepping a frame with the arrow key while the review panel shows (the window
+            # active, the focus on the viewport: a key press goes through the shortcut)
+            win.activateWindow()
+            vp.plotter.setFocus()
+            pump(0.1)
+            xs = []
+            for i in range(n):
+                rest()
+                key = Qt.Key_Right if i % 2 == 0 else Qt.Key_Left
+                xs.append(
+                    timed_pair(
+                        "arrow key step",
+                        lambda key=key: QTest.keyClick(QApplication.focusWidget() or win, key),
+                    )
+                )
+            report("arrow key step", xs)
             # where a scrub's time goes: each view's own render (a profile's per-call Render
             # time is the mean of the big main view's and the small panel's)
             split = {"main": [], "panel": []}
             take_main = split["main"].append
             take_panel = split["panel"].append
-            vp.rendered.connect(take_main)
-            hv.rendered.connect(take_panel)
             for i in range(max(5, n // 2)):
                 f = (7 + 13 * i) % max(nf - 1, 1)
+                rest()
+                vp.rendered.connect(take_main)
+                hv.rendered.connect(take_panel)
                 timed(
                     lambda f=f: QTest.mouseClick(
                         plot, Qt.LeftButton, Qt.NoModifier, QPoint(round(plot._x(f)), 20)
                     )
                 )
-            vp.rendered.disconnect(take_main)
-            hv.rendered.disconnect(take_panel)
+                vp.rendered.disconnect(take_main)
+                hv.rendered.disconnect(take_panel)
             mm, pm = med(split["main"]), med(split["panel"])
             print(
                 f"{'  of which renders':28s} main view {mm:5.1f} ms ({mm / base:4.2f}x, "
@@ -354,13 +386,15 @@ def main() -> int:
             report("lip-review scrub drag", xs)
             xs = [
                 timed_pair(
-                    "  its release (full head)",
+                    "  its release",
                     lambda: QTest.mouseRelease(
                         plot, Qt.LeftButton, Qt.NoModifier, QPoint(round(plot._x(nf // 2)), y)
                     ),
                 )
             ]
-            report("  its release (full head)", xs)
+            report("  its release", xs)
+            xs = [timed_pair("  then the full head", vp.refine_now)]
+            report("  then the full head", xs)
             vfps = float(ctl.lip.track.fps)
             ctl.set_duration(max(ctl.timeline.duration, nf / vfps))
             profiling[0] = args.profile == "playback"

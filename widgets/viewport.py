@@ -259,12 +259,14 @@ class Viewport(QWidget):
     controlPointDragged(str, int, int) : muscle name, control point index, vertex under the cursor.
     dragFinished() : the mouse was released after a control-point drag.
     rendered(float) : seconds spent in the last render (for the latency read-outs).
+    refined() : the full head is back after a scrub's coarse one (:meth:`hold_lod`).
     """
 
     vertexPicked = Signal(int)
     controlPointDragged = Signal(str, int, int)
     dragFinished = Signal()
     rendered = Signal(float)
+    refined = Signal()
 
     def __init__(
         self,
@@ -342,6 +344,9 @@ class Viewport(QWidget):
         self._lod_pieces = []
         self._lod, self._lod_on, self._full_pending = None, False, None
         self._lod_job = None
+        self._lod_held = False
+        if self.__dict__.get("_refine_timer") is not None:
+            self._refine_timer.stop()
         self.head = self._render_mod.add_head(self.plotter, mesh, vertices)
         self.head.set_backface_culling(self.BACKFACE_CULLING)
         self._base_rgb = np.asarray(self.head.poly.point_data["rgb"]).copy()
@@ -462,9 +467,50 @@ class Viewport(QWidget):
         self._apply_lod()
 
     _lod_asked = False
+    _lod_held = False
 
-    def _apply_lod(self) -> None:
-        on = self._lod_asked or self._too_small()
+    #: a scrub (a click on the timeline or the lip plot, an arrow key, a drag's release) shows
+    #: the coarse head at once and the full head this long after the last one: progressive
+    #: refinement, so that stepping through frames answers at the coarse head's cost and a
+    #: resting playhead shows the full head (README, "Editor: design choices")
+    REFINE_MS = 300
+
+    def hold_lod(self) -> None:
+        """Show the coarse head from the next render on (the caller is about to move the head:
+        no render of the old pose), and the full head (with the latest vertices) once
+        :attr:`REFINE_MS` pass without another call (then ``refined`` is emitted)."""
+        if self._closed or self.head is None:
+            return
+        t = self.__dict__.get("_refine_timer")
+        if t is None:
+            t = self._refine_timer = QTimer(self)
+            t.setObjectName("viewport refine")
+            t.setSingleShot(True)
+            t.timeout.connect(self.refine_now)
+        t.setInterval(self.REFINE_MS)
+        self._lod_held = True
+        self._apply_lod(render=False)  # (a first use builds the coarse head: then the wait)
+        t.start()
+
+    def refine_now(self) -> None:
+        """End a :meth:`hold_lod` at once (no-op when none is pending)."""
+        if not self._lod_held:
+            return
+        t = self.__dict__.get("_refine_timer")
+        if t is not None:
+            t.stop()
+        self._lod_held = False
+        was = self._lod_on
+        self._apply_lod()
+        if was and not self._lod_on:
+            self.refined.emit()
+
+    @property
+    def refine_pending(self) -> bool:
+        return self._lod_held
+
+    def _apply_lod(self, render: bool = True) -> None:
+        on = self._lod_asked or self._lod_held or self._too_small()
         if self._closed or self.head is None or on == self._lod_on:
             return
         if on and self._lod is None:
@@ -485,7 +531,8 @@ class Viewport(QWidget):
             pending, self._full_pending = self._full_pending, None
             self.set_vertices(pending, render=False)
         self._lod_visible(on)
-        self.request_render()
+        if render:
+            self.request_render()
 
     @property
     def lod_active(self) -> bool:
@@ -1029,6 +1076,7 @@ class Viewport(QWidget):
     def _on_press(self, ev) -> bool:
         if not self._picking(ev):
             return False
+        self.refine_now()  # picks and drags act on the full head, never the coarse one
         p = ev.position()
         grab = self._grab_control_point(p.x(), p.y())
         if grab is not None:
@@ -1063,9 +1111,10 @@ class Viewport(QWidget):
             return
         self._closed = True
         self._timer.stop()
-        recull = self.__dict__.get("_recull_timer")
-        if recull is not None:
-            recull.stop()
+        for name in ("_recull_timer", "_refine_timer"):
+            t = self.__dict__.get(name)
+            if t is not None:
+                t.stop()
         job = getattr(self, "_lod_job", None)
         if job is not None:  # VTK still decimating in the background: let it finish first
             job[1].join(30)

@@ -102,6 +102,40 @@ def test_review_scrub_renders_each_view_once_from_prefetched_frames(window, qtbo
     assert frames.seeks == seeks  # every frame came from the decoding thread
 
 
+def test_a_scrub_shows_the_coarse_head_then_the_full_head_once_the_playhead_rests(window, qtbot):
+    _import(window, qtbot)
+    ctl, lp = window.ctl, window.lip_panel
+    vp = window.viewport
+    assert not vp.lod_active
+    refined = []
+    vp.refined.connect(lambda: refined.append(ctl.time))
+    for f in (5, 40, 17):  # clicks faster than REFINE_MS: the coarse head throughout
+        qtbot.mouseClick(lp.plot, Qt.LeftButton, Qt.NoModifier, QPoint(round(lp.plot._x(f)), 20))
+        _settle(qtbot, window)
+        assert window.lip_frame_shown == f
+        assert vp.lod_active and vp.refine_pending
+        assert not vp.head.actor.GetVisibility()
+    r0 = vp.render_count
+    # the playhead rests: the full head comes back once, with the last scrub's pose
+    qtbot.waitUntil(lambda: not vp.lod_active, timeout=5 * vp.REFINE_MS)
+    _settle(qtbot, window)
+    assert len(refined) == 1 and vp.render_count - r0 == 1
+    assert vp.head.actor.GetVisibility()
+    np.testing.assert_allclose(vp.vertices, ctl.vertices)
+    # an arrow key steps a frame the same way
+    window.activateWindow()
+    vp.plotter.setFocus(Qt.OtherFocusReason)
+    qtbot.waitUntil(lambda: vp.plotter.hasFocus(), timeout=3000)
+    t0 = ctl.time
+    qtbot.keyClick(vp.plotter, Qt.Key_Right)
+    _settle(qtbot, window)
+    assert ctl.time > t0 and vp.lod_active
+    vp.refine_now()  # a click on the skin (a pick) ends the wait at once
+    _settle(qtbot, window)
+    assert not vp.lod_active and len(refined) == 2
+    np.testing.assert_allclose(vp.vertices, ctl.vertices)
+
+
 def test_review_playback_renders_the_panel_every_frame_and_the_main_view_every_other(window, qtbot):
     _import(window, qtbot)
     ctl = window.ctl
@@ -266,7 +300,7 @@ def test_the_coarse_head_replaces_every_material_and_takes_the_main_views_normal
     ctl.pause()
 
 
-def test_a_drag_across_the_lip_plot_shows_the_coarse_head_until_its_release(window, qtbot):
+def test_a_drag_across_the_lip_plot_shows_the_coarse_head_until_the_playhead_rests(window, qtbot):
     from PySide6.QtCore import QEvent, QPointF
     from PySide6.QtGui import QMouseEvent
     from PySide6.QtWidgets import QApplication
@@ -277,7 +311,7 @@ def test_a_drag_across_the_lip_plot_shows_the_coarse_head_until_its_release(wind
     y = plot.height() // 2
     qtbot.mousePress(plot, Qt.LeftButton, Qt.NoModifier, QPoint(round(plot._x(4)), y))
     _settle(qtbot, window)
-    assert window.lip_frame_shown == 4 and not vp.lod_active  # a press alone: full head
+    assert window.lip_frame_shown == 4 and vp.lod_active  # a press is a scrub: coarse head
     for f in (9, 15, 22):
         r0, h0 = vp.render_count, hv.render_count
         p = QPointF(plot._x(f), y)
@@ -296,7 +330,11 @@ def test_a_drag_across_the_lip_plot_shows_the_coarse_head_until_its_release(wind
     r0, h0 = vp.render_count, hv.render_count
     qtbot.mouseRelease(plot, Qt.LeftButton, Qt.NoModifier, QPoint(round(plot._x(22)), y))
     _settle(qtbot, window)
-    assert not vp.lod_active and (vp.render_count - r0, hv.render_count - h0) == (1, 1)
+    # the release renders nothing; the full head comes back once the playhead has rested
+    assert vp.lod_active and (vp.render_count - r0, hv.render_count - h0) == (0, 0)
+    qtbot.waitUntil(lambda: not vp.lod_active, timeout=5 * vp.REFINE_MS)
+    _settle(qtbot, window)
+    assert (vp.render_count - r0, hv.render_count - h0) == (1, 1)
     np.testing.assert_allclose(np.asarray(vp.head.poly.points), ctl.vertices)
     # the panel's coarse head has the full head's normals again
     poly, _a, idx, _n = hv._lod
