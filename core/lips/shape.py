@@ -28,6 +28,18 @@ from the per-frame ``thickness`` and ``w`` stored here.
 
 All functions take scalars or equal-shaped arrays (pixels) and return float64 of that shape.
 
+**The lip line of a closed mouth** (:func:`lip_line_height`): with the mouth closed the inner
+upper-lip midline is the line where the lips meet. The opening fit has no opening to centre
+there and gives the middle of the lip region, which lies below the lip line wherever the upper
+lip is thinner than the lower one (nearly every face: on face5 the tracked midline sat 0.046
+mouth widths below MediaPipe's on the closed frames, 0.011 on the open ones), so the lift
+jumped as the lips parted. The lip line is the dark crease between the lips: in each central
+column the darkest row strictly inside the outer contour, with lip above and below it, located
+to a fraction of a pixel by the parabola through it and its two neighbours, the median over
+the columns (the same rule for any face and light: only the order of lightness within the
+column counts). The tracker uses it when the opening fit is under CLOSED_GAP_PX and no teeth
+joined the lip region (track.py, stage *opening*).
+
 **Temporal smoothing of the lift** (:func:`smooth_lift`): the lift is a difference of two
 heights of a few pixels each, divided by the width, and a single frame where the fit loses a
 corner gives a spike far larger than the corners' real motion. The lip-sync driver takes a
@@ -38,6 +50,7 @@ or the rounding of a mean, and frames without lips are never mixed in.
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -49,9 +62,27 @@ __all__ = [
     "lift_from_contours",
     "annotate_frame",
     "smooth_lift",
+    "lip_line_height",
     "LIFT_MEDIAN_S",
+    "CLOSED_GAP_PX",
+    "LINE_HALF_W",
+    "LINE_MIN_CONTRAST",
 ]
 
+#: The opening of a closed mouth (:func:`lip_line_height`): an opening fitted narrower than this
+#: (patch pixels, 1/32 of the mouth width) is not resolved by the colour segmentation, and the
+#: mouth counts as closed, its lip line the dark crease between the lips.
+CLOSED_GAP_PX = 1.0
+#: The lip line is read in the central columns, ``|xi| <= LINE_HALF_W * w`` (the same central
+#: quarter either side of the midline that the opening's gap is measured in).
+LINE_HALF_W = 0.25
+#: A column's lip line counts only where its darkest pixel is this much darker (L*) than the
+#: mean of the column's searched rows: the contrast the commissure line needs too (track.py).
+LINE_MIN_CONTRAST = 4.0
+#: ... and where the pixels LINE_LIP_PX rows above and below its darkest one are both lip
+#: (probability > 0.5): a crease between two lips, not the edge of one lip against teeth, a
+#: moustache or the shadow under the lower lip (patch pixels: 1/16 of the mouth width).
+LINE_LIP_PX = 2
 #: Length of the centred running median of the corner lift (seconds; 5 frames at 25-30 fps)
 LIFT_MEDIAN_S = 0.17
 
@@ -145,3 +176,61 @@ def smooth_lift(lift, found, times, span: float = LIFT_MEDIAN_S):
         warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN window: stays NaN
         out[found] = np.nanmedian(masked[found], axis=1)
     return out
+
+
+def lip_line_height(L, fit, p=None, min_cols: int = 3):
+    """Height (patch px, up) of a closed mouth's lip line above the corner line of ``fit``.
+
+    ``L`` ``(H, W)``: the patch's lightness (L*, any monotone lightness works); ``fit``: a
+    :class:`~nurbsface.core.lips.model.LipParams` in the same patch pixels (its centre, angle,
+    w and outer curves); ``p`` ``(H, W)`` optionally the lip probability. In every column with
+    ``|xi| <= LINE_HALF_W * w`` the rows strictly inside the outer contour (one pixel in from
+    the fitted boundaries where they are closest to the corner line over those columns) are
+    searched for the darkest one; a column counts when it is LINE_MIN_CONTRAST darker than the
+    mean of the searched rows and (with ``p``) lip lies LINE_LIP_PX above and below it; its
+    minimum is refined by a parabola through its neighbours (at most half a pixel). Returns the
+    median height over the counted columns, in the convention of ``LipParams.gap_center``
+    (``s dx - c (y - cy)``), or None with fewer than ``min_cols`` (a few dozen small array
+    operations: it runs on every closed-mouth frame).
+    """
+    H, W = L.shape
+    cx, cy = fit.center
+    c, s = math.cos(fit.angle), math.sin(fit.angle)
+    c = max(abs(c), 1e-6)
+    half = LINE_HALF_W * fit.w * c
+    x0, x1 = max(int(math.ceil(cx - half)), 0), min(int(math.floor(cx + half)), W - 1)
+    if x1 - x0 + 1 < min_cols:
+        return None
+    # the outer curves (model.upper_curve / lower_curve) where they come nearest the corner
+    # line over these columns: the midline or the band's edge (Cupid's bow), the band's edge
+    w, inv_d = max(fit.w, 1e-9), 1.0 / fit.delta
+    xo = fit.x_off
+
+    def up(xi):
+        return fit.h1 * max(1.0 - ((xi - xo) / max(w - xo, 1e-9)) ** 2, 0.0) ** inv_d
+
+    yu = min(up(0.0), up(LINE_HALF_W * w)) / c
+    yl = fit.h2 * max(1.0 - LINE_HALF_W**2, 0.0) ** inv_d / c
+    tilt = abs(s / c) * half  # the corner line's rise across the columns
+    r0 = max(int(math.ceil(cy - yu + 1.0 + tilt)), 1)  # first searched row
+    r1 = min(int(math.floor(cy + yl - 1.0 - tilt)), H - 2)  # last searched row
+    if r1 - r0 < 2:
+        return None
+    band = np.asarray(L[r0 - 1 : r1 + 2, x0 : x1 + 1], np.float64)  # one row either side
+    inner = band[1:-1]
+    k = np.argmin(inner, axis=0) + 1  # band row of each column's minimum
+    j = np.arange(band.shape[1])
+    lo, mid, hi = band[k - 1, j], band[k, j], band[k + 1, j]
+    deep = inner.mean(axis=0) - mid >= LINE_MIN_CONTRAST
+    rows = k + (r0 - 1)  # patch rows
+    xs = j + x0
+    if p is not None:
+        deep &= (p[np.maximum(rows - LINE_LIP_PX, 0), xs] > 0.5) & (
+            p[np.minimum(rows + LINE_LIP_PX, H - 1), xs] > 0.5
+        )
+    if int(deep.sum()) < min_cols:
+        return None
+    curv = np.maximum(lo - 2.0 * mid + hi, 1e-9)  # >= 0 at a minimum
+    off = np.minimum(np.maximum(0.5 * (lo - hi) / curv, -0.5), 0.5)
+    h = s * (xs - cx) - c * (rows + off - cy)
+    return float(np.median(h[deep]))

@@ -55,7 +55,7 @@ from ..progress import ProgressFn, report
 from .detect import FaceDetector, YuNetDetector, default_detector
 from .fcm import SpatialFCM, lip_features_balanced, median_rows
 from .model import LipParams, fit_lip_map, inner_contour, model_contour, refine_region
-from .shape import annotate_frame
+from .shape import CLOSED_GAP_PX, annotate_frame, lip_line_height
 
 __all__ = [
     "LipFrame",
@@ -529,6 +529,10 @@ class _Region:
     ends: tuple | None
     #: :func:`_lip_columns` of ``mask`` (for the outer fit)
     lip_cols: tuple | None = None
+    #: the patch's L* (the lip line of a closed mouth, :func:`.shape.lip_line_height`)
+    L: np.ndarray | None = None
+    #: teeth joined the lip region (the mouth is open, whatever the colour opening fit says)
+    teeth: bool = False
 
 
 @dataclass
@@ -1248,8 +1252,10 @@ class LipAnalyzer:
             joined = core | (touch & (above >= TEETH_INSIDE * tot))
             mask_c = mask | core[lab_t]
             mask = mask | joined[lab_t]
+            teeth = bool(joined.any())
         else:
             mask_c = mask
+            teeth = False
         L, L_skin = seg.x[..., 0] / L_WEIGHT, float(seg.v[cl.skin, 0] / L_WEIGHT)
         lip_cols = _lip_columns(mask_c)
         corners = _line_corners(L, mask, L_skin, lip_cols=lip_cols)
@@ -1260,6 +1266,8 @@ class LipAnalyzer:
             ends=_mouth_ends(L, mask, L_skin, cl.p, lip_cols=lip_cols, commissure=corners),
             # the outer model is fitted to ``mask`` (with the teeth above the red lips)
             lip_cols=lip_cols if mask_c is mask else _lip_columns(mask),
+            L=L,
+            teeth=teeth,
         )
 
     def _fit(self, region: _Region) -> _Fitted | None:
@@ -1297,6 +1305,12 @@ class LipAnalyzer:
         """Stage *opening*: region fit of the inner opening (method.md §8.3) inside the outer
         model, then the corner-line height correction of :meth:`_fit`."""
         meas = refine_region(region.p, fitted.meas, free=(5, 6, 7), n_iter=OPENING_ITER)
+        if meas.gap < CLOSED_GAP_PX and not region.teeth and region.L is not None:
+            # a closed mouth (no opening, no teeth): its lip line is the dark crease between
+            # the lips, not the lip region's middle
+            h = lip_line_height(region.L, meas, region.p)
+            if h is not None:
+                meas = replace(meas, gap_center=h)
         if fitted.dy is None:
             return meas
         dy = fitted.dy

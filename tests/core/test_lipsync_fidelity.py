@@ -41,16 +41,16 @@ _BOTH_LIFT = (
 )
 #: (clip stem, goal) -> why it is not met yet, with the figure measured when marked
 NOT_YET = {
-    ("single_face", "lift_corr"): "0.70; " + _BOTH_LIFT.format(t="0.84", h="0.70"),
-    ("face_noface", "lift_corr"): "0.69; " + _BOTH_LIFT.format(t="0.73", h="0.69"),
+    ("single_face", "lift_corr"): "0.77; " + _BOTH_LIFT.format(t="0.90", h="0.85"),
+    ("face_noface", "lift_corr"): "0.69; " + _BOTH_LIFT.format(t="0.82", h="0.81"),
     ("single_face_tilt18", "width_corr"): "0.849; the tracked width (r 0.84) loses it",
-    ("single_face_tilt18", "lift_corr"): "0.75; " + _TRACKER_LIFT.format(t="0.66"),
-    ("single_face_closeup", "lift_corr"): "0.77; " + _BOTH_LIFT.format(t="0.84", h="0.80"),
-    ("single_face_dimwarm", "lift_corr"): "0.71; " + _TRACKER_LIFT.format(t="0.44"),
+    ("single_face_tilt18", "lift_corr"): "0.80; " + _TRACKER_LIFT.format(t="0.75"),
+    ("single_face_closeup", "lift_corr"): "0.77; " + _BOTH_LIFT.format(t="0.89", h="0.86"),
+    ("single_face_dimwarm", "lift_corr"): "0.72; " + _TRACKER_LIFT.format(t="0.44"),
     ("GRID_swiz3n", "width_corr"): "0.38; moustache: the tracked width (r 0.36) loses it",
-    ("GRID_swiz3n", "lift_corr"): "0.34; " + _TRACKER_LIFT.format(t="0.64"),
-    ("GRID_swiz3n", "lift_err"): "0.043; " + _TRACKER_LIFT.format(t="0.64"),
-    ("GRID_swiz3n", "open_corr"): "0.87; the tracked opening (r 0.84) loses it",
+    ("GRID_swiz3n", "lift_corr"): "0.17; " + _TRACKER_LIFT.format(t="0.51"),
+    ("GRID_swiz3n", "lift_err"): "0.030; " + _TRACKER_LIFT.format(t="0.51"),
+    ("GRID_swiz3n", "open_corr"): "0.85; the tracked opening (r 0.84) loses it",
     ("VideoReTalking_face5", "open_corr"): "0.83; the tracked opening (r 0.84) loses it",
 }
 

@@ -461,3 +461,44 @@ def test_the_tracked_lift_of_a_turned_copy_is_the_upright_ones():
     print(f"\nupright vs turned 18 degrees: lift r {r:.3f}, median difference {d:.4f}")
     assert ok.sum() > 60
     assert r >= 0.85 and d <= 0.01
+
+
+# --------------------------------------------------------------------------- closed lip line
+def _closed_mouth_patch(line_y: float, H: int = 48, W: int = 64):
+    """A synthetic closed mouth in patch pixels: lips (L* 50, probability 0.9) from row 14 to
+    row 34, a dark crease (L* 25, Gaussian, sigma 0.8 px) centred at row ``line_y``, skin
+    (L* 70, probability 0.05) around; the fitted outer model of the same lips."""
+    from nurbsface.core.lips.model import LipParams
+
+    rows = np.arange(H, dtype=float)[:, None]
+    lips = (rows >= 14) & (rows <= 34)
+    L_ = np.where(lips, 50.0, 70.0) - 25.0 * np.exp(-0.5 * ((rows - line_y) / 0.8) ** 2)
+    L_ = np.repeat(L_, W, axis=1)
+    p = np.repeat(np.where(lips, 0.9, 0.05), W, axis=1)
+    fit = LipParams(
+        center=(32.0, 24.0), angle=0.0, w=16.0, h1=10.0, h1_mid=10.0, h2=10.0, x_off=0.0,
+        delta=2.0, skew=0.0, gap=0.0, gap_center=0.0, inner_w=12.8, score=1.0,
+    )  # fmt: skip
+    return L_, p, fit
+
+
+@pytest.mark.parametrize("line_y", [20.0, 20.3, 21.6, 26.5])
+def test_the_lip_line_of_a_closed_mouth_is_its_dark_crease_to_a_fraction_of_a_pixel(line_y):
+    """The crease, not the middle of the lip region (row 24 here): height above the corner
+    line (row 24, up) within 0.2 px, wherever it lies between the lips."""
+    L_, p, fit = _closed_mouth_patch(line_y)
+    h = shape.lip_line_height(L_, fit, p)
+    assert h == pytest.approx(24.0 - line_y, abs=0.2)
+
+
+def test_no_lip_line_without_a_crease_or_between_lip_and_non_lip():
+    """No contrast (an evenly lit closed mouth without a visible crease): None, the caller keeps
+    the region's middle. A dark edge with no lip above it (the lower lip under teeth or a
+    moustache): not a lip line."""
+    L_, p, fit = _closed_mouth_patch(22.0)
+    flat = np.where(L_ < 50.0, 50.0, L_)  # the crease removed
+    assert shape.lip_line_height(flat, fit, p) is None
+    p_lower_only = p.copy()
+    p_lower_only[:22] = 0.05  # only the lower lip is lip-coloured
+    assert shape.lip_line_height(L_, fit, p_lower_only) is None
+    assert shape.lip_line_height(L_, fit) is not None  # without p the crease alone counts
