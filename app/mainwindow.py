@@ -599,6 +599,22 @@ class MainWindow(QMainWindow):
         lp.set_fidelity(i, lip.fidelity(i, self.ctl.vertices) if found else None, found)
         lp.plot.set_frame(i)
         self.lip_frame_shown = i
+        if self.ctl.playing:
+            self._present_playback_frame()
+
+    def _present_playback_frame(self) -> None:
+        """Playing with the review panel: the timeline's playhead and label, the video frame
+        and the panel's head reach the screen together (the label was painted a deformation
+        and a main-view render ahead of the panel, 1-2 frames, in X screenshots)."""
+        tl = self.ctl.timeline
+        if tl is None:
+            return
+        tp = self.timeline_panel
+        tp.set_time(self.ctl.time, tl.fps, tl.duration)
+        self.lip_panel.head_view.render_now()  # the slowest of them first
+        # (a repaint paints every widget of the window waiting for one: the label and the
+        # timeline's playhead come with the video frame)
+        self.lip_panel.video_view.repaint()
 
     # ------------------------------------------------------------------ timeline
     def _step(self, n: int) -> None:
@@ -624,6 +640,10 @@ class MainWindow(QMainWindow):
     def _on_time_changed(self, t: float) -> None:
         tl = self.ctl.timeline
         if tl is not None:
+            if self.ctl.playing and self.lip_panel_shown() and not self.live.running:
+                # playing with the review panel: the timeline shows the frame when the panel
+                # does (_update_lip_frame), not a deformation earlier
+                return
             self.timeline_panel.set_time(t, tl.fps, tl.duration)
         # the sliders follow through poseChanged, which set_time emits right after (refreshing
         # them here too cost a second evaluation of the timeline per playback frame)

@@ -418,3 +418,39 @@ def test_a_playback_frame_renders_the_panel_before_the_main_view(window, qtbot):
     ctl.pause()
     both = [f for f in frames if "main" in f]
     assert both and all(f == ["panel", "main"] for f in both), frames
+
+
+def test_playing_with_the_review_panel_the_timeline_label_shows_the_panels_frame(window, qtbot):
+    """The timeline's label and playhead change when the panel shows the frame (painted with
+    the video frame and right after the panel's head), not a deformation earlier."""
+    import re
+
+    _import(window, qtbot)
+    ctl = window.ctl
+    lbl = window.timeline_panel.time_label
+    hv = window.lip_panel.head_view
+    painted = []  # (label's frame, panel's frame) at each paint of the label
+    orig = type(lbl).paintEvent
+
+    def paint(ev):
+        painted.append((int(re.search(r"\(f(\d+)\)", lbl.text()).group(1)), window.lip_frame_shown))
+        return orig(lbl, ev)
+
+    lbl.paintEvent = paint
+    rendered = []
+    hv.rendered.connect(lambda _dt: rendered.append(window.lip_frame_shown))
+    ctl.play()
+    ctl._play_timer.stop()  # frames stepped here, not by the wall clock
+    _settle(qtbot, window)
+    before = lbl.text()
+    for i in range(1, 9):
+        ctl.set_time(i / ctl.timeline.fps)
+        assert lbl.text() == before  # not yet: the panel has not shown frame i
+        _settle(qtbot, window)
+        assert window.lip_frame_shown == i and f"(f{i})" in lbl.text()
+        assert rendered[-1] == i  # the panel's head was rendered with the frame
+        before = lbl.text()
+    ctl.pause()
+    _settle(qtbot, window)
+    del lbl.paintEvent
+    assert painted and all(a == b for a, b in painted if b is not None and b > 0)
