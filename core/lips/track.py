@@ -87,6 +87,12 @@ INIT_X, INIT_UP, INIT_DOWN = 1.7, 0.8, 1.3
 #: when a moustache hides the upper lip (they were measured 0.45 half-widths above the
 #: reference on GRID_swiz3n), never far below the mouth.
 ACQUIRE_SHIFTS = (0.0, 0.5)
+#: Confidence factor of an acquisition fit that the refinement on a patch centred on it did not
+#: confirm (no shift confirmed): reported, as the best guess there is, but as a doubtful one.
+UNCONFIRMED_CONF = 0.5
+#: The shape gates that test the width (:meth:`LipAnalyzer._shape_gates`): a refinement lost to
+#: one of them is not moved to another acquisition shift (see :meth:`LipAnalyzer._process`).
+SCALE_GATES = ("implausible width", "width implausible for the face")
 
 #: Presence gate: the lip and skin cluster prototypes must differ by at least SEP_MIN feature
 #: units (balanced Lab/Luv features; a few CIELAB just-noticeable differences). Below it the
@@ -113,6 +119,10 @@ DOUBT_W, DOUBT_MOVE = 1.25, 0.35
 #: the opening (YuNet's corners were measured within 6-23 % of the reference half-width).
 VERIFY_CORNER_W = (0.65, 1.6)
 VERIFY_TOL = 0.1
+#: Confidence: the detector's mouth points scatter by about this much around the mouth (face
+#: sizes; half the drift tolerance VERIFY_TOL); a tracked mouth farther from the last detected
+#: mouth than this loses confidence (:meth:`LipAnalyzer._process`).
+AGREE_TOL = 0.5 * VERIFY_TOL
 VERIFY_W = (0.11, 0.3)
 
 #: Stage *patch*: area-average the frame first when the patch samples it more coarsely than
@@ -855,6 +865,9 @@ class LipAnalyzer:
         self._anchor_w: float | None = None  # detector's mouth half-width (patch scale)
         self._mouth_off = np.zeros(2)  # mouth centre - face centre, face axes, face sizes
         self._prior_off = np.zeros(2)  # tracked mouth - detector's mouth at acquisition (same)
+        # the same offset at the last detection with mouth points (acquisition or verification),
+        # None without one (a Haar box): the detector agreement of the confidence
+        self._det_off: np.ndarray | None = None
         self._verified = -math.inf
         self._euro: _OneEuro | None = None
         self._last_wh: tuple[float, float] | None = None  # last found frame's (w, h1 + h2)
@@ -889,6 +902,17 @@ class LipAnalyzer:
             and abs(dy) <= VERIFY_TOL
             and VERIFY_W[0] <= pose.w / box.size <= VERIFY_W[1]
         )
+
+    @staticmethod
+    def _mouth_offset(center, box) -> np.ndarray | None:
+        """``center`` (a mouth centre, image px) minus the mouth of ``box`` in the face's axes
+        (x along the eye line, y down the face), face sizes; None for a box without mouth
+        points (the Haar fallback: its mouth is a face proportion, not a measurement)."""
+        if box.landmarks is None:
+            return None
+        c, s = math.cos(box.angle), math.sin(box.angle)
+        d = (np.asarray(center, dtype=np.float64) - np.asarray(box.mouth()[0])) / box.size
+        return np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
 
     def _doubtful(self, res) -> bool:
         """Is the frame's measurement ``res`` a jump from the tracked pose (DOUBT_W, DOUBT_MOVE)?"""
@@ -958,6 +982,7 @@ class LipAnalyzer:
                 else:
                     if box is not None and box.landmarks is not None:
                         self._anchor_w = box.mouth()[1]
+                        self._det_off = self._mouth_offset(res[1].center, box)
                         self._pose.w = res[1].w = self._anchor_w
                     box = None
         if res is None:
@@ -996,22 +1021,43 @@ class LipAnalyzer:
                     else (self._shift_first,)
                     + tuple(k for k in ACQUIRE_SHIFTS if k != self._shift_first)
                 )
-                lz = None
+                # An acquisition fit is reported only once confirmed: the analysis of a patch
+                # centred on the found mouth (the refinement) must find the lips again. A fit
+                # that is not the mouth (the nostrils' shadow over the upper lip, a crease)
+                # sits off-centre in its own patch and is lost there; the next shift is tried
+                # then. A refinement lost to a width gate (SCALE_GATES) is a disagreement of
+                # scale between the colour mouth and the detector's corners, which no other
+                # position cures: no further shift then. When no shift is confirmed, the first
+                # unconfirmed fit is reported with its confidence scaled by UNCONFIRMED_CONF
+                # (the state restored to its own).
+                fallback = None
                 for k in shifts:
                     c0 = np.array(mc, dtype=np.float64) + k * mw * np.array(
                         [-math.sin(ma), math.cos(ma)]
                     )
                     # lazy: the record (its opening fit) only if the refinement fails
                     lz = self._analyse(frame_bgr, _Pose(c0, mw, ma), initial=True, lazy=True)
-                    if lz is not None:
+                    if lz is None:
+                        continue
+                    state, why = (self._proto, self._skin_ab), self._why
+                    self._why = None  # the refinement's own reason
+                    res = self._analyse(frame_bgr, lz[1], initial=False)
+                    if res is not None:
                         self._shift_first = k
                         break
-                if lz is not None:  # refine on a patch centred on the found mouth
-                    res = self._analyse(frame_bgr, lz[1], initial=False)
-                    if res is None:
-                        res = (lz[0](), lz[1])
+                    why, self._why = self._why, why or self._why
+                    if fallback is None:
+                        fallback = (lz, state, k)
+                    if why in SCALE_GATES:
+                        break
+                if res is None and fallback is not None:
+                    lz, (self._proto, self._skin_ab), self._shift_first = fallback
+                    res = (lz[0](), lz[1])
+                    res[0].confidence *= UNCONFIRMED_CONF
+                if res is not None:
                     d = (res[1].center - np.asarray(mc)) / box.size
                     self._prior_off = np.array([ca * d[0] + sa * d[1], -sa * d[0] + ca * d[1]])
+                    self._det_off = self._mouth_offset(res[1].center, box)
                 if res is None:
                     self.reset()
             elif ran:
@@ -1033,6 +1079,15 @@ class LipAnalyzer:
             w0, h0 = self._last_wh
             jump = abs(math.log(max(rec.w, 1e-6) / max(w0, 1e-6))) + abs(h - h0) / max(rec.w, 1e-6)
             rec.confidence = float(rec.confidence * math.exp(-jump / JUMP_SCALE))
+        # Agreement with the face detector (presence stage): the colour fit's mouth against the
+        # mouth points of the last detection (acquisition, verification); beyond the
+        # detector's own scatter (AGREE_TOL face sizes) one of the two cues is wrong, and the
+        # confidence falls as a Gaussian of the excess (e^-1 at twice AGREE_TOL, the drift
+        # limit VERIFY_TOL). (A moustache hides the upper lip from both: its lips are found
+        # lower than the detector's points and measured worse.)
+        if self._det_off is not None:
+            ex = max(math.hypot(*self._det_off) - AGREE_TOL, 0.0) / AGREE_TOL
+            rec.confidence = float(rec.confidence * math.exp(-ex * ex))
         self._last_wh = (rec.w, h)
         rec.frame, rec.time = idx, t
         if self.smooth:

@@ -89,12 +89,13 @@ def test_no_face_video_all_not_found():
 @pytest.mark.shared_data
 def test_confidence_predicts_error():
     """Issue 10 item 3: over the found frames of every shared clip, pooled, the confidence ranks
-    the error against the reference (Spearman correlation at most -0.25; it measured -0.40 when
-    written, -0.10 with the confidence of the fit residual alone, -0.27 once the corner heights
-    were followed from the commissure: that removed much of the error of the least confident
-    frames, whose corners had followed the lower lip's edge), the least confident fifth of the
-    frames has a larger median error than the most confident fifth, and at least twice its share
-    of frames over 6 % (measured 39 % vs 7 %)."""
+    the error against the reference (Spearman correlation at most -0.35; it measured -0.40 when
+    first written, -0.10 with the confidence of the fit residual alone, -0.27 once the corner
+    heights were followed from the commissure, -0.30 once acquisition fits had to be confirmed,
+    -0.40 with the agreement with the face detector's mouth points), the least confident fifth
+    of the frames has a larger median error than the most confident fifth, and at least four
+    times its share of frames over 6 % (measured 64 % vs 3 %; 39 % vs 7 % before the detector
+    agreement)."""
     from scipy.stats import spearmanr
 
     pairs = []
@@ -121,6 +122,6 @@ def test_confidence_predicts_error():
         f"\nSpearman(confidence, error) {rho:+.2f} over {len(a)} frames; median error "
         f"{100 * np.median(low):.1f} % (lowest fifth) vs {100 * np.median(high):.1f} % (highest)"
     )
-    assert rho <= -0.25
+    assert rho <= -0.35
     assert np.median(low) > np.median(high)
-    assert np.mean(low > 0.06) >= 2 * np.mean(high > 0.06)
+    assert np.mean(low > 0.06) >= 4 * np.mean(high > 0.06)
