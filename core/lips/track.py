@@ -119,6 +119,18 @@ DOUBT_W, DOUBT_MOVE = 1.25, 0.35
 #: the opening (YuNet's corners were measured within 6-23 % of the reference half-width).
 VERIFY_CORNER_W = (0.65, 1.6)
 VERIFY_TOL = 0.1
+#: ... and the tracked corner line has drifted in angle when it turned by more than VERIFY_TURN
+#: degrees from the face's roll (YuNet's eye line) relative to the two at acquisition. Only the
+#: change is compared: YuNet's roll has a bias of its own for each face and pose (measured
+#: against the reference mouth line: -1 to +20 degrees on the shared clips, +20 on the picture
+#: turned 18 degrees, whose roll YuNet barely follows), but scatters little around it (within
+#: 4.8 degrees of its median on every clip, 95 % within 1.8). What the tolerance must cover is
+#: the tracker's own frame-to-frame angle noise at the two moments (its raw corner line is
+#: within 10.7 degrees of the reference on 99 % of the frames): the change measured at every
+#: verification of the shared clips reached 11.2 degrees where the tracker was right, 13-23
+#: where it had drifted (face_noface 47-51, 70); 15 still re-started the tracker on GRID_swiz3n
+#: without cause, 18 on none. (YuNet's mouth-corner line scatters more: 6.2 degrees, 95 % 3.2.)
+VERIFY_TURN = 18.0
 #: Confidence: the detector's mouth points scatter by about this much around the mouth (face
 #: sizes; half the drift tolerance VERIFY_TOL); a tracked mouth farther from the last detected
 #: mouth than this loses confidence (:meth:`LipAnalyzer._process`).
@@ -872,6 +884,9 @@ class LipAnalyzer:
         # the same offset at the last detection with mouth points (acquisition or verification),
         # None without one (a Haar box): the detector agreement of the confidence
         self._det_off: np.ndarray | None = None
+        # tracked corner-line angle - the detector's roll at acquisition (radians), None
+        # without a detector roll (a Haar box): the reference of the turn check (VERIFY_TURN)
+        self._turn_off: float | None = None
         self._verified = -math.inf
         self._euro: _OneEuro | None = None
         self._last_wh: tuple[float, float] | None = None  # last found frame's (w, h1 + h2)
@@ -906,6 +921,14 @@ class LipAnalyzer:
             and abs(dy) <= VERIFY_TOL
             and VERIFY_W[0] <= pose.w / box.size <= VERIFY_W[1]
         )
+
+    def _turned(self, pose: _Pose, box) -> bool:
+        """Has the tracked corner line ``pose`` turned from the face ``box`` since acquisition?
+        (VERIFY_TURN; False for a box without a measured roll, the Haar fallback.)"""
+        if box.landmarks is None or self._turn_off is None:
+            return False
+        turn = _wrap_angle(pose.angle - box.angle - self._turn_off)
+        return abs(turn) > math.radians(VERIFY_TURN)
 
     @staticmethod
     def _mouth_offset(center, box) -> np.ndarray | None:
@@ -982,6 +1005,9 @@ class LipAnalyzer:
                 self._verified = t
                 if box is not None and not self._consistent(res[1], box):
                     res = self._fail("the mouth drifted from the face")
+                    self.reset()
+                elif box is not None and self._turned(res[1], box):
+                    res = self._fail("the corner line turned from the face's roll")
                     self.reset()
                 else:
                     if box is not None and box.landmarks is not None:
@@ -1062,6 +1088,9 @@ class LipAnalyzer:
                     d = (res[1].center - np.asarray(mc)) / box.size
                     self._prior_off = np.array([ca * d[0] + sa * d[1], -sa * d[0] + ca * d[1]])
                     self._det_off = self._mouth_offset(res[1].center, box)
+                    self._turn_off = (
+                        None if box.landmarks is None else _wrap_angle(res[1].angle - box.angle)
+                    )
                 if res is None:
                     self.reset()
             elif ran:
@@ -1545,6 +1574,11 @@ class _OneEuro:
 
 # ---------------------------------------------------------------------------------------------
 # Whole video
+
+
+def _wrap_angle(a: float) -> float:
+    """``a`` (radians) brought into [-pi, pi)."""
+    return (a + math.pi) % (2 * math.pi) - math.pi
 
 
 def _center(f: LipFrame) -> tuple[float, float]:

@@ -116,3 +116,79 @@ def test_unconfirmed_acquisition_is_reported_with_a_lower_confidence(monkeypatch
     # the fallback is the first shift's own fit, scaled (not the refined one)
     assert rec.confidence <= lip_track.UNCONFIRMED_CONF * 1.0 + 1e-9
     assert math.isfinite(rec.w) and rec.w > 0
+
+
+# -- verification: the corner line's angle (VERIFY_TURN) ------------------------------------
+
+
+def _raw_angle_errors(rel, last):
+    """``[(frame, tracked - reference corner-line angle, degrees)]`` of the found frames up to
+    ``last``, unsmoothed (LipAnalyzer.process, as the tracker sees them)."""
+    refs = load_reference(shared_file(rel.rsplit(".", 1)[0] + ".mediapipe.json"))
+    an, out = LipAnalyzer(), []
+    for i, img in enumerate(open_video(shared_file(rel))):
+        if i > last:
+            break
+        rec = an.process(img, i / 30.0)
+        if rec.found and refs[i].get("face"):
+            out.append((i, (rec.angle_deg - refs[i]["angle_deg"] + 180.0) % 360.0 - 180.0))
+    return out
+
+
+@pytest.mark.shared_data
+def test_a_corner_line_turned_from_the_face_is_reacquired(monkeypatch):
+    """face_noface, frames 48-53: after a re-acquisition at 47 the tracked corner line turned
+    frame by frame to 20-24 degrees off the reference while the mouth's centre and width stayed
+    within the verification's tolerances. The verification's turn check (the corner line
+    against YuNet's roll, relative to the two at acquisition) re-acquires it: no frame of the
+    face part is then more than VERIFY_TURN off. Without the check (VERIFY_TURN infinite) the
+    same frames are, so the test can fail."""
+    rel = "video/face_noface.mov"
+    limit = lip_track.VERIFY_TURN
+    bad = [(i, round(a, 1)) for i, a in _raw_angle_errors(rel, 71) if abs(a) > limit]
+    assert not bad, f"frames whose corner line is over {limit} deg off: {bad}"
+    monkeypatch.setattr(lip_track, "VERIFY_TURN", math.inf)
+    bad = [(i, round(a, 1)) for i, a in _raw_angle_errors(rel, 71) if abs(a) > limit]
+    assert bad, "without the turn check no frame drifted: this test no longer tests it"
+
+
+@pytest.mark.shared_data
+def test_turn_check_compares_the_change_since_acquisition(monkeypatch):
+    """A verification whose corner line turned from the detector's roll by more than
+    VERIFY_TURN since acquisition restarts the tracker from the verifying face (a fresh
+    acquisition: the reference offset is measured again); a smaller turn, or a bias of the
+    detector's roll that was already there at acquisition, does not."""
+    imgs = []
+    for i, img in enumerate(open_video(shared_file("video/single_face.mp4"))):
+        if i > 1:
+            break
+        imgs.append(img)
+
+    def second_frame(turn_deg):
+        an = LipAnalyzer()
+        assert an.process(imgs[0], 0.0).found
+        off0 = an._turn_off
+        assert off0 is not None  # YuNet: a measured roll
+        # as if the tracked line had turned by turn_deg since acquisition
+        an._turn_off = off0 - math.radians(turn_deg)
+        an._verified = -math.inf  # verify on the next frame
+        acquisitions = []
+        real = an.detector.detect_near
+
+        def near(*a, **k):
+            box = real(*a, **k)
+            acquisitions.append(box)
+            return box
+
+        monkeypatch.setattr(an.detector, "detect_near", near)
+        rec = an.process(imgs[1], 1 / 30.0)
+        assert acquisitions and acquisitions[0] is not None  # the verification ran
+        return rec, an._turn_off, off0
+
+    rec, off, off0 = second_frame(lip_track.VERIFY_TURN + 5.0)
+    assert rec.found
+    # re-acquired: the offset is the fresh one (near the first acquisition's), not the shifted
+    assert abs(off - off0) < math.radians(lip_track.VERIFY_TURN)
+    rec, off, off0 = second_frame(lip_track.VERIFY_TURN - 5.0)
+    assert rec.found
+    assert off == pytest.approx(off0 - math.radians(lip_track.VERIFY_TURN - 5.0))  # kept
