@@ -271,19 +271,28 @@ class Gains:
     of opening through its jaw (<= 0, measured on the head by :func:`derive_default_gains`);
     the frown feature counts the corners' fall beyond it (:func:`features`). Optional in files
     (0: the lift as measured, the behaviour of records written before it existed).
+    ``response``: the head's tabulated lip response (:class:`LipTable`); with it the corner lift
+    is not a row of S but the head's own inverse (:func:`follow_lift`: the head's corners follow
+    the tracked lift, the other rows' side effects on it included); without it (records written
+    before it, a caller's hand-made matrix) the ``lift+``/``lift-`` rows map it linearly.
     """
 
     rows: dict[str, dict[str, float]] = field(default_factory=dict)
     neutral_frame: int | None = None
     relaxed_fraction: float = 0.2
     lift_per_gap: float = 0.0
+    response: LipTable | None = None
 
     def features(self, q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
         """:func:`features` with this matrix's :attr:`lift_per_gap`."""
         return features(q, self.lift_per_gap)
 
+    def activations(self, q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The muscle activations of normalised lip parameters ``q`` (:func:`activations`)."""
+        return activations(self, q)
+
     def to_dict(self) -> dict:
-        return {
+        d = {
             "rows": {
                 m: {f: float(g) for f, g in sorted(r.items())} for m, r in sorted(self.rows.items())
             },
@@ -291,11 +300,14 @@ class Gains:
             "relaxed_fraction": float(self.relaxed_fraction),
             "lift_per_gap": float(self.lift_per_gap),
         }
+        if self.response is not None:
+            d["response"] = self.response.to_dict()
+        return d
 
     #: the fields of a stored gains record (``project["gains"]``, the default-gains file's "gains")
     FIELDS = ("rows", "neutral_frame", "relaxed_fraction")
     #: fields a record may also have (records written before them lack them)
-    OPTIONAL = ("lift_per_gap",)
+    OPTIONAL = ("lift_per_gap", "response")
 
     @classmethod
     def from_dict(
@@ -331,7 +343,8 @@ class Gains:
             hi=1.0,
         )
         lpg = r.number(obj.get("lift_per_gap", 0.0), f"{field}.lift_per_gap", lo=-1.0, hi=0.0)
-        return cls(out, nf, rf, lpg)
+        resp = r.optional(obj.get("response"), f"{field}.response", LipTable.read, r)
+        return cls(out, nf, rf, lpg, resp)
 
     def matrix(self, muscles: list[str]) -> np.ndarray:
         """Dense S of shape (len(muscles), len(FEATURES))."""
@@ -353,6 +366,278 @@ def activations_from_features(
             a = a + g * feats[f]
         out[m] = np.clip(a, 0.0, 1.0)
     return out
+
+
+#: the corner muscles the lift inversion (:func:`follow_lift`) sets: the rise and the fall
+LIFT_UP_GROUP = "zygomaticus_major"
+LIFT_DOWN_GROUP = "depressor_anguli_oris"
+#: the width muscle that gives back the width the corner muscles add (:func:`follow_lift`)
+WIDTH_HOLD_GROUP = "risorius"
+#: passes of the inversion: the width muscle's return changes the lift a little, and the
+#: second pass sets the corner muscles again with it (within 0.001 mouth widths after two)
+FOLLOW_PASSES = 2
+#: the lift features the inversion replaces (rows of S on them are not used with a response)
+LIFT_FEATURES = ("lift+", "lift-")
+#: candidate activations per frame over a corner muscle's remaining range (the inverse is
+#: linear between them: the head's lift is smooth in one muscle's activation)
+LIFT_STEPS = 33
+#: frames per block of the inversion (bounds its memory: a block is
+#: LIFT_CHUNK x LIFT_STEPS x 6 landmarks, about 13 MB of float64)
+LIFT_CHUNK = 4096
+
+
+def activations(gains: Gains, q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The muscle activations (T,) per muscle of normalised lip parameters ``q`` (T,).
+
+    Without :attr:`Gains.response`: ``a = clip(S f, 0, 1)`` (:func:`activations_from_features`).
+    With it, the rows of S on every feature but the corner lift give the activations first,
+    then the corner muscles are set so that the head's own lift follows the tracked one
+    (:func:`follow_lift`)."""
+    feats = gains.features(q)
+    table = gains.response
+    if table is None or "lift" not in q:
+        return activations_from_features(gains, feats)
+    rows = {
+        m: {f: g for f, g in r.items() if f not in LIFT_FEATURES} for m, r in gains.rows.items()
+    }
+    acts = activations_from_features(Gains(rows), feats)
+    return follow_lift(table, acts, np.asarray(q["lift"], float), np.asarray(q["w"], float))
+
+
+def follow_lift(
+    table: LipTable, acts: Mapping[str, np.ndarray], lift: np.ndarray, width=None
+) -> dict[str, np.ndarray]:
+    """Corner-muscle activations that make the head's corner lift follow ``lift`` (T,).
+
+    The head's lift is a strongly non-linear function of its muscles (the built-in head's
+    zygomaticus lifts the corners 0.92 mouth widths per unit activation at 0.01, 0.23 at 0.5,
+    and more with the jaw open), and the width and opening rows move it too (the zygomaticus on
+    the width lifts the corners where a speaker's may stay flat; the jaw drags them down). So
+    per frame the head's lift is evaluated through its table (:class:`LipTable`) with every
+    other muscle as ``acts`` gives it, over LIFT_STEPS activations of one corner muscle:
+
+    - the tracked lift above what the others give: the zygomaticus major (LIFT_UP_GROUP) is
+      raised from its width activation towards 1 until the head's lift reaches it;
+    - below it: the depressor anguli oris (LIFT_DOWN_GROUP) is raised from its activation
+      until the head's lift falls to it (a wide mouth whose corners stay level: the
+      zygomaticus's rise is cancelled);
+
+    each the monotone inverse (linear between the steps) of the head's response, saturating at
+    activation 1. The corner muscles widen the mouth too: the risorius (WIDTH_HOLD_GROUP) is
+    then lowered, through the same table, until the head is no wider than the larger of its
+    width before the step and ``width`` (the tracked ``q_w``, (T,), optional). Frames whose lift is NaN (no lips, or no lift measure) keep ``acts``. Muscles
+    of a group share one activation (their mean in ``acts``); groups the head lacks are skipped.
+    Vectorised over frames, in blocks of LIFT_CHUNK frames. Returns a new dict.
+    """
+    out = {m: np.array(a, float) for m, a in acts.items()}
+    names = list(out)
+    lift = np.asarray(lift, float)
+    new = follow_lift_groups(table, table.group_matrix(out, len(lift)), lift, width)
+    for gi, g in enumerate(table.groups):
+        if g in (LIFT_UP_GROUP, LIFT_DOWN_GROUP, WIDTH_HOLD_GROUP):
+            for m in group_members(g, names):
+                out[m] = new[:, gi].copy()
+    return out
+
+
+def follow_lift_groups(table: LipTable, A: np.ndarray, lift: np.ndarray, width=None) -> np.ndarray:
+    """:func:`follow_lift` on group activations ``A`` (T, G) in ``table.groups`` order
+    (the gain fit's form); returns the new (T, G)."""
+    n = len(lift)
+
+    def index(g):
+        return table.groups.index(g) if g in table.groups else None
+
+    up, down, hold = index(LIFT_UP_GROUP), index(LIFT_DOWN_GROUP), index(WIDTH_HOLD_GROUP)
+    ok = np.isfinite(lift)
+    s = np.linspace(0.0, 1.0, LIFT_STEPS)
+    new = A.copy()
+    for b0 in range(0, n, LIFT_CHUNK):
+        sl = slice(b0, min(b0 + LIFT_CHUNK, n))
+        a0, target = A[sl], lift[sl]
+        ok_t = ok[sl]
+        w0 = None
+        if hold is not None and hold not in (up, down):
+            w0 = table.q(a0)["w"]
+            if width is not None:
+                w0 = np.maximum(w0, np.nan_to_num(np.asarray(width, float)[sl], nan=-np.inf))
+        a = a0
+        for _ in range(FOLLOW_PASSES):
+            b = _follow_step(table, a, a0, target, ok_t, s, up, down, hold, w0)
+            a = np.where(np.arange(len(table.groups)) == hold, b, a0) if w0 is not None else b
+        new[sl] = b
+    return new
+
+
+def _follow_step(table, a, a0, target, ok, s, up, down, hold, w0):
+    """One pass of :func:`follow_lift_groups` on a block: ``a`` the activations to start from
+    (``a0``'s with the width muscle as the last pass left it), ``w0`` the width to hold."""
+    b = a.copy()
+    done = ~ok
+    if up is not None:
+        cand = a[:, up, None] + (1.0 - a[:, up, None]) * s  # (t, K) from its width level
+        lz = np.maximum.accumulate(table.over(a, up, cand)["lift"], axis=1)
+        rise = ~done & (target > lz[:, 0])
+        b[:, up] = np.where(rise, _inverse(lz, cand, target), a[:, up])
+        done |= rise
+    if down is not None:
+        cand = a[:, down, None] + (1.0 - a[:, down, None]) * s
+        ld = np.minimum.accumulate(table.over(a, down, cand)["lift"], axis=1)
+        fall = ~done & (target < ld[:, 0])
+        b[:, down] = np.where(fall, _inverse(-ld, cand, -target), a[:, down])
+    if w0 is not None:
+        # the corner muscles widen the mouth too: the width muscle gives back what they add
+        # beyond both the width before them and the tracked width (a head narrower than the
+        # speaker keeps what it gains), from its own width activation down
+        cand = a0[:, hold, None] * s
+        wr = np.maximum.accumulate(table.over(b, hold, cand)["w"], axis=1)
+        wide = ok & (wr[:, -1] > w0) & (a0[:, hold] > 0)
+        b[:, hold] = np.where(wide, _inverse(wr, cand, w0), a0[:, hold])
+    return b
+
+
+def _inverse(y: np.ndarray, x: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Row-wise ``np.interp(target, y[i], x[i])`` for non-decreasing rows ``y`` (t, K) of
+    abscissae ``x`` (t, K); clamped at both ends; flat stretches give their first x."""
+    k = np.clip((y < target[:, None]).sum(axis=1), 1, y.shape[1] - 1)
+    r = np.arange(len(y))
+    y0, y1, x0, x1 = y[r, k - 1], y[r, k], x[r, k - 1], x[r, k]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.where(y1 > y0, (target - y0) / (y1 - y0), 0.0)
+    return np.where(target >= y[:, -1], x[:, -1], x0 + np.clip(f, 0.0, 1.0) * (x1 - x0))
+
+
+class LipTable:
+    """A head's lip response in the picture, tabulated once per head (a few hundred deforms).
+
+    For each mapped muscle group ``g`` (:data:`PATTERN`, all its muscles together) and activation
+    ``levels[k]`` (denser near 0, where the response bends most): the displacement of the six
+    lip landmarks (:data:`LIP_LANDMARKS`) as the lip-sync camera sees them, ``disp[g, k]``
+    (6, 2), in units of the neutral half-width (so the table is scale-free and travels with the
+    gains). Muscle displacements add up in 3D (:class:`LipResponse`), and for lip-sized moves
+    the projection is linear enough that they add in the picture too (on the built-in head the
+    corner lift of random activations up to 0.6 of all groups at once is within 0.003 mouth
+    widths of the exact 3D sum's), so any combination of activations gives the landmarks as the
+    neutral ones plus a sum of interpolated displacements, and :func:`measure_2d` then gives
+    every lip parameter, the interactions of the measure (the corner line moving, the width
+    dividing the heights) included. Stored in :attr:`Gains.response`.
+
+    ``groups``: the group names; ``levels`` (K,) from 0 to 1; ``neutral`` (6, 2); ``disp``
+    (G, K, 6, 2).
+    """
+
+    #: activation levels of a built table: quadratic spacing, 0.0025 apart near 0, 0.1 near 1
+    LEVELS = np.linspace(0.0, 1.0, 21) ** 2
+
+    def __init__(self, groups, levels, neutral, disp):
+        self.groups = list(groups)
+        self.levels = np.asarray(levels, float)
+        self.neutral = np.asarray(neutral, float)
+        self.disp = np.asarray(disp, float)
+        m = measure_2d(*(self.neutral[i] for i in range(6)))
+        self.p0 = neutral_3d(m)
+
+    @classmethod
+    def from_head(
+        cls, mesh: FaceMesh, deform: DeformFn, names, camera: Camera, size=(640, 640)
+    ) -> LipTable:
+        """Tabulate ``mesh``'s lip response through ``camera`` (the lip-sync panel's)."""
+        idx = lip_landmarks(mesh)
+        base = np.asarray(mesh.vertices, float)[idx]
+        p_base = project(base, camera, size)
+        m = measure_2d(*(p_base[i] for i in range(6)))
+        w0, c0 = float(m["w"]), np.asarray(m["center"], float)
+        if not w0 > 0:
+            raise ValueError(f"{mesh.name}: the mouth corners coincide in the lip-sync view")
+        groups = [g for g in PATTERN if group_members(g, names)]
+        levels = cls.LEVELS
+        disp = np.zeros((len(groups), len(levels), len(idx), 2))
+        for gi, g in enumerate(groups):
+            mem = group_members(g, names)
+            for k, a in enumerate(levels[1:], start=1):
+                v = np.asarray(deform({m_: float(a) for m_ in mem}), float)[idx]
+                disp[gi, k] = (project(v, camera, size) - p_base) / w0
+        return cls(groups, levels, (p_base - c0) / w0, disp)
+
+    def group_matrix(self, acts: Mapping[str, np.ndarray], n: int) -> np.ndarray:
+        """(n, G) group activations: the mean of each group's muscles in ``acts`` (0 if none)."""
+        A = np.zeros((n, len(self.groups)))
+        names = list(acts)
+        for gi, g in enumerate(self.groups):
+            mem = group_members(g, names)
+            if mem:
+                A[:, gi] = np.clip(np.mean([np.asarray(acts[m], float) for m in mem], axis=0), 0, 1)
+        return A
+
+    def _disp(self, gi: int, a: np.ndarray) -> np.ndarray:
+        """Displacement (..., 6, 2) of group ``gi`` at activations ``a`` (...,) (linear
+        between the levels)."""
+        a = np.clip(np.asarray(a, float), 0.0, 1.0)
+        lv = self.levels
+        k = np.clip(np.searchsorted(lv, a, side="right") - 1, 0, len(lv) - 2)
+        f = ((a - lv[k]) / (lv[k + 1] - lv[k]))[..., None, None]
+        lo, hi = self.disp[gi][k], self.disp[gi][k + 1]
+        return lo + f * (hi - lo)
+
+    def points(self, A: np.ndarray) -> np.ndarray:
+        """Group activations (..., G) -> landmarks (..., 6, 2) in neutral half-widths."""
+        A = np.asarray(A, float)
+        out = np.broadcast_to(self.neutral, A.shape[:-1] + self.neutral.shape).copy()
+        for gi in range(len(self.groups)):
+            out += self._disp(gi, A[..., gi])
+        return out
+
+    def q_points(self, pts: np.ndarray) -> dict[str, np.ndarray]:
+        """Normalised lip parameters (:func:`normalise`) of landmarks from :meth:`points`."""
+        m = measure_2d(*(pts[..., i, :] for i in range(6)))
+        zero = np.zeros(np.shape(m["w"]))
+        m.update(x_off=zero, delta=zero)
+        return normalise(m, self.p0)
+
+    def q(self, A: np.ndarray) -> dict[str, np.ndarray]:
+        """Normalised lip parameters of group activations (..., G)."""
+        return self.q_points(self.points(A))
+
+    def over(self, A: np.ndarray, gi: int, cand: np.ndarray) -> dict[str, np.ndarray]:
+        """The head's normalised lip parameters (t, K) with group ``gi`` at ``cand`` (t, K)
+        and the others as in ``A`` (t, G)."""
+        rest = self.points(np.where(np.arange(len(self.groups)) == gi, 0.0, A))  # (t, 6, 2)
+        return self.q_points(rest[:, None] + self._disp(gi, cand))  # (t, K, 6, 2)
+
+    def to_dict(self) -> dict:
+        return {
+            "groups": list(self.groups),
+            "levels": [round(float(x), 6) for x in self.levels],
+            "neutral": np.round(self.neutral, 6).tolist(),
+            "disp": {g: np.round(self.disp[gi], 6).tolist() for gi, g in enumerate(self.groups)},
+        }
+
+    @classmethod
+    def read(cls, d, field: str, r: Reader) -> LipTable:
+        """Validate a stored table (FileFormatError naming ``field``)."""
+        obj = r.obj(d, field, required=("groups", "levels", "neutral", "disp"))
+        groups = [
+            r.choice(g, f"{field}.groups", tuple(PATTERN))
+            for g in r.array(obj["groups"], f"{field}.groups")
+        ]
+        levels = r.numbers(obj["levels"], f"{field}.levels", (None,))
+        if len(levels) < 2 or levels[0] != 0.0 or levels[-1] != 1.0 or np.any(np.diff(levels) <= 0):
+            r.fail(f"{field}.levels", "must rise strictly from 0 to 1")
+        neutral = r.numbers(obj["neutral"], f"{field}.neutral", (len(LIP_LANDMARKS), 2))
+        dd = r.obj(obj["disp"], f"{field}.disp", required=groups)
+        disp = (
+            np.stack(
+                [
+                    r.numbers(dd[g], f"{field}.disp.{g}", (len(levels), len(LIP_LANDMARKS), 2))
+                    for g in groups
+                ]
+            )
+            if groups
+            else np.zeros((0, len(levels), len(LIP_LANDMARKS), 2))
+        )
+        if measure_2d(*(neutral[i] for i in range(6)))["w"] <= 0:
+            r.fail(f"{field}.neutral", "the mouth corners coincide")
+        return cls(groups, levels, neutral, disp)
 
 
 # --------------------------------------------------------------------------- 3D measurement
@@ -620,7 +905,7 @@ def drive(
     arrays["lift"] = smooth_lift(arrays["lift"], found, times)
     p0 = neutral_reference(arrays, found, gains.neutral_frame, gains.relaxed_fraction)
     q = normalise(arrays, p0)
-    acts = activations_from_features(gains, gains.features(q))
+    acts = activations(gains, q)
     acts = ease_missing(acts, found, times, hold, ease_out, ease_in)
     return LipSyncResult(found, p0, q, acts)
 
@@ -733,7 +1018,7 @@ class LipStream:
             p0 = neutral_reference(seen, np.ones(len(self.rows), bool), None, self.fraction)
             if len(self.rows) >= self.warmup:
                 self.p0 = p0
-        acts = activations_from_features(self.gains, self.gains.features(normalise(arrays, p0)))
+        acts = activations(self.gains, normalise(arrays, p0))
         return self._ease(
             {m: float(a[0]) for m, a in acts.items() if self.known is None or m in self.known}, t
         )
@@ -875,6 +1160,7 @@ def derive_default_gains(
     samples: int = 4000,
     seed: int = 0,
     refine: bool = True,
+    follow: bool = False,
 ) -> Gains:
     """Default gains for a head, from the head alone (no video).
 
@@ -894,6 +1180,13 @@ def derive_default_gains(
     would compete with them (with the raw heights a small change of the head moved the frown
     gain by a factor 6). 4000 samples keep the sampling spread of the entries to a few percent
     (tests/core/test_lipsync_shape.py checks another seed and perturbed heads).
+
+    ``follow``: also tabulate the head's response (:class:`LipTable`, :attr:`Gains.response`),
+    so that the corner lift is mapped through the head's own inverse (:func:`follow_lift`)
+    instead of the ``lift+``/``lift-`` rows (kept in the record: they serve a reader without
+    the table). Off by default: on single_face it raises the head's lift correlation with the
+    reference from 0.77 to 0.86 but costs the own-track h1/h2 fidelity (benchmarks/
+    lipsync_fidelity.py ``--follow``).
     """
     camera = camera or default_camera(mesh)
     groups, J = response_matrix(mesh, deform, names, camera, size)
@@ -951,7 +1244,10 @@ def derive_default_gains(
     x = _fit_nonlinear(
         resp, q, feats, x, loss="linear", free=lambda s: late(s) or s[0] in CORNER_GROUPS
     )
-    return Gains(_rows_from_slots(x, names), lift_per_gap=lpg)
+    if not follow:
+        return Gains(_rows_from_slots(x, names), lift_per_gap=lpg)
+    table = LipTable.from_head(mesh, deform, names, camera, size)
+    return Gains(_rows_from_slots(x, names), lift_per_gap=lpg, response=table)
 
 
 def lift_per_gap(groups: list[str], J: np.ndarray) -> float:
@@ -1054,16 +1350,28 @@ def _fit_nonlinear(
     start: dict[tuple[str, str], float],
     loss: str = "soft_l1",
     free=None,
+    table: LipTable | None = None,
 ) -> dict[tuple[str, str], float]:
     """Gains (>= 0, on the sparse pattern) minimising the 3D-vs-target lip differences through
     the true response (scipy ``least_squares``, robust loss so a few tracking glitches do not
     steer the fit). q_target (T, 6) in the order of FIT_PARAMS (NaN: that target not used).
     ``free``: a predicate on a slot ``(group, feature)``; the others, and those whose feature is
-    zero in every frame, stay at ``start``."""
+    zero in every frame, stay at ``start``. ``table`` (the head's :class:`LipTable`): the
+    corner lift is the head's inverse (:func:`follow_lift_groups`, towards the lift target,
+    as :func:`activations` drives with it), its ``lift+``/``lift-`` slots not used."""
     from scipy.optimize import least_squares
 
     slots = _pattern_slots(resp.groups)
-    F = np.stack([feats[f] for _, f in slots], axis=1)  # (T, n_slots)
+    F = np.stack(
+        [
+            np.zeros_like(feats[f]) if table is not None and f in LIFT_FEATURES else feats[f]
+            for _, f in slots
+        ],
+        axis=1,
+    )  # (T, n_slots)
+    if table is not None and table.groups != resp.groups:
+        raise ValueError("the lip table and the response have different muscle groups")
+    lift_target = q_target[:, FIT_PARAMS.index("lift")]
     gidx = np.array([resp.groups.index(g) for g, _ in slots])
     G = np.zeros((len(slots), len(resp.groups)))
     G[np.arange(len(slots)), gidx] = 1.0
@@ -1073,6 +1381,8 @@ def _fit_nonlinear(
 
     def residual(x):
         acts = (F * x[None, :]) @ G
+        if table is not None:
+            acts = follow_lift_groups(table, np.clip(acts, 0.0, 1.0), lift_target)
         q = resp.q(acts)
         return np.concatenate(
             [
@@ -1107,9 +1417,14 @@ def _fit_nonlinear(
     return {s: float(v) for s, v in zip(slots, x_all)}
 
 
-def _rows_from_slots(x: dict[tuple[str, str], float], names) -> dict[str, dict[str, float]]:
+def _rows_from_slots(
+    x: dict[tuple[str, str], float], names, table: LipTable | None = None
+) -> dict[str, dict[str, float]]:
+    """Rows of S from fitted slots (with a ``table`` the lift slots, unused, are left out)."""
     rows: dict[str, dict[str, float]] = {}
     for (g, f), v in x.items():
+        if table is not None and f in LIFT_FEATURES:
+            continue
         if v > 1e-4:
             for m in group_members(g, names):
                 rows.setdefault(m, {})[f] = round(float(v), 4)
@@ -1156,9 +1471,16 @@ def calibrate(
         axis=1,
     )
     feats = base.features({k: v[found] for k, v in result.q_video.items()})
-    x = _fit_nonlinear(resp, q, feats, _slots_from_gains(base, resp.groups, names))
+    table = base.response
+    if table is not None and table.groups != resp.groups:
+        table = LipTable.from_head(mesh, deform, names, camera, size)  # another head's table
+    x = _fit_nonlinear(resp, q, feats, _slots_from_gains(base, resp.groups, names), table=table)
     return Gains(
-        _rows_from_slots(x, names), base.neutral_frame, base.relaxed_fraction, base.lift_per_gap
+        _rows_from_slots(x, names, table),
+        base.neutral_frame,
+        base.relaxed_fraction,
+        base.lift_per_gap,
+        table,
     )
 
 

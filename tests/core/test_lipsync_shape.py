@@ -1,6 +1,7 @@
 """Corner lift and rounding from the video, their mapping to the corner muscles, and the easing
 of frames without lips (issue 11 items 2 and 3)."""
 
+import json
 import math
 
 import numpy as np
@@ -502,3 +503,83 @@ def test_no_lip_line_without_a_crease_or_between_lip_and_non_lip():
     p_lower_only[:22] = 0.05  # only the lower lip is lip-coloured
     assert shape.lip_line_height(L_, fit, p_lower_only) is None
     assert shape.lip_line_height(L_, fit) is not None  # without p the crease alone counts
+
+
+# --------------------------------------------------------------------------- the head's own lift inverse
+@pytest.fixture(scope="module")
+def table_rig():
+    from nurbsface.core.lipsync_video import default_rig
+
+    mesh, ms = default_rig()
+    table = L.LipTable.from_head(mesh, ms.deform, ms.names, L.default_camera(mesh))
+    return mesh, ms, table
+
+
+def test_lip_table_gives_the_heads_measured_lips(table_rig):
+    """The picture-space table (displacements summed, then measured) agrees with the head
+    deformed and measured through the camera."""
+    mesh, ms, table = table_rig
+    meas = L.LipMeasurer(mesh, L.default_camera(mesh), (640, 640))
+    rng = np.random.default_rng(3)
+    A = rng.uniform(0.0, 0.5, size=(6, len(table.groups)))
+    q_tab = table.q(A)
+    for t in range(len(A)):
+        acts = {
+            m: A[t, gi] for gi, g in enumerate(table.groups) for m in L.group_members(g, ms.names)
+        }
+        q = meas.q(ms.deform(acts))
+        for k in ("w", "h1", "h2", "gap", "lift"):
+            assert q_tab[k][t] == pytest.approx(float(q[k]), abs=0.006), (t, k)
+
+
+def test_follow_lift_makes_the_heads_corners_follow_the_track(table_rig):
+    mesh, ms, table = table_rig
+    n = 7
+    # a wide mouth (zygomaticus and risorius on the width) and an open jaw on some frames
+    acts = {m: np.zeros(n) for m in ms.names}
+    for m in L.group_members("zygomaticus_major", ms.names):
+        acts[m][:] = 0.1
+    for m in L.group_members("risorius", ms.names):
+        acts[m][:] = 0.5
+    acts["jaw"][3:] = 0.3
+    lift = np.array([0.0, 0.08, 0.11, -0.04, 0.0, 0.05, np.nan])
+    out = L.follow_lift(table, acts, lift)
+    A = table.group_matrix(out, n)
+    got = table.q(A)["lift"]
+    assert got[:6] == pytest.approx(lift[:6], abs=2e-3)  # the head's lift is the tracked one
+    zm, dao = out["zygomaticus_major_l"], out["depressor_anguli_oris_l"]
+    # a flat lift on a wide mouth: the depressor cancels the zygomaticus's rise
+    assert dao[0] > 0.01 and zm[0] == pytest.approx(0.1)
+    assert zm[2] > zm[1] > 0.1  # more lift, more zygomaticus (monotone)
+    assert dao[3] > dao[4] > 0.0  # the open jaw drags the corners less than a frown asks
+    for m in out:  # a frame without a lift keeps its activations
+        assert out[m][6] == pytest.approx(acts[m][6])
+    # the risorius gives back the width the zygomaticus adds (as far as it has any to give)
+    ri = table.groups.index("risorius")
+    assert out["risorius_l"][2] < 0.5
+    no_hold = A.copy()
+    no_hold[:, ri] = 0.5
+    assert table.q(A)["w"][2] < table.q(no_hold)["w"][2] - 0.01
+
+
+def test_gains_with_a_response_table_drive_and_round_trip(table_rig):
+    from nurbsface.core.errors import FileFormatError
+
+    mesh, ms, table = table_rig
+    g = L.default_gains()
+    gt = L.Gains(g.rows, g.neutral_frame, g.relaxed_fraction, g.lift_per_gap, table)
+    back = L.Gains.from_dict(json.loads(json.dumps(gt.to_dict())), "p.json", complete=True)
+    assert back.response is not None and back.response.groups == table.groups
+    assert np.allclose(back.response.disp, table.disp, atol=1e-6)
+    assert L.Gains.from_dict(g.to_dict(), "p.json").response is None  # records without it
+    bad = gt.to_dict()
+    bad["response"]["levels"] = bad["response"]["levels"][::-1]
+    with pytest.raises(FileFormatError, match="response.levels"):
+        L.Gains.from_dict(bad, "p.json")
+    # a closed smile: with the table the head's measured lift is the track's
+    frames = _neutral_frames(10) + [_corners_moved(10 + i, 3.0) for i in range(8)]
+    track = LipTrack("synthetic.mp4", 25.0, (200, 200), frames)
+    r = L.measure_result(L.drive(track, back), mesh, ms.deform, L.default_camera(mesh), (640, 640))
+    f = r.found
+    assert np.median(np.abs(r.q_3d["lift"][f] - r.q_video["lift"][f])) < 0.004
+    assert r.q_video["lift"][14] > 0.02 and r.q_3d["lift"][14] > 0.02
