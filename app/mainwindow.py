@@ -626,7 +626,7 @@ class MainWindow(QMainWindow):
             return
         c.pause()
         target = 0.0 if n <= -(10**8) else c.time + n / tl.fps
-        target = max(0.0, min(target, tl.duration))
+        target = max(0.0, min(target, c.last_time))
         if abs(round(target * tl.fps) - round(c.time * tl.fps)) < 1:
             return
         self.viewport.hold_lod()  # stepping is scrubbing: coarse head, full once it rests

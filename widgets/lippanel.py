@@ -126,6 +126,9 @@ class ParamPlot(QWidget):
         self.found: np.ndarray | None = None
         self.frame = 0
         self.setMinimumHeight(110)
+        # a click takes the keyboard focus (as the timeline does): Space then plays and the
+        # arrows step, whatever had the focus before (a muscle list keeps Space for itself)
+        self.setFocusPolicy(Qt.ClickFocus)
 
     def set_data(self, video, head, found) -> None:
         self.video = {

@@ -127,7 +127,9 @@ class MusclePanel(QWidget):
         self.list.setMinimumHeight(3 * self.list.fontMetrics().lineSpacing() + 8)
         self.list.setHorizontalScrollBarPolicy(Qt.ScrollBarAlwaysOff)
         self.list.setTextElideMode(Qt.ElideMiddle)
-        self.list.currentItemChanged.connect(self._on_current)
+        # the selection, not the current row, says which muscle is selected: Qt makes a row
+        # current without selecting it when the list gets the keyboard focus with none
+        self.list.itemSelectionChanged.connect(self._on_selection)
         self.list.itemChanged.connect(self._on_item_renamed)
         lay.addWidget(self.list, 2)
         row = QHBoxLayout()
@@ -334,10 +336,13 @@ class MusclePanel(QWidget):
         it = self.list.currentItem()
         return it.data(Qt.UserRole) if it is not None and it.isSelected() else ""
 
-    def _on_current(self, cur, _prev) -> None:
+    def _on_selection(self) -> None:
+        """A click, an arrow key or a Ctrl+click changed the highlighted row (a row made current
+        by the keyboard focus alone highlights nothing and selects no muscle)."""
         if self._filling:
             return
-        name = cur.data(Qt.UserRole) if cur is not None else ""
+        items = self.list.selectedItems()
+        name = items[0].data(Qt.UserRole) if items else ""
         self._current = name
         for b in (self.btn_dup, self.btn_mirror, self.btn_del):
             b.setEnabled(bool(name))

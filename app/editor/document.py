@@ -279,8 +279,8 @@ class EditorController(QObject):
         if tl is not None:
             # a shorter timeline or a new frame rate (a video import, its undo) keeps the
             # playhead on the timeline and on a frame of it; the slider pose stays
-            t = min(max(self.time, 0.0), tl.duration)
-            t = min(round(t * tl.fps) / tl.fps, tl.duration)
+            t = min(max(self.time, 0.0), self.last_time)
+            t = min(round(t * tl.fps) / tl.fps, self.last_time)
             if t != self.time:
                 self.time = t
                 self.timeChanged.emit(t)
@@ -556,12 +556,19 @@ class EditorController(QObject):
         return self.push(MoveControlPoint(self.muscles, name, index, self.rest[vid]))
 
     # ------------------------------------------------------------------ playhead and pose
-    def set_time(self, t: float) -> None:
-        """Move the playhead (clamped to the timeline); drops the slider pose."""
+    @property
+    def last_time(self) -> float:
+        """The playhead's latest position: the timeline's last frame, (n_frames - 1) / fps (a
+        2.40 s video at 30 fps has frames 0-71: the end, 2.40 s, is no frame of it)."""
         tl = self.timeline
-        t = float(max(0.0, min(float(t), tl.duration if tl is not None else float(t))))
+        return 0.0 if tl is None else (tl.n_frames - 1) / tl.fps
+
+    def set_time(self, t: float) -> None:
+        """Move the playhead (clamped to the timeline's frames); drops the slider pose."""
+        tl = self.timeline
+        t = float(max(0.0, min(float(t), self.last_time if tl is not None else float(t))))
         if tl is not None:
-            t = round(t * tl.fps) / tl.fps
+            t = min(round(t * tl.fps) / tl.fps, self.last_time)
         if t == self.time and not self.overrides:
             return
         self.time = t
@@ -583,7 +590,7 @@ class EditorController(QObject):
         """Play at real speed (the wall clock drives the playhead; frames may be skipped)."""
         if self.timeline is None or self.playing:
             return
-        if self.time >= self.timeline.duration - 1e-9:
+        if self.time >= self.last_time - 1e-9:
             self.set_time(0.0)
         self.playing = True
         self._play_t0 = self.time
@@ -605,8 +612,8 @@ class EditorController(QObject):
     def _tick(self) -> None:
         try:
             elapsed = time.perf_counter() - self._play_wall0
-            if self._play_t0 + elapsed >= self.timeline.duration:
-                self.set_time(self.timeline.duration)
+            if self._play_t0 + elapsed >= self.last_time:
+                self.set_time(self.last_time)
                 self.pause()
                 return
             # the playhead steps frame by frame (from where play started) at the wall clock's

@@ -338,6 +338,7 @@ class LipReview(QObject):
             known = self.ctl.muscles.names if self.ctl.muscles is not None else ()
             new = (track, L.drive_for(proj, track, known))
             self._gains = proj.gains
+            self._measure_later(new[1])
         video = None if proj is None else proj.video
         if self.frames is not None and (video is None or self.frames.path != Path(video)):
             self.frames.close()
@@ -350,6 +351,53 @@ class LipReview(QObject):
         if new[0] is not self.track or new[1] is not self.result:
             self.track, self.result = new
             self.changed.emit()
+
+    # ------------------------------------------------------------------ the 3D side
+    _measure_worker: Worker | None = None
+    _shut = False
+
+    def _measure_later(self, result) -> None:
+        """Measure the head's lips at every frame of ``result`` (its ``q_3d`` and ``errors``:
+        the plot's dashed curves) in the background, as an import's analysis does, for a result
+        derived from the project itself (an opened project, an undo, new gains)."""
+        self._cancel_measure()
+        if result is None or self.ctl.muscles is None or self.ctl.mesh is None:
+            return
+        mesh, data = self.ctl.mesh, self.ctl.muscles.data()
+
+        def body(progress):
+            import copy
+
+            from nurbsface.core import lipsync as L
+            from nurbsface.core.muscles import MuscleSet
+
+            ms = MuscleSet.from_dict(data).bind(mesh)
+            r = copy.copy(result)  # the GUI keeps reading the original meanwhile
+            cam = L.view_camera(mesh, PANEL_VIEW)
+            L.measure_result(r, mesh, ms.deform, cam, PANEL_SIZE, progress=progress)
+            return r.q_3d, r.errors
+
+        w = Worker(body, name="3D lip measurement")
+        w.signals.finished.connect(lambda res, r=result: self._measured(r, res))
+        w.signals.failed.connect(lambda msg: log.warning("3D lip measurement failed: %s", msg))
+        w.signals.done.connect(lambda w=w: self._measure_done(w))
+        self._measure_worker = w
+        start(w)
+
+    def _measured(self, result, res) -> None:
+        if self._shut or result is not self.result:
+            return  # closed, or replaced meanwhile (its own measurement follows)
+        result.q_3d, result.errors = res
+        self.changed.emit()
+
+    def _measure_done(self, w) -> None:
+        if self._measure_worker is w:
+            self._measure_worker = None
+
+    def _cancel_measure(self) -> None:
+        if self._measure_worker is not None:
+            self._measure_worker.cancel()
+            self._measure_worker = None
 
     @property
     def enabled(self) -> bool:
@@ -424,8 +472,10 @@ class LipReview(QObject):
         return ok
 
     def shutdown(self) -> None:
+        self._shut = True
         if self.worker is not None:
             self.worker.cancel()
+        self._cancel_measure()
         pool().waitForDone(5000)
         if self.frames is not None:
             self.frames.close()

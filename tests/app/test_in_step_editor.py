@@ -73,4 +73,10 @@ def test_import_with_the_playhead_past_the_videos_end_brings_it_onto_the_timelin
     tl = ctl.timeline
     assert ctl.time <= tl.duration + 1e-9
     assert abs(ctl.time * tl.fps - round(ctl.time * tl.fps)) < 1e-6  # on a video frame
-    assert _timeline_frame(window) == round(ctl.time * tl.fps) <= 72
+    # on the video's last frame (71 of 0-71), the review panel's frame too
+    assert _timeline_frame(window) == round(ctl.time * tl.fps) == 71
+    window.dock_lips.show()
+    window.dock_lips.raise_()
+    qtbot.waitUntil(window.lip_panel_shown, timeout=5000)
+    window._update_lip_frame()
+    assert window.lip_frame_shown == 71

@@ -454,3 +454,39 @@ def test_playing_with_the_review_panel_the_timeline_label_shows_the_panels_frame
     _settle(qtbot, window)
     del lbl.paintEvent
     assert painted and all(a == b for a, b in painted if b is not None and b > 0)
+
+
+def test_a_reopened_project_plots_the_heads_curves_too(window, qtbot, tmp_path):
+    """The lip plot's dashed 3D curves (the head's lips at every frame) are measured in the
+    background for a project opened from disk, as after an import; the project stays saved."""
+    _import(window, qtbot)
+    plot = window.lip_panel.plot
+    assert set(plot.head) >= {"w", "h1", "h2"}
+    proj = tmp_path / "p.nface"
+    assert window.file_save_as(str(proj))
+    window.file_new()
+    _settle(qtbot, window)
+    assert not plot.head
+    assert window.file_open(str(proj))
+    qtbot.waitUntil(lambda: bool(plot.head), timeout=60000)
+    assert set(plot.head) >= {"w", "h1", "h2"}
+    n = len(window.ctl.lip.track.frames)
+    assert all(len(v) == n and np.isfinite(v).any() for v in plot.head.values())
+    assert not window.ctl.modified
+
+
+def test_a_click_on_the_lip_plot_takes_the_keys_space_plays(window, qtbot):
+    """After a click on the lip plot, Space plays and the arrows step even if the muscle list
+    had the keyboard focus before (the list keeps Space for itself)."""
+    _import(window, qtbot)
+    ctl, lw, plot = window.ctl, window.muscle_panel.list, window.lip_panel.plot
+    window.activateWindow()
+    lw.setFocus(Qt.OtherFocusReason)
+    qtbot.waitUntil(lw.hasFocus, timeout=3000)
+    qtbot.mouseClick(plot, Qt.LeftButton, Qt.NoModifier, QPoint(round(plot._x(10)), 20))
+    assert plot.hasFocus()
+    qtbot.keyClick(plot, Qt.Key_Space)
+    assert ctl.playing
+    qtbot.keyClick(plot, Qt.Key_Space)
+    assert not ctl.playing
+    _settle(qtbot, window)

@@ -79,3 +79,27 @@ def test_delete_key_and_buttons_act_on_the_highlighted_row(window, qtbot):
     qtbot.wait(20)
     assert [lw.item(i).data(Qt.UserRole) for i in range(lw.count())] == ctl.muscles.names
     assert all(h in ctl.muscles.names for h in _highlighted(lw))
+
+
+def test_the_list_taking_the_keyboard_focus_selects_no_muscle(window, qtbot):
+    """Qt makes the first row current when a list with no current row gets the keyboard focus
+    (tabbing in, or the focus coming back after a dialog): that is not a click, and no muscle
+    is selected by it (a tester saw frontalis_medial_l selected out of nowhere)."""
+    ctl, lw = window.ctl, window.muscle_panel.list
+    window.activateWindow()
+    other = window.viewport.plotter
+    other.setFocus(Qt.OtherFocusReason)
+    qtbot.waitUntil(other.hasFocus, timeout=3000)
+    lw.setCurrentItem(None)
+    ctl.select_muscle(None)
+    qtbot.wait(10)
+    lw.setFocus(Qt.TabFocusReason)
+    qtbot.waitUntil(lw.hasFocus, timeout=3000)
+    qtbot.wait(20)
+    assert ctl.selected in (None, "") and not lw.selectedItems()
+    # a click still selects; arrow keys move the selection with the current row
+    _click_row(qtbot, lw, 2)
+    assert ctl.selected == lw.item(2).data(Qt.UserRole)
+    QTest.keyClick(lw, Qt.Key_Down)
+    qtbot.wait(10)
+    assert ctl.selected == lw.item(3).data(Qt.UserRole) == _highlighted(lw)[0]

@@ -128,11 +128,12 @@ def test_events_expression_key_pose_and_playback(window, qtbot):
     wall = time.perf_counter() - t0
     ctl.timeChanged.disconnect(shown.append)
     assert wall >= 1.2 - 2 / ctl.timeline.fps  # not faster than real time
-    assert ctl.time == 1.2 and shown and shown[-1] == 1.2
+    last = 29 / ctl.timeline.fps  # the last of the 1.2 s timeline's 30 frames (0-29)
+    assert ctl.time == ctl.last_time == last and shown and shown[-1] == last
     assert all(b > a for a, b in zip(shown, shown[1:])), "the playhead went backwards"
     qtbot.waitUntil(lambda: window.viewport.render_count > renders, timeout=10000)
     ctl.flush()  # the last tick's deformation is coalesced: the head shows the last frame
-    assert np.allclose(window.viewport.vertices, ctl.vertices_at(1.2), atol=1e-4)
+    assert np.allclose(window.viewport.vertices, ctl.vertices_at(last), atol=1e-4)
 
 
 # --------------------------------------------------------------------------- AU event handles
