@@ -501,7 +501,10 @@ class EditorController(QObject):
         dup = copy.deepcopy(src)
         dup["name"] = self._unique(f"{name}_copy")
         data["muscles"].append(dup)
-        return self._structure_edit(data, f"Duplicate {name}", select=dup["name"])
+        ok = self._structure_edit(data, f"Duplicate {name}", select=dup["name"])
+        if ok:
+            self.status.emit(f"duplicated {name} as {dup['name']}")
+        return ok
 
     def mirror_muscle(self, name: str) -> bool:
         """A copy on the other side of the face (control points mirrored across the midline)."""
@@ -522,7 +525,10 @@ class EditorController(QObject):
             dup["name"] = f"{name}_mirror"
         dup["name"] = self._unique(dup["name"])
         data["muscles"].append(dup)
-        return self._structure_edit(data, f"Mirror {name}", select=dup["name"])
+        ok = self._structure_edit(data, f"Mirror {name}", select=dup["name"])
+        if ok:
+            self.status.emit(f"mirrored {name} as {dup['name']}")
+        return ok
 
     def set_muscle_param(self, name: str, param: str, value) -> bool:
         from nurbsface.core.commands import SetMuscleParam
@@ -754,6 +760,8 @@ class EditorController(QObject):
         if ok:
             for k in targets:
                 self.overrides.pop(k, None)
+            fr = round(self.time * self.timeline.fps)
+            self.status.emit(f"keyed {len(targets)} slider(s) at {self.time:.2f} s (f{fr})")
         return ok
 
     def _rest_keys(self, targets) -> list:
