@@ -20,7 +20,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -260,7 +260,8 @@ class HeadActors:
         return int(cell)
 
     def set_backface_culling(self, on: bool) -> None:
-        for a in [self.actor, *(self.parts or {}).values()]:
+        actors: list[Any] = [self.actor, *(self.parts or {}).values()]
+        for a in actors:
             a.GetProperty().SetBackfaceCulling(bool(on))
 
 

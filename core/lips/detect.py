@@ -217,10 +217,12 @@ class YuNetDetector:
         ``kind`` picks the network ("frame" or "near", each keeps its own input size)."""
         h, w = img.shape[:2]
         slot = self._nets[kind]
+        net = slot[0]
+        assert net is not None  # made in __init__
         if (w, h) != slot[1]:
-            slot[0].setInputSize((w, h))
+            net.setInputSize((w, h))
             slot[1] = (w, h)
-        _, faces = slot[0].detect(img)
+        _, faces = net.detect(img)
         if faces is None:
             return None
         faces = faces[np.isfinite(faces).all(axis=1) & (faces[:, 2] > 1) & (faces[:, 3] > 1)]

@@ -879,8 +879,12 @@ class LipAnalyzer:
         self._face_w: float | None = None
         self._face_angle: float | None = None
         self._anchor_w: float | None = None  # detector's mouth half-width (patch scale)
-        self._mouth_off = np.zeros(2)  # mouth centre - face centre, face axes, face sizes
-        self._prior_off = np.zeros(2)  # tracked mouth - detector's mouth at acquisition (same)
+        self._mouth_off: np.ndarray = np.zeros(
+            2
+        )  # mouth centre - face centre, face axes, face sizes
+        self._prior_off: np.ndarray = np.zeros(
+            2
+        )  # tracked mouth - detector's mouth at acquisition (same)
         # the same offset at the last detection with mouth points (acquisition or verification),
         # None without one (a Haar box): the detector agreement of the confidence
         self._det_off: np.ndarray | None = None
