@@ -314,6 +314,7 @@ class MainWindow(QMainWindow):
         ap.editFinished.connect(g(lambda: self.viewport.set_lod(self.ctl.playing)))
         c.playStateChanged.connect(g(self.viewport.set_lod))
         c.playStateChanged.connect(g(self.viewport.set_overlay_hidden))
+        c.playStateChanged.connect(g(lambda _on: self._update_overlay()))
         c.playStateChanged.connect(g(lambda playing: playing or self._refresh_sliders()))
         c.playStateChanged.connect(g(self.lip_panel.head_view.set_lod))
         ap.expressionClicked.connect(g(c.apply_expression))
@@ -860,7 +861,10 @@ class MainWindow(QMainWindow):
             labels = (pending, [n.replace("_", " ") for n in names])  # picked dots are named
         self.viewport.set_overlay(curves, cps, c.selected, pending)
         self.viewport.set_labels(*labels) if labels else self.viewport.set_labels(None, None)
-        w = c.muscles.influence(c.selected) if (self.show_influence and c.selected) else None
+        # no influence tint while playing: like the overlay it marks the rest pose, and on the
+        # coarse head it shows as blotches (a tester: "looks like a rash")
+        show = self.show_influence and c.selected and not c.playing
+        w = c.muscles.influence(c.selected) if show else None
         self.viewport.set_highlight(w)
 
     def _fill_sliders(self) -> None:

@@ -490,3 +490,18 @@ def test_a_click_on_the_lip_plot_takes_the_keys_space_plays(window, qtbot):
     qtbot.keyClick(plot, Qt.Key_Space)
     assert not ctl.playing
     _settle(qtbot, window)
+
+
+def test_the_influence_tint_is_off_while_playing_and_back_after(window, qtbot):
+    ctl, vp = window.ctl, window.viewport
+    ctl.select_muscle("zygomaticus_major_l")
+    window.flush_overlay()
+    assert vp._highlight_last is not None and vp._highlight_last.max() > 0
+    ctl.play()
+    _settle(qtbot, window)
+    window.flush_overlay()
+    assert vp._highlight_last is None
+    ctl.pause()
+    _settle(qtbot, window)
+    window.flush_overlay()
+    assert vp._highlight_last is not None and vp._highlight_last.max() > 0
