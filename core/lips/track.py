@@ -148,6 +148,30 @@ SKIN_DRIFT, SKIN_FOLLOW = 10.0, 0.05
 #: least REGION_MIN_AREA patch px and REGION_MIN_SHARE of the largest such component.
 REGION_BOX = (1.0, -0.7, 1.0)
 REGION_MIN_AREA, REGION_MIN_SHARE = 6, 0.08
+#: Stage *regions*, an upper lip without colour of its own (pigmented like the skin, or under a
+#: moustache): in the central columns where the mouth is open, the red above the opening is
+#: compared with the red below it. A whole upper lip is about 0.85 of the lower lip's height
+#: (vermilion heights ls-sto against sto-li, Farkas 1994); red above the opening thinner than
+#: UPPER_MIN_SHARE of the red below it is not an upper lip but the mouth's inside (gums, the
+#: inside of the lip) seen through the opening, and the upper lip is then placed from the
+#: population's upper vermilion height, UPPER_VERMILION mouth widths at the midline (ls-sto /
+#: ch-ch, Farkas 1994: 8.9 / 54.5 mm for men, 7.8 / 50.2 mm for women). The share is a property
+#: of the face: it is followed from frame to frame (UPPER_FOLLOW a frame), so that the frames
+#: of a closed mouth, which do not measure it, keep the face's.
+UPPER_MIN_SHARE = 0.5
+UPPER_VERMILION = 0.16
+UPPER_FOLLOW = 0.2
+#: The share a face is taken to have before its first open-mouth frame: the population's.
+#: A measured share is counted up to UPPER_SHARE_MAX (one frame's outlier cannot hide a face's
+#: colourless upper lip for long).
+UPPER_PRIOR = 0.85
+UPPER_SHARE_MAX = 1.5
+#: A face's first measured share decides alone (the face's share starts there, not at the
+#: prior) only when it is under UPPER_SURE, half of UPPER_MIN_SHARE: one frame's share is
+#: noisy (one patch pixel of a lower lip ~6 px high is 0.17 of it), and a red upper lip,
+#: however thin, keeps its crease inside the red; a colourless one puts it at the red's top
+#: (a share near 0), from the first frame on.
+UPPER_SURE = 0.25
 #: Shape gates, in half-widths of the patch: fitted w (right after a detection, and while
 #: tracking), lip height h1 + h2 as a fraction of w; the corner line within MAX_TURN degrees of
 #: the face's roll (method.md §8.3); w as a fraction of the face box width.
@@ -533,6 +557,13 @@ class _Region:
     L: np.ndarray | None = None
     #: teeth joined the lip region (the mouth is open, whatever the colour opening fit says)
     teeth: bool = False
+    #: the red above the opening against the red below it (:func:`_upper_share`), or None
+    upper_share: float | None = None
+    #: the upper lip was placed from its population height (:func:`_place_upper_lip`): the
+    #: corner line is the lower lip's top at its ends (``corners``), not the commissure walk's
+    upper_placed: bool = False
+    #: the lip-coloured region (``mask`` before the upper lip was placed; None: ``mask``)
+    colour_mask: np.ndarray | None = None
 
 
 @dataclass
@@ -738,6 +769,105 @@ def _mouth_ends(
     return out[0], out[1], out[2], out[3]
 
 
+def _upper_share(lip: np.ndarray, lip_cols, L: np.ndarray | None = None) -> float | None:
+    """The red above the mouth's opening (or, closed, above its lip line) against the red
+    below it, in the central columns.
+
+    ``lip`` ``(H, W)`` bool: the lip-coloured pixels (p > 0.5; teeth are not); ``lip_cols``:
+    :func:`_lip_columns` of the lip region (which may hold teeth); ``L`` ``(H, W)`` the patch's
+    lightness. In the central half of the region's columns:
+
+    - *open mouth*: in each column that holds non-lip pixels between its first and last lip
+      row (dark or teeth), the lip rows above the first of them and below the last;
+    - *closed mouth* (fewer than 3 such columns; needs ``L``): the lips meet at the dark
+      crease between them (the lip line, as in :func:`.shape.lip_line_height`), the darkest
+      row of the column between its first and last lip row; the lip rows above and below it.
+      A closed mouth whose upper lip has no colour of its own has its crease at the red
+      region's top (the red is the lower lip), which gives a share near 0; a red upper lip
+      puts the crease inside the region.
+
+    Returns the ratio of the medians, or None with fewer than 3 columns."""
+    cols, top, bot = lip_cols
+    if len(cols) < 4:
+        return None
+    c0, c1 = float(cols[0]), float(cols[-1])
+    sel = np.abs(cols - 0.5 * (c0 + c1)) <= 0.25 * (c1 - c0)
+    cc, t, b = cols[sel], top[sel], bot[sel]
+    if len(cc) < 3:
+        return None
+    H = lip.shape[0]
+    rows = np.arange(H)[:, None]
+    inside = (rows >= t) & (rows <= b)
+    sub = lip[:, cc]
+    non = ~sub & inside
+    has = non.any(axis=0)
+    if int(has.sum()) >= 3:
+        first = np.argmax(non, axis=0)[has]
+        last = H - 1 - np.argmax(non[::-1], axis=0)[has]
+        up = float(np.median(first - t[has]))
+        lo = float(np.median(b[has] - last))
+        return up / max(lo, 1.0)
+    if L is None:
+        return None
+    k = np.argmin(np.where(inside, L[:, cc], np.inf), axis=0)  # the crease row of each column
+    lip_in = sub & inside
+    above = (lip_in & (rows < k)).sum(axis=0)
+    below = (lip_in & (rows > k)).sum(axis=0)
+    return float(np.median(above)) / max(float(np.median(below)), 1.0)
+
+
+def _place_upper_lip(p: np.ndarray, mask: np.ndarray, lip_cols, red_cols, w_px: float):
+    """Lip map with the upper lip placed from its population height, for an upper lip without
+    colour of its own (UPPER_MIN_SHARE): ``(p, mask, corners)``.
+
+    The red region is then the lower lip and, in an open mouth, the mouth's inside seen above
+    the opening. In each column the red above the first non-lip run (the opening) becomes
+    opening, and a band of the upper vermilion's height, UPPER_VERMILION mouth widths at the
+    midline (``w_px``: the mouth half-width, patch px) falling off as sqrt(1 - (x/w)^2) toward
+    the corners, is lip above the region's top (the upper lip's inner edge is the top of the
+    mouth's inside). The corners: the ends of the red region ``red_cols`` (its columns, first
+    and last rows: :func:`_lip_columns`) at the height of its top there, where the lower lip
+    meets the upper one (its middle lies below the corner line: the lower lip's ends curve
+    down from the commissure)."""
+    cols, top, bot = lip_cols
+    H = p.shape[0]
+    lip = p > 0.5
+    rows = np.arange(H)[:, None]
+    sub = lip[:, cols]
+    non = ~sub & (rows >= top) & (rows <= bot)
+    has = non.any(axis=0)
+    first = np.where(has, np.argmax(non, axis=0), top)
+    p2, m2 = p.copy(), mask.copy()
+    inside = (rows >= top) & (rows < first)  # the red above the opening: the mouth's inside
+    blk = p2[:, cols]
+    blk[inside] = 0.0
+    mk = m2[:, cols]
+    mk[inside] = False
+    rc, rt = red_cols[0], red_cols[1]
+    xc = 0.5 * (float(rc[0]) + float(rc[-1]))
+    t_u = UPPER_VERMILION * 2.0 * w_px * np.sqrt(np.maximum(1.0 - ((cols - xc) / w_px) ** 2, 0.0))
+    new_top = top - t_u
+    band = (rows >= np.floor(new_top)) & (rows < top)
+    blk[band] = 1.0
+    mk[band] = True
+    # the sub-pixel edge of the band: the top row's share of lip
+    r0 = np.floor(new_top).astype(int)
+    okr = (r0 >= 0) & (r0 < top)
+    frac = 1.0 - (new_top - r0)
+    blk[r0[okr], np.nonzero(okr)[0]] = np.maximum(0.5 + 0.5 * frac[okr], 0.5001)
+    blk[np.maximum(r0[okr] - 1, 0), np.nonzero(okr)[0]] = 0.5 * frac[okr]
+    p2[:, cols] = blk
+    m2[:, cols] = mk
+    k = min(2, len(rc))
+    corners = (
+        float(rc[0]) - 0.5,
+        float(rt[:k].mean()) - 0.5,
+        float(rc[-1]) + 0.5,
+        float(rt[-k:].mean()) - 0.5,
+    )
+    return p2, m2, corners
+
+
 def _tip_height(dk: np.ndarray, dark: np.ndarray, x: int, y: int, reach: int) -> float:
     """Sub-pixel height of the mouth line in column ``x`` at the end of the corner walk.
 
@@ -831,6 +961,10 @@ class LipAnalyzer:
     :func:`analyze_video` instead smooths offline with a centred filter.
     """
 
+    #: the face's red above the opening against the red below it (UPPER_MIN_SHARE), None
+    #: before the face's first measurement
+    _upper_share: float | None = None
+
     def __init__(
         self,
         smooth: bool = False,
@@ -847,6 +981,9 @@ class LipAnalyzer:
         self.timings: dict[str, float] = {}
         self.counts: dict[str, int] = {}  # how many times each timed stage ran
         self.debug: dict | None = None  # a dict: the last patch and clusters are put in it
+        # the face's red above the opening against the red below it (UPPER_MIN_SHARE): the
+        # face's own, kept while the tracker re-acquires it, forgotten when no face is seen
+        self._upper_share: float | None = None
         self.reset()
 
     def reset(self) -> None:
@@ -1021,6 +1158,7 @@ class LipAnalyzer:
             elif ran:
                 self._why = "no face"
                 self._shift_first = None  # the next face may be another person
+                self._upper_share = None
         if res is None:
             self._lost += 1
             self._last_wh = None
@@ -1259,15 +1397,38 @@ class LipAnalyzer:
         L, L_skin = seg.x[..., 0] / L_WEIGHT, float(seg.v[cl.skin, 0] / L_WEIGHT)
         lip_cols = _lip_columns(mask_c)
         corners = _line_corners(L, mask, L_skin, lip_cols=lip_cols)
+        ends = _mouth_ends(L, mask, L_skin, cl.p, lip_cols=lip_cols, commissure=corners)
+        # the outer model is fitted to ``mask`` (with the teeth above the red lips)
+        fit_cols = lip_cols if mask_c is mask else _lip_columns(mask)
+        share = _upper_share(cl.p > 0.5, fit_cols, L)
+        # the face's share; a face not yet measured has this frame's (the share of a closed
+        # mouth is measured too), else the population's
+        known = self._upper_share
+        if known is None:
+            known = share if share is not None and share < UPPER_SURE else UPPER_PRIOR
+        if known >= UPPER_MIN_SHARE:
+            return _Region(
+                p=cl.p,
+                mask=mask,
+                corners=corners,
+                ends=ends,
+                lip_cols=fit_cols,
+                L=L,
+                teeth=teeth,
+                upper_share=share,
+            )
+        p2, m2, corners = _place_upper_lip(cl.p, mask, fit_cols, lip_cols, float(PATCH_W))
         return _Region(
-            p=cl.p,
-            mask=mask,
+            p=p2,
+            mask=m2,
             corners=corners,
-            ends=_mouth_ends(L, mask, L_skin, cl.p, lip_cols=lip_cols, commissure=corners),
-            # the outer model is fitted to ``mask`` (with the teeth above the red lips)
-            lip_cols=lip_cols if mask_c is mask else _lip_columns(mask),
+            ends=ends,
+            lip_cols=_lip_columns(m2),
             L=L,
             teeth=teeth,
+            upper_share=share,
+            upper_placed=True,
+            colour_mask=mask,
         )
 
     def _fit(self, region: _Region) -> _Fitted | None:
@@ -1284,6 +1445,12 @@ class LipAnalyzer:
         ca, ta = math.cos(fit.angle), math.tan(fit.angle)
         xl = min(ends[0], fit.center[0] - fit.w * ca)
         xr = max(ends[2], fit.center[0] + fit.w * ca)
+        if region.upper_placed:
+            # the red region is the lower lip, which is symmetric about the mouth's centre: the
+            # mouth's ends lie beyond it by the same length on both sides (the walks' mean; a
+            # walk through one side of a dark moustache would shift the mouth sideways)
+            e = 0.5 * ((fit.center[0] - fit.w * ca - xl) + (xr - fit.center[0] - fit.w * ca))
+            xl, xr = fit.center[0] - fit.w * ca - e, fit.center[0] + fit.w * ca + e
         cxn = 0.5 * (xl + xr)
         cyn = fit.center[1] + ta * (cxn - fit.center[0])
         wn = 0.5 * (xr - xl) / max(ca, 1e-6)
@@ -1292,6 +1459,8 @@ class LipAnalyzer:
         yr_line = fit.center[1] + ta * (ends[2] - fit.center[0])
         dy = 0.5 * ((ends[1] - yl_line) + (ends[3] - yr_line)) * ca  # down, px
         dy = float(min(max(dy, -0.5 * fit.h1), 0.5 * fit.h2))
+        if region.upper_placed:  # the corner line is the lower lip's top at its ends
+            dy = 0.0
         meas = replace(
             fit,
             center=(cxn, cyn),
@@ -1304,7 +1473,10 @@ class LipAnalyzer:
     def _opening(self, region: _Region, fitted: _Fitted):
         """Stage *opening*: region fit of the inner opening (method.md §8.3) inside the outer
         model, then the corner-line height correction of :meth:`_fit`."""
-        meas = refine_region(region.p, fitted.meas, free=(5, 6, 7), n_iter=OPENING_ITER)
+        if region.upper_placed:
+            meas = fitted.meas  # the opening measured from the upper lip's inner edge
+        else:
+            meas = refine_region(region.p, fitted.meas, free=(5, 6, 7), n_iter=OPENING_ITER)
         if meas.gap < CLOSED_GAP_PX and not region.teeth and region.L is not None:
             # a closed mouth (no opening, no teeth): its lip line is the dark crease between
             # the lips, not the lip region's middle
@@ -1381,7 +1553,8 @@ class LipAnalyzer:
         ang = pose.angle + fit.angle
         k = 1.0 / patch.S
         w_img = fit.w * k
-        frac = float(region.mask.mean())
+        cmask = region.mask if region.colour_mask is None else region.colour_mask
+        frac = float(cmask.mean())
         # Confidence (issue 10 item 3: it must predict the error). The cue that ranks frames
         # best on the shared clips is the *colour support* of the fitted region: the mean lip
         # membership over the pixels the outer model is fitted to, 0 at the membership
@@ -1390,7 +1563,7 @@ class LipAnalyzer:
         # from skin (a cover or a blur over the mouth), the lip-share check, and (in
         # :meth:`_process`) the frame-to-frame consistency. The fit residual (``fit.score``)
         # gates the frame (_shape_gates) but ranked frames worse than the support did.
-        support = _clip01((float(cl.p[region.mask].mean()) - 0.5) / 0.5)
+        support = _clip01((float(cl.p[cmask].mean()) - 0.5) / 0.5)
         conf = support * _clip01((cl.sep - SEP_MIN) / 10.0)
         conf = _clip01(conf * (1.0 if LIP_SHARE[0] < frac < LIP_SHARE[1] else 0.5))
 
@@ -1416,6 +1589,12 @@ class LipAnalyzer:
             )
 
         self._proto = seg.v
+        if region.upper_share is not None:  # the face's upper-lip colour (UPPER_FOLLOW)
+            m_ = min(region.upper_share, UPPER_SHARE_MAX)
+            us = self._upper_share
+            if us is None:  # the face's first measurement (UPPER_SURE)
+                us = m_ if m_ < UPPER_SURE else UPPER_PRIOR
+            self._upper_share = (1 - UPPER_FOLLOW) * us + UPPER_FOLLOW * m_
         if self._skin_ab is None or initial:
             self._skin_ab = cl.skin_ab.copy()
         else:  # follow slow light changes
