@@ -179,7 +179,10 @@ REGION_MIN_AREA, REGION_MIN_SHARE = 6, 0.08
 #: population's upper vermilion height, UPPER_VERMILION mouth widths at the midline (ls-sto /
 #: ch-ch, Farkas 1994: 8.9 / 54.5 mm for men, 7.8 / 50.2 mm for women). The share is a property
 #: of the face: it is followed from frame to frame (UPPER_FOLLOW a frame), so that the frames
-#: of a closed mouth, which do not measure it, keep the face's.
+#: of a closed mouth, which do not measure it, keep the face's. (A closed mouth's share, from
+#: its lip line's crease, is an indirect cue: it counts only until the face's first open mouth;
+#: on a moustached face the crease moves inside the red on some closed frames, 0.0 -> 8, and
+#: would switch the placement off and on within a few frames.)
 UPPER_MIN_SHARE = 0.5
 UPPER_VERMILION = 0.16
 UPPER_FOLLOW = 0.2
@@ -581,11 +584,19 @@ class _Region:
     teeth: bool = False
     #: the red above the opening against the red below it (:func:`_upper_share`), or None
     upper_share: float | None = None
+    #: ``upper_share`` was measured on an open mouth (else on the lip line of a closed one)
+    upper_open: bool = False
     #: the upper lip was placed from its population height (:func:`_place_upper_lip`): the
     #: corner line is the lower lip's top at its ends (``corners``), not the commissure walk's
     upper_placed: bool = False
     #: the lip-coloured region (``mask`` before the upper lip was placed; None: ``mask``)
     colour_mask: np.ndarray | None = None
+    #: (left, right): the end walk of :func:`_mouth_ends` followed a mouth line beyond the lip
+    #: region's end and stopped where it did, within its reach (False: it ran to its reach or
+    #: the patch's edge, or found no line beside the lips)
+    ends_found: tuple = (False, False)
+    #: the face detector's mouth-corner half-width in patch px (None: no detector anchor)
+    anchor_w: float | None = None
 
 
 @dataclass
@@ -711,6 +722,7 @@ def _mouth_ends(
     drift: int = 2,
     lip_cols=None,
     commissure=None,
+    found: list | None = None,
 ):
     """Mouth corners ``(x_left, y_left, x_right, y_right)`` in patch pixels.
 
@@ -735,6 +747,11 @@ def _mouth_ends(
     follows the mouth line outward with the same rule over the same total reach; the corner's
     *extent* (x, so the mouth width) stays the walk from the lip region's end. Each end height
     is sub-pixel (:func:`_tip_height`).
+
+    ``found``: a list that gets, for the left then the right end, whether the extent walk
+    followed a mouth line beyond the lip region's end and stopped where that line did (two
+    columns without lip or dark), within its reach (False: it ran to its reach or the patch's
+    edge, or stopped at once: no line beside the lips).
     """
     H, W = mask.shape
     cols, top, bot = _lip_columns(mask) if lip_cols is None else lip_cols
@@ -753,6 +770,7 @@ def _mouth_ends(
     def walk(x: int, y: int, step: int, n: int) -> tuple[int, int]:
         """Follow the mouth line from ``(x, y)`` for at most ``n`` columns: (last x, its row)."""
         last, ly, miss = x, y, 0
+        stopped[0] = False
         for _ in range(n):
             x += step
             if x < 0 or x >= W:
@@ -768,10 +786,12 @@ def _mouth_ends(
             else:
                 miss += 1
                 if miss > 1:
+                    stopped[0] = True
                     break
         return last, ly
 
     out: list[float] = []
+    stopped = [False]
     for x0, j, step, side in ((xl, 0, -1, 0), (xr, -1, 1, 2)):
         r0 = int(top[j])
         col = slice(r0, int(bot[j]) + 1)
@@ -781,6 +801,8 @@ def _mouth_ends(
             else int(0.5 * (top[j] + bot[j]))
         )
         last, ly = walk(x0, y, step, lim)
+        if found is not None:  # stopped where the line did, beyond the lip region's end
+            found.append(stopped[0] and last != x0)
         xc = -1 if commissure is None else int(round(float(commissure[side])))
         if 0 <= xc < W and (xc - x0) * step >= 0:  # at or beyond the lip region's end
             yc0 = min(max(int(round(float(commissure[side + 1]))), 0), H - 1)
@@ -986,6 +1008,7 @@ class LipAnalyzer:
     #: the face's red above the opening against the red below it (UPPER_MIN_SHARE), None
     #: before the face's first measurement
     _upper_share: float | None = None
+    _upper_open = False
 
     def __init__(
         self,
@@ -1006,6 +1029,7 @@ class LipAnalyzer:
         # the face's red above the opening against the red below it (UPPER_MIN_SHARE): the
         # face's own, kept while the tracker re-acquires it, forgotten when no face is seen
         self._upper_share: float | None = None
+        self._upper_open = False  # the face's share was measured on an open mouth
         self.reset()
 
     def reset(self) -> None:
@@ -1234,6 +1258,7 @@ class LipAnalyzer:
                 self._why = "no face"
                 self._shift_first = None  # the next face may be another person
                 self._upper_share = None
+                self._upper_open = False
         if res is None:
             self._lost += 1
             self._last_wh = None
@@ -1481,10 +1506,16 @@ class LipAnalyzer:
         L, L_skin = seg.x[..., 0] / L_WEIGHT, float(seg.v[cl.skin, 0] / L_WEIGHT)
         lip_cols = _lip_columns(mask_c)
         corners = _line_corners(L, mask, L_skin, lip_cols=lip_cols)
-        ends = _mouth_ends(L, mask, L_skin, cl.p, lip_cols=lip_cols, commissure=corners)
+        ends_found: list = []
+        ends = _mouth_ends(
+            L, mask, L_skin, cl.p, lip_cols=lip_cols, commissure=corners, found=ends_found
+        )
         # the outer model is fitted to ``mask`` (with the teeth above the red lips)
         fit_cols = lip_cols if mask_c is mask else _lip_columns(mask)
-        share = _upper_share(cl.p > 0.5, fit_cols, L)
+        share = _upper_share(cl.p > 0.5, fit_cols)  # an open mouth's
+        share_open = share is not None
+        if not share_open:
+            share = _upper_share(cl.p > 0.5, fit_cols, L)  # a closed mouth's
         # the face's share; a face not yet measured has this frame's (the share of a closed
         # mouth is measured too), else the population's
         known = self._upper_share
@@ -1500,8 +1531,11 @@ class LipAnalyzer:
                 L=L,
                 teeth=teeth,
                 upper_share=share,
+                upper_open=share_open,
+                ends_found=tuple(ends_found),
             )
         p2, m2, corners = _place_upper_lip(cl.p, mask, fit_cols, lip_cols, float(PATCH_W))
+        anchor_w = getattr(self, "_anchor_w", None)  # (tests build analysers without __init__)
         return _Region(
             p=p2,
             mask=m2,
@@ -1511,8 +1545,11 @@ class LipAnalyzer:
             L=L,
             teeth=teeth,
             upper_share=share,
+            upper_open=share_open,
             upper_placed=True,
             colour_mask=mask,
+            ends_found=tuple(ends_found),
+            anchor_w=None if anchor_w is None else anchor_w * patch.S,
         )
 
     def _fit(self, region: _Region) -> _Fitted | None:
@@ -1524,17 +1561,34 @@ class LipAnalyzer:
         if fit is None:
             return None
         ends = region.ends
-        if ends is None:
-            return _Fitted(fit=fit, meas=fit)
         ca, ta = math.cos(fit.angle), math.tan(fit.angle)
-        xl = min(ends[0], fit.center[0] - fit.w * ca)
-        xr = max(ends[2], fit.center[0] + fit.w * ca)
         if region.upper_placed:
             # the red region is the lower lip, which is symmetric about the mouth's centre: the
-            # mouth's ends lie beyond it by the same length on both sides (the walks' mean; a
-            # walk through one side of a dark moustache would shift the mouth sideways)
-            e = 0.5 * ((fit.center[0] - fit.w * ca - xl) + (xr - fit.center[0] - fit.w * ca))
-            xl, xr = fit.center[0] - fit.w * ca - e, fit.center[0] + fit.w * ca + e
+            # mouth's ends lie beyond it by the same length on both sides (a walk through one
+            # side of a dark moustache would shift the mouth sideways). The length: the walks'
+            # that found the mouth line's end (their mean); with neither (the walks ran to
+            # their reach, or found no mouth line: the corners lie under dark hair, or the
+            # lips are as light as the skin), the mouth's extent is not in the colours and is
+            # the face detector's mouth corners' (``region.anchor_w``), else the walks' mean.
+            x0, x1 = fit.center[0] - fit.w * ca, fit.center[0] + fit.w * ca
+            ext = [] if ends is None else [x0 - ends[0], ends[2] - x1]
+            got = [e for e, f in zip(ext, region.ends_found) if f]
+            if got:
+                e = max(float(np.mean(got)), 0.0)
+            elif region.anchor_w is not None:
+                e = max(region.anchor_w - fit.w, 0.0) * ca
+            elif ext:
+                e = max(float(np.mean(ext)), 0.0)
+            else:
+                return _Fitted(fit=fit, meas=fit)
+            xl, xr = x0 - e, x1 + e
+            if ends is None:
+                ends = (xl, 0.0, xr, 0.0)  # (heights unused: dy = 0 below)
+        elif ends is None:
+            return _Fitted(fit=fit, meas=fit)
+        else:
+            xl = min(ends[0], fit.center[0] - fit.w * ca)
+            xr = max(ends[2], fit.center[0] + fit.w * ca)
         cxn = 0.5 * (xl + xr)
         cyn = fit.center[1] + ta * (cxn - fit.center[0])
         wn = 0.5 * (xr - xl) / max(ca, 1e-6)
@@ -1673,7 +1727,11 @@ class LipAnalyzer:
             )
 
         self._proto = seg.v
-        if region.upper_share is not None:  # the face's upper-lip colour (UPPER_FOLLOW)
+        if region.upper_open:
+            self._upper_open = True
+        # the face's upper-lip colour (UPPER_FOLLOW); a closed mouth's share (the lip line's
+        # crease, an indirect cue) counts only until the face's first open mouth
+        if region.upper_share is not None and (region.upper_open or not self._upper_open):
             m_ = min(region.upper_share, UPPER_SHARE_MAX)
             us = self._upper_share
             if us is None:  # the face's first measurement (UPPER_SURE)

@@ -26,13 +26,13 @@ BARS = {"w_rel": 0.06, "h1_mid": 0.06, "h2": 0.08, "gap": 0.08}
 _GRID = pytest.mark.xfail(
     strict=True,
     reason=(
-        "GRID_swiz3n (moustache over the upper lip): measured w 6.7 %, h1 7.7 %, h2 10.6 %, "
-        "gap 16.6 %, corr 0.90 at found 100 %: the upper lip is pigmented like the skin "
-        "(CIELAB a* 8.6 against the cheek's 5.7, the lower lip's 21) and framed by the dark "
-        "moustache, so colour finds the lower lip and the red inner band above the teeth only; "
-        "the reference counts that band as opening. At the centre line the tracked corner line "
-        "lies 10 %, the outer top 17 %, the opening's top 12 % of the mouth width below the "
-        "reference's (benchmarks/lips_accuracy.py prints these boundary offsets)"
+        "GRID_swiz3n (moustache over the upper lip): measured w 4.6 %, h1 4.3 %, h2 4.1 %, "
+        "gap 11.3 %, corr 0.886 at found 100 %: the upper lip is pigmented like the skin and "
+        "framed by the dark moustache; it is placed from its population height "
+        "(track.py UPPER_VERMILION), but the opening stays too small: at the centre line the "
+        "tracked opening's top lies 4 % of the mouth width below the reference's and its "
+        "bottom 9 % above (shaded lower teeth and the inside of the lower lip classed as lip; "
+        "benchmarks/lips_accuracy.py prints these boundary offsets)"
     ),
 )
 
