@@ -54,7 +54,14 @@ from ..jsonio import Reader, check_header, read_json
 from ..progress import ProgressFn, report
 from .detect import FaceDetector, YuNetDetector, default_detector
 from .fcm import SpatialFCM, lip_features_balanced, median_rows
-from .model import LipParams, fit_lip_map, inner_contour, model_contour, refine_region
+from .model import (
+    LipParams,
+    _crossing_bottom,
+    fit_lip_map,
+    inner_contour,
+    model_contour,
+    refine_region,
+)
 from .shape import CLOSED_GAP_PX, annotate_frame, lip_line_height
 
 __all__ = [
@@ -197,6 +204,18 @@ UPPER_SHARE_MAX = 1.5
 #: however thin, keeps its crease inside the red; a colourless one puts it at the red's top
 #: (a share near 0), from the first frame on.
 UPPER_SURE = 0.25
+#: ... and on such a face the red is the lower lip and the mouth's inside between the lips (the
+#: inner, wet side of the lips and the gums, as red as the lower lip): in each column the red
+#: below the opening (closed: all of it) taller than a lower lip is the lower lip at its bottom
+#: and the mouth's inside above it, which is opening. "Taller than a lower lip" is taken at the
+#: thick end of the population norms, so that a thick lower lip is not opened: LOWER_VERMILION
+#: mouth widths, the lower vermilion height at the midline, where it is thickest (sto-li /
+#: ch-ch: 13.8 / 55.9 mm for men in the norms of Maxillofac. Plast. Reconstr. Surg. 2019,
+#: doi 10.1186/s40902-019-0191-7, table 9; Farkas 1994 gives about 10.5 / 54.5 mm, 0.19,
+#: for North American white men), used in every column (toward the corners the lower lip is
+#: thinner, so the rule only errs there toward keeping red as lip). (0.19 opened GRID_swiz3n's
+#: closed frames beyond the reference: its red reaches into the shadow under the lip.)
+LOWER_VERMILION = 0.25
 #: Shape gates, in half-widths of the patch: fitted w (right after a detection, and while
 #: tracking), lip height h1 + h2 as a fraction of w; the corner line within MAX_TURN degrees of
 #: the face's roll (method.md §8.3); w as a fraction of the face box width.
@@ -869,7 +888,9 @@ def _place_upper_lip(p: np.ndarray, mask: np.ndarray, lip_cols, red_cols, w_px: 
     opening, and a band of the upper vermilion's height, UPPER_VERMILION mouth widths at the
     midline (``w_px``: the mouth half-width, patch px) falling off as sqrt(1 - (x/w)^2) toward
     the corners, is lip above the region's top (the upper lip's inner edge is the top of the
-    mouth's inside). The corners: the ends of the red region ``red_cols`` (its columns, first
+    mouth's inside). Below the opening (closed: in the whole red) the red taller than a lower
+    lip, LOWER_VERMILION mouth widths, is the lower lip at its bottom and the mouth's inside
+    above it: opening too, its edge sub-pixel at the lower lip's top. The corners: the ends of the red region ``red_cols`` (its columns, first
     and last rows: :func:`_lip_columns`) at the height of its top there, where the lower lip
     meets the upper one (its middle lies below the corner line: the lower lip's ends curve
     down from the commissure)."""
@@ -884,9 +905,24 @@ def _place_upper_lip(p: np.ndarray, mask: np.ndarray, lip_cols, red_cols, w_px: 
     p2, m2 = p.copy(), mask.copy()
     inside = (rows >= top) & (rows < first)  # the red above the opening: the mouth's inside
     blk = p2[:, cols]
-    blk[inside] = 0.0
     mk = m2[:, cols]
+    # the red below the opening (closed: the whole red) taller than a lower lip
+    # (LOWER_VERMILION): the mouth's inside above the lower lip, opening
+    last = np.where(has, H - 1 - np.argmax(non[::-1], axis=0), top - 1)  # the opening's end
+    y_in = _crossing_bottom(p, bot, cols) - LOWER_VERMILION * 2.0 * w_px  # the lower lip's top
+    a1 = np.floor(y_in).astype(int)
+    ex = (a1 > last) & (a1 < bot)  # red taller than a lower lip below the opening
+    inside |= ex & (rows > last) & (rows <= a1)
+    blk[inside] = 0.0
     mk[inside] = False
+    if ex.any():
+        # the sub-pixel edge at y_in: the fit's opening ends at the 0.5 crossing between rows
+        # a1 and a1 + 1, at a1 + (0.5 - p[a1]) / (p[a1 + 1] - p[a1])
+        j = np.nonzero(ex)[0]
+        phi = y_in[j] - a1[j]
+        hi = phi >= 0.5
+        blk[a1[j], j] = np.where(hi, 0.0, (0.5 - phi) / np.maximum(1.0 - phi, 1e-6))
+        blk[a1[j] + 1, j] = np.where(hi, 0.5 / np.maximum(phi, 0.5), 1.0)
     rc, rt = red_cols[0], red_cols[1]
     xc = 0.5 * (float(rc[0]) + float(rc[-1]))
     t_u = UPPER_VERMILION * 2.0 * w_px * np.sqrt(np.maximum(1.0 - ((cols - xc) / w_px) ** 2, 0.0))

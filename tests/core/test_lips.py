@@ -327,3 +327,36 @@ def test_teeth_above_a_lower_lip_alone_are_inside_the_mouth():
     side[cy - 4 : cy + 2, cx + 13 : cx + 18] = True  # beside the lips, touching them
     region = _region_of(lip, side)
     assert region is not None and not region.mask[side].any()
+
+
+def test_placed_upper_lip_turns_red_taller_than_a_lower_lip_into_opening():
+    """On a face whose upper lip is placed (no colour of its own), the red is the lower lip and
+    the mouth's inside: red taller than a lower lip (LOWER_VERMILION mouth widths) is opening
+    above the lower lip, and the fit's opening ends at the lower lip's top; a red of a lower
+    lip's height stays lip (a closed mouth stays closed)."""
+    from nurbsface.core.lips import track as T
+
+    H, W, w_px = 48, 60, 16.0  # mouth half-width 16 patch px
+    low = T.LOWER_VERMILION * 2 * w_px  # a lower lip's height, patch px (8 at 0.25)
+    for red_h, open_expected in ((low + 6.0, True), (low - 1.0, False)):
+        p = np.zeros((H, W))
+        bottom = 36.0
+        rows = np.arange(H)[:, None] + 0.5
+        p[:, 14:46] = np.clip(bottom - rows, 0, 1) * np.clip(rows - (bottom - red_h), 0, 1)
+        mask = p > 0.5
+        cols = T._lip_columns(mask)
+        p2, m2, corners = T._place_upper_lip(p, mask, cols, cols, w_px)
+        fit = T.fit_lip_map(p2, m2, corners=corners, lip_cols=T._lip_columns(m2))
+        assert fit is not None
+        c0, t0, b0 = cols
+        edge = float(np.median(T._crossing_bottom(p, b0, c0)))  # the red's bottom edge
+        if open_expected:
+            # the opening runs from the red's top (the band's lower edge, half a row above the
+            # red's first row) down to the lower lip's top, a lower lip above the red's bottom
+            yb_open = fit.center[1] - fit.gap_center + 0.5 * fit.gap
+            assert yb_open == pytest.approx(edge - low, abs=0.3)
+            assert fit.gap == pytest.approx(edge - low - (float(np.median(t0)) - 0.5), abs=0.3)
+        else:
+            assert fit.gap == 0.0
+        # the lower lip keeps its bottom
+        assert (T._lip_columns(m2)[2] == b0).all()

@@ -47,10 +47,13 @@ NOT_YET = {
     ("single_face_tilt18", "lift_corr"): "0.80; " + _TRACKER_LIFT.format(t="0.75"),
     ("single_face_closeup", "lift_corr"): "0.77; " + _BOTH_LIFT.format(t="0.89", h="0.86"),
     ("single_face_dimwarm", "lift_corr"): "0.72; " + _TRACKER_LIFT.format(t="0.44"),
-    ("GRID_swiz3n", "width_corr"): "0.38; moustache: the tracked width (r 0.36) loses it",
-    ("GRID_swiz3n", "lift_corr"): "0.17; " + _TRACKER_LIFT.format(t="0.51"),
-    ("GRID_swiz3n", "lift_err"): "0.030; " + _TRACKER_LIFT.format(t="0.51"),
-    ("GRID_swiz3n", "open_corr"): "0.85; the tracked opening (r 0.84) loses it",
+    ("GRID_swiz3n", "width_corr"): (
+        "-0.20; moustache: the mouth's ends lie under dark hair, so its width is the face "
+        "detector's mouth corners, which hold the median width (4.6 % off) but not its changes "
+        "(the tracked width against the reference r -0.11)"
+    ),
+    ("GRID_swiz3n", "lift_corr"): "0.70; " + _TRACKER_LIFT.format(t="0.38"),
+    ("GRID_swiz3n", "open_corr"): "0.87; the tracked opening (r 0.84) loses it",
     ("VideoReTalking_face5", "open_corr"): "0.83; the tracked opening (r 0.84) loses it",
 }
 
