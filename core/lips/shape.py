@@ -45,11 +45,7 @@ heights of a few pixels each, divided by the width, and a single frame where the
 corner gives a spike far larger than the corners' real motion. The lip-sync driver takes a
 centred running median over ``LIFT_MEDIAN_S`` seconds inside each run of frames with lips: a
 median removes isolated spikes but keeps a step (a smile's onset) where it is, without the lag
-or the rounding of a mean, and frames without lips are never mixed in. At a run's start the
-window shifts into the run instead of shrinking (on the dim warm clip the fits of the first two
-frames, the face just found, are turned 17-24 degrees from the face and give lifts of 0.06 and
-0.17 mouth widths: a shrunken window kept them); at its end it shrinks (a closing smile in a
-clip's last frames is the face's own motion).
+or the rounding of a mean, and frames without lips are never mixed in.
 """
 
 from __future__ import annotations
@@ -156,10 +152,8 @@ def annotate_frame(frame) -> None:
 def smooth_lift(lift, found, times, span: float = LIFT_MEDIAN_S):
     """Centred running median of a per-frame lift ``(T,)`` over ``span`` seconds (an odd number
     of frames, from the median frame interval of ``times``), inside each run of ``found``
-    frames, so a frame is only mixed with frames of its own run. Near a run's end the window
-    shrinks symmetrically; near its start it keeps its length and shifts into the run (a run
-    shorter than it: the whole run), so a spike on a run's first frames (the fit of a face just
-    found, with no previous frame to start from) is removed like any other. NaN stays NaN (ignored by the median). Returns float64 ``(T,)``."""
+    frames; near a run's ends the window shrinks symmetrically, so a frame is only mixed with
+    frames of its own run. NaN stays NaN (ignored by the median). Returns float64 ``(T,)``."""
     x = np.asarray(lift, np.float64).copy()
     found = np.asarray(found, bool) & np.isfinite(x)
     t = np.asarray(times, np.float64)
@@ -172,22 +166,11 @@ def smooth_lift(lift, found, times, span: float = LIFT_MEDIAN_S):
     idx = np.arange(n)
     start = np.maximum.accumulate(np.where(~found, idx + 1, 0))
     end = (n - 1) - np.maximum.accumulate(np.where(~found[::-1], idx + 1, 0))[::-1]
-    # the window: centred where the run allows; near the run's end it shrinks symmetrically
-    # (the last frames are as settled as any: a change there is the face's); near its start
-    # it keeps its length and shifts into the run (the first frames share the window of the
-    # frame h in): the fit of a face just found has no previous frame to start from, and a
-    # shrunken window would leave its first frame its own median, spike or not
-    k = np.minimum(end - idx, half)  # symmetric reach, shrinking at the run's end
-    first = idx - start < half
-    lo = np.where(first, start, idx - k)
-    hi = np.where(first, np.minimum(end, start + 2 * half), idx + k)
-    reach = 2 * half
-    pad = np.concatenate(
-        [np.full(reach, np.nan), np.where(found, x, np.nan), np.full(reach, np.nan)]
-    )
-    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * reach + 1)  # (T, 4h+1), centred
-    j = idx[:, None] + np.arange(-reach, reach + 1)[None, :]
-    masked = np.where((j >= lo[:, None]) & (j <= hi[:, None]), win, np.nan)
+    k = np.minimum(np.minimum(idx - start, end - idx), half)  # symmetric reach in the run
+    pad = np.concatenate([np.full(half, np.nan), np.where(found, x, np.nan), np.full(half, np.nan)])
+    win = np.lib.stride_tricks.sliding_window_view(pad, 2 * half + 1)  # (T, 2h+1), centred
+    off = np.arange(-half, half + 1)
+    masked = np.where(np.abs(off)[None, :] <= k[:, None], win, np.nan)
     out = x.copy()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # an all-NaN window: stays NaN

@@ -368,13 +368,6 @@ def test_lift_median_removes_a_spike_and_keeps_an_onset():
     l2[3] = np.nan
     out2 = shape.smooth_lift(l2, f2, np.arange(9) / fps)
     assert np.isnan(out2[3]) and np.allclose(out2[:3], 0.0) and np.allclose(out2[4:], 0.1)
-    # a run's first two frames (a face just found, its fit not settled) spike: removed, while
-    # a change in a run's last frames is kept (the window shrinks there)
-    l4 = np.zeros(12)
-    l4[:2] = [0.17, 0.06]
-    l4[-1] = 0.05
-    out4 = shape.smooth_lift(l4, np.ones(12, bool), np.arange(12) / fps)
-    assert np.allclose(out4[:-1], 0.0) and out4[-1] == pytest.approx(0.05)
 
 
 def test_a_one_frame_lift_spike_does_not_move_the_heads_corners():
