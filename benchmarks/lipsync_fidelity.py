@@ -22,11 +22,11 @@ Goals (issue 11): width corr >= 0.85, lift corr >= 0.85 with median error <= 0.0
 corr >= 0.9 on every clip. Correlations are scale-free, so the head's pixels and the video's
 need no common unit. Frames count where both the track and the reference have lips.
 
-``--follow``: the default gains with the head's response table attached (``lipsync.LipTable``),
-so the corner lift is the head's own monotone inverse (``lipsync.follow_lift``) rather than
-the ``lift+``/``lift-`` rows.
+The default gains carry the head's response table (``lipsync.LipTable``), so the head is
+driven by the joint solve (``lipsync.solve_joint``). ``--linear``: the same gains without the
+table, i.e. the linear mapping ``clip(S f, 0, 1)`` (the default before the joint solve).
 
-Baseline in the same run: the same default gains without the corner-lift and rounding rows
+Baseline in the same run: the linear mapping without the corner-lift and rounding rows
 (``lipsync.SHAPE_FEATURES``), i.e. the mapping before issue 11 item 2; the ratios printed are
 after / baseline of the lift error.
 
@@ -223,10 +223,10 @@ def main(argv=None) -> int:
     ap.add_argument("clips", nargs="*")
     ap.add_argument("--tracks", type=Path, help="cache folder of lip tracks")
     ap.add_argument(
-        "--follow",
+        "--linear",
         action="store_true",
-        help="map the corner lift through the head's own inverse (lipsync.LipTable / "
-        "follow_lift) instead of the lift rows of the default gains",
+        help="drive with the linear mapping of the default gains (their rows without the "
+        "response table, i.e. without the joint solve)",
     )
     args = ap.parse_args(argv)
     clips = args.clips or CLIPS
@@ -236,13 +236,8 @@ def main(argv=None) -> int:
     mesh, muscle_set = default_rig()
     gains = L.default_gains()
     base = without_shape_rows(gains)
-    if args.follow and gains.response is None:
-        table = L.LipTable.from_head(
-            mesh, muscle_set.deform, muscle_set.names, L.default_camera(mesh)
-        )
-        gains = L.Gains(
-            gains.rows, gains.neutral_frame, gains.relaxed_fraction, gains.lift_per_gap, table
-        )
+    if args.linear:
+        gains = L.Gains(gains.rows, gains.neutral_frame, gains.relaxed_fraction, gains.lift_per_gap)
     print(
         f"{'clip':28s} {'':8s} {'frames':>6s} {'width r':>8s} {'lift r':>7s} {'lift err':>9s} "
         f"{'open r':>7s}   (goals: >=0.85, >=0.85, <=0.015, >=0.9)"

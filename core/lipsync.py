@@ -45,6 +45,18 @@ table with the anatomy deciding where the extracted text is doubtful:
   already drags the head's corners down, :attr:`Gains.lift_per_gap`); rounding (round+: the lips' thickness per mouth width
   rising, the width falling while the lips stay thick) -> orbicularis oris (a pucker).
 
+**The joint solve** (issue 11; the default gains carry the head's response table,
+:class:`LipTable`): ``S f`` is the expression the gains read into a frame, but a linear map
+cannot follow the head's non-linear, coupled lips (the zygomaticus lifts the corners 0.92
+mouth widths per unit activation at 0.01 and 0.23 at 0.5, the jaw drags them down, every
+corner muscle widens the mouth). So per frame the activations of all the mapped groups, the
+jaw included, are solved together (:func:`solve_joint`): the head's picture-space width, lip
+heights, opening and corner lift (the table's per-group displacements summed, measured as
+the video is) matched to the track's, each residual counted in the tolerance the project
+holds that measure to (:data:`JOINT_TOLERANCE`), with a small pull toward ``S f``
+(:data:`JOINT_REG`) for what the five features do not decide. Bounded Levenberg-Marquardt,
+vectorised over frames; a few ms for one live frame.
+
 **Fidelity.** The same parameters are measured on the 3D result (:func:`measure_3d`): the lip
 landmarks of the deformed head are projected through the render camera
 (:mod:`nurbsface.core.camera`) into pixels, normalised by the neutral head's own measurement the
@@ -271,10 +283,10 @@ class Gains:
     of opening through its jaw (<= 0, measured on the head by :func:`derive_default_gains`);
     the frown feature counts the corners' fall beyond it (:func:`features`). Optional in files
     (0: the lift as measured, the behaviour of records written before it existed).
-    ``response``: the head's tabulated lip response (:class:`LipTable`); with it the corner lift
-    is not a row of S but the head's own inverse (:func:`follow_lift`: the head's corners follow
-    the tracked lift, the other rows' side effects on it included); without it (records written
-    before it, a caller's hand-made matrix) the ``lift+``/``lift-`` rows map it linearly.
+    ``response``: the head's tabulated lip response (:class:`LipTable`); with it (the default
+    gains) the activations are the joint solve (:func:`joint_activations`: the head's lip
+    features matched to the track's, regularised toward ``S f``); without it (records written
+    before it, a caller's hand-made matrix) they are ``clip(S f, 0, 1)``.
     """
 
     rows: dict[str, dict[str, float]] = field(default_factory=dict)
@@ -368,143 +380,243 @@ def activations_from_features(
     return out
 
 
-#: the corner muscles the lift inversion (:func:`follow_lift`) sets: the rise and the fall
-LIFT_UP_GROUP = "zygomaticus_major"
-LIFT_DOWN_GROUP = "depressor_anguli_oris"
-#: the width muscle that gives back the width the corner muscles add (:func:`follow_lift`)
-WIDTH_HOLD_GROUP = "risorius"
-#: passes of the inversion: the width muscle's return changes the lift a little, and the
-#: second pass sets the corner muscles again with it (within 0.001 mouth widths after two)
-FOLLOW_PASSES = 2
-#: the lift features the inversion replaces (rows of S on them are not used with a response)
-LIFT_FEATURES = ("lift+", "lift-")
-#: candidate activations per frame over a corner muscle's remaining range (the inverse is
-#: linear between them: the head's lift is smooth in one muscle's activation)
-LIFT_STEPS = 33
-#: frames per block of the inversion (bounds its memory: a block is
-#: LIFT_CHUNK x LIFT_STEPS x 6 landmarks, about 13 MB of float64)
-LIFT_CHUNK = 4096
-
-
 def activations(gains: Gains, q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The muscle activations (T,) per muscle of normalised lip parameters ``q`` (T,).
 
     Without :attr:`Gains.response`: ``a = clip(S f, 0, 1)`` (:func:`activations_from_features`).
-    With it, the rows of S on every feature but the corner lift give the activations first,
-    then the corner muscles are set so that the head's own lift follows the tracked one
-    (:func:`follow_lift`)."""
-    feats = gains.features(q)
-    table = gains.response
-    if table is None or "lift" not in q:
-        return activations_from_features(gains, feats)
-    rows = {
-        m: {f: g for f, g in r.items() if f not in LIFT_FEATURES} for m, r in gains.rows.items()
-    }
-    acts = activations_from_features(Gains(rows), feats)
-    return follow_lift(table, acts, np.asarray(q["lift"], float), np.asarray(q["w"], float))
+    With it (the default gains): the joint solve (:func:`joint_activations`): per frame the
+    activations whose head, through its tabulated response, matches the track's width, lip
+    heights, opening and corner lift together, regularised toward ``S f``."""
+    if gains.response is None:
+        return activations_from_features(gains, gains.features(q))
+    return joint_activations(gains, q)
 
 
-def follow_lift(
-    table: LipTable, acts: Mapping[str, np.ndarray], lift: np.ndarray, width=None
-) -> dict[str, np.ndarray]:
-    """Corner-muscle activations that make the head's corner lift follow ``lift`` (T,).
+# --------------------------------------------------------------------------- the joint solve
+#: the head's picture-space lip features the joint solve (:func:`solve_joint`) matches to the
+#: track's, all in mouth widths (the neutral corner-to-corner distance): ``w`` (``q_w``, the
+#: change of the corner-to-corner distance), ``h1``/``h2`` (the lip heights above / below the
+#: corner line), ``gap`` (the opening) and ``lift`` (the corners above the upper lip's inner
+#: midline). They fix the six lip landmarks up to the mouth's position and roll (the rounding
+#: is ``h1 + h2 - gap`` at the midline per width: not a feature of its own)
+JOINT_PARAMS = ("w", "h1", "h2", "gap", "lift")
+#: the accuracy the project holds each of them to (mouth widths): the lip tracker's bars
+#: against the reference (issue 10: w 6 % relative, i.e. 0.06 in ``q_w``; h1 6 %, h2 8 %, gap 8 %
+#: of the mouth width) and issue 11's corner-lift error (0.015 mouth widths). Each residual is
+#: counted in its own tolerance (weight ``1 / tol^2``): the head is asked to be equally
+#: within tolerance on every feature. Where it cannot match them all (the built-in head's
+#: upper lip stays thicker than a speaker's in an open smile, so its corner lift above the
+#: inner midline and its upper lip's outer height cannot both be the speaker's), the error
+#: goes where the tolerance is widest, not onto the corner lift that reads as the expression
+JOINT_TOLERANCE = (0.06, 0.06, 0.08, 0.08, 0.015)
+#: the regularisation toward the linear mapping's activations (``S f``, the expression the
+#: gains read into the frame), in tolerances of feature error per unit of activation: moving
+#: a group over its whole range away from ``S f`` costs as much as missing one feature by half
+#: its tolerance. A tie-breaker for what the five features do not decide (six solved groups),
+#: not a brake on what they do: the head-vs-reference correlations are flat from 0.2 to 1
+#: (benchmarks/lipsync_fidelity.py); the own-track errors grow with it (single_face gap
+#: 0.17 / 0.38 / 0.59 % at 0.2 / 0.5 / 1), and at 0.5 they stay below the linear mapping's
+JOINT_REG = 0.5
+#: the groups the solve leaves at the linear mapping's activations: the orbicularis oris (a
+#: pucker) and the mentalis (the chin raising and protruding the lower lip) act mostly in
+#: depth and on the lips' shape between the six landmarks, which the front view's features
+#: do not see; free, the fit used their small in-plane side effects as knobs (a pucker with a
+#: raised chin lowers the upper lip's inner midline, a fake corner lift: closed smiles became
+#: pouts). They answer to their own features (``w-``, ``round+``, ``x_off-``, ``h2-``,
+#: ``delta+``) through S
+JOINT_HELD = ("orbicularis_oris", "mentalis")
+#: at most this many outer Gauss-Newton (Levenberg-Marquardt damped) iterations: each
+#: evaluates the table at the frames' activations and at one step per group (the Jacobian by
+#: forward differences); on the shared clips every frame is within 1e-3 of its 60-iteration
+#: solution after 15-20 and most stop after 5-8 (JOINT_TOL)
+JOINT_ITERS = 20
+#: a frame has converged when an accepted step moves no group by JOINT_TOL (activation), or
+#: its damping passed JOINT_DAMP_MAX (no step lowers its cost)
+JOINT_TOL = 1e-4
+JOINT_DAMP_MAX = 1e6
+#: the forward-difference step of the Jacobian (activation); the table is piecewise linear
+#: between levels 0.0025 apart near 0, so the step sees the slope of the segment it starts in
+JOINT_STEP = 1e-3
+#: the initial Levenberg-Marquardt damping (tolerances^2 per activation^2, added to the
+#: regularisation): a rejected step multiplies it by 10, an accepted one divides it by 3
+JOINT_DAMP = 0.03
+#: frames per block of the solve (memory: a block's table call gathers JOINT_CHUNK x (G + 1)
+#: x G x 6 x 2 displacements, 7 MB of float64 for eight groups)
+JOINT_CHUNK = 1024
 
-    The head's lift is a strongly non-linear function of its muscles (the built-in head's
-    zygomaticus lifts the corners 0.92 mouth widths per unit activation at 0.01, 0.23 at 0.5,
-    and more with the jaw open), and the width and opening rows move it too (the zygomaticus on
-    the width lifts the corners where a speaker's may stay flat; the jaw drags them down). So
-    per frame the head's lift is evaluated through its table (:class:`LipTable`) with every
-    other muscle as ``acts`` gives it, over LIFT_STEPS activations of one corner muscle:
 
-    - the tracked lift above what the others give: the zygomaticus major (LIFT_UP_GROUP) is
-      raised from its width activation towards 1 until the head's lift reaches it;
-    - below it: the depressor anguli oris (LIFT_DOWN_GROUP) is raised from its activation
-      until the head's lift falls to it (a wide mouth whose corners stay level: the
-      zygomaticus's rise is cancelled);
+def joint_targets(q: Mapping[str, np.ndarray], n: int) -> np.ndarray:
+    """(n, len(JOINT_PARAMS)) targets of the joint solve from normalised lip parameters ``q``
+    (a parameter absent or NaN on a frame: that residual is not used)."""
+    cols = []
+    for k in JOINT_PARAMS:
+        v = q.get(k)
+        cols.append(np.full(n, np.nan) if v is None else np.broadcast_to(np.asarray(v, float), n))
+    return np.stack(cols, axis=1)
 
-    each the monotone inverse (linear between the steps) of the head's response, saturating at
-    activation 1. The corner muscles widen the mouth too: the risorius (WIDTH_HOLD_GROUP) is
-    then lowered, through the same table, until the head is no wider than the larger of its
-    width before the step and ``width`` (the tracked ``q_w``, (T,), optional). Frames whose lift is NaN (no lips, or no lift measure) keep ``acts``. Muscles
-    of a group share one activation (their mean in ``acts``); groups the head lacks are skipped.
-    Vectorised over frames, in blocks of LIFT_CHUNK frames. Returns a new dict.
+
+def solve_joint(
+    table: LipTable,
+    target: np.ndarray,
+    A_ref: np.ndarray,
+    reg: float | None = None,
+    iters: int | None = None,
+) -> np.ndarray:
+    """Group activations (T, G) in [0, 1] whose head matches the track's lip features.
+
+    Per frame ``t`` minimises, over the activations ``a`` of the groups not in
+    :data:`JOINT_HELD` in the box [0, 1] (the held ones stay at ``A_ref``),
+
+        sum_k ((q_k(a) - target[t, k]) / tol_k)^2  +  reg^2 |a - A_ref[t]|^2
+
+    with ``q(a)`` the head's normalised picture-space lip parameters (:meth:`LipTable.q`: the
+    groups' tabulated displacements summed, measured as the video is), ``k`` over
+    :data:`JOINT_PARAMS` (``target`` (T, K) in that order, mouth widths; NaN: not used),
+    ``tol`` :data:`JOINT_TOLERANCE`, ``A_ref`` (T, G, ``table.groups`` order) the linear
+    mapping's activations (the regularisation and the start) and ``reg`` default
+    :data:`JOINT_REG`. Levenberg-Marquardt: each iteration linearises ``q`` (forward
+    differences, :data:`JOINT_STEP`, all groups in one table call) and solves the damped,
+    box-bounded quadratic exactly (:func:`_box_qp`); a step that does not lower a frame's cost
+    is refused and that frame's damping raised; a frame stops when it has converged
+    (:data:`JOINT_TOL`), all after at most ``iters`` (:data:`JOINT_ITERS`). Vectorised over
+    frames (blocks of :data:`JOINT_CHUNK`); deterministic. Frames with no target keep ``A_ref``.
     """
-    out = {m: np.array(a, float) for m, a in acts.items()}
-    names = list(out)
-    lift = np.asarray(lift, float)
-    new = follow_lift_groups(table, table.group_matrix(out, len(lift)), lift, width)
-    for gi, g in enumerate(table.groups):
-        if g in (LIFT_UP_GROUP, LIFT_DOWN_GROUP, WIDTH_HOLD_GROUP):
-            for m in group_members(g, names):
-                out[m] = new[:, gi].copy()
+    reg = JOINT_REG if reg is None else float(reg)
+    iters = JOINT_ITERS if iters is None else int(iters)
+    target = np.asarray(target, float)
+    A_ref = np.clip(np.asarray(A_ref, float), 0.0, 1.0)
+    out = A_ref.copy()
+    for b0 in range(0, len(target), JOINT_CHUNK):
+        sl = slice(b0, min(b0 + JOINT_CHUNK, len(target)))
+        out[sl] = _solve_block(table, target[sl], A_ref[sl], float(reg), int(iters))
     return out
 
 
-def follow_lift_groups(table: LipTable, A: np.ndarray, lift: np.ndarray, width=None) -> np.ndarray:
-    """:func:`follow_lift` on group activations ``A`` (T, G) in ``table.groups`` order
-    (the gain fit's form); returns the new (T, G)."""
-    n = len(lift)
+def _solve_block(table, target, A_ref, reg, iters):
+    T, G = A_ref.shape
+    free = np.array([g not in JOINT_HELD for g in table.groups], bool)
+    sw = 1.0 / np.asarray(JOINT_TOLERANCE, float)
+    use = np.isfinite(target)
+    live = use.any(axis=1)
+    if not live.any() or not free.any():
+        return A_ref.copy()
+    tgt = np.nan_to_num(target[live])
+    use = use[live]
+    full = A_ref[live]  # the held groups stay here
+    ref = full[:, free]  # the solved groups' linear-mapping activations (n, F)
+    n, F = ref.shape
+    eye = np.eye(F)
 
-    def index(g):
-        return table.groups.index(g) if g in table.groups else None
+    def feats(X, s):  # solved groups X (m, F) or (m, P, F) of frames s -> features (..., K)
+        A = full[s] if X.ndim == 2 else np.repeat(full[s][:, None, :], X.shape[1], axis=1)
+        A[..., free] = X
+        q = table.q(A)
+        return np.stack([q[k] for k in JOINT_PARAMS], axis=-1)
 
-    up, down, hold = index(LIFT_UP_GROUP), index(LIFT_DOWN_GROUP), index(WIDTH_HOLD_GROUP)
-    ok = np.isfinite(lift)
-    s = np.linspace(0.0, 1.0, LIFT_STEPS)
-    new = A.copy()
-    for b0 in range(0, n, LIFT_CHUNK):
-        sl = slice(b0, min(b0 + LIFT_CHUNK, n))
-        a0, target = A[sl], lift[sl]
-        ok_t = ok[sl]
-        w0 = None
-        if hold is not None and hold not in (up, down):
-            w0 = table.q(a0)["w"]
-            if width is not None:
-                w0 = np.maximum(w0, np.nan_to_num(np.asarray(width, float)[sl], nan=-np.inf))
-        a = a0
-        for _ in range(FOLLOW_PASSES):
-            b = _follow_step(table, a, a0, target, ok_t, s, up, down, hold, w0)
-            a = np.where(np.arange(len(table.groups)) == hold, b, a0) if w0 is not None else b
-        new[sl] = b
-    return new
+    def resid(Fq, s):  # (m, K) of frames s -> residual in tolerances (m, K), unused targets 0
+        return np.where(use[s], (Fq - tgt[s]) * sw, 0.0)
 
+    def cost(X, r, s):
+        return (r**2).sum(axis=1) + reg**2 * ((X - ref[s]) ** 2).sum(axis=1)
 
-def _follow_step(table, a, a0, target, ok, s, up, down, hold, w0):
-    """One pass of :func:`follow_lift_groups` on a block: ``a`` the activations to start from
-    (``a0``'s with the width muscle as the last pass left it), ``w0`` the width to hold."""
-    b = a.copy()
-    done = ~ok
-    if up is not None:
-        cand = a[:, up, None] + (1.0 - a[:, up, None]) * s  # (t, K) from its width level
-        lz = np.maximum.accumulate(table.over(a, up, cand)["lift"], axis=1)
-        rise = ~done & (target > lz[:, 0])
-        b[:, up] = np.where(rise, _inverse(lz, cand, target), a[:, up])
-        done |= rise
-    if down is not None:
-        cand = a[:, down, None] + (1.0 - a[:, down, None]) * s
-        ld = np.minimum.accumulate(table.over(a, down, cand)["lift"], axis=1)
-        fall = ~done & (target < ld[:, 0])
-        b[:, down] = np.where(fall, _inverse(-ld, cand, -target), a[:, down])
-    if w0 is not None:
-        # the corner muscles widen the mouth too: the width muscle gives back what they add
-        # beyond both the width before them and the tracked width (a head narrower than the
-        # speaker keeps what it gains), from its own width activation down
-        cand = a0[:, hold, None] * s
-        wr = np.maximum.accumulate(table.over(b, hold, cand)["w"], axis=1)
-        wide = ok & (wr[:, -1] > w0) & (a0[:, hold] > 0)
-        b[:, hold] = np.where(wide, _inverse(wr, cand, w0), a0[:, hold])
-    return b
+    def probe(X, s):  # the features at X (m, F) and one forward step per group, one table call
+        h = np.where(X + JOINT_STEP <= 1.0, JOINT_STEP, -JOINT_STEP)  # backward at the bound
+        P = np.concatenate([X[:, None, :], X[:, None, :] + eye[None] * h[:, None, :]], axis=1)
+        Fq = feats(P, s)  # (m, F + 1, K)
+        J = np.where(use[s, None, :], (Fq[:, 1:] - Fq[:, :1]) * sw, 0.0) / h[..., None]
+        return resid(Fq[:, 0], s), np.swapaxes(J, 1, 2)  # (m, K), (m, K, F)
+
+    every = np.arange(n)
+    a = ref.copy()
+    r, J = probe(a, every)
+    c = cost(a, r, every)
+    mu = np.full(n, JOINT_DAMP)
+    todo = every  # the frames not converged yet
+    for _ in range(iters):
+        if not len(todo):
+            break
+        s = todo
+        H = np.einsum("nkg,nkh->ngh", J[s], J[s]) + (reg**2 + mu[s])[:, None, None] * eye
+        grad = np.einsum("nkg,nk->ng", J[s], r[s]) + reg**2 * (a[s] - ref[s])
+        a_new = np.clip(a[s] + _box_qp(H, grad, -a[s], 1.0 - a[s]), 0.0, 1.0)
+        r_new, J_new = probe(a_new, s)
+        c_new = cost(a_new, r_new, s)
+        ok = c_new < c[s]  # a step that does not lower the cost is refused, the damping raised
+        moved = np.abs(a_new - a[s]).max(axis=1)
+        a[s[ok]], r[s[ok]], J[s[ok]], c[s[ok]] = a_new[ok], r_new[ok], J_new[ok], c_new[ok]
+        mu[s] = np.where(ok, mu[s] / 3.0, mu[s] * 10.0)
+        # converged: an accepted step below JOINT_TOL, or no step lowers the cost any more
+        todo = s[~((ok & (moved < JOINT_TOL)) | (mu[s] > JOINT_DAMP_MAX))]
+    out = A_ref.copy()
+    sol = full.copy()
+    sol[:, free] = a
+    out[live] = sol
+    return out
 
 
-def _inverse(y: np.ndarray, x: np.ndarray, target: np.ndarray) -> np.ndarray:
-    """Row-wise ``np.interp(target, y[i], x[i])`` for non-decreasing rows ``y`` (t, K) of
-    abscissae ``x`` (t, K); clamped at both ends; flat stretches give their first x."""
-    k = np.clip((y < target[:, None]).sum(axis=1), 1, y.shape[1] - 1)
-    r = np.arange(len(y))
-    y0, y1, x0, x1 = y[r, k - 1], y[r, k], x[r, k - 1], x[r, k]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        f = np.where(y1 > y0, (target - y0) / (y1 - y0), 0.0)
-    return np.where(target >= y[:, -1], x[:, -1], x0 + np.clip(f, 0.0, 1.0) * (x1 - x0))
+def _box_qp(H: np.ndarray, g: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Per row, ``argmin_d 0.5 d^T H d + g^T d`` subject to ``lo <= d <= hi`` for positive
+    definite ``H`` (n, G, G), ``g``, ``lo <= 0 <= hi`` (n, G): a primal active-set method
+    (Nocedal & Wright, algorithm 16.3) vectorised over rows, from ``d = 0`` (feasible) with the
+    variables on a bound that the gradient pushes outward held there (a muscle at rest that
+    the cost would push below rest: most of them on most frames): solve on the free
+    variables; if the step leaves the box, go as far as it allows and hold the blocking
+    variable at its bound; else free the held variable whose multiplier has the wrong sign,
+    until none has (exact; at most 3 G rounds are allowed, G = 8 groups here)."""
+    n, G = g.shape
+    d = np.zeros((n, G))
+    fixed = ((lo >= 0) & (g > 0)) | ((hi <= 0) & (g < 0))
+    done = np.zeros(n, bool)
+    eye = np.eye(G)
+    rows = np.arange(n)
+    for _ in range(3 * G + 1):
+        act = ~done
+        if not act.any():
+            break
+        # the free variables' Newton step with the held ones where they are
+        Hm = np.where(fixed[:, :, None] | fixed[:, None, :], eye, H)
+        dx = np.where(fixed, d, 0.0)
+        rhs = np.where(fixed, d, -(g + np.einsum("ngh,nh->ng", H, dx)))
+        step = np.linalg.solve(Hm, rhs[..., None])[..., 0] - d
+        with np.errstate(divide="ignore", invalid="ignore"):
+            room = np.where(step < 0, (lo - d) / step, (hi - d) / step)
+        room = np.where(fixed | (step == 0), np.inf, room)
+        j = np.argmin(room, axis=1)
+        alpha = np.minimum(room[rows, j], 1.0)
+        blocked = act & (alpha < 1.0)
+        d = np.where(act[:, None], d + alpha[:, None] * step, d)
+        b = np.nonzero(blocked)[0]
+        if len(b):  # the blocking variable onto its bound, held there
+            jb = j[b]
+            d[b, jb] = np.where(step[b, jb] < 0, lo[b, jb], hi[b, jb])
+            fixed[b, jb] = True
+        # unblocked: optimal on this working set; free a held variable the cost pulls inward
+        st = act & ~blocked
+        grad = np.einsum("ngh,nh->ng", H, d) + g
+        wrong = np.where(fixed, np.where(d == lo, -grad, grad), -np.inf)
+        k = np.argmax(wrong, axis=1)
+        release = st & (wrong[rows, k] > 1e-12)
+        fixed[rows[release], k[release]] = False
+        done |= st & ~release
+    return np.clip(d, lo, hi)
+
+
+def joint_activations(gains: Gains, q: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The muscle activations of the joint solve (:func:`solve_joint`) with ``gains``'s
+    response table: the linear mapping's (``S f``, every row) regularise and start it; every
+    muscle of a table group gets its group's solved activation, the others keep ``S f``."""
+    table = gains.response
+    assert table is not None
+    acts = activations_from_features(gains, gains.features(q))
+    n = len(np.atleast_1d(np.asarray(q["w"], float)))
+    A_ref = table.group_matrix(acts, n)
+    A = solve_joint(table, joint_targets(q, n), A_ref)
+    names = list(acts)
+    out = dict(acts)
+    for gi, g in enumerate(table.groups):
+        for m in group_members(g, names):
+            out[m] = A[:, gi].copy()
+    return out
 
 
 class LipTable:
@@ -534,6 +646,8 @@ class LipTable:
         self.levels = np.asarray(levels, float)
         self.neutral = np.asarray(neutral, float)
         self.disp = np.asarray(disp, float)
+        # per level segment, the displacement per unit activation (G, K - 1, 6, 2)
+        self._slope = np.diff(self.disp, axis=1) / np.diff(self.levels)[None, :, None, None]
         m = measure_2d(*(self.neutral[i] for i in range(6)))
         self.p0 = neutral_3d(m)
 
@@ -569,23 +683,15 @@ class LipTable:
                 A[:, gi] = np.clip(np.mean([np.asarray(acts[m], float) for m in mem], axis=0), 0, 1)
         return A
 
-    def _disp(self, gi: int, a: np.ndarray) -> np.ndarray:
-        """Displacement (..., 6, 2) of group ``gi`` at activations ``a`` (...,) (linear
-        between the levels)."""
-        a = np.clip(np.asarray(a, float), 0.0, 1.0)
-        lv = self.levels
-        k = np.clip(np.searchsorted(lv, a, side="right") - 1, 0, len(lv) - 2)
-        f = ((a - lv[k]) / (lv[k + 1] - lv[k]))[..., None, None]
-        lo, hi = self.disp[gi][k], self.disp[gi][k + 1]
-        return lo + f * (hi - lo)
-
     def points(self, A: np.ndarray) -> np.ndarray:
-        """Group activations (..., G) -> landmarks (..., 6, 2) in neutral half-widths."""
-        A = np.asarray(A, float)
-        out = np.broadcast_to(self.neutral, A.shape[:-1] + self.neutral.shape).copy()
-        for gi in range(len(self.groups)):
-            out += self._disp(gi, A[..., gi])
-        return out
+        """Group activations (..., G) -> landmarks (..., 6, 2) in neutral half-widths (every
+        group's displacement linear between the levels, all groups in one gather)."""
+        A = np.clip(np.asarray(A, float), 0.0, 1.0)
+        lv = self.levels
+        k = np.clip(np.searchsorted(lv, A, side="right") - 1, 0, len(lv) - 2)  # (..., G)
+        g = np.arange(len(self.groups))
+        d = self.disp[g, k] + (A - lv[k])[..., None, None] * self._slope[g, k]  # (..., G, 6, 2)
+        return self.neutral + d.sum(axis=-3)
 
     def q_points(self, pts: np.ndarray) -> dict[str, np.ndarray]:
         """Normalised lip parameters (:func:`normalise`) of landmarks from :meth:`points`."""
@@ -597,12 +703,6 @@ class LipTable:
     def q(self, A: np.ndarray) -> dict[str, np.ndarray]:
         """Normalised lip parameters of group activations (..., G)."""
         return self.q_points(self.points(A))
-
-    def over(self, A: np.ndarray, gi: int, cand: np.ndarray) -> dict[str, np.ndarray]:
-        """The head's normalised lip parameters (t, K) with group ``gi`` at ``cand`` (t, K)
-        and the others as in ``A`` (t, G)."""
-        rest = self.points(np.where(np.arange(len(self.groups)) == gi, 0.0, A))  # (t, 6, 2)
-        return self.q_points(rest[:, None] + self._disp(gi, cand))  # (t, K, 6, 2)
 
     def to_dict(self) -> dict:
         return {
@@ -1160,7 +1260,7 @@ def derive_default_gains(
     samples: int = 4000,
     seed: int = 0,
     refine: bool = True,
-    follow: bool = False,
+    table: bool = True,
 ) -> Gains:
     """Default gains for a head, from the head alone (no video).
 
@@ -1181,12 +1281,12 @@ def derive_default_gains(
     gain by a factor 6). 4000 samples keep the sampling spread of the entries to a few percent
     (tests/core/test_lipsync_shape.py checks another seed and perturbed heads).
 
-    ``follow``: also tabulate the head's response (:class:`LipTable`, :attr:`Gains.response`),
-    so that the corner lift is mapped through the head's own inverse (:func:`follow_lift`)
-    instead of the ``lift+``/``lift-`` rows (kept in the record: they serve a reader without
-    the table). Off by default: on single_face it raises the head's lift correlation with the
-    reference from 0.77 to 0.86 but costs the own-track h1/h2 fidelity (benchmarks/
-    lipsync_fidelity.py ``--follow``).
+    ``table`` (default): also tabulate the head's response (:class:`LipTable`,
+    :attr:`Gains.response`), so that :func:`activations` drives by the joint solve
+    (:func:`solve_joint`: the head's width, lip heights, opening and corner lift matched to the
+    track's together, regularised toward these rows); the rows alone (``table=False``, or a
+    reader of a record without it) are the linear mapping. benchmarks/lipsync_fidelity.py
+    ``--linear`` compares the two.
     """
     camera = camera or default_camera(mesh)
     groups, J = response_matrix(mesh, deform, names, camera, size)
@@ -1244,10 +1344,10 @@ def derive_default_gains(
     x = _fit_nonlinear(
         resp, q, feats, x, loss="linear", free=lambda s: late(s) or s[0] in CORNER_GROUPS
     )
-    if not follow:
+    if not table:
         return Gains(_rows_from_slots(x, names), lift_per_gap=lpg)
-    table = LipTable.from_head(mesh, deform, names, camera, size)
-    return Gains(_rows_from_slots(x, names), lift_per_gap=lpg, response=table)
+    response = LipTable.from_head(mesh, deform, names, camera, size)
+    return Gains(_rows_from_slots(x, names), lift_per_gap=lpg, response=response)
 
 
 def lift_per_gap(groups: list[str], J: np.ndarray) -> float:
@@ -1350,28 +1450,18 @@ def _fit_nonlinear(
     start: dict[tuple[str, str], float],
     loss: str = "soft_l1",
     free=None,
-    table: LipTable | None = None,
 ) -> dict[tuple[str, str], float]:
     """Gains (>= 0, on the sparse pattern) minimising the 3D-vs-target lip differences through
     the true response (scipy ``least_squares``, robust loss so a few tracking glitches do not
     steer the fit). q_target (T, 6) in the order of FIT_PARAMS (NaN: that target not used).
     ``free``: a predicate on a slot ``(group, feature)``; the others, and those whose feature is
-    zero in every frame, stay at ``start``. ``table`` (the head's :class:`LipTable`): the
-    corner lift is the head's inverse (:func:`follow_lift_groups`, towards the lift target,
-    as :func:`activations` drives with it), its ``lift+``/``lift-`` slots not used."""
+    zero in every frame, stay at ``start``. The rows are fitted as the linear mapping
+    (``clip(S f, 0, 1)``): with a response table they are what the joint solve
+    (:func:`joint_activations`) is regularised toward and starts from."""
     from scipy.optimize import least_squares
 
     slots = _pattern_slots(resp.groups)
-    F = np.stack(
-        [
-            np.zeros_like(feats[f]) if table is not None and f in LIFT_FEATURES else feats[f]
-            for _, f in slots
-        ],
-        axis=1,
-    )  # (T, n_slots)
-    if table is not None and table.groups != resp.groups:
-        raise ValueError("the lip table and the response have different muscle groups")
-    lift_target = q_target[:, FIT_PARAMS.index("lift")]
+    F = np.stack([feats[f] for _, f in slots], axis=1)  # (T, n_slots)
     gidx = np.array([resp.groups.index(g) for g, _ in slots])
     G = np.zeros((len(slots), len(resp.groups)))
     G[np.arange(len(slots)), gidx] = 1.0
@@ -1380,10 +1470,7 @@ def _fit_nonlinear(
     target = np.nan_to_num(q_target)
 
     def residual(x):
-        acts = (F * x[None, :]) @ G
-        if table is not None:
-            acts = follow_lift_groups(table, np.clip(acts, 0.0, 1.0), lift_target)
-        q = resp.q(acts)
+        q = resp.q((F * x[None, :]) @ G)
         return np.concatenate(
             [
                 np.where(use[:, i], np.nan_to_num(q[k]) - target[:, i], 0.0)
@@ -1417,14 +1504,10 @@ def _fit_nonlinear(
     return {s: float(v) for s, v in zip(slots, x_all)}
 
 
-def _rows_from_slots(
-    x: dict[tuple[str, str], float], names, table: LipTable | None = None
-) -> dict[str, dict[str, float]]:
-    """Rows of S from fitted slots (with a ``table`` the lift slots, unused, are left out)."""
+def _rows_from_slots(x: dict[tuple[str, str], float], names) -> dict[str, dict[str, float]]:
+    """Rows of S from fitted slots."""
     rows: dict[str, dict[str, float]] = {}
     for (g, f), v in x.items():
-        if table is not None and f in LIFT_FEATURES:
-            continue
         if v > 1e-4:
             for m in group_members(g, names):
                 rows.setdefault(m, {})[f] = round(float(v), 4)
@@ -1471,12 +1554,14 @@ def calibrate(
         axis=1,
     )
     feats = base.features({k: v[found] for k, v in result.q_video.items()})
+    # the rows are fitted as the linear mapping; a base with a response table keeps one (this
+    # head's, through this camera), and the joint solve drives with both
     table = base.response
-    if table is not None and table.groups != resp.groups:
-        table = LipTable.from_head(mesh, deform, names, camera, size)  # another head's table
-    x = _fit_nonlinear(resp, q, feats, _slots_from_gains(base, resp.groups, names), table=table)
+    if table is not None:
+        table = LipTable.from_head(mesh, deform, names, camera, size)
+    x = _fit_nonlinear(resp, q, feats, _slots_from_gains(base, resp.groups, names))
     return Gains(
-        _rows_from_slots(x, names, table),
+        _rows_from_slots(x, names),
         base.neutral_frame,
         base.relaxed_fraction,
         base.lift_per_gap,

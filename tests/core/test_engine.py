@@ -48,7 +48,7 @@ def test_lip_stream_is_drive_with_a_running_neutral():
     sub = {k: v[seen] for k, v in arrays.items()}
     p0 = L.neutral_reference(sub, np.ones(len(seen), bool), None, g.relaxed_fraction)
     assert s.p0 == pytest.approx(p0)
-    want = L.activations_from_features(g, L.features(L.normalise(arrays, p0)))
+    want = L.activations(g, L.normalise(arrays, p0))  # the mapping LipStream and drive use
     want = L.ease_missing(want, found, L.frame_times(tr, len(found)))  # drive's easing
     # beyond the easing windows (< 0.3 s) of the frames before the neutral was frozen
     for i in range(seen[-1] + 10, len(found)):

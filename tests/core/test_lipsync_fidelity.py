@@ -41,17 +41,16 @@ _BOTH_LIFT = (
 )
 #: (clip stem, goal) -> why it is not met yet, with the figure measured when marked
 NOT_YET = {
-    ("single_face", "lift_corr"): "0.77; " + _BOTH_LIFT.format(t="0.90", h="0.85"),
-    ("face_noface", "lift_corr"): "0.69; " + _BOTH_LIFT.format(t="0.82", h="0.81"),
-    ("single_face_tilt18", "width_corr"): "0.849; the tracked width (r 0.84) loses it",
-    ("single_face_tilt18", "lift_corr"): "0.80; " + _TRACKER_LIFT.format(t="0.75"),
-    ("single_face_closeup", "lift_corr"): "0.77; " + _BOTH_LIFT.format(t="0.89", h="0.86"),
-    ("single_face_dimwarm", "lift_corr"): "0.72; " + _TRACKER_LIFT.format(t="0.44"),
+    ("face_noface", "lift_corr"): "0.69; " + _TRACKER_LIFT.format(t="0.64"),
+    ("single_face_tilt18", "width_corr"): "0.832; the tracked width (r 0.836) loses it",
+    ("single_face_tilt18", "lift_corr"): "0.69; " + _TRACKER_LIFT.format(t="0.75"),
+    ("single_face_closeup", "lift_corr"): "0.844; " + _BOTH_LIFT.format(t="0.89", h="0.94"),
+    ("single_face_dimwarm", "lift_corr"): "0.80; " + _TRACKER_LIFT.format(t="0.83"),
     ("GRID_swiz3n", "width_corr"): "0.38; moustache: the tracked width (r 0.36) loses it",
-    ("GRID_swiz3n", "lift_corr"): "0.17; " + _TRACKER_LIFT.format(t="0.51"),
-    ("GRID_swiz3n", "lift_err"): "0.030; " + _TRACKER_LIFT.format(t="0.51"),
-    ("GRID_swiz3n", "open_corr"): "0.85; the tracked opening (r 0.84) loses it",
-    ("VideoReTalking_face5", "open_corr"): "0.83; the tracked opening (r 0.84) loses it",
+    ("GRID_swiz3n", "lift_corr"): "0.50; " + _TRACKER_LIFT.format(t="0.51"),
+    ("GRID_swiz3n", "lift_err"): "0.028; " + _TRACKER_LIFT.format(t="0.51"),
+    ("GRID_swiz3n", "open_corr"): "0.83; the tracked opening (r 0.84) loses it",
+    ("VideoReTalking_face5", "open_corr"): "0.80; the tracked opening (r 0.84) loses it",
 }
 
 

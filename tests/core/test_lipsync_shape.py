@@ -145,18 +145,34 @@ def _neutral_frames(k=10):
     return [_frame(i, gap=0.0, gap_center=0.0) for i in range(k)]
 
 
+def _linear(gains):
+    """The gains without their response table: the linear mapping ``clip(S f, 0, 1)``."""
+    return L.Gains(gains.rows, gains.neutral_frame, gains.relaxed_fraction, gains.lift_per_gap)
+
+
+def _head_q(mesh, ms, result, t):
+    """The head's normalised lip parameters, posed at frame ``t`` of a lip-sync result."""
+    meas = L.LipMeasurer(mesh, L.default_camera(mesh), (640, 640))
+    return {k: float(v) for k, v in meas.q(ms.deform(result.activation_at(t))).items()}
+
+
 def test_a_smile_in_the_video_raises_the_heads_corners(rig):
     # wider, corners above the lip line (closed smile), lips a little thinner
     smile = _corners_moved(10, 3.0, w=36.0)
     rest, pose, r = _pose_last(rig, _neutral_frames() + [smile])
-    assert r.activations["zygomaticus_major_l"][-1] > 0.05
+    assert r.activations["zygomaticus_major_l"][-1] > 0.01
     up = 1  # the head's y axis points up
     corners = [0, 1]
-    assert np.all(pose[corners, up] - rest[corners, up] > 0.3), (
+    assert np.all(pose[corners, up] - rest[corners, up] > 0.1), (
         pose[corners, up] - rest[corners, up]
     )
     lift = lambda p: np.mean(p[corners, up]) - p[3, up]  # noqa: E731 - corners above the inner upper lip
     assert lift(pose) > lift(rest)
+    # the joint solve: the head's picture-space width and lift are the video's (0.09, 0.021);
+    # the linear mapping overshoots both (0.13, 0.046)
+    q = _head_q(*rig, r, 10)
+    for k in ("w", "lift", "h1", "h2"):
+        assert q[k] == pytest.approx(r.q_video[k][10], abs=0.006), k
 
 
 def test_a_frown_in_the_video_lowers_the_heads_corners(rig):
@@ -376,10 +392,19 @@ def test_a_one_frame_lift_spike_does_not_move_the_heads_corners():
     frames = _neutral_frames(12)
     frames[6] = _corners_moved(6, 4.0)  # one frame only
     frames += [_corners_moved(12 + i, 3.0) for i in range(8)]
-    r = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), L.default_gains())
+    track = LipTrack("synthetic.mp4", 25.0, (200, 200), frames)
+    r = L.drive(track, _linear(L.default_gains()))
     zm = r.activations["zygomaticus_major_l"]
     assert zm[6] == pytest.approx(zm[5], abs=1e-9)
     assert zm[12] > 0.03 and zm[12] == pytest.approx(zm[16], rel=1e-6)
+    # the joint solve: the frame's lift target is the smoothed one, so the head's corners stay
+    # about level on the glitch (its lip heights, not smoothed, follow the frame and pull them
+    # a little) and rise with the held smile from its first frame
+    g = L.default_gains()
+    rj = L.drive(track, g)
+    lift = g.response.q(g.response.group_matrix(rj.activations, len(frames)))["lift"]
+    assert lift[12] > 0.03 and lift[12] == pytest.approx(lift[16], abs=1e-6)
+    assert abs(lift[6] - lift[5]) < 0.1 * lift[12]
 
 
 # --------------------------------------------------------------------------- the opening's drag
@@ -407,20 +432,29 @@ def _open_vowel(i, gap, extra_fall=0.0, lpg=-0.44, w=30.0):
     return _frame(i, w=w, gap=gap, gap_center=-gap / 2 - 2 * w * lift)
 
 
-def test_an_open_vowel_leaves_the_depressor_at_rest_a_frown_on_top_does_not():
-    gains = L.default_gains()
+def test_an_open_vowel_leaves_the_depressor_at_rest_a_frown_on_top_does_not(rig):
+    gains = _linear(L.default_gains())  # the rows of S (the joint solve's regularisation)
     lpg = gains.lift_per_gap
     frames = _neutral_frames(10)
     frames += [_open_vowel(10 + i, 12.0, lpg=lpg) for i in range(5)]
     frames += [_open_vowel(15 + i, 12.0, extra_fall=0.04, lpg=lpg) for i in range(5)]
-    r = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), gains)
+    track = LipTrack("synthetic.mp4", 25.0, (200, 200), frames)
+    # the joint solve: the head's corners follow the video's, the opening's drag and the
+    # frown on top of it alike
+    rj = L.drive(track, L.default_gains())
+    head = {t: _head_q(*rig, rj, t)["lift"] for t in (12, 17)}
+    half_tol = 0.5 * L.JOINT_TOLERANCE[L.JOINT_PARAMS.index("lift")]
+    for t in (12, 17):
+        assert head[t] == pytest.approx(rj.q_video["lift"][t], abs=half_tol)
+    assert head[17] < head[12] - 0.03  # the frown on top shows
+    r = L.drive(track, gains)
     assert r.q_video["lift"][12] < -0.05  # the video's corners do fall with the opening
     dao = r.activations["depressor_anguli_oris_l"]
     assert dao[12] == pytest.approx(0.0, abs=1e-9)
     assert dao[17] > 0.05
     # gains without the head's figure (a record written before it) frown on the open vowel
     old = L.Gains(gains.rows, gains.neutral_frame, gains.relaxed_fraction)
-    r0 = L.drive(LipTrack("synthetic.mp4", 25.0, (200, 200), frames), old)
+    r0 = L.drive(track, old)
     assert r0.activations["depressor_anguli_oris_l"][12] > 0.05
 
 
@@ -532,34 +566,74 @@ def test_lip_table_gives_the_heads_measured_lips(table_rig):
             assert q_tab[k][t] == pytest.approx(float(q[k]), abs=0.006), (t, k)
 
 
-def test_follow_lift_makes_the_heads_corners_follow_the_track(table_rig):
+def test_box_qp_is_the_exact_bounded_minimum():
+    """The vectorised active-set solver against scipy's bounded least squares (BVLS) on random
+    positive definite problems, with variables starting on both bounds."""
+    from scipy.optimize import lsq_linear
+
+    rng = np.random.default_rng(0)
+    n, G = 200, 6
+    M = rng.normal(size=(n, 9, G))
+    H = np.einsum("nkg,nkh->ngh", M, M) * rng.uniform(0.01, 3, (n, 1, 1)) + 1e-3 * np.eye(G)
+    g = rng.normal(size=(n, G)) * 3
+    a = rng.uniform(0, 1, (n, G))
+    a[rng.uniform(size=(n, G)) < 0.3] = 0.0
+    a[rng.uniform(size=(n, G)) < 0.1] = 1.0
+    lo, hi = -a, 1 - a
+    d = L._box_qp(H, g, lo, hi)
+    assert np.all(d >= lo - 1e-12) and np.all(d <= hi + 1e-12)
+    for i in range(n):
+        C = np.linalg.cholesky(H[i])  # 0.5 d'Hd + g'd = 0.5 |C'd + C^-1 g|^2 + const
+        x = lsq_linear(C.T, -np.linalg.solve(C, g[i]), bounds=(lo[i], hi[i]), method="bvls").x
+        f = lambda v, i=i: 0.5 * v @ H[i] @ v + g[i] @ v  # noqa: E731
+        assert f(d[i]) <= f(x) + 1e-9
+
+
+def test_the_joint_solve_reaches_what_the_head_can_show(table_rig):
+    """Targets the head itself makes (random activations of the solved groups): the solve,
+    started from other activations, reproduces their features within a tenth of each
+    tolerance; held groups stay, bounds hold, NaN targets are left out, a frame without any
+    target keeps its start, and one frame alone gives what it gives in a batch."""
     mesh, ms, table = table_rig
-    n = 7
-    # a wide mouth (zygomaticus and risorius on the width) and an open jaw on some frames
-    acts = {m: np.zeros(n) for m in ms.names}
-    for m in L.group_members("zygomaticus_major", ms.names):
-        acts[m][:] = 0.1
-    for m in L.group_members("risorius", ms.names):
-        acts[m][:] = 0.5
-    acts["jaw"][3:] = 0.3
-    lift = np.array([0.0, 0.08, 0.11, -0.04, 0.0, 0.05, np.nan])
-    out = L.follow_lift(table, acts, lift)
-    A = table.group_matrix(out, n)
-    got = table.q(A)["lift"]
-    assert got[:6] == pytest.approx(lift[:6], abs=2e-3)  # the head's lift is the tracked one
-    zm, dao = out["zygomaticus_major_l"], out["depressor_anguli_oris_l"]
-    # a flat lift on a wide mouth: the depressor cancels the zygomaticus's rise
-    assert dao[0] > 0.01 and zm[0] == pytest.approx(0.1)
-    assert zm[2] > zm[1] > 0.1  # more lift, more zygomaticus (monotone)
-    assert dao[3] > dao[4] > 0.0  # the open jaw drags the corners less than a frown asks
-    for m in out:  # a frame without a lift keeps its activations
-        assert out[m][6] == pytest.approx(acts[m][6])
-    # the risorius gives back the width the zygomaticus adds (as far as it has any to give)
-    ri = table.groups.index("risorius")
-    assert out["risorius_l"][2] < 0.5
-    no_hold = A.copy()
-    no_hold[:, ri] = 0.5
-    assert table.q(A)["w"][2] < table.q(no_hold)["w"][2] - 0.01
+    rng = np.random.default_rng(5)
+    n, G = 40, len(table.groups)
+    held = np.array([g in L.JOINT_HELD for g in table.groups])
+    A_true = rng.uniform(0.0, 0.6, (n, G)) * (rng.uniform(size=(n, G)) < 0.6)
+    A_ref = np.where(held, A_true, np.clip(A_true + rng.normal(0, 0.15, (n, G)), 0, 1))
+    q = table.q(A_true)
+    target = np.stack([q[k] for k in L.JOINT_PARAMS], axis=1)
+    target[3, L.JOINT_PARAMS.index("lift")] = np.nan  # a frame without a lift measure
+    target[4] = np.nan  # a frame without lips
+    A = L.solve_joint(table, target, A_ref)
+    assert np.all((A >= 0) & (A <= 1))
+    assert np.array_equal(A[:, held], A_ref[:, held])
+    assert np.array_equal(A[4], A_ref[4])
+    qa = table.q(A)
+    err = np.stack([qa[k] for k in L.JOINT_PARAMS], axis=1) - target
+    tol = np.asarray(L.JOINT_TOLERANCE)
+    ok = np.isfinite(target)
+    assert np.all(np.abs(err[ok]) / np.broadcast_to(tol, err.shape)[ok] < 0.1)
+    start = table.q(A_ref)
+    err0 = np.stack([start[k] for k in L.JOINT_PARAMS], axis=1) - target
+    assert np.nanmedian(np.abs(err0) / tol) > 5 * np.nanmedian(np.abs(err) / tol)
+    for t in (0, 3, 17):  # frames are solved independently: the live path is the batch's
+        assert np.allclose(
+            L.solve_joint(table, target[t : t + 1], A_ref[t : t + 1]), A[t], atol=1e-9
+        )
+
+
+def test_the_joint_solve_prefers_the_linear_mapping_where_the_features_do_not_decide(table_rig):
+    """No feature change (the rest target) from a start that is not at rest: the groups the
+    features see go back to rest; with a stronger pull toward the start they stay nearer it."""
+    mesh, ms, table = table_rig
+    G = len(table.groups)
+    target = np.zeros((1, len(L.JOINT_PARAMS)))
+    A_ref = np.full((1, G), 0.2)
+    A = L.solve_joint(table, target, A_ref)
+    qa = table.q(A)
+    assert all(abs(float(qa[k][0])) < 0.1 * t for k, t in zip(L.JOINT_PARAMS, L.JOINT_TOLERANCE))
+    A_strong = L.solve_joint(table, target, A_ref, reg=50.0)
+    assert np.abs(A_strong - A_ref).sum() < np.abs(A - A_ref).sum()
 
 
 def test_gains_with_a_response_table_drive_and_round_trip(table_rig):
@@ -571,7 +645,8 @@ def test_gains_with_a_response_table_drive_and_round_trip(table_rig):
     back = L.Gains.from_dict(json.loads(json.dumps(gt.to_dict())), "p.json", complete=True)
     assert back.response is not None and back.response.groups == table.groups
     assert np.allclose(back.response.disp, table.disp, atol=1e-6)
-    assert L.Gains.from_dict(g.to_dict(), "p.json").response is None  # records without it
+    assert L.Gains.from_dict(_linear(g).to_dict(), "p.json").response is None  # records without
+    assert g.response is not None and g.response.groups == table.groups  # the shipped default
     bad = gt.to_dict()
     bad["response"]["levels"] = bad["response"]["levels"][::-1]
     with pytest.raises(FileFormatError, match="response.levels"):
