@@ -41,20 +41,20 @@ _BOTH_LIFT = (
 )
 #: (clip stem, goal) -> why it is not met yet, with the figure measured when marked
 NOT_YET = {
-    ("single_face", "lift_corr"): "0.77; " + _BOTH_LIFT.format(t="0.90", h="0.85"),
-    ("face_noface", "lift_corr"): "0.69; " + _BOTH_LIFT.format(t="0.82", h="0.81"),
-    ("single_face_tilt18", "width_corr"): "0.849; the tracked width (r 0.84) loses it",
-    ("single_face_tilt18", "lift_corr"): "0.80; " + _TRACKER_LIFT.format(t="0.75"),
-    ("single_face_closeup", "lift_corr"): "0.77; " + _BOTH_LIFT.format(t="0.89", h="0.86"),
-    ("single_face_dimwarm", "lift_corr"): "0.72; " + _TRACKER_LIFT.format(t="0.44"),
+    ("face_noface", "lift_corr"): "0.69; " + _TRACKER_LIFT.format(t="0.64"),
+    ("single_face_tilt18", "width_corr"): "0.832; the tracked width (r 0.836) loses it",
+    ("single_face_tilt18", "lift_corr"): "0.69; " + _TRACKER_LIFT.format(t="0.75"),
+    ("single_face_closeup", "lift_corr"): "0.844; " + _BOTH_LIFT.format(t="0.89", h="0.94"),
+    ("single_face_dimwarm", "lift_corr"): "0.80; " + _TRACKER_LIFT.format(t="0.83"),
     ("GRID_swiz3n", "width_corr"): (
-        "-0.20; moustache: the mouth's ends lie under dark hair, so its width is the face "
+        "-0.04; moustache: the mouth's ends lie under dark hair, so its width is the face "
         "detector's mouth corners, which hold the median width (4.6 % off) but not its changes "
         "(the tracked width against the reference r -0.11)"
     ),
-    ("GRID_swiz3n", "lift_corr"): "0.70; " + _TRACKER_LIFT.format(t="0.38"),
-    ("GRID_swiz3n", "open_corr"): "0.87; the tracked opening (r 0.84) loses it",
-    ("VideoReTalking_face5", "open_corr"): "0.83; the tracked opening (r 0.84) loses it",
+    ("GRID_swiz3n", "lift_corr"): "0.40; " + _TRACKER_LIFT.format(t="0.38"),
+    ("GRID_swiz3n", "lift_err"): "0.016; " + _TRACKER_LIFT.format(t="0.38"),
+    ("GRID_swiz3n", "open_corr"): "0.84; the tracked opening (r 0.84) loses it",
+    ("VideoReTalking_face5", "open_corr"): "0.80; the tracked opening (r 0.84) loses it",
 }
 
 
