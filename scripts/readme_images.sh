@@ -6,11 +6,11 @@ cd "$(dirname "$0")/.."
 out=docs/images
 mkdir -p "$out"
 PY=${PYTHON:-python3}
-"$PY" -m nurbsface render --out $out/head_front.png --size 640x640 --view front
-"$PY" -m nurbsface render --out $out/head_three_quarter.png --size 640x640 --view three-quarter
-"$PY" -m nurbsface render --out $out/head_side.png --size 640x640 --view side
+"$PY" -m nurbsface render --force --out $out/head_front.png --size 640x640 --view front
+"$PY" -m nurbsface render --force --out $out/head_three_quarter.png --size 640x640 --view three-quarter
+"$PY" -m nurbsface render --force --out $out/head_side.png --size 640x640 --view side
 tmp=$(mktemp -d)
-"$PY" -m nurbsface render --all-expressions --out-dir "$tmp/expr" --size 480x480
+"$PY" -m nurbsface render --force --all-expressions --out-dir "$tmp/expr" --size 480x480
 cp "$tmp/expr/contact_sheet.png" $out/expressions.png
 "$PY" -m nurbsface lipsync ../shared/data/video/single_face.mp4 --out "$tmp/ls.mp4" --quiet --force
 "$PY" - "$tmp/ls.mp4" $out/lipsync_frames.png <<'PYEOF'
