@@ -10,6 +10,17 @@ ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = (ROOT / ".." / "shared" / "data").resolve()
 TEST_DATA = ROOT / "tests" / "data"
 
+#: the shared clips with a face (../shared/data/video; no_face.mp4 has none)
+FACE_CLIPS = [
+    "video/single_face.mp4",
+    "video/face_noface.mov",
+    "video/variants/single_face_tilt18.mp4",
+    "video/variants/single_face_closeup.mp4",
+    "video/variants/single_face_dimwarm.mp4",
+    "video/speakers/GRID_swiz3n.mp4",
+    "video/speakers/VideoReTalking_face5.mp4",
+]
+
 
 def shared_file(rel: str) -> Path:
     """Path of a file in ../shared/data; skips the test (marked as a shared-data skip) if absent.

@@ -20,7 +20,7 @@ from nurbsface.core.lips import track as lip_track
 from nurbsface.core.lips.evaluate import load_reference
 from nurbsface.core.lips.track import LipAnalyzer
 from nurbsface.core.video import open_video
-from tests.conftest import shared_file
+from tests.conftest import FACE_CLIPS, shared_file
 
 cv2.setNumThreads(1)
 
@@ -32,15 +32,7 @@ CENTRE_TOL, W_TOL, ANGLE_TOL = 0.1, 0.15, 10.0
 #: benchmarks/lips_accuracy.py's confidence table).
 LOW_CONF = 0.2
 
-FACE_CLIPS = [
-    "video/single_face.mp4",
-    "video/face_noface.mov",
-    "video/variants/single_face_tilt18.mp4",
-    "video/variants/single_face_closeup.mp4",
-    "video/variants/single_face_dimwarm.mp4",
-    "video/speakers/GRID_swiz3n.mp4",
-    "video/speakers/VideoReTalking_face5.mp4",
-]
+FACE_CLIPS = FACE_CLIPS
 
 
 def _first_frame(rel):

@@ -18,21 +18,13 @@ from pathlib import Path
 
 import pytest
 
-from tests.conftest import shared_file
+from tests.conftest import FACE_CLIPS, shared_file
 
 ROOT = Path(__file__).resolve().parents[2]
 
 GOALS = {"width_corr": 0.85, "lift_corr": 0.85, "lift_err": 0.015, "open_corr": 0.9}
 
-CLIPS = [
-    "video/single_face.mp4",
-    "video/face_noface.mov",
-    "video/variants/single_face_tilt18.mp4",
-    "video/variants/single_face_closeup.mp4",
-    "video/variants/single_face_dimwarm.mp4",
-    "video/speakers/GRID_swiz3n.mp4",
-    "video/speakers/VideoReTalking_face5.mp4",
-]
+CLIPS = FACE_CLIPS
 
 _TRACKER_LIFT = "the tracker's own corner lift (track vs reference r {t}) limits it"
 _BOTH_LIFT = (
