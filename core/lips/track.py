@@ -1561,34 +1561,30 @@ class LipAnalyzer:
         known = self._upper_share
         if known is None:
             known = share if share is not None and share < UPPER_SURE else UPPER_PRIOR
-        if known >= UPPER_MIN_SHARE:
-            return _Region(
-                p=cl.p,
-                mask=mask,
-                corners=corners,
-                ends=ends,
-                lip_cols=fit_cols,
-                L=L,
-                teeth=teeth,
-                upper_share=share,
-                upper_open=share_open,
-                ends_found=tuple(ends_found),
-            )
-        p2, m2, corners = _place_upper_lip(cl.p, mask, fit_cols, lip_cols, float(PATCH_W))
-        anchor_w = getattr(self, "_anchor_w", None)  # (tests build analysers without __init__)
-        return _Region(
-            p=p2,
-            mask=m2,
+        region = _Region(
+            p=cl.p,
+            mask=mask,
             corners=corners,
             ends=ends,
-            lip_cols=_lip_columns(m2),
+            lip_cols=fit_cols,
             L=L,
             teeth=teeth,
             upper_share=share,
             upper_open=share_open,
+            ends_found=tuple(ends_found),
+        )
+        if known >= UPPER_MIN_SHARE:
+            return region
+        p2, m2, corners = _place_upper_lip(cl.p, mask, fit_cols, lip_cols, float(PATCH_W))
+        anchor_w = getattr(self, "_anchor_w", None)  # (tests build analysers without __init__)
+        return replace(
+            region,
+            p=p2,
+            mask=m2,
+            corners=corners,
+            lip_cols=_lip_columns(m2),
             upper_placed=True,
             colour_mask=mask,
-            ends_found=tuple(ends_found),
             anchor_w=None if anchor_w is None else anchor_w * patch.S,
         )
 
