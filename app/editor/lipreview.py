@@ -197,10 +197,17 @@ def analyse(path, mesh, muscle_data: dict, project, progress):
     def sub2(done, total, label=""):
         progress(n + done, 2 * n, "measuring the 3D lips")
 
-    L.measure_result(
-        result, mesh, ms.deform, L.view_camera(mesh, PANEL_VIEW), PANEL_SIZE, progress=sub2
-    )
+    measure(result, mesh, ms, sub2)
     return track, result, gains
+
+
+def measure(result, mesh, muscle_set, progress) -> None:
+    """Fill ``result``'s 3D side (``q_3d``, ``errors``): the head's lips at every frame, seen
+    through the review panel's camera."""
+    from nurbsface.core import lipsync as L
+
+    cam = L.view_camera(mesh, PANEL_VIEW)
+    L.measure_result(result, mesh, muscle_set.deform, cam, PANEL_SIZE, progress=progress)
 
 
 class LipReview(QObject):
@@ -368,13 +375,10 @@ class LipReview(QObject):
         def body(progress):
             import copy
 
-            from nurbsface.core import lipsync as L
             from nurbsface.core.muscles import MuscleSet
 
-            ms = MuscleSet.from_dict(data).bind(mesh)
             r = copy.copy(result)  # the GUI keeps reading the original meanwhile
-            cam = L.view_camera(mesh, PANEL_VIEW)
-            L.measure_result(r, mesh, ms.deform, cam, PANEL_SIZE, progress=progress)
+            measure(r, mesh, MuscleSet.from_dict(data).bind(mesh), progress)
             return r.q_3d, r.errors
 
         w = Worker(body, name="3D lip measurement")
